@@ -1,12 +1,18 @@
 """Closed-loop cost per control step, against the floor of any Python loop (issue 4 §6).
 
-    python benchmarks/closed_loop.py [--robot ur5] [--repeats 7] [--duration 5]
+    python benchmarks/closed_loop.py [--robot ur5] [--repeats 7] [--duration 5] [--breakdown]
 
 For each controller: median wall time per control step over repeats of the real
 loop (`darc_cli.loop.run_loop`: sensing, controller, saturation, plant RK4, trace),
 and its ratio to the floor measured in the same process: an RK4 loop that calls
-only `pin.aba` on the same robot (4 calls per step). Reference precomputation is
+only `pin.aba` on the same robot (4 calls per step). Each repeat's loop run is paired
+with a floor run right after it and the ratio is the median of the pairs' ratios, so a
+change in the machine's load between repeats cancels. Reference precomputation is
 excluded (it is cached and shared by every run). Target for `darc`: ≤ 2.5× the floor.
+
+``--breakdown`` also times the parts of the `darc` step one at a time, replaying a
+recorded run: the controller's update, the plant's RK4 step, the actuator saturation;
+what the loop costs on top (sensing, stores, checks) is the total minus those parts.
 """
 
 from __future__ import annotations
@@ -54,6 +60,39 @@ def loop_time(config: dict) -> tuple[float, int]:
     return elapsed, trace.steps_done
 
 
+def _per_step(fn, steps: int) -> float:  # type: ignore[no-untyped-def]
+    start = time.perf_counter()
+    for k in range(steps):
+        fn(k)
+    return (time.perf_counter() - start) / steps
+
+
+def breakdown(config: dict, repeats: int) -> dict[str, float]:
+    """Median µs per step of each part of the loop, each replayed alone over one recorded run."""
+    prep = prepare(config)
+    cfg = prep.config
+    trace = run_loop(prep.controller, prep.plant, cfg.steps(), cfg.rate, prep.theta_true,
+                     max_position_error=cfg.stop.max_position_error, max_rotation_error=cfg.stop.max_rotation_error)
+    n, dt = trace.steps_done, cfg.dt
+    q, v, q_m, v_m, tau, tau_cmd = trace.q, trace.v, trace.q_meas, trace.v_meas, trace.tau, trace.tau_cmd
+    plant, controller = prep.plant, prep.controller
+
+    def plant_step(k: int) -> None:
+        plant.q, plant.v = q[k], v[k]
+        plant.step(k, tau[k])
+
+    parts: dict[str, list[float]] = {"total": [], "controller": [], "plant": [], "saturation": []}
+    for _ in range(repeats):
+        parts["total"].append(loop_time(config)[0] / n)
+        controller.reset()
+        parts["controller"].append(_per_step(lambda k: controller.update(k, k * dt, q_m[k], v_m[k]), n))
+        parts["plant"].append(_per_step(plant_step, n))
+        parts["saturation"].append(_per_step(lambda k: plant.saturate(tau_cmd[k]), n))
+    med = {name: statistics.median(times) * 1e6 for name, times in parts.items()}
+    med["loop"] = med["total"] - med["controller"] - med["plant"] - med["saturation"]
+    return med
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robot", default="ur5")
@@ -61,6 +100,7 @@ def main() -> None:
     parser.add_argument("--trajectory", default="circle")
     parser.add_argument("--duration", type=float, default=5.0)
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--breakdown", action="store_true", help="also time darc's step part by part")
     args = parser.parse_args()
 
     base = {"robot": args.robot, "scenario": args.scenario, "trajectory": args.trajectory, "duration": args.duration}
@@ -72,20 +112,25 @@ def main() -> None:
     for kind in CONTROLLERS:
         config = {**base, "controller": {"kind": kind}}
         loop_time(config)  # warm-up: reference cache, imports
-        times, floor_times = [], []
-        for _ in range(args.repeats):  # interleave so machine noise hits both alike
+        times, ratios = [], []
+        for _ in range(args.repeats):  # each loop run is paired with a floor run right after it
             t, n = loop_time(config)
+            floor_here = floor_loop(prep.robot.model, prep.robot.q_home, steps, dt) / steps
             times.append(t / n)
-            floor_times.append(floor_loop(prep.robot.model, prep.robot.q_home, steps, dt) / steps)
-        floors += floor_times
-        rows.append((kind, statistics.median(times), statistics.median(floor_times)))
+            floors.append(floor_here)
+            ratios.append(t / n / floor_here)
+        rows.append((kind, statistics.median(times), statistics.median(ratios)))
     floor = statistics.median(floors)
     print(f"closed loop on {args.robot}, {args.scenario}/{args.trajectory}, {steps} steps at {1 / dt:g} Hz, "
           f"median of {args.repeats}")
     print(f"floor (RK4, 4× pin.aba per step): {floor * 1e6:6.1f} µs/step  {1 / floor:9.0f} steps/s")
     print(f"{'controller':16s} {'µs/step':>8s} {'steps/s':>9s} {'× floor':>8s}")
-    for kind, per_step, floor_here in rows:
-        print(f"{kind:16s} {per_step * 1e6:8.1f} {1 / per_step:9.0f} {per_step / floor_here:8.2f}")
+    for kind, per_step, ratio in rows:
+        print(f"{kind:16s} {per_step * 1e6:8.1f} {1 / per_step:9.0f} {ratio:8.2f}")
+    if args.breakdown:
+        parts = breakdown({**base, "controller": {"kind": "darc"}}, args.repeats)
+        print("darc, µs per step, each part replayed alone (loop = total − parts):")
+        print("  " + "  ".join(f"{name} {us:.1f}" for name, us in parts.items()))
 
 
 if __name__ == "__main__":

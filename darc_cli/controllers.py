@@ -154,8 +154,9 @@ class Controller:
         oMf = pin.updateFramePlacement(model, data, self.fid)
         J = pin.getFrameJacobian(model, data, self.fid, LWA)
         np.subtract(self._p_d[k], oMf.translation, out=self._e_p)
-        self._e_r[:] = pin.log3(self._R_d[k] @ oMf.rotation.T)
-        np.subtract(self._xd_dot[k], J @ v, out=out.e_dot)
+        # np.dot, not @: on 3×3 and 6×6 operands the operator's dispatch costs more than the product
+        self._e_r[:] = pin.log3(np.dot(self._R_d[k], oMf.rotation.T))
+        np.subtract(self._xd_dot[k], np.dot(J, v), out=out.e_dot)
         np.multiply(self.Lambda, out.e, out=out.s)
         out.s += out.e_dot
         return J
@@ -206,13 +207,13 @@ class DARC(Controller):
         out.theta_hat[:] = self.theta_hat
         np.dot(Y, self.theta_hat, out=out.F_a)
         out.F_a += self.F_nom_d[k]
-        np.multiply(self.K + self.k_e * (e @ e), s, out=out.F_s1)
+        np.multiply(self.K + self.k_e * np.dot(e, e), s, out=out.F_s1)
         np.multiply(self.k_s2[k], s, out=out.F_s2)
         np.add(out.F_a, out.F_s1, out=out.F)
         out.F += out.F_s2
-        np.dot(J.T, out.F, out=out.tau)
+        np.dot(out.F, J, out=out.tau)  # Jᵀ F
         if self.adapting:
-            theta = self.theta_hat + self.gamma_dt * (s @ Y)  # Y_dᵀ s without a transposed copy
+            theta = self.theta_hat + self.gamma_dt * np.dot(s, Y)  # Y_dᵀ s
             # clamp = projection: np.minimum/np.maximum, as np.clip costs 3× more on 22 numbers
             np.minimum(np.maximum(theta, self.theta_min, out=theta), self.theta_max, out=self.theta_hat)
         return out

@@ -162,8 +162,9 @@ def run_loop(
     max_p2, max_r2 = max_position_error**2, max_rotation_error**2
     control = trace.control
     assert control is not None
-    ideal = plant.ideal_sensing  # then the controller's FK is the true EE pose
+    ideal = plant.ideal_sensing  # then the measured state is the state and the controller's FK the true pose
     filled = 0
+    q_rows, v_rows, saturated, tau_rows = trace.q, trace.v, trace.saturated, trace.tau
     try:
         for k in range(steps):
             t = k * dt
@@ -173,15 +174,15 @@ def run_loop(
             if check and not ((q >= lo).all() and (q <= hi).all() and np.isfinite(v).all()):
                 trace.stop_reason = _diverged(q, v, lo, hi, t)
                 break
-            q_m, v_m = plant.measure(k)
+            q_m, v_m = (q, v) if ideal else plant.measure(k)
             out = controller.update(k, t, q_m, v_m)
             tau, sat = plant.saturate(out.tau)
             control[k] = out.buffer
-            trace.q[k] = q
-            trace.v[k] = v
+            q_rows[k] = q
+            v_rows[k] = v
             if sat:  # unsaturated rows get tau = tau_cmd in bulk
-                trace.saturated[k] = True
-                trace.tau[k] = tau
+                saturated[k] = True
+                tau_rows[k] = tau
             if not ideal:
                 trace.p[k], trace.R[k] = plant.ee_pose()
                 trace.q_meas[k] = q_m

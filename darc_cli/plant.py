@@ -6,13 +6,15 @@ Dynamics (joint space, equivalent to Eq. 1 with ``d`` the EE wrench)::
 
     M(q) q̈ + C(q, q̇) q̇ + g(q) + τ_f(q̇) + J(q)ᵀ d = τ_applied
 
-integrated by RK4 on the configuration manifold (``pin.integrate``) with
-``substeps`` steps per control period, the torque held (zero-order hold).
+integrated by classic RK4 (:func:`rk4_tableau`) with ``substeps`` steps per
+control period, the torque held (zero-order hold). darc's robots have nq = nv,
+where the configuration manifold is a vector space (``pin.integrate`` is addition).
 The disturbance is sampled at the control rate and held over the period too.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,7 +24,7 @@ from darc_cli.config import DisturbanceConfig, RunConfig, SensingConfig
 from darc_cli.robot import Robot
 from darc_cli.taskspace import LWA, Payload, attach_payload, payload_parameters
 
-__all__ = ["Plant", "disturbance_profile", "true_parameters"]
+__all__ = ["Plant", "disturbance_profile", "rk4_tableau", "true_parameters"]
 
 
 def _scaled_model(robot: Robot, link_scale: tuple[float, ...]) -> pin.Model:
@@ -146,12 +148,14 @@ class Plant:
         # Separate streams per source so adding noise never changes the disturbance draw.
         rng_d, rng_s = (np.random.default_rng(s) for s in rng.bit_generator.seed_seq.spawn(2))
         self.d = disturbance_profile(cfg.disturbance, cfg.rate, steps, rng_d)
-        self.has_disturbance = bool(np.any(self.d))
+        self.wrench_on = np.any(self.d, axis=1)  # steps whose Jᵀd term is not zero
         self.sensing = sensing(cfg.sensing, steps, rng_s)
         #: exact encoders, noiseless velocity: the measured state is the state itself
         self.ideal_sensing = self.sensing.resolution == 0 and not np.any(self.sensing.velocity_noise)
         self.h = cfg.dt / cfg.plant.substeps
         self.substeps = cfg.plant.substeps
+        self._stages, self._end = rk4_tableau(self.h, self.inv_vs)
+        self._slots = np.zeros((6, 6))
         self.q = np.array(q0, dtype=float)
         self.v = np.zeros(6) if v0 is None else np.array(v0, dtype=float)
 
@@ -163,7 +167,8 @@ class Plant:
 
     def saturate(self, tau: np.ndarray) -> tuple[np.ndarray, bool]:
         """Actuator limits: ``(applied τ, whether any joint saturated)``."""
-        if not self.saturation or (np.abs(tau) <= self.tau_max).all():
+        # count_nonzero: half the cost of .all() on a 6-vector, and this runs every step
+        if not self.saturation or not np.count_nonzero(np.abs(tau) > self.tau_max):
             return tau, False
         return np.minimum(np.maximum(tau, -self.tau_max), self.tau_max), True
 
@@ -176,70 +181,79 @@ class Plant:
         return self.sensing.measure(k, self.q, self.v)
 
     def step(self, k: int, tau: np.ndarray) -> None:
-        """Advance one control period with ``tau`` held; disturbance ``d[k]`` held too.
+        """Advance one control period with ``tau`` held; the disturbance ``d[k]`` held too.
 
-        RK4 on the configuration manifold. darc's robots have nq = nv with revolute or
-        prismatic joints only (checked on load), where ``pin.integrate(q, dv)`` is exactly
-        ``q + dv`` (tested): the hot path adds directly. One Pinocchio ``data`` per stage,
-        so each stage's ``aba`` result stays valid without a copy; stages are written out.
+        Classic RK4 on ``x = (q, q̇)``, written for a second-order system: every stage's
+        ``(q_i, q̇_i, q̇_i / v_s)`` and the step's end are linear in the slots
+        ``[q, q̇, a₁, a₂, a₃, a₄]`` (:func:`rk4_tableau`), so each is one small matrix
+        product instead of a dozen vector operations. darc's robots have nq = nv
+        (checked on load), where ``pin.integrate(q, dv)`` is ``q + dv`` (tested), so the
+        manifold step is this linear combination. One Pinocchio ``data`` per stage.
         """
         if self.attached[k]:
-            model, (d1, d2, d3, d4) = self.model_loaded, self.datas_loaded
+            model, datas = self.model_loaded, self.datas_loaded
         else:
-            model, (d1, d2, d3, d4) = self.model_empty, self.datas_empty
-        if self.has_disturbance:
-            self._step_general(model, (d1, d2, d3, d4), tau, self.d[k])
-            return
-        aba = pin.aba
-        h = self.h
-        h2, h6 = 0.5 * h, h / 6.0
-        q, v = self.q, self.v
-        if self.has_friction:
-            fv, fc, ivs = self.viscous, self.coulomb, self.inv_vs
-            for _ in range(self.substeps):
-                a1 = aba(model, d1, q, v, tau - (fv * v + fc * np.tanh(v * ivs)))
-                v2 = v + h2 * a1
-                a2 = aba(model, d2, q + h2 * v, v2, tau - (fv * v2 + fc * np.tanh(v2 * ivs)))
-                v3 = v + h2 * a2
-                a3 = aba(model, d3, q + h2 * v2, v3, tau - (fv * v3 + fc * np.tanh(v3 * ivs)))
-                v4 = v + h * a3
-                a4 = aba(model, d4, q + h * v3, v4, tau - (fv * v4 + fc * np.tanh(v4 * ivs)))
-                q = q + h6 * (v + v4 + 2.0 * (v2 + v3))
-                v = v + h6 * (a1 + a4 + 2.0 * (a2 + a3))
-        else:
-            for _ in range(self.substeps):
-                a1 = aba(model, d1, q, v, tau)
-                v2 = v + h2 * a1
-                a2 = aba(model, d2, q + h2 * v, v2, tau)
-                v3 = v + h2 * a2
-                a3 = aba(model, d3, q + h2 * v2, v3, tau)
-                v4 = v + h * a3
-                a4 = aba(model, d4, q + h * v3, v4, tau)
-                q = q + h6 * (v + v4 + 2.0 * (v2 + v3))
-                v = v + h6 * (a1 + a4 + 2.0 * (a2 + a3))
-        self.q, self.v = q, v
-
-    def _step_general(self, model: pin.Model, datas: tuple[pin.Data, ...], tau: np.ndarray, wrench: np.ndarray) -> None:
-        """The same RK4 with the EE wrench ``Jᵀ d`` evaluated at every stage, through ``pin.integrate``."""
-        fid = self.fid
-
-        def accel(data: pin.Data, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-            u = tau - pin.computeFrameJacobian(model, data, q, fid, LWA).T @ wrench
-            if self.has_friction:
-                u = u - (self.viscous * v + self.coulomb * np.tanh(v * self.inv_vs))
-            return pin.aba(model, data, q, v, u)
-
-        h = self.h
-        q, v = self.q, self.v
+            model, datas = self.model_empty, self.datas_empty
+        force = self._joint_force(model, k, tau)
+        aba, dot = pin.aba, np.dot
         d1, d2, d3, d4 = datas
+        slots, (c2, c3, c4), end = self._slots, self._stages, self._end
+        q, v = self.q, self.v
+        slots[0], slots[1] = q, v
         for _ in range(self.substeps):
-            a1 = accel(d1, q, v)
-            v2 = v + 0.5 * h * a1
-            a2 = accel(d2, pin.integrate(model, q, 0.5 * h * v), v2)
-            v3 = v + 0.5 * h * a2
-            a3 = accel(d3, pin.integrate(model, q, 0.5 * h * v2), v3)
-            v4 = v + h * a3
-            a4 = accel(d4, pin.integrate(model, q, h * v3), v4)
-            q = pin.integrate(model, q, (h / 6.0) * (v + v4 + 2.0 * (v2 + v3)))
-            v = v + (h / 6.0) * (a1 + a4 + 2.0 * (a2 + a3))
-        self.q, self.v = q, v
+            slots[2] = aba(model, d1, q, v, force(d1, q, v, self.inv_vs * v))
+            x = dot(c2, slots)
+            slots[3] = aba(model, d2, x[0], x[1], force(d2, x[0], x[1], x[2]))
+            x = dot(c3, slots)
+            slots[4] = aba(model, d3, x[0], x[1], force(d3, x[0], x[1], x[2]))
+            x = dot(c4, slots)
+            slots[5] = aba(model, d4, x[0], x[1], force(d4, x[0], x[1], x[2]))
+            x = dot(end, slots)
+            slots[:2] = x
+            q, v = x[0], x[1]
+        self.q, self.v = q, v  # rows of a fresh array: earlier measurements stay untouched
+
+    def _joint_force(self, model: pin.Model, k: int, tau: np.ndarray) -> Callable[..., np.ndarray]:
+        """``(data, q, q̇, q̇/v_s) ↦ τ − τ_f(q̇) − J(q)ᵀ d[k]``, what ABA integrates at each stage
+        (DESIGN.md §4), with only the terms this plant has."""
+        fv, fc, tanh = self.viscous, self.coulomb, np.tanh
+        if self.has_friction:
+            def without_wrench(data: pin.Data, q: np.ndarray, v: np.ndarray, v_vs: np.ndarray) -> np.ndarray:
+                return tau - fv * v - fc * tanh(v_vs)
+        else:
+            def without_wrench(data: pin.Data, q: np.ndarray, v: np.ndarray, v_vs: np.ndarray) -> np.ndarray:
+                return tau
+        if not self.wrench_on[k]:
+            return without_wrench
+        wrench, fid = self.d[k], self.fid
+
+        def with_wrench(data: pin.Data, q: np.ndarray, v: np.ndarray, v_vs: np.ndarray) -> np.ndarray:
+            return without_wrench(data, q, v, v_vs) - np.dot(wrench, pin.computeFrameJacobian(model, data, q, fid, LWA))
+
+        return with_wrench
+
+
+def rk4_tableau(h: float, inv_vs: float) -> tuple[np.ndarray, np.ndarray]:
+    """Classic RK4 for ``q̈ = a(q, q̇)`` over a step ``h`` as row combinations of the slots
+    ``[q, q̇, a₁, a₂, a₃, a₄]``: ``stages[i] @ slots = (q, q̇, q̇/v_s)`` at stage ``i + 2``
+    (stage 1 is the state itself) and ``end @ slots = (q(t+h), q̇(t+h))``. From
+    ``k_i = (q̇_i, a_i)``::
+
+        stage 2: (q + h/2 q̇,           q̇ + h/2 a₁)
+        stage 3: (q + h/2 q̇ + h²/4 a₁, q̇ + h/2 a₂)
+        stage 4: (q + h q̇ + h²/2 a₂,   q̇ + h a₃)
+        end:     q + h q̇ + h²/6 (a₁ + a₂ + a₃),  q̇ + h/6 (a₁ + 2a₂ + 2a₃ + a₄)
+
+    (the end's ``q`` row is ``h/6 (q̇₁ + 2q̇₂ + 2q̇₃ + q̇₄)`` expanded).
+    """
+    stages = np.zeros((3, 3, 6))
+    stages[:, 0, 0] = 1.0
+    stages[:, 1, 1] = 1.0
+    stages[0, 0, 1], stages[0, 1, 2] = h / 2, h / 2
+    stages[1, 0, 1], stages[1, 0, 2], stages[1, 1, 3] = h / 2, h * h / 4, h / 2
+    stages[2, 0, 1], stages[2, 0, 3], stages[2, 1, 4] = h, h * h / 2, h
+    stages[:, 2] = inv_vs * stages[:, 1]
+    end = np.zeros((2, 6))
+    end[0, :5] = (1.0, h, h * h / 6, h * h / 6, h * h / 6)
+    end[1, 1:] = (1.0, h / 6, h / 3, h / 3, h / 6)
+    return stages, end

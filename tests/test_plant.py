@@ -31,6 +31,41 @@ def test_rk4_conserves_energy_of_the_free_arm() -> None:
     assert abs(_energy(plant.model_empty, plant.q, plant.v) - e0) < 1e-6 * max(1.0, abs(e0))
 
 
+def _textbook_rk4(plant: Plant, model: pin.Model, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
+                  wrench: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """One RK4 step of (q̇, q̈) = (v, aba(τ − τ_f − Jᵀd)) written the usual way, through pin.integrate."""
+    data = model.createData()
+
+    def f(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        J = pin.computeFrameJacobian(model, data, q, plant.fid, pin.LOCAL_WORLD_ALIGNED)
+        friction = plant.viscous * v + plant.coulomb * np.tanh(v / plant.v_s)
+        return pin.aba(model, data, q, v, tau - friction - J.T @ wrench).copy()
+
+    a1 = f(q, v)
+    a2 = f(pin.integrate(model, q, h / 2 * v), v + h / 2 * a1)
+    a3 = f(pin.integrate(model, q, h / 2 * (v + h / 2 * a1)), v + h / 2 * a2)
+    a4 = f(pin.integrate(model, q, h * (v + h / 2 * a2)), v + h * a3)
+    v1, v2, v3, v4 = v, v + h / 2 * a1, v + h / 2 * a2, v + h * a3
+    return pin.integrate(model, q, h / 6 * (v1 + 2 * v2 + 2 * v3 + v4)), v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+
+
+@pytest.mark.parametrize("scenario", ["nominal", "payload", "payload+disturbance"])
+def test_step_is_textbook_rk4(scenario: str) -> None:
+    """The plant's slot-matrix RK4 (rk4_tableau) is classic RK4 on (q, q̇) to rounding, with every term it has."""
+    plant, cfg, _ = _plant(scenario=scenario, plant={"substeps": 4})
+    rng = np.random.default_rng(3)
+    plant.v = rng.normal(size=6)
+    tau = rng.normal(size=6) * 5
+    k = int(np.argmax(plant.wrench_on))  # a step with the wrench on, if the scenario has one
+    model = plant.model_loaded if plant.attached[k] else plant.model_empty
+    q, v = plant.q.copy(), plant.v.copy()
+    for _ in range(cfg.plant.substeps):
+        q, v = _textbook_rk4(plant, model, q, v, tau, plant.d[k], plant.h)
+    plant.step(k, tau)
+    assert np.allclose(plant.q, q, rtol=0, atol=1e-13)
+    assert np.allclose(plant.v, v, rtol=0, atol=1e-11)
+
+
 def test_integrate_is_addition_on_darc_robots(robot) -> None:  # type: ignore[no-untyped-def]
     """nq = nv, revolute joints: pin.integrate(q, dv) ≡ q + dv, which the plant's hot path relies on."""
     rng = np.random.default_rng(0)
