@@ -23,7 +23,7 @@ import pinocchio as pin
 from darc_cli.config import ControllerConfig
 from darc_cli.reference import DesiredTrajectory
 from darc_cli.robot import Robot
-from darc_cli.taskspace import LWA
+from darc_cli.taskspace import LWA, pose_error
 
 __all__ = [
     "CONTROL_LAYOUT",
@@ -127,15 +127,6 @@ class Controller:
         self.K = np.array(config.K)
         self.Lambda = np.array(config.Lambda)
 
-    @property
-    def out(self) -> ControlOutput:
-        return self._out
-
-    @out.setter
-    def out(self, value: ControlOutput) -> None:
-        self._out = value
-        self._e_p, self._e_r = value.e[:3], value.e[3:]  # views made once, not per step
-
     def reset(self) -> None:
         """Back to the initial state; stateless controllers have nothing to reset."""
 
@@ -153,9 +144,7 @@ class Controller:
         pin.computeJointJacobians(model, data, q)
         oMf = pin.updateFramePlacement(model, data, self.fid)
         J = pin.getFrameJacobian(model, data, self.fid, LWA)
-        np.subtract(self._p_d[k], oMf.translation, out=self._e_p)
-        # np.dot, not @: on 3×3 and 6×6 operands the operator's dispatch costs more than the product
-        self._e_r[:] = pin.log3(np.dot(self._R_d[k], oMf.rotation.T))
+        pose_error(self._p_d[k], self._R_d[k], oMf.translation, oMf.rotation, out=out.e)
         np.subtract(self._xd_dot[k], np.dot(J, v), out=out.e_dot)
         np.multiply(self.Lambda, out.e, out=out.s)
         out.s += out.e_dot

@@ -15,7 +15,7 @@ import pinocchio as pin
 from darc_cli.loop import Trace
 from darc_cli.reference import DesiredTrajectory
 from darc_cli.robot import Robot
-from darc_cli.taskspace import LWA, TaskSpaceModel
+from darc_cli.taskspace import LWA, TaskSpaceModel, pose_error
 
 __all__ = ["Metrics", "compute_metrics", "lyapunov", "true_errors"]
 
@@ -54,8 +54,7 @@ def true_errors(robot: Robot, trace: Trace, desired: DesiredTrajectory) -> tuple
     for k in range(n):
         pin.computeJointJacobians(model, data, trace.q[k])
         oMf = pin.updateFramePlacement(model, data, fid)
-        e[k, :3] = desired.p_d[k] - oMf.translation
-        e[k, 3:] = pin.log3(desired.R_d[k] @ oMf.rotation.T)
+        pose_error(desired.p_d[k], desired.R_d[k], oMf.translation, oMf.rotation, out=e[k])
         e_dot[k] = desired.xd_dot[k] - pin.getFrameJacobian(model, data, fid, LWA) @ trace.v[k]
     return e, e_dot
 

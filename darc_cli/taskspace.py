@@ -59,9 +59,17 @@ def exp3_batch(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + a[:, None, None] * K + b[:, None, None] * (K @ K)
 
 
-def pose_error(p_d: np.ndarray, R_d: np.ndarray, p: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """Eq. 2 on SE(3): ``e = (p_d − p, log₃(R_d Rᵀ))``, world frame, never Euler differences."""
-    return np.concatenate((p_d - p, pin.log3(R_d @ R.T)))
+def pose_error(
+    p_d: np.ndarray, R_d: np.ndarray, p: np.ndarray, R: np.ndarray, out: np.ndarray | None = None
+) -> np.ndarray:
+    """Eq. 2 on SE(3): ``e = (p_d − p, log₃(R_d Rᵀ))``, world frame, never Euler differences.
+
+    Written into ``out`` (6,) when given: the controllers call this every step."""
+    e = np.empty(6) if out is None else out
+    np.subtract(p_d, p, out=e[:3])
+    # np.dot, not @: on 3×3 operands the operator's dispatch costs more than the product
+    e[3:] = pin.log3(np.dot(R_d, R.T))
+    return e
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,44 @@
+"""The benchmark scripts run and print what the README quotes (a smoke test: no timing is asserted)."""
+
+from __future__ import annotations
+
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def _run(script: str, *args: str) -> str:
+    done = subprocess.run([sys.executable, str(BENCHMARKS / script), *args], capture_output=True, text=True,
+                          timeout=300, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return done.stdout
+
+
+def test_closed_loop_benchmark_reports_every_controller_against_the_floor() -> None:
+    out = _run("closed_loop.py", "--duration", "0.2", "--repeats", "1", "--breakdown")
+    assert re.search(r"floor \(RK4, 4× pin\.aba per step\):\s+[\d.]+ µs/step", out)
+    for kind in ("pd", "nonlinear", "computed-torque", "darc"):
+        row = re.search(rf"^{re.escape(kind)}\s+([\d.]+)\s+(\d+)\s+([\d.]+)$", out, re.MULTILINE)
+        assert row, f"no row for {kind} in:\n{out}"
+        per_step, ratio = float(row[1]), float(row[3])
+        assert per_step > 0 and math.isfinite(ratio) and ratio > 0
+    parts = dict(re.findall(r"(total|controller|plant|saturation|loop) (-?[\d.]+)", out))
+    assert set(parts) == {"total", "controller", "plant", "saturation", "loop"}
+    total = float(parts["total"])
+    assert abs(sum(float(parts[p]) for p in ("controller", "plant", "saturation", "loop")) - total) < 0.2
+
+
+def test_recorder_benchmark_reports_every_variant_and_the_targets() -> None:
+    out = _run("recorders.py", "--duration", "0.3", "--repeats", "1")
+    sizes = {}
+    for variant in ("loop", "mcap", "rrd", "both"):
+        row = re.search(rf"^{variant}\s+(.+)$", out, re.MULTILINE)
+        assert row, f"no row for {variant} in:\n{out}"
+        sizes[variant] = float(row[1].split()[5])  # the folder MB column
+    assert sizes["loop"] == 0 and sizes["mcap"] > 0 and sizes["rrd"] > 0
+    assert sizes["both"] >= max(sizes["mcap"], sizes["rrd"])
+    assert re.search(r"^targets: both ≤ 30% of the loop: (met|MISSED)", out, re.MULTILINE)
