@@ -168,6 +168,13 @@ def _overrides(**flags: Any) -> dict[str, Any]:
     return out
 
 
+def _number(v: float, spec: str = ".4g") -> str:
+    """A metric for a table: counts as integers (14000, not 1.4e+04), the rest to ``spec``."""
+    if float(v).is_integer() and abs(v) < 1e15:
+        return f"{int(v):{spec[0] if spec[0] in '+-' else ''}d}"
+    return f"{v:{spec}}"
+
+
 def _print_metrics(summary: dict[str, Any], folder: Any) -> None:
     m = summary.get("metrics")
     status = summary["status"]
@@ -296,7 +303,8 @@ def runs_cmd(
               "status": status}
     rows = [r for r in list_runs(Path(root) if root else None)
             if all(v is None or str(r.get(k, "")) == v for k, v in wanted.items())]
-    table = Table(title=f"darc runs ({len(rows)})")
+    shown = f"newest {limit} of {len(rows)}" if len(rows) > limit else str(len(rows))
+    table = Table(title=f"darc runs ({shown})")
     for col in ("id", "date", "robot", "controller", "trajectory", "scenario", "pos RMS [mm]", "status"):
         table.add_column(col, justify="right" if col.startswith("pos") else "left")
     for r in rows[:limit]:
@@ -387,10 +395,10 @@ def compare(
             if v is None:
                 cells.append("—")
             elif i == 0 or b is None:
-                cells.append(f"{v:.4g}")
+                cells.append(_number(v))
             else:
                 ratio = f" ×{v / b:.3g}" if b not in (0, 0.0) else ""
-                cells.append(f"{v:.4g} ({v - b:+.3g}{ratio})")
+                cells.append(f"{_number(v)} ({_number(v - b, '+.3g')}{ratio})")
         table.add_row(escape(n), *cells)
     console.print(table)
     if cdiff:

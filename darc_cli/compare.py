@@ -75,6 +75,8 @@ def flat_metrics(summary: dict[str, Any]) -> dict[str, float]:
     metrics = summary.get("metrics") or {}
     out: dict[str, float] = {}
     for name, value in metrics.items():
+        if name == "parameter_error_norm" and not metrics.get("parameter_error"):
+            continue  # a controller without estimates has no parameter error, not a zero one
         if isinstance(value, dict):
             out |= {f"{name}[{k}]": float(v) for k, v in value.items()}
         elif isinstance(value, list | tuple):

@@ -77,6 +77,8 @@ def test_runs_lists_and_filters(runs: dict[str, Path]) -> None:
     assert all(p.name in result.output for p in runs.values())
     only_pd = runner.invoke(app, ["runs", "--root", str(root), "--controller", "pd"], terminal_width=250)
     assert runs["pd"].name in only_pd.output and runs["darc"].name not in only_pd.output
+    newest = runner.invoke(app, ["runs", "--root", str(root), "--limit", "2"], terminal_width=250)
+    assert f"newest 2 of {len(runs)}" in newest.output
 
 
 def test_compare_a_run_with_itself_is_exact(runs: dict[str, Path]) -> None:
@@ -102,6 +104,13 @@ def test_darc_vs_pd_ratios_match_the_summaries(runs: dict[str, Path]) -> None:
     assert out["metrics"]["position_rms_axis_mm[z]"] == [a["position_rms_axis_mm"][2], b["position_rms_axis_mm"][2]]
     assert set(out["config_diff"]) == {"controller.kind"}
     assert result.exit_code == 1  # the signals differ
+    # pd estimates nothing: its parameter error is absent ("—"), not a perfect 0; counts print as integers
+    assert out["metrics"]["parameter_error_norm"] == [a["parameter_error_norm"], None]
+    table = _compare(str(runs["darc"]), str(runs["pd"])).output
+    norm_row = next(line for line in table.splitlines() if "parameter_error_norm" in line)
+    assert norm_row.rstrip(" │").endswith("—")
+    steps_row = next(line for line in table.splitlines() if "│ steps" in line)
+    assert f"{a['steps']} " in steps_row and "e+" not in steps_row
 
 
 def test_two_seeds_differ_exactly_but_not_generously(runs: dict[str, Path]) -> None:
