@@ -388,6 +388,34 @@ def test_replayed_rrd_verifies_and_equals_original(run, tmp_path):
         assert rows == rebuilt[entity], entity
 
 
+def test_a_dead_rerun_writer_is_rebuilt_in_process(run, tmp_path):
+    """The Rerun writer process killed mid-run: the recording is rebuilt here from the trace, verified, and
+    holds what the live one holds."""
+    prep, record = run
+    tr = record.result.trace
+    n = tr.steps_done
+    ctx = RunContext(folder=tmp_path, run_id=record.folder.name, config=prep.config, config_toml="x = 1\n",
+                     robot=prep.robot, desired=prep.desired, controller="darc", parameter_names=prep.parameter_names,
+                     theta_min=prep.controller.theta_min, theta_max=prep.controller.theta_max, versions={})
+    recorder = RerunRecorder()
+    recorder.start(ctx)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for a in range(0, n, 1000):
+            if a == 1000:
+                recorder.worker.proc.kill()
+                recorder.worker.proc.wait()
+            recorder.write(tr, a, min(n, a + 1000))
+        recorder.finish(tr, {"status": "complete"})
+    assert recorder.failed and recorder.worker is None
+    assert any("rebuilt run.rrd in-process" in str(w.message) for w in caught)
+    out = rerun_cli("rrd", "verify", str(tmp_path / "run.rrd"))
+    assert out.returncode == 0, out.stdout + out.stderr
+    live, rebuilt = signal_table(record.folder / "run.rrd"), signal_table(tmp_path / "run.rrd")
+    assert sorted(live) == sorted(rebuilt)
+    assert live["/tracking/position_mm"] == rebuilt["/tracking/position_mm"]
+
+
 def test_puma560_primitive_visuals_are_logged():
     """The puma560 URDF's primitive visuals (cylinders, boxes) become Rerun geometry for every link."""
     robot = load_robot("puma560")

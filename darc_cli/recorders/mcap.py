@@ -90,8 +90,7 @@ from darc_cli.errors import DarcError
 from darc_cli.recorders.rundata import (
     Event,
     RunData,
-    Worker,
-    WorkerError,
+    WorkerRecorder,
     block_events,
     block_rows,
     context_metadata,
@@ -723,7 +722,7 @@ class _McapWriter:
 
 
 #: What the writer process gets per row (float64, booleans as 0/1).
-class McapRecorder:
+class McapRecorder(WorkerRecorder):
     """Streams a run to ``run.mcap`` block by block (see the module docstring for the layout).
 
     ``decimate`` keeps every n-th control step (events and the stop message are always
@@ -735,23 +734,17 @@ class McapRecorder:
     """
 
     filename = "run.mcap"
+    worker_target = f"{__name__}:_McapWriter"
 
     def __init__(self, decimate: int = 1, *, level: int = -1, process: bool = True) -> None:
         if decimate < 1:
             raise DarcError(f"MCAP decimation must be ≥ 1 (got {decimate})", "pass decimate=1 to keep every step")
         self.decimate = int(decimate)
         self.level = level
-        self.process = process
         self.writer: _McapWriter | None = None
-        self.worker: Worker | None = None
-        self.failed: str | None = None
         self._saturated = False
         self._active = False
-        if process:  # started now: it imports its libraries while the run is prepared
-            try:
-                self.worker = Worker(f"{__name__}:_McapWriter")
-            except (OSError, WorkerError) as err:
-                self.failed = str(err)
+        self._init_worker(process)
 
     def start(self, ctx: RunContext) -> None:
         from darc_cli import __version__
@@ -778,20 +771,8 @@ class McapRecorder:
         }
         self.shapes = {"seq": ()} | row_shapes(n_theta)
         self._active = True
-        if self.worker is None and self.process and self.failed is None:  # used again: a new writer process
-            try:
-                self.worker = Worker(f"{__name__}:_McapWriter")
-            except (OSError, WorkerError) as err:
-                self.failed = str(err)
-        if self.worker is not None:
-            try:
-                self.worker.start(self.setup, self.shapes, rows=_BLOCK_ROWS, slots=16)
-                return
-            except (OSError, WorkerError) as err:
-                self.failed = str(err)
-                self.worker.discard()
-                self.worker = None
-        self.writer = _McapWriter(self.setup)
+        if not self._start_worker(self.setup, self.shapes, rows=_BLOCK_ROWS, slots=16):
+            self.writer = _McapWriter(self.setup)
 
     def write(self, trace: Trace, start: int, stop: int) -> None:
         if not self._active or stop <= start:
@@ -811,35 +792,21 @@ class McapRecorder:
 
     def _block(self, rows: Rows, events: list[Event]) -> None:
         if self.worker is not None:
-            try:
-                self.worker.send(rows, events)
-                return
-            except WorkerError as err:
-                self.failed = str(err)
-                self.worker.discard()
-                self.worker = None
-                return
-        if self.writer is not None:
+            self._send_to_worker(rows, events)  # if it fails, finish() rewrites the file from the trace
+        elif self.writer is not None:
             self.writer.block(rows, events)
 
     def finish(self, trace: Trace, summary: dict[str, Any]) -> None:
         if not self._active:
-            if self.worker is not None:  # never started: let the idle child go
-                self.worker.cancel()
-                self.worker = None
+            self._cancel_worker()
             return
         self._active = False
         n = trace.steps_done
         stop = stop_event(float(trace.t[n - 1]) if n else 0.0, trace.stop_reason)
         result = {"status": "complete" if trace.completed else "incomplete", "stop_reason": trace.stop_reason,
                   "steps": str(n), "summary_json": json.dumps(summary, default=_json_default, sort_keys=False)}
-        if self.worker is not None:
-            worker, self.worker = self.worker, None
-            try:
-                worker.close((stop, result))
-                return
-            except WorkerError as err:
-                self.failed = str(err)
+        if self._close_worker((stop, result)):
+            return
         if self.writer is not None:
             writer, self.writer = self.writer, None
             writer.close((stop, result))

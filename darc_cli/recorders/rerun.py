@@ -65,8 +65,7 @@ from darc_cli.errors import DarcError
 from darc_cli.recorders.rundata import (
     Event,
     RunData,
-    Worker,
-    WorkerError,
+    WorkerRecorder,
     block_events,
     block_rows,
     context_metadata,
@@ -178,7 +177,7 @@ def _scene(path: Path, info: _Info, *, spawn: bool) -> Scene:
     return Scene(path, info, spawn=spawn)
 
 
-class RerunRecorder:
+class RerunRecorder(WorkerRecorder):
     """Streams a run to ``run.rrd`` in segments of 1000 recorded rows (see the module docstring).
 
     ``decimate`` records every n-th control step; ``slow_every`` thins the robot
@@ -190,6 +189,7 @@ class RerunRecorder:
     """
 
     filename = "run.rrd"
+    worker_target = "darc_cli.recorders.rerun_scene:RrdWorker"
 
     def __init__(self, decimate: int = 1, *, slow_every: int = 10, spawn: bool = False, process: bool = True) -> None:
         if decimate < 1 or slow_every < 1:
@@ -197,16 +197,9 @@ class RerunRecorder:
         self.decimate = int(decimate)
         self.slow_every = int(slow_every)
         self.spawn = spawn
-        self.process = process
         self.scene: Scene | None = None
-        self.worker: Worker | None = None
-        self.failed: str | None = None
         self._active = False
-        if process:  # started now: it imports the Rerun SDK (≈ 0.5 s) while the run is prepared
-            try:
-                self.worker = Worker("darc_cli.recorders.rerun_scene:RrdWorker")
-            except (OSError, WorkerError) as err:
-                self.failed = str(err)
+        self._init_worker(process)  # it imports the Rerun SDK (≈ 0.5 s) while the run is prepared
 
     def start(self, ctx: RunContext) -> None:
         self.ctx = ctx
@@ -224,24 +217,11 @@ class RerunRecorder:
         self.dt = cfg.dt
         self.path = ctx.folder / self.filename
         self._reset()
-        if self.worker is None and self.process and self.failed is None:  # used again: a new writer process
-            try:
-                self.worker = Worker("darc_cli.recorders.rerun_scene:RrdWorker")
-            except (OSError, WorkerError) as err:
-                self.failed = str(err)
-        if self.worker is not None:
-            shapes = row_shapes(len(ctx.parameter_names)) | {"V_s": (), "sigma_max": ()}
-            setup = {"path": str(self.path), "info": self.info, "spawn": self.spawn}
-            try:
-                self.worker.start(setup, shapes, rows=SEGMENT, slots=8)
-                self.worker.ready()  # the child has drawn the robot: a mesh that does not load fails the run now
-                self._active = True
-                return
-            except (OSError, WorkerError) as err:
-                self.worker.discard()
-                self.worker = None
-                self.failed = str(err)
-        self.scene = _scene(self.path, self.info, spawn=self.spawn)
+        shapes = row_shapes(len(ctx.parameter_names)) | {"V_s": (), "sigma_max": ()}
+        setup = {"path": str(self.path), "info": self.info, "spawn": self.spawn}
+        # ready: the child has drawn the robot, so a mesh that does not load fails the run now
+        if not self._start_worker(setup, shapes, rows=SEGMENT, slots=8, ready=True):
+            self.scene = _scene(self.path, self.info, spawn=self.spawn)
         self._active = True
 
     def _reset(self) -> None:
@@ -263,20 +243,13 @@ class RerunRecorder:
         rows = with_lyapunov(rows, self.ctx.robot, self.rows_done, self.slow_every)
         self.rows_done += rows["t"].shape[0]
         if self.worker is not None:
-            try:
-                self.worker.send(rows, events)
-            except WorkerError as err:
-                self.failed = str(err)
-                self.worker.discard()
-                self.worker = None
+            self._send_to_worker(rows, events)  # if it fails, finish() rebuilds the recording from the trace
         elif self.scene is not None:
             self.scene.segment(rows, events)
 
     def finish(self, trace: Trace, summary: dict[str, Any]) -> None:
-        if not self._active:
-            if self.worker is not None:  # never started (or refused the run): let the child go
-                self.worker.cancel()
-                self.worker = None
+        if not self._active:  # never started, or refused the run
+            self._cancel_worker()
             return
         n = trace.steps_done
         stop = stop_event(float(trace.t[n - 1]) if n else 0.0, trace.stop_reason)
@@ -291,13 +264,8 @@ class RerunRecorder:
 
     def _close(self, stop: Event) -> bool:
         """Finalize the writer process's file or this process's; False if the process failed."""
-        if self.worker is not None:
-            worker, self.worker = self.worker, None
-            try:
-                worker.close(stop)
-                return True
-            except WorkerError as err:
-                self.failed = str(err)
+        if self._close_worker(stop):
+            return True
         if self.scene is not None:
             scene, self.scene = self.scene, None
             scene.close(stop)

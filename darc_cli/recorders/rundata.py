@@ -421,6 +421,81 @@ class Worker:
         self.discard()
 
 
+class WorkerRecorder:
+    """The writer-process lifecycle shared by the recorders that write in a :class:`Worker`.
+
+    The process starts when the recorder is built (it imports its libraries while the
+    run is prepared), a new one for each later run, and is given up at its first
+    failure: ``failed`` then says why and the recorder writes in this process instead,
+    or rebuilds its file from the trace at the end.
+    """
+
+    #: ``"module:Class"`` that the writer process runs
+    worker_target: str
+    process: bool
+    worker: Worker | None
+    failed: str | None
+
+    def _init_worker(self, process: bool) -> None:
+        self.process = process
+        self.worker = None
+        self.failed = None
+        self._spawn_worker()
+
+    def _spawn_worker(self) -> None:
+        if self.worker is None and self.process and self.failed is None:
+            try:
+                self.worker = Worker(self.worker_target)
+            except (OSError, WorkerError) as err:
+                self.failed = str(err)
+
+    def _start_worker(self, setup: Any, shapes: dict[str, tuple[int, ...]], *, rows: int, slots: int,
+                      ready: bool = False) -> bool:
+        """Hand the run to the writer process (and wait until it is ``ready``); False: write here."""
+        self._spawn_worker()
+        if self.worker is None:
+            return False
+        try:
+            self.worker.start(setup, shapes, rows=rows, slots=slots)
+            if ready:
+                self.worker.ready()
+            return True
+        except (OSError, WorkerError) as err:
+            self._lose_worker(err)
+            return False
+
+    def _send_to_worker(self, rows: dict[str, np.ndarray], message: Any) -> None:
+        assert self.worker is not None
+        try:
+            self.worker.send(rows, message)
+        except WorkerError as err:
+            self._lose_worker(err)
+
+    def _close_worker(self, message: Any) -> bool:
+        """Let the writer process finalize its file; False if there is none or it failed."""
+        if self.worker is None:
+            return False
+        worker, self.worker = self.worker, None
+        try:
+            worker.close(message)
+            return True
+        except WorkerError as err:
+            self.failed = str(err)
+            return False
+
+    def _cancel_worker(self) -> None:
+        """No run for the writer process after all (never started, or refused): let it go."""
+        if self.worker is not None:
+            self.worker.cancel()
+            self.worker = None
+
+    def _lose_worker(self, err: BaseException) -> None:
+        self.failed = str(err)
+        if self.worker is not None:
+            self.worker.discard()
+            self.worker = None
+
+
 def _worker_main() -> None:
     """Child side of :class:`Worker`: read messages from stdin, acknowledge slots on stdout."""
     import importlib
