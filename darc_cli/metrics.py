@@ -72,13 +72,8 @@ def lyapunov(
     e, e_dot = true_errors(robot, trace, desired)
     s = e_dot + Lambda * e
     n = trace.steps_done
-    V = np.zeros(n)
-    smax = 0.0
-    for k in range(n):
-        M_x = ts.M_x(trace.q[k])
-        V[k] = 0.5 * s[k] @ M_x @ s[k]
-        smax = max(smax, float(np.linalg.eigvalsh(M_x)[-1]))
-    lam = 2.0 * float(np.min(K)) / smax
+    V, sigma_max = ts.V_s(trace.q[:n], s)
+    lam = 2.0 * float(np.min(K)) / float(sigma_max.max())
     t = trace.t[:n] - trace.t[0]
     bound = np.exp(-lam * t) * V[0] + (epsilon / lam) * (1.0 - np.exp(-lam * t))
     return V, bound, lam

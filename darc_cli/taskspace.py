@@ -211,10 +211,22 @@ class TaskSpaceModel:
 
     # -- task-space dynamics (Eq. 1) ------------------------------------------------------
     def M_x(self, q: np.ndarray) -> np.ndarray:
-        """``J⁻ᵀ M J⁻¹`` (Property 1: symmetric positive definite away from singularities)."""
-        Jinv = np.linalg.inv(self.jacobian(q))
-        M_x = Jinv.T @ self.mass_matrix(q) @ Jinv
-        return 0.5 * (M_x + M_x.T)
+        """``J⁻ᵀ M J⁻¹`` (Property 1: symmetric positive definite away from singularities).
+
+        ``q`` of shape (6,) gives (6, 6); (n, 6) gives (n, 6, 6), inverted and multiplied as one stack."""
+        qs = np.atleast_2d(q)
+        J = np.array([self.jacobian(qk) for qk in qs])
+        M = np.array([self.mass_matrix(qk) for qk in qs])
+        Jinv = np.linalg.inv(J)
+        M_x = np.swapaxes(Jinv, -1, -2) @ M @ Jinv
+        M_x = 0.5 * (M_x + np.swapaxes(M_x, -1, -2))
+        return M_x if np.ndim(q) == 2 else M_x[0]
+
+    def V_s(self, q: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """§3-A's ``V_s = ½ sᵀ M_x(q) s`` and ``σ_max(M_x(q))`` for rows ``q, s`` of shape (n, 6)."""
+        M_x = self.M_x(np.reshape(q, (-1, self.n)))
+        V = 0.5 * np.einsum("ki,kij,kj->k", s, M_x, s)
+        return V, np.linalg.eigvalsh(M_x)[:, -1]
 
     def C_x(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``J⁻ᵀ C J⁻¹ − M_x J̇ J⁻¹`` (Property 2: ``Ṁ_x − 2C_x`` skew-symmetric)."""

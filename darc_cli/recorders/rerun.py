@@ -140,28 +140,10 @@ def with_lyapunov(rows: Rows, robot: Robot, rows_done: int, slow_every: int) -> 
     V, smax = np.full(n, np.nan), np.full(n, np.nan)
     slow = slow_rows(rows_done, n, slow_every)
     if slow.size:
-        V[slow], smax[slow] = lyapunov_samples(robot, rows["q"][slow], rows["s"][slow])
+        from darc_cli.taskspace import TaskSpaceModel  # the simulating side only: it imports pinocchio
+
+        V[slow], smax[slow] = TaskSpaceModel(robot).V_s(rows["q"][slow], rows["s"][slow])  # nominal M_x
     return rows | {"V_s": V, "sigma_max": smax}
-
-
-def lyapunov_samples(robot: Robot, q: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``V_s`` and ``σ_max(M_x)`` at each row, ``M_x = J⁻ᵀ M J⁻¹`` of the nominal model."""
-    import pinocchio as pin
-
-    model = robot.model
-    data = model.createData()
-    m = q.shape[0]
-    J = np.empty((m, 6, 6))
-    M = np.empty((m, 6, 6))
-    for k in range(m):
-        J[k] = pin.computeFrameJacobian(model, data, q[k], robot.ee_frame_id, pin.LOCAL_WORLD_ALIGNED)
-        M[k] = pin.crba(model, data, q[k])
-    M = np.triu(M) + np.swapaxes(np.triu(M, 1), 1, 2)  # crba fills the upper triangle
-    Jinv = np.linalg.inv(J)
-    M_x = np.swapaxes(Jinv, 1, 2) @ M @ Jinv
-    M_x = 0.5 * (M_x + np.swapaxes(M_x, 1, 2))
-    V = 0.5 * np.einsum("ki,kij,kj->k", s, M_x, s)
-    return V, np.linalg.eigvalsh(M_x)[:, -1]
 
 
 def _properties(meta: dict[str, str]) -> dict[str, str]:
