@@ -42,7 +42,6 @@ from darc_cli.taskspace import (
     LWA,
     PARAMETER_SETS,
     TaskSpaceModel,
-    friction_regressor,
     parameter_names,
     singularity_measures,
 )
@@ -392,10 +391,7 @@ def _model_terms(
     over the interval. Measured on ur5 ``nominal``/``circle``: RMS tracking error of the
     model-based controllers 1.25 µm at ``t_k``, 0.55 µm at the midpoint.
     """
-    model = robot.model
-    data = model.createData()
-    fid = robot.ee_frame_id
-    last = model.frames[fid].parentJoint
+    ts = TaskSpaceModel(robot)
     v_s = robot.spec.friction.v_s
     v_next = np.vstack((qd_dot[1:], qd_dot[-1:]))
     a_next = np.vstack((qd_ddot[1:], qd_ddot[-1:]))
@@ -404,15 +400,9 @@ def _model_terms(
     a_mid = 0.5 * (qd_ddot + a_next)
     for k in range(q_d.shape[0]):
         q, v, a = q_mid[k], v_mid[k], a_mid[k]
-        JT = pin.computeFrameJacobian(model, data, q, fid, LWA).T
-        F_nom[k] = np.linalg.solve(JT, pin.rnea(model, data, q, v, a))
-        blocks = []
-        if "payload" in parameter_set:
-            Y_q = pin.computeJointTorqueRegressor(model, data, q, v, a)
-            blocks.append(Y_q[:, 10 * (last - 1) : 10 * last])
-        if "friction" in parameter_set:
-            blocks.append(friction_regressor(v, v_s))
-        Y_d[k] = np.linalg.solve(JT, np.hstack(blocks))
+        JT = ts.jacobian(q).T
+        F_nom[k] = np.linalg.solve(JT, ts.rnea(q, v, a))
+        Y_d[k] = np.linalg.solve(JT, ts.Y_theta(q, v, a, parameter_set, v_s))  # Y_x of Eq. 1, J⁻ᵀ Y_θ
 
 
 @dataclass(frozen=True)
