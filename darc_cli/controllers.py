@@ -126,6 +126,9 @@ class Controller:
         self._p_d, self._R_d, self._xd_dot = desired.p_d, desired.R_d, desired.xd_dot
         self.K = np.array(config.K)
         self.Lambda = np.array(config.Lambda)
+        #: the estimated parameters θ̂ and their bounds (none unless the controller has a θ̂)
+        self.parameter_names: tuple[str, ...] = ()
+        self.theta_min = self.theta_max = np.zeros(0)
 
     def reset(self) -> None:
         """Back to the initial state; stateless controllers have nothing to reset."""
@@ -171,6 +174,7 @@ class DARC(Controller):
 
     def __init__(self, robot: Robot, desired: DesiredTrajectory, config: ControllerConfig) -> None:
         super().__init__(robot, desired, config)
+        self.parameter_names = tuple(desired.parameter_names)
         self.theta_min = np.array(config.theta_min, dtype=float)
         self.theta_max = np.array(config.theta_max, dtype=float)
         self.theta0 = np.array(config.theta_nominal, dtype=float)

@@ -153,10 +153,11 @@ def run_loop(
     n_theta = theta_true.shape[1]
     trace = Trace.allocate(steps, n_theta)
     trace.theta_true[:] = theta_true
-    names = getattr(controller.desired, "parameter_names", ())
-    trace.parameter_names = tuple(names) if n_theta else ()
-    trace.theta_min = np.asarray(getattr(controller, "theta_min", np.zeros(n_theta)), dtype=float)
-    trace.theta_max = np.asarray(getattr(controller, "theta_max", np.zeros(n_theta)), dtype=float)
+    if n_theta != len(controller.parameter_names):
+        raise ValueError(f"theta_true has {n_theta} columns for the controller's {len(controller.parameter_names)} "
+                         "parameters")
+    trace.parameter_names = controller.parameter_names
+    trace.theta_min, trace.theta_max = controller.theta_min, controller.theta_max
     lo, hi = plant.robot.q_min, plant.robot.q_max
     dt = 1.0 / rate
     max_p2, max_r2 = max_position_error**2, max_rotation_error**2

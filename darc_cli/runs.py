@@ -194,8 +194,8 @@ def record_run(
         desired=prep.desired,
         controller=prep.controller.name,
         parameter_names=prep.parameter_names,
-        theta_min=np.asarray(getattr(prep.controller, "theta_min", np.zeros(0))),
-        theta_max=np.asarray(getattr(prep.controller, "theta_max", np.zeros(0))),
+        theta_min=prep.controller.theta_min,
+        theta_max=prep.controller.theta_max,
         versions=summary["versions"],
     )
     written = 0

@@ -67,7 +67,7 @@ class Prepared:
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
-        return self.desired.parameter_names if self.theta_true.shape[1] else ()
+        return self.controller.parameter_names
 
 
 def prepare(config: RunConfig | dict[str, Any] | str | Path | None = None, robot: Robot | None = None) -> Prepared:
@@ -79,8 +79,7 @@ def prepare(config: RunConfig | dict[str, Any] | str | Path | None = None, robot
     desired = desired_trajectory(robot, cfg.trajectory, cfg.rate, cfg.duration or 0.0, cfg.controller.parameters)
     controller = build_controller(robot, desired, cfg.controller)
     plant = Plant(robot, cfg, q0=desired.q_d[0] + np.array(cfg.plant.initial_offset))
-    names = desired.parameter_names if controller.name in ("darc", "nonlinear") else ()
-    theta_true = true_parameters(robot, cfg, names, cfg.steps())
+    theta_true = true_parameters(robot, cfg, controller.parameter_names, cfg.steps())
     return Prepared(cfg, robot, desired, controller, plant, theta_true)
 
 
