@@ -45,7 +45,14 @@ from darc_cli.taskspace import (
     parameter_names,
     singularity_measures,
 )
-from darc_cli.trajectories import Samples, Trajectory, build_trajectory, load_trajectory_spec
+from darc_cli.trajectories import (
+    Samples,
+    Trajectory,
+    TrajectorySpec,
+    build_trajectory,
+    load_trajectory_spec,
+    robot_override,
+)
 
 __all__ = [
     "DesiredTrajectory",
@@ -147,22 +154,25 @@ def _prune(folder: Path, keep: Path) -> None:
 _MEMORY: dict[str, DesiredTrajectory] = {}
 
 
-def reference_for(robot: Robot, trajectory: str, scale: float | None = None) -> tuple[Trajectory, float]:
-    """Build the named trajectory at the robot's home EE pose, with the spec's per-robot scale."""
-    spec = load_trajectory_spec(trajectory)
-    override = spec.robots.get(robot.name) if spec.robots else None
-    if override is not None and override.skip:
+def reference_for(
+    robot: Robot, trajectory: str, scale: float | None = None, spec: TrajectorySpec | None = None
+) -> tuple[Trajectory, float]:
+    """Build the named trajectory (or its already loaded ``spec``) at the robot's home EE pose,
+    with the spec's per-robot scale."""
+    spec = load_trajectory_spec(trajectory) if spec is None else spec
+    override = robot_override(spec, robot.name)
+    if override.skip:
         raise DarcError(
             f"trajectory '{spec.name}' is not meant for {robot.name}: {override.skip}",
             "pick another trajectory (see `darc trajectories`)",
         )
-    s = scale if scale is not None else (override.scale if override is not None else 1.0)
+    s = override.scale if scale is None else scale
     p0, R0 = TaskSpaceModel(robot).pose(robot.q_home)
     return build_trajectory(spec, p0, R0, scale=s), s
 
 
-def _key(robot: Robot, trajectory: str, scale: float, rate: float, steps: int, parameter_set: str) -> str:
-    spec = load_trajectory_spec(trajectory)
+def _key(robot: Robot, trajectory: str, spec: TrajectorySpec, scale: float, rate: float, steps: int,
+         parameter_set: str) -> str:
     payload = {
         "darc": __version__,
         "code": _code_hash(),
@@ -206,9 +216,10 @@ def desired_trajectory(
     scale: float | None = None,
 ) -> DesiredTrajectory:
     """``q_d, q̇_d, q̈_d, Y_d, F_nom,d`` at ``rate`` over ``duration`` (raises :class:`DarcError` if infeasible)."""
-    traj, s = reference_for(robot, trajectory, scale)
+    spec = load_trajectory_spec(trajectory)
+    traj, s = reference_for(robot, trajectory, scale, spec)
     steps = max(1, round(duration * rate))
-    key = _key(robot, trajectory, s, rate, steps, parameter_set)
+    key = _key(robot, trajectory, spec, s, rate, steps, parameter_set)
     if use_cache and key in _MEMORY:
         return _MEMORY[key]
     folder = cache_dir() if use_cache else None
@@ -232,7 +243,6 @@ def desired_trajectory(
     samples = traj.sample(np.arange(steps) / rate)
     desired, bad = compute_desired(robot, samples, parameter_set)
     if bad is not None:
-        spec = load_trajectory_spec(trajectory)
         raise DarcError(
             bad.message(spec.name, robot.name),
             "shrink or slow the path (its spec, or robots.<name>.scale), or choose another robot or home pose",

@@ -417,9 +417,10 @@ def test_cache_key_follows_the_code_that_computes_references() -> None:
     import unittest.mock
 
     assert len(reference._code_hash()) == 64
-    key = reference._key(load_robot("ur5"), "circle", 1.0, 100.0, 10, "payload")
+    spec = load_trajectory_spec("circle")
+    key = reference._key(load_robot("ur5"), "circle", spec, 1.0, 100.0, 10, "payload")
     with unittest.mock.patch.object(reference, "_code_hash", lambda: "0" * 64):
-        assert reference._key(load_robot("ur5"), "circle", 1.0, 100.0, 10, "payload") != key
+        assert reference._key(load_robot("ur5"), "circle", spec, 1.0, 100.0, 10, "payload") != key
 
 
 @pytest.mark.parametrize("damage", ["garbage", "empty", "truncated", "bit-flip", "wrong-shape"])
