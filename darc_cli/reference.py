@@ -39,7 +39,6 @@ from darc_cli import __version__
 from darc_cli.errors import DarcError
 from darc_cli.robot import Robot
 from darc_cli.taskspace import (
-    LWA,
     PARAMETER_SETS,
     TaskSpaceModel,
     parameter_names,
@@ -298,13 +297,10 @@ def compute_desired(
     """
     if parameter_set not in PARAMETER_SETS:
         raise DarcError(f"unknown parameter set '{parameter_set}'", f"choose one of: {', '.join(PARAMETER_SETS)}")
-    model = robot.model
-    data = model.createData()
-    fid = robot.ee_frame_id
     ts = TaskSpaceModel(robot)
     margin = robot.spec.limit_margin if margin is None else margin
     lo, hi, vmax = robot.q_min + margin, robot.q_max - margin, robot.v_max
-    names = tuple(parameter_names(parameter_set, list(model.names[1:])))
+    names = tuple(parameter_names(parameter_set, list(robot.model.names[1:])))
     n_theta = len(names)
     N = samples.t.size
     xd_dot = np.hstack((samples.v, samples.w))
@@ -315,7 +311,6 @@ def compute_desired(
     Y_d = np.zeros((N, 6, n_theta))
     F_nom = np.zeros((N, 6))
     sig = np.zeros(N)
-    zero = np.zeros(6)
     seed = robot.q_home.copy()
     bad: Infeasible | None = None
     dt = float(samples.t[1] - samples.t[0]) if N > 1 else 0.0
@@ -343,8 +338,7 @@ def compute_desired(
                 f" with margin {margin} rad"
             )
             break
-        pin.computeJointJacobians(model, data, q)
-        J = pin.getFrameJacobian(model, data, fid, LWA).copy()
+        J = ts.jacobian(q)
         sig[k] = singularity_measures(J).sigma_min
         if sig[k] < robot.spec.singular_threshold:
             bad = fail(f"too close to a singularity (σ_min(J) = {sig[k]:.2e} < {robot.spec.singular_threshold})")
@@ -357,9 +351,7 @@ def compute_desired(
             bad = fail(f"joint {j + 1} needs {abs(v[j]):.4g} rad/s, {over_by:.2g} % above its limit "
                        f"{vmax[j]:.4g} rad/s")
             break
-        pin.forwardKinematics(model, data, q, v, zero)
-        jdqd = pin.getFrameClassicalAcceleration(model, data, fid, LWA).vector
-        a = np.linalg.solve(J, xd_ddot[k] - jdqd)
+        a = np.linalg.solve(J, xd_ddot[k] - ts.jdot_qdot(q, v))
         q_d[k], qd_dot[k], qd_ddot[k] = q, v, a
         seed = q + v * dt  # predictor keeps IK on the branch and saves iterations
     if bad is None:
