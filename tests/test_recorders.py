@@ -8,6 +8,7 @@ the schemas stored in the file (not with darc's reader); the .rrd with
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import signal
 import subprocess
@@ -28,7 +29,7 @@ from rerun.chunk import RrdReader
 from darc_cli.errors import DarcError
 from darc_cli.recorders import RunContext
 from darc_cli.recorders.mcap import McapRecorder, read_mcap
-from darc_cli.recorders.rerun import RerunRecorder, _RobotFiles, write_rrd
+from darc_cli.recorders.rerun import RerunRecorder, _RobotFiles, _visuals_on_disk, write_rrd
 from darc_cli.recorders.rerun_scene import _joints, robot_chunks, write_comparison_rrd
 from darc_cli.recorders.rundata import TRACE_FIELDS, quaternions
 from darc_cli.robot import load_robot
@@ -432,6 +433,24 @@ def test_unresolved_meshes_are_an_error(tmp_path):
     urdf.write_text(robot.urdf_path.read_text().replace("package://example-robot-data", "package://no-such-package"))
     with pytest.raises(DarcError, match="meshes of 7 link"):
         robot_chunks(_RobotFiles("ur5", urdf, (tmp_path,)))
+
+
+@pytest.mark.parametrize("name", ["ur5", "ur10", "puma560"])
+def test_shipped_robots_need_no_wait_for_the_writer(name: str, tmp_path: Path) -> None:
+    """Every mesh of the shipped robots is on disk (puma560: primitives only), so a recorded run starts at once;
+    a URDF with a missing mesh, or without visuals, waits for the writer's verdict."""
+    robot = load_robot(name)
+    files = _RobotFiles.of(robot)
+    assert _visuals_on_disk(files)
+    text = robot.urdf_path.read_text()
+    if name != "puma560":
+        missing = tmp_path / "missing.urdf"
+        missing.write_text(text.replace("/visual/wrist2.dae", "/visual/no-such-mesh.dae"))
+        assert not _visuals_on_disk(_RobotFiles(name, missing, files.package_dirs))
+    bare = tmp_path / "bare.urdf"
+    bare.write_text(re.sub(r"<visual>.*?</visual>", "", text, flags=re.DOTALL))
+    assert "<visual>" not in bare.read_text()
+    assert not _visuals_on_disk(_RobotFiles(name, bare, files.package_dirs))
 
 
 def test_unresolved_meshes_fail_the_run_before_its_first_step(tmp_path):

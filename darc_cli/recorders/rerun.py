@@ -99,6 +99,30 @@ class _RobotFiles:
         return cls(robot.name, Path(robot.urdf_path), tuple(Path(p) for p in robot.package_dirs))
 
 
+def _visuals_on_disk(robot: _RobotFiles) -> bool:
+    """True if the URDF has visuals and every mesh file they name exists (``package://pkg/…`` as
+    ``<package folder>/pkg/…``, other paths beside the URDF): the writer process will then draw
+    the robot, and :meth:`RerunRecorder.start` need not wait for it. False is doubt, not an
+    error: the run then waits for the writer's own verdict (its one-line DarcError)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(robot.urdf_path).getroot()
+    except (OSError, ET.ParseError):
+        return False
+    if root.find("./link/visual") is None:
+        return False
+    for mesh in root.iterfind("./link/visual/geometry/mesh"):
+        name = mesh.get("filename", "")
+        if name.startswith("package://"):
+            package, _, rest = name.removeprefix("package://").partition("/")
+            if not any((folder / package / rest).is_file() for folder in robot.package_dirs):
+                return False
+        elif not (robot.urdf_path.parent / name.removeprefix("file://")).is_file():
+            return False
+    return True
+
+
 @dataclass
 class _Info:
     """What the scene needs besides the rows; built from a RunContext or from a RunData (plain data)."""
@@ -201,8 +225,11 @@ class RerunRecorder(WorkerRecorder):
         self._reset()
         shapes = row_shapes(len(ctx.parameter_names)) | {"V_s": (), "sigma_max": ()}
         setup = {"path": str(self.path), "info": self.info, "spawn": self.spawn}
-        # ready: the child has drawn the robot, so a mesh that does not load fails the run now
-        if not self._start_worker(setup, shapes, rows=SEGMENT, slots=8, ready=True):
+        # Meshes that are not all on disk: wait until the child has drawn the robot (≈ 0.5 s after it
+        # started, the Rerun SDK's import), so that the run fails before its first step with the child's
+        # DarcError. Otherwise the child draws while the loop runs.
+        ready = not _visuals_on_disk(self.info.robot)
+        if not self._start_worker(setup, shapes, rows=SEGMENT, slots=8, ready=ready):
             self.scene = _scene(self.path, self.info, spawn=self.spawn)
         self._active = True
 

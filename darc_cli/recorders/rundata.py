@@ -534,14 +534,17 @@ def _worker_main() -> None:
     except DarcError as err:
         sys.stderr.write(f"{_USER_ERROR}{err}\n")
         sys.exit(2)
-    stdout.write(bytes([_READY]))
-    stdout.flush()
+    orphaned = False  # the simulation died: keep reading to EOF, then finalize
+    try:
+        stdout.write(bytes([_READY]))
+        stdout.flush()
+    except OSError:  # BrokenPipeError: the simulation died while this handler was being built
+        orphaned = True
     buf = np.memmap(path, dtype=np.float64, mode="r", shape=(slots, slot_size))
     try:
         os.unlink(path)  # both mappings stay valid; nothing is left in /dev/shm whoever dies first
     except OSError:
         pass
-    orphaned = False  # the simulation died: keep reading to EOF, then finalize
     message = None
     try:
         while True:
