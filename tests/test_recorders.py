@@ -31,7 +31,7 @@ from darc_cli.recorders import RunContext
 from darc_cli.recorders.mcap import McapRecorder, read_mcap
 from darc_cli.recorders.rerun import RerunRecorder, _RobotFiles, _visuals_on_disk, write_rrd
 from darc_cli.recorders.rerun_scene import _joints, robot_chunks, write_comparison_rrd
-from darc_cli.recorders.rundata import TRACE_FIELDS, quaternions
+from darc_cli.recorders.rundata import TRACE_FIELDS, Worker, quaternions
 from darc_cli.robot import load_robot
 from darc_cli.runs import record_run
 from darc_cli.simulation import prepare
@@ -243,6 +243,19 @@ def test_corrupted_mcap_is_one_line_error(run, tmp_path):
     not_mcap.write_text("hello")
     with pytest.raises(DarcError):
         read_mcap(not_mcap)
+
+
+def test_a_writer_still_starting_gets_every_block(tmp_path, monkeypatch):
+    """Every slot handed over while the writer still builds its handler: send waits for a freed slot (the
+    READY byte that arrives first is not one) and the writer gets every row, in order."""
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).parent))
+    worker = Worker("worker_helpers:SlowCounter")
+    out = tmp_path / "rows.txt"
+    worker.start({"path": str(out), "delay": 0.5}, {"t": ()}, rows=10, slots=1)
+    for i in range(4):
+        worker.send({"t": np.arange(10.0) + 10 * i}, None)
+    worker.close(None)
+    assert out.read_text().split() == [str(i) for i in range(40)]
 
 
 def test_a_recorder_can_record_a_second_run(tmp_path):

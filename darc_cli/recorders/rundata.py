@@ -374,8 +374,8 @@ class Worker:
     def send(self, arrays: dict[str, np.ndarray], message: Any) -> None:
         """Copy one block (≤ ``rows`` rows of every field) into a free slot and hand it over."""
         self._acks(wait=False)
-        if not self.free:
-            self._acks(wait=True)  # every slot is still being written: the child is behind
+        while not self.free:  # every slot is still being written: the child is behind
+            self._acks(wait=True)  # (what arrives may be the READY byte alone)
         slot = self.free.pop()  # the most recently freed slot: its pages are still mapped
         n = int(arrays["t"].shape[0])
         for name, (offset, shape) in self.fields.items():
