@@ -190,8 +190,8 @@ class RerunRecorder(WorkerRecorder):
     animation, EE frames, ``θ̂`` and ``V_s`` further (rows, not steps). ``process=True``
     (default) runs the Rerun SDK in a child process fed through shared memory, so the
     loop pays one copy per segment plus ``V_s``; if that process fails, the recording
-    is rebuilt here from the trace at the end. The robot's meshes are checked here,
-    in :meth:`start`, either way.
+    is rebuilt here from the trace at the end. A mesh that is not on disk fails the run
+    in :meth:`start`, before its first step, either way (:func:`_visuals_on_disk`).
     """
 
     filename = "run.rrd"
