@@ -199,9 +199,11 @@ def record_run(
         versions=summary["versions"],
     )
     written = 0
+    seen: list[Trace] = []  # the loop's trace, kept should the run fail half-way
 
     def observer(trace: Trace, done: int) -> None:
         nonlocal written
+        seen[:] = [trace]
         if not trace.completed or done == cfg.steps():
             ctrl_c.ignore()  # the loop is over: a Ctrl-C now would only lose the metrics
         if done > written:
@@ -215,6 +217,7 @@ def record_run(
     started = time.perf_counter()
     result: SimulationResult | None = None
     early_stop = "failed before the first step"
+    failure: Exception | None = None
     refused = False  # a recorder refused the run (a mesh that does not load): nothing ran, keep no folder
     with _CtrlC() as ctrl_c:
         try:
@@ -228,18 +231,49 @@ def record_run(
         except KeyboardInterrupt:
             early_stop = "interrupted before the first step"
             raise
+        except Exception as err:
+            failure = err
+            raise
         finally:
             ctrl_c.ignore()
-            trace = result.trace if result is not None else _empty_trace(prep, early_stop)
+            trace = _final_trace(prep, result, seen[0] if seen else None, written, early_stop, failure)
             summary |= _final_summary(result, trace, time.perf_counter() - started)
             try:
-                for rec in recorders:
-                    rec.finish(trace, summary)
+                _finish_all(recorders, trace, summary)
             finally:
+                summary["files"] = [f for f in summary["files"] if f == SUMMARY or (folder / f).exists()]
                 _write_json(folder / SUMMARY, summary)
                 if refused:
                     shutil.rmtree(folder, ignore_errors=True)
     return RunRecord(run_id, folder, result, summary)
+
+
+def _final_trace(prep: Prepared, result: SimulationResult | None, loop_trace: Trace | None, written: int,
+                 early_stop: str, failure: Exception | None) -> Trace:
+    """What the recorders finish with: the run's trace; if the run failed half-way, the steps
+    already handed to the recorders (the rows after them were never completed)."""
+    if result is not None:
+        return result.trace
+    if loop_trace is not None and written:
+        loop_trace.steps_done = written
+        trace = loop_trace.trimmed()
+        trace.stop_reason = f"failed at t = {written * prep.config.dt:.3f} s ({failure})"
+        return trace
+    return _empty_trace(prep, early_stop)
+
+
+def _finish_all(recorders: list[Recorder], trace: Trace, summary: dict[str, Any]) -> None:
+    """Finish every recorder, also after one of them failed; the first failure is raised at the end
+    and noted in the summary (``recording_errors``)."""
+    first: Exception | None = None
+    for rec in recorders:
+        try:
+            rec.finish(trace, summary)
+        except Exception as err:
+            summary.setdefault("recording_errors", {})[rec.filename] = str(err)
+            first = first or err
+    if first is not None:
+        raise first
 
 
 def _empty_trace(prep: Prepared, reason: str) -> Trace:

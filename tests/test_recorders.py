@@ -466,6 +466,68 @@ def test_shipped_robots_need_no_wait_for_the_writer(name: str, tmp_path: Path) -
     assert not _visuals_on_disk(_RobotFiles(name, bare, files.package_dirs))
 
 
+def test_the_mesh_check_searches_package_folders_as_rerun_does(tmp_path: Path) -> None:
+    """Rerun resolves package://pkg/… in the first search folder that has a `pkg` subfolder and nowhere else:
+    a ROS 2 Python package (src/pkg/pkg/ module folder) hides src/pkg/meshes from it, so the check says "wait"."""
+    ur5 = load_robot("ur5")
+    text = ur5.urdf_path.read_text().replace("package://example-robot-data/robots/ur_description/", "package://pkg/")
+    package = tmp_path / "src" / "pkg"
+    (package / "urdf").mkdir(parents=True)
+    urdf = package / "urdf" / "robot.urdf"
+    urdf.write_text(text)
+    for mesh in re.findall(r'filename="package://pkg/([^"]+)"', text):
+        (package / mesh).parent.mkdir(parents=True, exist_ok=True)
+        (package / mesh).write_bytes(b"")
+    robot = load_robot("ur5", urdf=urdf, ee_frame=ur5.ee_frame)
+    assert _visuals_on_disk(_RobotFiles.of(robot))  # src/ is the first folder with a pkg/ subfolder
+    (package / "pkg").mkdir()  # the Python module of an ament_python package
+    assert not _visuals_on_disk(_RobotFiles.of(robot))  # now pkg/ itself is searched first: pkg/pkg/meshes
+
+
+def test_a_writer_that_refuses_the_run_late_keeps_the_run(tmp_path, monkeypatch):
+    """Should the Rerun writer refuse the robot after the loop started (the mesh check said yes, the writer
+    no): the run completes, its MCAP and summary are kept, the summary says which file is missing and why,
+    and the writer's one-line DarcError is raised at the end."""
+    import darc_cli.recorders.rerun as rerun_recorder
+
+    ur5 = load_robot("ur5")
+    urdf = tmp_path / "ur5_broken.urdf"
+    urdf.write_text(ur5.urdf_path.read_text().replace("package://example-robot-data", "package://no-such-package"))
+    monkeypatch.setattr(rerun_recorder, "_visuals_on_disk", lambda robot: True)
+    prep = prepare({"robot": "ur5", "urdf": str(urdf), "ee_frame": ur5.ee_frame, "duration": 3.0})
+    with pytest.raises(DarcError, match="meshes of 7 link"):
+        record_run(prep, [McapRecorder(), RerunRecorder()], root=tmp_path / "logs")
+    (folder,) = (tmp_path / "logs").iterdir()
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["status"] == "complete" and summary["steps"] == 3000
+    assert "run.rrd" not in summary["files"] and not (folder / "run.rrd").exists()
+    assert "meshes of 7 link" in summary["recording_errors"]["run.rrd"]
+    assert read_mcap(folder / "run.mcap").steps == 3000
+
+
+def test_a_run_that_fails_half_way_keeps_the_steps_done(tmp_path):
+    """An exception inside the loop (here a controller failing at t = 2.5 s): the recorders finish with the
+    steps they were handed, marked incomplete with the reason, and the error propagates."""
+    prep = prepare({"robot": "ur5", "scenario": "payload", "duration": 4.0})
+    update = prep.controller.update
+
+    def failing(k, t, q, v):
+        if k == 2500:
+            raise RuntimeError("boom")
+        return update(k, t, q, v)
+
+    prep.controller.update = failing
+    with pytest.raises(RuntimeError, match="boom"):
+        record_run(prep, [McapRecorder(), RerunRecorder()], root=tmp_path)
+    (folder,) = tmp_path.iterdir()
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["status"] == "incomplete" and summary["steps"] == 2000
+    assert summary["stop_reason"] == "failed at t = 2.000 s (boom)"
+    data = read_mcap(folder / "run.mcap")
+    assert data.complete and data.steps == 2000 and data.stop_reason == summary["stop_reason"]
+    assert rerun_cli("rrd", "verify", str(folder / "run.rrd")).returncode == 0
+
+
 def test_unresolved_meshes_fail_the_run_before_its_first_step(tmp_path):
     """The writer process draws the robot first: its mesh error reaches `start` as the same one-line DarcError,
     the other recorder's file is closed and the empty run folder removed."""

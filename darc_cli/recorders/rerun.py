@@ -100,10 +100,13 @@ class _RobotFiles:
 
 
 def _visuals_on_disk(robot: _RobotFiles) -> bool:
-    """True if the URDF has visuals and every mesh file they name exists (``package://pkg/…`` as
-    ``<package folder>/pkg/…``, other paths beside the URDF): the writer process will then draw
-    the robot, and :meth:`RerunRecorder.start` need not wait for it. False is doubt, not an
-    error: the run then waits for the writer's own verdict (its one-line DarcError)."""
+    """True if the URDF has visuals and every mesh file they name is where the Rerun writer will
+    look: ``package://pkg/rest`` in the *first* folder of the search path (the robot's package
+    folders, then ``ROS_PACKAGE_PATH``, as :func:`rerun_scene._use_package_dirs` orders them)
+    that has a ``pkg`` subfolder — Rerun tries no other — and other paths beside the URDF. The
+    writer process will then draw the robot, and :meth:`RerunRecorder.start` need not wait for
+    it. False is doubt, not an error: the run then waits for the writer's own verdict."""
+    import os
     import xml.etree.ElementTree as ET
 
     try:
@@ -112,11 +115,13 @@ def _visuals_on_disk(robot: _RobotFiles) -> bool:
         return False
     if root.find("./link/visual") is None:
         return False
+    search = [*robot.package_dirs, *(Path(p) for p in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if p)]
     for mesh in root.iterfind("./link/visual/geometry/mesh"):
         name = mesh.get("filename", "")
         if name.startswith("package://"):
             package, _, rest = name.removeprefix("package://").partition("/")
-            if not any((folder / package / rest).is_file() for folder in robot.package_dirs):
+            folder = next((f / package for f in search if (f / package).is_dir()), None)
+            if folder is None or not (folder / rest).is_file():
                 return False
         elif not (robot.urdf_path.parent / name.removeprefix("file://")).is_file():
             return False
@@ -269,6 +274,7 @@ class RerunRecorder(WorkerRecorder):
             self._active = False
             done = self._close(stop)
         if not done:
+            self._raise_refusal()
             self._rebuild(trace, stop)
 
     def _close(self, stop: Event) -> bool:

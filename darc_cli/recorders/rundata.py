@@ -397,6 +397,7 @@ class Worker:
                 self.proc.kill()
                 raise WorkerError(f"the writer process did not finish within {timeout:g} s") from None
             if code != 0:
+                self._user_error()  # the child refused the run (its DarcError), or:
                 raise WorkerError(self._failure(f"failed (exit code {code})"))
         finally:
             self.discard()
@@ -435,11 +436,14 @@ class WorkerRecorder:
     process: bool
     worker: Worker | None
     failed: str | None
+    #: the writer refused the run after it had started (its DarcError): raised at the end, not rebuilt around
+    refusal: Exception | None
 
     def _init_worker(self, process: bool) -> None:
         self.process = process
         self.worker = None
         self.failed = None
+        self.refusal = None
         self._spawn_worker()
 
     def _spawn_worker(self) -> None:
@@ -452,6 +456,7 @@ class WorkerRecorder:
     def _start_worker(self, setup: Any, shapes: dict[str, tuple[int, ...]], *, rows: int, slots: int,
                       ready: bool = False) -> bool:
         """Hand the run to the writer process (and wait until it is ``ready``); False: write here."""
+        self.refusal = None
         self._spawn_worker()
         if self.worker is None:
             return False
@@ -465,22 +470,38 @@ class WorkerRecorder:
             return False
 
     def _send_to_worker(self, rows: dict[str, np.ndarray], message: Any) -> None:
+        from darc_cli.errors import DarcError
+
         assert self.worker is not None
         try:
             self.worker.send(rows, message)
         except WorkerError as err:
             self._lose_worker(err)
+        except DarcError as err:  # its setup failed after the run started: the run goes on, the file is lost
+            self._lose_worker(err)
+            self.refusal = err
+
+    def _raise_refusal(self) -> None:
+        """Instead of rebuilding the file here: the same setup would fail the same way."""
+        if self.refusal is not None:
+            err, self.refusal = self.refusal, None
+            raise err
 
     def _close_worker(self, message: Any) -> bool:
         """Let the writer process finalize its file; False if there is none or it failed."""
         if self.worker is None:
             return False
+        from darc_cli.errors import DarcError
+
         worker, self.worker = self.worker, None
         try:
             worker.close(message)
             return True
         except WorkerError as err:
             self.failed = str(err)
+            return False
+        except DarcError as err:  # its setup failed after the run started
+            self.failed, self.refusal = str(err), err
             return False
 
     def _cancel_worker(self) -> None:
