@@ -198,19 +198,21 @@ def record_run(
         theta_max=prep.controller.theta_max,
         versions=summary["versions"],
     )
-    written = 0
+    final = 0  # rows the loop has completed (filled in) and handed to the observer
+    marks = [0] * len(recorders)  # rows each recorder has been given
     seen: list[Trace] = []  # the loop's trace, kept should the run fail half-way
 
     def observer(trace: Trace, done: int) -> None:
-        nonlocal written
+        nonlocal final
         seen[:] = [trace]
+        final = done
         if not trace.completed or done == cfg.steps():
             ctrl_c.ignore()  # the loop is over: a Ctrl-C now would only lose the metrics
-        if done > written:
-            with ctrl_c.hold():
-                for rec in recorders:
-                    rec.write(trace, written, done)
-                written = done
+        with ctrl_c.hold():
+            for i, rec in enumerate(recorders):
+                if done > marks[i]:
+                    rec.write(trace, marks[i], done)
+                    marks[i] = done
         if progress is not None:
             progress(done, cfg.steps())
 
@@ -236,10 +238,10 @@ def record_run(
             raise
         finally:
             ctrl_c.ignore()
-            trace = _final_trace(prep, result, seen[0] if seen else None, written, early_stop, failure)
+            trace = _final_trace(prep, result, seen[0] if seen else None, final, early_stop, failure)
             summary |= _final_summary(result, trace, time.perf_counter() - started)
             try:
-                _finish_all(recorders, trace, summary)
+                _finish_all(recorders, marks, trace, summary)
             finally:
                 summary["files"] = [f for f in summary["files"] if f == SUMMARY or (folder / f).exists()]
                 _write_json(folder / SUMMARY, summary)
@@ -248,32 +250,43 @@ def record_run(
     return RunRecord(run_id, folder, result, summary)
 
 
-def _final_trace(prep: Prepared, result: SimulationResult | None, loop_trace: Trace | None, written: int,
+def _final_trace(prep: Prepared, result: SimulationResult | None, loop_trace: Trace | None, final: int,
                  early_stop: str, failure: Exception | None) -> Trace:
-    """What the recorders finish with: the run's trace; if the run failed half-way, the steps
-    already handed to the recorders (the rows after them were never completed)."""
+    """What the recorders finish with: the run's trace; if the run failed half-way, the steps the
+    loop had completed and handed over (the rows after them were never filled in)."""
     if result is not None:
         return result.trace
-    if loop_trace is not None and written:
-        loop_trace.steps_done = written
+    if loop_trace is not None and final:
+        loop_trace.steps_done = final
         trace = loop_trace.trimmed()
-        trace.stop_reason = f"failed at t = {written * prep.config.dt:.3f} s ({failure})"
+        t = f"t = {final * prep.config.dt:.3f} s"
+        trace.stop_reason = f"interrupted at {t}" if failure is None else f"failed at {t} ({failure})"
         return trace
     return _empty_trace(prep, early_stop)
 
 
-def _finish_all(recorders: list[Recorder], trace: Trace, summary: dict[str, Any]) -> None:
-    """Finish every recorder, also after one of them failed; the first failure is raised at the end
-    and noted in the summary (``recording_errors``)."""
-    first: Exception | None = None
-    for rec in recorders:
+def _finish_all(recorders: list[Recorder], marks: list[int], trace: Trace, summary: dict[str, Any]) -> None:
+    """Bring every recorder to the trace's last step (one may be behind the others if a write failed),
+    then finish each, also after one of them failed; the first failure is raised at the end and
+    noted in the summary (``recording_errors``)."""
+    errors: list[Exception] = []
+
+    def noted(rec: Recorder, err: Exception) -> None:
+        summary.setdefault("recording_errors", {})[rec.filename] = str(err)
+        errors.append(err)
+
+    for rec, mark in zip(recorders, marks, strict=True):
+        if mark < trace.steps_done:
+            try:
+                rec.write(trace, mark, trace.steps_done)
+            except Exception as err:
+                noted(rec, err)
         try:
             rec.finish(trace, summary)
         except Exception as err:
-            summary.setdefault("recording_errors", {})[rec.filename] = str(err)
-            first = first or err
-    if first is not None:
-        raise first
+            noted(rec, err)
+    if errors:
+        raise errors[0]
 
 
 def _empty_trace(prep: Prepared, reason: str) -> Trace:

@@ -493,16 +493,56 @@ def test_a_writer_that_refuses_the_run_late_keeps_the_run(tmp_path, monkeypatch)
     ur5 = load_robot("ur5")
     urdf = tmp_path / "ur5_broken.urdf"
     urdf.write_text(ur5.urdf_path.read_text().replace("package://example-robot-data", "package://no-such-package"))
-    monkeypatch.setattr(rerun_recorder, "_visuals_on_disk", lambda robot: True)
+    monkeypatch.setattr(rerun_recorder, "_visuals_on_disk", lambda robot, ros_package_path: True)
     prep = prepare({"robot": "ur5", "urdf": str(urdf), "ee_frame": ur5.ee_frame, "duration": 3.0})
+    rrd = RerunRecorder()
     with pytest.raises(DarcError, match="meshes of 7 link"):
-        record_run(prep, [McapRecorder(), RerunRecorder()], root=tmp_path / "logs")
+        record_run(prep, [McapRecorder(), rrd], root=tmp_path / "logs")
     (folder,) = (tmp_path / "logs").iterdir()
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["status"] == "complete" and summary["steps"] == 3000
     assert "run.rrd" not in summary["files"] and not (folder / "run.rrd").exists()
     assert "meshes of 7 link" in summary["recording_errors"]["run.rrd"]
     assert read_mcap(folder / "run.mcap").steps == 3000
+    # the refusal was this run's, not the writer's: the same recorder records a good robot in a writer process
+    good = record_run(prepare({"robot": "ur5", "duration": 1.0}), [rrd], root=tmp_path / "good")
+    assert rrd.failed is None and rerun_cli("rrd", "verify", str(good.folder / "run.rrd")).returncode == 0
+
+
+class _FailingWriter:
+    """A recorder whose writes fail from step 3000 on (a full disk, say); it still finishes."""
+
+    filename = "fail.txt"
+
+    def __init__(self) -> None:
+        self.finished_with = -1
+
+    def start(self, ctx: RunContext) -> None:
+        self.folder = ctx.folder
+
+    def write(self, trace, start: int, stop: int) -> None:  # type: ignore[no-untyped-def]
+        if stop >= 3000:
+            raise OSError("no space left on device")
+
+    def finish(self, trace, summary) -> None:  # type: ignore[no-untyped-def]
+        self.finished_with = trace.steps_done
+
+
+def test_a_recorder_failing_half_way_leaves_the_others_consistent(tmp_path):
+    """The last recorder fails on the block that the MCAP recorder already wrote: every recorder finishes
+    with the same steps, the MCAP agrees with summary.json, and the error is named in both."""
+    prep = prepare({"robot": "ur5", "scenario": "payload", "duration": 5.0})
+    failing = _FailingWriter()
+    with pytest.raises(OSError, match="no space left"):
+        record_run(prep, [McapRecorder(), failing], root=tmp_path)
+    (folder,) = tmp_path.iterdir()
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["steps"] == 3000 and summary["status"] == "incomplete"
+    assert summary["stop_reason"] == "failed at t = 3.000 s (no space left on device)"
+    assert summary["recording_errors"] == {"fail.txt": "no space left on device"}
+    data = read_mcap(folder / "run.mcap")
+    assert data.complete and data.steps == 3000 and data.stop_reason == summary["stop_reason"]
+    assert failing.finished_with == 3000
 
 
 def test_a_run_that_fails_half_way_keeps_the_steps_done(tmp_path):

@@ -53,6 +53,7 @@ with NumPy from the URDF joint origins and axes (Rerun's per-joint helper costs
 
 from __future__ import annotations
 
+import os
 import warnings
 from dataclasses import dataclass
 from functools import cache
@@ -99,14 +100,13 @@ class _RobotFiles:
         return cls(robot.name, Path(robot.urdf_path), tuple(Path(p) for p in robot.package_dirs))
 
 
-def _visuals_on_disk(robot: _RobotFiles) -> bool:
+def _visuals_on_disk(robot: _RobotFiles, ros_package_path: str = "") -> bool:
     """True if the URDF has visuals and every mesh file they name is where the Rerun writer will
     look: ``package://pkg/rest`` in the *first* folder of the search path (the robot's package
     folders, then ``ROS_PACKAGE_PATH``, as :func:`rerun_scene._use_package_dirs` orders them)
-    that has a ``pkg`` subfolder — Rerun tries no other — and other paths beside the URDF. The
+    that has a ``pkg`` entry — Rerun tries no other — and other paths beside the URDF. The
     writer process will then draw the robot, and :meth:`RerunRecorder.start` need not wait for
     it. False is doubt, not an error: the run then waits for the writer's own verdict."""
-    import os
     import xml.etree.ElementTree as ET
 
     try:
@@ -115,12 +115,14 @@ def _visuals_on_disk(robot: _RobotFiles) -> bool:
         return False
     if root.find("./link/visual") is None:
         return False
-    search = [*robot.package_dirs, *(Path(p) for p in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if p)]
+    search = [*robot.package_dirs, *(Path(p) for p in ros_package_path.split(os.pathsep) if p)]
+    if not all(folder.is_absolute() for folder in search):
+        return False  # a relative entry: resolved against what, by Rerun? Let the writer say
     for mesh in root.iterfind("./link/visual/geometry/mesh"):
         name = mesh.get("filename", "")
         if name.startswith("package://"):
             package, _, rest = name.removeprefix("package://").partition("/")
-            folder = next((f / package for f in search if (f / package).is_dir()), None)
+            folder = next((f / package for f in search if (f / package).exists()), None)
             if folder is None or not (folder / rest).is_file():
                 return False
         elif not (robot.urdf_path.parent / name.removeprefix("file://")).is_file():
@@ -233,7 +235,8 @@ class RerunRecorder(WorkerRecorder):
         # Meshes that are not all on disk: wait until the child has drawn the robot (≈ 0.5 s after it
         # started, the Rerun SDK's import), so that the run fails before its first step with the child's
         # DarcError. Otherwise the child draws while the loop runs.
-        ready = not _visuals_on_disk(self.info.robot)
+        env = self.worker.env if self.worker is not None else os.environ  # what the writer process searches
+        ready = not _visuals_on_disk(self.info.robot, env.get("ROS_PACKAGE_PATH", ""))
         if not self._start_worker(setup, shapes, rows=SEGMENT, slots=8, ready=ready):
             self.scene = _scene(self.path, self.info, spawn=self.spawn)
         self._active = True

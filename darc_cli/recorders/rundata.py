@@ -291,6 +291,7 @@ class Worker:
         boot = _BOOT.format(path=str(Path(__file__).resolve().parent))
         root = str(Path(__file__).resolve().parents[2])
         env = os.environ | {"PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)}
+        self.env = env  # the child's environment (where it looks up ROS_PACKAGE_PATH, say)
         self.proc = subprocess.Popen([sys.executable, "-c", boot], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=self.stderr, env=env, start_new_session=True)
         try:  # room for the setup message (URDF, config) before the child reads it
@@ -326,6 +327,7 @@ class Worker:
             self.proc.stdin.write(struct.pack("<I", len(data)) + data)
             self.proc.stdin.flush()
         except (BrokenPipeError, OSError):
+            self._user_error()  # the child refused the run (its DarcError), or:
             raise WorkerError(self._failure("stopped accepting data")) from None
 
     def _acks(self, wait: bool) -> None:
@@ -478,8 +480,7 @@ class WorkerRecorder:
         except WorkerError as err:
             self._lose_worker(err)
         except DarcError as err:  # its setup failed after the run started: the run goes on, the file is lost
-            self._lose_worker(err)
-            self.refusal = err
+            self._refused(err)
 
     def _raise_refusal(self) -> None:
         """Instead of rebuilding the file here: the same setup would fail the same way."""
@@ -501,13 +502,20 @@ class WorkerRecorder:
             self.failed = str(err)
             return False
         except DarcError as err:  # its setup failed after the run started
-            self.failed, self.refusal = str(err), err
+            self._refused(err)
             return False
 
     def _cancel_worker(self) -> None:
         """No run for the writer process after all (never started, or refused): let it go."""
         if self.worker is not None:
             self.worker.cancel()
+            self.worker = None
+
+    def _refused(self, err: Exception) -> None:
+        """This run's setup, not the writer process, failed: a later run still gets a writer process."""
+        self.refusal = err
+        if self.worker is not None:
+            self.worker.discard()
             self.worker = None
 
     def _lose_worker(self, err: BaseException) -> None:
