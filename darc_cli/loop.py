@@ -175,7 +175,7 @@ def run_loop(
             if check and not ((q >= lo).all() and (q <= hi).all() and np.isfinite(v).all()):
                 trace.stop_reason = _diverged(q, v, lo, hi, t)
                 break
-            q_m, v_m = (q, v) if ideal else plant.measure(k)
+            q_m, v_m = plant.measure(k)
             out = controller.update(k, t, q_m, v_m)
             tau, sat = plant.saturate(out.tau)
             control[k] = out.buffer

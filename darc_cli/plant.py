@@ -14,7 +14,6 @@ The disturbance is sampled at the control rate and held over the period too.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -194,43 +193,34 @@ class Plant:
             model, datas = self.model_loaded, self.datas_loaded
         else:
             model, datas = self.model_empty, self.datas_empty
-        force = self._joint_force(model, k, tau)
-        aba, dot = pin.aba, np.dot
+        aba, dot, force = pin.aba, np.dot, self._joint_force
         d1, d2, d3, d4 = datas
         slots, (c2, c3, c4), end = self._slots, self._stages, self._end
         q, v = self.q, self.v
         slots[0], slots[1] = q, v
         for _ in range(self.substeps):
-            slots[2] = aba(model, d1, q, v, force(d1, q, v, self.inv_vs * v))
+            slots[2] = aba(model, d1, q, v, force(model, d1, k, tau, q, v, self.inv_vs * v))
             x = dot(c2, slots)
-            slots[3] = aba(model, d2, x[0], x[1], force(d2, x[0], x[1], x[2]))
+            slots[3] = aba(model, d2, x[0], x[1], force(model, d2, k, tau, x[0], x[1], x[2]))
             x = dot(c3, slots)
-            slots[4] = aba(model, d3, x[0], x[1], force(d3, x[0], x[1], x[2]))
+            slots[4] = aba(model, d3, x[0], x[1], force(model, d3, k, tau, x[0], x[1], x[2]))
             x = dot(c4, slots)
-            slots[5] = aba(model, d4, x[0], x[1], force(d4, x[0], x[1], x[2]))
+            slots[5] = aba(model, d4, x[0], x[1], force(model, d4, k, tau, x[0], x[1], x[2]))
             x = dot(end, slots)
             slots[:2] = x
             q, v = x[0], x[1]
         self.q, self.v = q, v  # rows of a fresh array: earlier measurements stay untouched
 
-    def _joint_force(self, model: pin.Model, k: int, tau: np.ndarray) -> Callable[..., np.ndarray]:
-        """``(data, q, q̇, q̇/v_s) ↦ τ − τ_f(q̇) − J(q)ᵀ d[k]``, what ABA integrates at each stage
-        (DESIGN.md §4), with only the terms this plant has."""
-        fv, fc, tanh = self.viscous, self.coulomb, np.tanh
+    def _joint_force(self, model: pin.Model, data: pin.Data, k: int, tau: np.ndarray, q: np.ndarray,
+                     v: np.ndarray, v_over_vs: np.ndarray) -> np.ndarray:
+        """``τ − τ_f(q̇) − J(q)ᵀ d[k]``: what ABA integrates at each stage (DESIGN.md §4), with only
+        the terms this plant has at step ``k``."""
+        u = tau
         if self.has_friction:
-            def without_wrench(data: pin.Data, q: np.ndarray, v: np.ndarray, v_vs: np.ndarray) -> np.ndarray:
-                return tau - fv * v - fc * tanh(v_vs)
-        else:
-            def without_wrench(data: pin.Data, q: np.ndarray, v: np.ndarray, v_vs: np.ndarray) -> np.ndarray:
-                return tau
-        if not self.wrench_on[k]:
-            return without_wrench
-        wrench, fid = self.d[k], self.fid
-
-        def with_wrench(data: pin.Data, q: np.ndarray, v: np.ndarray, v_vs: np.ndarray) -> np.ndarray:
-            return without_wrench(data, q, v, v_vs) - np.dot(wrench, pin.computeFrameJacobian(model, data, q, fid, LWA))
-
-        return with_wrench
+            u = u - self.viscous * v - self.coulomb * np.tanh(v_over_vs)
+        if self.wrench_on[k]:
+            u = u - np.dot(self.d[k], pin.computeFrameJacobian(model, data, q, self.fid, LWA))
+        return u
 
 
 def rk4_tableau(h: float, inv_vs: float) -> tuple[np.ndarray, np.ndarray]:

@@ -812,7 +812,6 @@ class McapRecorder(WorkerRecorder):
             writer.close((stop, result))
             return
         # the writer process failed: write the whole file here, from the trace
-        self._raise_refusal()
         self._rewrite(trace, stop, result)
 
     def _rewrite(self, trace: Trace, stop: Event, result: dict[str, str]) -> None:

@@ -277,7 +277,6 @@ class RerunRecorder(WorkerRecorder):
             self._active = False
             done = self._close(stop)
         if not done:
-            self._raise_refusal()
             self._rebuild(trace, stop)
 
     def _close(self, stop: Event) -> bool:

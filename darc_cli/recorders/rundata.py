@@ -480,20 +480,19 @@ class WorkerRecorder:
         except WorkerError as err:
             self._lose_worker(err)
         except DarcError as err:  # its setup failed after the run started: the run goes on, the file is lost
-            self._refused(err)
+            self.refusal = err  # raised by _close_worker; not `failed`: a later run gets a writer process
+            self.worker.discard()
+            self.worker = None
 
-    def _raise_refusal(self) -> None:
-        """Instead of rebuilding the file here: the same setup would fail the same way."""
+    def _close_worker(self, message: Any) -> bool:
+        """Let the writer process finalize its file; False if there is none or it failed. The
+        writer's refusal of this run (its DarcError, now or in an earlier send) is raised instead:
+        rebuilding the file here would fail the same way."""
         if self.refusal is not None:
             err, self.refusal = self.refusal, None
             raise err
-
-    def _close_worker(self, message: Any) -> bool:
-        """Let the writer process finalize its file; False if there is none or it failed."""
         if self.worker is None:
             return False
-        from darc_cli.errors import DarcError
-
         worker, self.worker = self.worker, None
         try:
             worker.close(message)
@@ -501,21 +500,11 @@ class WorkerRecorder:
         except WorkerError as err:
             self.failed = str(err)
             return False
-        except DarcError as err:  # its setup failed after the run started
-            self._refused(err)
-            return False
 
     def _cancel_worker(self) -> None:
         """No run for the writer process after all (never started, or refused): let it go."""
         if self.worker is not None:
             self.worker.cancel()
-            self.worker = None
-
-    def _refused(self, err: Exception) -> None:
-        """This run's setup, not the writer process, failed: a later run still gets a writer process."""
-        self.refusal = err
-        if self.worker is not None:
-            self.worker.discard()
             self.worker = None
 
     def _lose_worker(self, err: BaseException) -> None:
