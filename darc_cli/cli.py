@@ -154,6 +154,13 @@ ControllerOpt = Annotated[
 ]
 
 
+#: the flag that sets each config key: a flag's error names the flag, in the user's words
+FLAG_NAMES = {"robot": "--robot", "controller.kind": "--controller", "trajectory": "--trajectory",
+              "scenario": "--scenario", "controller.parameters": "--parameters", "duration": "--duration",
+              "rate": "--rate", "seed": "--seed", "urdf": "--urdf", "ee_frame": "--ee-frame",
+              "controller.gravity_compensation": "--gravity/--no-gravity"}
+
+
 def _overrides(**flags: Any) -> dict[str, Any]:
     """CLI flags that were given, as a nested config dict (unset flags leave the config alone)."""
     nested = {"controller": "kind", "parameters": "parameters", "gravity": "gravity_compensation"}
@@ -253,7 +260,7 @@ def simulate(
     overrides = _overrides(robot=robot, controller=controller, trajectory=trajectory, scenario=scenario,
                            parameters=parameters, duration=duration, rate=rate, seed=seed, urdf=urdf,
                            ee_frame=ee_frame, gravity=gravity)
-    cfg, loaded_robot = resolve_config(config, overrides)
+    cfg, loaded_robot = resolve_config(config, overrides, flag_names=FLAG_NAMES)
     recorders: list[Any] = []  # before prepare(): their writer processes start up meanwhile
     if mcap:
         recorders.append(McapRecorder(decimate=decimate))

@@ -4,6 +4,9 @@ Resolution order, later wins: field defaults ← robot TOML (gains, bounds,
 friction) ← scenario preset (``scenarios/<name>.toml``) ← ``--config FILE`` ←
 CLI flags. :func:`resolve_config` returns a :class:`RunConfig` with every
 value explicit; written back with :func:`dump_toml` it reproduces the run.
+Its ``[darc]`` table (:class:`Provenance`) records which keys the user gave:
+only a config darc wrote has one, and only its other keys (inherited from the
+defaults, robot or scenario) follow a new scenario, robot or parameter set.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from darc_cli.errors import DarcError
-from darc_cli.robot import Robot, load_robot, pydantic_error_line, read_toml
+from darc_cli.robot import Bool, Int, Num, Robot, Str, load_robot, pydantic_error_line, read_toml
 from darc_cli.taskspace import ParameterSet
 
 __all__ = [
@@ -24,6 +27,7 @@ __all__ = [
     "DisturbanceConfig",
     "PayloadConfig",
     "PlantConfig",
+    "Provenance",
     "RunConfig",
     "SensingConfig",
     "StopConfig",
@@ -36,8 +40,8 @@ __all__ = [
 
 CONTROLLERS = ("pd", "nonlinear", "computed-torque", "darc")
 ControllerKind = Literal["pd", "nonlinear", "computed-torque", "darc"]
-Vec3 = tuple[float, float, float]
-Vec6 = tuple[float, float, float, float, float, float]
+Vec3 = tuple[Num, Num, Num]
+Vec6 = tuple[Num, Num, Num, Num, Num, Num]
 
 
 class _Strict(BaseModel):
@@ -51,16 +55,16 @@ class ControllerConfig(_Strict):
     parameters: ParameterSet = Field("payload+friction", description="adapted set θ (§2)")
     K: Vec6 | None = None
     Lambda: Vec6 | None = None
-    k_e: float | None = Field(None, ge=0.0)
+    k_e: Num | None = Field(None, ge=0.0)
     epsilon: Vec6 | None = None
     delta_d: Vec6 | None = None
     ct_Kp: Vec6 | None = None
     ct_Kd: Vec6 | None = None
-    gamma: tuple[float, ...] | None = Field(None, description="Γ diagonal, one per θ")
-    theta_min: tuple[float, ...] | None = None
-    theta_max: tuple[float, ...] | None = None
-    theta_nominal: tuple[float, ...] | None = Field(None, description="θ̂(0), inside the bounds")
-    gravity_compensation: bool = Field(True, description="PD adds nominal G_x (industrial practice)")
+    gamma: tuple[Num, ...] | None = Field(None, description="Γ diagonal, one per θ")
+    theta_min: tuple[Num, ...] | None = None
+    theta_max: tuple[Num, ...] | None = None
+    theta_nominal: tuple[Num, ...] | None = Field(None, description="θ̂(0), inside the bounds")
+    gravity_compensation: Bool = Field(True, description="PD adds nominal G_x (industrial practice)")
 
     @field_validator("K", "Lambda", "epsilon", "ct_Kp", "ct_Kd")
     @classmethod
@@ -87,12 +91,12 @@ class ControllerConfig(_Strict):
 class PayloadConfig(_Strict):
     """The true load on the EE (controller does not know it): EE frame, SI."""
 
-    mass: float | None = Field(None, ge=0.0, description="kg")
-    mass_fraction: float | None = Field(None, ge=0.0, description="mass as a fraction of the rated payload")
+    mass: Num | None = Field(None, ge=0.0, description="kg")
+    mass_fraction: Num | None = Field(None, ge=0.0, description="mass as a fraction of the rated payload")
     com: Vec3 = (0.0, 0.0, 0.05)
     inertia: Vec6 = Field((0.0,) * 6, description="about the COM: Ixx Iyy Izz Ixy Ixz Iyz")
-    pick_time: float | None = Field(None, ge=0.0, description="attached at this time (None: from start)")
-    place_time: float | None = Field(None, gt=0.0, description="removed at this time (None: never)")
+    pick_time: Num | None = Field(None, ge=0.0, description="attached at this time (None: from start)")
+    place_time: Num | None = Field(None, gt=0.0, description="removed at this time (None: never)")
 
     @model_validator(mode="after")
     def _times(self) -> PayloadConfig:
@@ -120,12 +124,12 @@ class PlantConfig(_Strict):
 
     payload: PayloadConfig = PayloadConfig()
     link_scale: Vec6 = Field((1.0,) * 6, description="scale on each link's inertial parameters")
-    friction_scale: float = Field(1.0, ge=0.0, description="× the robot's default plant friction")
+    friction_scale: Num = Field(1.0, ge=0.0, description="× the robot's default plant friction")
     viscous: Vec6 | None = None
     coulomb: Vec6 | None = None
-    substeps: int = Field(1, ge=1, le=100, description="RK4 steps per control period")
+    substeps: Int = Field(1, ge=1, le=100, description="RK4 steps per control period")
     initial_offset: Vec6 = Field((0.0,) * 6, description="q(0) − q_d(0), rad: start off the reference")
-    saturation: bool = True
+    saturation: Bool = True
 
     @field_validator("link_scale")
     @classmethod
@@ -147,38 +151,47 @@ class DisturbanceConfig(_Strict):
 
     kind: Literal["none", "constant", "step", "sine", "impulse", "random"] = "none"
     wrench: Vec6 = Field((0.0,) * 6, description="amplitude (random: standard deviation)")
-    start: float = Field(0.0, ge=0.0, description="s")
-    duration: float | None = Field(None, gt=0.0, description="step/impulse length, s (None: to the end)")
-    frequency: float = Field(0.5, gt=0.0, description="sine frequency, Hz")
-    bandwidth: float = Field(2.0, gt=0.0, description="random: low-pass corner, Hz")
+    start: Num = Field(0.0, ge=0.0, description="s")
+    duration: Num | None = Field(None, gt=0.0, description="step/impulse length, s (None: to the end)")
+    frequency: Num = Field(0.5, gt=0.0, description="sine frequency, Hz")
+    bandwidth: Num = Field(2.0, gt=0.0, description="random: low-pass corner, Hz")
 
 
 class SensingConfig(_Strict):
-    encoder_resolution: float = Field(0.0, ge=0.0, description="rad per count (0: ideal)")
-    velocity_noise: float = Field(0.0, ge=0.0, description="white noise std, rad/s")
+    encoder_resolution: Num = Field(0.0, ge=0.0, description="rad per count (0: ideal)")
+    velocity_noise: Num = Field(0.0, ge=0.0, description="white noise std, rad/s")
 
 
 class StopConfig(_Strict):
-    max_position_error: float = Field(0.25, gt=0.0, description="m")
-    max_rotation_error: float = Field(1.0, gt=0.0, description="rad")
+    max_position_error: Num = Field(0.25, gt=0.0, description="m")
+    max_rotation_error: Num = Field(1.0, gt=0.0, description="rad")
+
+
+class Provenance(_Strict):
+    """The ``[darc]`` table of a config darc resolved: it says darc wrote it, and which keys the user gave."""
+
+    written_by: Str = "darc"
+    given: tuple[Str, ...] = Field((), description="dotted keys set by the user's config file or flags; every "
+                                   "other key was resolved from the defaults, the robot or the scenario")
 
 
 class RunConfig(_Strict):
     """Everything a run depends on. Same config and seed → same bits."""
 
-    robot: str = "ur5"
-    urdf: str | None = None
-    ee_frame: str | None = None
-    trajectory: str = "circle"
-    scenario: str = "nominal"
-    duration: float | None = Field(None, gt=0.0, description="s (None: the trajectory's)")
-    rate: float = Field(1000.0, gt=0.0, description="control rate, Hz")
-    seed: int = Field(0, ge=0, lt=2**63, description="NumPy seed of every random stream")
+    robot: Str = "ur5"
+    urdf: Str | None = None
+    ee_frame: Str | None = None
+    trajectory: Str = "circle"
+    scenario: Str = "nominal"
+    duration: Num | None = Field(None, gt=0.0, description="s (None: the trajectory's)")
+    rate: Num = Field(1000.0, gt=0.0, description="control rate, Hz")
+    seed: Int = Field(0, ge=0, lt=2**63, description="NumPy seed of every random stream")
     controller: ControllerConfig = ControllerConfig()
     plant: PlantConfig = PlantConfig()
     disturbance: DisturbanceConfig = DisturbanceConfig()
     sensing: SensingConfig = SensingConfig()
     stop: StopConfig = StopConfig()
+    darc: Provenance | None = Field(None, description="set by resolve_config; written last, as [darc]")
 
     @property
     def dt(self) -> float:
@@ -199,6 +212,8 @@ def shipped_scenarios() -> list[str]:
 
 def load_scenario(name_or_path: str) -> dict[str, Any]:
     """A scenario preset as a partial config dict (its ``description`` removed)."""
+    if not name_or_path.strip():
+        raise DarcError("empty scenario name", f"choose one of: {', '.join(shipped_scenarios())}")
     path = Path(name_or_path)
     if path.suffix != ".toml":
         path = scenarios_dir() / f"{name_or_path}.toml"
@@ -208,10 +223,9 @@ def load_scenario(name_or_path: str) -> dict[str, Any]:
             )
     data = read_toml(path, "scenario")
     data.pop("description", None)
-    try:  # validate on its own so an error names the scenario file
-        RunConfig.model_validate(data)
-    except ValidationError as err:
-        raise DarcError(pydantic_error_line(str(path), err), "fix the scenario file") from None
+    if "darc" in data:
+        raise DarcError(f"{path}: a scenario has no [darc] table (darc writes it into run configs)", "remove it")
+    _validate(data, str(path), "fix the scenario file")  # on its own, so an error names the scenario file
     return data
 
 
@@ -225,31 +239,87 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _validate(data: dict[str, Any], source: str) -> RunConfig:
+def _validate(data: dict[str, Any], source: str, fix: str = "fix the value",
+              flags: dict[str, str] | None = None) -> RunConfig:
+    _check_names(data, source, flags or {})
     try:
         return RunConfig.model_validate(data)
     except ValidationError as err:
-        raise DarcError(pydantic_error_line(source, err), "fix the value") from None
+        raise DarcError(pydantic_error_line(source, err, flags), fix) from None
+
+
+#: keys that name something to load; an empty one is a missing name, not a name
+_NAMES = {"robot": "robot", "scenario": "scenario", "trajectory": "trajectory", "urdf": "URDF path",
+          "ee_frame": "EE frame", "controller.kind": "controller", "controller.parameters": "parameter set"}
+
+
+def _check_names(data: dict[str, Any], source: str, flags: dict[str, str]) -> None:
+    for key, what in _NAMES.items():
+        head, _, tail = key.partition(".")
+        value = data.get(head)
+        if tail:
+            value = value.get(tail) if isinstance(value, dict) else None
+        if isinstance(value, str) and not value.strip():
+            where = f"{flags[key]} ''" if key in flags else f"{source}: key '{key}'"
+            choices = {"robot": "a robot name or robot TOML path (see `darc robots`)",
+                       "scenario": f"one of: {', '.join(shipped_scenarios())}",
+                       "controller.kind": f"one of: {', '.join(CONTROLLERS)}",
+                       "controller.parameters": "payload, friction or payload+friction",
+                       "trajectory": "a trajectory name or spec path (see `darc trajectories`)",
+                       "urdf": "the path of a .urdf file", "ee_frame": "the end-effector frame's name"}
+            raise DarcError(f"empty {what} name ({where})", f"give {choices[key]}")
+
+
+def _leaves(data: dict[str, Any], prefix: str = "") -> set[str]:
+    """Dotted keys of every set value of a nested config dict (the ``[darc]`` table excluded)."""
+    out: set[str] = set()
+    for key, value in data.items():
+        if not prefix and key == "darc":
+            continue
+        if isinstance(value, dict):
+            out |= _leaves(value, f"{prefix}{key}.")
+        elif value is not None:
+            out.add(prefix + key)
+    return out
+
+
+def _with_given(cfg: RunConfig, given: set[str]) -> RunConfig:
+    """``cfg`` with its ``[darc]`` table: the keys the user gave that the resolved config holds."""
+    if "plant.payload.mass_fraction" in given:  # resolved into plant.payload.mass
+        given = given | {"plant.payload.mass"}
+    held = _leaves(cfg.model_dump(mode="json", exclude_none=True))
+    return cfg.model_copy(update={"darc": Provenance(given=tuple(sorted(given & held)))})
 
 
 def resolve_config(
-    file: str | Path | None = None, overrides: dict[str, Any] | None = None
+    file: str | Path | None = None, overrides: dict[str, Any] | None = None,
+    *, flag_names: dict[str, str] | None = None,
 ) -> tuple[RunConfig, Robot]:
     """Build the fully resolved :class:`RunConfig` (every default made explicit) and its robot.
 
-    A flag that names another scenario, robot or parameter set than ``--config FILE``
-    does rebases the file first: its values that are that scenario's preset or that
-    robot's defaults are dropped, so the new preset and defaults apply, while the
-    file's own settings stay (``--config run/config.toml -s nominal`` is nominal).
+    Every key of a hand-made ``--config FILE`` and every flag is the user's and wins. A
+    config that darc wrote (it has a ``[darc]`` table) is rebased when a flag names another
+    scenario, robot, trajectory or parameter set than it does: its keys the user did not give
+    that still hold what its own scenario and robot resolve to are dropped, so the new
+    preset and defaults apply (``--config run/config.toml -s nominal`` is nominal).
+    ``flag_names`` maps dotted keys to the CLI flags that set them, for error messages.
     """
     data: dict[str, Any] = {}
     source = "config"
-    flags = overrides or {}
+    flags = dict(overrides or {})
+    names = flag_names or {}
     if file is not None:
         data = read_toml(Path(file), "config")
         source = str(file)
         _validate(data, source)
-        data = _rebase(data, flags)
+    elif "darc" in flags:  # a resolved config handed back whole (a RunConfig): its provenance holds
+        data, flags = flags, {}
+    _validate(flags, "config", flags=names)  # on their own, so an error names the flag
+    darc_wrote = "darc" in data
+    file_keys, flag_keys = _leaves(data), _leaves(flags)
+    given = set((data.get("darc") or {}).get("given", ())) if darc_wrote else file_keys
+    data, given = _rebase(data, flags, given, darc_wrote)
+    given |= flag_keys
     data = _merge(data, flags)
     _validate(data, source)  # catch typos before the scenario hides them
     scenario = data.get("scenario", RunConfig.model_fields["scenario"].default)
@@ -258,7 +328,27 @@ def resolve_config(
     if cfg.urdf is not None:  # a path that still means the same file from another folder
         cfg = cfg.model_copy(update={"urdf": str(Path(cfg.urdf).expanduser().resolve())})
     robot = load_robot(cfg.robot, urdf=cfg.urdf, ee_frame=cfg.ee_frame)
-    return _fill_defaults(cfg, robot), robot
+    words = _Words(source, names, flag_keys, file_keys - flag_keys)
+    return _with_given(_fill_defaults(cfg, robot, words), given), robot
+
+
+class _Words:
+    """How the user set a key: ``--rate`` for a flag, ``C.toml: rate`` for their file, else ``rate``."""
+
+    def __init__(self, source: str, names: dict[str, str], flags: set[str], file: set[str]) -> None:
+        self.source, self.names, self.flags, self.file = source, names, flags, file
+
+    def __call__(self, key: str) -> str:
+        if key in self.flags and key in self.names:
+            return self.names[key]
+        if key in self.file and self.source != "config":
+            return f"{self.source}: {key}"
+        return key
+
+    def value(self, key: str, value: Any) -> str:
+        """``--rate 3000`` or ``C.toml: rate = 3000``."""
+        shown = f"{value:g}" if isinstance(value, float) else str(value)
+        return f"{self(key)} {shown}" if key in self.flags and key in self.names else f"{self(key)} = {shown}"
 
 
 #: the settings that decide which scenario preset, robot defaults and duration a config starts from
@@ -266,15 +356,17 @@ _CONTEXT = ("robot", "urdf", "ee_frame", "scenario", "trajectory")
 _ROBOT = ("robot", "urdf", "ee_frame")
 
 
-def _rebase(data: dict[str, Any], flags: dict[str, Any]) -> dict[str, Any]:
-    """``data`` without the values its own scenario, robot and trajectory gave it, if ``flags`` change one.
+def _rebase(data: dict[str, Any], flags: dict[str, Any], given: set[str],
+            darc_wrote: bool) -> tuple[dict[str, Any], set[str]]:
+    """``data`` (and the keys the user gave) ready for the new context that ``flags`` name, if any.
 
-    The baseline is the config that the file's robot, scenario and trajectory resolve to
-    alone: whatever in ``data`` equals it came from there (or agrees with it) and
-    follows the new ones; the rest is the file's own and stays. The file's trajectory
-    itself follows a new scenario when it was its old scenario's (or the default); a
-    new ``robot`` without ``urdf`` drops the file's URDF and EE frame.
+    A new ``robot`` without ``urdf`` drops the file's URDF and EE frame. Only a config darc
+    wrote loses more: its keys that are not in ``given`` and still equal what the file's own
+    robot, scenario, trajectory and parameter set resolve to were inherited from there, and
+    follow the new ones; a key the user gave, or changed since, stays. A hand-made file is
+    the user's throughout.
     """
+    data = {k: v for k, v in data.items() if k != "darc"}  # written anew from what this resolution gives
     defaults = RunConfig().model_dump(mode="json")
     old = _merge(defaults, data)
     new = _merge(old, flags)
@@ -282,32 +374,35 @@ def _rebase(data: dict[str, Any], flags: dict[str, Any]) -> dict[str, Any]:
     if new_robot:
         new |= {"urdf": None, "ee_frame": flags.get("ee_frame")}
     if all(new[k] == old[k] for k in _CONTEXT) and new["controller"]["parameters"] == old["controller"]["parameters"]:
-        return data
+        return data, given
+    if new_robot:
+        data = {k: v for k, v in data.items() if k not in ("urdf", "ee_frame")}
+        given = given - {"urdf", "ee_frame"}
+    if not darc_wrote:
+        return data, given
     context: dict[str, Any] = {k: old[k] for k in (*_ROBOT, "scenario") if old[k] is not None}
     context["controller"] = {"parameters": old["controller"]["parameters"]}
     try:
         own_trajectory = load_scenario(old["scenario"]).get("trajectory", defaults["trajectory"])
         baseline, _ = resolve_config(None, context | {"trajectory": old["trajectory"]})
     except DarcError:  # the file's own robot, scenario or trajectory is gone: nothing to tell apart
-        return data
-    rebased = _without(data, baseline.model_dump(mode="json", exclude_none=True))
+        return data, given
+    layer = baseline.model_dump(mode="json", exclude_none=True)
+    rebased = _without(data, layer, given)
     rebased |= {k: data[k] for k in (*_ROBOT, "scenario") if k in data}  # the context is not a default
-    if old["trajectory"] != own_trajectory:
+    if "trajectory" in data and ("trajectory" in given or old["trajectory"] != own_trajectory):
         rebased["trajectory"] = old["trajectory"]
-    if new_robot:
-        rebased = {k: v for k, v in rebased.items() if k not in ("urdf", "ee_frame")}
-    if "parameters" in data.get("controller", {}):
-        rebased.setdefault("controller", {})["parameters"] = data["controller"]["parameters"]
-    return rebased
+    # what stays and was not given differs from what darc resolved: the user changed it since
+    return rebased, given | (_leaves(rebased) - set(_CONTEXT) - {"controller.parameters"})
 
 
-def _without(data: dict[str, Any], layer: dict[str, Any]) -> dict[str, Any]:
-    """``data`` minus every value that equals the same key's value in ``layer`` (nested)."""
+def _without(data: dict[str, Any], layer: dict[str, Any], keep: set[str], prefix: str = "") -> dict[str, Any]:
+    """``data`` minus every value (not in ``keep``) that equals the same key's value in ``layer`` (nested)."""
     out = {}
     for key, value in data.items():
         if isinstance(value, dict) and isinstance(layer.get(key), dict):
-            out[key] = _without(value, layer[key])
-        elif key not in layer or not _same(value, layer[key]):
+            out[key] = _without(value, layer[key], keep, f"{prefix}{key}.")
+        elif prefix + key in keep or key not in layer or not _same(value, layer[key]):
             out[key] = value
     return out
 
@@ -331,12 +426,17 @@ def _robot_layer(spec: Any, parameters: str, friction_scale: float) -> dict[str,
     return {"controller": controller, "plant": plant}
 
 
-def _fill_defaults(cfg: RunConfig, robot: Robot) -> RunConfig:
+def _fill_defaults(cfg: RunConfig, robot: Robot, words: _Words | None = None) -> RunConfig:
     from darc_cli.trajectories import load_trajectory_spec  # stage after config
 
+    said = words or _Words("config", {}, set(), set())
+    _check_rate_range(cfg.rate, said)  # before anything divides by it
     spec = robot.spec
     c = cfg.controller
     layer = _robot_layer(spec, c.parameters, cfg.plant.friction_scale)
+    if not np.all(np.isfinite(layer["plant"]["viscous"] + layer["plant"]["coulomb"])):
+        raise DarcError(f"{said.value('plant.friction_scale', cfg.plant.friction_scale)} makes {robot.name}'s joint "
+                        "friction overflow to inf", "use a smaller friction scale")
     ctrl = c.model_copy(update={k: v if getattr(c, k) is None else getattr(c, k)
                                 for k, v in layer["controller"].items()})
     _check_bounds(ctrl, len(layer["controller"]["theta_min"]))
@@ -344,9 +444,11 @@ def _fill_defaults(cfg: RunConfig, robot: Robot) -> RunConfig:
     mass = payload.mass
     if mass is None:
         mass = (payload.mass_fraction or 0.0) * spec.payload_limit
-    if mass > spec.payload_limit + 1e-12:
+    if not mass <= spec.payload_limit + 1e-12:  # inf (a huge fraction) included
+        key = "plant.payload.mass" if payload.mass is not None else "plant.payload.mass_fraction"
         raise DarcError(
-            f"payload mass {mass:g} kg is above {robot.name}'s rated payload {spec.payload_limit:g} kg",
+            f"payload mass {mass:g} kg ({said.value(key, getattr(payload, key.rsplit('.', 1)[1]))}) is above "
+            f"{robot.name}'s rated payload {spec.payload_limit:g} kg",
             "lower plant.payload.mass (or mass_fraction ≤ 1)",
         )
     plant = cfg.plant.model_copy(
@@ -362,10 +464,15 @@ def _fill_defaults(cfg: RunConfig, robot: Robot) -> RunConfig:
 
         traj = build_trajectory(load_trajectory_spec(cfg.trajectory), np.zeros(3), np.eye(3))
         duration = float(traj.duration)
-    _check_rate(cfg.rate, plant.substeps, duration)
+    _check_rate(cfg.rate, plant.substeps, duration, said)
     _check_memory(duration, cfg.rate, len(ctrl.theta_min or ()))
     load_trajectory_spec(cfg.trajectory)  # unknown/malformed specs fail here, before anything runs
-    return cfg.model_copy(update={"controller": ctrl, "plant": plant, "duration": duration})
+    out = cfg.model_copy(update={"controller": ctrl, "plant": plant, "duration": duration})
+    try:  # what resolving computed is held to the rules of what a file may say (nothing is written as inf)
+        RunConfig.model_validate(out.model_dump())
+    except ValidationError as err:
+        raise DarcError(pydantic_error_line("the resolved config", err), "check the values it came from") from None
+    return out
 
 
 #: doubles held per control step: reference (≈ 50 + 6 per θ), trace (≈ 100 + 2 per θ), plant and gains
@@ -422,21 +529,30 @@ def _check_bounds(c: ControllerConfig, n_theta: int) -> None:
         )
 
 
-def _check_rate(rate: float, substeps: int, duration: float) -> None:
+def _check_rate_range(rate: float, said: _Words) -> None:
+    if not 1.0 <= rate <= 1e6:
+        raise DarcError(f"control rate {said.value('rate', rate)} Hz is outside 1 Hz … 1 MHz (a period of 1 s down "
+                        "to 1 µs)", "choose a rate such as 1000, 500, 2000 or 250 Hz")
+
+
+def _check_rate(rate: float, substeps: int, duration: float, said: _Words) -> None:
     """Sim time runs on a whole-nanosecond grid (it is the MCAP log time), substeps included."""
+    _check_rate_range(rate, said)
     period_ns = 1e9 / rate
     if abs(period_ns - round(period_ns)) > 1e-6 or round(period_ns) < 1000:
         raise DarcError(
-            f"control rate {rate:g} Hz has a period of {period_ns:.3f} ns, not a whole number of nanoseconds ≥ 1 µs",
+            f"control rate {said.value('rate', rate)} Hz has a period of {period_ns:.3f} ns, not a whole number of "
+            "nanoseconds ≥ 1 µs",
             "choose a rate such as 1000, 500, 2000 or 250 Hz",
         )
     if round(period_ns) % substeps:
         raise DarcError(
-            f"plant.substeps = {substeps} does not divide the {round(period_ns)} ns control period of {rate:g} Hz",
+            f"{said.value('plant.substeps', substeps)} does not divide the {round(period_ns)} ns control period of "
+            f"{rate:g} Hz",
             "choose substeps that divide it (e.g. 1, 2, 4, 5, 8, 10)",
         )
     if duration * rate < 2:
-        raise DarcError(f"duration {duration:g} s is less than two control periods", "run longer")
+        raise DarcError(f"{said.value('duration', duration)} s is less than two control periods", "run longer")
 
 
 def dump_toml(data: dict[str, Any]) -> str:

@@ -8,18 +8,21 @@ robot, separate from the simulated plant).
 
 from __future__ import annotations
 
+import math
 import os
 import re
+import sys
+import tempfile
 import tomllib
 from dataclasses import dataclass
 from functools import cache
 from importlib import metadata
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 import numpy as np
 import pinocchio as pin
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, field_validator, model_validator
 
 from darc_cli.errors import DarcError
 
@@ -32,6 +35,7 @@ __all__ = [
     "ParameterBounds",
     "Robot",
     "RobotSpec",
+    "check_start",
     "example_robot_data_share",
     "load_robot",
     "load_robot_spec",
@@ -43,7 +47,13 @@ __all__ = [
 DOF = 6
 SIX = 6
 
-Vector6 = list[float]
+# File input is typed strictly: a number is a number (an int for a float is fine), a bool is a
+# bool, a string a string; TOML's `true` is never 1.0 and "1000" is never 1000.
+Num = Annotated[float, Strict()]
+Int = Annotated[int, Strict()]
+Bool = Annotated[bool, Strict()]
+Str = Annotated[str, Strict()]
+Vector6 = list[Num]
 
 
 def robots_dir() -> Path:
@@ -52,7 +62,7 @@ def robots_dir() -> Path:
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 def _six(name: str, v: list[float], positive: bool = False) -> list[float]:
@@ -68,7 +78,7 @@ class ControllerDefaults(_Strict):
 
     K: Vector6 = Field(description="feedback gain on s (Eq. 3), also PD's K_d")
     Lambda: Vector6 = Field(description="s = ė + Λe; PD's K_p = KΛ")
-    k_e: float = Field(0.0, ge=0.0, description="nonlinear feedback k_e‖e‖²s")
+    k_e: Num = Field(0.0, ge=0.0, description="nonlinear feedback k_e‖e‖²s")
     epsilon: Vector6 = Field(description="robust-term accuracy ε per axis (sum = ε of §3)")
     delta_d: Vector6 = Field(description="disturbance bound δ_d per axis (N, N·m)")
     ct_Kp: Vector6 = Field(description="computed-torque stiffness (1/s²)")
@@ -91,10 +101,25 @@ class ControllerDefaults(_Strict):
 class ParameterBounds(_Strict):
     """Nominal value, bounds and adaptation gain of one adapted parameter set (§2, §3)."""
 
-    nominal: list[float]
-    min: list[float]
-    max: list[float]
-    gamma: list[float] = Field(description="adaptation gain Γ (diagonal)")
+    nominal: list[Num]
+    min: list[Num]
+    max: list[Num]
+    gamma: list[Num] = Field(description="adaptation gain Γ (diagonal)")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ParameterBounds:
+        sizes = {len(self.nominal), len(self.min), len(self.max), len(self.gamma)}
+        if len(sizes) != 1:
+            raise ValueError(f"nominal/min/max/gamma need one value per parameter, got sizes {len(self.nominal)}/"
+                             f"{len(self.min)}/{len(self.max)}/{len(self.gamma)}")
+        for i, (lo, hi, nom, g) in enumerate(zip(self.min, self.max, self.nominal, self.gamma, strict=True)):
+            if lo > hi:
+                raise ValueError(f"min[{i}] = {lo:g} > max[{i}] = {hi:g}")
+            if not lo <= nom <= hi:
+                raise ValueError(f"nominal[{i}] = {nom:g} is outside [{lo:g}, {hi:g}]")
+            if g < 0:
+                raise ValueError(f"gamma[{i}] = {g:g}: Γ must be ≥ 0 (a diagonal positive semi-definite gain)")
+        return self
 
 
 class FrictionSpec(_Strict):
@@ -102,27 +127,34 @@ class FrictionSpec(_Strict):
 
     viscous: Vector6 = Field(description="N·m·s/rad")
     coulomb: Vector6 = Field(description="N·m")
-    v_s: float = Field(0.01, gt=0.0, description="Coulomb smoothing velocity, rad/s")
+    v_s: Num = Field(0.01, gt=0.0, description="Coulomb smoothing velocity, rad/s")
+
+    @field_validator("viscous", "coulomb")
+    @classmethod
+    def _dissipative(cls, v: list[float], info) -> list[float]:  # type: ignore[no-untyped-def]
+        if min(_six(info.field_name, v)) < 0:
+            raise ValueError(f"must be ≥ 0: negative friction adds energy (got {v})")
+        return v
 
 
 class RobotSpec(_Strict):
     """Schema of ``robots/<name>.toml``."""
 
-    name: str
-    description: str = ""
+    name: Str = Field(min_length=1)
+    description: Str = ""
     source: Literal["example-robot-data", "project", "path"] = Field(
         description="where the URDF comes from"
     )
-    urdf: str = Field(description="URDF path: relative to the source's folder, or absolute")
-    ee_frame: str
+    urdf: Str = Field(min_length=1, description="URDF path: relative to the source's folder, or absolute")
+    ee_frame: Str = Field(min_length=1)
     home: Vector6 = Field(description="home configuration, rad")
-    payload_limit: float = Field(gt=0.0, description="rated payload, kg")
+    payload_limit: Num = Field(gt=0.0, description="rated payload, kg")
     armature: Vector6 = Field(
         default_factory=lambda: [0.0] * SIX,
         description="reflected rotor inertia G²·J_m per joint, kg·m² (Pinocchio's model.armature)",
     )
-    singular_threshold: float = Field(1e-2, gt=0.0, description="σ_min(J) below this is singular")
-    limit_margin: float = Field(0.05, ge=0.0, description="joint-limit margin, rad")
+    singular_threshold: Num = Field(1e-2, gt=0.0, description="σ_min(J) below this is singular")
+    limit_margin: Num = Field(0.05, ge=0.0, description="joint-limit margin, rad")
     controller: ControllerDefaults
     payload: ParameterBounds
     friction_parameters: ParameterBounds
@@ -137,15 +169,65 @@ class RobotSpec(_Strict):
     @classmethod
     def _armature6(cls, v: list[float]) -> list[float]:
         if min(_six("armature", v)) < 0:
-            raise ValueError("armature must be ≥ 0")
+            raise ValueError(f"must be ≥ 0: a rotor inertia is not negative (got {v})")
         return v
 
+    @model_validator(mode="after")
+    def _set_sizes(self) -> RobotSpec:
+        """θ of the payload is Pinocchio's 10 inertial parameters; θ of friction is f_v and f_c of 6 joints."""
+        for name, bounds, size in (("payload", self.payload, 10), ("friction_parameters", self.friction_parameters,
+                                                                   2 * SIX)):
+            if len(bounds.nominal) != size:
+                raise ValueError(f"[{name}] needs {size} values per row (got {len(bounds.nominal)})")
+        return self
 
-def pydantic_error_line(source: str, err: ValidationError) -> str:
-    """One line from a pydantic error: ``source: field 'a.b' <message>``."""
+
+#: pydantic's phrases, said the way a config file's reader thinks of them
+_PHRASES = (
+    ("Input should be a valid number, unable to parse string as a number", "must be a number"),
+    ("Input should be a valid integer, got a number with a fractional part", "must be a whole number"),
+    ("Input should be a valid number", "must be a number"),
+    ("Input should be a valid integer", "must be a whole number"),
+    ("Input should be a valid boolean", "must be true or false"),
+    ("Input should be a valid string", "must be a string (in quotes)"),
+    ("Input should be a valid list", "must be a list [...]"),
+    ("Input should be a valid tuple", "must be a list [...]"),
+    ("Input should be a valid dictionary or instance of", "must be a table, not a value: "),
+    ("String should have at least 1 character", "must not be empty"),
+    ("Input should be", "must be"),
+    ("greater than or equal to", "≥"),
+    ("less than or equal to", "≤"),
+    ("greater than", ">"),
+    ("less than", "<"),
+)
+
+
+def _plain(value: object) -> str:
+    """A value as the user wrote it: TOML's true/false, numbers without a trailing .0."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return f"{value:g}"
+    return repr(value)
+
+
+def _key(loc: tuple[int | str, ...]) -> str:
+    """``('controller', 'K', 2)`` → ``controller.K[2]``."""
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+def pydantic_error_line(source: str, err: ValidationError, flags: dict[str, str] | None = None) -> str:
+    """One line from a pydantic error: ``source: key 'a.b' <message>``, or ``--flag <message>``.
+
+    ``flags`` maps a dotted key to the command-line flag that set it, so a flag's error is
+    said in the user's words (``--duration must be > 0 (got -1)``).
+    """
     errors = sorted(err.errors(), key=lambda e: e["type"] != "extra_forbidden")  # a typo explains the rest
     first = errors[0]
-    where = ".".join(str(x) for x in first["loc"]) or "(top level)"
+    where = _key(first["loc"]) or "(top level)"
     kind = first["type"]
     if kind == "extra_forbidden":
         import difflib
@@ -157,18 +239,34 @@ def pydantic_error_line(source: str, err: ValidationError) -> str:
         what = "is required but missing"
     else:
         what = first["msg"].removeprefix("Value error, ")
+        for phrase, said in _PHRASES:
+            what = what.replace(phrase, said)
         if "input" in first and not isinstance(first["input"], dict | list):
-            what += f" (got {first['input']!r})"
+            what += f" (got {_plain(first['input'])})"
     more = f" (+{len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
-    return f"{source}: field '{where}' {what}{more}"
+    named = [k for k in (flags or {}) if where == k or where.startswith(f"{k}[")]
+    if named:
+        return f"{flags[named[0]]}{where[len(named[0]):]} {what}{more}"  # type: ignore[index]
+    return f"{source}: key '{where}' {what}{more}"
 
 
 def read_toml(path: Path, what: str) -> dict:
-    """Parse a TOML file or raise a one-line :class:`DarcError`."""
+    """Parse a TOML file (UTF-8, a leading BOM allowed) or raise a one-line :class:`DarcError`."""
+    if path.is_dir():
+        raise DarcError(f"{what} file {path} is a directory", "give the path of a .toml file")
     try:
-        return tomllib.loads(path.read_text())
+        raw = path.read_bytes()
     except FileNotFoundError:
         raise DarcError(f"{what} file {path} does not exist", "check the path") from None
+    except OSError as err:
+        raise DarcError(f"{what} file {path} cannot be read ({err.strerror or err})", "check the path") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise DarcError(f"{what} file {path} is not UTF-8 text (byte 0x{raw[err.start]:02x} at offset {err.start})",
+                        "save it as UTF-8") from None
+    try:  # tomllib refuses the byte-order mark some editors write first; it carries nothing in UTF-8
+        return tomllib.loads(text.removeprefix("\ufeff"))
     except tomllib.TOMLDecodeError as err:
         raise DarcError(f"{path} is not valid TOML ({err})", "fix the syntax") from None
 
@@ -180,6 +278,9 @@ def shipped_robot_names() -> list[str]:
 
 def load_robot_spec(name_or_path: str) -> tuple[RobotSpec, Path]:
     """Load and validate a robot TOML by shipped name or path; returns (spec, its folder)."""
+    if not name_or_path.strip():
+        raise DarcError("empty robot name", f"choose one of: {', '.join(shipped_robot_names())}, or pass a robot "
+                        "TOML path")
     candidate = Path(name_or_path)
     if candidate.suffix == ".toml" or candidate.exists():
         path = candidate
@@ -274,32 +375,124 @@ def _resolve_urdf(spec: RobotSpec, spec_dir: Path) -> tuple[Path, tuple[Path, ..
 
 def build_model(urdf_path: Path) -> pin.Model:
     """Pinocchio model from a URDF, or a one-line error naming what is wrong."""
+    if urdf_path.is_dir():
+        raise DarcError(f"URDF {urdf_path} is a directory", "give the path of a .urdf file")
     if not urdf_path.is_file():
         raise DarcError(f"URDF {urdf_path} does not exist", "check the path in --urdf or the robot TOML")
+    _check_inertials(urdf_path)
+    model, failure, printed = _parse_quietly(urdf_path)
+    said = _urdfdom_errors(printed)
+    if model is None:
+        reason = " ".join(str(failure).split())[:160]
+        if said:
+            reason += f": {'; '.join(said[:2])}"
+        raise DarcError(f"URDF {urdf_path} could not be parsed ({reason})", "fix or replace the URDF")
+    if said:  # urdfdom skipped what it could not read (a bad number becomes 0) and carried on
+        raise DarcError(f"URDF {urdf_path} has parts urdfdom could not read ({'; '.join(said[:2])})",
+                        "fix those elements of the URDF")
+    return model
+
+
+def _parse_quietly(urdf_path: Path) -> tuple[pin.Model | None, Exception | None, str]:
+    """Parse with urdfdom's own messages (C++, written to fd 2) caught, so darc's one line is the only one."""
+    model, failure = None, None
+    sys.stderr.flush()
     try:
-        return pin.buildModelFromUrdf(str(urdf_path))
-    except (RuntimeError, ValueError) as err:
-        reason = " ".join(str(err).split())[:160]
-        raise DarcError(f"URDF {urdf_path} could not be parsed ({reason})", "fix or replace the URDF") from None
+        saved = os.dup(2)
+    except OSError:  # no stderr at all: nothing to keep clean
+        saved = -1
+    with tempfile.TemporaryFile() as sink:
+        if saved >= 0:
+            os.dup2(sink.fileno(), 2)
+        try:
+            model = pin.buildModelFromUrdf(str(urdf_path))
+        except (RuntimeError, ValueError) as err:
+            failure = err
+        finally:
+            if saved >= 0:
+                os.dup2(saved, 2)
+                os.close(saved)
+        sink.seek(0)
+        printed = sink.read().decode(errors="replace")
+    return model, failure, printed
+
+
+def _urdfdom_errors(printed: str) -> list[str]:
+    """urdfdom's ``Error:`` messages without their C++ source locations."""
+    found = re.findall(r"Error:\s+(.*?)\s+at line \d+ in \S+?\.(?:cpp|hpp|h)", printed, re.S)
+    return [" ".join(m.split()) for m in found]
+
+
+def _check_inertials(urdf_path: Path) -> None:
+    """Every link's mass finite and ≥ 0, its inertia finite and positive semi-definite (urdfdom turns a NaN
+    mass into 0 with a message, and takes a negative one)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(urdf_path).getroot()
+    except (ET.ParseError, UnicodeError, ValueError):
+        return  # not XML: Pinocchio's parser says so
+    for link in root.iter("link"):
+        inertial = link.find("inertial")
+        if inertial is None:
+            continue
+        name = link.get("name", "?")
+        where = f"URDF {urdf_path.name}: link '{name}'"
+        mass_el = inertial.find("mass")
+        mass = _number(mass_el.get("value", "0") if mass_el is not None else "0", f"{where} mass")
+        if not math.isfinite(mass) or mass < 0:
+            raise DarcError(f"{where} has mass {mass:g} kg", "a mass is a finite number ≥ 0 kg")
+        el = inertial.find("inertia")
+        keys = ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")
+        ixx, iyy, izz, ixy, ixz, iyz = (_number(el.get(k, "0") if el is not None else "0", f"{where} inertia {k}")
+                                        for k in keys)
+        values = (ixx, iyy, izz, ixy, ixz, iyz)
+        if not all(math.isfinite(v) for v in values):
+            bad = keys[[math.isfinite(v) for v in values].index(False)]
+            raise DarcError(f"{where} has inertia {bad} = {values[keys.index(bad)]:g}",
+                            "every inertia entry is a finite number (kg·m²)")
+        moments = np.linalg.eigvalsh(np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]]))
+        if moments[0] < -1e-9 * max(1.0, float(np.abs(moments).max())):
+            raise DarcError(f"{where} has an inertia that is not positive semi-definite (principal moments "
+                            f"{np.round(moments, 9).tolist()} kg·m²)", "fix ixx..iyz of that link")
+
+
+def _number(text: str, what: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise DarcError(f"{what} is '{text}', not a number", "fix the URDF") from None
 
 
 def _check_dof(model: pin.Model, urdf_path: Path) -> None:
     if model.nv != DOF or model.nq != DOF:
-        kinds = ", ".join(f"{model.names[i]}:{model.joints[i].shortname()}" for i in range(1, model.njoints))
+        kinds = ", ".join(f"{model.names[i]}:{model.joints[i].shortname().removeprefix('JointModel')}"
+                          for i in range(1, model.njoints))
+        has = (f"{model.nv} actuated DOF" if model.nq == model.nv
+               else f"{model.nq} coordinates (nq) and {model.nv} velocities (nv)")
         raise DarcError(
-            f"{urdf_path.name} has {model.nv} actuated DOF ({kinds}); darc's task-space control needs exactly 6"
-            " (a square 6×6 Jacobian), with revolute/prismatic joints",
-            "fix the joints in the URDF (mimic/fixed joints are fine) or pick a 6-DOF robot",
+            f"{urdf_path.name} has {has} ({kinds}); darc's task-space control needs exactly 6 (a square 6×6"
+            " Jacobian): a fixed-base arm with 6 revolute/prismatic joints, nq = nv = 6",
+            "fix the joints in the URDF (mimic/fixed joints are fine; no continuous, floating or planar joints)"
+            " or pick a 6-DOF robot",
         )
 
 
 def _ee_frame_id(model: pin.Model, ee_frame: str, urdf_path: Path) -> int:
-    if not model.existFrame(ee_frame):
-        frames = ", ".join(f.name for f in model.frames if f.name != "universe")
+    frames = ", ".join(dict.fromkeys(f.name for f in model.frames if f.name != "universe"))
+    if not ee_frame.strip():
+        raise DarcError("empty EE frame name", f"use --ee-frame with one of: {frames}")
+    matches = [i for i, f in enumerate(model.frames) if f.name == ee_frame]
+    if not matches:
         raise DarcError(
             f"{urdf_path.name} has no frame '{ee_frame}'", f"use --ee-frame with one of: {frames}"
         )
-    return model.getFrameId(ee_frame)
+    if len(matches) > 1:
+        kinds = ", ".join(f"{str(model.frames[i].type).rsplit('.', 1)[-1].lower()} '{ee_frame}' on joint "
+                          f"{model.names[model.frames[i].parentJoint]}" for i in matches)
+        raise DarcError(f"{urdf_path.name}: EE frame name '{ee_frame}' matches {len(matches)} frames ({kinds})",
+                        "rename the link or the joint in the URDF so the EE frame is unambiguous")
+    return matches[0]
 
 
 def _check_home(robot: Robot) -> None:
@@ -315,12 +508,39 @@ def _check_home(robot: Robot) -> None:
             f" [{robot.q_min[i]:.4f}, {robot.q_max[i]:.4f}] (margin {margin} rad)",
             "choose a home pose inside the limits",
         )
+    _check_mass_matrix(robot.model, q, f"robot '{robot.name}'")
     sigma = TaskSpaceModel(robot).singularity(q).sigma_min
     if sigma < robot.spec.singular_threshold:
         raise DarcError(
             f"robot '{robot.name}': home pose is singular (σ_min(J) = {sigma:.2e} <"
             f" {robot.spec.singular_threshold})",
             "choose a home pose away from singularities",
+        )
+
+
+def _check_mass_matrix(model: pin.Model, q: np.ndarray, where: str) -> None:
+    """M(q) (armature included) must be positive definite: a joint that moves no inertia has no dynamics."""
+    M = pin.crba(model, model.createData(), q)
+    M = 0.5 * (M + M.T)
+    moments = np.linalg.eigvalsh(M)
+    if not np.all(np.isfinite(M)) or moments[0] <= 1e-12 * max(1.0, float(moments[-1])):
+        j = int(np.argmin(np.diag(M)))
+        raise DarcError(f"{where}: the joint-space mass matrix is singular (smallest eigenvalue {moments[0]:.3g}; "
+                        f"joint {model.names[j + 1]} moves {M[j, j]:.3g} kg·m²)",
+                        "give the links after that joint mass and inertia (or the joint armature)")
+
+
+def check_start(robot: Robot, q_d0: np.ndarray, offset: np.ndarray) -> None:
+    """The plant's start ``q(0) = q_d(0) + plant.initial_offset`` lies inside the joint limits."""
+    q = np.asarray(q_d0, dtype=float) + np.asarray(offset, dtype=float)
+    outside = np.flatnonzero(~np.isfinite(q) | (q < robot.q_min) | (q > robot.q_max))
+    if outside.size:
+        i = int(outside[0])
+        raise DarcError(
+            f"plant.initial_offset[{i}] = {offset[i]:g} rad puts the start q(0)[{i}] = {q[i]:.4f} rad outside "
+            f"joint {robot.model.names[i + 1]}'s limits [{robot.q_min[i]:.4f}, {robot.q_max[i]:.4f}] "
+            f"(q_d(0)[{i}] = {q_d0[i]:.4f} rad)",
+            "use a smaller plant.initial_offset",
         )
 
 
@@ -430,12 +650,16 @@ def _default_home(model: pin.Model, ee_frame: str) -> np.ndarray:
 @cache
 def _load_cached(name: str, urdf: str | None, ee_frame: str | None) -> Robot:
     if urdf is not None:
+        if not urdf.strip():
+            raise DarcError("empty URDF path (--urdf '')", "give the path of a .urdf file")
         urdf_path = Path(urdf)
         if ee_frame is None:
             raise DarcError("--urdf needs --ee-frame", "name the end-effector frame with --ee-frame NAME")
         model = build_model(urdf_path)
         _check_dof(model, urdf_path)
         fid = _ee_frame_id(model, ee_frame, urdf_path)
+        middle = 0.5 * (np.maximum(model.lowerPositionLimit, -np.pi) + np.minimum(model.upperPositionLimit, np.pi))
+        _check_mass_matrix(model, middle, f"URDF {urdf_path.name}")  # before its defaults divide by M
         spec = _user_spec(urdf_path, ee_frame, model)
         package_dirs = _user_package_dirs(urdf_path)
     else:

@@ -20,7 +20,7 @@ from darc_cli.loop import Trace, run_loop
 from darc_cli.metrics import Metrics, compute_metrics
 from darc_cli.plant import Plant, true_parameters
 from darc_cli.reference import DesiredTrajectory, desired_trajectory
-from darc_cli.robot import Robot
+from darc_cli.robot import Robot, check_start
 
 __all__ = ["Prepared", "SimulationResult", "prepare", "simulate"]
 
@@ -78,6 +78,7 @@ def prepare(config: RunConfig | dict[str, Any] | str | Path | None = None, robot
     cfg, robot = (config, robot) if isinstance(config, RunConfig) and robot is not None else _as_config(config)
     desired = desired_trajectory(robot, cfg.trajectory, cfg.rate, cfg.duration or 0.0, cfg.controller.parameters)
     controller = build_controller(robot, desired, cfg.controller)
+    check_start(robot, desired.q_d[0], np.array(cfg.plant.initial_offset))  # before any folder is made
     plant = Plant(robot, cfg, q0=desired.q_d[0] + np.array(cfg.plant.initial_offset))
     theta_true = true_parameters(robot, cfg, controller.parameter_names, cfg.steps())
     return Prepared(cfg, robot, desired, controller, plant, theta_true)

@@ -90,16 +90,16 @@ def test_run_folders_are_never_overwritten(tmp_path: Path) -> None:
 
 
 BAD = [
-    (["--controller", "lqr"], "controller.kind"),
+    (["--controller", "lqr"], "--controller must be 'pd'"),
     (["--scenario", "storm"], "unknown scenario 'storm'"),
-    (["--parameters", "mass"], "controller.parameters"),
+    (["--parameters", "mass"], "--parameters must be 'payload'"),
     (["--robot", "kuka"], "unknown robot 'kuka'"),
-    (["--duration", "0"], "'duration'"),
-    (["--duration", "-3"], "'duration'"),
+    (["--duration", "0"], "--duration must be > 0 (got 0)"),
+    (["--duration", "-3"], "--duration must be > 0 (got -3)"),
     (["--rate", "3000"], "not a whole number of nanoseconds"),
     (["--trajectory", "nope"], "nope"),
-    (["--seed", "-1"], "'seed'"),
-    (["--duration", "inf"], "'duration'"),
+    (["--seed", "-1"], "--seed must be ≥ 0 (got -1)"),
+    (["--duration", "inf"], "--duration must be a finite number (got inf)"),
     (["--duration", "1e7"], "GiB of arrays"),
 ]
 
