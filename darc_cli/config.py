@@ -249,8 +249,9 @@ def _validate(data: dict[str, Any], source: str, fix: str = "fix the value",
 
 
 #: keys that name something to load; an empty one is a missing name, not a name
-_NAMES = {"robot": "robot", "scenario": "scenario", "trajectory": "trajectory", "urdf": "URDF path",
-          "ee_frame": "EE frame", "controller.kind": "controller", "controller.parameters": "parameter set"}
+_NAMES = {"robot": "robot name", "scenario": "scenario name", "trajectory": "trajectory name", "urdf": "URDF path",
+          "ee_frame": "EE frame name", "controller.kind": "controller name",
+          "controller.parameters": "parameter set name"}
 
 
 def _check_names(data: dict[str, Any], source: str, flags: dict[str, str]) -> None:
@@ -267,7 +268,7 @@ def _check_names(data: dict[str, Any], source: str, flags: dict[str, str]) -> No
                        "controller.parameters": "payload, friction or payload+friction",
                        "trajectory": "a trajectory name or spec path (see `darc trajectories`)",
                        "urdf": "the path of a .urdf file", "ee_frame": "the end-effector frame's name"}
-            raise DarcError(f"empty {what} name ({where})", f"give {choices[key]}")
+            raise DarcError(f"empty {what} ({where})", f"give {choices[key]}")
 
 
 def _leaves(data: dict[str, Any], prefix: str = "") -> set[str]:
@@ -309,6 +310,8 @@ def resolve_config(
     flags = dict(overrides or {})
     names = flag_names or {}
     if file is not None:
+        if not str(file).strip():
+            raise DarcError("empty config path (--config '')", "give the path of a config TOML")
         data = read_toml(Path(file), "config")
         source = str(file)
         _validate(data, source)
@@ -421,8 +424,9 @@ def _robot_layer(spec: Any, parameters: str, friction_scale: float) -> dict[str,
     controller: dict[str, Any] = {name: _tuple(getattr(gains, name)) for name in names}
     controller |= {"k_e": float(gains.k_e), "gamma": bounds["gamma"], "theta_min": bounds["min"],
                    "theta_max": bounds["max"], "theta_nominal": bounds["nominal"]}
-    plant = {"viscous": _tuple(np.array(spec.friction.viscous) * friction_scale),
-             "coulomb": _tuple(np.array(spec.friction.coulomb) * friction_scale)}
+    with np.errstate(over="ignore"):  # an overflow is refused by the caller, in one line
+        plant = {"viscous": _tuple(np.array(spec.friction.viscous) * friction_scale),
+                 "coulomb": _tuple(np.array(spec.friction.coulomb) * friction_scale)}
     return {"controller": controller, "plant": plant}
 
 
@@ -531,8 +535,8 @@ def _check_bounds(c: ControllerConfig, n_theta: int) -> None:
 
 def _check_rate_range(rate: float, said: _Words) -> None:
     if not 1.0 <= rate <= 1e6:
-        raise DarcError(f"control rate {said.value('rate', rate)} Hz is outside 1 Hz … 1 MHz (a period of 1 s down "
-                        "to 1 µs)", "choose a rate such as 1000, 500, 2000 or 250 Hz")
+        raise DarcError(f"{said.value('rate', rate)} Hz is outside the control rates 1 Hz … 1 MHz (a period of 1 s "
+                        "down to 1 µs)", "choose a rate such as 1000, 500, 2000 or 250 Hz")
 
 
 def _check_rate(rate: float, substeps: int, duration: float, said: _Words) -> None:
@@ -541,7 +545,7 @@ def _check_rate(rate: float, substeps: int, duration: float, said: _Words) -> No
     period_ns = 1e9 / rate
     if abs(period_ns - round(period_ns)) > 1e-6 or round(period_ns) < 1000:
         raise DarcError(
-            f"control rate {said.value('rate', rate)} Hz has a period of {period_ns:.3f} ns, not a whole number of "
+            f"{said.value('rate', rate)} Hz has a period of {period_ns:.3f} ns, not a whole number of "
             "nanoseconds ≥ 1 µs",
             "choose a rate such as 1000, 500, 2000 or 250 Hz",
         )

@@ -66,10 +66,11 @@ class _Strict(BaseModel):
 
 
 def _six(name: str, v: list[float], positive: bool = False) -> list[float]:
+    """``name`` is the key the error line already names; the message says only what is wrong."""
     if len(v) != SIX:
-        raise ValueError(f"{name} needs {SIX} values, got {len(v)}")
+        raise ValueError(f"needs {SIX} values, got {len(v)}")
     if positive and min(v) <= 0:
-        raise ValueError(f"{name} must be positive (got {v})")
+        raise ValueError(f"must be positive: every entry > 0 (got {v})")
     return v
 
 
@@ -94,7 +95,7 @@ class ControllerDefaults(_Strict):
     def _nonneg(cls, v: list[float], info) -> list[float]:  # type: ignore[no-untyped-def]
         _six(info.field_name, v)
         if min(v) < 0:
-            raise ValueError("delta_d must be ≥ 0")
+            raise ValueError(f"must be ≥ 0 (got {v})")
         return v
 
 
