@@ -384,9 +384,8 @@ def build_model(urdf_path: Path) -> pin.Model:
     model, failure, printed = _parse_quietly(urdf_path)
     said = _urdfdom_errors(printed)
     if model is None:
-        reason = " ".join(str(failure).split())[:160]
-        if said:
-            reason += f": {'; '.join(said[:2])}"
+        # urdfdom's own words say what is wrong; Pinocchio's only that something is
+        reason = "; ".join(said[:2]) if said else " ".join(str(failure).split())[:160]
         raise DarcError(f"URDF {urdf_path} could not be parsed ({reason})", "fix or replace the URDF")
     if said:  # urdfdom skipped what it could not read (a bad number becomes 0) and carried on
         raise DarcError(f"URDF {urdf_path} has parts urdfdom could not read ({'; '.join(said[:2])})",
@@ -432,6 +431,12 @@ def _check_inertials(urdf_path: Path) -> None:
     try:
         root = ET.parse(urdf_path).getroot()
     except (ET.ParseError, UnicodeError, ValueError):
+        raw = urdf_path.read_bytes()
+        try:
+            raw.decode("utf-8")
+        except UnicodeDecodeError as err:  # and no XML declaration naming another encoding
+            raise DarcError(f"URDF {urdf_path} is not UTF-8 text (byte 0x{raw[err.start]:02x} at offset "
+                            f"{err.start})", "save it as UTF-8") from None
         return  # not XML: Pinocchio's parser says so
     for link in root.iter("link"):
         inertial = link.find("inertial")
