@@ -455,6 +455,7 @@ def _fill_defaults(cfg: RunConfig, robot: Robot, words: _Words | None = None) ->
             f"{robot.name}'s rated payload {spec.payload_limit:g} kg",
             "lower plant.payload.mass (or mass_fraction ≤ 1)",
         )
+    _check_finite_plant(cfg, robot, float(mass), said)
     plant = cfg.plant.model_copy(
         update={
             "payload": payload.model_copy(update={"mass": float(mass), "mass_fraction": None}),
@@ -477,6 +478,22 @@ def _fill_defaults(cfg: RunConfig, robot: Robot, words: _Words | None = None) ->
     except ValidationError as err:
         raise DarcError(pydantic_error_line("the resolved config", err), "check the values it came from") from None
     return out
+
+
+def _check_finite_plant(cfg: RunConfig, robot: Robot, mass: float, said: _Words) -> None:
+    """The plant's true inertial parameters (links × link_scale, the payload's m, m·c, I + m‖c‖²) are finite."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        links = np.array([robot.model.inertias[j].toDynamicParameters() for j in range(1, robot.model.njoints)])
+        scaled = links * np.array(cfg.plant.link_scale)[: len(links), None]
+        if not np.all(np.isfinite(scaled)):
+            i = int(np.flatnonzero(~np.all(np.isfinite(scaled), axis=1))[0])
+            raise DarcError(f"{said('plant.link_scale')}[{i}] = {cfg.plant.link_scale[i]:g} makes link {i + 1}'s "
+                            "inertial parameters overflow to inf", "use link scales near 1")
+        com = np.array(cfg.plant.payload.com)
+        payload = np.array([mass, *(mass * com), mass * float(com @ com) + max(cfg.plant.payload.inertia)])
+        if not np.all(np.isfinite(payload)):
+            raise DarcError(f"a payload of {mass:g} kg with its centre of mass at {com.tolist()} m has inertial "
+                            "parameters that overflow to inf", "put plant.payload.com within reach of the flange")
 
 
 #: doubles held per control step: reference (≈ 50 + 6 per θ), trace (≈ 100 + 2 per θ), plant and gains

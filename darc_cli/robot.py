@@ -193,7 +193,6 @@ _PHRASES = (
     ("Input should be a valid string", "must be a string (in quotes)"),
     ("Input should be a valid list", "must be a list [...]"),
     ("Input should be a valid tuple", "must be a list [...]"),
-    ("Input should be a valid dictionary or instance of", "must be a table, not a value: "),
     ("String should have at least 1 character", "must not be empty"),
     ("Input should be", "must be"),
     ("greater than or equal to", "≥"),
@@ -236,15 +235,26 @@ def pydantic_error_line(source: str, err: ValidationError, flags: dict[str, str]
         missing = [str(e["loc"][-1]) for e in errors if e["type"] == "missing" and e["loc"][:-1] == first["loc"][:-1]]
         close = difflib.get_close_matches(str(first["loc"][-1]), missing, n=1)
         what = f"is not a known field (did you mean '{close[0]}'?)" if close else "is not a known field (remove it)"
+    elif kind == "missing" and first["loc"] and isinstance(first["loc"][-1], int):  # a list too short
+        short = [e for e in errors if e["type"] == "missing" and e["loc"][:-1] == first["loc"][:-1]]
+        where = _key(first["loc"][:-1])
+        what = f"needs {int(first['loc'][-1]) + len(short)} values (got {first['loc'][-1]})"
+        errors = [e for e in errors if e not in short] or short[:1]
     elif kind == "missing":
         what = "is required but missing"
+    elif kind in ("dict_type", "model_type", "model_attributes_type"):
+        what = "must be a table, not a value"
     else:
         what = first["msg"].removeprefix("Value error, ")
         for phrase, said in _PHRASES:
             what = what.replace(phrase, said)
+        what = re.sub(r"(?:Tuple|List) should have at most (\d+) items? after validation, not (\d+)",
+                      r"needs \1 values (got \2)", what)
+        what = re.sub(r"(?:Tuple|List) should have at least (\d+) items? after validation, not (\d+)",
+                      r"needs at least \1 values (got \2)", what)
         if "input" in first and not isinstance(first["input"], dict | list):
             what += f" (got {_plain(first['input'])})"
-    more = f" (+{len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
+    more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
     named = [k for k in (flags or {}) if where == k or where.startswith(f"{k}[")]
     if named:
         return f"{flags[named[0]]}{where[len(named[0]):]} {what}{more}"  # type: ignore[index]

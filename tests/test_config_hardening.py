@@ -159,6 +159,9 @@ BAD_VALUES = [
     ("[sensing]\nvelocity_noise = nan\n", "key 'sensing.velocity_noise' must be a finite number"),
     ("[sensing]\nencoder_resolution = -1e-5\n", "key 'sensing.encoder_resolution' must be ≥ 0"),
     ("[disturbance]\nwrench = [1, 1, 1, 1, 1, inf]\n", "key 'disturbance.wrench[5]' must be a finite number"),
+    ("controller = 5\n", "key 'controller' must be a table, not a value"),
+    ("[controller]\nK = [1, 2]\n", "key 'controller.K' needs 6 values (got 2)"),
+    ("[plant.payload]\ncom = [0, 0, 0, 0]\n", "key 'plant.payload.com' needs 3 values (got 4)"),
 ]
 
 
@@ -180,6 +183,8 @@ OVERFLOWS = [
     ("[plant]\nfriction_scale = 1e308\n", "plant.friction_scale = 1e+308 makes ur5's joint friction overflow"),
     ("[plant.payload]\nmass_fraction = 1e308\n", "payload mass inf kg"),
     ("[plant.payload]\nmass_fraction = 3.0\n", "payload mass 15 kg"),
+    ("[plant]\nlink_scale = [1e308, 1, 1, 1, 1, 1]\n", "plant.link_scale[0] = 1e+308 makes link 1's inertial"),
+    ("[plant.payload]\nmass = 1.0\ncom = [0, 1e200, 0]\n", "has inertial parameters that overflow to inf"),
     ("rate = 1e-300\n", "rate = 1e-300 Hz is outside the control rates"),
     ("rate = 3e300\n", "rate = 3e+300 Hz is outside the control rates"),
 ]
