@@ -494,6 +494,21 @@ def _check_dof(model: pin.Model, urdf_path: Path) -> None:
         )
 
 
+def _check_limits(model: pin.Model, urdf_path: Path) -> None:
+    """Each joint's limits: lower < upper, and effort and velocity limits > 0 (else the joint cannot move)."""
+    for j in range(1, model.njoints):
+        iq, iv, name = model.joints[j].idx_q, model.joints[j].idx_v, model.names[j]
+        lo, hi = model.lowerPositionLimit[iq], model.upperPositionLimit[iq]
+        if not lo < hi:
+            raise DarcError(f"URDF {urdf_path.name}: joint {name} has lower limit {lo:g} ≥ upper limit {hi:g}",
+                            "fix its <limit lower upper>")
+        for what, value, unit in (("effort", model.effortLimit[iv], "N·m or N"), ("velocity", model.velocityLimit[iv],
+                                                                                  "rad/s or m/s")):
+            if not value > 0:
+                raise DarcError(f"URDF {urdf_path.name}: joint {name} has {what} limit {value:g} {unit}: it cannot "
+                                "move", f"give it a positive <limit {what}>")
+
+
 def _ee_frame_id(model: pin.Model, ee_frame: str, urdf_path: Path) -> int:
     frames = ", ".join(dict.fromkeys(f.name for f in model.frames if f.name != "universe"))
     if not ee_frame.strip():
@@ -673,6 +688,7 @@ def _load_cached(name: str, urdf: str | None, ee_frame: str | None) -> Robot:
             raise DarcError("--urdf needs --ee-frame", "name the end-effector frame with --ee-frame NAME")
         model = build_model(urdf_path)
         _check_dof(model, urdf_path)
+        _check_limits(model, urdf_path)
         fid = _ee_frame_id(model, ee_frame, urdf_path)
         middle = 0.5 * (np.maximum(model.lowerPositionLimit, -np.pi) + np.minimum(model.upperPositionLimit, np.pi))
         _check_mass_matrix(model, middle, f"URDF {urdf_path.name}")  # before its defaults divide by M
@@ -685,6 +701,7 @@ def _load_cached(name: str, urdf: str | None, ee_frame: str | None) -> Robot:
         urdf_path, package_dirs = _resolve_urdf(spec, spec_dir)
         model = build_model(urdf_path)
         _check_dof(model, urdf_path)
+        _check_limits(model, urdf_path)
         fid = _ee_frame_id(model, spec.ee_frame, urdf_path)
     # Actuators are part of the nominal model: rnea/crba/aba include armature, the
     # inertial-parameter regressor does not (τ = Y_q π + armature ∘ q̈).

@@ -208,3 +208,18 @@ def test_a_urdf_that_is_not_utf8_is_named_and_a_bom_is_read(tmp_path: Path) -> N
     bom = tmp_path / "bom.urdf"
     bom.write_bytes(b"\xef\xbb\xbf" + PUMA_URDF.encode())
     assert _show_urdf(bom).exit_code == 0
+
+
+JOINT1_LIMIT = 'lower="-2.792526803190927" upper="2.792526803190927" effort="97.6" velocity="1.917"'
+
+
+@pytest.mark.parametrize(("limit", "needle"), [
+    ('lower="2.8" upper="-2.8" effort="97.6" velocity="1.917"', "joint1 has lower limit 2.8 ≥ upper limit -2.8"),
+    ('lower="-2.8" upper="2.8" effort="0" velocity="1.917"', "joint1 has effort limit 0"),
+    ('lower="-2.8" upper="2.8" effort="97.6" velocity="0"', "joint1 has velocity limit 0"),
+    ('lower="nan" upper="2.8" effort="97.6" velocity="1.917"', "lower value (nan) is not a valid float"),
+])
+def test_a_urdf_joint_that_cannot_move_is_refused(tmp_path: Path, limit: str, needle: str) -> None:
+    """Crossed position limits, a zero effort or velocity limit, a NaN limit: one line naming the joint."""
+    assert JOINT1_LIMIT in PUMA_URDF
+    one_line_error(_show_urdf(_urdf(tmp_path, PUMA_URDF.replace(JOINT1_LIMIT, limit, 1))), needle)
