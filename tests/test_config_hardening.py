@@ -122,17 +122,23 @@ def test_a_darc_written_config_edited_by_hand_keeps_the_edit(tmp_path: Path) -> 
 
 
 def test_saved_run_config_rebased_by_the_cli(tmp_path: Path) -> None:
-    """`--config RUN/config.toml -s nominal` (README) reruns a payload run as nominal; the seed given stays."""
+    """`--config RUN/config.toml -s nominal` / `-r ur10` / `-p payload` (README): inherited values follow the
+    new scenario, robot or set; the seed and duration the user gave stay."""
     first = tmp_path / "first"
     assert _simulate(first, "-s", "payload", "--seed", "5", "--duration", "0.05").exit_code == 0
     (run,) = [p for p in first.iterdir() if p.is_dir()]
-    second = tmp_path / "second"
-    result = _simulate(second, "--config", str(run / "config.toml"), "-s", "nominal")
-    assert result.exit_code == 0, result.output
-    written = _run_config(second)
-    assert written["scenario"] == "nominal" and written["seed"] == 5 and written["duration"] == 0.05
-    assert written["plant"]["payload"]["mass"] == 0.0 and written["plant"]["viscous"] == [0.0] * 6
-    assert written["darc"]["given"] == ["duration", "scenario", "seed"]
+    saved = str(run / "config.toml")
+    expected = {"-s": ("nominal", 0.0, [0.0] * 6, 22), "-r": ("ur10", 6.0, [4.0, 4.0, 2.0, 1.0, 1.0, 1.0], 22),
+                "-p": ("payload", 3.0, UR5_VISCOUS, 10)}
+    for flag, (value, mass, viscous, n_theta) in expected.items():
+        out = tmp_path / flag
+        result = _simulate(out, "--config", saved, flag, value)
+        assert result.exit_code == 0, result.output
+        written = _run_config(out)
+        assert written["seed"] == 5 and written["duration"] == 0.05
+        assert written["plant"]["payload"]["mass"] == mass and written["plant"]["viscous"] == viscous
+        assert len(written["controller"]["gamma"]) == n_theta
+        assert {"duration", "scenario", "seed"} <= set(written["darc"]["given"])
 
 
 # --------------------------------------------------------------------------
