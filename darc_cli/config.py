@@ -224,7 +224,8 @@ def load_scenario(name_or_path: str) -> dict[str, Any]:
     data = read_toml(path, "scenario")
     data.pop("description", None)
     if "darc" in data:
-        raise DarcError(f"{path}: a scenario has no [darc] table (darc writes it into run configs)", "remove it")
+        raise DarcError(f"{path}: a scenario has no darc table (darc writes one into the configs it resolves)",
+                        "remove it")
     _validate(data, str(path), "fix the scenario file")  # on its own, so an error names the scenario file
     return data
 

@@ -179,7 +179,7 @@ class RobotSpec(_Strict):
         for name, bounds, size in (("payload", self.payload, 10), ("friction_parameters", self.friction_parameters,
                                                                    2 * SIX)):
             if len(bounds.nominal) != size:
-                raise ValueError(f"[{name}] needs {size} values per row (got {len(bounds.nominal)})")
+                raise ValueError(f"{name} needs {size} values per row (got {len(bounds.nominal)})")
         return self
 
 
@@ -227,7 +227,7 @@ def pydantic_error_line(source: str, err: ValidationError, flags: dict[str, str]
     """
     errors = sorted(err.errors(), key=lambda e: e["type"] != "extra_forbidden")  # a typo explains the rest
     first = errors[0]
-    where = _key(first["loc"]) or "(top level)"
+    where = _key(first["loc"])
     kind = first["type"]
     if kind == "extra_forbidden":
         import difflib
@@ -258,7 +258,7 @@ def pydantic_error_line(source: str, err: ValidationError, flags: dict[str, str]
     named = [k for k in (flags or {}) if where == k or where.startswith(f"{k}[")]
     if named:
         return f"{flags[named[0]]}{where[len(named[0]):]} {what}{more}"  # type: ignore[index]
-    return f"{source}: key '{where}' {what}{more}"
+    return f"{source}: key '{where}' {what}{more}" if where else f"{source}: {what}{more}"
 
 
 def read_toml(path: Path, what: str) -> dict:

@@ -66,6 +66,10 @@ BAD_ROBOT = [
     ("limit_margin = 0.05", 'limit_margin = "0.05"', "key 'limit_margin' must be a number"),
     ('ee_frame = "tool0"', 'ee_frame = ""', "key 'ee_frame' must not be empty"),
     ('name = "ur5"', "name = 5", "key 'name' must be a string"),
+    ("nominal = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\nmin = [0.0, -1.0, -1.0, -1.0, 0.0, -0.2, 0.0, "
+     "-0.2, -0.2, 0.0]\nmax = [7.5, 1.0, 1.0, 1.0, 0.3, 0.2, 0.3, 0.2, 0.2, 0.3]\ngamma = [40.0, 100.0, 100.0, 100.0, "
+     "1.0, 1.0, 1.0, 1.0, 1.0, 1.0]", "nominal = [0.0]\nmin = [0.0]\nmax = [7.5]\ngamma = [40.0]",
+     "payload needs 10 values per row (got 1)"),
 ]
 
 
