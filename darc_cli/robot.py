@@ -65,8 +65,8 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
-def _six(name: str, v: list[float], positive: bool = False) -> list[float]:
-    """``name`` is the key the error line already names; the message says only what is wrong."""
+def _six(v: list[float], positive: bool = False) -> list[float]:
+    """Six values (the error line names the key; the message says only what is wrong)."""
     if len(v) != SIX:
         raise ValueError(f"needs {SIX} values, got {len(v)}")
     if positive and min(v) <= 0:
@@ -87,13 +87,13 @@ class ControllerDefaults(_Strict):
 
     @field_validator("K", "Lambda", "epsilon", "ct_Kp", "ct_Kd")
     @classmethod
-    def _positive(cls, v: list[float], info) -> list[float]:  # type: ignore[no-untyped-def]
-        return _six(info.field_name, v, positive=True)
+    def _positive(cls, v: list[float]) -> list[float]:
+        return _six(v, positive=True)
 
     @field_validator("delta_d")
     @classmethod
-    def _nonneg(cls, v: list[float], info) -> list[float]:  # type: ignore[no-untyped-def]
-        _six(info.field_name, v)
+    def _nonneg(cls, v: list[float]) -> list[float]:
+        _six(v)
         if min(v) < 0:
             raise ValueError(f"must be ≥ 0 (got {v})")
         return v
@@ -132,8 +132,8 @@ class FrictionSpec(_Strict):
 
     @field_validator("viscous", "coulomb")
     @classmethod
-    def _dissipative(cls, v: list[float], info) -> list[float]:  # type: ignore[no-untyped-def]
-        if min(_six(info.field_name, v)) < 0:
+    def _dissipative(cls, v: list[float]) -> list[float]:
+        if min(_six(v)) < 0:
             raise ValueError(f"must be ≥ 0: negative friction adds energy (got {v})")
         return v
 
@@ -164,12 +164,12 @@ class RobotSpec(_Strict):
     @field_validator("home")
     @classmethod
     def _home6(cls, v: list[float]) -> list[float]:
-        return _six("home", v)
+        return _six(v)
 
     @field_validator("armature")
     @classmethod
     def _armature6(cls, v: list[float]) -> list[float]:
-        if min(_six("armature", v)) < 0:
+        if min(_six(v)) < 0:
             raise ValueError(f"must be ≥ 0: a rotor inertia is not negative (got {v})")
         return v
 
