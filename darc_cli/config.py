@@ -444,7 +444,7 @@ def _fill_defaults(cfg: RunConfig, robot: Robot, words: _Words | None = None) ->
                         "friction overflow to inf", "use a smaller friction scale")
     ctrl = c.model_copy(update={k: v if getattr(c, k) is None else getattr(c, k)
                                 for k, v in layer["controller"].items()})
-    _check_bounds(ctrl, len(layer["controller"]["theta_min"]))
+    _check_bounds(ctrl, len(layer["controller"]["theta_min"]), said)
     payload = cfg.plant.payload
     mass = payload.mass
     if mass is None:
@@ -532,21 +532,24 @@ def _parameter_bounds(spec: Any, parameter_set: str) -> dict[str, tuple[float, .
     return {key: tuple(float(x) for part in parts for x in getattr(part, key)) for key in keys}
 
 
-def _check_bounds(c: ControllerConfig, n_theta: int) -> None:
+def _check_bounds(c: ControllerConfig, n_theta: int, said: _Words) -> None:
+    keys = ("controller.theta_min", "controller.theta_max", "controller.theta_nominal", "controller.gamma")
+    mine = [k for k in keys if said(k) != k]  # which of them the user's file set, to name it
+    where = f"{said(mine[0]).partition(': ')[0]}: " if mine else ""
     lo, hi, nom, gamma = (np.array(x) for x in (c.theta_min, c.theta_max, c.theta_nominal, c.gamma))
     if {lo.size, hi.size, nom.size, gamma.size} != {n_theta}:
         raise DarcError(
-            f"controller.theta_min/theta_max/theta_nominal/gamma have sizes {lo.size}/{hi.size}/{nom.size}/"
+            f"{where}controller.theta_min/theta_max/theta_nominal/gamma have sizes {lo.size}/{hi.size}/{nom.size}/"
             f"{gamma.size}, but parameter set '{c.parameters}' has {n_theta} parameters",
             "give one value per parameter of the set (or leave them out for the robot's defaults)",
         )
     if np.any(lo > hi):
         i = int(np.flatnonzero(lo > hi)[0])
-        raise DarcError(f"theta_min[{i}] = {lo[i]:g} > theta_max[{i}] = {hi[i]:g}", "swap or fix the bounds")
+        raise DarcError(f"{where}theta_min[{i}] = {lo[i]:g} > theta_max[{i}] = {hi[i]:g}", "swap or fix the bounds")
     if np.any((nom < lo) | (nom > hi)):
         i = int(np.flatnonzero((nom < lo) | (nom > hi))[0])
         raise DarcError(
-            f"theta_nominal[{i}] = {nom[i]:g} is outside [{lo[i]:g}, {hi[i]:g}]",
+            f"{where}theta_nominal[{i}] = {nom[i]:g} is outside [{lo[i]:g}, {hi[i]:g}]",
             "θ̂(0) must lie inside the projection bounds",
         )
 

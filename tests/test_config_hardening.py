@@ -100,6 +100,13 @@ def test_a_darc_written_config_keeps_what_the_user_gave_even_if_it_equals_the_ol
     assert rebased.plant.payload.mass == 3.0 and rebased.seed == 4
 
 
+def test_a_new_trajectory_flag_rebases_the_inherited_duration(tmp_path: Path) -> None:
+    """`-t helix` on a saved circle run: the circle's duration was inherited, so helix's own applies."""
+    saved = _darc_written(tmp_path, {"scenario": "payload"})
+    moved, _ = resolve_config(saved, {"trajectory": "helix"})
+    assert moved == resolve_config(None, {"scenario": "payload", "trajectory": "helix"})[0]
+
+
 def test_inherited_keys_follow_the_new_scenario_even_if_equal_to_it(tmp_path: Path) -> None:
     """A payload run rebased onto disturbance: inherited friction_scale (1.0 in both) stays 1.0, the
     inherited 3 kg payload becomes disturbance's none, and disturbance's wrench arrives."""
@@ -293,3 +300,6 @@ def test_a_files_error_names_the_file_and_the_key(tmp_path: Path) -> None:
     _refused(tmp_path / "runs", "--config", str(bad), needles=(f"{bad}: plant.substeps = 3 does not divide",))
     bad = _write(tmp_path / "D.toml", "rate = 3000\n")
     _refused(tmp_path / "runs", "--config", str(bad), needles=(f"{bad}: rate = 3000 Hz has a period",))
+    bad = _write(tmp_path / "E.toml", "[controller]\nparameters = 'payload'\n"
+                                      "theta_nominal = [8.0, 0, 0, 0, 0, 0, 0, 0, 0, 0]\n")
+    _refused(tmp_path / "runs", "--config", str(bad), needles=(f"{bad}: theta_nominal[0] = 8 is outside",))
