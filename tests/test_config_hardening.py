@@ -128,6 +128,15 @@ def test_a_darc_written_config_edited_by_hand_keeps_the_edit(tmp_path: Path) -> 
     assert "plant.coulomb" in cfg.darc.given  # type: ignore[union-attr]
 
 
+def test_a_resolved_config_handed_back_keeps_its_provenance() -> None:
+    """`simulate(RunConfig)` re-resolves it to itself, [darc] table included (what the user gave stays known)."""
+    from darc_cli.simulation import prepare
+
+    cfg, _ = resolve_config(None, {"scenario": "payload", "seed": 3, "duration": 0.05})
+    assert prepare(cfg).config == cfg and cfg.darc is not None
+    assert cfg.darc.given == ("duration", "scenario", "seed")
+
+
 def test_saved_run_config_rebased_by_the_cli(tmp_path: Path) -> None:
     """`--config RUN/config.toml -s nominal` / `-r ur10` / `-p payload` (README): inherited values follow the
     new scenario, robot or set; the seed and duration the user gave stay."""
