@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
 import numpy as np
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from darc_cli.errors import DarcError
@@ -33,7 +34,7 @@ if TYPE_CHECKING:
 
     from darc_cli.reference import DesiredTrajectory, Excitation
     from darc_cli.robot import Robot
-    from darc_cli.trajectories import Samples, Trajectory
+    from darc_cli.trajectories import Samples, Trajectory, TrajectorySpec
 
 __all__ = ["trajectories_app"]
 
@@ -110,7 +111,8 @@ def trajectories(ctx: typer.Context) -> None:
         per_robot = ", ".join(
             f"{robot}: skip" if o.skip else f"{robot}: ×{o.scale:g}" for robot, o in sorted(spec.robots.items())
         )
-        table.add_row(path.stem, spec.kind, f"{traj.duration:.2f}", _yes(traj.closed), per_robot, spec.description)
+        table.add_row(escape(path.stem), spec.kind, f"{traj.duration:.2f}", _yes(traj.closed), escape(per_robot),
+                      escape(spec.description))
     _console().print(table)
     _console().print("NAME may also be a path to your own .toml spec or .csv of waypoints (t,x,y,z,qx,qy,qz,qw).")
 
@@ -120,15 +122,26 @@ def trajectories(ctx: typer.Context) -> None:
 # --------------------------------------------------------------------------
 
 
-def _reference(robot: Robot, name: str) -> tuple[Trajectory, float, str | None]:
-    """The trajectory at the robot's home pose with its per-robot scale, and the spec's skip reason if any."""
+def _reference(robot: Robot, name: str) -> tuple[TrajectorySpec, Trajectory, float, str | None]:
+    """The spec, its trajectory at the robot's home pose with its per-robot scale, and its skip reason if any."""
     from darc_cli.taskspace import TaskSpaceModel
     from darc_cli.trajectories import build_trajectory, load_trajectory_spec, robot_override
 
     spec = load_trajectory_spec(name)
     override = robot_override(spec, robot.name)
     p0, R0 = TaskSpaceModel(robot).pose(robot.q_home)
-    return build_trajectory(spec, p0, R0, scale=override.scale), override.scale, override.skip
+    return spec, build_trajectory(spec, p0, R0, scale=override.scale), override.scale, override.skip
+
+
+def _check_rate(rate: float, spec: TrajectorySpec, duration: float, parameters: str) -> None:
+    """Refuse ``--rate`` as ``darc simulate`` would (same function), after naming a feature it cannot resolve."""
+    from darc_cli.reference import check_control_rate
+    from darc_cli.taskspace import parameter_names
+
+    if not (math.isfinite(rate) and rate > 0):
+        raise DarcError(f"--rate must be a number > 0 Hz, finite (got {rate:g})", "e.g. --rate 1000")
+    n_theta = len(parameter_names(parameters, [f"joint{i}" for i in range(1, 7)]))
+    check_control_rate(rate, duration, n_theta, spec)
 
 
 def _norms(samples: Samples) -> dict[str, np.ndarray]:
@@ -153,22 +166,33 @@ def show(
     urdf: UrdfOpt = None,
     ee_frame: EeOpt = None,
     png: Annotated[
-        Path | None, typer.Option("--png", help="Save a figure: 3-D path and speed/acceleration profiles.")
+        str | None, typer.Option("--png", help="Save a figure: 3-D path and speed/acceleration profiles.")
     ] = None,
+    rate: Annotated[
+        float, typer.Option("--rate", help="Control rate, Hz: the reference is sampled as a simulation would.")
+    ] = SHOW_RATE,
 ) -> None:
     """Duration, path length, peak linear/angular speed and acceleration of the reference on a robot."""
+    from darc_cli.trajectories import unresolved_motion
+
+    target = _png_target(png) if png is not None else None  # before any work: a bad path is the only output
     bot = _robot(robot, urdf, ee_frame)
-    traj, scale, skip = _reference(bot, name)
-    n = max(2, math.ceil(traj.duration * SHOW_RATE) + 1)
+    spec, traj, scale, skip = _reference(bot, name)
+    _check_rate(rate, spec, traj.duration, "payload+friction")  # simulate's default parameter set
+    n = max(2, math.ceil(traj.duration * rate) + 1)
     samples = traj.sample(np.linspace(0.0, traj.duration, n))
+    unresolved = unresolved_motion(traj, samples)
+    if unresolved is not None:
+        raise DarcError(f"trajectory '{traj.name}' is not resolved at {rate:g} Hz: {unresolved}",
+                        "raise --rate or slow that part of the path")
     norms = _norms(samples)
-    if png is not None:  # first, so that a failure to save is the only output
-        _save_figure(png, traj, samples, norms, bot.name)
+    if target is not None:  # first, so that a failure to save is the only output
+        _save_figure(target, traj, samples, norms, bot.name)
     console = _console()
-    console.print(f"[bold]{traj.name}[/] on {bot.name} (positions scaled ×{scale:g}), "
+    console.print(f"[bold]{escape(traj.name)}[/] on {escape(bot.name)} (positions scaled ×{scale:g}), "
                   f"starting at the home EE pose p = {np.array2string(samples.p[0], precision=4)} m")
     if skip:
-        console.print(f"[yellow]note:[/] the spec says this path is not meant for {bot.name}: {skip}")
+        console.print(f"[yellow]note:[/] the spec says this path is not meant for {escape(bot.name)}: {escape(skip)}")
     table = Table(title="reference")
     for col in ("quantity", "value", "at t [s]"):
         table.add_column(col, justify="right")
@@ -184,8 +208,8 @@ def show(
         table.add_row(f"peak {key}", f"{norms[key][k]:.4f} {unit}", at)
     table.add_row("breakpoints (segment/blend ends)", str(len(traj.breakpoints)), "")
     console.print(table)
-    if png is not None:
-        console.print(f"figure saved to {png}")
+    if target is not None:
+        console.print(f"figure saved to {escape(str(target))}")
 
 
 def _save_figure(path: Path, traj: Trajectory, samples: Samples, norms: dict[str, np.ndarray], robot: str) -> None:
@@ -193,8 +217,6 @@ def _save_figure(path: Path, traj: Trajectory, samples: Samples, norms: dict[str
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    if path.parent and not path.parent.is_dir():
-        raise DarcError(f"cannot save the figure: folder {path.parent} does not exist", "create it or pick another")
     fig = Figure(figsize=(12, 6.5), layout="constrained")
     FigureCanvasAgg(fig)
     grid = fig.add_gridspec(2, 2, width_ratios=(1.1, 1.0))
@@ -212,7 +234,8 @@ def _save_figure(path: Path, traj: Trajectory, samples: Samples, norms: dict[str
     ax3.set_zlim(center[2] - half, center[2] + half)
     ax3.set_box_aspect((1.0, 1.0, 1.0))
     ax3.legend(loc="upper left")
-    ax3.set_title(f"{traj.name} on {robot}: EE path (world frame)")
+    title = f"{traj.name} on {robot}".replace("$", r"\$")  # user text, not mathtext
+    ax3.set_title(f"{title}: EE path (world frame)")
     t = samples.t
     for row, (lin, ang, lin_unit, ang_unit) in enumerate(
         (("linear speed", "angular speed", "m/s", "rad/s"),
@@ -230,10 +253,55 @@ def _save_figure(path: Path, traj: Trajectory, samples: Samples, norms: dict[str
         ax.grid(alpha=0.3)
         if row == 1:
             ax.set_xlabel("t [s]")
+    _write_atomically(path, lambda out: fig.savefig(out, format="png", dpi=100))
+
+
+def _png_target(text: str) -> Path:
+    """``--png``'s file, checked before any work: a regular file (or none yet) in an existing folder."""
+    if not text.strip():
+        raise DarcError("--png is empty", "give a file name, e.g. --png path.png")
+    path = Path(text)
+    if path.is_dir():
+        raise DarcError(f"--png {text} is a directory", "give a file name (e.g. inside it)")
+    if path.exists() and not path.is_file():
+        raise DarcError(f"--png {text} is not a regular file", "give a file name")
+    folder = path.parent
+    if not folder.exists():
+        raise DarcError(f"cannot save the figure: folder {folder} does not exist",
+                        "create it or pick another")
+    if not folder.is_dir():
+        raise DarcError(f"cannot save the figure: {folder} is not a folder", "pick another path")
+    return path
+
+
+def _write_atomically(path: Path, write: Callable[[Any], None]) -> None:
+    """Write through a temporary file beside ``path``, renamed over it only when complete.
+
+    Nothing but ``path`` itself is ever replaced, and a failed or interrupted write
+    leaves whatever was at ``path`` untouched (the temporary file is removed).
+    """
+    import os
+    import tempfile
+
     try:
-        fig.savefig(path, format="png", dpi=100)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     except OSError as err:
-        raise DarcError(f"cannot save the figure to {path} ({err.strerror or err})", "pick a writable path") from None
+        raise DarcError(f"cannot save the figure in {path.parent} ({err.strerror or err})",
+                        "pick a writable path") from None
+    try:
+        with os.fdopen(fd, "wb") as out:
+            write(out)
+        umask = os.umask(0)
+        os.umask(umask)
+        mode = path.stat().st_mode & 0o7777 if path.is_file() else 0o666 & ~umask  # as a plain open() would
+        os.chmod(tmp, mode)
+        os.replace(tmp, path)
+    except OSError as err:
+        raise DarcError(f"cannot save the figure to {path} ({err.strerror or err})",
+                        "pick a writable path") from None
+    finally:
+        if os.path.lexists(tmp):
+            os.unlink(tmp)  # darc made it in this command: the only file a failure removes
 
 
 # --------------------------------------------------------------------------
@@ -245,7 +313,7 @@ def _check_options(rate: float, parameters: str) -> None:
     from darc_cli.taskspace import PARAMETER_SETS
 
     if not (math.isfinite(rate) and rate > 0):
-        raise DarcError(f"--rate must be a number > 0 Hz (got {rate:g})", "e.g. --rate 1000")
+        raise DarcError(f"--rate must be a number > 0 Hz, finite (got {rate:g})", "e.g. --rate 1000")
     if parameters not in PARAMETER_SETS:
         raise DarcError(f"unknown parameter set '{parameters}'", f"use --parameters {' | '.join(PARAMETER_SETS)}")
 
@@ -271,10 +339,11 @@ def check(
 
     _check_options(rate, parameters)
     bot = _robot(robot, urdf, ee_frame)
-    traj, scale, _ = _reference(bot, name)  # the spec's skip is enforced by desired_trajectory
+    spec, traj, scale, _ = _reference(bot, name)  # the spec's skip is enforced by desired_trajectory
+    _check_rate(rate, spec, traj.duration, parameters)
     desired = desired_trajectory(bot, name, rate, traj.duration, parameters)
     console = _console()
-    console.print(f"[bold green]OK[/]: '{traj.name}' is feasible on {bot.name} at {rate:g} Hz "
+    console.print(f"[bold green]OK[/]: '{escape(traj.name)}' is feasible on {escape(bot.name)} at {rate:g} Hz "
                   f"({desired.steps} samples over {traj.duration:.3f} s, positions scaled ×{scale:g})")
     _print_feasibility(console, bot, desired)
     _print_excitation(console, excitation(desired), parameters)
@@ -289,12 +358,12 @@ def _print_feasibility(console: Console, robot: Robot, desired: DesiredTrajector
     fraction = np.abs(desired.qd_dot) / robot.v_max
     k, j = np.unravel_index(int(np.argmax(fraction)), fraction.shape)
     console.print(f"  peak joint speed: {100 * fraction[k, j]:.1f} % of its limit "
-                  f"(joint {j + 1} {joints[j]}: {abs(desired.qd_dot[k, j]):.3f} of {robot.v_max[j]:.2f} rad/s "
+                  f"(joint {j + 1} {escape(joints[j])}: {abs(desired.qd_dot[k, j]):.3f} of {robot.v_max[j]:.2f} rad/s "
                   f"at t = {t[k]:.3f} s)")
     room = np.minimum(desired.q_d - robot.q_min, robot.q_max - desired.q_d)
     k, j = np.unravel_index(int(np.argmin(room)), room.shape)
     side = "lower" if desired.q_d[k, j] - robot.q_min[j] <= robot.q_max[j] - desired.q_d[k, j] else "upper"
-    console.print(f"  closest approach to a joint limit: {room[k, j]:.3f} rad (joint {j + 1} {joints[j]} at "
+    console.print(f"  closest approach to a joint limit: {room[k, j]:.3f} rad (joint {j + 1} {escape(joints[j])} at "
                   f"{desired.q_d[k, j]:.3f} rad, {side} limit, at t = {t[k]:.3f} s; margin "
                   f"{robot.spec.limit_margin:g} rad)")
 
@@ -305,7 +374,7 @@ def _print_excitation(console: Console, ex: Excitation, parameters: str) -> None
     console.print(f"  σ_min(W) = {ex.sigma_min:.3e}, σ_max(W) = {sv[0]:.3e}, condition number = {ex.condition:.3e}")
     unexcited = int(np.sum(sv <= UNEXCITED * sv[0])) if sv[0] > 0 else sv.size
     if ex.poorly_excited:
-        console.print(f"  poorly excited ({len(ex.poorly_excited)}): {', '.join(ex.poorly_excited)}")
+        console.print(f"  poorly excited ({len(ex.poorly_excited)}): {escape(', '.join(ex.poorly_excited))}")
     else:
         console.print("  poorly excited: none")
     if unexcited:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import uuid
 import zipfile
@@ -49,8 +50,10 @@ from darc_cli.trajectories import (
     Trajectory,
     TrajectorySpec,
     build_trajectory,
+    check_resolution,
     load_trajectory_spec,
     robot_override,
+    unresolved_motion,
 )
 
 __all__ = [
@@ -58,6 +61,7 @@ __all__ = [
     "Excitation",
     "Infeasible",
     "cache_dir",
+    "check_control_rate",
     "desired_trajectory",
     "excitation",
     "reference_for",
@@ -217,7 +221,8 @@ def desired_trajectory(
     """``q_d, q̇_d, q̈_d, Y_d, F_nom,d`` at ``rate`` over ``duration`` (raises :class:`DarcError` if infeasible)."""
     spec = load_trajectory_spec(trajectory)
     traj, s = reference_for(robot, trajectory, scale, spec)
-    steps = max(1, round(duration * rate))
+    check_resolution(spec, rate)
+    steps = _steps(duration, rate, len(parameter_names(parameter_set, list(robot.model.names[1:]))))
     key = _key(robot, trajectory, spec, s, rate, steps, parameter_set)
     if use_cache and key in _MEMORY:
         return _MEMORY[key]
@@ -240,6 +245,12 @@ def desired_trajectory(
                 pass
             return desired
     samples = traj.sample(np.arange(steps) / rate)
+    unresolved = unresolved_motion(traj, samples)
+    if unresolved is not None:
+        raise DarcError(
+            f"trajectory '{spec.name}' is not resolved at {rate:g} Hz: {unresolved}",
+            "raise the control rate or slow that part of the path",
+        )
     desired, bad = compute_desired(robot, samples, parameter_set)
     if bad is not None:
         raise DarcError(
@@ -255,6 +266,70 @@ def desired_trajectory(
         except OSError:  # a read-only or full disk costs the next run a recomputation, nothing else
             pass
     return desired
+
+
+def check_control_rate(rate: float, duration: float, n_theta: int, spec: TrajectorySpec | None = None) -> None:
+    """Refuse a control rate that ``darc simulate`` refuses for a run of ``duration`` s with ``n_theta`` parameters.
+
+    The rules are the simulation's own (:mod:`darc_cli.config`: a whole number of
+    nanoseconds ≥ 1 µs per period with the default substeps, at least two periods,
+    buffers that fit in memory; and, with ``spec``, the resolution check that
+    :func:`desired_trajectory` runs), so ``darc trajectories check/show --rate`` and
+    ``darc simulate --rate`` refuse the same rates. The guards before them keep
+    absurd numbers (NaN, ±inf, 1e-300) from reaching integer conversions.
+    """
+    from darc_cli import config  # the stage before this one: its rules are the simulation's
+
+    if not (isinstance(rate, int | float) and math.isfinite(rate) and rate > 0):
+        raise DarcError(f"control rate {rate!r} Hz must be a finite number > 0", "e.g. 1000 Hz")
+    if not math.isfinite(1e9 / rate):
+        raise DarcError(
+            f"control rate {rate:g} Hz has a period of {1.0 / rate:g} s, not a whole number of nanoseconds ≥ 1 µs",
+            "choose a rate such as 1000, 500, 2000 or 250 Hz",
+        )
+    if not (math.isfinite(duration) and duration > 0):
+        raise DarcError(f"duration {duration!r} s must be a finite number > 0", "give the run's length in seconds")
+    substeps = config.PlantConfig().substeps
+    config._check_rate(rate, substeps, math.inf)  # the period alone: a bad rate is named before what it misses
+    if spec is not None:
+        check_resolution(spec, rate)  # names the move, blend or interval too short for the rate
+    config._check_rate(rate, substeps, duration)
+    config._check_memory(duration, rate, n_theta)
+
+
+#: bytes held per reference sample: the samples, q_d and its rates, F_nom,d, and Y_d (per θ) with temporaries
+_BYTES_PER_SAMPLE, _BYTES_PER_THETA = 8 * 120, 8 * 12
+
+
+def _steps(duration: float, rate: float, n_theta: int) -> int:
+    """Samples of a reference of ``duration`` at ``rate``; refused before allocating if they would not fit.
+
+    Half of this machine's memory is the limit (``simulate`` checks its larger trace
+    buffers the same way before it gets here).
+    """
+    if not (isinstance(rate, int | float) and math.isfinite(rate) and rate > 0):
+        raise DarcError(f"control rate {rate!r} Hz must be a finite number > 0", "e.g. 1000 Hz")
+    if not (isinstance(duration, int | float) and math.isfinite(duration) and duration >= 0):
+        raise DarcError(f"duration {duration!r} s must be a finite number >= 0", "give the run's length in seconds")
+    samples = duration * rate
+    need = samples * (_BYTES_PER_SAMPLE + _BYTES_PER_THETA * n_theta)
+    have = _memory()
+    if not math.isfinite(samples) or (have is not None and need > 0.5 * have):
+        have_text = f"this machine's {have / 2**30:.0f} GiB" if have is not None else "any machine's memory"
+        raise DarcError(
+            f"a {duration:g} s reference at {rate:g} Hz has {samples:.3g} samples and needs ≈ {need / 2**30:.3g} GiB, "
+            f"more than half of {have_text}",
+            "shorten the duration or lower the control rate",
+        )
+    return max(1, round(samples))
+
+
+def _memory() -> int | None:
+    """Physical memory in bytes, None where the system does not say."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
 
 
 def _frozen(desired: DesiredTrajectory) -> DesiredTrajectory:

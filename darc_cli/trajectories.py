@@ -43,6 +43,7 @@ from typing import Annotated, Any, Literal, NamedTuple
 import numpy as np
 import pinocchio as pin
 from pydantic import (
+    AfterValidator,
     BaseModel,
     BeforeValidator,
     ConfigDict,
@@ -56,6 +57,10 @@ from darc_cli.errors import DarcError
 
 __all__ = [
     "CSV_COLUMNS",
+    "MAX_LENGTH",
+    "MAX_TIME",
+    "MIN_SAMPLES",
+    "MIN_TIME",
     "MIN_WAYPOINT_SPACING",
     "QUATERNION_TOLERANCE",
     "CircleSpec",
@@ -71,10 +76,12 @@ __all__ = [
     "Waypoint",
     "WaypointsSpec",
     "build_trajectory",
+    "check_resolution",
     "load_trajectory_spec",
     "robot_override",
     "shipped_trajectories",
     "trajectories_dir",
+    "unresolved_motion",
     "validate_trajectory_spec",
 ]
 
@@ -87,6 +94,33 @@ QUATERNION_TOLERANCE = 1e-6
 CSV_COLUMNS = ("t", "x", "y", "z", "qx", "qy", "qz", "qw")
 """Columns of a waypoint CSV: time (s), position offset from home (m), and the
 rotation offset from home as a unit quaternion, scalar last."""
+
+MAX_LENGTH = 1e3
+"""Largest length a spec may give (m): no robot reaches further; bigger is a typo."""
+
+MAX_ANGLE = 1e3
+"""Largest angle a spec may give (rad, ≈ 160 turns)."""
+
+MIN_TIME = 1e-9
+"""Shortest positive time a spec may give (s): the simulation clock ticks in whole nanoseconds."""
+
+MAX_TIME = 1e6
+"""Longest time a spec may give (s, ≈ 11.6 days), durations summed over the whole path included."""
+
+MAX_COUNT = 1e6
+"""Most turns or laps a spec may ask for."""
+
+MAX_SCALE = 1e3
+"""Largest per-robot scale."""
+
+MIN_SAMPLES = 8
+"""Control periods every timed feature of a path (a move, a blend, a ramp, a waypoint
+interval, a period of a circle or sine) must span for the sampled reference to resolve it."""
+
+RESOLUTION_TOLERANCE = 0.25
+"""How far (as a fraction of the path's largest per-sample change) the change between two
+samples may differ from the trapezoid integral of the sampled derivatives; a feature that
+spans MIN_SAMPLES control periods differs by ≤ 0.16 (minimum-jerk move) and far less when smooth."""
 
 _HOME_TOLERANCE = 1e-9  # m and rad: "is exactly home" for a waypoint at t = 0
 _MAX_TURN = math.radians(179.0)  # log3 is ambiguous at π: refuse turns near it
@@ -350,7 +384,8 @@ def _plane_basis(plane: str | tuple[float, float, float]) -> tuple[np.ndarray, .
     if isinstance(plane, str):
         u, v = eye[named[plane][0]], eye[named[plane][1]]
         return u, v, np.cross(u, v)
-    n = np.asarray(plane, dtype=float)
+    n = _direction(plane)
+    assert n is not None, "validated by _check_plane"
     n = n / np.linalg.norm(n)
     u = eye[int(np.argmin(np.abs(n)))]
     u = u - (u @ n) * n
@@ -396,6 +431,21 @@ def _vector_of(n: int) -> Callable[[Any], Any]:
     return check
 
 
+def _direction(value: Any) -> np.ndarray | None:
+    """A direction vector scaled to max |component| = 1 (None if zero or not three finite numbers).
+
+    Scaling first keeps ``[1e-12, 0, 0]`` and ``[1e200, 0, 0]`` valid directions: their
+    Euclidean norms would underflow or overflow.
+    """
+    if not all(isinstance(x, int | float) and not isinstance(x, bool) for x in value):
+        return None
+    d = np.asarray(value, dtype=float)
+    big = float(np.max(np.abs(d)))
+    if not math.isfinite(big) or big == 0.0:
+        return None
+    return d / big
+
+
 def _check_plane(value: Any) -> Any:
     """Before-validator for a plane: a name or a non-zero normal vector."""
     if isinstance(value, str):
@@ -403,19 +453,69 @@ def _check_plane(value: Any) -> Any:
             raise _SpecValueError("", f"must be 'xy', 'xz', 'yz' or a normal vector [nx, ny, nz] (got {value!r})")
         return value
     _vector_of(3)(value)
-    if all(isinstance(x, int | float) and not isinstance(x, bool) for x in value):
-        if math.hypot(*value) < 1e-9:
-            raise _SpecValueError("", f"normal vector must be non-zero (got {value!r})")
+    numbers = all(isinstance(x, int | float) and not isinstance(x, bool) for x in value)
+    if numbers and all(math.isfinite(x) for x in value) and _direction(value) is None:
+        raise _SpecValueError("", f"normal vector must be non-zero (got {value!r})")
     return value
 
 
-Num = Annotated[float, Field(strict=True)]
-PositiveNum = Annotated[float, Field(strict=True, gt=0)]
-NonNegativeNum = Annotated[float, Field(strict=True, ge=0)]
+def _at_most(limit: float, unit: str, why: str) -> Callable[[float], float]:
+    """After-validator: |value| ≤ limit (bigger values are typos that overflow the maths)."""
+
+    def check(value: float) -> float:
+        if abs(value) > limit:
+            size = "in magnitude " if value < 0 else ""
+            raise _SpecValueError("", f"is {value:g} {unit}; must be at most {limit:g} {unit} {size}({why})")
+        return value
+
+    return check
+
+
+def _positive_time(value: float) -> float:
+    """After-validator: a positive time on the nanosecond clock, no longer than MAX_TIME."""
+    if value < MIN_TIME:
+        raise _SpecValueError("", f"is {value:g} s; must be at least {MIN_TIME:g} s (the clock ticks in nanoseconds)")
+    return _at_most(MAX_TIME, "s", "about 11.6 days")(value)
+
+
+def _rest_time(value: float) -> float:
+    """After-validator: 0, or a positive time (see _positive_time)."""
+    return value if value == 0.0 else _positive_time(value)
+
+
+_FAR = "no robot reaches that far"
+Num = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+PositiveNum = Annotated[float, Field(strict=True, gt=0, allow_inf_nan=False)]
+NonNegativeNum = Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)]
+Length = Annotated[Num, AfterValidator(_at_most(MAX_LENGTH, "m", _FAR))]
+PositiveLength = Annotated[PositiveNum, AfterValidator(_at_most(MAX_LENGTH, "m", _FAR))]
+NonNegativeLength = Annotated[NonNegativeNum, AfterValidator(_at_most(MAX_LENGTH, "m", _FAR))]
+Angle = Annotated[Num, AfterValidator(_at_most(MAX_ANGLE, "rad", "about 160 turns"))]
+NonNegativeAngle = Annotated[NonNegativeNum, AfterValidator(_at_most(MAX_ANGLE, "rad", "about 160 turns"))]
+Time = Annotated[PositiveNum, AfterValidator(_positive_time)]
+RestTime = Annotated[NonNegativeNum, AfterValidator(_rest_time)]
+Frequency = Annotated[NonNegativeNum, AfterValidator(_at_most(1.0 / MIN_TIME, "Hz", "a period of 1 ns"))]
+Count = Annotated[PositiveNum, AfterValidator(_at_most(MAX_COUNT, "", "a million"))]
 Vec3 = Annotated[tuple[Num, Num, Num], BeforeValidator(_vector_of(3))]
-NonNegativeVec3 = Annotated[tuple[NonNegativeNum, NonNegativeNum, NonNegativeNum], BeforeValidator(_vector_of(3))]
+LengthVec3 = Annotated[tuple[Length, Length, Length], BeforeValidator(_vector_of(3))]
+NonNegativeLengthVec3 = Annotated[
+    tuple[NonNegativeLength, NonNegativeLength, NonNegativeLength], BeforeValidator(_vector_of(3))
+]
+AngleVec3 = Annotated[tuple[Angle, Angle, Angle], BeforeValidator(_vector_of(3))]
+NonNegativeAngleVec3 = Annotated[
+    tuple[NonNegativeAngle, NonNegativeAngle, NonNegativeAngle], BeforeValidator(_vector_of(3))
+]
+FrequencyVec3 = Annotated[tuple[Frequency, Frequency, Frequency], BeforeValidator(_vector_of(3))]
 Quaternion = Annotated[tuple[Num, Num, Num, Num], BeforeValidator(_vector_of(4))]
 Plane = Annotated[Literal["xy", "xz", "yz"] | tuple[Num, Num, Num], BeforeValidator(_check_plane)]
+
+
+def _total_time(value: float) -> None:
+    """A derived total duration (turns × period, laps × period, the sum of moves) must fit MAX_TIME."""
+    if value > MAX_TIME:
+        raise _SpecValueError(
+            "", f"the path lasts {value:g} s in total; must be at most {MAX_TIME:g} s (about 11.6 days)"
+        )
 
 
 class _Model(BaseModel):
@@ -427,7 +527,7 @@ class _Model(BaseModel):
 class RobotOverride(_Model):
     """Per-robot tuning of a path: ``[robots.<robot name>]`` in the spec."""
 
-    scale: PositiveNum = 1.0
+    scale: Annotated[PositiveNum, AfterValidator(_at_most(MAX_SCALE, "", "a scale"))] = 1.0
     """Geometric scale of every position offset (times are kept)."""
     skip: str | None = None
     """If set, the reason this path is not meant for that robot."""
@@ -444,7 +544,7 @@ class _SpecBase(_Model):
 class _ArcSpec(_SpecBase):
     """Circle-like paths: home lies on the circle, travel is counter-clockwise about n."""
 
-    radius: PositiveNum
+    radius: PositiveLength
     """m."""
     plane: Plane = "xy"
     """"xy", "xz", "yz" (normals z, −y, x) or a normal vector; travel is
@@ -452,10 +552,10 @@ class _ArcSpec(_SpecBase):
     center_direction: Vec3 | None = None
     """Direction from home to the circle's center (projected on the plane);
     the center is at p0 + radius·direction. Default: minus the plane's first axis."""
-    period: PositiveNum
+    period: Time
     """s per turn at cruise speed."""
-    turns: PositiveNum = 1.0
-    ramp: PositiveNum = 1.0
+    turns: Count = 1.0
+    ramp: Time = 1.0
     """s to speed up from rest to cruise speed, and to slow down at the end."""
 
     @model_validator(mode="after")
@@ -466,10 +566,11 @@ class _ArcSpec(_SpecBase):
                 "ramp",
                 f"must be <= turns * period = {self.turns * self.period:g} s (got {self.ramp:g})",
             )
+        _total_time(self.turns * self.period + self.ramp)
         if self.center_direction is not None:
             n = _plane_basis(self.plane)[2]
-            d = np.asarray(self.center_direction, dtype=float)
-            if np.linalg.norm(d - (d @ n) * n) < 1e-9:
+            d = _direction(self.center_direction)
+            if d is None or np.linalg.norm(d - (d @ n) * n) < 1e-9:
                 raise _SpecValueError(
                     "center_direction",
                     f"must have a component in the plane (got {list(self.center_direction)})",
@@ -487,7 +588,7 @@ class HelixSpec(_ArcSpec):
     """``kind = "helix"``: a circle that advances ``pitch`` along its normal per turn."""
 
     kind: Literal["helix"] = "helix"
-    pitch: Num
+    pitch: Length
     """m per turn along the plane normal (negative: against it)."""
 
 
@@ -500,21 +601,21 @@ class LissajousSpec(_SpecBase):
     """
 
     kind: Literal["lissajous"] = "lissajous"
-    amplitudes: NonNegativeVec3
+    amplitudes: NonNegativeLengthVec3
     """m, along world x, y, z."""
-    frequencies: NonNegativeVec3
+    frequencies: FrequencyVec3
     """Hz."""
-    phases: Vec3 = (0.0, 0.0, 0.0)
+    phases: AngleVec3 = (0.0, 0.0, 0.0)
     """rad."""
-    rot_amplitudes: NonNegativeVec3 = (0.0, 0.0, 0.0)
+    rot_amplitudes: NonNegativeAngleVec3 = (0.0, 0.0, 0.0)
     """rad, about world x, y, z."""
-    rot_frequencies: NonNegativeVec3 = (0.0, 0.0, 0.0)
+    rot_frequencies: FrequencyVec3 = (0.0, 0.0, 0.0)
     """Hz."""
-    rot_phases: Vec3 = (0.0, 0.0, 0.0)
+    rot_phases: AngleVec3 = (0.0, 0.0, 0.0)
     """rad."""
-    duration: PositiveNum
+    duration: Time
     """s, including both ramps."""
-    ramp: PositiveNum = 1.0
+    ramp: Time = 1.0
     """s to blend in from rest, and out to rest at the end."""
 
     @model_validator(mode="after")
@@ -529,14 +630,14 @@ class SquareSpec(_SpecBase):
     """``kind = "square"``: laps of a square with home at a corner, corners blended."""
 
     kind: Literal["square"] = "square"
-    side: PositiveNum
+    side: PositiveLength
     """m."""
     plane: Plane = "xy"
     """Sides go along the plane's first axis u, then v = n × u, then −u, −v."""
-    period: PositiveNum
+    period: Time
     """s per lap at cruise speed."""
-    laps: Annotated[int, Field(strict=True, gt=0)] = 1
-    blend: PositiveNum | None = None
+    laps: Annotated[int, Field(strict=True, gt=0, le=int(MAX_COUNT))] = 1
+    blend: Time | None = None
     """s spent turning each corner (and starting/stopping); default period / 16."""
 
     @model_validator(mode="after")
@@ -547,21 +648,22 @@ class SquareSpec(_SpecBase):
                 "blend",
                 f"must be <= period / 4 = {self.period / 4:g} s (got {self.blend:g})",
             )
+        _total_time(self.laps * self.period)
         return self
 
 
 class Move(_Model):
     """One minimum-jerk move of a point-to-point path, to a pose given as an offset from home."""
 
-    offset: Vec3 = (0.0, 0.0, 0.0)
+    offset: LengthVec3 = (0.0, 0.0, 0.0)
     """Target position offset from home, m, world axes."""
-    rotvec: Vec3 | None = None
+    rotvec: AngleVec3 | None = None
     """Target rotation offset from home as a rotation vector (rad, world axes): R = exp(rotvec) R0."""
-    rpy: Vec3 | None = None
+    rpy: AngleVec3 | None = None
     """Or as roll, pitch, yaw (rad): R = Rz(yaw) Ry(pitch) Rx(roll) R0."""
-    duration: PositiveNum
+    duration: Time
     """s for the move."""
-    dwell: NonNegativeNum = 0.0
+    dwell: RestTime = 0.0
     """s to rest at the target afterwards."""
 
     @model_validator(mode="after")
@@ -584,7 +686,8 @@ class PointToPointSpec(_SpecBase):
 
     @model_validator(mode="after")
     def _check_turns(self) -> PointToPointSpec:
-        """Each move must turn < 179°, where the rotation's log is unambiguous."""
+        """Each move must turn < 179°, where the rotation's log is unambiguous; the path fits MAX_TIME."""
+        _total_time(math.fsum(m.duration + m.dwell for m in self.moves))
         previous = np.eye(3)
         for i, move in enumerate(self.moves):
             angle = _turn_angle(previous, move.rotation())
@@ -600,13 +703,13 @@ class PointToPointSpec(_SpecBase):
 class Waypoint(_Model):
     """A timed pose, offsets from home (world axes): ``[[points]]`` in a waypoints spec."""
 
-    t: NonNegativeNum
+    t: Annotated[NonNegativeNum, AfterValidator(_at_most(MAX_TIME, "s", "about 11.6 days"))]
     """s."""
-    position: Vec3 = (0.0, 0.0, 0.0)
+    position: LengthVec3 = (0.0, 0.0, 0.0)
     """Position offset from home, m."""
     quat: Quaternion | None = None
     """Rotation offset from home, unit quaternion [qx, qy, qz, qw]: R = R(q) R0."""
-    rotvec: Vec3 | None = None
+    rotvec: AngleVec3 | None = None
     """Or as a rotation vector, rad."""
 
     @model_validator(mode="after")
@@ -690,6 +793,16 @@ def _check_waypoints(t: np.ndarray, pos: np.ndarray, quat: np.ndarray, label: Ca
         raise _SpecValueError(label(0), "is missing: give at least one waypoint with t > 0")
     if t[0] < 0.0:
         raise _SpecValueError(label(0), f"time must be >= 0 s (got {t[0]:g})")
+    far = np.flatnonzero(np.abs(pos).max(axis=1) > MAX_LENGTH)
+    if far.size:
+        i = int(far[0])
+        raise _SpecValueError(
+            label(i), f"position {np.abs(pos[i]).max():g} m must be at most {MAX_LENGTH:g} m from home ({_FAR})"
+        )
+    late = np.flatnonzero(t > MAX_TIME)
+    if late.size:
+        i = int(late[0])
+        raise _SpecValueError(label(i), f"time {t[i]:g} s must be at most {MAX_TIME:g} s (about 11.6 days)")
     norms = np.linalg.norm(quat, axis=1)
     off_unit = np.flatnonzero(np.abs(norms - 1.0) > QUATERNION_TOLERANCE)
     if off_unit.size:
@@ -732,20 +845,35 @@ def _check_waypoints(t: np.ndarray, pos: np.ndarray, quat: np.ndarray, label: Ca
             )
 
 
-def _read_waypoint_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(t, position offsets, quaternions) from a CSV; DarcError naming file and line.
+def _read_text(path: Path, what: str, fix: str) -> str:
+    """A spec or CSV file's text: UTF-8, a leading byte-order mark dropped; one DarcError line otherwise."""
+    if path.is_dir():
+        raise DarcError(f"{_display(path)}: is a directory, not a {what}", fix)
+    if path.exists() and not path.is_file():  # a FIFO or a device would block or never end
+        raise DarcError(f"{_display(path)}: is not a regular file (a {what} must be one)", fix)
+    try:
+        raw = path.read_bytes()
+    except OSError as err:
+        raise DarcError(f"{_display(path)}: cannot read {what} ({err.strerror or err})", fix) from None
+    try:
+        return raw.decode("utf-8-sig")  # spreadsheet programs often write a BOM: accept it
+    except UnicodeDecodeError as err:
+        line = raw[: err.start].count(b"\n") + 1
+        raise DarcError(
+            f"{_display(path)}: is not UTF-8 text (byte 0x{raw[err.start]:02x} on line {line})",
+            "save it as UTF-8",
+        ) from None
+
+
+def _read_waypoint_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int]]:
+    """(t, position offsets, quaternions, line numbers) from a CSV; DarcError naming file and line.
 
     A header row names the columns (any order, see CSV_COLUMNS); blank lines and
-    lines starting with '#' are skipped.
+    lines starting with '#' are skipped; Windows line endings and a UTF-8
+    byte-order mark are accepted.
     """
     fix = "fix the CSV"
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as err:
-        raise DarcError(
-            f"{_display(path)}: cannot read waypoints file ({err.strerror})",
-            "fix 'file' (relative paths are relative to the spec's folder)",
-        ) from None
+    text = _read_text(path, "waypoints file", "fix 'file' (relative paths are relative to the spec's folder)")
     lines = [
         (n, line)
         for n, line in enumerate(text.splitlines(), start=1)
@@ -762,15 +890,21 @@ def _read_waypoint_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             f"(missing: {missing or 'none'}, unknown: {unknown or 'none'})",
             fix,
         )
+    if len(lines) == 1:
+        raise DarcError(f"{_display(path)}: has a header but no waypoints", "add one row per waypoint")
     rows = []
     for n, line in lines[1:]:
         cells = next(csv.reader([line]))
         if len(cells) != len(header):
             raise DarcError(f"{_display(path)}: line {n} has {len(cells)} values, expected {len(header)}", fix)
-        try:
-            values = [float(c) for c in cells]
-        except ValueError:
-            raise DarcError(f"{_display(path)}: line {n} has a non-numeric value", fix) from None
+        values = []
+        for column, cell in zip(header, cells, strict=True):
+            try:
+                values.append(float(cell))
+            except ValueError:
+                raise DarcError(
+                    f"{_display(path)}: line {n} has a non-numeric value {cell.strip()!r} in column '{column}'", fix
+                ) from None
         bad = [h for h, v in zip(header, values, strict=True) if not math.isfinite(v)]
         if bad:
             raise DarcError(f"{_display(path)}: line {n} column '{bad[0]}' is not a finite number", fix)
@@ -779,10 +913,10 @@ def _read_waypoint_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     t, pos, quat = table[:, 0], table[:, 1:4], table[:, 4:8]
     data_lines = [n for n, _ in lines[1:]]
     try:
-        _check_waypoints(t, pos, quat, label=lambda i: f"line {data_lines[i]}" if data_lines else "data")
+        _check_waypoints(t, pos, quat, label=lambda i: f"line {data_lines[i]}")
     except _SpecValueError as err:
         raise DarcError(f"{_display(path)}: {err.field} {err}", fix) from None
-    return t, pos, quat
+    return t, pos, quat, data_lines
 
 
 def _waypoint_table(spec: WaypointsSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -790,7 +924,7 @@ def _waypoint_table(spec: WaypointsSpec) -> tuple[np.ndarray, np.ndarray, np.nda
     if spec.points is not None:
         t, pos, quat = _points_table(spec.points)
     else:
-        t, pos, quat = _read_waypoint_csv(Path(spec.file))  # type: ignore[arg-type]
+        t, pos, quat, _ = _read_waypoint_csv(Path(spec.file))  # type: ignore[arg-type]
     rotvec = _quat_to_rotvec(quat)
     if t[0] > 0.0:  # the path starts at home, at rest (module doc)
         t = np.concatenate([[0.0], t])
@@ -868,10 +1002,28 @@ def _lissajous_orientation(
     return _compose(sines(s.x), s), r0
 
 
-def _square_position(t: np.ndarray, *, p0: np.ndarray, corners: np.ndarray, kinks: np.ndarray, half: float) -> _Jet:
-    """p0 + Σ_j I(t − t_j) ΔV_j: velocity steps ΔV_j at t_j, each smoothed into a C² blend."""
-    ramps = _ramp_integral(t[:, None] - corners[None, :], half)
-    return _Jet(p0 + ramps.x @ kinks, ramps.d1 @ kinks, ramps.d2 @ kinks)
+def _square_position(
+    t: np.ndarray, *, p0: np.ndarray, corners: np.ndarray, velocities: np.ndarray, half: float
+) -> _Jet:
+    """p0 + Σ_j I(t − t_j) ΔV_j: velocity steps ΔV_j at t_j, each smoothed into a C² blend.
+
+    Corners are at least one blend apart, so at most one blend is active at any t:
+    the corners already passed (I = t − t_j) sum to ``t·V_k − Σ_{j<k} t_j ΔV_j`` with
+    ``V_k`` the velocity after k corners, and only the active one needs I. This is
+    O(N log corners) in time and O(N) in memory (a dense N × corners matrix of
+    ramps would not fit for long runs of many laps).
+    """
+    kinks = np.diff(velocities, axis=0)
+    moment = np.vstack([np.zeros(3), np.cumsum(corners[:, None] * kinks, axis=0)])  # Σ_{j<k} t_j ΔV_j
+    passed = np.searchsorted(corners, t - half, side="right")  # corners with t_j + half <= t
+    active = np.minimum(passed, len(corners) - 1)
+    ramp = _ramp_integral(t - corners[active], half)
+    inside = ((passed < len(corners)) & (t > corners[active] - half))[:, None]
+    step = kinks[active]
+    x = t[:, None] * velocities[passed] - moment[passed] + np.where(inside, ramp.x[:, None] * step, 0.0)
+    d1 = velocities[passed] + np.where(inside, ramp.d1[:, None] * step, 0.0)
+    d2 = np.where(inside, ramp.d2[:, None] * step, 0.0)
+    return _Jet(p0 + x, d1, d2)
 
 
 def _segment_progress(t: np.ndarray, starts: np.ndarray, durations: np.ndarray) -> tuple:
@@ -983,7 +1135,8 @@ def _build_arc(spec: CircleSpec | HelixSpec, p0: np.ndarray, r0: np.ndarray, sca
     if spec.center_direction is None:
         e1 = u  # from center to home: the center lies at −u from home
     else:
-        d = np.asarray(spec.center_direction, dtype=float)
+        d = _direction(spec.center_direction)
+        assert d is not None, "validated by _ArcSpec._check_arc"
         d = d - (d @ n) * n
         e1 = -d / np.linalg.norm(d)
     pitch = spec.pitch if isinstance(spec, HelixSpec) else 0.0
@@ -1041,10 +1194,9 @@ def _build_square(spec: SquareSpec, p0: np.ndarray, r0: np.ndarray, scale: float
     side_time = spec.period / 4.0
     sides = np.tile(np.stack([u, v, -u, -v]), (spec.laps, 1)) * (scale * spec.side / side_time)
     velocities = np.vstack([np.zeros(3), sides, np.zeros(3)])  # rest, sides..., rest
-    kinks = np.diff(velocities, axis=0)  # (4·laps + 1, 3) velocity steps
-    corners = blend / 2.0 + side_time * np.arange(len(kinks))
+    corners = blend / 2.0 + side_time * np.arange(len(velocities) - 1)  # one per velocity step
     duration = corners[-1] + blend / 2.0
-    position = partial(_square_position, p0=p0, corners=corners, kinks=kinks, half=blend / 2.0)
+    position = partial(_square_position, p0=p0, corners=corners, velocities=velocities, half=blend / 2.0)
     orientation = partial(_constant_orientation, r0=r0)
     return _make(spec, position, orientation, duration, np.concatenate([corners - blend / 2.0, corners + blend / 2.0]))
 
@@ -1107,9 +1259,9 @@ def build_trajectory(spec: TrajectorySpec, p0: np.ndarray, R0: np.ndarray, scale
     r0 = np.asarray(R0, dtype=float).reshape(3, 3)
     if not np.allclose(r0 @ r0.T, np.eye(3), atol=1e-6) or np.linalg.det(r0) < 0:
         raise ValueError("R0 must be a rotation matrix (orthonormal, det +1)")
-    if not (isinstance(scale, int | float) and math.isfinite(scale) and scale > 0):
+    if not (isinstance(scale, int | float) and math.isfinite(scale) and 0 < scale <= MAX_SCALE):
         raise DarcError(
-            f"trajectory '{spec.name}': scale must be a number > 0 (got {scale!r})",
+            f"trajectory '{spec.name}': scale must be a number > 0 and <= {MAX_SCALE:g} (got {scale!r})",
             "fix the robots.<robot>.scale of the spec",
         )
     return _BUILDERS[spec.kind](spec, p0, r0, float(scale))
@@ -1118,6 +1270,158 @@ def build_trajectory(spec: TrajectorySpec, p0: np.ndarray, R0: np.ndarray, scale
 def robot_override(spec: TrajectorySpec, robot: str) -> RobotOverride:
     """The spec's ``[robots.<robot>]`` table, or the default (scale 1, not skipped)."""
     return spec.robots.get(robot, RobotOverride())
+
+
+# --------------------------------------------------------------------------
+# Resolution: can a control rate sample the path?
+# --------------------------------------------------------------------------
+
+#: Highest control rate darc runs at (config's rule: a period of at least 1 µs).
+_MAX_RATE = 1e6
+
+
+class _Segment(NamedTuple):
+    """A timed feature of a spec that the control rate must resolve."""
+
+    field: str  # where the user wrote it
+    what: str  # in words
+    seconds: float
+    periods: int  # control periods it must span
+
+
+def _segments(spec: TrajectorySpec) -> list[_Segment]:
+    """Every timed feature of the spec, with the control periods it needs (MIN_SAMPLES; a dwell: one)."""
+    n = MIN_SAMPLES
+    if isinstance(spec, CircleSpec | HelixSpec):
+        return [_Segment("ramp", "the speed ramp", spec.ramp, n), _Segment("period", "one turn", spec.period, n)]
+    if isinstance(spec, LissajousSpec):
+        out = [_Segment("ramp", "the blend from rest", spec.ramp, n)]
+        for group, amplitudes, frequencies in (
+            ("", spec.amplitudes, spec.frequencies),
+            ("rot_", spec.rot_amplitudes, spec.rot_frequencies),
+        ):
+            for i, (amp, f) in enumerate(zip(amplitudes, frequencies, strict=True)):
+                if amp > 0 and f > 0:
+                    out.append(_Segment(f"{group}frequencies[{i}]", f"a period of the {f:g} Hz sine", 1.0 / f, n))
+        return out
+    if isinstance(spec, SquareSpec):
+        if spec.blend is None:
+            return [_Segment("period", "a corner blend (period / 16 by default)", spec.period / 16.0, n)]
+        return [_Segment("blend", "a corner blend", spec.blend, n)]
+    if isinstance(spec, PointToPointSpec):
+        out = []
+        for i, move in enumerate(spec.moves):
+            out.append(_Segment(f"moves[{i}].duration", "a move", move.duration, n))
+            if move.dwell > 0:
+                out.append(_Segment(f"moves[{i}].dwell", "a dwell (0 or a rest the rate can hold)", move.dwell, 1))
+        return out
+    assert isinstance(spec, WaypointsSpec)
+    if spec.points is not None:
+        t = np.array([pt.t for pt in spec.points], dtype=float)
+        labels = [f"points[{i}].t" for i in range(len(t))]
+    else:
+        t, _, _, lines = _read_waypoint_csv(Path(spec.file))  # type: ignore[arg-type]
+        labels = [f"{Path(spec.file).name} line {line}" for line in lines]  # type: ignore[arg-type]
+    starts = np.concatenate([[0.0], t[:-1]])
+    return [
+        _Segment(label, "the time from the previous waypoint", float(b - a), n)
+        for label, a, b in zip(labels, starts, t, strict=True)
+        if b > a  # a waypoint at t = 0 is home, not an interval
+    ]
+
+
+def check_resolution(spec: TrajectorySpec, rate: float) -> None:
+    """Refuse a spec with a feature shorter than ``rate`` can resolve (:data:`MIN_SAMPLES` periods).
+
+    Sampled at ``rate``, a move shorter than a few control periods is a step in
+    the reference (the samples jump where the sampled velocity says it rests);
+    the feature that spans the fewest periods (relative to what it needs) is named.
+    """
+    if not (math.isfinite(rate) and rate > 0):
+        raise DarcError(f"control rate {rate!r} Hz must be a finite number > 0", "e.g. 1000 Hz")
+    segments = _segments(spec)
+    if not segments:
+        return
+    worst = min(segments, key=lambda seg: seg.seconds * rate / seg.periods)
+    if worst.seconds * rate >= worst.periods:
+        return
+    need_rate = worst.periods / worst.seconds
+    fix = f"make it at least {worst.periods / rate:g} s"
+    if need_rate <= _MAX_RATE:
+        fix += f" or use a control rate of at least {need_rate:.4g} Hz"
+    else:
+        fix += f" (no control rate up to {_MAX_RATE:g} Hz resolves {worst.seconds:g} s)"
+    raise DarcError(
+        f"trajectory '{spec.name}': {worst.field} = {worst.seconds:g} s ({worst.what}) spans "
+        f"{worst.seconds * rate:.3g} control periods at {rate:g} Hz, too short for that rate to resolve "
+        f"(it needs at least {worst.periods})",
+        fix,
+    )
+
+
+def _rotation_steps(R: np.ndarray) -> np.ndarray:
+    """log3(R_{k+1} R_kᵀ) for consecutive rotations, world axes, shape (N − 1, 3)."""
+    rel = R[1:] @ np.swapaxes(R[:-1], 1, 2)
+    vee = np.stack([rel[:, 2, 1] - rel[:, 1, 2], rel[:, 0, 2] - rel[:, 2, 0], rel[:, 1, 0] - rel[:, 0, 1]], 1)
+    sin = 0.5 * np.linalg.norm(vee, axis=1)
+    cos = 0.5 * (np.trace(rel, axis1=1, axis2=2) - 1.0)
+    angle = np.arctan2(sin, cos)
+    # angle / (2 sin angle) → 1/2 + angle²/12 as the angle → 0 (no 0/0)
+    gain = np.where(sin > 1e-8, angle / (2.0 * np.where(sin > 1e-8, sin, 1.0)), 0.5 + angle**2 / 12.0)
+    return gain[:, None] * vee
+
+
+def unresolved_motion(traj: Trajectory, samples: Samples) -> str | None:
+    """Where the sampled reference moves between two samples unlike its sampled derivatives say, if anywhere.
+
+    For each consecutive pair of samples, the change of position, orientation
+    (log on SO(3)), linear and angular velocity is compared with the trapezoid
+    integral of the sampled derivative (``(v_k + v_{k+1}) dt / 2`` and so on).
+    On a resolved path they differ by ``O(dt³)``; a feature shorter than the
+    sample spacing makes them differ by the whole change. The tolerance is
+    :data:`RESOLUTION_TOLERANCE` of the largest change per sample over the path
+    (1 nm / 1 nrad per sample at least), so a slow part is judged against the
+    whole motion. Non-finite samples are always unresolved. ``None`` if the
+    samples resolve the path.
+    """
+    t = samples.t
+    if t.size < 2:
+        return None
+    h = np.diff(t)[:, None]
+
+    def trapezoid(d: np.ndarray) -> np.ndarray:
+        return 0.5 * (d[1:] + d[:-1]) * h
+
+    checks = (
+        ("position", "m", np.diff(samples.p, axis=0), trapezoid(samples.v)),
+        ("orientation", "rad", _rotation_steps(samples.R), trapezoid(samples.w)),
+        ("linear velocity", "m/s", np.diff(samples.v, axis=0), trapezoid(samples.a)),
+        ("angular velocity", "rad/s", np.diff(samples.w, axis=0), trapezoid(samples.dw)),
+    )
+    first: tuple[int, str] | None = None
+    for name, unit, change, integral in checks:
+        with np.errstate(invalid="ignore", over="ignore"):
+            size = np.linalg.norm(change, axis=1)
+            err = np.linalg.norm(change - integral, axis=1)
+            scale = max(float(np.max(size)), float(np.max(np.linalg.norm(integral, axis=1))))
+            bad = np.flatnonzero(~(err <= RESOLUTION_TOLERANCE * scale + 1e-9))  # NaN counts as bad
+        if bad.size and (first is None or bad[0] < first[0]):
+            k = int(bad[0])
+            first = (
+                k,
+                f"its {name} changes by {size[k]:.3g} {unit} where its sampled derivative integrates to "
+                f"{np.linalg.norm(integral[k]):.3g} {unit}",
+            )
+    if first is None:
+        return None
+    k, text = first
+    knots = np.asarray(traj.breakpoints)
+    lo = knots[knots <= t[k]].max(initial=0.0)
+    hi = knots[knots >= t[k + 1]].min(initial=traj.duration)
+    return (
+        f"between the samples at t = {t[k]:.6g} s and {t[k + 1]:.6g} s {text}: a feature of the path between "
+        f"{lo:.6g} s and {hi:.6g} s is too short for {1.0 / float(h[k, 0]):.6g} Hz to resolve"
+    )
 
 
 # --------------------------------------------------------------------------
@@ -1177,6 +1481,8 @@ def _describe(error: Mapping[str, Any], kind: Any) -> str:
         "union_tag_invalid": f"must be one of {kinds} (got {ctx.get('tag')!r})",
         "union_tag_not_found": f"is required: one of {kinds}",
     }
+    if kind_of_error == "finite_number":  # the issue's wording: "radius is nan; give a finite number"
+        return f"{field or 'a value'} is {error['input']!r}"
     if kind_of_error.startswith("union_tag"):
         field = "kind"
     if kind_of_error == "extra_forbidden" and len(loc) == 1 and kind in _MODELS:
@@ -1194,7 +1500,8 @@ def validate_trajectory_spec(data: Mapping[str, Any], source: str = "trajectory 
         errors = sorted(err.errors(), key=lambda e: e["type"] != "extra_forbidden")  # a typo explains the rest
         more = f" (and {len(errors) - 1} more problems)" if len(errors) > 1 else ""
         kind = data.get("kind") if isinstance(data, Mapping) else None
-        raise DarcError(f"{source}: {_describe(errors[0], kind)}{more}", "fix the spec") from None
+        fix = "give a finite number" if errors[0]["type"] == "finite_number" else "fix the spec"
+        raise DarcError(f"{source}: {_describe(errors[0], kind)}{more}", fix) from None
 
 
 def _spec_path(name_or_path: str | Path) -> Path:
@@ -1209,7 +1516,9 @@ def _spec_path(name_or_path: str | Path) -> Path:
             raise DarcError(
                 f"{text}: a trajectory file must end in .toml or .csv", "give a .toml spec or a .csv of waypoints"
             )
-        if not path.is_file():
+        if path.is_dir():
+            raise DarcError(f"{text}: is a directory, not a trajectory file", "give the .toml or .csv file in it")
+        if not path.exists():
             raise DarcError(f"{text}: no such trajectory file", "check the path")
         return path
     path = trajectories_dir() / f"{text}.toml"
@@ -1240,7 +1549,7 @@ def load_trajectory_spec(name_or_path: str | Path) -> TrajectorySpec:
         }
         return validate_trajectory_spec(data, source)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(_read_text(path, "trajectory spec", "check the path"))
     except tomllib.TOMLDecodeError as err:
         raise DarcError(f"{source}: invalid TOML ({err})", "fix the syntax") from None
     data.setdefault("name", path.stem)
