@@ -1497,7 +1497,8 @@ def validate_trajectory_spec(data: Mapping[str, Any], source: str = "trajectory 
     try:
         return _SPEC_ADAPTER.validate_python(dict(data))
     except ValidationError as err:
-        errors = sorted(err.errors(), key=lambda e: e["type"] != "extra_forbidden")  # a typo explains the rest
+        # a typo explains the rest; a NaN is named before the union arm it made fail
+        errors = sorted(err.errors(), key=lambda e: (e["type"] != "extra_forbidden", e["type"] != "finite_number"))
         more = f" (and {len(errors) - 1} more problems)" if len(errors) > 1 else ""
         kind = data.get("kind") if isinstance(data, Mapping) else None
         fix = "give a finite number" if errors[0]["type"] == "finite_number" else "fix the spec"
