@@ -1293,7 +1293,7 @@ def _segments(spec: TrajectorySpec) -> list[_Segment]:
     """Every timed feature of the spec, with the control periods it needs (MIN_SAMPLES; a dwell: one)."""
     n = MIN_SAMPLES
     if isinstance(spec, CircleSpec | HelixSpec):
-        return [_Segment("ramp", "the speed ramp", spec.ramp, n), _Segment("period", "one turn", spec.period, n)]
+        return [_Segment("ramp", "the speed ramp", spec.ramp, n), _Segment("period", "a turn", spec.period, n)]
     if isinstance(spec, LissajousSpec):
         out = [_Segment("ramp", "the blend from rest", spec.ramp, n)]
         for group, amplitudes, frequencies in (
@@ -1306,14 +1306,14 @@ def _segments(spec: TrajectorySpec) -> list[_Segment]:
         return out
     if isinstance(spec, SquareSpec):
         if spec.blend is None:
-            return [_Segment("period", "a corner blend (period / 16 by default)", spec.period / 16.0, n)]
+            return [_Segment("period", "a corner blend (period / 16 when no blend is given)", spec.period / 16.0, n)]
         return [_Segment("blend", "a corner blend", spec.blend, n)]
     if isinstance(spec, PointToPointSpec):
         out = []
         for i, move in enumerate(spec.moves):
             out.append(_Segment(f"moves[{i}].duration", "a move", move.duration, n))
             if move.dwell > 0:
-                out.append(_Segment(f"moves[{i}].dwell", "a dwell (0 or a rest the rate can hold)", move.dwell, 1))
+                out.append(_Segment(f"moves[{i}].dwell", "a dwell (give 0 or a rest the rate can hold)", move.dwell, 1))
         return out
     assert isinstance(spec, WaypointsSpec)
     if spec.points is not None:
@@ -1324,7 +1324,7 @@ def _segments(spec: TrajectorySpec) -> list[_Segment]:
         labels = [f"{Path(spec.file).name} line {line}" for line in lines]  # type: ignore[arg-type]
     starts = np.concatenate([[0.0], t[:-1]])
     return [
-        _Segment(label, "the time from the previous waypoint", float(b - a), n)
+        _Segment(label, "the step from the previous waypoint", float(b - a), n)
         for label, a, b in zip(labels, starts, t, strict=True)
         if b > a  # a waypoint at t = 0 is home, not an interval
     ]
@@ -1352,8 +1352,8 @@ def check_resolution(spec: TrajectorySpec, rate: float) -> None:
     else:
         fix += f" (no control rate up to {_MAX_RATE:g} Hz resolves {worst.seconds:g} s)"
     raise DarcError(
-        f"trajectory '{spec.name}': {worst.field} = {worst.seconds:g} s ({worst.what}) spans "
-        f"{worst.seconds * rate:.3g} control periods at {rate:g} Hz, too short for that rate to resolve "
+        f"trajectory '{spec.name}': {worst.field} makes {worst.what} {worst.seconds:g} s long, "
+        f"{worst.seconds * rate:.3g} control periods at {rate:g} Hz: too short for that rate to resolve "
         f"(it needs at least {worst.periods})",
         fix,
     )
@@ -1415,12 +1415,13 @@ def unresolved_motion(traj: Trajectory, samples: Samples) -> str | None:
     if first is None:
         return None
     k, text = first
-    knots = np.asarray(traj.breakpoints)
-    lo = knots[knots <= t[k]].max(initial=0.0)
-    hi = knots[knots >= t[k + 1]].min(initial=traj.duration)
+    # the shortest piece of the piecewise definition overlapping the two samples is the likely culprit
+    knots = np.unique(np.concatenate([[0.0, traj.duration], traj.breakpoints]))
+    pieces = [(a, b) for a, b in itertools.pairwise(knots) if a < t[k + 1] and b > t[k]] or [(t[k], t[k + 1])]
+    lo, hi = min(pieces, key=lambda piece: piece[1] - piece[0])
     return (
-        f"between the samples at t = {t[k]:.6g} s and {t[k + 1]:.6g} s {text}: a feature of the path between "
-        f"{lo:.6g} s and {hi:.6g} s is too short for {1.0 / float(h[k, 0]):.6g} Hz to resolve"
+        f"between the samples at t = {t[k]:.6g} s and {t[k + 1]:.6g} s {text}: the piece of the path from "
+        f"{lo:.6g} s to {hi:.6g} s is too short for {1.0 / float(h[k, 0]):.6g} Hz to resolve"
     )
 
 
