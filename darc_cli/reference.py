@@ -197,13 +197,22 @@ def _spec_file_hash(trajectory: str, waypoint_file: str | None = None) -> str:
     from darc_cli.trajectories import trajectories_dir
 
     digest = hashlib.sha256()
-    if waypoint_file is not None and Path(waypoint_file).is_file():  # may live outside the spec's folder
-        digest.update(Path(waypoint_file).read_bytes())
+
+    def add(path: Path) -> None:
+        # only regular files: a folder or a FIFO named *.csv beside the spec is not data (and could block)
+        if path.is_file():
+            try:
+                digest.update(path.read_bytes())
+            except OSError:  # unreadable: not what this spec reads (the spec's own reads would have failed)
+                digest.update(b"unreadable:" + str(path).encode())
+
+    if waypoint_file is not None:  # may live outside the spec's folder
+        add(Path(waypoint_file))
     for candidate in (Path(trajectory), trajectories_dir() / f"{trajectory}.toml"):
         if candidate.is_file():
-            digest.update(candidate.read_bytes())
+            add(candidate)
             for csv in sorted(candidate.parent.glob("*.csv")):
-                digest.update(csv.read_bytes())
+                add(csv)
             break
     return digest.hexdigest()
 

@@ -282,3 +282,14 @@ def test_a_reference_too_big_for_memory_is_refused_before_allocating(tmp_path: P
     for rate, duration in ((float("nan"), 1.0), (1000.0, float("inf")), (1e-300, 1.0)):
         with pytest.raises(DarcError):
             desired_trajectory(robot, "circle", rate, duration, "payload", use_cache=False)
+
+
+def test_a_folder_or_fifo_named_csv_beside_a_spec_does_not_break_or_block_the_check(tmp_path: Path) -> None:
+    """The cache key hashes the CSVs beside a spec: a folder or a FIFO named *.csv there is skipped, not read."""
+    spec = write(tmp_path / "reach.toml", 'kind = "point-to-point"\n[[moves]]\noffset = [0.0, 0.03, 0.0]\n'
+                                          "duration = 0.5\n")
+    (tmp_path / "folder.csv").mkdir()
+    if hasattr(os, "mkfifo"):
+        os.mkfifo(tmp_path / "pipe.csv")
+    result = invoke("trajectories", "check", spec, "--rate", "100")
+    assert result.exit_code == 0 and result.output.startswith("OK: 'reach' is feasible"), result.output

@@ -278,6 +278,7 @@ BAD_CSVS = {
     "duplicate-times": (HEADER + "1,0.02,0,0,0,0,0,1\n1,0,0,0,0,0,0,1\n", "line 3 time 1 s", "times must increase"),
     "time-1e300": (HEADER + "1e300,0.02,0,0,0,0,0,1\n", "line 2 time 1e+300 s must be at most 1e+06 s"),
     "position-1e300": (HEADER + "1,1e300,0,0,0,0,0,1\n", "line 2 position 1e+300 m must be at most 1000 m"),
+    "nul-byte": (HEADER + "1,0.02\x00,0,0,0,0,0,1\n", "line 2 has a non-numeric value '0.02\\x00' in column 'x'"),
     "missing-column": ("t,x,y,z,qx,qy,qw\n1,0,0,0,0,0,1\n", "header must name the columns", "missing: ['qz']"),
 }
 
