@@ -1,11 +1,16 @@
 """``darc trajectories``: list, show and check the reference trajectories (issue 3; DESIGN.md §3).
 
 - ``darc trajectories``: the shipped specs in ``trajectories/``.
-- ``darc trajectories show NAME --robot R [--png FILE]``: duration, path length, peak
-  speeds and accelerations of the task-space reference; optionally a figure.
-- ``darc trajectories check NAME --robot R``: the feasibility check that runs before every
-  simulation (IK branch, joint limits, joint speeds, singularity, reach), then the
-  excitation diagnostic of ``∫ Y_dᵀ Y_d dt`` for the adapted parameter set.
+- ``darc trajectories show NAME --robot R [--rate HZ] [--png FILE]``: duration, path length,
+  peak speeds and accelerations of the task-space reference sampled at the control rate;
+  optionally a figure (written to a temporary file beside FILE, renamed over it when whole).
+- ``darc trajectories check NAME --robot R --rate HZ``: the feasibility check that runs before
+  every simulation (resolution at the rate, IK branch, joint limits, joint speeds,
+  singularity, reach), then the excitation diagnostic of ``∫ Y_dᵀ Y_d dt`` for the adapted
+  parameter set.
+
+Both refuse exactly the control rates ``darc simulate`` refuses
+(:func:`darc_cli.reference.check_control_rate`).
 
 ``NAME`` is a shipped name or a path to a ``.toml`` spec or a ``.csv`` of waypoints.
 

@@ -18,7 +18,11 @@ set) and cached in memory and under ``logs/.cache/`` (``DARC_CACHE_DIR`` moves i
 
 The feasibility check (reach, branch, limits, velocity, singularity) runs on
 the same pass, so a reference a simulation would refuse is named with its
-first bad time, pose and reason.
+first bad time, pose and reason. Before it, the spec must be resolved at the
+rate (every move, blend, ramp, waypoint step and period spans enough samples,
+and the samples agree with their derivatives: see
+:func:`darc_cli.trajectories.check_resolution`), and the samples must fit in
+memory (refused before anything is allocated).
 """
 
 from __future__ import annotations

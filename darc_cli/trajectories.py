@@ -25,6 +25,12 @@ Conventions (DESIGN.md §2):
   rotations are not scaled.
 
 How each generator is C² is stated in its builder's docstring.
+
+Numbers in a spec are finite and bounded (lengths ≤ MAX_LENGTH, times in
+[MIN_TIME, MAX_TIME], ...), so no generator can overflow. A control rate samples
+a path only if every timed feature spans :data:`MIN_SAMPLES` periods
+(:func:`check_resolution`); :func:`unresolved_motion` checks the samples
+themselves against their derivatives (trapezoid rule) as a backstop.
 """
 
 from __future__ import annotations
@@ -119,8 +125,9 @@ interval, a period of a circle or sine) must span for the sampled reference to r
 
 RESOLUTION_TOLERANCE = 0.25
 """How far (as a fraction of the path's largest per-sample change) the change between two
-samples may differ from the trapezoid integral of the sampled derivatives; a feature that
-spans MIN_SAMPLES control periods differs by ≤ 0.16 (minimum-jerk move) and far less when smooth."""
+samples may differ from the trapezoid integral of the sampled derivatives. Measured on every
+generator with its shortest feature at MIN_SAMPLES periods: ≤ 0.08 (0.09 at 7 periods, 0.2–0.33
+at 4, up to 1 at 2), so the span rule decides and this one catches what it was not told about."""
 
 _HOME_TOLERANCE = 1e-9  # m and rad: "is exactly home" for a waypoint at t = 0
 _MAX_TURN = math.radians(179.0)  # log3 is ambiguous at π: refuse turns near it
