@@ -328,6 +328,18 @@ def test_png_to_empty_a_directory_a_device_or_a_missing_folder_is_one_line(tmp_p
     assert sorted(p.name for p in tmp_path.iterdir()) == ["blocker"]
 
 
+def test_png_never_writes_over_a_run_folder_s_own_files(tmp_path: Path) -> None:
+    """--png RUN/run.mcap (or summary.json, config.toml) is refused; the run's bytes are unchanged."""
+    run = tmp_path / "run"
+    run.mkdir()
+    files = {"run.mcap": b"\x89MCAP0\r\n source of truth", "summary.json": b"{}", "config.toml": b"rate = 1000.0\n"}
+    for name, raw in files.items():
+        (run / name).write_bytes(raw)
+    for name in files:
+        one_line_error(invoke("show", "circle", "--png", str(run / name)), f"is {name} of run folder")
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == files
+
+
 def test_png_to_a_read_only_place_is_one_line() -> None:
     """--png into a read-only file system (/proc) fails with one line, even for root."""
     if not Path("/proc/self").exists():
