@@ -1416,8 +1416,8 @@ def unresolved_motion(traj: Trajectory, samples: Samples) -> str | None:
             k = int(bad[0])
             first = (
                 k,
-                f"its {name} changes by {size[k]:.3g} {unit} where its sampled derivative integrates to "
-                f"{np.linalg.norm(integral[k]):.3g} {unit}",
+                f"its {name} changes by {size[k]:.3g} {unit}, {err[k]:.3g} {unit} away from what its sampled "
+                f"derivative integrates to ({np.linalg.norm(integral[k]):.3g} {unit})",
             )
     if first is None:
         return None
@@ -1428,7 +1428,7 @@ def unresolved_motion(traj: Trajectory, samples: Samples) -> str | None:
     lo, hi = min(pieces, key=lambda piece: piece[1] - piece[0])
     return (
         f"between the samples at t = {t[k]:.6g} s and {t[k + 1]:.6g} s {text}: the piece of the path from "
-        f"{lo:.6g} s to {hi:.6g} s is too short for {1.0 / float(h[k, 0]):.6g} Hz to resolve"
+        f"{lo:.6g} s to {hi:.6g} s changes faster than {1.0 / float(h[k, 0]):.6g} Hz resolves"
     )
 
 

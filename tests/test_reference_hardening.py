@@ -218,15 +218,31 @@ def test_the_sampled_check_sees_a_step_between_two_samples() -> None:
     samples = traj.sample(np.arange(100) / 1000.0)
     text = unresolved_motion(traj, samples)
     assert text is not None
-    assert "between the samples at t = 0 s and 0.001 s its position changes by 0.03 m" in text, text
-    assert "integrates to 0 m" in text and "1000 Hz" in text, text
-    assert "the piece of the path from 0 s to 1e-05 s" in text, text
+    assert "between the samples at t = 0 s and 0.001 s its position changes by 0.03 m, 0.03 m away" in text, text
+    assert "its sampled derivative integrates to (0 m)" in text, text
+    assert "the piece of the path from 0 s to 1e-05 s changes faster than 1000 Hz resolves" in text, text
     # The same path sampled finely enough is resolved.
     fine = traj.sample(np.arange(2000) * 1e-5 / MIN_SAMPLES)
     assert unresolved_motion(traj, fine) is None
     # A non-finite sample is never "resolved".
     broken = dataclasses.replace(samples, v=np.where(np.arange(100)[:, None] == 50, np.nan, samples.v))
     assert unresolved_motion(traj, broken) is not None
+
+
+def test_a_spin_faster_than_the_rate_is_caught_by_the_sampled_check_through_check_show_and_simulate(
+    tmp_path: Path,
+) -> None:
+    """900 rad at 1 Hz spins ~π per 1 ms sample: every span is long enough, the samples' derivatives disagree."""
+    spec = write(tmp_path / "spin.toml", 'kind = "lissajous"\namplitudes = [0.0, 0.0, 0.0]\n'
+                 "frequencies = [0.0, 0.0, 0.0]\nrot_amplitudes = [0.0, 0.0, 900.0]\n"
+                 "rot_frequencies = [0.0, 0.0, 1.0]\nduration = 4.0\n")
+    lines = [error_line(invoke("trajectories", command, spec, "--rate", "1000")) for command in ("check", "show")]
+    result, folders = simulate(tmp_path, "-t", spec, "--rate", "1000")
+    lines.append(error_line(result))
+    for line in lines:
+        assert "trajectory 'spin' is not resolved at 1000 Hz: between the samples at t = " in line, line
+        assert "its orientation changes by" in line and "changes faster than 1000 Hz resolves" in line, line
+    assert folders == []
 
 
 # --------------------------------------------------------------------------
