@@ -469,10 +469,12 @@ def _check_plane(value: Any) -> Any:
 def _at_most(limit: float, unit: str, why: str) -> Callable[[float], float]:
     """After-validator: |value| ≤ limit (bigger values are typos that overflow the maths)."""
 
+    u = f" {unit}" if unit else ""
+
     def check(value: float) -> float:
         if abs(value) > limit:
-            size = "in magnitude " if value < 0 else ""
-            raise _SpecValueError("", f"is {value:g} {unit}; must be at most {limit:g} {unit} {size}({why})")
+            size = " in magnitude" if value < 0 else ""
+            raise _SpecValueError("", f"is {value:g}{u}; must be at most {limit:g}{u}{size} ({why})")
         return value
 
     return check
@@ -1350,7 +1352,7 @@ def check_resolution(spec: TrajectorySpec, rate: float) -> None:
     if not segments:
         return
     worst = min(segments, key=lambda seg: seg.seconds * rate / seg.periods)
-    if worst.seconds * rate >= worst.periods:
+    if worst.seconds * rate >= worst.periods * (1.0 - 1e-9):  # 2.008 − 2.0 is 8 ms at 1 kHz, to round-off
         return
     need_rate = worst.periods / worst.seconds
     fix = f"make it at least {worst.periods / rate:g} s"

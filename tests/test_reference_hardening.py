@@ -199,6 +199,16 @@ def test_min_samples_periods_resolve_and_fewer_do_not(kind: str) -> None:
         check_resolution(spec, rate * (MIN_SAMPLES - 1) / MIN_SAMPLES)
 
 
+def test_a_waypoint_step_of_exactly_min_samples_periods_passes_despite_round_off(tmp_path: Path) -> None:
+    """A CSV step of 8.008 − 8.0 s (7.99999… ms in binary) at 1 kHz is 8 periods: resolved."""
+    assert (8.008 - 8.0) * 1000.0 < MIN_SAMPLES
+    csv = write(tmp_path / "w.csv", "t,x,y,z,qx,qy,qz,qw\n8.0,0.01,0,0,0,0,0,1\n8.008,0.0101,0,0,0,0,0,1\n"
+                                    "10.0,0,0,0,0,0,0,1\n")
+    check_resolution(load_trajectory_spec(csv), 1000.0)
+    with pytest.raises(DarcError, match=r"w\.csv line 3 makes the step from the previous waypoint 0\.008 s long"):
+        check_resolution(load_trajectory_spec(csv), 999.0)
+
+
 @pytest.mark.parametrize("name", ["circle", "helix", "lissajous", "square", "pick-and-place", "waypoints",
                                   "waypoints-demo"])
 def test_shipped_paths_are_resolved_from_25_hz_up(name: str) -> None:
