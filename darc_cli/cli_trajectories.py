@@ -9,8 +9,8 @@
   singularity, reach), then the excitation diagnostic of ``∫ Y_dᵀ Y_d dt`` for the adapted
   parameter set.
 
-Both refuse exactly the control rates ``darc simulate`` refuses
-(:func:`darc_cli.reference.check_control_rate`).
+Both refuse exactly the control rates ``darc simulate`` refuses: the flags go through
+the same :func:`darc_cli.config.resolve_config`.
 
 ``NAME`` is a shipped name or a path to a ``.toml`` spec or a ``.csv`` of waypoints.
 
@@ -140,15 +140,23 @@ def _reference(robot: Robot, name: str) -> tuple[TrajectorySpec, Trajectory, flo
     return spec, build_trajectory(spec, p0, R0, scale=override.scale), override.scale, override.skip
 
 
-def _check_rate(rate: float, spec: TrajectorySpec, duration: float, parameters: str) -> None:
-    """Refuse ``--rate`` as ``darc simulate`` would (same function), after naming a feature it cannot resolve."""
-    from darc_cli.reference import check_control_rate
-    from darc_cli.taskspace import parameter_names
+def _check_rate(rate: float, spec: TrajectorySpec, flags: dict[str, Any]) -> None:
+    """Refuse ``--rate`` exactly as ``darc simulate`` would with the same robot, trajectory and parameters.
+
+    After the resolution check (which names the feature too short for the rate), the
+    flags go through :func:`darc_cli.config.resolve_config`, the very function
+    ``simulate`` validates its config with (nanosecond grid, periods, memory, ...).
+    """
+    from darc_cli.config import resolve_config
+    from darc_cli.trajectories import check_resolution
 
     if not (math.isfinite(rate) and rate > 0):
         raise DarcError(f"--rate must be a number > 0 Hz, finite (got {rate:g})", "e.g. --rate 1000")
-    n_theta = len(parameter_names(parameters, [f"joint{i}" for i in range(1, 7)]))
-    check_control_rate(rate, duration, n_theta, spec)
+    if not math.isfinite(1e9 / rate):  # its period in ns overflows config's integer arithmetic
+        raise DarcError(f"--rate {rate:g} Hz has a period of {1.0 / rate:g} s, not a whole number of nanoseconds "
+                        "≥ 1 µs", "choose a rate such as 1000, 500, 2000 or 250 Hz")
+    check_resolution(spec, rate)
+    resolve_config(None, {key: value for key, value in flags.items() if value is not None} | {"rate": rate})
 
 
 def _norms(samples: Samples) -> dict[str, np.ndarray]:
@@ -185,7 +193,7 @@ def show(
     target = _png_target(png) if png is not None else None  # before any work: a bad path is the only output
     bot = _robot(robot, urdf, ee_frame)
     spec, traj, scale, skip = _reference(bot, name)
-    _check_rate(rate, spec, traj.duration, "payload+friction")  # simulate's default parameter set
+    _check_rate(rate, spec, {"robot": robot, "urdf": urdf, "ee_frame": ee_frame, "trajectory": name})
     n = max(2, math.ceil(traj.duration * rate) + 1)
     samples = traj.sample(np.linspace(0.0, traj.duration, n))
     unresolved = unresolved_motion(traj, samples)
@@ -351,7 +359,8 @@ def check(
     _check_options(rate, parameters)
     bot = _robot(robot, urdf, ee_frame)
     spec, traj, scale, _ = _reference(bot, name)  # the spec's skip is enforced by desired_trajectory
-    _check_rate(rate, spec, traj.duration, parameters)
+    _check_rate(rate, spec, {"robot": robot, "urdf": urdf, "ee_frame": ee_frame, "trajectory": name,
+                             "controller": {"parameters": parameters}})
     desired = desired_trajectory(bot, name, rate, traj.duration, parameters)
     console = _console()
     console.print(f"[bold green]OK[/]: '{escape(traj.name)}' is feasible on {escape(bot.name)} at {rate:g} Hz "

@@ -65,7 +65,6 @@ __all__ = [
     "Excitation",
     "Infeasible",
     "cache_dir",
-    "check_control_rate",
     "desired_trajectory",
     "excitation",
     "reference_for",
@@ -279,35 +278,6 @@ def desired_trajectory(
         except OSError:  # a read-only or full disk costs the next run a recomputation, nothing else
             pass
     return desired
-
-
-def check_control_rate(rate: float, duration: float, n_theta: int, spec: TrajectorySpec | None = None) -> None:
-    """Refuse a control rate that ``darc simulate`` refuses for a run of ``duration`` s with ``n_theta`` parameters.
-
-    The rules are the simulation's own (:mod:`darc_cli.config`: a whole number of
-    nanoseconds ≥ 1 µs per period with the default substeps, at least two periods,
-    buffers that fit in memory; and, with ``spec``, the resolution check that
-    :func:`desired_trajectory` runs), so ``darc trajectories check/show --rate`` and
-    ``darc simulate --rate`` refuse the same rates. The guards before them keep
-    absurd numbers (NaN, ±inf, 1e-300) from reaching integer conversions.
-    """
-    from darc_cli import config  # the stage before this one: its rules are the simulation's
-
-    if not (isinstance(rate, int | float) and math.isfinite(rate) and rate > 0):
-        raise DarcError(f"control rate {rate!r} Hz must be a finite number > 0", "e.g. 1000 Hz")
-    if not math.isfinite(1e9 / rate):
-        raise DarcError(
-            f"control rate {rate:g} Hz has a period of {1.0 / rate:g} s, not a whole number of nanoseconds ≥ 1 µs",
-            "choose a rate such as 1000, 500, 2000 or 250 Hz",
-        )
-    if not (math.isfinite(duration) and duration > 0):
-        raise DarcError(f"duration {duration!r} s must be a finite number > 0", "give the run's length in seconds")
-    substeps = config.PlantConfig().substeps
-    config._check_rate(rate, substeps, math.inf)  # the period alone: a bad rate is named before what it misses
-    if spec is not None:
-        check_resolution(spec, rate)  # names the move, blend or interval too short for the rate
-    config._check_rate(rate, substeps, duration)
-    config._check_memory(duration, rate, n_theta)
 
 
 #: bytes held per reference sample: the samples, q_d and its rates, F_nom,d, and Y_d (per θ) with temporaries

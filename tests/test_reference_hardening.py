@@ -4,8 +4,9 @@ A 3 cm step in 10 µs used to pass the feasibility check and become a step in th
 reference. Every timed feature of a spec (move, dwell, blend, ramp, waypoint step,
 period of a circle or a sine) must span MIN_SAMPLES control periods; the sampled
 reference is also checked against its own derivatives (trapezoid rule). `darc
-trajectories check --rate` refuses exactly the rates `darc simulate` refuses, through
-the same function, and nothing is allocated for a reference that cannot fit in memory.
+trajectories check --rate` refuses exactly the rates `darc simulate` refuses (its flags go
+through simulate's own resolve_config), and nothing is allocated for a reference that
+cannot fit in memory.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from typer.testing import CliRunner
 
 from darc_cli.cli import app
 from darc_cli.errors import DarcError
-from darc_cli.reference import check_control_rate, desired_trajectory
+from darc_cli.reference import desired_trajectory
 from darc_cli.robot import load_robot
 from darc_cli.trajectories import (
     MIN_SAMPLES,
@@ -277,20 +278,6 @@ def test_check_refuses_exactly_the_rates_simulate_refuses(tmp_path: Path) -> Non
             assert folders == [], rate
     assert all(len(set(v)) == 1 for v in refused.values()), refused
     assert {rate for rate, v in refused.items() if not v[0]} == {"16", "250", "1000"}, refused
-
-
-def test_check_control_rate_is_config_s_rule_with_guards_for_absurd_numbers() -> None:
-    """The shared function refuses NaN, inf, 1e-300 and 1e300 with one line, and a bad rate before a short move."""
-    for rate in (float("nan"), float("inf"), 1e-300, 1e300, 0.0, -1.0, 60.0):
-        with pytest.raises(DarcError, match="rate"):
-            check_control_rate(rate, 10.0, 22)
-    check_control_rate(1000.0, 10.0, 22)
-    spec = validate_trajectory_spec({"kind": "point-to-point", "name": "p", "moves": [
-        {"offset": [0.03, 0, 0], "duration": 1e-5}]})
-    with pytest.raises(DarcError, match="not a whole number of nanoseconds"):
-        check_control_rate(3000.0, 10.0, 22, spec)  # the rate itself is wrong: said first
-    with pytest.raises(DarcError, match=r"moves\[0\]\.duration makes a move"):
-        check_control_rate(1000.0, 10.0, 22, spec)
 
 
 def test_a_reference_too_big_for_memory_is_refused_before_allocating(tmp_path: Path) -> None:
