@@ -193,6 +193,8 @@ def show(
     target = _png_target(png) if png is not None else None  # before any work: a bad path is the only output
     bot = _robot(robot, urdf, ee_frame)
     spec, traj, scale, skip = _reference(bot, name)
+    if target is not None:
+        _not_an_input(target, name, getattr(spec, "file", None))
     _check_rate(rate, spec, {"robot": robot, "urdf": urdf, "ee_frame": ee_frame, "trajectory": name})
     n = max(2, math.ceil(traj.duration * rate) + 1)
     samples = traj.sample(np.linspace(0.0, traj.duration, n))
@@ -291,6 +293,14 @@ def _png_target(text: str) -> Path:
     if not folder.is_dir():
         raise DarcError(f"cannot save the figure: {folder} is not a folder", "pick another path")
     return path
+
+
+def _not_an_input(target: Path, name: str, waypoints: str | None) -> None:
+    """The figure must not replace the spec or the waypoint CSV it is drawn from."""
+    real = target.resolve()
+    for source in (Path(name), Path(waypoints) if waypoints else None):
+        if source is not None and source.is_file() and source.resolve() == real:
+            raise DarcError(f"--png {target} is the trajectory file {source} itself", "give the figure its own file")
 
 
 def _write_atomically(path: Path, write: Callable[[Any], None]) -> None:

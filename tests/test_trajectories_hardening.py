@@ -340,6 +340,17 @@ def test_png_never_writes_over_a_run_folder_s_own_files(tmp_path: Path) -> None:
     assert {p.name: p.read_bytes() for p in run.iterdir()} == files
 
 
+def test_png_never_replaces_the_spec_or_csv_it_draws(tmp_path: Path) -> None:
+    """--png naming the spec being shown, or the CSV it reads, is refused; both keep their bytes."""
+    csv = write(tmp_path / "w.csv", HEADER + GOOD_ROWS)
+    spec = write(tmp_path / "w.toml", 'kind = "waypoints"\nfile = "w.csv"\n')
+    one_line_error(invoke("show", str(spec), "--png", str(spec)), "is the trajectory file")
+    one_line_error(invoke("show", str(spec), "--png", str(csv)), "is the trajectory file")
+    one_line_error(invoke("show", str(csv), "--png", str(csv)), "is the trajectory file")
+    assert csv.read_text(encoding="utf-8") == HEADER + GOOD_ROWS
+    assert spec.read_text(encoding="utf-8") == 'kind = "waypoints"\nfile = "w.csv"\n'
+
+
 def test_png_to_a_read_only_place_is_one_line() -> None:
     """--png into a read-only file system (/proc) fails with one line, even for root."""
     if not Path("/proc/self").exists():
