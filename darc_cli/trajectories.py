@@ -1243,8 +1243,15 @@ def _build_waypoints(spec: WaypointsSpec, p0: np.ndarray, r0: np.ndarray, scale:
     everywhere, so R(t) is C⁴ whatever φ does.
     """
     t, pos, rotvec = _waypoint_table(spec)
-    position = partial(_spline_jet, splines=_rest_to_rest_spline(t, scale * pos), offset=p0)
-    orientation = partial(_spline_orientation, splines=_rest_to_rest_spline(t, rotvec), r0=r0)
+    try:
+        splines = _rest_to_rest_spline(t, scale * pos), _rest_to_rest_spline(t, rotvec)
+    except (np.linalg.LinAlgError, ValueError) as err:  # a spacing the spline's linear system cannot take
+        raise DarcError(
+            f"trajectory '{spec.name}': no spline fits its waypoint times ({err})",
+            "space the waypoints more evenly in time",
+        ) from None
+    position = partial(_spline_jet, splines=splines[0], offset=p0)
+    orientation = partial(_spline_orientation, splines=splines[1], r0=r0)
     return _make(spec, position, orientation, float(t[-1]), t)
 
 
@@ -1518,6 +1525,10 @@ def validate_trajectory_spec(data: Mapping[str, Any], source: str = "trajectory 
 def _spec_path(name_or_path: str | Path) -> Path:
     """Resolve a shipped name or a path to an existing spec file."""
     text = str(name_or_path)
+    if not text.strip():
+        raise DarcError("the trajectory name is empty", "give a name (see `darc trajectories`) or a path to a spec")
+    if "\0" in text:  # no file system takes it; Path would raise ValueError
+        raise DarcError(f"trajectory {text!r} contains a NUL character", "give a name or a path without it")
     looks_like_path = (
         isinstance(name_or_path, Path) or text.endswith((".toml", ".csv")) or ("/" in text or "\\" in text)
     )
@@ -1564,6 +1575,8 @@ def load_trajectory_spec(name_or_path: str | Path) -> TrajectorySpec:
     except tomllib.TOMLDecodeError as err:
         raise DarcError(f"{source}: invalid TOML ({err})", "fix the syntax") from None
     data.setdefault("name", path.stem)
+    if isinstance(data.get("file"), str) and "\0" in data["file"]:
+        raise DarcError(f"{source}: field 'file' contains a NUL character ({data['file']!r})", "fix the spec")
     if isinstance(data.get("file"), str) and not Path(data["file"]).is_absolute():
         data["file"] = str((path.parent / data["file"]).resolve())
     return validate_trajectory_spec(data, source)

@@ -302,6 +302,14 @@ def test_a_directory_is_a_directory_not_a_missing_file(tmp_path: Path) -> None:
     one_line_error(invoke("check", str(tmp_path / "absent.toml")), "absent.toml: no such trajectory file")
 
 
+def test_an_empty_name_or_a_nul_in_a_path_is_one_line(tmp_path: Path) -> None:
+    """'' and '  ' are "empty", not an unknown name; a NUL in a spec's `file` is named, not a ValueError."""
+    for name in ("", "   "):
+        one_line_error(invoke("show", name), "the trajectory name is empty")
+    spec = write(tmp_path / "nul.toml", 'kind = "waypoints"\nfile = "a\\u0000.csv"\n')
+    one_line_error(invoke("check", str(spec)), "nul.toml: field 'file' contains a NUL character")
+
+
 @pytest.mark.skipif(not Path("/dev/null").exists(), reason="needs /dev/null")
 def test_a_device_as_the_waypoints_file_is_refused_without_reading_it(tmp_path: Path) -> None:
     """A spec whose `file` is a device is refused as "not a regular file" (it could block or never end)."""
