@@ -18,13 +18,18 @@ set) and cached in memory and under ``logs/.cache/`` (``DARC_CACHE_DIR`` moves i
 
 The feasibility check (reach, branch, limits, velocity, singularity) runs on
 the same pass, so a reference a simulation would refuse is named with its
-first bad time, pose and reason.
+first bad time, pose and reason. Before it, the spec must be resolved at the
+rate (every move, blend, ramp, waypoint step and period spans enough samples,
+and the samples agree with their derivatives: see
+:func:`darc_cli.trajectories.check_resolution`), and the samples must fit in
+memory (refused before anything is allocated).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import uuid
 import zipfile
@@ -49,8 +54,10 @@ from darc_cli.trajectories import (
     Trajectory,
     TrajectorySpec,
     build_trajectory,
+    check_resolution,
     load_trajectory_spec,
     robot_override,
+    unresolved_motion,
 )
 
 __all__ = [
@@ -193,13 +200,22 @@ def _spec_file_hash(trajectory: str, waypoint_file: str | None = None) -> str:
     from darc_cli.trajectories import trajectories_dir
 
     digest = hashlib.sha256()
-    if waypoint_file is not None and Path(waypoint_file).is_file():  # may live outside the spec's folder
-        digest.update(Path(waypoint_file).read_bytes())
+
+    def add(path: Path) -> None:
+        # only regular files: a folder or a FIFO named *.csv beside the spec is not data (and could block)
+        if path.is_file():
+            try:
+                digest.update(path.read_bytes())
+            except OSError:  # unreadable: not what this spec reads (the spec's own reads would have failed)
+                digest.update(b"unreadable:" + str(path).encode())
+
+    if waypoint_file is not None:  # may live outside the spec's folder
+        add(Path(waypoint_file))
     for candidate in (Path(trajectory), trajectories_dir() / f"{trajectory}.toml"):
         if candidate.is_file():
-            digest.update(candidate.read_bytes())
+            add(candidate)
             for csv in sorted(candidate.parent.glob("*.csv")):
-                digest.update(csv.read_bytes())
+                add(csv)
             break
     return digest.hexdigest()
 
@@ -217,7 +233,8 @@ def desired_trajectory(
     """``q_d, q̇_d, q̈_d, Y_d, F_nom,d`` at ``rate`` over ``duration`` (raises :class:`DarcError` if infeasible)."""
     spec = load_trajectory_spec(trajectory)
     traj, s = reference_for(robot, trajectory, scale, spec)
-    steps = max(1, round(duration * rate))
+    check_resolution(spec, rate)
+    steps = _steps(duration, rate, len(parameter_names(parameter_set, list(robot.model.names[1:]))))
     key = _key(robot, trajectory, spec, s, rate, steps, parameter_set)
     if use_cache and key in _MEMORY:
         return _MEMORY[key]
@@ -240,6 +257,12 @@ def desired_trajectory(
                 pass
             return desired
     samples = traj.sample(np.arange(steps) / rate)
+    unresolved = unresolved_motion(traj, samples)
+    if unresolved is not None:
+        raise DarcError(
+            f"trajectory '{spec.name}' is not resolved at {rate:g} Hz: {unresolved}",
+            "raise the control rate or slow that part of the path",
+        )
     desired, bad = compute_desired(robot, samples, parameter_set)
     if bad is not None:
         raise DarcError(
@@ -255,6 +278,41 @@ def desired_trajectory(
         except OSError:  # a read-only or full disk costs the next run a recomputation, nothing else
             pass
     return desired
+
+
+#: bytes held per reference sample: the samples, q_d and its rates, F_nom,d, and Y_d (per θ) with temporaries
+_BYTES_PER_SAMPLE, _BYTES_PER_THETA = 8 * 120, 8 * 12
+
+
+def _steps(duration: float, rate: float, n_theta: int) -> int:
+    """Samples of a reference of ``duration`` at ``rate``; refused before allocating if they would not fit.
+
+    Half of this machine's memory is the limit (``simulate`` checks its larger trace
+    buffers the same way before it gets here).
+    """
+    if not (isinstance(rate, int | float) and math.isfinite(rate) and rate > 0):
+        raise DarcError(f"control rate {rate!r} Hz must be a finite number > 0", "e.g. 1000 Hz")
+    if not (isinstance(duration, int | float) and math.isfinite(duration) and duration >= 0):
+        raise DarcError(f"duration {duration!r} s must be a finite number >= 0", "give the run's length in seconds")
+    samples = duration * rate
+    need = samples * (_BYTES_PER_SAMPLE + _BYTES_PER_THETA * n_theta)
+    have = _memory()
+    if not math.isfinite(samples) or (have is not None and need > 0.5 * have):
+        have_text = f"this machine's {have / 2**30:.0f} GiB" if have is not None else "any machine's memory"
+        raise DarcError(
+            f"a {duration:g} s reference at {rate:g} Hz has {samples:.3g} samples and needs ≈ {need / 2**30:.3g} GiB, "
+            f"more than half of {have_text}",
+            "shorten the duration or lower the control rate",
+        )
+    return max(1, round(samples))
+
+
+def _memory() -> int | None:
+    """Physical memory in bytes, None where the system does not say."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
 
 
 def _frozen(desired: DesiredTrajectory) -> DesiredTrajectory:
