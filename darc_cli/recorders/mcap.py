@@ -84,9 +84,9 @@ from mcap.records import (
     Statistics,
     SummaryOffset,
 )
-from mcap.stream_reader import StreamReader
 
 from darc_cli.errors import DarcError
+from darc_cli.recorders.mcap_container import Contents, DamagedError, looks_like_mcap, read_records
 from darc_cli.recorders.rundata import (
     Event,
     RunData,
@@ -849,29 +849,31 @@ def _walk(data: bytes, pos: int, end: int) -> list[tuple[int, int, int, int]]:
     """Top-level protobuf fields of ``data[pos:end]`` as (number, wire type, value start, value end)."""
     out = []
     while pos < end:
-        key, pos = _read_varint(data, pos)
+        key, pos = _read_varint(data, pos, end)
         number, wire = key >> 3, key & 7
         if wire == 0:
-            _, nxt = _read_varint(data, pos)
+            _, nxt = _read_varint(data, pos, end)
         elif wire == 1:
             nxt = pos + 8
         elif wire == 2:
-            length, pos = _read_varint(data, pos)
+            length, pos = _read_varint(data, pos, end)
             nxt = pos + length
         elif wire == 5:
             nxt = pos + 4
         else:
-            raise ValueError(f"unsupported protobuf wire type {wire}")
+            raise DamagedError(f"a message holds protobuf wire type {wire}, which darc does not write")
         if nxt > end:
-            raise ValueError("protobuf field runs past the message end")
+            raise DamagedError("a message has a protobuf field running past the message's end")
         out.append((number, wire, pos, nxt))
         pos = nxt
     return out
 
 
-def _read_varint(data: bytes, pos: int) -> tuple[int, int]:
+def _read_varint(data: bytes, pos: int, end: int) -> tuple[int, int]:
     shift = result = 0
     while True:
+        if pos >= end:
+            raise DamagedError("a message ends inside a protobuf varint")
         b = data[pos]
         pos += 1
         result |= (b & 0x7F) << shift
@@ -879,7 +881,7 @@ def _read_varint(data: bytes, pos: int) -> tuple[int, int]:
             return result, pos
         shift += 7
         if shift > 63:
-            raise ValueError("malformed varint")
+            raise DamagedError("a message holds a protobuf varint longer than 10 bytes")
 
 
 def _learn_layout(full_name: str, sample: bytes) -> tuple[dict[str, np.ndarray], dict[str, int], dict[str, Any]]:
@@ -888,6 +890,12 @@ def _learn_layout(full_name: str, sample: bytes) -> tuple[dict[str, np.ndarray],
     bools: dict[str, int] = {}
     strings: dict[str, Any] = {}
 
+    def text(a: int, b: int, path: str) -> str:
+        try:
+            return sample[a:b].decode()
+        except UnicodeDecodeError:
+            raise DamagedError(f"a {full_name} message's {path} is not UTF-8") from None
+
     def visit(message: str, start: int, end: int, prefix: str) -> None:
         fields = {number: (name, kind) for name, number, kind in MESSAGES[message]}
         for number, wire, a, b in _walk(sample, start, end):
@@ -895,22 +903,22 @@ def _learn_layout(full_name: str, sample: bytes) -> tuple[dict[str, np.ndarray],
                 continue
             name, kind = fields[number]
             path = prefix + name
-            if kind == "double" and wire == 1:
+            if kind == "double" and wire == 1 and path not in doubles:
                 doubles[path].append(a)
-            elif kind == "doubles" and wire == 2:
+            elif kind == "doubles" and wire == 2 and (b - a) % 8 == 0:
                 doubles[path].extend(range(a, b, 8))
             elif kind == "doubles" and wire == 1:
                 doubles[path].append(a)
-            elif kind == "bool" and wire == 0 and b == a + 1:
+            elif kind == "bool" and wire == 0 and b == a + 1 and path not in bools:
                 bools[path] = a
-            elif kind == "string" and wire == 2:
-                strings[path] = sample[a:b].decode()
+            elif kind == "string" and wire == 2 and path not in strings:
+                strings[path] = text(a, b, path)
             elif kind == "strings" and wire == 2:
-                strings.setdefault(path, []).append(sample[a:b].decode())
+                strings.setdefault(path, []).append(text(a, b, path))
             elif kind in MESSAGES and wire == 2:
                 visit(kind, a, b, path + ".")
             else:
-                raise ValueError(f"field {path} has an unexpected encoding")
+                raise DamagedError(f"a {full_name} message's field {path} has an encoding darc does not write")
 
     visit(full_name, 0, len(sample), "")
     grouped: dict[str, list[int]] = {}
@@ -918,7 +926,7 @@ def _learn_layout(full_name: str, sample: bytes) -> tuple[dict[str, np.ndarray],
         head, _, leaf = path.rpartition(".")
         key = head if head and len(leaf) == 1 and leaf in "xyzw" else path
         grouped.setdefault(key, []).extend(offs)
-    return {k: np.array(v) for k, v in grouped.items()}, bools, strings
+    return {k: np.array(v, dtype=np.int64) for k, v in grouped.items()}, bools, strings
 
 
 def _decode_channel(topic: str, schema: str, data: list[bytes]) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -927,12 +935,12 @@ def _decode_channel(topic: str, schema: str, data: list[bytes]) -> tuple[dict[st
     sizes = np.fromiter((len(d) for d in data), dtype=np.int64, count=len(data))
     groups = {int(size): np.flatnonzero(sizes == size) for size in np.unique(sizes)}
     if len(groups) > 2:
-        raise ValueError(f"{topic} messages come in {len(groups)} layouts, so they were not written by darc")
+        raise DamagedError(f"its {topic} messages come in {len(groups)} layouts; darc writes two")
     n = len(data)
     parts: list[dict[str, tuple[np.ndarray, np.ndarray]]] = []
-    constants: dict[str, Any] = {}
+    strings: dict[str, Any] = {}
     for width, idx in groups.items():
-        doubles, bools, strings = _learn_layout(schema, data[idx[0]])
+        doubles, bools, texts = _learn_layout(schema, data[idx[0]])
         raw = np.frombuffer(b"".join(data[i] for i in idx), dtype=np.uint8).reshape(idx.size, width)
         fixed = np.ones(width, dtype=bool)
         part: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -944,17 +952,26 @@ def _decode_channel(topic: str, schema: str, data: list[bytes]) -> tuple[dict[st
             fixed[o] = False
             part[path] = (idx, raw[:, o] != 0)
         if not np.array_equal(raw[:, fixed], np.broadcast_to(raw[0, fixed], (idx.size, int(fixed.sum())))):
-            raise ValueError(f"{topic} messages differ in layout, so they were not written by darc")
+            raise DamagedError(f"its {topic} messages differ in layout; darc writes one byte layout per channel")
         parts.append(part)
-        constants |= strings
+        if texts and strings and texts != strings:
+            raise DamagedError(f"its {topic} messages disagree on {', '.join(sorted(texts))}")
+        strings |= texts
     out: dict[str, np.ndarray] = {}
+    constants: dict[str, Any] = dict(strings)
     for path in set().union(*parts):
         have = [part[path] for part in parts if path in part]
-        if len(have) < len(parts):  # a constant field: its value in the first message that has it
-            idx, values = have[0]
+        if path.split(".")[0] in CONSTANT:  # the first message of each chunk carries it; all copies agree
+            values = have[0][1]
+            if len(have) > 1 or not np.array_equal(values, np.broadcast_to(values[0], values.shape)):
+                raise DamagedError(f"its {topic} messages disagree on {path}, a value constant within a run")
             constants[path] = values[0]
             continue
+        if len(have) < len(parts):
+            raise DamagedError(f"some {topic} messages lack {path}")
         first = have[0][1]
+        if any(values.shape[1:] != first.shape[1:] for _, values in have):
+            raise DamagedError(f"its {topic} messages hold {path} with different sizes")
         merged = np.empty((n, *first.shape[1:]), dtype=first.dtype)
         for idx, values in have:
             merged[idx] = values
@@ -962,109 +979,129 @@ def _decode_channel(topic: str, schema: str, data: list[bytes]) -> tuple[dict[st
     return out, constants
 
 
-def _parse_events(data: list[tuple[int, bytes]]) -> list[Event]:
+def _parse_events(times: list[int], data: list[bytes]) -> list[Event]:
+    from google.protobuf.message import DecodeError
+
     cls = _message_class(LOG)
     names = {v: k for k, v in LOG_LEVELS.items()}
     out = []
-    for log_time, raw in data:
-        msg = cls.FromString(raw)
+    for log_time, raw in zip(times, data, strict=True):
+        try:
+            msg = cls.FromString(raw)
+        except DecodeError:
+            raise DamagedError("an /events message is not a foxglove.Log protobuf") from None
         kind = msg.name.removeprefix("darc.")
         out.append(Event(log_time * 1e-9, kind, msg.message, names.get(msg.level, "info")))
     return out
 
 
+SALVAGE_FIX = "pass --salvage to read what its data section holds"
+
+
 def read_mcap(path: str | Path, *, salvage: bool = False) -> RunData:
     """Read a darc ``run.mcap`` back into a :class:`RunData` (arrays equal to the recorded trace, float64).
 
-    A truncated or corrupted file raises :class:`DarcError` with one line; with
-    ``salvage=True`` it returns what could be read before the damage instead
-    (``complete=False``, ``problem`` says what was wrong).
+    Every check the MCAP format offers is made first (CRCs, summary against data:
+    :mod:`~darc_cli.recorders.mcap_container`), then darc's own (the channels darc
+    writes, one message per channel per step, one byte layout per channel, the
+    metadata agreeing with the messages). A truncated or damaged file raises
+    :class:`DarcError` with one line saying so. ``salvage=True`` returns instead
+    what the data section holds before the first damage, whole CRC-valid chunks
+    only (``complete=False``, ``problem`` says what was damaged and where); what
+    it returns is a prefix of the recorded steps, never a guess.
     """
     path = Path(path)
+    if path.is_dir():
+        raise DarcError(f"{path} is a directory, not an MCAP file", "pass a run folder or its run.mcap")
     if not path.is_file():
         raise DarcError(f"{path} does not exist", "check the run folder")
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    messages: dict[int, list[bytes]] = defaultdict(list)
-    event_data: list[tuple[int, bytes]] = []
-    metadata: dict[str, dict[str, str]] = {}
-    attachments: dict[str, Attachment] = {}
-    problem: str | None = None
-    footer = False
-    events_id = -1
-    with open(path, "rb") as stream:
-        try:
-            for record in StreamReader(stream, validate_crcs=True, record_size_limit=1 << 30).records:
-                if isinstance(record, Message):
-                    if record.channel_id == events_id:
-                        event_data.append((record.log_time, record.data))
-                    else:
-                        messages[record.channel_id].append(record.data)
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                    if record.topic == "/events":
-                        events_id = record.id
-                elif isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Metadata):
-                    metadata[record.name] = dict(record.metadata)
-                elif isinstance(record, Attachment):
-                    attachments[record.name] = record
-                elif isinstance(record, Footer):
-                    footer = True
-        except Exception as err:  # McapError, CRC, zstd, struct, ...: a damaged file fails in many ways, same news
-            problem = _describe(err)
-    if problem is None and not footer:
-        problem = "the file ends before its footer (truncated)"
-    if "darc" not in metadata:
-        if problem is not None:
-            raise DarcError(f"{path} is not a readable MCAP file: {problem}", "the recording is lost; re-run it")
-        raise DarcError(f"{path} is not a darc recording (no 'darc' metadata record)", "pass a darc run folder")
-    if problem is not None and not salvage:
-        raise DarcError(f"{path} is damaged: {problem}",
-                        "re-run the simulation, or keep the steps before the damage with --salvage "
-                        "(read_mcap(path, salvage=True))")
     try:
-        return _assemble(path, schemas, channels, messages, event_data, metadata, attachments, problem)
-    except (ValueError, KeyError, json.JSONDecodeError) as err:
-        raise DarcError(f"{path} has unexpected content: {_describe(err)}", "is it a darc run.mcap?") from None
+        buf = path.read_bytes()
+    except OSError as err:
+        raise DarcError(f"cannot read {path}: {err.strerror or err}", "check its permissions") from None
+    if len(buf) >= 8 and not looks_like_mcap(buf):
+        raise DarcError(f"{path} is not an MCAP file (it does not start with the MCAP magic bytes)",
+                        "pass a darc run folder or its run.mcap")
+    try:
+        contents = read_records(buf, salvage=salvage)
+    except DamagedError as err:
+        state = "truncated" if err.truncated else "damaged"
+        raise DarcError(f"{path} is {state}: {err}", SALVAGE_FIX) from None
+    if "darc" not in contents.metadata:
+        if contents.problem is not None:
+            raise DarcError(f"{path} is {'truncated' if contents.truncated else 'damaged'}: {contents.problem}",
+                            "nothing before the damage can be salvaged (its 'darc' metadata record is lost); "
+                            "re-run the simulation")
+        raise DarcError(f"{path} is not a darc recording (no 'darc' metadata record)", "pass a darc run folder")
+    try:
+        return _assemble(contents)
+    except DamagedError as err:
+        fix = "its data section cannot be decoded either; re-run the simulation" if salvage else SALVAGE_FIX
+        raise DarcError(f"{path} is damaged: {err}", fix) from None
 
 
-def _describe(err: BaseException) -> str:
-    text = " ".join(str(err).split()) or type(err).__name__
-    if "RecordLengthLimitExceeded" in type(err).__name__ or "EndOfFile" in type(err).__name__:
-        return "the file ends in the middle of a record (truncated)"
-    return f"{type(err).__name__}: {text[:160]}"
+def _json(meta: dict[str, str], key: str, default: str, what: str) -> Any:
+    try:
+        return json.loads(meta.get(key, default))
+    except ValueError:
+        raise DamagedError(f"its {what} {key!r} is not valid JSON") from None
 
 
-def _assemble(
-    path: Path,
-    schemas: dict[int, Schema],
-    channels: dict[int, Channel],
-    messages: dict[int, list[bytes]],
-    event_data: list[tuple[int, bytes]],
-    metadata: dict[str, dict[str, str]],
-    attachments: dict[str, Attachment],
-    problem: str | None,
-) -> RunData:
-    meta = metadata["darc"]
+def _names(value: Any, what: str) -> tuple[str, ...]:
+    if not isinstance(value, list) or not all(isinstance(x, str) for x in value):
+        raise DamagedError(f"its {what} is not a list of names")
+    return tuple(value)
+
+
+def _check_channels(contents: Contents, complete: bool) -> dict[str, int]:
+    """topic → channel id, for darc's channels with darc's schemas."""
+    by_topic: dict[str, int] = {}
+    for cid, channel in contents.channels.items():
+        schema = contents.schemas.get(channel.schema_id)
+        if channel.topic not in TOPICS or channel.topic in by_topic:
+            raise DamagedError(f"its channel {cid} has topic {channel.topic!r}, not one darc writes (once)")
+        if schema is None or schema.name != TOPICS[channel.topic] or schema.encoding != "protobuf" or \
+                channel.message_encoding != "protobuf":
+            raise DamagedError(f"its channel {channel.topic} does not have darc's protobuf schema "
+                               f"{TOPICS[channel.topic]}")
+        by_topic[channel.topic] = cid
+    missing = set(TOPICS) - set(by_topic) - {"/adaptation"}
+    if missing and (complete or any(contents.data.values())):
+        raise DamagedError(f"it has no {', '.join(sorted(missing))} channel")
+    counts = {topic: len(contents.data.get(cid, ())) for topic, cid in by_topic.items() if topic != "/events"}
+    if len(set(counts.values())) > 1:
+        raise DamagedError("its channels hold different numbers of steps ("
+                     + ", ".join(f"{t} {c}" for t, c in counts.items()) + ")")
+    return by_topic
+
+
+def _assemble(contents: Contents) -> RunData:
+    complete = contents.problem is None
+    ids = _check_channels(contents, complete)
+    meta = contents.metadata["darc"]
     by_topic: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]] = {}
-    for cid, channel in channels.items():
-        if channel.topic == "/events" or not messages.get(cid):
-            continue
-        by_topic[channel.topic] = _decode_channel(channel.topic, schemas[channel.schema_id].name, messages[cid])
-    # a truncated file may end inside a step: keep the steps every channel has
-    n = min((len(messages.get(cid, [])) for cid, ch in channels.items() if ch.topic != "/events"), default=0)
-    names = tuple(json.loads(channels_meta(channels, "/adaptation").get("parameter_names", "[]")))
+    for topic, cid in ids.items():
+        if topic != "/events" and contents.data.get(cid):
+            by_topic[topic] = _decode_channel(topic, TOPICS[topic], contents.data[cid])
+    n = next((len(contents.data.get(cid, ())) for t, cid in ids.items() if t != "/events"), 0)
+    adapt_meta = dict(contents.channels[ids["/adaptation"]].metadata) if "/adaptation" in ids else {}
+    names = _names(_json(adapt_meta, "parameter_names", "[]", "/adaptation channel's"), "parameter names")
     p = len(names)
 
     def get(topic: str, key: str, shape: tuple[int, ...]) -> np.ndarray:
-        values = by_topic.get(topic, ({}, {}))[0]
-        if key not in values:
+        if topic not in by_topic:  # a channel with no messages (0 steps), or no /adaptation for this controller
             return np.zeros((n, *shape))
-        return values[key][:n].reshape(n, *shape)
+        values = by_topic[topic][0]
+        if key not in values:
+            raise DamagedError(f"its {topic} messages lack {key}")
+        v = values[key]
+        width, want = int(np.prod(v.shape[1:])), int(np.prod(shape))  # 1-D: one value per message
+        if width != want:
+            raise DamagedError(f"its {topic} messages hold {width} values of {key}, not {want}")
+        return v.reshape(n, *shape)
 
     js, ee, ed = "/joint_state", "/ee/actual", "/ee/desired"
+    sat = get("/control", "saturated", ())
     arrays = {
         "t": get(js, "t", ()),
         "q": get(js, "position", (6,)),
@@ -1075,7 +1112,7 @@ def _assemble(
         "v_meas": get(js, "velocity_measured", (6,)),
         "tau_cmd": get(js, "effort_command", (6,)),
         "tau": get(js, "effort", (6,)),
-        "saturated": by_topic["/control"][0]["saturated"][:n] if "/control" in by_topic else np.zeros(n, bool),
+        "saturated": sat.astype(bool),
         "F": get("/control", "F", (6,)),
         "F_a": get("/control", "F_a", (6,)),
         "F_s1": get("/control", "F_s1", (6,)),
@@ -1091,44 +1128,85 @@ def _assemble(
         "xd_dot": np.hstack([get(ed, "linear_velocity", (3,)), get(ed, "angular_velocity", (3,))]),
     }
     adapt = by_topic.get("/adaptation", ({}, {}))[1]
-    theta_min = adapt.get("theta_min", np.zeros(p))
-    theta_max = adapt.get("theta_max", np.zeros(p))
-    events = _parse_events(event_data)
-    result = metadata.get("darc.result", {})
+    theta_min = np.asarray(adapt.get("theta_min", np.zeros(p)), dtype=float)
+    theta_max = np.asarray(adapt.get("theta_max", np.zeros(p)), dtype=float)
+    if theta_min.shape != (p,) or theta_max.shape != (p,):
+        raise DamagedError(f"its /adaptation bounds do not have the {p} parameters its channel names")
+    ev_id = ids.get("/events", -1)
+    events = _parse_events(contents.times.get(ev_id, []), contents.data.get(ev_id, []))
+    result = contents.metadata.get("darc.result", {})
     stops = [ev for ev in events if ev.kind == "stop"]
     if "stop_reason" in result:
         stop_reason = result["stop_reason"]
+        if stops and stop_reason_of(stops[-1]) != stop_reason:
+            raise DamagedError("its 'darc.result' stop reason differs from its last /events stop message")
     elif stops:
         stop_reason = stop_reason_of(stops[-1])
     else:
         last = float(arrays["t"][-1]) if n else 0.0
         stop_reason = f"unknown: the recording ends at t = {last:.3f} s without a stop message"
-    config = attachments.get("config.toml")
+    joint_names = _names(_json(meta, "joint_names", "[]", "'darc' metadata"), "joint names")
+    tau_max = _floats(_json(meta, "tau_max", "[]", "'darc' metadata"), "'darc' metadata tau_max")
+    _agree(by_topic, names, joint_names, tau_max)
+    try:
+        decimate = int(meta.get("decimate", "1"))
+    except ValueError:
+        raise DamagedError("its 'darc' metadata decimate is not an integer") from None
+    for topic, cid in ids.items():
+        channel = contents.channels[cid].metadata
+        if channel.get("decimate", str(decimate)) != str(decimate) or \
+                channel.get("rate_hz", meta.get("rate_hz")) != meta.get("rate_hz"):
+            raise DamagedError(f"its 'darc' metadata and its {topic} channel disagree on the rate or decimation")
+    if decimate < 1:
+        raise DamagedError(f"its 'darc' metadata says decimate {decimate}")
     urdf_name = meta.get("urdf_name", "")
-    urdf = attachments.get(urdf_name)
-    summary = json.loads(result["summary_json"]) if "summary_json" in result else {}
+    summary = _json(result, "summary_json", "{}", "'darc.result' metadata")
+    if not isinstance(summary, dict):
+        raise DamagedError("its 'darc.result' summary is not a JSON object")
     return RunData(
         arrays=arrays,
         parameter_names=names,
-        theta_min=np.asarray(theta_min, dtype=float),
-        theta_max=np.asarray(theta_max, dtype=float),
-        joint_names=tuple(json.loads(meta.get("joint_names", "[]"))),
-        tau_max=np.asarray(json.loads(meta.get("tau_max", "[]")), dtype=float),
-        config_toml=config.data.decode() if config is not None else "",
-        urdf=urdf.data.decode() if urdf is not None else "",
+        theta_min=theta_min,
+        theta_max=theta_max,
+        joint_names=joint_names,
+        tau_max=tau_max,
+        config_toml=_text(contents, "config.toml"),
+        urdf=_text(contents, urdf_name),
         urdf_name=urdf_name,
         metadata=meta,
         events=events,
         stop_reason=stop_reason,
-        complete=problem is None,
-        problem=problem,
+        complete=complete,
+        problem=contents.problem,
         summary=summary,
-        decimate=int(meta.get("decimate", "1")),
+        decimate=decimate,
     )
 
 
-def channels_meta(channels: dict[int, Channel], topic: str) -> dict[str, str]:
-    for channel in channels.values():
-        if channel.topic == topic:
-            return dict(channel.metadata)
-    return {}
+def _floats(value: Any, what: str) -> np.ndarray:
+    if not isinstance(value, list) or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in value):
+        raise DamagedError(f"its {what} is not a list of numbers")
+    return np.asarray(value, dtype=float)
+
+
+def _agree(by_topic: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]], parameter_names: tuple[str, ...],
+           joint_names: tuple[str, ...], tau_max: np.ndarray) -> None:
+    """Metadata (no CRC in the file: DataEnd's is 0) against its copies inside CRC-checked chunks."""
+    js = by_topic.get("/joint_state", ({}, {}))[1]
+    if "name" in js and tuple(js["name"]) != joint_names:
+        raise DamagedError("its 'darc' metadata joint names differ from the /joint_state messages'")
+    if "effort_limit" in js and not np.array_equal(js["effort_limit"], tau_max):
+        raise DamagedError("its 'darc' metadata tau_max differs from the /joint_state effort limits")
+    adapt = by_topic.get("/adaptation", ({}, {}))[1]
+    if "name" in adapt and tuple(adapt["name"]) != parameter_names:
+        raise DamagedError("its /adaptation channel's parameter names differ from its messages'")
+
+
+def _text(contents: Contents, name: str) -> str:
+    att = contents.attachments.get(name)
+    if att is None:
+        return ""
+    try:
+        return att.data.decode()
+    except UnicodeDecodeError:
+        raise DamagedError(f"its attachment {name!r} is not UTF-8 text") from None
