@@ -1034,7 +1034,7 @@ def read_mcap(path: str | Path, *, salvage: bool = False) -> RunData:
                             "re-run the simulation")
         raise DarcError(f"{path} is not a darc recording (no 'darc' metadata record)", "pass a darc run folder")
     try:
-        return _assemble(contents)
+        return _assemble(contents, salvage)
     except DamagedError as err:
         fix = "its data section cannot be decoded either; re-run the simulation" if salvage else SALVAGE_FIX
         raise DarcError(f"{path} is damaged: {err}", fix) from None
@@ -1075,8 +1075,14 @@ def _check_channels(contents: Contents, complete: bool) -> dict[str, int]:
     return by_topic
 
 
-def _assemble(contents: Contents) -> RunData:
+def _assemble(contents: Contents, salvage: bool) -> RunData:
     complete = contents.problem is None
+    notes: list[str] = []  # salvage: metadata found damaged, replaced by its copy in the messages or dropped
+
+    def doubt(what: str) -> None:
+        if not salvage:
+            raise DamagedError(what)
+        notes.append(what)
     ids = _check_channels(contents, complete)
     meta = contents.metadata["darc"]
     by_topic: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]] = {}
@@ -1139,15 +1145,30 @@ def _assemble(contents: Contents) -> RunData:
     if "stop_reason" in result:
         stop_reason = result["stop_reason"]
         if stops and stop_reason_of(stops[-1]) != stop_reason:
-            raise DamagedError("its 'darc.result' stop reason differs from its last /events stop message")
+            doubt("its 'darc.result' stop reason differs from its last /events stop message")
+            stop_reason = stop_reason_of(stops[-1])
     elif stops:
         stop_reason = stop_reason_of(stops[-1])
     else:
         last = float(arrays["t"][-1]) if n else 0.0
         stop_reason = f"unknown: the recording ends at t = {last:.3f} s without a stop message"
-    joint_names = _names(_json(meta, "joint_names", "[]", "'darc' metadata"), "joint names")
-    tau_max = _floats(_json(meta, "tau_max", "[]", "'darc' metadata"), "'darc' metadata tau_max")
-    _agree(by_topic, names, joint_names, tau_max)
+    adapt_names = by_topic.get("/adaptation", ({}, {}))[1].get("name")
+    if adapt_names is not None and tuple(adapt_names) != names:
+        raise DamagedError("its /adaptation channel's parameter names differ from its messages'")
+    # joint names and limits: the metadata (no CRC: DataEnd's is 0) checked against their copies in the chunks
+    js = by_topic.get("/joint_state", ({}, {}))[1]
+    try:
+        joint_names = _names(_json(meta, "joint_names", "[]", "'darc' metadata"), "'darc' metadata joint names")
+        tau_max = _floats(_json(meta, "tau_max", "[]", "'darc' metadata"), "'darc' metadata tau_max")
+        if "name" in js and tuple(js["name"]) != joint_names:
+            raise DamagedError("its 'darc' metadata joint names differ from the /joint_state messages'")
+        if "effort_limit" in js and not np.array_equal(js["effort_limit"], tau_max):
+            raise DamagedError("its 'darc' metadata tau_max differs from the /joint_state effort limits")
+    except DamagedError as err:
+        if "name" not in js or "effort_limit" not in js:
+            raise
+        doubt(str(err))
+        joint_names, tau_max = tuple(js["name"]), np.asarray(js["effort_limit"], dtype=float)
     try:
         decimate = int(meta.get("decimate", "1"))
     except ValueError:
@@ -1160,9 +1181,16 @@ def _assemble(contents: Contents) -> RunData:
     if decimate < 1:
         raise DamagedError(f"its 'darc' metadata says decimate {decimate}")
     urdf_name = meta.get("urdf_name", "")
-    summary = _json(result, "summary_json", "{}", "'darc.result' metadata")
-    if not isinstance(summary, dict):
-        raise DamagedError("its 'darc.result' summary is not a JSON object")
+    for name in ("config.toml", urdf_name):  # salvage: one that failed its CRC was refused, and problem says so
+        if name not in contents.attachments and complete:
+            raise DamagedError(f"it has no attachment {name!r}, which its 'darc' metadata names")
+    try:
+        summary = _json(result, "summary_json", "{}", "'darc.result' metadata")
+        if not isinstance(summary, dict):
+            raise DamagedError("its 'darc.result' summary is not a JSON object")
+    except DamagedError as err:
+        doubt(str(err))
+        summary = {}
     return RunData(
         arrays=arrays,
         parameter_names=names,
@@ -1176,8 +1204,8 @@ def _assemble(contents: Contents) -> RunData:
         metadata=meta,
         events=events,
         stop_reason=stop_reason,
-        complete=complete,
-        problem=contents.problem,
+        complete=complete and not notes,
+        problem="; and ".join([p for p in (contents.problem,) if p] + notes) or None,
         summary=summary,
         decimate=decimate,
     )
@@ -1187,19 +1215,6 @@ def _floats(value: Any, what: str) -> np.ndarray:
     if not isinstance(value, list) or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in value):
         raise DamagedError(f"its {what} is not a list of numbers")
     return np.asarray(value, dtype=float)
-
-
-def _agree(by_topic: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]], parameter_names: tuple[str, ...],
-           joint_names: tuple[str, ...], tau_max: np.ndarray) -> None:
-    """Metadata (no CRC in the file: DataEnd's is 0) against its copies inside CRC-checked chunks."""
-    js = by_topic.get("/joint_state", ({}, {}))[1]
-    if "name" in js and tuple(js["name"]) != joint_names:
-        raise DamagedError("its 'darc' metadata joint names differ from the /joint_state messages'")
-    if "effort_limit" in js and not np.array_equal(js["effort_limit"], tau_max):
-        raise DamagedError("its 'darc' metadata tau_max differs from the /joint_state effort limits")
-    adapt = by_topic.get("/adaptation", ({}, {}))[1]
-    if "name" in adapt and tuple(adapt["name"]) != parameter_names:
-        raise DamagedError("its /adaptation channel's parameter names differ from its messages'")
 
 
 def _text(contents: Contents, name: str) -> str:

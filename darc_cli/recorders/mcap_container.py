@@ -187,14 +187,17 @@ def read_records(buf: bytes, *, salvage: bool = False) -> Contents:
             raise
         problems.append(err)
     limit = summary.data_end + DATA_END_SIZE if summary is not None else footer_at if footer_at > 0 else len(buf)
+    walk = _DataWalk(buf, out, summary, limit, truncatable=footer_at < 0, salvage=salvage)
     try:
-        _DataWalk(buf, out, summary, limit, truncatable=footer_at < 0).run()
+        walk.run()
     except DamagedError as err:
         if not salvage:
             raise
         if problems and problems[0].truncated and err.truncated:
             problems.clear()  # where in the data section the file ends says more than "no footer"
-        problems.append(err)
+        problems += [*walk.skipped, err]
+    else:
+        problems += walk.skipped
     if problems:
         out.truncated = problems[0].truncated
         out.problem = "; and ".join(str(p) for p in problems)
@@ -332,8 +335,14 @@ def _chunk_index(c: _Cursor) -> ChunkIndex:
 class _DataWalk:
     """The data section, record by record, each checked against itself and against the summary."""
 
-    def __init__(self, buf: bytes, out: Contents, summary: _Summary | None, limit: int, *, truncatable: bool) -> None:
+    def __init__(self, buf: bytes, out: Contents, summary: _Summary | None, limit: int, *, truncatable: bool,
+                 salvage: bool) -> None:
         self.buf, self.out, self.summary, self.limit, self.truncatable = buf, out, summary, limit, truncatable
+        self.salvage = salvage
+        self.skipped: list[DamagedError] = []  # salvage: damaged records stepped over (their framing was whole)
+        if salvage and summary is not None:
+            # the summary passed its CRC: its schemas and channels stand in for damaged copies in the data section
+            out.schemas, out.channels = dict(summary.schemas), dict(summary.channels)
         self.counts: dict[int, int] = defaultdict(int)
         self.chunks = self.attachments = self.metadata = 0
         self.t_range: list[int] = []
@@ -362,24 +371,34 @@ class _DataWalk:
             if opcode == DATA_END:
                 self._data_end(c, pos)
                 return
-            if opcode == SCHEMA:
-                self._schema(_schema(c), c, pos)
-            elif opcode == CHANNEL:
-                self._channel(_channel(c), c, pos)
-            elif opcode == CHUNK:
-                self._chunk(c, pos, end)
-            elif opcode == MESSAGE_INDEX:
-                self._message_index(c, pos, end)
-            elif opcode == METADATA:
-                self._metadata(c, pos, end)
-            elif opcode == ATTACHMENT:
-                self._attachment(c, pos, end)
-            elif opcode == MESSAGE:  # allowed outside chunks by the format (darc writes none)
-                self._messages(buf, pos, end, pos, (0, 1 << 64))
-            else:
-                raise DamagedError(f"the data section holds an unexpected {_NAMES.get(opcode, f'opcode {opcode:#x}')} "
-                             f"record at byte {pos}")
+            try:
+                self._record(opcode, c, pos, end)
+            except DamagedError as err:
+                # salvage steps over a damaged record that holds no steps (the next one's framing is checked
+                # in turn); a chunk that fails ends it, so what it returns is a prefix of the steps
+                if not self.salvage or opcode not in (SCHEMA, CHANNEL, ATTACHMENT, METADATA, MESSAGE_INDEX):
+                    raise
+                self.skipped.append(err)
             pos = end
+
+    def _record(self, opcode: int, c: _Cursor, pos: int, end: int) -> None:
+        if opcode == SCHEMA:
+            self._schema(_schema(c), c, pos)
+        elif opcode == CHANNEL:
+            self._channel(_channel(c), c, pos)
+        elif opcode == CHUNK:
+            self._chunk(c, pos, end)
+        elif opcode == MESSAGE_INDEX:
+            self._message_index(c, pos, end)
+        elif opcode == METADATA:
+            self._metadata(c, pos, end)
+        elif opcode == ATTACHMENT:
+            self._attachment(c, pos, end)
+        elif opcode == MESSAGE:  # allowed outside chunks by the format (darc writes none)
+            self._messages(self.buf, pos, end, pos, (0, 1 << 64))
+        else:
+            raise DamagedError(f"the data section holds an unexpected {_NAMES.get(opcode, f'opcode {opcode:#x}')} "
+                               f"record at byte {pos}")
 
     # records -------------------------------------------------------------
     def _schema(self, schema: Schema, c: _Cursor, pos: int) -> None:
@@ -387,7 +406,8 @@ class _DataWalk:
         s = self.summary
         if s is not None and s.schemas.get(schema.id) != schema:
             raise DamagedError(f"the Schema record at byte {pos} differs from the summary's copy of schema {schema.id}")
-        _unique(self.out.schemas, schema, pos)
+        if not (self.salvage and s is not None):  # else the summary's copies are in place already
+            _unique(self.out.schemas, schema, pos)
 
     def _channel(self, channel: Channel, c: _Cursor, pos: int) -> None:
         c.done()
@@ -395,9 +415,11 @@ class _DataWalk:
         if s is not None and s.channels.get(channel.id) != channel:
             raise DamagedError(f"the Channel record at byte {pos} differs from the summary's copy of channel "
                                f"{channel.id}")
+        if self.salvage and s is not None:
+            return
         if channel.schema_id != 0 and channel.schema_id not in self.out.schemas:
             raise DamagedError(f"the Channel record at byte {pos} ({channel.topic}) names schema {channel.schema_id}, "
-                         "which no Schema record before it declares")
+                               "which no Schema record before it declares")
         _unique(self.out.channels, channel, pos)
 
     def _metadata(self, c: _Cursor, pos: int, end: int) -> None:
@@ -419,15 +441,16 @@ class _DataWalk:
         crc_at = c.pos
         crc = c.u32()
         c.done()
-        if crc != 0 and zlib.crc32(memoryview(self.buf)[pos + 9 : crc_at]) != crc:
-            raise DamagedError(f"the attachment {name!r} at byte {pos} fails its CRC")
         s = self.summary
-        if s is not None:
-            index = s.attachments.get(pos)
-            if index is None or (index.length, index.name, index.media_type, index.data_size, index.log_time,
-                                 index.create_time) != (end - pos, name, media_type, len(data), log_time, create_time):
-                raise DamagedError(f"the attachment {name!r} at byte {pos} does not match the summary's "
-                                   "attachment index")
+        index = s.attachments.get(pos) if s is not None else None
+        if s is not None and (index is None or (index.length, index.name, index.media_type, index.data_size,
+                                                index.log_time, index.create_time) !=
+                              (end - pos, name, media_type, len(data), log_time, create_time)):
+            raise DamagedError(f"the attachment {name!r} at byte {pos} does not match the summary's "
+                               "attachment index")
+        if crc != 0 and zlib.crc32(memoryview(self.buf)[pos + 9 : crc_at]) != crc:
+            self.attachments += 1  # it is there, refused
+            raise DamagedError(f"the attachment {name!r} at byte {pos} fails its CRC")
         if name in self.out.attachments:
             raise DamagedError(f"the Attachment record at byte {pos} repeats the name {name!r}")
         self.out.attachments[name] = Attachment(create_time=create_time, log_time=log_time, name=name,
@@ -478,9 +501,10 @@ class _DataWalk:
     def _messages(self, records: bytes, pos: int, stop: int, at: int,
                   span: tuple[int, int]) -> dict[int, tuple[list[int], list[int]]]:
         """Message records of ``records[pos:stop]``; ``at`` names the chunk. Returns channel → (times, offsets)."""
-        channels, data, times = self.out.channels, self.out.data, self.out.times
+        channels = self.out.channels
         lo, hi = span
         entries: dict[int, tuple[list[int], list[int]]] = {}
+        data: dict[int, list[bytes]] = defaultdict(list)  # committed only when the whole chunk has passed
         unpack = struct.unpack_from
         while pos < stop:
             if stop - pos < 31:
@@ -495,7 +519,6 @@ class _DataWalk:
             if not lo <= log_time <= hi:
                 raise DamagedError(f"the chunk at byte {at} holds a message outside its time range")
             data[cid].append(records[pos + 31 : end])
-            times[cid].append(log_time)
             if cid not in entries:
                 entries[cid] = ([], [])
             e = entries[cid]
@@ -505,6 +528,8 @@ class _DataWalk:
         for cid, (t, _) in entries.items():
             self.counts[cid] += len(t)
             self.t_range += [min(t), max(t)]
+            self.out.data[cid] += data[cid]
+            self.out.times[cid] += t
         return entries
 
     def _message_index(self, c: _Cursor, pos: int, end: int) -> None:
