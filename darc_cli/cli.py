@@ -446,12 +446,18 @@ def replay(
     import subprocess
     from pathlib import Path
 
-    from darc_cli.compare import load_run
+    from darc_cli.compare import load_run, salvage_note
     from darc_cli.recorders.rerun import write_rrd
 
     loaded = load_run(run, Path(root) if root else None, salvage=salvage)
     out = _output(rrd) if rrd else loaded.folder / "replay.rrd"
     write_rrd(loaded.data, out)
+    note = salvage_note(loaded)
+    if note is not None:  # the stored summary and metrics describe the whole run, not what was recovered
+        console.print(f"[yellow]{escape(note)}[/]", soft_wrap=True)
+        console.print(f"run folder: {escape(str(loaded.folder))}", soft_wrap=True)
+        console.print(f"recording: {escape(str(out))}", soft_wrap=True)
+        return
     summary = dict(loaded.summary)
     summary.setdefault("status", "complete" if loaded.data.completed else "incomplete")
     summary.setdefault("stop_reason", loaded.data.stop_reason)
@@ -481,12 +487,15 @@ def export(
     """Export a run's signals (from its MCAP) as CSV or Parquet, one column per scalar, for pandas/polars."""
     from pathlib import Path
 
-    from darc_cli.compare import load_run
+    from darc_cli.compare import load_run, salvage_note
     from darc_cli.export import export_csv, export_parquet
 
     if not csv and not parquet:
         raise DarcError("export needs a target", "pass --csv DIR and/or --parquet FILE")
     loaded = load_run(run, Path(root) if root else None, salvage=salvage)
+    note = salvage_note(loaded)
+    if note is not None:
+        console.print(f"[yellow]{escape(note)}[/]", soft_wrap=True)
     written = []
     if csv:
         written += export_csv(loaded.data, Path(csv))

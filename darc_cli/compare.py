@@ -33,6 +33,7 @@ __all__ = [
     "flat_metrics",
     "load_run",
     "plot_runs",
+    "salvage_note",
     "signal_diff",
 ]
 
@@ -51,7 +52,8 @@ class LoadedRun:
 def load_run(ref: str, root: Path | None = None, *, salvage: bool = False) -> LoadedRun:
     """A run by id, unique id prefix or folder path, read from its MCAP (the source of truth).
 
-    ``salvage`` keeps what a damaged MCAP holds before the damage instead of refusing it.
+    ``salvage`` keeps what a damaged MCAP holds before the damage instead of refusing it; recovering
+    no step at all is refused (there is nothing to replay, export or compare).
     """
     import json
 
@@ -63,11 +65,28 @@ def load_run(ref: str, root: Path | None = None, *, salvage: bool = False) -> Lo
     if not mcap.exists():
         raise DarcError(f"run {folder.name} has no run.mcap", "it was recorded with --no-mcap; re-run it")
     data = read_mcap(mcap, salvage=salvage)
+    if not data.complete and data.steps == 0:
+        raise DarcError(f"--salvage recovered 0 steps from {mcap}: {data.problem}",
+                        "nothing before the damage holds a step; re-run the simulation")
     try:
         summary = json.loads((folder / SUMMARY).read_text())
     except (OSError, ValueError):
         summary = dict(data.summary)
     return LoadedRun(folder, data, summary)
+
+
+def salvage_note(run: LoadedRun) -> str | None:
+    """What a salvaged read recovered, e.g. ``salvaged: 734 of 1000 steps, up to t = 0.733 s (truncated: …)``;
+    ``None`` for a whole recording. The total is the run's own count (summary.json or the MCAP's), in
+    recorded rows (every ``decimate``-th control step)."""
+    data = run.data
+    if data.complete:
+        return None
+    steps = run.summary.get("steps", data.summary.get("steps")) if isinstance(run.summary, dict) else None
+    total = -(-steps // data.decimate) if isinstance(steps, int) and not isinstance(steps, bool) else None
+    of = f" of {total}" if total is not None and total >= data.steps else ""
+    end = float(data.arrays["t"][-1]) if data.steps else 0.0
+    return f"salvaged: {data.steps}{of} steps, up to t = {end:.3f} s ({data.problem})"
 
 
 def flat_metrics(summary: dict[str, Any]) -> dict[str, float]:

@@ -1026,7 +1026,8 @@ def read_mcap(path: str | Path, *, salvage: bool = False) -> RunData:
         contents = read_records(buf, salvage=salvage)
     except DamagedError as err:
         state = "truncated" if err.truncated else "damaged"
-        raise DarcError(f"{path} is {state}: {err}", SALVAGE_FIX) from None
+        fix = "nothing before the damage can be salvaged; re-run the simulation" if salvage else SALVAGE_FIX
+        raise DarcError(f"{path} is {state}: {err}", fix) from None
     if "darc" not in contents.metadata:
         if contents.problem is not None:
             raise DarcError(f"{path} is {'truncated' if contents.truncated else 'damaged'}: {contents.problem}",
@@ -1205,10 +1206,18 @@ def _assemble(contents: Contents, salvage: bool) -> RunData:
         events=events,
         stop_reason=stop_reason,
         complete=complete and not notes,
-        problem="; and ".join([p for p in (contents.problem,) if p] + notes) or None,
+        problem=_problem(contents, notes),
         summary=summary,
         decimate=decimate,
     )
+
+
+def _problem(contents: Contents, notes: list[str]) -> str | None:
+    """What a salvage found, led by "truncated" or "damaged" (``None``: the file is whole)."""
+    if contents.problem is None and not notes:
+        return None
+    state = "truncated" if contents.truncated else "damaged"
+    return f"{state}: " + "; and ".join([p for p in (contents.problem,) if p] + notes)
 
 
 def _floats(value: Any, what: str) -> np.ndarray:
