@@ -169,16 +169,17 @@ def test_damaged_mcap_is_one_line(runs: dict[str, Path], tmp_path: Path, damage:
     shutil.copytree(runs["pd"], folder)
     path = folder / "run.mcap"
     data = bytearray(path.read_bytes())
+    at = len(data) * 4 // 5  # inside the second chunk: the first 1000 steps are whole
     if damage == "truncate":
-        path.write_bytes(bytes(data[: len(data) // 2]))
+        path.write_bytes(bytes(data[:at]))
     else:
-        data[len(data) // 3 : len(data) // 3 + 4096] = b"\xff" * 4096
+        data[at : at + 4096] = b"\xff" * 4096
         path.write_bytes(bytes(data))
     one_line_error(_compare(str(folder), str(runs["pd"])), "run.mcap", "--salvage")
     salvaged = runner.invoke(app, ["export", str(folder), "--csv", str(tmp_path / "csv"), "--salvage"])
     assert salvaged.exit_code == 0, salvaged.output
     rows = len((tmp_path / "csv" / "trace.csv").read_text().splitlines()) - 1
-    assert rows == read_mcap(path, salvage=True).steps < read_mcap(runs["pd"] / "run.mcap").steps  # before the damage
+    assert 0 < rows == read_mcap(path, salvage=True).steps < read_mcap(runs["pd"] / "run.mcap").steps  # before it
 
 
 def test_export_csv_and_parquet_round_trip(runs: dict[str, Path], tmp_path: Path) -> None:

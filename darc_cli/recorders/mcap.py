@@ -45,10 +45,11 @@ per-message records and message indexes, which are NumPy arrays too. In all ≈ 
 per step of CPU. That work runs in a writer process (:class:`~darc_cli.recorders.rundata.Worker`)
 fed through shared memory — python-zstandard holds the GIL while it compresses, so a
 thread would not overlap — and the loop pays one copy per block (≈ 0.3 µs per step).
-The same fixed layout makes :func:`read_mcap` a NumPy reshape per channel after the
-``mcap`` library's :class:`~mcap.stream_reader.StreamReader` has read the records
-(≈ 3 s for 60 s of data); a message that departs from it is reported, not guessed at.
-Floats are float64 throughout: a read-back equals the trace bit for bit.
+The same fixed layout makes :func:`read_mcap` a NumPy reshape per channel after
+:mod:`~darc_cli.recorders.mcap_container` has read and verified the records (every CRC
+and index the format offers; ≈ 2 s for 60 s of data); a message that departs from it
+is reported, not guessed at. Floats are float64 throughout: a read-back equals the
+trace bit for bit, or the file is refused as damaged / truncated.
 """
 
 from __future__ import annotations

@@ -231,7 +231,7 @@ def _frame(buf: bytes, pos: int, limit: int, where: str, truncatable: bool) -> t
             raise DamagedError(f"it ends at byte {len(buf)} inside the {_NAMES.get(opcode, 'record')} record "
                                f"at byte {pos}", truncated=True)
         raise DamagedError(f"the {_NAMES.get(opcode, f'opcode {opcode:#x}')} record at byte {pos} claims "
-                     f"{end - pos - 9} bytes, past the end of {where}")
+                           f"{end - pos - 9} bytes, past the end of {where}")
     return opcode, end
 
 
@@ -240,7 +240,7 @@ def _read_summary(buf: bytes, footer_at: int) -> _Summary:
     start, offsets_start, crc = f.u64(), f.u64(), f.u32()
     if not (8 < start <= footer_at and (offsets_start == 0 or start <= offsets_start <= footer_at)):
         raise DamagedError(f"its footer at byte {footer_at} points the summary outside the file "
-                     f"(summary at byte {start}, offsets at byte {offsets_start})")
+                           f"(summary at byte {start}, offsets at byte {offsets_start})")
     if crc != 0 and zlib.crc32(memoryview(buf)[start : footer_at + 9 + 16]) != crc:
         raise DamagedError(f"its summary section (bytes {start}–{footer_at + FOOTER_SIZE}) fails its CRC")
     data_end = start - DATA_END_SIZE
@@ -260,7 +260,7 @@ def _read_summary(buf: bytes, footer_at: int) -> _Summary:
         c = _Cursor(buf, pos + 9, end, f"the summary's {_NAMES.get(opcode, 'record')} at byte {pos}")
         if (opcode == SUMMARY_OFFSET) != (offsets_start != 0 and pos >= offsets_start):
             raise DamagedError(f"the summary's {_NAMES.get(opcode, 'record')} at byte {pos} is not where the footer "
-                         f"says summary offsets begin (byte {offsets_start})")
+                               f"says summary offsets begin (byte {offsets_start})")
         if opcode == SCHEMA:
             _unique(schemas, _schema(c), pos)
         elif opcode == CHANNEL:
@@ -281,7 +281,7 @@ def _read_summary(buf: bytes, footer_at: int) -> _Summary:
             groups.append(SummaryOffset(group_opcode=c.u8(), group_start=c.u64(), group_length=c.u64()))
         else:
             raise DamagedError(f"the summary holds an unexpected {_NAMES.get(opcode, f'opcode {opcode:#x}')} record "
-                         f"at byte {pos}")
+                               f"at byte {pos}")
         c.done()
         records.append((pos, end, opcode))
         pos = end
@@ -305,7 +305,7 @@ def _check_groups(groups: list[SummaryOffset], records: list[tuple[int, int, int
         if not inside or inside != all_of or inside[0][0] != g.group_start or \
                 inside[-1][1] != g.group_start + g.group_length:
             raise DamagedError(f"the summary offset for {_NAMES.get(g.group_opcode, f'opcode {g.group_opcode:#x}')} "
-                         f"records (byte {g.group_start}, {g.group_length} bytes) does not match them")
+                               f"records (byte {g.group_start}, {g.group_length} bytes) does not match them")
     covered = {g.group_opcode for g in groups}
     if len(covered) != len(groups) or covered != {op for *_, op in records if op != SUMMARY_OFFSET}:
         raise DamagedError("the summary offsets do not list each group of summary records once")
@@ -515,7 +515,7 @@ class _DataWalk:
                 raise DamagedError(f"the chunk at byte {at} holds a malformed record at offset {pos}")
             if cid not in channels:
                 raise DamagedError(f"the chunk at byte {at} holds a message of channel {cid}, which no Channel record "
-                             "before it declares")
+                                   "before it declares")
             if not lo <= log_time <= hi:
                 raise DamagedError(f"the chunk at byte {at} holds a message outside its time range")
             data[cid].append(records[pos + 31 : end])
