@@ -951,6 +951,8 @@ def _decode_channel(topic: str, schema: str, data: list[bytes]) -> tuple[dict[st
             part[path] = (idx, np.ascontiguousarray(raw[:, cols]).view("<f8").reshape(idx.size, offs.size))
         for path, o in bools.items():
             fixed[o] = False
+            if raw[:, o].max() > 1:  # a longer varint there would shift every later field
+                raise DamagedError(f"its {topic} messages hold a {path} that is neither 0 nor 1")
             part[path] = (idx, raw[:, o] != 0)
         if not np.array_equal(raw[:, fixed], np.broadcast_to(raw[0, fixed], (idx.size, int(fixed.sum())))):
             raise DamagedError(f"its {topic} messages differ in layout; darc writes one byte layout per channel")

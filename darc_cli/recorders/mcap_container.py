@@ -365,7 +365,12 @@ class _DataWalk:
                              truncated=True)
             opcode, end = _frame(buf, pos, self.limit, "the data section", self.truncatable)
             if opcode != MESSAGE_INDEX:
-                self._close_chunk(pos)
+                try:
+                    self._close_chunk(pos)
+                except DamagedError as err:  # the index records, not the chunk: salvage keeps its steps
+                    if not self.salvage:
+                        raise
+                    self.skipped.append(err)
             what = f"the {_NAMES.get(opcode, 'record')} record at byte {pos}"
             c = _Cursor(buf, pos + 9, end, what)
             if opcode == DATA_END:
@@ -394,9 +399,7 @@ class _DataWalk:
             self._metadata(c, pos, end)
         elif opcode == ATTACHMENT:
             self._attachment(c, pos, end)
-        elif opcode == MESSAGE:  # allowed outside chunks by the format (darc writes none)
-            self._messages(self.buf, pos, end, pos, (0, 1 << 64))
-        else:
+        else:  # a Message outside a chunk too: the format allows it, but darc writes none and it has no CRC
             raise DamagedError(f"the data section holds an unexpected {_NAMES.get(opcode, f'opcode {opcode:#x}')} "
                                f"record at byte {pos}")
 
