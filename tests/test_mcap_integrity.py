@@ -341,6 +341,27 @@ def test_damage_in_each_part_of_the_data_section_is_named(short: Path, tmp_path:
     assert_same(read_mcap(short), read_mcap(write(tmp_path, with_data_crc(src))))
 
 
+def test_metadata_is_checked_against_its_copies_in_the_chunks(short: Path, tmp_path: Path) -> None:
+    """Metadata values (no CRC in darc's files) that have a copy elsewhere are checked: a torque limit, a joint
+    name, the stop reason, the URDF's name; salvage then takes the CRC-checked copy and says so."""
+    src, ref = short.read_bytes(), read_mcap(short)
+    darc_meta, result_meta = _at(src, 0x0C, 0), _at(src, 0x0C, 1)
+    cases = [(darc_meta, b"[150.0, 150.0", b"[150.5, 150.0", "tau_max differs from the /joint_state effort limits"),
+             (darc_meta, b'"elbow_joint"', b'"elbow_joins"', "joint names differ from the /joint_state"),
+             (result_meta, b"\x09\x00\x00\x00completed", b"\x09\x00\x00\x00completes",
+              "stop reason differs from its last /events stop message"),
+             (darc_meta, b"ur5_robot.urdf", b"ur5_robot.urdg", "no attachment 'ur5_robot.urdg'")]
+    for (a, b), old, new, needle in cases:
+        at = src.index(old, a, b)
+        path = write(tmp_path, src[:at] + new + src[at + len(new) :])
+        damaged(path, needle)
+        if "tau_max" in needle:
+            part = read_mcap(path, salvage=True)
+            assert part.tau_max.tobytes() == ref.tau_max.tobytes() and needle in (part.problem or "")
+            assert_prefix(ref, part)
+            assert part.steps == ref.steps and not part.complete
+
+
 def test_a_refused_attachment_is_left_out_of_a_salvage(short: Path, tmp_path: Path) -> None:
     """An attachment that fails its CRC is never returned: salvage keeps every step, no URDF, and says why."""
     src, ref = short.read_bytes(), read_mcap(short)
