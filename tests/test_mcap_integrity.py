@@ -111,10 +111,17 @@ def reseal(buf: bytearray) -> bytes:
 
 
 def with_data_crc(buf: bytes) -> bytes:
-    """The file with DataEnd's data-section CRC filled in (darc writes 0; the format allows it)."""
+    """The file with DataEnd's data-section CRC filled in (as darc writes it; the format allows 0)."""
     out = bytearray(buf)
     data_end = summary_start(buf) - 13
     struct.pack_into("<I", out, data_end + 9, zlib.crc32(buf[:data_end]))
+    return bytes(out)
+
+
+def without_data_crc(buf: bytes) -> bytes:
+    """The file with DataEnd's CRC set to 0, as files written before darc filled it in (and other writers)."""
+    out = bytearray(buf)
+    struct.pack_into("<I", out, summary_start(buf) - 4, 0)
     return bytes(out)
 
 
@@ -225,23 +232,21 @@ def _fuzz(src: bytes, ref: RunData, tmp_path: Path, seed: int, *, gaps: list[tup
     return tally
 
 
+def test_darc_writes_the_data_section_crc(short: Path) -> None:
+    """DataEnd holds the CRC of every byte before it, so a reader can check the whole data section."""
+    src = short.read_bytes()
+    assert src == with_data_crc(src)
+    assert struct.unpack_from("<I", src, summary_start(src) - 4)[0] != 0
+
+
 def test_fuzzed_bit_flips_and_cuts_are_read_exactly_or_refused(short: Path, tmp_path: Path) -> None:
     """300 seeded flips of 1–3 bits and 100 cuts of a real run.mcap: equal bit for bit, or one DarcError line;
-    salvage gives a prefix of the rows. The one gap: a value inside a Metadata record has no CRC in a file
-    whose DataEnd CRC is 0 (darc's), so only those records' values may differ — and nothing else."""
+    salvage gives a prefix of the rows. With the data-section CRC nothing is unchecked, metadata included."""
     src = short.read_bytes()
     ref = read_mcap(short)
-    gaps = [(a + 9, b) for op, a, b in records(src) if op == 0x0C]
-    tally = _fuzz(src, ref, tmp_path, seed=9, gaps=gaps)
-    assert tally["refused"] > 0.9 * FLIPS and tally["salvaged prefix"] > 0.5 * FLIPS, tally
-
-
-def test_with_a_data_section_crc_every_fuzzed_flip_is_caught(short: Path, tmp_path: Path) -> None:
-    """The same fuzz on the file with its DataEnd CRC filled in: no gap left, every read is exact or refused."""
-    src = with_data_crc(short.read_bytes())
-    ref = read_mcap(write(tmp_path, src, "crc.mcap"))
-    tally = _fuzz(src, ref, tmp_path, seed=10, gaps=[])
+    tally = _fuzz(src, ref, tmp_path, seed=9, gaps=[])
     assert tally["metadata gap"] == 0 and tally["refused"] > 0.9 * FLIPS, tally
+    assert tally["salvaged prefix"] > 0.5 * FLIPS, tally
 
 
 # --------------------------------------------------------------------------
@@ -342,9 +347,10 @@ def test_damage_in_each_part_of_the_data_section_is_named(short: Path, tmp_path:
 
 
 def test_metadata_is_checked_against_its_copies_in_the_chunks(short: Path, tmp_path: Path) -> None:
-    """Metadata values (no CRC in darc's files) that have a copy elsewhere are checked: a torque limit, a joint
-    name, the stop reason, the URDF's name; salvage then takes the CRC-checked copy and says so."""
-    src, ref = short.read_bytes(), read_mcap(short)
+    """In a file without a data-section CRC (older darc files, other writers), metadata values that have a copy
+    elsewhere are checked: a torque limit, a joint name, the stop reason, the URDF's name; salvage then takes
+    the CRC-checked copy and says so."""
+    src, ref = without_data_crc(short.read_bytes()), read_mcap(short)
     darc_meta, result_meta = _at(src, 0x0C, 0), _at(src, 0x0C, 1)
     cases = [(darc_meta, b"[150.0, 150.0", b"[150.5, 150.0", "tau_max differs from the /joint_state effort limits"),
              (darc_meta, b'"elbow_joint"', b'"elbow_joins"', "joint names differ from the /joint_state"),

@@ -486,15 +486,20 @@ class _McapFile:
                                 metadata_count=0, chunk_count=0, message_start_time=0, message_end_time=0,
                                 channel_message_counts=defaultdict(int))
         self.compressor = zstandard.ZstdCompressor(level=level)
-        self.stream.write(MAGIC)
-        self.stream.write(_record(Header(profile=PROFILE, library=library)))
+        self.data_crc = 0  # CRC of the data section (MCAP's DataEnd): a reader can check every byte before it
+        self._write(MAGIC)
+        self._write(_record(Header(profile=PROFILE, library=library)))
+
+    def _write(self, data: bytes | bytearray | memoryview) -> None:
+        self.data_crc = zlib.crc32(data, self.data_crc)
+        self.stream.write(data)
 
     # records outside chunks
     def add_schema(self, name: str, data: bytes) -> int:
         schema = Schema(id=len(self.schemas) + 1, name=name, encoding="protobuf", data=data)
         self.schemas.append(schema)
         self.stats.schema_count += 1
-        self.stream.write(_record(schema))
+        self._write(_record(schema))
         return schema.id
 
     def add_channel(self, topic: str, schema_id: int, metadata: dict[str, str]) -> int:
@@ -502,14 +507,14 @@ class _McapFile:
                           metadata=metadata)
         self.channels.append(channel)
         self.stats.channel_count += 1
-        self.stream.write(_record(channel))
+        self._write(_record(channel))
         return channel.id
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         data_bytes = _record(Metadata(name=name, metadata=data))
         self.metadata_indexes.append(MetadataIndex(offset=self.stream.tell(), length=len(data_bytes), name=name))
         self.stats.metadata_count += 1
-        self.stream.write(data_bytes)
+        self._write(data_bytes)
 
     def add_attachment(self, name: str, media_type: str, data: bytes) -> None:
         now = time.time_ns()
@@ -520,7 +525,7 @@ class _McapFile:
                             data_size=len(data), name=name, media_type=media_type)
         )
         self.stats.attachment_count += 1
-        self.stream.write(data_bytes)
+        self._write(data_bytes)
 
     # chunks
     def add_chunk(self, records: bytes | memoryview, index: dict[int, tuple[np.ndarray, np.ndarray]]) -> None:
@@ -541,7 +546,7 @@ class _McapFile:
                       uncompressed_crc=zlib.crc32(records), compression="zstd", data=compressed)
         chunk_bytes = _record(chunk)
         chunk_offset = self.stream.tell()
-        self.stream.write(chunk_bytes)
+        self._write(chunk_bytes)
         index_start = self.stream.tell()
         offsets: dict[int, int] = {}
         parts = []
@@ -555,7 +560,7 @@ class _McapFile:
             offsets[cid] = pos
             pos += len(part)
             parts.append(part)
-        self.stream.write(b"".join(parts))
+        self._write(b"".join(parts))
         self.chunk_indexes.append(
             ChunkIndex(message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
                        chunk_length=len(chunk_bytes), message_index_offsets=offsets,
@@ -566,7 +571,7 @@ class _McapFile:
     def close(self) -> None:
         """Data end, summary (schemas, channels, statistics, indexes), summary offsets, footer; always closes."""
         try:
-            self.stream.write(_record(DataEnd(data_section_crc=0)))
+            self.stream.write(_record(DataEnd(data_section_crc=self.data_crc)))
             summary_start = self.stream.tell()
             groups: list[tuple[int, list[Any]]] = [
                 (0x03, self.schemas), (0x04, self.channels), (0x0B, [self.stats]), (0x08, self.chunk_indexes),
