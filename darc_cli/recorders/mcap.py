@@ -1164,7 +1164,7 @@ def _assemble(contents: Contents, salvage: bool) -> RunData:
     adapt_names = by_topic.get("/adaptation", ({}, {}))[1].get("name")
     if adapt_names is not None and tuple(adapt_names) != names:
         raise DamagedError("its /adaptation channel's parameter names differ from its messages'")
-    # joint names and limits: the metadata (older files have no data-section CRC) checked against their copies in the chunks
+    # joint names and limits: metadata checked against their copies in the chunks (older files lack a data CRC)
     js = by_topic.get("/joint_state", ({}, {}))[1]
     try:
         joint_names = _names(_json(meta, "joint_names", "[]", "'darc' metadata"), "'darc' metadata joint names")
