@@ -22,6 +22,9 @@ __all__ = [
     "CONTROLLERS",
     "ControllerConfig",
     "DisturbanceConfig",
+    "DisturbanceSource",
+    "ElasticityConfig",
+    "MujocoConfig",
     "PayloadConfig",
     "PlantConfig",
     "RunConfig",
@@ -115,8 +118,41 @@ class PayloadConfig(_Strict):
         return v
 
 
+class MujocoConfig(_Strict):
+    """Settings of the MuJoCo plant engine (DESIGN.md §9)."""
+
+    coulomb: Literal["frictionloss", "tanh"] = Field(
+        "frictionloss", description="Coulomb friction: MuJoCo's constraint-based dry friction, or the "
+        "Pinocchio plant's f_c tanh(q̇/v_s) at every RK4 stage (for cross-checking)")
+
+
+class ElasticityConfig(_Strict):
+    """Joint elasticity of the truth (DESIGN.md §9): each joint a motor inertia (the robot's armature)
+    and the link, coupled by a spring–damper. Unset stiffness and damping come from the robot TOML."""
+
+    enabled: bool = False
+    stiffness: Vec6 | None = Field(None, description="N·m/rad per joint")
+    damping: Vec6 | None = Field(None, description="N·m·s/rad per joint")
+    encoder: Literal["link", "motor"] = Field("link", description="which side the encoders measure")
+
+    @field_validator("stiffness", "damping")
+    @classmethod
+    def _physical(cls, v: Vec6 | None, info: Any) -> Vec6 | None:
+        if v is not None and info.field_name == "stiffness" and min(v) <= 0:
+            raise ValueError(f"must be > 0 per joint: a joint spring cannot be negative or absent (got {list(v)})")
+        if v is not None and min(v) < 0:
+            raise ValueError(f"must be ≥ 0: negative damping adds energy (got {list(v)})")
+        return v
+
+
 class PlantConfig(_Strict):
-    """The simulated truth (DESIGN.md §4)."""
+    """The simulated truth (DESIGN.md §4, §9)."""
+
+    engine: Literal["pinocchio", "mujoco"] = Field("pinocchio", description="physics engine of the truth plant")
+    mujoco: MujocoConfig = MujocoConfig()
+    actuation_delay: float = Field(0.0, ge=0.0, description="s, a whole number of control periods (0: none)")
+    actuator_lag: Vec6 = Field((0.0,) * 6, description="first-order torque time constant per joint, s (0: none)")
+    elasticity: ElasticityConfig = ElasticityConfig()
 
     payload: PayloadConfig = PayloadConfig()
     link_scale: Vec6 = Field((1.0,) * 6, description="scale on each link's inertial parameters")
@@ -126,6 +162,13 @@ class PlantConfig(_Strict):
     substeps: int = Field(1, ge=1, le=100, description="RK4 steps per control period")
     initial_offset: Vec6 = Field((0.0,) * 6, description="q(0) − q_d(0), rad: start off the reference")
     saturation: bool = True
+
+    @field_validator("actuator_lag")
+    @classmethod
+    def _lag(cls, v: Vec6) -> Vec6:
+        if min(v) < 0:
+            raise ValueError(f"time constants must be ≥ 0 (got {list(v)})")
+        return v
 
     @field_validator("link_scale")
     @classmethod
@@ -142,8 +185,8 @@ class PlantConfig(_Strict):
         return v
 
 
-class DisturbanceConfig(_Strict):
-    """External EE wrench d(t) of Eq. 1, world frame (N, N·m), sampled at the control rate."""
+class DisturbanceSource(_Strict):
+    """One EE wrench source of Eq. 1's d(t), world frame (N, N·m), sampled at the control rate."""
 
     kind: Literal["none", "constant", "step", "sine", "impulse", "random"] = "none"
     wrench: Vec6 = Field((0.0,) * 6, description="amplitude (random: standard deviation)")
@@ -153,9 +196,18 @@ class DisturbanceConfig(_Strict):
     bandwidth: float = Field(2.0, gt=0.0, description="random: low-pass corner, Hz")
 
 
+class DisturbanceConfig(DisturbanceSource):
+    """External EE wrench d(t) of Eq. 1: the source given by ``kind`` plus every one in ``sources``, summed."""
+
+    sources: tuple[DisturbanceSource, ...] = Field((), description="more wrench sources, added to kind's")
+
+
 class SensingConfig(_Strict):
     encoder_resolution: float = Field(0.0, ge=0.0, description="rad per count (0: ideal)")
     velocity_noise: float = Field(0.0, ge=0.0, description="white noise std, rad/s")
+    velocity_cutoff: float = Field(
+        0.0, ge=0.0, description="Hz; > 0: q̇ measured as the first-order-filtered finite difference of the "
+        "quantized encoder (below Nyquist), instead of the true q̇ plus noise")
 
 
 class StopConfig(_Strict):
@@ -363,6 +415,7 @@ def _fill_defaults(cfg: RunConfig, robot: Robot) -> RunConfig:
         traj = build_trajectory(load_trajectory_spec(cfg.trajectory), np.zeros(3), np.eye(3))
         duration = float(traj.duration)
     _check_rate(cfg.rate, plant.substeps, duration)
+    plant = _check_unmodelled(cfg, plant, spec)
     _check_memory(duration, cfg.rate, len(ctrl.theta_min or ()))
     load_trajectory_spec(cfg.trajectory)  # unknown/malformed specs fail here, before anything runs
     return cfg.model_copy(update={"controller": ctrl, "plant": plant, "duration": duration})
@@ -439,6 +492,37 @@ def _check_rate(rate: float, substeps: int, duration: float) -> None:
         raise DarcError(f"duration {duration:g} s is less than two control periods", "run longer")
 
 
+def _check_unmodelled(cfg: RunConfig, plant: PlantConfig, spec: Any) -> PlantConfig:
+    """The unmodelled-dynamics settings that depend on the rate or the robot (DESIGN.md §9);
+    fills the joint elasticity from the robot TOML when the config leaves it unset."""
+    periods = plant.actuation_delay * cfg.rate
+    if abs(periods - round(periods)) > 1e-6:
+        raise DarcError(f"plant.actuation_delay = {plant.actuation_delay:g} s is {periods:.4g} control periods of "
+                        f"{cfg.dt * 1e3:g} ms, not a whole number",
+                        f"use a multiple of {cfg.dt:g} s (e.g. {round(periods) * cfg.dt:g})")
+    if cfg.sensing.velocity_cutoff >= 0.5 * cfg.rate:
+        raise DarcError(f"sensing.velocity_cutoff = {cfg.sensing.velocity_cutoff:g} Hz is not below the Nyquist "
+                        f"frequency {0.5 * cfg.rate:g} Hz of the {cfg.rate:g} Hz control rate",
+                        "lower the cut-off (0 turns the estimator off)")
+    el = plant.elasticity
+    if not el.enabled:
+        return plant
+    given = getattr(spec, "elasticity", None)
+    stiffness = el.stiffness or (given.stiffness if given is not None else None)
+    damping = el.damping or (given.damping if given is not None else None)
+    if stiffness is None or damping is None:
+        raise DarcError(f"plant.elasticity is on but robot '{spec.name}' gives no joint stiffness/damping",
+                        "set plant.elasticity.stiffness and damping, or add [elasticity] to the robot TOML")
+    if min(spec.armature) <= 0:
+        raise DarcError(f"plant.elasticity needs a motor inertia per joint, but robot '{spec.name}' has armature "
+                        f"{list(spec.armature)}", "give every joint an armature > 0 in the robot TOML")
+    if plant.engine != "pinocchio":
+        raise DarcError("plant.elasticity is simulated by the pinocchio engine only",
+                        "use plant.engine = \"pinocchio\" (--plant pinocchio) or turn elasticity off")
+    return plant.model_copy(update={"elasticity": el.model_copy(
+        update={"stiffness": _tuple(stiffness), "damping": _tuple(damping)})})
+
+
 def dump_toml(data: dict[str, Any]) -> str:
     """TOML for a nested dict of scalars, strings and lists (what :class:`RunConfig` dumps to)."""
     lines: list[str] = []
@@ -452,6 +536,8 @@ def dump_toml(data: dict[str, Any]) -> str:
             return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
         if isinstance(v, list | tuple):
             return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, dict):  # an inline table (e.g. one of disturbance.sources)
+            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items() if x is not None) + " }"
         raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
     def table(prefix: str, d: dict[str, Any]) -> None:

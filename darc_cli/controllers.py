@@ -7,7 +7,8 @@ sees the plant. The interface is two calls:
   reference at time ``t`` with the measured joint state; the output's arrays are
   reused by the next call (copy what you keep).
 * ``controller(t, q, v) → τ`` — the same for another simulator or a robot
-  driver, with ``k`` taken from ``t`` (zero-order hold on the reference grid).
+  driver, with ``k`` taken from ``t`` by :meth:`Controller.sample`, which tolerates
+  a host's floating-point clock (zero-order hold on the reference grid).
 
 ``reset()`` restores the initial state (``θ̂(0)``).
 
@@ -136,10 +137,24 @@ class Controller:
     def update(self, k: int, t: float, q: np.ndarray, v: np.ndarray) -> ControlOutput:
         raise NotImplementedError
 
+    def sample(self, t: float) -> int:
+        """The reference sample a host simulator's time ``t`` stands for (DESIGN.md §9).
+
+        A host's clock is a float sum of its steps (MuJoCo's ``d.time``): after thousands of
+        steps of ``dt/4`` it is off the grid by many ulps, either way. So ``t`` within a quarter
+        period of a grid point ``k·dt`` is that sample (``|t/dt − round(t/dt)| < 0.25`` → round);
+        anywhere else it is the last sample before ``t`` (floor: the zero-order hold a sampled
+        controller applies between its ticks). Clamped to the reference's samples.
+        """
+        x = t / self.dt
+        k = round(x)
+        if abs(x - k) >= 0.25:
+            k = int(np.floor(x))
+        return min(max(int(k), 0), self.desired.steps - 1)
+
     def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """``τ`` for time ``t`` (reference held at the last sample ≤ t, as a ZOH controller sees it)."""
-        k = min(max(int(np.floor(t / self.dt + 1e-9)), 0), self.desired.steps - 1)
-        return self.update(k, t, q, v).tau.copy()
+        """``τ`` for time ``t`` at reference sample :meth:`sample` ``(t)`` (a copy: safe to keep)."""
+        return self.update(self.sample(t), t, q, v).tau.copy()
 
     def _errors(self, k: int, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Eqs. 2–3 into ``out.e``, ``out.e_dot``, ``out.s`` from the measured state; returns J(q)."""

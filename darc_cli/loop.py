@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from darc_cli.controllers import Controller, control_views, control_width
-from darc_cli.plant import Plant
+from darc_cli.plants.protocol import Plant
 from darc_cli.reference import DesiredTrajectory
 from darc_cli.taskspace import exp3_batch
 
@@ -102,7 +102,8 @@ class Trace:
 
 
 def _fill_known(
-    trace: Trace, plant: Plant, desired: DesiredTrajectory, dt: float, ideal: bool, start: int, stop: int
+    trace: Trace, plant: Plant, desired: DesiredTrajectory, dt: float, ideal: bool, start: int, stop: int,
+    passthrough: bool = True,
 ) -> None:
     """Rows known without running the step, filled in bulk: time, the precomputed wrench and,
     with ideal sensing, the measured state and the EE pose (from the pose error, exactly:
@@ -110,8 +111,9 @@ def _fill_known(
     rows = slice(start, stop)
     trace.t[rows] = np.arange(start, stop) * dt
     trace.d[rows] = plant.d[rows]
-    unsaturated = ~trace.saturated[rows]
-    trace.tau[rows][unsaturated] = trace.tau_cmd[rows][unsaturated]
+    if passthrough:  # else every row's applied τ was stored by the loop (delay, lag)
+        unsaturated = ~trace.saturated[rows]
+        trace.tau[rows][unsaturated] = trace.tau_cmd[rows][unsaturated]
     if ideal:
         trace.q_meas[rows] = trace.q[rows]
         trace.v_meas[rows] = trace.v[rows]
@@ -149,7 +151,9 @@ def run_loop(
     observer: Callable[[Trace, int], None] | None = None,
     block: int = 1000,
 ) -> Trace:
-    """Run ``steps`` control periods; the result's ``stop_reason`` says how it ended."""
+    """Run ``steps`` control periods; the result's ``stop_reason`` says how it ended.
+
+    ``plant`` is any :class:`~darc_cli.plants.protocol.Plant`; the loop uses only its protocol."""
     n_theta = theta_true.shape[1]
     trace = Trace.allocate(steps, n_theta)
     trace.theta_true[:] = theta_true
@@ -164,6 +168,7 @@ def run_loop(
     control = trace.control
     assert control is not None
     ideal = plant.ideal_sensing  # then the measured state is the state and the controller's FK the true pose
+    passthrough = plant.passthrough  # then an unsaturated step applies τ_cmd itself, stored in bulk
     filled = 0
     q_rows, v_rows, saturated, tau_rows = trace.q, trace.v, trace.saturated, trace.tau
     try:
@@ -184,6 +189,8 @@ def run_loop(
             if sat:  # unsaturated rows get tau = tau_cmd in bulk
                 saturated[k] = True
                 tau_rows[k] = tau
+            elif not passthrough:
+                tau_rows[k] = tau
             if not ideal:
                 trace.p[k], trace.R[k] = plant.ee_pose()
                 trace.q_meas[k] = q_m
@@ -197,14 +204,14 @@ def run_loop(
             plant.step(k, tau)
             trace.steps_done = k + 1
             if observer is not None and (k + 1) % block == 0:
-                _fill_known(trace, plant, controller.desired, dt, ideal, filled, k + 1)
+                _fill_known(trace, plant, controller.desired, dt, ideal, filled, k + 1, passthrough)
                 filled = k + 1
                 observer(trace, k + 1)
     except KeyboardInterrupt:
         trace.stop_reason = f"interrupted at t = {trace.steps_done * dt:.3f} s"
     while True:  # the last rows and the observer's last call, even through a Ctrl-C (both are idempotent)
         try:
-            _fill_known(trace, plant, controller.desired, dt, ideal, filled, trace.steps_done)
+            _fill_known(trace, plant, controller.desired, dt, ideal, filled, trace.steps_done, passthrough)
             if observer is not None:
                 observer(trace, trace.steps_done)
             return trace

@@ -12,12 +12,12 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pinocchio as pin
 
-from darc_cli.loop import Trace
+from darc_cli.loop import Trace  # a trace of any plant (DESIGN.md §9): only its arrays are read
 from darc_cli.reference import DesiredTrajectory
 from darc_cli.robot import Robot
 from darc_cli.taskspace import LWA, TaskSpaceModel, pose_error
 
-__all__ = ["Metrics", "compute_metrics", "lyapunov", "true_errors"]
+__all__ = ["Metrics", "compute_metrics", "lyapunov", "metrics_from_arrays", "pose_errors", "true_errors"]
 
 
 @dataclass(frozen=True)
@@ -79,18 +79,64 @@ def lyapunov(
     return V, bound, lam
 
 
+def pose_errors(robot: Robot, q: np.ndarray, p_d: np.ndarray, R_d: np.ndarray) -> np.ndarray:
+    """Eq. 2 pose error ``e`` (n, 6) of joint positions ``q`` (n, 6) against the poses ``p_d, R_d``."""
+    model, data, fid = robot.model, robot.model.createData(), robot.ee_frame_id
+    e = np.zeros((len(q), 6))
+    for k in range(len(q)):
+        pin.framesForwardKinematics(model, data, q[k])
+        oMf = data.oMf[fid]
+        pose_error(p_d[k], R_d[k], oMf.translation, oMf.rotation, out=e[k])
+    return e
+
+
+def metrics_from_arrays(
+    robot: Robot, t: np.ndarray, q: np.ndarray, desired: DesiredTrajectory, *, tau: np.ndarray | None = None,
+    saturated: np.ndarray | None = None, theta_hat: np.ndarray | None = None, theta_true: np.ndarray | None = None,
+    parameter_names: tuple[str, ...] = (),
+) -> Metrics:
+    """:class:`Metrics` from plain arrays, e.g. logged by another simulator driving a darc controller.
+
+    ``t`` (n,) and ``q`` (n, 6) are the times and true joint positions; each row is compared with
+    the reference sample nearest its time (a host's float clock need not land on the grid).
+    Torque, saturation and parameter metrics need ``tau`` (n, 6), ``saturated`` (n,) and
+    ``theta_hat``/``theta_true`` (n, p); without them they are NaN, 0 and empty.
+    """
+    t, q = np.asarray(t, dtype=float), np.asarray(q, dtype=float)
+    dt = float(desired.t[1] - desired.t[0]) if desired.steps > 1 else 1.0
+    k = np.clip(np.rint((t - desired.t[0]) / dt).astype(int), 0, desired.steps - 1)
+    e = pose_errors(robot, q, desired.p_d[k], desired.R_d[k])
+    n = len(t)
+    theta_err = np.zeros(0)
+    if theta_hat is not None and theta_true is not None and n:
+        theta_err = np.abs(np.asarray(theta_hat)[n - 1] - np.asarray(theta_true)[n - 1])
+    tau_arr = np.full((n, 6), np.nan) if tau is None else np.asarray(tau, dtype=float)
+    sat = np.zeros(n, dtype=bool) if saturated is None else np.asarray(saturated, dtype=bool)
+    duration = float(t[-1] - t[0] + dt) if n > 1 else 0.0
+    return _summarize(e, tau_arr, sat, theta_err, parameter_names, duration)
+
+
 def compute_metrics(robot: Robot, trace: Trace, desired: DesiredTrajectory) -> Metrics:
+    """The metrics of a run's trace (true state against the reference, DESIGN.md §6)."""
     n = trace.steps_done
+    if n == 0:
+        return _summarize(np.zeros((0, 6)), np.zeros((0, 6)), np.zeros(0, dtype=bool), np.zeros(0), (), 0.0)
+    e, _ = true_errors(robot, trace, desired)
+    theta_err = np.abs(trace.theta_hat[n - 1] - trace.theta_true[n - 1]) if trace.theta_hat.shape[1] else np.zeros(0)
+    duration = float(n * (trace.t[1] - trace.t[0])) if n > 1 else 0.0
+    return _summarize(e, trace.tau[:n], trace.saturated[:n], theta_err, trace.parameter_names, duration)
+
+
+def _summarize(e: np.ndarray, tau: np.ndarray, saturated: np.ndarray, theta_err: np.ndarray,
+               names: tuple[str, ...], duration: float) -> Metrics:
+    n = len(e)
     if n == 0:
         nan3 = (float("nan"),) * 3
         return Metrics(float("nan"), float("nan"), float("nan"), nan3, nan3, nan3, float("nan"), float("nan"),
                        float("nan"), (float("nan"),) * 6, 0.0, {}, float("nan"), 0, 0.0)
-    e, _ = true_errors(robot, trace, desired)
     pos = e[:, :3] * 1e3
     rot = e[:, 3:] * 1e3
     norm = np.linalg.norm(pos, axis=1)
-    tau = trace.tau[:n]
-    theta_err = np.abs(trace.theta_hat[n - 1] - trace.theta_true[n - 1]) if trace.theta_hat.shape[1] else np.zeros(0)
     return Metrics(
         position_rms_mm=float(np.sqrt(np.mean(norm**2))),
         position_max_mm=float(norm.max()),
@@ -102,9 +148,9 @@ def compute_metrics(robot: Robot, trace: Trace, desired: DesiredTrajectory) -> M
         rotation_max_mrad=float(np.linalg.norm(rot, axis=1).max()),
         torque_rms=float(np.sqrt(np.mean(np.sum(tau**2, axis=1)))),
         torque_rms_joint=tuple(float(x) for x in np.sqrt(np.mean(tau**2, axis=0))),
-        saturation_fraction=float(np.mean(trace.saturated[:n])),
-        parameter_error={name: float(x) for name, x in zip(trace.parameter_names, theta_err, strict=True)},
+        saturation_fraction=float(np.mean(saturated)),
+        parameter_error={name: float(x) for name, x in zip(names, theta_err, strict=True)},
         parameter_error_norm=float(np.linalg.norm(theta_err)),
         steps=n,
-        duration=float(n * (trace.t[1] - trace.t[0])) if n > 1 else 0.0,
+        duration=duration,
     )

@@ -28,6 +28,7 @@ if TYPE_CHECKING:  # taskspace imports this module
 
 __all__ = [
     "ControllerDefaults",
+    "ElasticitySpec",
     "FrictionSpec",
     "ParameterBounds",
     "Robot",
@@ -105,6 +106,22 @@ class FrictionSpec(_Strict):
     v_s: float = Field(0.01, gt=0.0, description="Coulomb smoothing velocity, rad/s")
 
 
+class ElasticitySpec(_Strict):
+    """Joint elasticity of the drive (spring–damper between motor and link, DESIGN.md §9)."""
+
+    stiffness: Vector6 = Field(description="N·m/rad per joint")
+    damping: Vector6 = Field(description="N·m·s/rad per joint")
+    source: str = Field("", description="where the values come from, or why they are estimates")
+
+    @field_validator("stiffness", "damping")
+    @classmethod
+    def _nonneg6(cls, v: list[float], info) -> list[float]:  # type: ignore[no-untyped-def]
+        _six(info.field_name, v, positive=info.field_name == "stiffness")
+        if min(v) < 0:
+            raise ValueError(f"{info.field_name} must be ≥ 0")
+        return v
+
+
 class RobotSpec(_Strict):
     """Schema of ``robots/<name>.toml``."""
 
@@ -127,6 +144,7 @@ class RobotSpec(_Strict):
     payload: ParameterBounds
     friction_parameters: ParameterBounds
     friction: FrictionSpec = Field(description="default plant friction (the truth)")
+    elasticity: ElasticitySpec | None = Field(None, description="joint stiffness/damping for plant.elasticity")
 
     @field_validator("home")
     @classmethod

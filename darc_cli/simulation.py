@@ -18,7 +18,8 @@ from darc_cli.config import RunConfig, resolve_config
 from darc_cli.controllers import Controller, build_controller
 from darc_cli.loop import Trace, run_loop
 from darc_cli.metrics import Metrics, compute_metrics
-from darc_cli.plant import Plant, true_parameters
+from darc_cli.plants import Plant, build_plant, true_parameters
+from darc_cli.plants.truth import Sensing
 from darc_cli.reference import DesiredTrajectory, desired_trajectory
 from darc_cli.robot import Robot
 
@@ -56,7 +57,13 @@ def _as_config(config: RunConfig | dict[str, Any] | str | Path | None) -> tuple[
 
 @dataclass
 class Prepared:
-    """Every stage built and checked, nothing run yet."""
+    """Every stage built and checked, ready to run, any number of times: :func:`simulate` starts
+    each run with :meth:`reset`, so a second run gives the same bits as the first.
+
+    The truth a run starts from is public: :attr:`q0`, :attr:`v0` (the plant's initial state),
+    :attr:`wrench` (the EE wrench ``d`` per control step), :attr:`sensing` (the sensor model),
+    :attr:`tau_max` and :attr:`saturation` (the actuator limits).
+    """
 
     config: RunConfig
     robot: Robot
@@ -69,6 +76,41 @@ class Prepared:
     def parameter_names(self) -> tuple[str, ...]:
         return self.controller.parameter_names
 
+    @property
+    def q0(self) -> np.ndarray:
+        """(6,) the plant's joint positions at t = 0 (rad): ``q_d(0) + plant.initial_offset``."""
+        return self.plant.q0  # type: ignore[attr-defined, no-any-return]
+
+    @property
+    def v0(self) -> np.ndarray:
+        """(6,) the plant's joint velocities at t = 0 (rad/s)."""
+        return self.plant.v0  # type: ignore[attr-defined, no-any-return]
+
+    @property
+    def wrench(self) -> np.ndarray:
+        """(steps, 6) the scenario's EE wrench ``d`` of Eq. 1 at each control step (N, N·m, world frame)."""
+        return self.plant.d
+
+    @property
+    def sensing(self) -> Sensing:
+        """The scenario's sensor model: encoder resolution, velocity noise (drawn), velocity estimator."""
+        return self.plant.sensing  # type: ignore[attr-defined, no-any-return]
+
+    @property
+    def tau_max(self) -> np.ndarray:
+        """(6,) the actuator limits (N·m) the plant saturates at when :attr:`saturation` is on."""
+        return self.plant.tau_max  # type: ignore[attr-defined, no-any-return]
+
+    @property
+    def saturation(self) -> bool:
+        return bool(self.plant.saturation)  # type: ignore[attr-defined]
+
+    def reset(self) -> None:
+        """Plant state, actuator and sensor memories, and controller state (θ̂) back to t = 0; every
+        random draw is made once, up front, so nothing else carries over between runs."""
+        self.plant.reset()
+        self.controller.reset()
+
 
 def prepare(config: RunConfig | dict[str, Any] | str | Path | None = None, robot: Robot | None = None) -> Prepared:
     """Resolve the config and build every stage, ready to run (the feasibility check happens here).
@@ -78,7 +120,7 @@ def prepare(config: RunConfig | dict[str, Any] | str | Path | None = None, robot
     cfg, robot = (config, robot) if isinstance(config, RunConfig) and robot is not None else _as_config(config)
     desired = desired_trajectory(robot, cfg.trajectory, cfg.rate, cfg.duration or 0.0, cfg.controller.parameters)
     controller = build_controller(robot, desired, cfg.controller)
-    plant = Plant(robot, cfg, q0=desired.q_d[0] + np.array(cfg.plant.initial_offset))
+    plant = build_plant(robot, cfg, q0=desired.q_d[0] + np.array(cfg.plant.initial_offset))
     theta_true = true_parameters(robot, cfg, controller.parameter_names, cfg.steps())
     return Prepared(cfg, robot, desired, controller, plant, theta_true)
 
@@ -98,6 +140,7 @@ def simulate(
     prep = config if isinstance(config, Prepared) else prepare(config)
     cfg, robot, desired, controller, plant = prep.config, prep.robot, prep.desired, prep.controller, prep.plant
     theta_true = prep.theta_true
+    prep.reset()  # a Prepared may be run again: each run starts from t = 0
     start = time.perf_counter()
     trace = run_loop(
         controller,

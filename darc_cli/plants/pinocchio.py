@@ -1,4 +1,4 @@
-"""The simulated robot: truth model, disturbances, sensing, integrator (DESIGN.md §4).
+"""The Pinocchio truth plant: the reference engine (DESIGN.md §4, §9).
 
 The plant builds its *own* model from a copy of the nominal one — link
 inertial parameters scaled, payload attached — and never sees the controller.
@@ -10,20 +10,33 @@ integrated by classic RK4 (:func:`rk4_tableau`) with ``substeps`` steps per
 control period, the torque held (zero-order hold). darc's robots have nq = nv,
 where the configuration manifold is a vector space (``pin.integrate`` is addition).
 The disturbance is sampled at the control rate and held over the period too.
+
+Unmodelled dynamics (DESIGN.md §9, each off by default): the actuator chain of
+:class:`~darc_cli.plants.truth.Actuators` (delay, lag), the velocity estimator of
+:class:`~darc_cli.plants.truth.Sensing`, and joint elasticity (:meth:`PinocchioPlant._step_elastic`).
+With all of them off the step is the rigid one above, unchanged.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pinocchio as pin
 
-from darc_cli.config import DisturbanceConfig, RunConfig, SensingConfig
+from darc_cli.config import RunConfig
+from darc_cli.plants.truth import (
+    Actuators,
+    Sensing,
+    attached_steps,
+    disturbance_profile,
+    payload_of,
+    random_streams,
+    sensing,
+    true_parameters,
+)
 from darc_cli.robot import Robot
-from darc_cli.taskspace import LWA, Payload, attach_payload, payload_parameters
+from darc_cli.taskspace import LWA, attach_payload
 
-__all__ = ["Plant", "disturbance_profile", "rk4_tableau", "true_parameters"]
+__all__ = ["PinocchioPlant", "Sensing", "disturbance_profile", "rk4_tableau", "sensing", "true_parameters"]
 
 
 def _scaled_model(robot: Robot, link_scale: tuple[float, ...]) -> pin.Model:
@@ -36,102 +49,24 @@ def _scaled_model(robot: Robot, link_scale: tuple[float, ...]) -> pin.Model:
     return model
 
 
-def _payload(cfg: RunConfig) -> Payload:
-    p = cfg.plant.payload
-    return Payload(mass=float(p.mass or 0.0), com=tuple(p.com), inertia=tuple(p.inertia))  # type: ignore[arg-type]
+class PinocchioPlant:
+    """Truth model + RK4 integrator (implements :class:`~darc_cli.plants.protocol.Plant`).
 
-
-def true_parameters(robot: Robot, cfg: RunConfig, names: tuple[str, ...], steps: int) -> np.ndarray:
-    """θ_true at every control step, ordered like ``names`` (payload, then friction).
-
-    Payload entries are those of the load in the last joint's frame while it is
-    attached (zero before the pick and after the place); friction entries are the
-    plant's viscous and Coulomb coefficients.
+    State ``(q, v)`` (the link side); ``step`` advances one control period. Public parts of
+    the truth: ``q0, v0`` (initial state), ``d`` (the EE wrench per step), ``sensing`` (the
+    sensor model), ``tau_max`` and ``saturation`` (the actuator limits), ``actuators``
+    (saturation, delay and lag).
     """
-    theta = np.zeros((steps, len(names)))
-    col = 0
-    if any(n.startswith("payload.") for n in names):
-        pay = payload_parameters(robot.model, robot.ee_frame_id, _payload(cfg))
-        attached = _attached(cfg, steps)
-        theta[:, :10] = attached[:, None] * pay[None, :]
-        col = 10
-    if any(n.startswith("fv.") for n in names):
-        theta[:, col : col + 6] = cfg.plant.viscous
-        theta[:, col + 6 : col + 12] = cfg.plant.coulomb
-    return theta
-
-
-def _attached(cfg: RunConfig, steps: int) -> np.ndarray:
-    t = np.arange(steps) * cfg.dt
-    p = cfg.plant.payload
-    on = np.ones(steps, dtype=bool) if p.pick_time is None else t >= p.pick_time - 1e-12
-    if p.place_time is not None:
-        on &= t < p.place_time - 1e-12
-    return on & (float(p.mass or 0.0) > 0)
-
-
-def disturbance_profile(cfg: DisturbanceConfig, rate: float, steps: int, rng: np.random.Generator) -> np.ndarray:
-    """The EE wrench ``d`` (N, 6) at each control step; ``random`` is seeded, low-pass filtered noise."""
-    t = np.arange(steps) / rate
-    amp = np.array(cfg.wrench, dtype=float)
-    active = t >= cfg.start - 1e-12
-    if cfg.duration is not None:
-        active &= t < cfg.start + cfg.duration - 1e-12
-    if cfg.kind == "none":
-        return np.zeros((steps, 6))
-    if cfg.kind == "constant":
-        return np.tile(amp, (steps, 1))
-    if cfg.kind == "step":
-        return active[:, None] * amp[None, :]
-    if cfg.kind == "impulse":
-        width = cfg.duration if cfg.duration is not None else 1.0 / rate
-        pulse = (t >= cfg.start - 1e-12) & (t < cfg.start + max(width, 1.0 / rate) - 1e-12)
-        return pulse[:, None] * amp[None, :]
-    if cfg.kind == "sine":
-        phase = 2 * np.pi * cfg.frequency * (t - cfg.start)
-        return (active * np.sin(phase))[:, None] * amp[None, :]
-    # random: white noise through a 2nd-order Butterworth, rescaled to unit variance
-    # so `wrench` is the standard deviation per axis whatever the bandwidth.
-    from scipy import signal  # here, not at the top: it costs ≈ 75 MB and 0.5 s, for this one kind
-
-    white = rng.standard_normal((steps, 6))
-    nyquist = 0.5 * rate
-    b, a = signal.butter(2, min(cfg.bandwidth / nyquist, 0.99))
-    colored = signal.lfilter(b, a, white, axis=0)
-    std = colored.std(axis=0)
-    std[std == 0] = 1.0
-    return active[:, None] * (colored / std) * amp[None, :]
-
-
-@dataclass
-class Sensing:
-    """Encoder quantization and velocity noise, noise drawn up front from the run's seed."""
-
-    resolution: float
-    velocity_noise: np.ndarray  # (N, 6)
-
-    def measure(self, k: int, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        q_m = np.round(q / self.resolution) * self.resolution if self.resolution > 0 else q
-        return q_m, v + self.velocity_noise[k]
-
-
-def sensing(cfg: SensingConfig, steps: int, rng: np.random.Generator) -> Sensing:
-    noise = rng.standard_normal((steps, 6)) * cfg.velocity_noise if cfg.velocity_noise > 0 else np.zeros((steps, 6))
-    return Sensing(cfg.encoder_resolution, noise)
-
-
-class Plant:
-    """Truth model + RK4 integrator. State ``(q, v)``; ``step`` advances one control period."""
 
     def __init__(self, robot: Robot, cfg: RunConfig, q0: np.ndarray, v0: np.ndarray | None = None) -> None:
         self.robot = robot
         self.cfg = cfg
         steps = cfg.steps()
         base = _scaled_model(robot, cfg.plant.link_scale)
-        payload = _payload(cfg)
+        payload = payload_of(cfg)
         self.model_empty = base
         self.model_loaded = attach_payload(base, robot.ee_frame_id, payload)
-        self.attached = _attached(cfg, steps)
+        self.attached = attached_steps(cfg, steps)
         self.data_empty = self.model_empty.createData()
         self.datas_empty = [self.model_empty.createData() for _ in range(4)]
         self.datas_loaded = [self.model_loaded.createData() for _ in range(4)]
@@ -143,20 +78,43 @@ class Plant:
         self.has_friction = bool(np.any(self.viscous) or np.any(self.coulomb))
         self.tau_max = robot.tau_max.copy()
         self.saturation = cfg.plant.saturation
-        rng = np.random.default_rng(cfg.seed)
-        # Separate streams per source so adding noise never changes the disturbance draw.
-        rng_d, rng_s = (np.random.default_rng(s) for s in rng.bit_generator.seed_seq.spawn(2))
+        rng_d, rng_s = random_streams(cfg.seed)
         self.d = disturbance_profile(cfg.disturbance, cfg.rate, steps, rng_d)
         self.wrench_on = np.any(self.d, axis=1)  # steps whose Jᵀd term is not zero
-        self.sensing = sensing(cfg.sensing, steps, rng_s)
-        #: exact encoders, noiseless velocity: the measured state is the state itself
-        self.ideal_sensing = self.sensing.resolution == 0 and not np.any(self.sensing.velocity_noise)
+        self.sensing = sensing(cfg.sensing, steps, rng_s, cfg.dt)
+        self.actuators = Actuators(self.tau_max, self.saturation, round(cfg.plant.actuation_delay * cfg.rate),
+                                   np.array(cfg.plant.actuator_lag), cfg.dt)
         self.h = cfg.dt / cfg.plant.substeps
         self.substeps = cfg.plant.substeps
         self._stages, self._end = rk4_tableau(self.h, self.inv_vs)
         self._slots = np.zeros((6, 6))
-        self.q = np.array(q0, dtype=float)
-        self.v = np.zeros(6) if v0 is None else np.array(v0, dtype=float)
+        self.q0 = np.array(q0, dtype=float)
+        self.v0 = np.zeros(6) if v0 is None else np.array(v0, dtype=float)
+        el = cfg.plant.elasticity
+        self.elastic = el.enabled
+        self.motor_encoder = el.enabled and el.encoder == "motor"
+        #: exact encoders, noiseless velocity: the measured state is the state itself
+        self.ideal_sensing = (self.sensing.resolution == 0 and not np.any(self.sensing.velocity_noise)
+                              and self.sensing.alpha is None and not self.motor_encoder)
+        # The features bind their own methods, so with all of them off the hot path is the rigid one.
+        self.passthrough = not self.actuators.active
+        if not self.passthrough:
+            self.saturate = self.actuators  # type: ignore[method-assign]
+        if self.elastic:
+            self._setup_elastic(robot, el.stiffness, el.damping)  # type: ignore[arg-type]
+            self.step = self._step_elastic  # type: ignore[method-assign]
+        if self.motor_encoder:
+            self.measure = self._measure_motor  # type: ignore[method-assign]
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to ``q0, v0`` with empty actuator queues and a fresh velocity estimator (the noise and
+        wrench are drawn once, up front: a second run sees the same draws)."""
+        self.q, self.v = self.q0.copy(), self.v0.copy()
+        self.actuators.reset()
+        self.sensing.reset()
+        if self.elastic:
+            self.theta, self.omega = self._motor_rest(), self.v0.copy()
 
     def ee_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """True EE position and rotation (kinematics do not depend on the payload)."""
@@ -165,7 +123,8 @@ class Plant:
         return oMf.translation, oMf.rotation
 
     def saturate(self, tau: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Actuator limits: ``(applied τ, whether any joint saturated)``."""
+        """Actuator limits: ``(applied τ, whether any joint saturated)`` (with a delay or lag configured,
+        :class:`~darc_cli.plants.truth.Actuators` takes this method's place)."""
         # count_nonzero: half the cost of .all() on a 6-vector, and this runs every step
         if not self.saturation or not np.count_nonzero(np.abs(tau) > self.tau_max):
             return tau, False
@@ -221,6 +180,61 @@ class Plant:
         if self.wrench_on[k]:
             u = u - np.dot(self.d[k], pin.computeFrameJacobian(model, data, q, self.fid, LWA))
         return u
+
+
+    # --- joint elasticity (DESIGN.md §9) -------------------------------------------------------
+    def _setup_elastic(self, robot: Robot, stiffness: tuple[float, ...], damping: tuple[float, ...]) -> None:
+        """Each joint a motor of inertia ``B`` (the robot's armature, taken out of the link model) and
+        the link, coupled by a spring ``K`` and damper ``D``; friction acts on the motor::
+
+            M_L(q) q̈ + C q̇ + g + Jᵀ d = K (θ − q) + D (θ̇ − q̇)
+            B θ̈ + τ_f(θ̇) + K (θ − q) + D (θ̇ − q̇) = τ
+
+        As ``K → ∞`` this is the rigid plant ``(M_L + B) q̈ + … + τ_f = τ``."""
+        self.B = np.array(robot.spec.armature, dtype=float)
+        self.K_el = np.array(stiffness, dtype=float)
+        self.D_el = np.array(damping, dtype=float)
+        for model in (self.model_empty, self.model_loaded):
+            model.armature = np.zeros(model.nv)  # the rotor inertia is the motor's, not the link's
+
+    def _motor_rest(self) -> np.ndarray:
+        """Motor positions holding the link still at ``q0`` against gravity (the springs pre-loaded by g(q0))."""
+        model = self.model_loaded if self.attached[0] else self.model_empty
+        g = pin.computeGeneralizedGravity(model, model.createData(), self.q0)
+        return self.q0 + g / self.K_el
+
+    def _elastic_rates(self, model: pin.Model, data: pin.Data, k: int, tau: np.ndarray, q: np.ndarray,
+                       v: np.ndarray, th: np.ndarray, om: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        spring = self.K_el * (th - q) + self.D_el * (om - v)
+        u = spring
+        if self.wrench_on[k]:
+            u = u - np.dot(self.d[k], pin.computeFrameJacobian(model, data, q, self.fid, LWA))
+        a_link = pin.aba(model, data, q, v, u).copy()
+        friction = self.viscous * om + self.coulomb * np.tanh(self.inv_vs * om) if self.has_friction else 0.0
+        a_motor = (tau - friction - spring) / self.B
+        return a_link, a_motor
+
+    def _step_elastic(self, k: int, tau: np.ndarray) -> None:
+        """Classic RK4 on ``(q, q̇, θ, θ̇)`` with ``tau`` and ``d[k]`` held (the elastic plant above)."""
+        model, data = (self.model_loaded, self.datas_loaded[0]) if self.attached[k] else \
+            (self.model_empty, self.datas_empty[0])
+        q, v, th, om, h = self.q, self.v, self.theta, self.omega, self.h
+        f = self._elastic_rates
+        for _ in range(self.substeps):
+            a1, b1 = f(model, data, k, tau, q, v, th, om)
+            q2, v2, th2, om2 = q + h / 2 * v, v + h / 2 * a1, th + h / 2 * om, om + h / 2 * b1
+            a2, b2 = f(model, data, k, tau, q2, v2, th2, om2)
+            q3, v3, th3, om3 = q + h / 2 * v2, v + h / 2 * a2, th + h / 2 * om2, om + h / 2 * b2
+            a3, b3 = f(model, data, k, tau, q3, v3, th3, om3)
+            q4, v4, th4, om4 = q + h * v3, v + h * a3, th + h * om3, om + h * b3
+            a4, b4 = f(model, data, k, tau, q4, v4, th4, om4)
+            q, v = q + h / 6 * (v + 2 * v2 + 2 * v3 + v4), v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+            th, om = th + h / 6 * (om + 2 * om2 + 2 * om3 + om4), om + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
+        self.q, self.v, self.theta, self.omega = q, v, th, om
+
+    def _measure_motor(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Motor-side encoders: the controller sees ``(θ, θ̇)`` through the same sensor model."""
+        return self.sensing.measure(k, self.theta, self.omega)
 
 
 def rk4_tableau(h: float, inv_vs: float) -> tuple[np.ndarray, np.ndarray]:
