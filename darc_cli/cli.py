@@ -163,6 +163,8 @@ def _overrides(**flags: Any) -> dict[str, Any]:
             continue
         if key in nested:
             out.setdefault("controller", {})[nested[key]] = value
+        elif key == "plant":  # --plant names the engine
+            out.setdefault("plant", {})["engine"] = value
         else:
             out[key] = value
     return out
@@ -222,6 +224,8 @@ def simulate(
     seed: Annotated[int | None, typer.Option(help="Seed of every random source (default 0).")] = None,
     gravity: Annotated[bool | None, typer.Option(
         "--gravity/--no-gravity", help="pd: nominal gravity compensation G_x (default on).")] = None,
+    plant: Annotated[str | None, typer.Option(
+        "--plant", help="Plant engine: pinocchio | mujoco (default pinocchio).")] = None,
     config: Annotated[str | None, typer.Option("--config", help="A config TOML (e.g. a run's config.toml).")] = None,
     out: Annotated[str | None, typer.Option("--out", help="Folder for the run folder (default logs/).")] = None,
     urdf: UrdfOpt = None,
@@ -252,7 +256,7 @@ def simulate(
 
     overrides = _overrides(robot=robot, controller=controller, trajectory=trajectory, scenario=scenario,
                            parameters=parameters, duration=duration, rate=rate, seed=seed, urdf=urdf,
-                           ee_frame=ee_frame, gravity=gravity)
+                           ee_frame=ee_frame, gravity=gravity, plant=plant)
     cfg, loaded_robot = resolve_config(config, overrides)
     recorders: list[Any] = []  # before prepare(): their writer processes start up meanwhile
     if mcap:

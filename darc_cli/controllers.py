@@ -137,18 +137,25 @@ class Controller:
     def update(self, k: int, t: float, q: np.ndarray, v: np.ndarray) -> ControlOutput:
         raise NotImplementedError
 
+    #: |t/dt − k| below this is sample k: far above a float clock's drift (≈ 1e-6 after a minute of
+    #: 0.1 ms steps), far below a host step (dt/4 puts points at 0.25 and 0.75 of a period)
+    CLOCK_TOLERANCE = 1e-3
+
     def sample(self, t: float) -> int:
         """The reference sample a host simulator's time ``t`` stands for (DESIGN.md §9).
 
         A host's clock is a float sum of its steps (MuJoCo's ``d.time``): after thousands of
-        steps of ``dt/4`` it is off the grid by many ulps, either way. So ``t`` within a quarter
-        period of a grid point ``k·dt`` is that sample (``|t/dt − round(t/dt)| < 0.25`` → round);
-        anywhere else it is the last sample before ``t`` (floor: the zero-order hold a sampled
-        controller applies between its ticks). Clamped to the reference's samples.
+        steps of ``dt/4`` it is off the grid by many ulps, either way, and ``floor(t/dt)`` falls
+        one sample short whenever it lands just below a grid point. So ``t`` within
+        :attr:`CLOCK_TOLERANCE` periods of a grid point ``k·dt`` is sample ``k`` (round); anywhere
+        else it is the last sample before ``t`` (floor: the zero-order hold a sampled controller
+        applies between its ticks). Clamped to the reference's samples. A tolerance as wide as a
+        quarter period would be wrong for a host stepping at ``dt/4``: ``0.75·dt`` past sample k
+        plus a few ulps would round to ``k + 1``.
         """
         x = t / self.dt
         k = round(x)
-        if abs(x - k) >= 0.25:
+        if abs(x - k) >= self.CLOCK_TOLERANCE:
             k = int(np.floor(x))
         return min(max(int(k), 0), self.desired.steps - 1)
 

@@ -66,6 +66,8 @@ def new_run_folder(prep: Prepared, root: Path) -> tuple[str, Path]:
     base = "-".join(
         (stamp, _slug(prep.robot.name), cfg.controller.kind, _slug(cfg.trajectory), _slug(cfg.scenario))
     )
+    if cfg.plant.engine != "pinocchio":  # the reference engine keeps §6's name; another one says so
+        base += f"-{cfg.plant.engine}"
     root.mkdir(parents=True, exist_ok=True)
     for i in range(1, 1000):
         run_id = base if i == 1 else f"{base}-{i}"
