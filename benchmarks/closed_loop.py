@@ -10,6 +10,10 @@ with a floor run right after it and the ratio is the median of the pairs' ratios
 change in the machine's load between repeats cancels. Reference precomputation is
 excluded (it is cached and shared by every run). Target for `darc`: ≤ 2.5× the floor.
 
+Plant engines (DESIGN.md §9): the `darc` loop and the plant's step alone (replaying one
+recorded run's torques) on the MuJoCo plant, native ``frictionloss`` and the ``tanh``
+cross-check, each paired with the Pinocchio plant right before it; ratios only.
+
 ``--breakdown`` also times the parts of the `darc` step one at a time, replaying a
 recorded run: the controller's update, the plant's RK4 step, the actuator saturation;
 what the loop costs on top (sensing, stores, checks) is the total minus those parts.
@@ -60,6 +64,37 @@ def loop_time(config: dict) -> tuple[float, int]:
     return elapsed, trace.steps_done
 
 
+ENGINES = (("mujoco", "frictionloss"), ("mujoco", "tanh"))
+
+
+def plant_step_time(config: dict) -> float:
+    """Seconds per plant step alone, replaying the torques of the run ``config`` gives."""
+    prep = prepare(config)
+    cfg = prep.config
+    trace = run_loop(prep.controller, prep.plant, cfg.steps(), cfg.rate, prep.theta_true,
+                     max_position_error=cfg.stop.max_position_error, max_rotation_error=cfg.stop.max_rotation_error)
+    plant, tau = prep.plant, trace.tau
+    plant.reset()
+    return _per_step(lambda k: plant.step(k, tau[k]), trace.steps_done)
+
+
+def engine_ratios(base: dict, repeats: int) -> list[tuple[str, float, float]]:
+    """(engine, median loop-time ratio, median plant-step ratio) against the Pinocchio plant, paired per repeat."""
+    darc = {**base, "controller": {"kind": "darc"}}
+    rows = []
+    for engine, coulomb in ENGINES:
+        other = {**darc, "plant": {"engine": engine, "mujoco": {"coulomb": coulomb}}}
+        loop_time(other)  # warm-up
+        loops, steps = [], []
+        for _ in range(repeats):
+            t_pin, n = loop_time(darc)
+            t_mj, _ = loop_time(other)
+            loops.append(t_mj / t_pin)
+            steps.append(plant_step_time(other) / plant_step_time(darc))
+        rows.append((f"{engine} ({coulomb})", statistics.median(loops), statistics.median(steps)))
+    return rows
+
+
 def _per_step(fn, steps: int) -> float:  # type: ignore[no-untyped-def]
     start = time.perf_counter()
     for k in range(steps):
@@ -101,6 +136,7 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=5.0)
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--breakdown", action="store_true", help="also time darc's step part by part")
+    parser.add_argument("--no-engines", action="store_true", help="skip the MuJoCo plant rows")
     args = parser.parse_args()
 
     base = {"robot": args.robot, "scenario": args.scenario, "trajectory": args.trajectory, "duration": args.duration}
@@ -127,6 +163,11 @@ def main() -> None:
     print(f"{'controller':16s} {'µs/step':>8s} {'steps/s':>9s} {'× floor':>8s}")
     for kind, per_step, ratio in rows:
         print(f"{kind:16s} {per_step * 1e6:8.1f} {1 / per_step:9.0f} {ratio:8.2f}")
+    if not args.no_engines:
+        print("plant engines, darc controller, ratio to the Pinocchio plant (same substeps), median of pairs:")
+        print(f"{'engine':24s} {'loop ×':>7s} {'plant step ×':>13s}")
+        for name, loop_ratio, step_ratio in engine_ratios(base, args.repeats):
+            print(f"{name:24s} {loop_ratio:7.2f} {step_ratio:13.2f}")
     if args.breakdown:
         parts = breakdown({**base, "controller": {"kind": "darc"}}, args.repeats)
         print("darc, µs per step, each part replayed alone (loop = total − parts):")

@@ -108,3 +108,18 @@ def test_a_urdf_mujoco_cannot_load_is_one_line(tmp_path: Path) -> None:
                                  "tool0", "--plant", "mujoco", "--duration", "0.5"], terminal_width=300)
     one_line_error(result, "MuJoCo cannot")
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_closed_loop_benchmark_reports_the_mujoco_plant_rows() -> None:
+    """benchmarks/closed_loop.py prints the MuJoCo plant's loop and step cost as ratios to the Pinocchio plant's."""
+    import re
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "closed_loop.py"
+    done = subprocess.run([sys.executable, str(script), "--duration", "0.2", "--repeats", "1"], capture_output=True,
+                          text=True, timeout=300, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    for name in ("mujoco (frictionloss)", "mujoco (tanh)"):
+        row = re.search(rf"^{re.escape(name)}\s+([\d.]+)\s+([\d.]+)$", done.stdout, re.MULTILINE)
+        assert row and float(row[1]) > 0 and float(row[2]) > 0, done.stdout

@@ -101,7 +101,7 @@ class MujocoPlant:
         except Exception as err:
             reason = " ".join(str(err).split())[:200]
             raise DarcError(f"MuJoCo cannot compile {robot.urdf_path.name} with the plant's truth ({reason})",
-                            "use plant.engine = \"pinocchio\" or check the payload inertia") from None
+                            "use plant.engine = \"pinocchio\", or fix the URDF or the payload inertia") from None
         self.data = mujoco.MjData(m)
         self.ee_body = m.body(robot.ee_frame).id
         self.tanh = cfg.plant.mujoco.coulomb == "tanh"
