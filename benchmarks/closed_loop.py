@@ -87,7 +87,7 @@ def engine_ratios(base: dict, repeats: int) -> list[tuple[str, float, float]]:
         loop_time(other)  # warm-up
         loops, steps = [], []
         for _ in range(repeats):
-            t_pin, n = loop_time(darc)
+            t_pin, _ = loop_time(darc)
             t_mj, _ = loop_time(other)
             loops.append(t_mj / t_pin)
             steps.append(plant_step_time(other) / plant_step_time(darc))

@@ -29,9 +29,10 @@ class Trace:
     """Every signal of a run, one row per control step ``t_k = k / rate`` (SI, world frame).
 
     ``q, v`` are the true state at ``t_k`` and ``p, R`` its EE pose; ``q_meas, v_meas``
-    what the controller saw; ``tau_cmd`` its command, ``tau`` what the saturated actuators applied
-    over ``[t_k, t_k+1)``; ``d`` the EE wrench; ``theta_hat`` the estimate used at
-    step k; ``theta_true`` the plant's value of the same parameters.
+    what the controller saw; ``tau_cmd`` its command, ``tau`` what the actuators applied over
+    ``[t_k, t_k+1)`` (saturated, and delayed and lagged when the plant has those); ``d`` the EE
+    wrench; ``theta_hat`` the estimate used at step k; ``theta_true`` the plant's value of the
+    same parameters.
     """
 
     t: np.ndarray

@@ -96,7 +96,7 @@ def test_simulate_plant_mujoco_records_and_compares(tmp_path: Path) -> None:
 
 
 def test_a_urdf_mujoco_cannot_load_is_one_line(tmp_path: Path) -> None:
-    """A URDF Pinocchio accepts but MuJoCo rejects (an inertia no rigid body has): MuJoCo's reason, exit 2, no folder."""
+    """A URDF Pinocchio accepts but MuJoCo rejects (an inertia no rigid body has): MuJoCo's reason, exit 2."""
     robot = prepare({"robot": "ur5", "duration": 0.5}).robot
     text = robot.urdf_path.read_text()
     head, tail = text.split('<link name="wrist_3_link">', 1)

@@ -111,7 +111,8 @@ def test_elastic_joints_hold_still_in_their_gravity_equilibrium() -> None:
 
 def test_stiff_elastic_joints_become_the_rigid_plant() -> None:
     """As K grows the elastic arm (motor inertia = armature) converges to the rigid plant, error ∝ 1/K."""
-    cfg, robot = resolve_config(None, {"robot": "ur5", "scenario": "payload", "duration": 1.0, "plant": {"substeps": 20}})
+    cfg, robot = resolve_config(None, {"robot": "ur5", "scenario": "payload", "duration": 1.0,
+                                       "plant": {"substeps": 20}})
     rigid = PinocchioPlant(robot, cfg, q0=robot.q_home)
     g = pin.computeGeneralizedGravity(rigid.model_loaded, rigid.model_loaded.createData(), robot.q_home)
     errors = []
@@ -139,7 +140,7 @@ def test_encoder_side_decides_what_the_controller_sees() -> None:
 
 
 def test_disturbance_sources_add_up_and_keep_the_single_kind_form() -> None:
-    """kind plus a list of sources is their sum; each random source draws its own stream; old configs keep their bits."""
+    """kind plus a list of sources is their sum; each random source draws its own stream; configs round-trip."""
     step = {"kind": "step", "wrench": [1.0, 0, 0, 0, 0, 0], "start": 0.2}
     sine = {"kind": "sine", "wrench": [0, 2.0, 0, 0, 0, 0.1], "frequency": 3.0}
     rnd = {"kind": "random", "wrench": [0.5] * 6, "bandwidth": 5.0}
