@@ -69,3 +69,20 @@ def test_elasticity_needs_the_robots_springs(tmp_path: Path) -> None:
     cfg = tmp_path / "e.toml"
     cfg.write_text("[plant.elasticity]\nenabled = true\n")
     one_line_error(_simulate(tmp_path / "runs", "-r", "puma560", "--config", str(cfg)), "gives no joint stiffness")
+
+
+def test_mujoco_refuses_puma560s_massless_link_in_one_line(tmp_path: Path) -> None:
+    """puma560's link 1 (mass 0, inertia diag(0, 0.35, 0): no rigid body) loads in Pinocchio, not MuJoCo."""
+    out = tmp_path / "runs"
+    one_line_error(_simulate(out, "-r", "puma560", "--plant", "mujoco"), "MuJoCo cannot", "link1")
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_a_robot_toml_with_a_negative_spring_is_one_line(tmp_path: Path) -> None:
+    """A robot TOML whose [elasticity] stiffness is negative is refused when the robot loads."""
+    from darc_cli.robot import robots_dir
+
+    text = (robots_dir() / "ur5.toml").read_text().replace("stiffness = [2.5e4", "stiffness = [-2.5e4")
+    path = tmp_path / "ur5_bad.toml"
+    path.write_text(text)
+    one_line_error(_simulate(tmp_path / "runs", "-r", str(path)), "elasticity.stiffness")
