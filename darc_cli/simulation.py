@@ -21,7 +21,7 @@ from darc_cli.metrics import Metrics, compute_metrics
 from darc_cli.plants import Plant, build_plant, true_parameters
 from darc_cli.plants.truth import Sensing
 from darc_cli.reference import DesiredTrajectory, desired_trajectory
-from darc_cli.robot import Robot
+from darc_cli.robot import Robot, check_start
 
 __all__ = ["Prepared", "SimulationResult", "prepare", "simulate"]
 
@@ -120,6 +120,7 @@ def prepare(config: RunConfig | dict[str, Any] | str | Path | None = None, robot
     cfg, robot = (config, robot) if isinstance(config, RunConfig) and robot is not None else _as_config(config)
     desired = desired_trajectory(robot, cfg.trajectory, cfg.rate, cfg.duration or 0.0, cfg.controller.parameters)
     controller = build_controller(robot, desired, cfg.controller)
+    check_start(robot, desired.q_d[0], np.array(cfg.plant.initial_offset))  # before any folder is made
     plant = build_plant(robot, cfg, q0=desired.q_d[0] + np.array(cfg.plant.initial_offset))
     theta_true = true_parameters(robot, cfg, controller.parameter_names, cfg.steps())
     return Prepared(cfg, robot, desired, controller, plant, theta_true)

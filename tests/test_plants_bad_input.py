@@ -32,8 +32,8 @@ BAD_PLANT = [
     ("[sensing]\nvelocity_cutoff = 500.0\n", "Nyquist"),
     ("[sensing]\nvelocity_cutoff = 2000.0\n", "Nyquist"),
     ("[sensing]\nvelocity_cutoff = -5.0\n", "sensing.velocity_cutoff"),
-    ('[[disturbance.sources]]\nkind = "gust"\n', "disturbance.sources.0.kind"),
-    ("[[disturbance.sources]]\nkind = 'sine'\nfrequency = 0.0\n", "disturbance.sources.0.frequency"),
+    ('[[disturbance.sources]]\nkind = "gust"\n', "disturbance.sources[0].kind"),
+    ("[[disturbance.sources]]\nkind = 'sine'\nfrequency = 0.0\n", "disturbance.sources[0].frequency"),
     ('[plant]\nengine = "mujoco"\n[plant.elasticity]\nenabled = true\n', "pinocchio engine only"),
 ]
 
