@@ -113,12 +113,13 @@ def _digest(prep_or_result: object) -> str:
     return h.hexdigest()
 
 
-@pytest.mark.parametrize("engine", ["pinocchio", "mujoco"])
-def test_a_prepared_run_runs_again_bit_for_bit(engine: str) -> None:
-    """simulate(prep) twice: same bits (plant state, θ̂, actuator queue, velocity filter, noise all start over)."""
+@pytest.mark.parametrize(("engine", "elastic"), [("pinocchio", False), ("pinocchio", True), ("mujoco", False)])
+def test_a_prepared_run_runs_again_bit_for_bit(engine: str, elastic: bool) -> None:
+    """simulate(prep) twice: same bits (plant and motor state, θ̂, actuator queue, velocity filter, noise start over)."""
     prep = prepare({"robot": "ur5", "scenario": "payload+disturbance", "duration": 1.0,
                     "controller": {"kind": "darc"}, "sensing": {"velocity_cutoff": 100.0},
-                    "plant": {"engine": engine, "actuation_delay": 0.001, "actuator_lag": [0.002] * 6}})
+                    "plant": {"engine": engine, "actuation_delay": 0.001, "actuator_lag": [0.002] * 6,
+                              "elasticity": {"enabled": elastic}}})
     first, second = simulate(prep), simulate(prep)
     assert first.completed and _digest(first) == _digest(second)
     assert first.metrics == second.metrics
