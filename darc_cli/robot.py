@@ -31,6 +31,7 @@ if TYPE_CHECKING:  # taskspace imports this module
 
 __all__ = [
     "ControllerDefaults",
+    "ElasticitySpec",
     "FrictionSpec",
     "ParameterBounds",
     "Robot",
@@ -138,6 +139,22 @@ class FrictionSpec(_Strict):
         return v
 
 
+class ElasticitySpec(_Strict):
+    """Joint elasticity of the drive (spring–damper between motor and link, DESIGN.md §9)."""
+
+    stiffness: Vector6 = Field(description="N·m/rad per joint")
+    damping: Vector6 = Field(description="N·m·s/rad per joint")
+    source: Str = Field("", description="where the values come from, or why they are estimates")
+
+    @field_validator("stiffness", "damping")
+    @classmethod
+    def _nonneg6(cls, v: list[float], info) -> list[float]:  # type: ignore[no-untyped-def]
+        _six(v, positive=info.field_name == "stiffness")
+        if min(v) < 0:
+            raise ValueError(f"must be ≥ 0: negative damping adds energy (got {v})")
+        return v
+
+
 class RobotSpec(_Strict):
     """Schema of ``robots/<name>.toml``."""
 
@@ -160,6 +177,7 @@ class RobotSpec(_Strict):
     payload: ParameterBounds
     friction_parameters: ParameterBounds
     friction: FrictionSpec = Field(description="default plant friction (the truth)")
+    elasticity: ElasticitySpec | None = Field(None, description="joint stiffness/damping for plant.elasticity")
 
     @field_validator("home")
     @classmethod
