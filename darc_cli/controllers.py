@@ -130,9 +130,11 @@ class Controller:
         #: the estimated parameters θ̂ and their bounds (none unless the controller has a θ̂)
         self.parameter_names: tuple[str, ...] = ()
         self.theta_min = self.theta_max = np.zeros(0)
+        self._held: tuple[int, np.ndarray] | None = None  # (sample, τ) held by __call__ over its period
 
     def reset(self) -> None:
-        """Back to the initial state; stateless controllers have nothing to reset."""
+        """Back to the initial state (subclasses with state extend this)."""
+        self._held = None
 
     def update(self, k: int, t: float, q: np.ndarray, v: np.ndarray) -> ControlOutput:
         raise NotImplementedError
@@ -160,8 +162,16 @@ class Controller:
         return min(max(int(k), 0), self.desired.steps - 1)
 
     def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """``τ`` for time ``t`` at reference sample :meth:`sample` ``(t)`` (a copy: safe to keep)."""
-        return self.update(self.sample(t), t, q, v).tau.copy()
+        """``τ`` for time ``t`` at reference sample :meth:`sample` ``(t)`` (a copy: safe to keep).
+
+        A sampled controller: the first call that lands on a sample computes τ (and, for DARC, adapts
+        θ̂ once); later calls within the same sample — a host stepping at dt/4 — get the held τ, the
+        zero-order hold of a real control period, so the adaptation rate does not depend on the host's step.
+        """
+        k = self.sample(t)
+        if self._held is None or self._held[0] != k:
+            self._held = (k, self.update(k, t, q, v).tau.copy())
+        return self._held[1].copy()
 
     def _errors(self, k: int, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Eqs. 2–3 into ``out.e``, ``out.e_dot``, ``out.s`` from the measured state; returns J(q)."""
@@ -211,6 +221,7 @@ class DARC(Controller):
         self.reset()
 
     def reset(self) -> None:
+        super().reset()
         self.theta_hat = self.theta0.copy()
         self.out.theta_hat[:] = self.theta_hat
 

@@ -46,6 +46,21 @@ def test_controller_call_uses_the_sample_of_its_time() -> None:
     assert c.sample(0.5 * c.dt) == 0 and c.sample(0.998 * c.dt) == 0 and c.sample(-1.0) == 0
 
 
+def test_controller_call_holds_tau_over_its_period() -> None:
+    """A host calling at dt/4 gets one update per sample: DARC adapts θ̂ once a period, as in darc's own loop."""
+    prep = prepare({"robot": "ur5", "scenario": "payload", "duration": 0.1, "controller": {"kind": "darc"}})
+    c, q, v = prep.controller, prep.q0, prep.v0
+    once = prepare({"robot": "ur5", "scenario": "payload", "duration": 0.1, "controller": {"kind": "darc"}}).controller
+    for k in range(20):
+        held = [c(k * c.dt + j * c.dt / 4, q, v) for j in range(4)]
+        tau = once(k * once.dt, q, v)
+        assert all(np.array_equal(h, tau) for h in held)
+    assert np.array_equal(c.theta_hat, once.theta_hat) and not np.array_equal(c.theta_hat, c.theta0)
+    c.reset()
+    assert np.array_equal(c.theta_hat, c.theta0) and np.array_equal(c(0.0, q, v), prepare(
+        {"robot": "ur5", "scenario": "payload", "duration": 0.1, "controller": {"kind": "darc"}}).controller(0.0, q, v))
+
+
 def test_both_engines_implement_the_protocol() -> None:
     """The Pinocchio and MuJoCo plants are `Plant`s; darc_cli.plant.Plant is still the Pinocchio plant."""
     for engine in ("pinocchio", "mujoco"):
