@@ -31,7 +31,7 @@ from darc_cli.errors import DarcError
 if TYPE_CHECKING:
     from rich.console import Console
 
-    from darc_cli.reference import DesiredTrajectory, Excitation
+    from darc_cli.reference import DesiredTrajectory
     from darc_cli.robot import Robot
     from darc_cli.trajectories import Samples, Trajectory
 
@@ -237,6 +237,92 @@ def _save_figure(path: Path, traj: Trajectory, samples: Samples, norms: dict[str
 
 
 # --------------------------------------------------------------------------
+# darc trajectories design
+# --------------------------------------------------------------------------
+
+
+@trajectories_app.command("design")
+@_user_errors
+def design(
+    robot: RobotOpt = "ur5",
+    parameters: Annotated[
+        str, typer.Option("--parameters", "-p", help="Adapted set θ to excite: payload | friction | payload+friction.")
+    ] = "payload+friction",
+    duration: Annotated[float, typer.Option("--duration", help="s, a whole number of periods.")] = 30.0,
+    period: Annotated[
+        float | None, typer.Option("--period", help="s per period (default: ≤ 10 s, dividing the duration).")
+    ] = None,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Where to write the trajectory spec (.toml).")] = Path(
+        "excite.toml"),
+    harmonics: Annotated[int, typer.Option("--harmonics", help="Fourier harmonics per joint.")] = 5,
+    velocity_fraction: Annotated[float, typer.Option("--velocity-fraction", help="|q̇| ≤ this × v_max.")] = 0.5,
+    max_acceleration: Annotated[float, typer.Option("--max-acceleration", help="|q̈| ≤ this, rad/s².")] = 3.0,
+    torque_fraction: Annotated[
+        float, typer.Option("--torque-fraction", help="|τ| ≤ this × τ_max, carrying the rated payload.")] = 0.8,
+    excursion: Annotated[float, typer.Option("--excursion", help="|q − home| ≤ this, rad.")] = 1.2,
+    manipulability: Annotated[
+        float | None, typer.Option("--manipulability", help="σ_min(J) ≥ this (default 3 × the robot's threshold).")
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the optimizer's random start.")] = 0,
+    maxiter: Annotated[int, typer.Option("--maxiter", help="SLSQP iterations (≈ 0.5–1 s each).")] = 100,
+) -> None:
+    """Design a Fourier excitation path (DESIGN.md §8) that minimizes the scaled cond(∫Y_dᵀY_d dt) of θ.
+
+    Swevers et al. (1997): a finite Fourier series per joint around home, at rest at
+    home at the start and after every period, optimized with SciPy's SLSQP under joint
+    position, speed, acceleration and torque limits, reach and manipulability. The
+    result is written as a trajectory spec of kind `fourier`, checked first by the same
+    feasibility pass as a simulation; nothing is written when no feasible path is found.
+    """
+    from darc_cli.excitation import DesignLimits, design_excitation, spec_toml, write_spec
+
+    if out.suffix != ".toml":
+        raise DarcError(f"--out {out}: a trajectory spec must end in .toml", "e.g. --out trajectories/excite.toml")
+    if out.is_dir() or not out.parent.is_dir():
+        raise DarcError(f"--out {out}: its folder does not exist or it is a folder",
+                        "give a file in an existing folder")
+    bot = _robot(robot, None, None)
+    limits = DesignLimits(velocity_fraction, max_acceleration, torque_fraction, excursion, manipulability)
+    console = _console()
+    console.print(f"designing a {duration:g} s excitation of θ = {parameters} on {bot.name} (SLSQP, ≤ {maxiter} "
+                  "iterations) …")
+    result = design_excitation(bot, parameters, duration, period, harmonics=harmonics, limits=limits, seed=seed,
+                               maxiter=maxiter)
+    name = out.stem
+    text = spec_toml(result, name, result.condition)
+    condition, others = _design_conditions(bot, text, name, parameters)
+    write_spec(out, spec_toml(result, name, condition, others))
+    console.print(f"[bold green]wrote[/] {out}: {result.periods} × {result.period:g} s, scaled cond(W) = "
+                  f"{condition:.4g}" + "".join(f"; {k}: {v:.4g} ({v / condition:.3g}× larger)"
+                                               for k, v in others.items()))
+
+
+def _design_conditions(robot: Robot, text: str, name: str, parameters: str) -> tuple[float, dict[str, float]]:
+    """The designed path's scaled cond(W) through the simulation's own feasibility pass at 100 Hz, and
+    lissajous's for comparison (DarcError if the design fails the pass: nothing is written then)."""
+    import tempfile
+
+    from darc_cli.identification import default_bounds
+    from darc_cli.reference import desired_trajectory, excitation
+
+    lo, hi, _, _ = default_bounds(robot, parameters)
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / f"{name}.toml"
+        path.write_text(text, encoding="utf-8")
+        traj, _, _ = _reference(robot, str(path))
+        desired = desired_trajectory(robot, str(path), 100.0, traj.duration, parameters, use_cache=False)
+        condition = excitation(desired, hi - lo).condition
+    others = {}
+    try:
+        liss, _, _ = _reference(robot, "lissajous")
+        ref = desired_trajectory(robot, "lissajous", 100.0, liss.duration, parameters)
+        others["lissajous"] = excitation(ref, hi - lo).condition
+    except DarcError:  # lissajous is not feasible on this robot: nothing to compare with
+        pass
+    return condition, others
+
+
+# --------------------------------------------------------------------------
 # darc trajectories check
 # --------------------------------------------------------------------------
 
@@ -267,7 +353,7 @@ def check(
     The same check runs before every simulation; its result is cached, so a
     simulation at the same rate and parameter set reuses it.
     """
-    from darc_cli.reference import desired_trajectory, excitation
+    from darc_cli.reference import desired_trajectory
 
     _check_options(rate, parameters)
     bot = _robot(robot, urdf, ee_frame)
@@ -277,7 +363,7 @@ def check(
     console.print(f"[bold green]OK[/]: '{traj.name}' is feasible on {bot.name} at {rate:g} Hz "
                   f"({desired.steps} samples over {traj.duration:.3f} s, positions scaled ×{scale:g})")
     _print_feasibility(console, bot, desired)
-    _print_excitation(console, excitation(desired), parameters)
+    _print_excitation(console, bot, desired, parameters)
 
 
 def _print_feasibility(console: Console, robot: Robot, desired: DesiredTrajectory) -> None:
@@ -299,21 +385,47 @@ def _print_feasibility(console: Console, robot: Robot, desired: DesiredTrajector
                   f"{robot.spec.limit_margin:g} rad)")
 
 
-def _print_excitation(console: Console, ex: Excitation, parameters: str) -> None:
-    sv = ex.singular_values
-    console.print(f"excitation of θ = {parameters} ({len(ex.names)} parameters), W = ∫ Y_dᵀ Y_d dt over the path:")
-    console.print(f"  σ_min(W) = {ex.sigma_min:.3e}, σ_max(W) = {sv[0]:.3e}, condition number = {ex.condition:.3e}")
-    unexcited = int(np.sum(sv <= UNEXCITED * sv[0])) if sv[0] > 0 else sv.size
+def _print_excitation(console: Console, robot: Robot, desired: DesiredTrajectory, parameters: str) -> None:
+    """DESIGN.md §8: scaled W, information per parameter once the others are estimated, weak combinations,
+    and the linearized adaptation's time constants with the robot's default Γ and gains."""
+    from darc_cli.identification import default_bounds, robot_prediction
+    from darc_cli.reference import excitation
+
+    lo, hi, _, _ = default_bounds(robot, parameters)
+    ex = excitation(desired, hi - lo)
+    pred = robot_prediction(robot, desired)
+    console.print(f"excitation of θ = {parameters} ({len(ex.names)} parameters), W = ∫ Y_dᵀ Y_d dt over the path, "
+                  "each parameter scaled by its bound width:")
+    console.print(f"  λ_min(W) = {ex.sigma_min:.3e}, λ_max(W) = {ex.eigenvalues[0]:.3e}, "
+                  f"condition number = {ex.condition:.3e}")
+    table = Table(title="per parameter (information once the others are estimated too: 1/[W⁻¹]ᵢᵢ)")
+    for col in ("parameter", "vs best [%]", "kept vs alone [%]", "time constant [s]"):
+        table.add_column(col, justify="left" if col == "parameter" else "right")
+    for i, name in enumerate(ex.names):
+        tau = pred.time_constants[i]
+        table.add_row(name, f"{100 * ex.relative[i]:.3g}", f"{100 * ex.ratio[i]:.3g}",
+                      "never" if not np.isfinite(tau) else f"{tau:.3g}")
+    console.print(table)
+    console.print("  vs best: its information against the best-excited parameter's; kept vs alone: the share left "
+                  "once the others are estimated (low = a combination of others); time constant: the linearized "
+                  "adaptation θ̃̇ = −Γ Y_dᵀ K_eff⁻¹ Y_d θ̃ with the default Γ, projected on the parameter")
     if ex.poorly_excited:
         console.print(f"  poorly excited ({len(ex.poorly_excited)}): {', '.join(ex.poorly_excited)}")
     else:
         console.print("  poorly excited: none")
-    if unexcited:
-        console.print(f"  [yellow]not persistently exciting[/]: {unexcited} of {sv.size} directions of θ are not "
-                      "excited at all, so those combinations cannot converge on this path "
-                      "(a richer path such as lissajous excites every parameter)")
-    elif ex.poorly_excited:
-        console.print("  [yellow]weakly exciting[/]: the estimates of the parameters above converge slowly, "
-                      "if at all, on this path")
+    if ex.correlated:
+        console.print(f"  correlated with others ({len(ex.correlated)}): {', '.join(ex.correlated)}")
+    for combo in ex.combinations[:6]:
+        what = "not excited at all" if combo.relative <= UNEXCITED else "barely excited"
+        console.print(f"  {what}: {combo.text} (scaled; {combo.relative:.1e} of the strongest direction)")
+    if len(ex.combinations) > 6:
+        console.print(f"  … and {len(ex.combinations) - 6} more weak combinations")
+    if any(c.relative <= UNEXCITED for c in ex.combinations):
+        console.print("  [yellow]not persistently exciting[/]: some combinations of θ are not excited at all and "
+                      "cannot converge on this path (`darc trajectories design` makes an exciting one)")
+    elif not ex.persistently_exciting:
+        console.print("  [yellow]weakly exciting[/]: the parameters and combinations above converge slowly, if at "
+                      "all, on this path")
     else:
-        console.print("  [green]persistently exciting[/]: every parameter is excited, the estimates can converge")
+        console.print("  [green]persistently exciting[/]: every parameter and combination is excited, "
+                      "the estimates can converge")

@@ -78,7 +78,8 @@ def flat_metrics(summary: dict[str, Any]) -> dict[str, float]:
         if name == "parameter_error_norm" and not metrics.get("parameter_error"):
             continue  # a controller without estimates has no parameter error, not a zero one
         if isinstance(value, dict):
-            out |= {f"{name}[{k}]": float(v) for k, v in value.items()}
+            # None (a parameter that never settled) reads as NaN: not a number, not a zero
+            out |= {f"{name}[{k}]": float("nan") if v is None else float(v) for k, v in value.items()}
         elif isinstance(value, list | tuple):
             labels = ("x", "y", "z") if len(value) == 3 else [str(i + 1) for i in range(len(value))]
             out |= {f"{name}[{lab}]": float(v) for lab, v in zip(labels, value, strict=True)}

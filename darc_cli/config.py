@@ -123,6 +123,9 @@ class PlantConfig(_Strict):
     friction_scale: float = Field(1.0, ge=0.0, description="× the robot's default plant friction")
     viscous: Vec6 | None = None
     coulomb: Vec6 | None = None
+    coulomb_v_s: float | None = Field(
+        None, gt=0.0, description="rad/s, the plant's Coulomb smoothing tanh(q̇/v_s) (None: the robot's v_s, "
+        "the regressor's: DESIGN.md §8)")
     substeps: int = Field(1, ge=1, le=100, description="RK4 steps per control period")
     initial_offset: Vec6 = Field((0.0,) * 6, description="q(0) − q_d(0), rad: start off the reference")
     saturation: bool = True

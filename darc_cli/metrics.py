@@ -7,7 +7,7 @@ Reported in mm and mrad; everything else SI.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import pinocchio as pin
@@ -17,7 +17,14 @@ from darc_cli.reference import DesiredTrajectory
 from darc_cli.robot import Robot
 from darc_cli.taskspace import LWA, TaskSpaceModel, pose_error
 
-__all__ = ["Metrics", "compute_metrics", "lyapunov", "true_errors"]
+__all__ = ["CONVERGENCE_TOLERANCES", "Metrics", "compute_metrics", "convergence_metrics", "lyapunov", "true_errors"]
+
+#: the convergence metric's tolerances on |θ̂ᵢ − θᵢ| (fractions of |θᵢ|, or of the bound width for θᵢ ≈ 0)
+CONVERGENCE_TOLERANCES = (0.02, 0.05, 0.10)
+#: θᵢ counts as ≈ 0 (errors judged against the bound width instead) below this fraction of the width
+NEAR_ZERO = 0.01
+#: a settle time needs this long (s), or this share of the run, within tolerance before the end
+MIN_WINDOW_S, MIN_WINDOW_SHARE = 0.5, 0.05
 
 
 @dataclass(frozen=True)
@@ -37,6 +44,12 @@ class Metrics:
     parameter_error_norm: float
     steps: int
     duration: float
+    # Convergence of θ̂ (DESIGN.md §8), judged on windows, never on the last sample; see convergence_metrics.
+    parameter_settle_2pct_s: dict[str, float | None] = field(default_factory=dict)
+    parameter_settle_5pct_s: dict[str, float | None] = field(default_factory=dict)
+    parameter_settle_10pct_s: dict[str, float | None] = field(default_factory=dict)
+    parameter_error_last_quarter: dict[str, float] = field(default_factory=dict)  # relative, time-averaged
+    parameter_on_bound_share: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -79,6 +92,47 @@ def lyapunov(
     return V, bound, lam
 
 
+def convergence_metrics(
+    t: np.ndarray, theta_hat: np.ndarray, theta_true: np.ndarray, theta_min: np.ndarray, theta_max: np.ndarray,
+    names: tuple[str, ...],
+) -> dict[str, dict[str, float | None]]:
+    """How θ̂ converged, per parameter, from plain arrays (one row per control step):
+
+    - ``parameter_settle_{2,5,10}pct_s``: the time after which ``|θ̂ᵢ − θᵢ| ≤ x·refᵢ`` holds
+      at every step until the end, ``refᵢ = |θᵢ|`` (or the bound width ``θ_max − θ_min``
+      where ``|θᵢ| < NEAR_ZERO ×`` width: a relative error of a zero is meaningless);
+      None when it never does for a window of at least ``MIN_WINDOW_S`` s and
+      ``MIN_WINDOW_SHARE`` of the run before the end (the last sample alone proves nothing);
+    - ``parameter_error_last_quarter``: ``|θ̂ᵢ − θᵢ| / refᵢ`` averaged over the last quarter;
+    - ``parameter_on_bound_share``: the share of steps with θ̂ᵢ on a projection bound.
+
+    ``θᵢ`` may change during the run (a payload picked or placed): the reference is per step.
+    """
+    from darc_cli.identification import settle_times
+
+    n = t.size
+    if n == 0 or theta_hat.shape[1] == 0:
+        return {k: {} for k in ("parameter_settle_2pct_s", "parameter_settle_5pct_s", "parameter_settle_10pct_s",
+                                "parameter_error_last_quarter", "parameter_on_bound_share")}
+    width = np.asarray(theta_max, dtype=float) - np.asarray(theta_min, dtype=float)
+    width = np.where(width > 0, width, 1.0)
+    ref = np.abs(theta_true)
+    ref = np.where(ref >= NEAR_ZERO * width[None, :], ref, width[None, :])
+    rel = np.abs(theta_hat - theta_true) / ref
+    dt = float(t[1] - t[0]) if n > 1 else 0.0
+    window = max(MIN_WINDOW_S, MIN_WINDOW_SHARE * n * dt)
+    # the settle time is when the first step of the final in-tolerance stretch starts
+    out: dict[str, dict[str, float | None]] = {
+        f"parameter_settle_{round(100 * tol)}pct_s": settle_times(t, rel, tol, names, window)
+        for tol in CONVERGENCE_TOLERANCES
+    }
+    last = rel[n - max(1, n // 4):]
+    out["parameter_error_last_quarter"] = {name: float(x) for name, x in zip(names, last.mean(axis=0), strict=True)}
+    on = (theta_hat <= np.asarray(theta_min)[None, :]) | (theta_hat >= np.asarray(theta_max)[None, :])
+    out["parameter_on_bound_share"] = {name: float(x) for name, x in zip(names, on.mean(axis=0), strict=True)}
+    return out
+
+
 def compute_metrics(robot: Robot, trace: Trace, desired: DesiredTrajectory) -> Metrics:
     n = trace.steps_done
     if n == 0:
@@ -107,4 +161,13 @@ def compute_metrics(robot: Robot, trace: Trace, desired: DesiredTrajectory) -> M
         parameter_error_norm=float(np.linalg.norm(theta_err)),
         steps=n,
         duration=float(n * (trace.t[1] - trace.t[0])) if n > 1 else 0.0,
+        **_adaptive_convergence(trace, n),  # type: ignore[arg-type]
     )
+
+
+def _adaptive_convergence(trace: Trace, n: int) -> dict[str, dict[str, float | None]]:
+    """:func:`convergence_metrics` for a controller that adapts (empty for one without θ̂ or with Γ = 0)."""
+    if not trace.theta_hat.shape[1] or np.all(trace.theta_hat[:n] == trace.theta_hat[0]):
+        return {}
+    return convergence_metrics(trace.t[:n], trace.theta_hat[:n], trace.theta_true[:n], trace.theta_min,
+                               trace.theta_max, trace.parameter_names)

@@ -138,7 +138,9 @@ class Plant:
         self.fid = robot.ee_frame_id
         self.viscous = np.array(cfg.plant.viscous, dtype=float)
         self.coulomb = np.array(cfg.plant.coulomb, dtype=float)
-        self.v_s = robot.spec.friction.v_s
+        # The regressor's Coulomb column is tanh(q̇_d/v_s) with the robot's v_s (DESIGN.md §8): the same law
+        # here keeps the truth in its span; another plant.coulomb_v_s puts it outside.
+        self.v_s = cfg.plant.coulomb_v_s or robot.spec.friction.v_s
         self.inv_vs = 1.0 / self.v_s
         self.has_friction = bool(np.any(self.viscous) or np.any(self.coulomb))
         self.tau_max = robot.tau_max.copy()

@@ -37,6 +37,7 @@ import pinocchio as pin
 
 from darc_cli import __version__
 from darc_cli.errors import DarcError
+from darc_cli.identification import Identifiability, identifiability
 from darc_cli.robot import Robot
 from darc_cli.taskspace import (
     PARAMETER_SETS,
@@ -127,7 +128,7 @@ def _code_hash() -> str:
     """The source of every module a reference depends on: a code change invalidates the cache."""
     here = Path(__file__).resolve().parent
     digest = hashlib.sha256()
-    for name in ("reference.py", "trajectories.py", "taskspace.py", "robot.py"):
+    for name in ("reference.py", "trajectories.py", "trajectories_fourier.py", "taskspace.py", "robot.py"):
         digest.update((here / name).read_bytes())
     return digest.hexdigest()
 
@@ -407,38 +408,20 @@ def _model_terms(
         Y_d[k] = np.linalg.solve(JT, ts.Y_theta(q, v, a, parameter_set, v_s))  # Y_x of Eq. 1, J⁻ᵀ Y_θ
 
 
-@dataclass(frozen=True)
-class Excitation:
-    """How well a path excites θ: spectrum of the information matrix ``∫ Y_dᵀ Y_d dt``."""
-
-    singular_values: np.ndarray
-    condition: float
-    sigma_min: float
-    per_parameter: np.ndarray  # diag of the information matrix, normalized by its max
-    poorly_excited: tuple[str, ...]
-    names: tuple[str, ...]
+#: the excitation diagnostic's result (DESIGN.md §8), kept under its old name
+Excitation = Identifiability
 
 
-def excitation(desired: DesiredTrajectory, threshold: float = 1e-3) -> Excitation:
-    """Excitation diagnostic (issue 3 §5): can θ̂ converge on this path?
+def excitation(desired: DesiredTrajectory, widths: np.ndarray | None = None) -> Identifiability:
+    """Excitation diagnostic (DESIGN.md §8): which parameters and combinations can converge on this path?
 
-    The gradient law θ̂̇ = Γ Y_dᵀ s converges only along directions where
-    ``W = ∫ Y_dᵀ Y_d dt`` is positive definite (persistent excitation); its
-    smallest singular value and condition number say how fast and how evenly.
-    A parameter is poorly excited when its diagonal entry of ``W`` is below
-    ``threshold`` × the largest one.
+    ``W = ∫ Y_dᵀ Y_d dt`` with each parameter scaled by ``widths`` (its bound width
+    ``θ_max − θ_min``; unscaled when None). Per parameter it reports the information
+    left once the others are estimated too (``1/[W⁻¹]ᵢᵢ``), not the diagonal entry, which
+    cannot see a parameter that is a combination of better-excited ones; the barely
+    excited combinations are named from the weakest eigenvectors
+    (:func:`darc_cli.identification.identifiability`).
     """
     dt = float(desired.t[1] - desired.t[0]) if desired.steps > 1 else 1.0
-    W = np.einsum("kip,kiq->pq", desired.Y_d, desired.Y_d) * dt
-    sv = np.linalg.svd(W, compute_uv=False)
-    diag = np.diag(W)
-    rel = diag / diag.max() if diag.max() > 0 else diag
-    poor = tuple(n for n, r in zip(desired.parameter_names, rel, strict=True) if r < threshold)
-    return Excitation(
-        singular_values=sv,
-        condition=float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf"),
-        sigma_min=float(sv[-1]),
-        per_parameter=rel,
-        poorly_excited=poor,
-        names=desired.parameter_names,
-    )
+    scale = np.ones(len(desired.parameter_names)) if widths is None else np.asarray(widths, dtype=float)
+    return identifiability(desired.Y_d, dt, desired.parameter_names, scale)

@@ -53,6 +53,7 @@ from pydantic import (
 )
 
 from darc_cli.errors import DarcError
+from darc_cli.trajectories_fourier import FourierSpec, FourierTrajectory, build_fourier
 
 __all__ = [
     "CSV_COLUMNS",
@@ -648,7 +649,7 @@ class WaypointsSpec(_SpecBase):
 
 
 TrajectorySpec = Annotated[
-    CircleSpec | HelixSpec | LissajousSpec | SquareSpec | PointToPointSpec | WaypointsSpec,
+    CircleSpec | HelixSpec | LissajousSpec | SquareSpec | PointToPointSpec | WaypointsSpec | FourierSpec,
     Field(discriminator="kind"),
 ]
 """Any trajectory spec; the TOML field ``kind`` selects the model."""
@@ -661,6 +662,7 @@ _MODELS: dict[str, type[_SpecBase]] = {
     "square": SquareSpec,
     "point-to-point": PointToPointSpec,
     "waypoints": WaypointsSpec,
+    "fourier": FourierSpec,
 }
 _KINDS = tuple(_MODELS)
 
@@ -1094,7 +1096,9 @@ _BUILDERS: dict[str, Callable[..., Trajectory]] = {
     "square": _build_square,
     "point-to-point": _build_point_to_point,
     "waypoints": _build_waypoints,
+    "fourier": build_fourier,
 }
+Trajectory.register(FourierTrajectory)
 
 
 def build_trajectory(spec: TrajectorySpec, p0: np.ndarray, R0: np.ndarray, scale: float = 1.0) -> Trajectory:
