@@ -149,7 +149,8 @@ def describe_combination(vector: np.ndarray, names: tuple[str, ...]) -> str:
     k = int(np.argmax(np.abs(vector)))
     v = vector / vector[k]
     terms = []
-    for i in np.argsort(-np.abs(v)):
+    rest = [i for i in np.argsort(-np.abs(v), kind="stable") if i != k]
+    for i in [k, *rest]:
         c = float(v[i])
         if abs(c) < TERM:
             break
@@ -232,6 +233,7 @@ def predict_convergence(
     scale: np.ndarray | None = None,
     tolerances: tuple[float, ...] = (0.02, 0.05, 0.10),
     block: float = 0.01,
+    error_bounds: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Prediction:
     """Time constants of the linearized law and, from ``theta_error0 = θ̂(0) − θ``, the predicted settle times.
 
@@ -240,7 +242,8 @@ def predict_convergence(
     over blocks of ``block`` seconds (matrix exponential of the block's mean). A
     parameter settles at tolerance ``x`` when ``|θ̂ᵢ − θᵢ| ≤ x·scaleᵢ`` from then to the
     end of the path (the same window rule as the measured metric,
-    :func:`darc_cli.metrics.convergence_metrics`).
+    :func:`darc_cli.metrics.convergence_metrics`). ``error_bounds = (θ_min − θ, θ_max − θ)``
+    applies the projection to the predicted error after each block.
     """
     from scipy.linalg import expm
 
@@ -267,13 +270,21 @@ def predict_convergence(
         return Prediction(tuple(names), taus, rates, np.zeros(0), np.zeros((0, p)), {})
     per = max(1, round(block / dt))
     blocks = n // per
+    rows_b = per * Y_d.shape[1]
+    Yb = Y_d[: blocks * per].reshape(blocks, rows_b, p)
+    wb = (weight[: blocks * per] * dt).reshape(blocks, rows_b, 1)
+    Ab = np.einsum("bri,brj->bij", Yb, Yb * wb)  # each block's ∫ Y_dᵀ K_eff⁻¹ Y_d dt
+    steps = expm(-(gamma[None, :, None] * Ab))  # one stacked call: the block's exact flow
     err = np.asarray(theta_error0, dtype=float).copy()
-    ts, errs = [0.0], [err.copy()]
+    lo_e = None if error_bounds is None else np.asarray(error_bounds[0], dtype=float)
+    hi_e = None if error_bounds is None else np.asarray(error_bounds[1], dtype=float)
+    errs = [err.copy()]
     for b in range(blocks):
-        Ab = information_matrix(Y_d[b * per:(b + 1) * per], dt, None, weight[b * per:(b + 1) * per])
-        err = expm(-(gamma[:, None] * Ab)) @ err  # the block's integral of −Γ A(t) dt
-        ts.append((b + 1) * per * dt)
+        err = steps[b] @ err
+        if lo_e is not None:  # the projection: θ̂ stays in its bounds, so θ̂ − θ in [θ_min − θ, θ_max − θ]
+            err = np.minimum(np.maximum(err, lo_e), hi_e)
         errs.append(err.copy())
+    ts = list(np.arange(blocks + 1) * per * dt)
     t = np.array(ts)
     error = np.array(errs)
     ref = np.ones(p) if scale is None else np.asarray(scale, dtype=float)
@@ -285,11 +296,12 @@ def robot_prediction(robot, desired, theta_error0: np.ndarray | None = None,  # 
                      scale: np.ndarray | None = None, gamma: np.ndarray | None = None,
                      theta_min: np.ndarray | None = None, theta_max: np.ndarray | None = None,
                      K: np.ndarray | None = None, epsilon: np.ndarray | None = None,
-                     delta_d: np.ndarray | None = None) -> Prediction:
+                     delta_d: np.ndarray | None = None, theta: np.ndarray | None = None,
+                     tolerances: tuple[float, ...] = (0.02, 0.05, 0.10)) -> Prediction:
     """:func:`predict_convergence` with DARC's gains: the robot TOML's defaults for what is not given.
 
     ``K_eff = K + h²/4ε`` per row and sample, from the same :func:`~darc_cli.controllers.robust_gains`
-    the controller uses.
+    the controller uses; with the truth ``theta`` the prediction keeps θ̂ inside the bounds (projection).
     """
     from darc_cli.controllers import robust_gains
 
@@ -303,7 +315,11 @@ def robot_prediction(robot, desired, theta_error0: np.ndarray | None = None,  # 
     dd = np.array(c.delta_d, dtype=float) if delta_d is None else np.asarray(delta_d, dtype=float)
     k_s2, _ = robust_gains(desired.Y_d, lo, hi, dd, eps)
     dt = float(desired.t[1] - desired.t[0]) if desired.steps > 1 else 1.0
-    return predict_convergence(desired.Y_d, dt, desired.parameter_names, g, K[None, :] + k_s2, theta_error0, scale)
+    bounds = None
+    if theta_error0 is not None and theta is not None:
+        bounds = (lo - theta, hi - theta)
+    return predict_convergence(desired.Y_d, dt, desired.parameter_names, g, K[None, :] + k_s2, theta_error0, scale,
+                               error_bounds=bounds, tolerances=tolerances)
 
 
 def settle_times(t: np.ndarray, rel_error: np.ndarray, tol: float, names: tuple[str, ...],
