@@ -215,10 +215,15 @@ def design_excitation(robot: Any, parameter_set: str, duration: float, period: f
     f0, _ = problem.evaluate(x0)
     best = [x0, f0]
 
-    def keep_best(x: np.ndarray) -> None:  # SLSQP's iterates may be infeasible: remember the best feasible one
-        f, c = problem.evaluate(x)
-        if c.min() >= 0 and f < best[1]:
-            best[:] = [x.copy(), f]
+    def keep_best(x: np.ndarray) -> None:
+        """SLSQP's iterates may be infeasible: keep the best feasible point, looking back along the step."""
+        for s in (1.0, 0.5, 0.25, 0.125):
+            y = best[0] + s * (x - best[0])
+            f, c = problem.evaluate(y)
+            if c.min() >= 0:
+                if f < best[1]:
+                    best[:] = [y.copy(), f]
+                return
 
     result = minimize(
         lambda x: problem.evaluate(x)[0], x0, method="SLSQP",

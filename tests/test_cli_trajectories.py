@@ -103,10 +103,12 @@ def test_check_ok_prints_margins_and_excitation() -> None:
         assert needle in out, needle
 
 
-def test_check_lissajous_reports_every_parameter_excited(private_cache: Path) -> None:
-    """On lissajous the payload+friction set is persistently exciting; the result is cached for the simulation."""
+def test_check_lissajous_reports_its_unexcited_inertia(private_cache: Path) -> None:
+    """On lissajous payload+friction is only weakly exciting: the inertia combinations are named (DESIGN.md §8,
+    issue 11: the old diagonal test called it persistently exciting); the result is cached for the simulation."""
     out = ok(invoke("check", "lissajous", "--rate", "200"))
-    assert "22 parameters" in out and "poorly excited: none" in out and "persistently exciting: every" in out
+    assert "22 parameters" in out and "poorly excited (" in out and "payload.I_xx" in out
+    assert "barely excited: payload.I_zz" in out and "weakly exciting" in out and "persistently exciting" not in out
     assert len(list(private_cache.glob("*.npz"))) == 1
 
 
