@@ -5,7 +5,9 @@
   speeds and accelerations of the task-space reference; optionally a figure.
 - ``darc trajectories check NAME --robot R``: the feasibility check that runs before every
   simulation (IK branch, joint limits, joint speeds, singularity, reach), then the
-  excitation diagnostic of ``∫ Y_dᵀ Y_d dt`` for the adapted parameter set.
+  identifiability diagnostic of ``∫ Y_dᵀ Y_d dt`` for the adapted parameter set (DESIGN.md §8).
+- ``darc trajectories design --robot R --parameters SET --duration T --out FILE.toml``: an
+  optimized Fourier excitation path (:mod:`darc_cli.excitation`), written as a ``fourier`` spec.
 
 ``NAME`` is a shipped name or a path to a ``.toml`` spec or a ``.csv`` of waypoints.
 

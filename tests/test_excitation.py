@@ -114,7 +114,7 @@ def test_a_spec_that_does_not_start_at_rest_is_refused() -> None:
 
 def test_a_path_designed_for_another_robot_says_so() -> None:
     """excite-ur5 on ur10: refused with the robot it was designed for and how to design one."""
-    with pytest.raises(DarcError, match="designed for ur5.*--robot ur10"):
+    with pytest.raises(DarcError, match=r"designed for ur5.*--robot ur10"):
         reference_for(load_robot("ur10"), "excite-ur5")
 
 

@@ -253,6 +253,31 @@ def test_least_squares_recovers_the_truth_from_the_plant_state(private_cache) ->
     assert fit.residual_rms < 1e-2
 
 
+def test_darc_identify_prints_least_squares_beside_darc_and_the_truth(tmp_path) -> None:
+    """`darc simulate` (real MCAP) then `darc identify RUN`: a table of truth / LS / darc; the LS mass is right."""
+    from typer.testing import CliRunner
+
+    from darc_cli.cli import app
+    from darc_cli.cli_identify import identify_run
+
+    runner = CliRunner()
+    sim = runner.invoke(app, ["simulate", "--quiet", "--no-rrd", "--out", str(tmp_path), "-s", "identification",
+                              "--duration", "2"])
+    assert sim.exit_code == 0, sim.output
+    (folder,) = list(tmp_path.iterdir())
+    result = runner.invoke(app, ["identify", str(folder)], terminal_width=200)
+    assert result.exit_code == 0, result.output
+    for needle in ("least squares", "darc final", "payload.m", "fc.wrist_3_joint", "forward difference"):
+        assert needle in result.output, needle
+    out = identify_run(str(folder))
+    i = out["names"].index("payload.m")
+    assert abs(out["least_squares"][i] - out["truth"][i]) < 0.005 * out["truth"][i]
+    summary = (folder / "summary.json").read_text()
+    assert "parameter_settle_5pct_s" in summary and "parameter_on_bound_share" in summary
+    bad = runner.invoke(app, ["identify", str(tmp_path / "nope")])
+    assert bad.exit_code == 2 and "Traceback" not in bad.output
+
+
 # --------------------------------------------------------------------------
 # The paper's convergence claim under real friction (slow: 30 s simulated per run)
 # --------------------------------------------------------------------------
