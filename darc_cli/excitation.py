@@ -215,15 +215,13 @@ def design_excitation(robot: Any, parameter_set: str, duration: float, period: f
     f0, _ = problem.evaluate(x0)
     best = [x0, f0]
 
-    def keep_best(x: np.ndarray) -> None:
-        """SLSQP's iterates may be infeasible: keep the best feasible point, looking back along the step."""
-        for s in (1.0, 0.5, 0.25, 0.125):
-            y = best[0] + s * (x - best[0])
-            f, c = problem.evaluate(y)
-            if c.min() >= 0:
-                if f < best[1]:
-                    best[:] = [y.copy(), f]
-                return
+    iterates: list[np.ndarray] = []
+
+    def keep_best(x: np.ndarray) -> None:  # SLSQP's iterates may be infeasible: remember the best feasible one
+        iterates.append(x.copy())
+        f, c = problem.evaluate(x)
+        if c.min() >= 0 and f < best[1]:
+            best[:] = [x.copy(), f]
 
     result = minimize(
         lambda x: problem.evaluate(x)[0], x0, method="SLSQP",
@@ -237,6 +235,15 @@ def design_excitation(robot: Any, parameter_set: str, duration: float, period: f
             keep_best(x)
             break
         x = 0.98 * x
+    if best[1] >= f0:  # nothing feasible improved on the start: look back along each step from the best point
+        for step in iterates:
+            for s in (0.5, 0.25, 0.125):
+                y = best[0] + s * (step - best[0])
+                f, c = problem.evaluate(y)
+                if c.min() >= 0:
+                    if f < best[1]:
+                        best[:] = [y, f]
+                    break
     x, f = best
     c = problem.evaluate(x)[1]
     if not np.all(np.isfinite(c)) or c.min() < -FEASIBLE_TOL or f >= f0 - 1e-12:
