@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
@@ -35,6 +35,9 @@ import pinocchio as pin
 from darc_cli.errors import DarcError
 from darc_cli.identification import default_bounds, information_matrix
 from darc_cli.trajectories_fourier import series
+
+if TYPE_CHECKING:
+    from darc_cli.robot import Robot
 
 __all__ = ["Design", "DesignLimits", "design_excitation", "spec_toml"]
 
@@ -95,7 +98,7 @@ class Design:
 class _Problem:
     """One evaluation of a candidate: W and every constraint from a single pass over the grid (memoized)."""
 
-    def __init__(self, robot: Any, parameter_set: str, period: float, harmonics: int, samples: int,
+    def __init__(self, robot: Robot, parameter_set: str, period: float, harmonics: int, samples: int,
                  limits: DesignLimits) -> None:
         from darc_cli.taskspace import Payload, TaskSpaceModel, attach_payload
 
@@ -178,7 +181,7 @@ def _default_period(duration: float) -> float:
     return duration / max(1, math.ceil(duration / 10.0 - 1e-9))
 
 
-def design_excitation(robot: Any, parameter_set: str, duration: float, period: float | None = None, *,
+def design_excitation(robot: Robot, parameter_set: str, duration: float, period: float | None = None, *,
                       harmonics: int = 5, samples: int = 100, limits: DesignLimits | None = None,
                       seed: int = 0, maxiter: int = 150) -> Design:
     """Optimize a Fourier excitation path for ``parameter_set`` on ``robot`` (DarcError when infeasible).

@@ -27,10 +27,15 @@ Three questions about the adapted parameters θ (DESIGN.md §2) and a reference:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from darc_cli.errors import DarcError
+
+if TYPE_CHECKING:  # reference.py imports this module
+    from darc_cli.reference import DesiredTrajectory
+    from darc_cli.robot import Robot
 
 __all__ = [
     "Combination",
@@ -112,7 +117,7 @@ class Identifiability:
         }
 
 
-def default_bounds(robot, parameter_set: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+def default_bounds(robot: Robot, parameter_set: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The robot TOML's ``(θ_min, θ_max, θ_nominal, Γ)`` of a parameter set (what a run defaults to)."""
     parts = []
     if "payload" in parameter_set:
@@ -292,7 +297,7 @@ def predict_convergence(
     return Prediction(tuple(names), taus, rates, t, error, settle)
 
 
-def robot_prediction(robot, desired, theta_error0: np.ndarray | None = None,  # type: ignore[no-untyped-def]
+def robot_prediction(robot: Robot, desired: DesiredTrajectory, theta_error0: np.ndarray | None = None,
                      scale: np.ndarray | None = None, gamma: np.ndarray | None = None,
                      theta_min: np.ndarray | None = None, theta_max: np.ndarray | None = None,
                      K: np.ndarray | None = None, epsilon: np.ndarray | None = None,
@@ -357,7 +362,7 @@ class LeastSquares:
     acceleration: str  # how q̈ was obtained
 
 
-def identify(robot, parameter_set: str, t: np.ndarray, q: np.ndarray, v: np.ndarray, tau: np.ndarray,  # type: ignore[no-untyped-def]
+def identify(robot: Robot, parameter_set: str, t: np.ndarray, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
              widths: np.ndarray) -> LeastSquares:
     """Batch least squares of θ on the plant's recorded ``(q, q̇, τ)`` at consecutive control steps.
 
