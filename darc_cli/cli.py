@@ -203,6 +203,10 @@ def _print_metrics(summary: dict[str, Any], folder: Any) -> None:
             rows.append(("‖θ̂ − θ‖ at the end", f"{m['parameter_error_norm']:.4g}"))
             worst = sorted(m["parameter_error"].items(), key=lambda kv: -kv[1])[:3]
             rows.append(("largest |θ̂ᵢ − θᵢ|", ", ".join(f"{k} {v:.3g}" for k, v in worst)))
+        settled = {k: v for k, v in (m.get("parameter_settle_5pct_s") or {}).items() if v is not None}
+        if m.get("parameter_settle_5pct_s"):  # DESIGN.md §8: judged on a window, not the last sample
+            last = f", the last from {max(settled.values()):.2f} s" if settled else ""
+            rows.append(("θ̂ᵢ within 5 % until the end", f"{len(settled)} of {len(m['parameter_settle_5pct_s'])}{last}"))
         for name, value in rows:
             table.add_row(escape(name), escape(value))
         console.print(table)
