@@ -204,6 +204,17 @@ def test_last_quarter_error_and_share_on_a_bound() -> None:
     assert m["parameter_on_bound_share"]["p0"] == 0.0
 
 
+def test_never_settled_flattens_to_nan_for_compare_and_campaign_tables() -> None:
+    """flat_metrics spreads the per-parameter convergence dicts; a None (never settled) reads NaN, not 0."""
+    from darc_cli.compare import flat_metrics
+
+    t, hat, truth, lo, hi = _estimates()
+    flat = flat_metrics({"metrics": convergence_metrics(t, hat, truth, lo, hi, NAMES4)})
+    assert math.isnan(flat["parameter_settle_10pct_s[p2]"])
+    assert flat["parameter_settle_2pct_s[p3]"] == pytest.approx(5.0)
+    assert flat["parameter_on_bound_share[p3]"] == pytest.approx(0.5)
+
+
 # --------------------------------------------------------------------------
 # The plant's friction law and the regressor's span (DESIGN.md §8)
 # --------------------------------------------------------------------------
