@@ -54,6 +54,9 @@ SHIPPED_IDS = [spec.name for spec in SHIPPED]
 # Round-off adds about eps·|p|/h ≈ 2e-16·1/1e-6 ≈ 2e-10, hence the 1e-8 floor.
 H = 1e-6
 JERK = 10.0  # m/s³ and rad/s³
+#: designed Fourier excitation paths (kind fourier, DESIGN.md §8): bounded in joint space by their design
+#: (tests/test_excitation.py), fast in task space on purpose, jerk ≠ 0 at the ends (C², not C³)
+EXCITATION = {"excite-ur5", "excite-ur10"}
 TOL_D1 = 1e-8 + JERK * H**2 / 6
 TOL_D2 = 1e-8 + JERK * H / 2
 
@@ -93,7 +96,8 @@ def test_shipped_specs_are_sorted_named_after_their_files_and_cover_every_kind()
     """Each shipped TOML loads, is named after its file, and every generator has one."""
     files = sorted(p.stem for p in trajectories_dir().glob("*.toml"))
     assert SHIPPED_IDS == sorted(SHIPPED_IDS) == files
-    assert {s.kind for s in SHIPPED} == {"circle", "helix", "lissajous", "square", "point-to-point", "waypoints"}
+    assert {s.kind for s in SHIPPED} == {"circle", "helix", "lissajous", "square", "point-to-point", "waypoints",
+                                         "fourier"}
     assert trajectories_dir() == Path(__file__).resolve().parents[1] / "trajectories"
     assert all(s.description for s in SHIPPED)
 
@@ -138,6 +142,8 @@ def test_shipped_paths_are_moderate_for_a_ur5(name):
     The exciting lissajous path tilts the tool up to ≈ 1 rad on purpose (payload first
     moments are identified only across gravity): ω ≤ 2 rad/s and ≤ 1.2 rad for it.
     """
+    if name in EXCITATION:
+        pytest.skip("an excitation path is bounded in joint space by its design (tests/test_excitation.py)")
     traj = _built(name)
     s = traj.sample(np.arange(0.0, traj.duration, 1e-3))
     w_max, angle_max = (2.0, 1.2) if name == "lissajous" else (1.0, 0.4)
@@ -181,8 +187,9 @@ def test_no_step_in_acceleration_anywhere(name):
     traj = _built(name)
     dt = 2e-4
     s = traj.sample(np.arange(-0.5, traj.duration + 0.5, dt))
-    assert np.abs(np.diff(s.a, axis=0)).max() / dt <= JERK
-    assert np.abs(np.diff(s.dw, axis=0)).max() / dt <= JERK
+    jerk = 8 * JERK if name in EXCITATION else JERK
+    assert np.abs(np.diff(s.a, axis=0)).max() / dt <= jerk
+    assert np.abs(np.diff(s.dw, axis=0)).max() / dt <= jerk
 
 
 @pytest.mark.parametrize("name", SHIPPED_IDS)
@@ -212,8 +219,9 @@ def test_ends_at_rest_and_holds_the_final_pose(name):
     s = traj.sample(traj.duration + np.array([-1e-9, 0.0, 1.0, 100.0]))
     np.testing.assert_allclose(s.p, np.broadcast_to(s.p[1], s.p.shape), atol=1e-12)
     np.testing.assert_allclose(s.R, np.broadcast_to(s.R[1], s.R.shape), atol=1e-12)
+    atol = 1e-8 if name in EXCITATION else 1e-9  # its jerk at the end (≈ 6 rad/s³) × the 1e-9 s probe
     for field in ("v", "a", "w", "dw"):
-        np.testing.assert_allclose(getattr(s, field), 0.0, atol=1e-9, err_msg=field)
+        np.testing.assert_allclose(getattr(s, field), 0.0, atol=atol, err_msg=field)
 
 
 @pytest.mark.parametrize("name", SHIPPED_IDS)
