@@ -292,18 +292,21 @@ def design(
                                maxiter=maxiter)
     name = out.stem
     text = spec_toml(result, name, result.condition)
-    condition, others = _design_conditions(bot, text, name, parameters)
-    write_spec(out, spec_toml(result, name, condition, others))
+    condition, others, gamma = _design_conditions(bot, text, name, parameters)
+    write_spec(out, spec_toml(result, name, condition, others, gamma))
     console.print(f"[bold green]wrote[/] {out}: {result.periods} × {result.period:g} s, scaled cond(W) = "
                   f"{condition:.4g}" + "".join(f"; {k}: {v:.4g} ({v / condition:.3g}× larger)"
                                                for k, v in others.items()))
 
 
-def _design_conditions(robot: Robot, text: str, name: str, parameters: str) -> tuple[float, dict[str, float]]:
-    """The designed path's scaled cond(W) through the simulation's own feasibility pass at 100 Hz, and
-    lissajous's for comparison (DarcError if the design fails the pass: nothing is written then)."""
+def _design_conditions(robot: Robot, text: str, name: str,
+                       parameters: str) -> tuple[float, dict[str, float], np.ndarray]:
+    """The designed path's scaled cond(W) through the simulation's own feasibility pass at 100 Hz,
+    lissajous's for comparison (DarcError if the design fails the pass: nothing is written then), and
+    the Γ that gives every parameter the same mean time constant on it (DESIGN.md §8)."""
     import tempfile
 
+    from darc_cli.excitation import suggested_gamma
     from darc_cli.identification import default_bounds
     from darc_cli.reference import desired_trajectory, excitation
 
@@ -314,6 +317,7 @@ def _design_conditions(robot: Robot, text: str, name: str, parameters: str) -> t
         traj, _, _ = _reference(robot, str(path))
         desired = desired_trajectory(robot, str(path), 100.0, traj.duration, parameters, use_cache=False)
         condition = excitation(desired, hi - lo).condition
+        gamma = suggested_gamma(robot, desired)
     others = {}
     try:
         liss, _, _ = _reference(robot, "lissajous")
@@ -321,7 +325,7 @@ def _design_conditions(robot: Robot, text: str, name: str, parameters: str) -> t
         others["lissajous"] = excitation(ref, hi - lo).condition
     except DarcError:  # lissajous is not feasible on this robot: nothing to compare with
         pass
-    return condition, others
+    return condition, others, gamma
 
 
 # --------------------------------------------------------------------------

@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
@@ -295,7 +295,21 @@ def _start(problem: _Problem, seed: int) -> np.ndarray:
                     "loosen --velocity-fraction, --max-acceleration, --torque-fraction or --excursion")
 
 
-def spec_toml(design: Design, name: str, condition: float, reference: dict[str, float] | None = None) -> str:
+#: the mean time constant (s) the suggested Γ gives every parameter
+SUGGESTED_TIME_CONSTANT = 0.8
+
+
+def suggested_gamma(robot: Robot, desired: Any) -> np.ndarray:
+    """Γ with every parameter's mean time constant [A⁻¹]ᵢᵢ/Γᵢ equal to :data:`SUGGESTED_TIME_CONSTANT` on
+    the path (the linearized adaptation law of :mod:`darc_cli.identification`, the robot's default gains)."""
+    from darc_cli.identification import robot_prediction
+
+    _, _, _, g0 = default_bounds(robot, desired.parameter_set)
+    return g0 * robot_prediction(robot, desired, gamma=g0).time_constants / SUGGESTED_TIME_CONSTANT
+
+
+def spec_toml(design: Design, name: str, condition: float, reference: dict[str, float] | None = None,
+              gamma: np.ndarray | None = None) -> str:
     """The trajectory spec (kind ``fourier``) of a design, with its numbers in the header."""
     lim = design.limits
     lines = [
@@ -313,6 +327,10 @@ def spec_toml(design: Design, name: str, condition: float, reference: dict[str, 
         f"σ_min(J) ≥ {sigma}.",
         f"# SLSQP: {design.iterations} iterations, {design.evaluations} evaluations; coarse-grid cond "
         f"{design.initial_condition:.3g} → {design.condition:.3g}.",
+        *([] if gamma is None else [
+            f"# Γ giving every parameter a {SUGGESTED_TIME_CONSTANT:g} s mean time constant on this path (linearized "
+            "law, default gains; controller.gamma):",
+            f"#   [{', '.join(f'{x:.3g}' for x in gamma)}]"]),
         'kind = "fourier"',
         f'name = "{name}"',
         f'description = "Fourier excitation for {design.parameter_set} on {design.robot}, '
