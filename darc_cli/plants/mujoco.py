@@ -107,7 +107,9 @@ class MujocoPlant:
         self.tanh = cfg.plant.mujoco.coulomb == "tanh"
         self.viscous = np.array(cfg.plant.viscous, dtype=float)
         self.coulomb = np.array(cfg.plant.coulomb, dtype=float)
-        self.v_s = robot.spec.friction.v_s
+        # The regressor's Coulomb column is tanh(q̇_d/v_s) with the robot's v_s (DESIGN.md §8): the same law
+        # here keeps the truth in its span; another plant.coulomb_v_s puts it outside.
+        self.v_s = cfg.plant.coulomb_v_s or robot.spec.friction.v_s
         self.inv_vs = 1.0 / self.v_s
         m.dof_armature[:] = robot.model.armature
         m.dof_damping[:] = self.viscous
