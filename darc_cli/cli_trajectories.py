@@ -411,13 +411,13 @@ def _design_conditions(robot: Robot, text: str, name: str,
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / f"{name}.toml"
         path.write_text(text, encoding="utf-8")
-        traj, _, _ = _reference(robot, str(path))
+        _, traj, _, _ = _reference(robot, str(path))
         desired = desired_trajectory(robot, str(path), 100.0, traj.duration, parameters, use_cache=False)
         condition = excitation(desired, hi - lo).condition
         gamma = suggested_gamma(robot, desired)
     others = {}
     try:
-        liss, _, _ = _reference(robot, "lissajous")
+        _, liss, _, _ = _reference(robot, "lissajous")
         ref = desired_trajectory(robot, "lissajous", 100.0, liss.duration, parameters)
         others["lissajous"] = excitation(ref, hi - lo).condition
     except DarcError:  # lissajous is not feasible on this robot: nothing to compare with

@@ -1335,6 +1335,9 @@ def _segments(spec: TrajectorySpec) -> list[_Segment]:
             if move.dwell > 0:
                 out.append(_Segment(f"moves[{i}].dwell", "a dwell (give 0 or a rest the rate can hold)", move.dwell, 1))
         return out
+    if isinstance(spec, FourierSpec):
+        harmonics = max((len(row) for row in spec.a), default=1)
+        return [_Segment("period", f"one period of its highest harmonic ({harmonics})", spec.period / harmonics, n)]
     assert isinstance(spec, WaypointsSpec)
     if spec.points is not None:
         t = np.array([pt.t for pt in spec.points], dtype=float)

@@ -159,7 +159,8 @@ def test_metrics_from_plain_arrays_equal_the_runs() -> None:
     tr = result.trace
     host_t = np.cumsum(np.full(tr.steps_done, result.config.dt / 4)) * 4 - result.config.dt  # a drifted clock
     m = metrics_from_arrays(result.robot, host_t, tr.q, result.desired, tau=tr.tau, saturated=tr.saturated,
-                            theta_hat=tr.theta_hat, theta_true=tr.theta_true, parameter_names=tr.parameter_names)
+                            theta_hat=tr.theta_hat, theta_true=tr.theta_true, parameter_names=tr.parameter_names,
+                            theta_min=tr.theta_min, theta_max=tr.theta_max)
     ref = result.metrics.to_dict()
     for key, value in m.to_dict().items():
         if key == "duration":
