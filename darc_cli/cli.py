@@ -3,25 +3,29 @@
 from __future__ import annotations
 
 import functools
+import os
 import sys
 from collections.abc import Callable
 from typing import Annotated, Any, TypeVar
 
 import numpy as np
 import typer
+import typer.rich_utils
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
 from darc_cli.cli_trajectories import EeOpt, UrdfOpt, trajectories_app
 from darc_cli.errors import DarcError
+from darc_cli.outputs import nonempty, output_file
 
 __all__ = ["app", "main"]
 
-# Piped output (scripts, CI logs) gets wide tables instead of truncated cells.
+# Piped output (scripts, CI logs) gets wide tables instead of truncated cells. User text (names, paths,
+# values) is data: it is escaped where it meets markup, and no ":x:" becomes an emoji or a path a colour.
 _WIDTH = None if sys.stdout.isatty() else 160
-console = Console(width=_WIDTH)
-err_console = Console(stderr=True, width=None if sys.stderr.isatty() else 400)
+console = Console(width=_WIDTH, emoji=False, highlight=False)
+err_console = Console(stderr=True, width=None if sys.stderr.isatty() else 400, emoji=False, highlight=False)
 
 app = typer.Typer(
     name="darc",
@@ -38,6 +42,15 @@ app.add_typer(trajectories_app, name="trajectories")
 F = TypeVar("F", bound=Callable[..., Any])
 
 
+def _usage_error(err: Any) -> None:
+    """Typer's usage errors (bad flag, bad value) as darc's one line on stderr, their text as data."""
+    ctx = getattr(err, "ctx", None)
+    see = f" (see `{ctx.command_path} --help`)" if ctx is not None else ""
+    err_console.print(f"[bold red]error:[/] {escape(err.format_message())}{escape(see)}", soft_wrap=True)
+
+
+typer.rich_utils.rich_format_error = _usage_error  # type: ignore[attr-defined]  # typer looks it up per error
+
 
 def user_errors(fn: F) -> F:
     """Turn a :class:`DarcError` into one line on stderr and exit code 2, no traceback."""
@@ -47,36 +60,24 @@ def user_errors(fn: F) -> F:
         try:
             return fn(*args, **kwargs)
         except DarcError as err:
-            err_console.print(f"[bold red]error:[/] {err}", highlight=False, soft_wrap=True)
+            err_console.print(f"[bold red]error:[/] {escape(str(err))}", soft_wrap=True)
             raise typer.Exit(err.exit_code) from None
         except OSError as err:  # an output path that cannot be written, a file that cannot be read, a full disk
             if err.filename:
                 line = f"cannot use {err.filename}: {err.strerror or err}; choose another path"
             else:
                 line = f"the system refused: {err.strerror or err}; free disk space or memory and retry"
-            err_console.print(f"[bold red]error:[/] {line}", highlight=False, soft_wrap=True)
+            err_console.print(f"[bold red]error:[/] {escape(line)}", soft_wrap=True)
             raise typer.Exit(DarcError.exit_code) from None
 
     return wrapper  # type: ignore[return-value]
 
 
-def _output(path: str) -> Any:
-    """An output file's path, its folder created; a one-line error if it cannot be written there."""
-    import os
-    from pathlib import Path
-
-    out = Path(path)
-    if out.is_dir():
-        raise DarcError(f"{out} is a folder", "give a file name")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    if not os.access(out.parent, os.W_OK):
-        raise DarcError(f"cannot write in {out.parent}", "choose another path")
-    existed = out.exists()
-    with out.open("ab"):  # fails now, before any work, where the file could not be written later
-        pass
-    if not existed:
-        out.unlink()
-    return out
+def _no_display(flag: str) -> None:
+    """Refuse ``flag`` (a viewer window) where no viewer can open: Linux without X11 or Wayland."""
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise DarcError(f"{flag}: no viewer could start: there is no display (DISPLAY and WAYLAND_DISPLAY are unset)",
+                        "run where a display is, or use `darc replay RUN --serve` and open it in a browser")
 
 
 @robots_app.callback()
@@ -92,15 +93,15 @@ def robots(ctx: typer.Context) -> None:
         table.add_column(col)
     for name in shipped_robot_names():
         robot = load_robot(name)
-        table.add_row(
+        table.add_row(*(escape(str(x)) for x in (
             robot.name,
-            str(robot.model.nv),
+            robot.model.nv,
             f"{robot.total_mass:.2f}",
             f"{robot.spec.payload_limit:g}",
             robot.ee_frame,
             robot.spec.source,
             robot.urdf_path.name,
-        )
+        )))
     console.print(table)
 
 
@@ -119,8 +120,8 @@ def robots_show(
 
     robot = load_robot(name, urdf=urdf, ee_frame=ee_frame)
     model = robot.model
-    console.print(f"[bold]{robot.name}[/]  {robot.spec.description}")
-    console.print(f"URDF: {robot.urdf_path}")
+    console.print(f"[bold]{escape(robot.name)}[/]  {escape(robot.spec.description)}")
+    console.print(f"URDF: {escape(str(robot.urdf_path))}")
     table = Table(title="joints")
     for col in ("joint", "type", "q_min [rad]", "q_max [rad]", "v_max [rad/s]", "τ_max [N·m]",
                 "home [rad]", "link", "mass [kg]"):
@@ -128,17 +129,17 @@ def robots_show(
     for j in range(1, model.njoints):
         i = model.joints[j].idx_v
         body = next((f.name for f in model.frames if f.parentJoint == j and f.type == pin.FrameType.BODY), "")
-        table.add_row(
+        table.add_row(*(escape(x) for x in (
             model.names[j], model.joints[j].shortname().removeprefix("JointModel"),
             f"{robot.q_min[i]:.3f}", f"{robot.q_max[i]:.3f}", f"{robot.v_max[i]:.2f}",
             f"{robot.tau_max[i]:.1f}", f"{robot.q_home[i]:.4f}", body, f"{model.inertias[j].mass:.3f}",
-        )
+        )))
     console.print(table)
     ts = TaskSpaceModel(robot)
     p, R = ts.pose(robot.q_home)
     rpy = pin.rpy.matrixToRpy(R)
     sing = ts.singularity(robot.q_home)
-    console.print(f"EE frame '{robot.ee_frame}' at home: p = {np.array2string(p, precision=4)} m, "
+    console.print(f"EE frame '{escape(robot.ee_frame)}' at home: p = {np.array2string(p, precision=4)} m, "
                   f"rpy = {np.array2string(rpy, precision=4)} rad")
     console.print(f"at home: σ_min(J) = {sing.sigma_min:.4f}, cond(J) = {sing.condition:.2f}, "
                   f"manipulability = {sing.manipulability:.3e}")
@@ -179,11 +180,11 @@ def _print_metrics(summary: dict[str, Any], folder: Any) -> None:
     m = summary.get("metrics")
     status = summary["status"]
     colour = "green" if status == "complete" else "yellow"
-    console.print(f"[{colour}]{status}[/]: {summary['stop_reason']}  ({summary['steps']} steps, "
-                  f"loop {summary.get('loop_time_s', float('nan')):.2f} s)")
+    console.print(f"[{colour}]{escape(str(status))}[/]: {escape(str(summary['stop_reason']))}  "
+                  f"({summary['steps']} steps, loop {summary.get('loop_time_s', float('nan')):.2f} s)")
     if m:
-        table = Table(title=f"{summary['robot']} · {summary['controller']} · {summary['trajectory']} · "
-                            f"{summary['scenario']}")
+        table = Table(title=escape(" · ".join(str(summary.get(k, "?"))
+                                              for k in ("robot", "controller", "trajectory", "scenario"))))
         table.add_column("metric")
         table.add_column("value", justify="right")
         axis = ", ".join(f"{x:.4f}" for x in m["position_rms_axis_mm"])
@@ -197,14 +198,30 @@ def _print_metrics(summary: dict[str, Any], folder: Any) -> None:
             ("torque RMS [N·m]", f"{m['torque_rms']:.3f}"),
             ("time saturated [%]", f"{100 * m['saturation_fraction']:.2f}"),
         ]
-        if m["parameter_error"]:
-            rows.append(("‖θ̂ − θ‖ at the end", f"{m['parameter_error_norm']:.4g}"))
-            worst = sorted(m["parameter_error"].items(), key=lambda kv: -kv[1])[:3]
-            rows.append(("largest |θ̂ᵢ − θᵢ|", ", ".join(f"{k} {v:.3g}" for k, v in worst)))
+        if m.get("parameter_error"):
+            rows += _parameter_rows(m)
         for name, value in rows:
             table.add_row(escape(name), escape(value))
         console.print(table)
-    console.print(f"run folder: {folder}")
+    console.print(f"run folder: {escape(str(folder))}")
+
+
+def _parameter_rows(m: dict[str, Any]) -> list[tuple[str, str]]:
+    """θ̂ errors at the end: relative ones (unitless, so they have a norm), and the worst ones in their units."""
+    from darc_cli.compare import parameter_unit
+
+    absolute: dict[str, float] = m["parameter_error"]
+    relative: dict[str, float] = m.get("parameter_error_relative") or {}
+    if not relative:  # a summary written before relative errors existed: absolute ones only, never a norm of them
+        worst = sorted(absolute, key=lambda k: -absolute[k])[:3]
+        return [("largest |θ̂ᵢ − θᵢ|", ", ".join(f"{k} {absolute[k]:.3g} {parameter_unit(k)}" for k in worst))]
+    worst = sorted(relative, key=lambda k: -relative[k])[:3]
+    return [
+        ("‖(θ̂ − θ) / θ‖ at the end (relative)", f"{m['parameter_error_relative_norm']:.4g}"),
+        ("largest |θ̂ᵢ − θᵢ| / |θᵢ|", ", ".join(
+            f"{k} {100 * relative[k]:.3g} % ({absolute.get(k, float('nan')):.3g} {parameter_unit(k)})"
+            for k in worst)),
+    ]
 
 
 @app.command()
@@ -250,6 +267,10 @@ def simulate(
     from darc_cli.runs import record_run
     from darc_cli.simulation import prepare
 
+    nonempty(out, "--out")
+    nonempty(config, "--config")
+    if spawn:
+        _no_display("--spawn")
     overrides = _overrides(robot=robot, controller=controller, trajectory=trajectory, scenario=scenario,
                            parameters=parameters, duration=duration, rate=rate, seed=seed, urdf=urdf,
                            ee_frame=ee_frame, gravity=gravity)
@@ -264,12 +285,12 @@ def simulate(
     prep = prepare(cfg, loaded_robot)  # an infeasible reference ends the command here: idle writers exit with it
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[sim]}"),
                   TimeRemainingColumn(), console=err_console, disable=quiet, transient=True) as bar:
-        task = bar.add_task(f"{prep.robot.name} · {cfg.controller.kind}", total=cfg.steps(), sim="")
+        task = bar.add_task(escape(f"{prep.robot.name} · {cfg.controller.kind}"), total=cfg.steps(), sim="")
 
         def progress(done: int, total: int) -> None:
             bar.update(task, completed=done, sim=f"t = {done * cfg.dt:6.2f} / {cfg.duration:g} s")
 
-        record = record_run(prep, recorders, root=Path(out) if out else None, progress=progress)
+        record = record_run(prep, recorders, root=Path(out) if out is not None else None, progress=progress)
     _print_metrics(record.summary, record.folder)
     if record.summary["status"] != "complete":
         raise typer.Exit(1)
@@ -298,6 +319,7 @@ def runs_cmd(
         raise DarcError(f"unknown status '{status}'", f"choose one of: {', '.join(STATUSES)}")
     if limit < 1:
         raise DarcError(f"--limit must be ≥ 1 (got {limit})", "pass how many runs to show")
+    nonempty(root, "--root")
 
     wanted = {"robot": robot, "controller": controller, "trajectory": trajectory, "scenario": scenario,
               "status": status}
@@ -309,9 +331,10 @@ def runs_cmd(
         table.add_column(col, justify="right" if col.startswith("pos") else "left")
     for r in rows[:limit]:
         rms = (r.get("metrics") or {}).get("position_rms_mm")
-        table.add_row(escape(r.get("run_id", "?")), r.get("created", "")[:19].replace("T", " "), r.get("robot", ""),
-                      r.get("controller", ""), escape(str(r.get("trajectory", ""))), r.get("scenario", ""),
-                      "" if rms is None else f"{rms:.4f}", r.get("status", ""))
+        table.add_row(*(escape(str(x)) for x in (
+            r.get("run_id", "?"), str(r.get("created", ""))[:19].replace("T", " "), r.get("robot", ""),
+            r.get("controller", ""), r.get("trajectory", ""), r.get("scenario", ""),
+            "" if rms is None else f"{rms:.4f}", r.get("status", ""))))
     console.print(table)
 
 
@@ -319,10 +342,14 @@ def runs_cmd(
 @user_errors
 def compare(
     runs: Annotated[list[str], typer.Argument(help="Two or more runs: id, unique id prefix, or folder.")],
-    abstol: Annotated[float, typer.Option(help="Absolute tolerance of the signal diff.")] = 0.0,
-    reltol: Annotated[float, typer.Option(help="Relative tolerance (× |baseline|).")] = 0.0,
+    abstol: Annotated[float | None, typer.Option(
+        help="Absolute tolerance of the signal diff, in each signal's unit; makes compare a check.")] = None,
+    reltol: Annotated[float | None, typer.Option(
+        help="Relative tolerance (× |baseline|); makes compare a check.")] = None,
     timetol: Annotated[float, typer.Option(help="Time stamps closer than this are the same instant, s.")] = 1e-9,
-    exact: Annotated[bool, typer.Option("--exact", help="Zero tolerance: bit-for-bit regression check.")] = False,
+    exact: Annotated[bool, typer.Option("--exact", help="Check with zero tolerance: bit for bit.")] = False,
+    check: Annotated[bool, typer.Option(
+        "--check", help="Exit 1 unless every signal is within tolerance (default zero) and aligned.")] = False,
     plot: Annotated[str | None, typer.Option("--plot", help="Write an overlay figure (PNG).")] = None,
     rrd: Annotated[str | None, typer.Option("--rrd", help="Write one Rerun recording with every run.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
@@ -331,19 +358,42 @@ def compare(
 ) -> None:
     """Metrics side by side (deltas and ratios to the first run), config diff and signal diff.
 
-    Exits 1 when any signal is out of tolerance: a one-line regression check for CI.
+    A report: exits 0 whatever the runs' differences (2 on bad input). With --check,
+    --exact, --abstol or --reltol it is a check for scripts and CI: exit 1 when any
+    signal is out of tolerance or could not be aligned, 0 when all are within.
     """
     import json
     from pathlib import Path
 
-    from darc_cli.compare import config_diff, flat_metrics, load_run, plot_runs, signal_diff
+    from darc_cli.compare import (
+        check_tolerances,
+        config_diff,
+        flat_metrics,
+        load_run,
+        metric_unit,
+        parameter_errors,
+        plot_runs,
+        signal_diff,
+    )
+    from darc_cli.outputs import distinct
 
     if len(runs) < 2:
         raise DarcError("compare needs at least two runs", "name two or more run ids (see `darc runs`)")
+    is_check = check or exact or abstol is not None or reltol is not None
     if exact:
-        abstol = reltol = 0.0
-    plot_path, rrd_path = (_output(plot) if plot else None), (_output(rrd) if rrd else None)
-    loaded = [load_run(r, Path(root) if root else None, salvage=salvage) for r in runs]
+        if (abstol or 0.0) != 0.0 or (reltol or 0.0) != 0.0:
+            raise DarcError("--exact means zero tolerance", "drop --abstol/--reltol, or drop --exact")
+    abstol, reltol = abstol or 0.0, reltol or 0.0
+    check_tolerances(abstol, reltol, timetol)
+    nonempty(root, "--root")
+    plot_path, rrd_path = (output_file(plot, "--plot") if plot is not None else None), (
+        output_file(rrd, "--rrd") if rrd is not None else None)
+    distinct([(flag, p) for flag, p in (("--plot", plot_path), ("--rrd", rrd_path)) if p is not None])
+    loaded = [load_run(r, Path(root) if root is not None else None, salvage=salvage) for r in runs]
+    for r in loaded:
+        if r.data.steps == 0:
+            raise DarcError(f"run {r.run_id} has no recorded steps: there is nothing to compare",
+                            "compare runs that recorded at least one step (see `darc runs`)")
     base = loaded[0]
     warnings = []
     robots = {r.summary.get("robot") for r in loaded}
@@ -351,6 +401,12 @@ def compare(
         warnings.append(f"runs of different robots ({', '.join(sorted(map(str, robots)))}): joint signals are "
                         "not comparable; task-space errors and metrics are")
     metrics = [flat_metrics(r.summary) for r in loaded]
+    for m, r in zip(metrics, loaded, strict=True):  # summaries from before relative errors: from the MCAP
+        if not any(k.startswith("parameter_error_relative") for k in m):
+            errors = parameter_errors(r.data)
+            m |= {f"parameter_error_relative[{pe.name}]": pe.relative for pe in errors}
+            if errors:
+                m["parameter_error_relative_norm"] = float(np.linalg.norm([pe.relative for pe in errors]))
     names = list(dict.fromkeys(k for m in metrics for k in m))
     cdiff = config_diff([r.data.config_toml for r in loaded], [{"decimate": r.data.decimate} for r in loaded])
     reports = [signal_diff(base.data, r.data, abstol=abstol, reltol=reltol, timetol=timetol,
@@ -358,15 +414,18 @@ def compare(
     if plot_path:
         plot_runs(loaded, plot_path)
     if rrd_path:
+        _quiet_rerun()
         from darc_cli.recorders.rerun_scene import write_comparison_rrd
 
-        write_comparison_rrd([(r.run_id, r.data) for r in loaded], rrd_path)
+        _rerun_write(lambda: write_comparison_rrd([(r.run_id, r.data) for r in loaded], rrd_path), rrd_path)
     ok = all(rep.ok for rep in reports)
+    code = 1 if is_check and not ok else 0
     if as_json:
         out = {
             "runs": [r.run_id for r in loaded],
             "warnings": warnings,
             "metrics": {n: [m.get(n) for m in metrics] for n in names},
+            "units": {n: metric_unit(n) for n in names},
             "config_diff": cdiff,
             "signal_diff": [
                 {"baseline": rep.baseline, "other": rep.other, "alignment": rep.alignment, "overlap": rep.overlap,
@@ -375,19 +434,25 @@ def compare(
                  "signals": [vars(sig) for sig in rep.signals]}
                 for rep in reports
             ],
+            "check": is_check,
+            "abstol": abstol,
+            "reltol": reltol,
             "ok": ok,
         }
         typer.echo(json.dumps(out, indent=2, default=float))
-        raise typer.Exit(0 if ok else 1)
+        raise typer.Exit(code)
     for w in warnings:
         err_console.print(f"[yellow]warning:[/] {escape(w)}", soft_wrap=True)
     for i, r in enumerate(loaded, 1):
-        console.print(f"[{i}] {escape(r.run_id)}  ({escape(str(r.folder))})", highlight=False)
+        console.print(f"[{i}] {escape(r.run_id)}  ({escape(str(r.folder))})")
     table = Table(title="metrics (delta and ratio to run [1])")
     table.add_column("metric")
+    table.add_column("unit")
     for i in range(1, len(loaded) + 1):
         table.add_column(f"[{i}]", justify="right")
     for n in names:
+        if n == "parameter_error_norm":  # a norm across kg, kg·m, kg·m², N·m: the relative norm replaces it
+            continue
         cells = []
         b = metrics[0].get(n)
         for i, m in enumerate(metrics):
@@ -399,7 +464,7 @@ def compare(
             else:
                 ratio = f" ×{v / b:.3g}" if b not in (0, 0.0) else ""
                 cells.append(f"{_number(v)} ({_number(v - b, '+.3g')}{ratio})")
-        table.add_row(escape(n), *cells)
+        table.add_row(escape(n), escape(metric_unit(n)), *(escape(c) for c in cells))
     console.print(table)
     if cdiff:
         ctable = Table(title=f"config diff ({len(cdiff)} settings differ)")
@@ -412,23 +477,63 @@ def compare(
     else:
         console.print("config diff: the configs are identical")
     tol = "exact" if exact else f"abstol {abstol:g}, reltol {reltol:g}"
-    for rep in reports:
-        console.print(f"signals {escape(rep.other)} vs {escape(rep.baseline)} ({tol}; {rep.alignment} over "
-                      f"t ∈ [{rep.overlap[0]:.3f}, {rep.overlap[1]:.3f}] s, {rep.compared_rows} rows): "
-                      f"{rep.count('within')} within, {rep.count('out')} out, {rep.count('unaligned')} unaligned",
-                      soft_wrap=True)
+    for k, rep in enumerate(reports, 2):
+        console.print(f"signals [1] vs [{k}] ({tol}; {rep.alignment} over t ∈ [{rep.overlap[0]:.3f}, "
+                      f"{rep.overlap[1]:.3f}] s, {rep.compared_rows} rows): {rep.count('within')} within, "
+                      f"{rep.count('out')} out, {rep.count('unaligned')} unaligned", soft_wrap=True)
         for sig in rep.signals:
-            if sig.status == "out":
-                console.print(f"  [red]out[/] {escape(sig.name)}: max |Δ| {sig.max_abs:.3g} at "
-                              f"{escape(sig.worst_column)}, t = {sig.worst_time:.3f} s ({sig.out_count} samples)",
+            if sig.status in ("out", "unaligned"):
+                colour = "red" if sig.status == "out" else "yellow"
+                console.print(f"  [{colour}]{sig.status}[/] {escape(sig.name)}: {escape(sig.describe())}",
                               soft_wrap=True)
-            elif sig.status == "unaligned":
-                console.print(f"  [yellow]unaligned[/] {escape(sig.name)}: {escape(sig.note)}", soft_wrap=True)
-    if plot:
-        console.print(f"figure: {plot}")
-    if rrd:
-        console.print(f"recording: {rrd}")
-    raise typer.Exit(0 if ok else 1)
+        if rep.count("within") == 0 and not rep.count("out"):
+            console.print("  nothing could be compared", soft_wrap=True)
+    if plot_path:
+        console.print(f"figure: {escape(str(plot_path))}", soft_wrap=True)
+    if rrd_path:
+        console.print(f"recording: {escape(str(rrd_path))}", soft_wrap=True)
+    if is_check:
+        verdict = "every signal within tolerance" if ok else "some signals are out of tolerance or unaligned"
+        console.print(f"check: {'[green]pass[/]' if ok else '[red]fail[/]'} ({verdict})")
+    raise typer.Exit(code)
+
+
+#: How long a spawned viewer must stay up to count as started (s).
+SPAWN_GRACE_S = 3.0
+
+
+def _free_port(port: int) -> None:
+    """``--port`` for the web viewer: in range, and free on localhost right now."""
+    import socket
+
+    if not 1 <= port <= 65535:
+        raise DarcError(f"--port must be 1–65535 (got {port})", "pass a free TCP port, e.g. --port 9090")
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind(("127.0.0.1", port))
+        except OSError as err:
+            raise DarcError(f"--port {port} cannot be used on 127.0.0.1: {err.strerror or err}",
+                            "pass another --port") from None
+
+
+def _rerun_write(write: Callable[[], Any], path: Any) -> None:
+    """Run a Rerun file write; the SDK's failure (a full disk, a file-size limit) as one line."""
+    import shutil
+
+    try:
+        write()
+    except RuntimeError as err:  # the Rerun SDK reports its file sink's failures so, and only so
+        try:
+            free = f"{shutil.disk_usage(path.parent).free / 1e6:.0f} MB free there"
+        except OSError:
+            free = "free space unknown"
+        raise DarcError(f"cannot write the recording {path}: {err} ({free})",
+                        "free disk space or choose another path; nothing was written there") from None
+
+
+def _quiet_rerun() -> None:
+    """Rerun's file-sink errors come back as one DarcError line: keep its own log lines off stderr."""
+    os.environ.setdefault("RUST_LOG", "warn,re_log_encoding=off,re_sdk::recording_stream=off")
 
 
 @app.command()
@@ -447,11 +552,19 @@ def replay(
     from pathlib import Path
 
     from darc_cli.compare import load_run
+
+    nonempty(root, "--root")
+    out = output_file(rrd, "--rrd") if rrd is not None else None
+    if serve:
+        _free_port(port)
+    elif spawn:
+        _no_display("--spawn")
+    _quiet_rerun()
     from darc_cli.recorders.rerun import write_rrd
 
-    loaded = load_run(run, Path(root) if root else None, salvage=salvage)
-    out = _output(rrd) if rrd else loaded.folder / "replay.rrd"
-    write_rrd(loaded.data, out)
+    loaded = load_run(run, Path(root) if root is not None else None, salvage=salvage)
+    out = out or output_file(str(loaded.folder / "replay.rrd"), "the default --rrd")
+    _rerun_write(lambda: write_rrd(loaded.data, out), out)
     summary = dict(loaded.summary)
     summary.setdefault("status", "complete" if loaded.data.completed else "incomplete")
     summary.setdefault("stop_reason", loaded.data.stop_reason)
@@ -459,14 +572,24 @@ def replay(
     for key in ("robot", "controller", "trajectory", "scenario"):
         summary.setdefault(key, loaded.data.metadata.get(key, "?"))
     _print_metrics(summary, loaded.folder)
-    console.print(f"recording: {out}")
+    console.print(f"recording: {escape(str(out))}", soft_wrap=True)
     viewer = [sys.executable, "-m", "rerun"]
     if serve:
         console.print(f"serving the web viewer on http://127.0.0.1:{port} (Ctrl-C to stop)")
         subprocess.run([*viewer, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(port), str(out)],
                        check=False)
     elif spawn:
-        subprocess.Popen([*viewer, str(out)])
+        viewer_process = subprocess.Popen([*viewer, str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        try:  # a viewer that cannot open a window exits within moments; one that opened keeps running
+            code = viewer_process.wait(timeout=SPAWN_GRACE_S)
+        except subprocess.TimeoutExpired:
+            return
+        if code != 0:
+            said = (viewer_process.stderr.read().decode(errors="replace").strip().splitlines() or [""])[-1] \
+                if viewer_process.stderr else ""
+            raise DarcError(f"--spawn: no viewer could start (the Rerun viewer exited with code {code}"
+                            f"{': ' + said[:200] if said else ''}); the recording {out} is written",
+                            "open it where a display is, or use --serve")
 
 
 @app.command()
@@ -482,22 +605,31 @@ def export(
     from pathlib import Path
 
     from darc_cli.compare import load_run
-    from darc_cli.export import export_csv, export_parquet
+    from darc_cli.export import CSV_FILES, export_csv, export_parquet
+    from darc_cli.outputs import distinct, output_folder
 
-    if not csv and not parquet:
+    if csv is None and parquet is None:
         raise DarcError("export needs a target", "pass --csv DIR and/or --parquet FILE")
-    loaded = load_run(run, Path(root) if root else None, salvage=salvage)
+    nonempty(root, "--root")
+    csv_dir = output_folder(csv, "--csv", CSV_FILES) if csv is not None else None
+    parquet_path = output_file(parquet, "--parquet") if parquet is not None else None
+    targets = [("--csv", csv_dir / name) for name in CSV_FILES] if csv_dir else []
+    distinct(targets + ([("--parquet", parquet_path)] if parquet_path else []))
+    loaded = load_run(run, Path(root) if root is not None else None, salvage=salvage)
     written = []
-    if csv:
-        written += export_csv(loaded.data, Path(csv))
-    if parquet:
-        written.append(export_parquet(loaded.data, _output(parquet)))
+    if csv_dir:
+        written += export_csv(loaded.data, csv_dir)
+    if parquet_path:
+        written.append(export_parquet(loaded.data, parquet_path))
     for path in written:
-        console.print(f"wrote {path}")
+        console.print(f"wrote {escape(str(path))}", soft_wrap=True)
 
 
 def main() -> None:
     """Console-script entry point."""
+    from darc_cli.terminal import ascii_fallback
+
+    ascii_fallback()  # before anything is printed: a terminal without Unicode gets ASCII, not a crash
     try:
         app()
     except KeyboardInterrupt:

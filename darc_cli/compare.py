@@ -9,11 +9,20 @@ rows are compared one to one over the common length — the overlap; otherwise
 the other run is linearly interpolated onto the baseline's time stamps inside
 the overlap ``[max t₀, min t_end]``. A signal is *unaligned* when it exists in
 one run only, has another width (e.g. another parameter set), or the runs do
-not overlap in time.
+not overlap in time. As a check (``darc compare --check``) a comparison passes
+only when every signal was compared and is within: an unaligned signal, or
+nothing compared at all, fails it.
+
+Units of every number come from the signal's name (:func:`unit_of`): joint
+signals in rad, rad/s, N·m; task-space ones in m and rad (x, y, z / rx, ry, rz
+columns), their rates and wrenches likewise; θ per parameter (kg, kg·m, kg·m²,
+N·m·s/rad, N·m). Parameter errors are compared relative to each parameter
+(:func:`parameter_errors`), since a norm across kg and N·m means nothing.
 """
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,13 +36,19 @@ from darc_cli.recorders.rundata import RunData
 
 __all__ = [
     "LoadedRun",
+    "ParameterError",
     "SignalDiff",
     "SignalReport",
+    "check_tolerances",
     "config_diff",
     "flat_metrics",
     "load_run",
+    "metric_unit",
+    "parameter_errors",
+    "parameter_unit",
     "plot_runs",
     "signal_diff",
+    "unit_of",
 ]
 
 
@@ -111,6 +126,71 @@ def config_diff(configs: list[str], recording: list[dict[str, Any]] | None = Non
     return {k: [f.get(k) for f in flats] for k in keys if len({repr(f.get(k)) for f in flats}) > 1}
 
 
+def check_tolerances(abstol: float, reltol: float, timetol: float) -> None:
+    """Tolerances are finite and ≥ 0: a NaN compares false with everything and would pass any difference."""
+    for flag, value in (("--abstol", abstol), ("--reltol", reltol), ("--timetol", timetol)):
+        if not math.isfinite(value) or value < 0:
+            raise DarcError(f"{flag} must be a finite number ≥ 0 (got {value:g})", f"pass e.g. {flag} 1e-9")
+
+
+# Units of the signals (SI, as recorded): joint signals one unit for every column; task-space
+# six-vectors (x, y, z, rx, ry, rz) a translational and a rotational unit.
+_JOINT_UNITS = {"q": "rad", "q_meas": "rad", "v": "rad/s", "v_meas": "rad/s", "tau": "N·m", "tau_cmd": "N·m"}
+_TASK_UNITS = {
+    "e": ("m", "rad"), "e_dot": ("m/s", "rad/s"), "s": ("m/s", "rad/s"), "xd_dot": ("m/s", "rad/s"),
+    "F": ("N", "N·m"), "F_a": ("N", "N·m"), "F_s1": ("N", "N·m"), "F_s2": ("N", "N·m"), "d": ("N", "N·m"),
+}
+_OTHER_UNITS = {"p": "m", "p_d": "m", "t": "s", "R": "", "R_d": "", "saturated": ""}
+
+
+def parameter_unit(name: str) -> str:
+    """The unit of a θ entry by its name (DESIGN.md §2: payload inertials, viscous and Coulomb friction)."""
+    leaf = name.rsplit(".", 1)[-1] if name.startswith("payload.") else name.split(".", 1)[0]
+    if leaf == "m":
+        return "kg"
+    if leaf.startswith("mc_"):
+        return "kg·m"
+    if leaf.startswith("I_"):
+        return "kg·m²"
+    return {"fv": "N·m·s/rad", "fc": "N·m"}.get(leaf, "")
+
+
+def unit_of(signal: str, column: str, run: RunData | None = None) -> str:
+    """The unit of one column (as named by :func:`~darc_cli.export.column_names`) of a recorded signal."""
+    label = column.removeprefix(f"{signal}.") if column != signal else ""
+    if signal in _JOINT_UNITS:
+        return _JOINT_UNITS[signal]
+    if signal in _TASK_UNITS:
+        linear, angular = _TASK_UNITS[signal]
+        return angular if label.startswith("r") else linear
+    if signal in ("theta_hat", "theta_true"):
+        return parameter_unit(label)
+    return _OTHER_UNITS.get(signal, "")
+
+
+def metric_unit(name: str) -> str:
+    """The unit of a flat metric (:func:`flat_metrics`), e.g. ``position_rms_axis_mm[x]`` → mm."""
+    if name.endswith("_mm") or "_mm[" in name:
+        return "mm"
+    if "_mrad" in name:
+        return "mrad"
+    if name.startswith("torque_rms"):
+        return "N·m"
+    if name.startswith("parameter_error_relative"):
+        return "relative"
+    if name.startswith("parameter_error["):
+        return parameter_unit(name[len("parameter_error["):-1])
+    if name == "duration":
+        return "s"
+    if name == "saturation_fraction":
+        return "fraction"
+    return ""
+
+
+def _with_unit(value: float, unit: str) -> str:
+    return f"{value:.3g} {unit}".rstrip()
+
+
 @dataclass
 class SignalDiff:
     name: str
@@ -118,8 +198,19 @@ class SignalDiff:
     max_abs: float = 0.0
     worst_column: str = ""
     worst_time: float = float("nan")
-    out_count: int = 0  # samples out of tolerance
+    out_count: int = 0  # samples (row × column) out of tolerance
     note: str = ""
+    samples: int = 0  # samples (row × column) compared
+    unit: str = ""  # of max_abs: the worst column's
+    columns: int = 0
+
+    def describe(self) -> str:
+        """One line: the largest difference with its unit, where and when, and how many samples were out."""
+        if self.status == "unaligned":
+            return self.note
+        return (f"max |Δ| {_with_unit(self.max_abs, self.unit)} at {self.worst_column}, t = {self.worst_time:.3f} s; "
+                f"{self.out_count} of {self.samples} samples out "
+                f"({self.samples // max(self.columns, 1)} rows × {self.columns} columns)")
 
 
 @dataclass
@@ -136,7 +227,8 @@ class SignalReport:
 
     @property
     def ok(self) -> bool:
-        return self.count("out") == 0
+        """Passes a check: something was compared, and every signal was compared and is within."""
+        return self.count("within") > 0 and self.count("out") == 0 and self.count("unaligned") == 0
 
 
 def _aligned(a: RunData, b: RunData, timetol: float) -> tuple[str, np.ndarray, np.ndarray | None, np.ndarray]:
@@ -155,6 +247,11 @@ def signal_diff(
     names: tuple[str, str] = ("A", "B"),
 ) -> SignalReport:
     """Compare every signal of ``b`` against the baseline ``a``."""
+    check_tolerances(abstol, reltol, timetol)
+    for run, name in ((a, names[0]), (b, names[1])):
+        if run.steps == 0:
+            raise DarcError(f"run {name} has no recorded steps: there is nothing to compare",
+                            "compare runs that recorded at least one step (see `darc runs`)")
     mode, rows_a, rows_b, t_query = _aligned(a, b, timetol)
     ta = np.asarray(a.arrays["t"])
     overlap = (float(ta[rows_a[0]]), float(ta[rows_a[-1]])) if rows_a.size else (float("nan"), float("nan"))
@@ -196,20 +293,65 @@ def signal_diff(
                 worst_column=columns[j],
                 worst_time=float(ta[rows_a[i]]),
                 out_count=int(bad.sum()),
+                samples=int(bad.size),
+                columns=int(bad.shape[1]),
+                unit=unit_of(name, columns[j], a),
             )
         )
     return report
 
 
+@dataclass(frozen=True)
+class ParameterError:
+    """One θ entry at the end of a run: estimate, truth, their difference in its unit and relative to it."""
+
+    name: str
+    unit: str
+    estimate: float
+    true: float
+    absolute: float  # |θ̂ᵢ − θᵢ|, in ``unit``
+    relative: float  # |θ̂ᵢ − θᵢ| / |θᵢ|, or over the bound width where θᵢ ≈ 0 (metrics.relative_parameter_errors)
+
+
+def parameter_errors(run: RunData) -> list[ParameterError]:
+    """The parameter errors at a run's last recorded row (none for a controller that estimates nothing)."""
+    from darc_cli.metrics import relative_parameter_errors
+
+    if not run.parameter_names or run.steps == 0:
+        return []
+    th, tt = np.asarray(run.arrays["theta_hat"])[-1], np.asarray(run.arrays["theta_true"])[-1]
+    rel = relative_parameter_errors(th, tt, run.theta_min, run.theta_max)
+    return [ParameterError(n, parameter_unit(n), float(th[i]), float(tt[i]), float(abs(th[i] - tt[i])), float(rel[i]))
+            for i, n in enumerate(run.parameter_names)]
+
+
+def _adapts(run: LoadedRun) -> bool:
+    """θ̂ moved during the run: a controller that does not adapt records a flat, uninformative θ̂."""
+    if not run.data.parameter_names or run.data.steps == 0:
+        return False
+    th = np.asarray(run.data.arrays["theta_hat"])
+    return bool(np.any(th != th[:1]))
+
+
 def plot_runs(runs: list[LoadedRun], path: Path) -> Path:
-    """Overlay position/orientation error norms and parameter estimates of every run (PNG)."""
+    """Overlay error norms of every run and, per parameter, θ̂ with θ and its bounds (PNG, written atomically).
+
+    Up to four parameters (the payload mass and first moments first) get a panel each:
+    θ̂ of every adapting run (solid), the true θ (dotted) and the bounds θ_min, θ_max
+    (dashed). A run whose θ̂ never moves (a controller that does not adapt) is left out.
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    with_theta = [r for r in runs if r.data.parameter_names]
-    fig = Figure(figsize=(11, 8 if with_theta else 5.5), constrained_layout=True)
+    from darc_cli.outputs import atomic_write
+
+    adapting = [(k, r) for k, r in enumerate(runs, 1) if _adapts(r)]
+    names = list(dict.fromkeys(n for _, r in adapting for n in r.data.parameter_names))
+    first = ("payload.m", "payload.mc_x", "payload.mc_y", "payload.mc_z")
+    picks = [n for n in first if n in names] or names[:4]
+    fig = Figure(figsize=(11, 5.5 + 2.2 * len(picks)), constrained_layout=True)
     FigureCanvasAgg(fig)
-    axes = fig.subplots(3 if with_theta else 2, 1, sharex=True)
+    axes = np.atleast_1d(fig.subplots(2 + len(picks), 1, sharex=True))
     for i, run in enumerate(runs, 1):
         d = run.data.arrays
         t, e = np.asarray(d["t"]), np.asarray(d["e"])
@@ -218,22 +360,23 @@ def plot_runs(runs: list[LoadedRun], path: Path) -> Path:
     axes[0].set_ylabel("‖e_p‖ [mm]")
     axes[1].set_ylabel("‖e_R‖ [mrad]")
     axes[0].legend(fontsize=7, loc="upper right")
-    if with_theta:
-        ax = axes[2]
-        for k, run in enumerate(runs, 1):
-            if not run.data.parameter_names:
+    for ax, name in zip(axes[2:], picks, strict=True):
+        for k, run in adapting:
+            if name not in run.data.parameter_names:
                 continue
-            names = list(run.data.parameter_names)
-            th, tt = np.asarray(run.data.arrays["theta_hat"]), np.asarray(run.data.arrays["theta_true"])
+            j = run.data.parameter_names.index(name)
             t = np.asarray(run.data.arrays["t"])
-            first = ("payload.m", "payload.mc_x", "payload.mc_y", "payload.mc_z")
-            picks = [names.index(n) for n in first if n in names]
-            for i in picks or range(min(4, len(names))):
-                (line,) = ax.plot(t, th[:, i], lw=1, label=f"{names[i]} · [{k}]")
-                ax.plot(t, tt[:, i], lw=0.8, ls="--", color=line.get_color())
-        ax.set_ylabel("θ̂ (solid) vs θ (dashed)")
-        ax.legend(fontsize=6, loc="upper right", ncol=2)
+            (line,) = ax.plot(t, np.asarray(run.data.arrays["theta_hat"])[:, j], lw=1, label=f"θ̂ [{k}]")
+            ax.plot(t, np.asarray(run.data.arrays["theta_true"])[:, j], lw=1, ls=":", color=line.get_color(),
+                    label=f"θ [{k}]")
+            for bound, label in ((run.data.theta_min, "θ_min"), (run.data.theta_max, "θ_max")):
+                if j < np.size(bound) and np.isfinite(bound[j]):
+                    ax.axhline(float(bound[j]), lw=0.8, ls="--", color=line.get_color(), alpha=0.6,
+                               label=f"{label} [{k}]")
+        unit = parameter_unit(name)
+        ax.set_ylabel(f"{name} [{unit}]" if unit else name, fontsize=8)
+        ax.legend(fontsize=6, loc="upper right", ncol=3)
     axes[-1].set_xlabel("sim time [s]")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    with atomic_write(path) as (tmp,):
+        fig.savefig(tmp, dpi=110, format="png")
     return path

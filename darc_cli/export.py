@@ -2,6 +2,8 @@
 
 Column names say what and which: ``q.shoulder_pan_joint``, ``e.x`` … ``e.rz``,
 ``theta_hat.payload.m``, ``R.01``. Units SI (rad, m, N, N·m); time ``t`` in s.
+Files are written atomically (:func:`darc_cli.outputs.atomic_write`): a failed
+export leaves what was there before.
 """
 
 from __future__ import annotations
@@ -12,9 +14,13 @@ from pathlib import Path
 import numpy as np
 
 from darc_cli.errors import DarcError
+from darc_cli.outputs import atomic_write
 from darc_cli.recorders.rundata import RunData
 
-__all__ = ["column_names", "export_csv", "export_parquet", "wide_table"]
+__all__ = ["CSV_FILES", "column_names", "export_csv", "export_parquet", "wide_table"]
+
+#: The files ``export_csv`` writes in its folder.
+CSV_FILES = ("trace.csv", "events.csv")
 
 TASK_AXES = ("x", "y", "z", "rx", "ry", "rz")
 JOINT_SIGNALS = ("q", "v", "q_meas", "v_meas", "tau_cmd", "tau")
@@ -54,20 +60,19 @@ def wide_table(run: RunData) -> dict[str, np.ndarray]:
 
 def export_csv(run: RunData, folder: Path) -> list[Path]:
     """``trace.csv`` (the wide table) and ``events.csv`` in ``folder``; returns the files written."""
-    folder.mkdir(parents=True, exist_ok=True)
     table = wide_table(run)
-    trace = folder / "trace.csv"
+    trace, events = (folder / name for name in CSV_FILES)
     columns = list(table)
     data = np.column_stack([table[c].astype(float) for c in columns])
-    with trace.open("w", newline="") as f:
-        f.write(",".join(columns) + "\n")
-        np.savetxt(f, data, delimiter=",", fmt="%.17g")
-    events = folder / "events.csv"
-    with events.open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["t", "kind", "level", "text"])
-        for ev in run.events:
-            writer.writerow([repr(ev.t), ev.kind, ev.level, ev.text])
+    with atomic_write(trace, events) as (tmp_trace, tmp_events):
+        with tmp_trace.open("w", newline="", encoding="utf-8") as f:
+            f.write(",".join(columns) + "\n")
+            np.savetxt(f, data, delimiter=",", fmt="%.17g")
+        with tmp_events.open("w", newline="", encoding="utf-8") as f:
+            writer = csv.writer(f)
+            writer.writerow(["t", "kind", "level", "text"])
+            for ev in run.events:
+                writer.writerow([repr(ev.t), ev.kind, ev.level, ev.text])
     return [trace, events]
 
 
@@ -88,6 +93,6 @@ def export_parquet(run: RunData, path: Path) -> Path:
     schema_meta = {"darc.run_id": run.run_id, "darc.stop_reason": run.stop_reason, "darc.config": run.config_toml,
                    "darc.events": json.dumps(events)}
     arrow = pa.table({k: pa.array(v) for k, v in table.items()}).replace_schema_metadata(schema_meta)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(arrow, path, compression="zstd")
+    with atomic_write(path) as (tmp,):
+        pq.write_table(arrow, tmp, compression="zstd")
     return path

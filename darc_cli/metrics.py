@@ -7,7 +7,7 @@ Reported in mm and mrad; everything else SI.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import pinocchio as pin
@@ -17,7 +17,10 @@ from darc_cli.reference import DesiredTrajectory
 from darc_cli.robot import Robot
 from darc_cli.taskspace import LWA, TaskSpaceModel, pose_error
 
-__all__ = ["Metrics", "compute_metrics", "lyapunov", "true_errors"]
+__all__ = ["Metrics", "compute_metrics", "lyapunov", "relative_parameter_errors", "true_errors"]
+
+#: |θᵢ| below this fraction of the bound width counts as zero: the error is then relative to the width.
+NEAR_ZERO = 1e-3
 
 
 @dataclass(frozen=True)
@@ -37,9 +40,32 @@ class Metrics:
     parameter_error_norm: float
     steps: int
     duration: float
+    # |θ̂ᵢ − θᵢ| / |θᵢ| (or / (θ_max,ᵢ − θ_min,ᵢ) where θᵢ ≈ 0) at the end: unitless, so it has a norm
+    parameter_error_relative: dict[str, float] = field(default_factory=dict)
+    parameter_error_relative_norm: float = 0.0  # as parameter_error_norm: 0 when nothing is estimated
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def relative_parameter_errors(theta_hat: np.ndarray, theta_true: np.ndarray, theta_min: np.ndarray,
+                              theta_max: np.ndarray) -> np.ndarray:
+    """``|θ̂ᵢ − θᵢ| / |θᵢ|``, or over the bound width ``θ_max,ᵢ − θ_min,ᵢ`` where ``θᵢ`` is about zero.
+
+    Parameters come in kg, kg·m, kg·m², N·m·s/rad and N·m: only relative errors can
+    be put side by side or into one norm. A zero parameter without finite bounds has
+    relative error 0 if estimated exactly and inf otherwise.
+    """
+    err = np.abs(np.asarray(theta_hat, float) - np.asarray(theta_true, float))
+    ref = np.abs(np.asarray(theta_true, float))
+    width = np.asarray(theta_max, float) - np.asarray(theta_min, float)
+    if width.shape != ref.shape:
+        width = np.full(ref.shape, np.inf)
+    usable = np.isfinite(width) & (width > 0)
+    scale = np.where(usable & (ref <= NEAR_ZERO * np.where(usable, width, 0.0)), width, ref)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(scale > 0, err / np.where(scale > 0, scale, 1.0), np.where(err == 0, 0.0, np.inf))
+    return rel
 
 
 def true_errors(robot: Robot, trace: Trace, desired: DesiredTrajectory) -> tuple[np.ndarray, np.ndarray]:
@@ -91,6 +117,8 @@ def compute_metrics(robot: Robot, trace: Trace, desired: DesiredTrajectory) -> M
     norm = np.linalg.norm(pos, axis=1)
     tau = trace.tau[:n]
     theta_err = np.abs(trace.theta_hat[n - 1] - trace.theta_true[n - 1]) if trace.theta_hat.shape[1] else np.zeros(0)
+    theta_rel = (relative_parameter_errors(trace.theta_hat[n - 1], trace.theta_true[n - 1], trace.theta_min,
+                                           trace.theta_max) if theta_err.size else np.zeros(0))
     return Metrics(
         position_rms_mm=float(np.sqrt(np.mean(norm**2))),
         position_max_mm=float(norm.max()),
@@ -107,4 +135,6 @@ def compute_metrics(robot: Robot, trace: Trace, desired: DesiredTrajectory) -> M
         parameter_error_norm=float(np.linalg.norm(theta_err)),
         steps=n,
         duration=float(n * (trace.t[1] - trace.t[0])) if n > 1 else 0.0,
+        parameter_error_relative={name: float(x) for name, x in zip(trace.parameter_names, theta_rel, strict=True)},
+        parameter_error_relative_norm=float(np.linalg.norm(theta_rel)),
     )

@@ -63,6 +63,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from darc_cli.errors import DarcError
+from darc_cli.outputs import atomic_write
 from darc_cli.recorders.rundata import (
     Event,
     RunData,
@@ -331,24 +332,34 @@ def write_rrd(run: RunData, path: str | Path, *, robot: Robot | None = None, dec
         epsilon=float(np.sum(ctrl.get("epsilon", [0.0]))), properties=_properties(run.metadata),
         config_toml=run.config_toml, slow_every=slow_every,
     )
-    scene = _scene(path, info, spawn=spawn)
-    n = run.steps
-    t_all = run.arrays["t"]
-    pending = [ev for ev in run.events if ev.kind != "stop"]
-    span = SEGMENT * decimate
-    try:
-        for a in range(0, n, span):
-            b = min(n, a + span)
-            rows = with_lyapunov({k: v[a:b:decimate] for k, v in run.arrays.items()}, robot, scene.rows_done,
-                                 slow_every)
-            t1 = t_all[b] if b < n else np.inf
-            events = [ev for ev in pending if ev.t < t1]
-            pending = pending[len(events):]
-            scene.segment(rows, events)
-        if pending:
-            scene.segment({k: v[:0] for k, v in run.arrays.items()}, pending)
-    finally:
-        stops = [ev for ev in run.events if ev.kind == "stop"]
-        t_end = float(t_all[-1]) if n else 0.0
-        scene.close(stops[-1] if stops else stop_event(t_end, run.stop_reason))
+    with atomic_write(path) as (tmp,), warnings.catch_warnings(record=True) as caught:
+        # a failed rebuild leaves whatever was at path; the scene reports a failed flush as a
+        # warning (a live viewer may go away), which without a viewer means the file is broken
+        warnings.simplefilter("always")
+        scene = _scene(tmp, info, spawn=spawn)
+        n = run.steps
+        t_all = run.arrays["t"]
+        pending = [ev for ev in run.events if ev.kind != "stop"]
+        span = SEGMENT * decimate
+        try:
+            for a in range(0, n, span):
+                b = min(n, a + span)
+                rows = with_lyapunov({k: v[a:b:decimate] for k, v in run.arrays.items()}, robot, scene.rows_done,
+                                     slow_every)
+                t1 = t_all[b] if b < n else np.inf
+                events = [ev for ev in pending if ev.t < t1]
+                pending = pending[len(events):]
+                scene.segment(rows, events)
+            if pending:
+                scene.segment({k: v[:0] for k, v in run.arrays.items()}, pending)
+        finally:
+            stops = [ev for ev in run.events if ev.kind == "stop"]
+            t_end = float(t_all[-1]) if n else 0.0
+            scene.close(stops[-1] if stops else stop_event(t_end, run.stop_reason))
+        broken = [w for w in caught if str(w.message).startswith("Rerun viewer:")]
+        for w in caught:
+            if w not in broken or spawn:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        if broken and not spawn:
+            raise RuntimeError(str(broken[0].message).removeprefix("Rerun viewer: "))
     return path

@@ -23,6 +23,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from darc_cli.errors import DarcError
+from darc_cli.outputs import atomic_write
 from darc_cli.recorders.rerun import SEGMENT, Rows, _entity, _Info, _RobotFiles, slow_rows
 from darc_cli.recorders.rundata import Event, RunData, quaternions, stop_event
 
@@ -446,29 +447,30 @@ def write_comparison_rrd(runs: list[tuple[str, RunData]], path: str | Path, *, e
     if params:
         tabs.append(rrb.Grid(*(overlay(n, f"adaptation/{_entity(n)}") for n in params), name="parameters"))
     tabs.append(rrb.Grid(*(overlay(j, f"torque/{_entity(j)}") for j in joints), name="torques"))
-    rec.save(path, default_blueprint=rrb.Blueprint(rrb.Tabs(*tabs)))
-    try:
-        for (run_id, run), prefix in zip(runs, prefixes, strict=True):
-            for name, suffix in (("position_norm_mm", "‖e_p‖"), ("rotation_norm_mrad", "‖e_R‖")):
-                rec.log(f"{prefix}/tracking/{name}", rr.SeriesLines(names=[f"{run_id} {suffix}"]), static=True)
-            for n in run.parameter_names:
-                rec.log(f"{prefix}/adaptation/{_entity(n)}", rr.SeriesLines(names=[f"{run_id}"]), static=True)
-            for j in run.joint_names:
-                rec.log(f"{prefix}/torque/{_entity(j)}", rr.SeriesLines(names=[f"{run_id}"]), static=True)
-            n_rows = run.steps
-            for a in range(0, n_rows, SEGMENT * every):
-                sl = slice(a, min(n_rows, a + SEGMENT * every), every)
-                e = run.arrays["e"][sl]
-                batch = _Batch(run.arrays["t"][sl])
-                batch.scalars(f"{prefix}/tracking/position_norm_mm", np.linalg.norm(e[:, :3], axis=1) * 1e3)
-                batch.scalars(f"{prefix}/tracking/rotation_norm_mrad", np.linalg.norm(e[:, 3:], axis=1) * 1e3)
-                batch.scalars(f"{prefix}/control/saturated", run.arrays["saturated"][sl].astype(float))
-                for k, n in enumerate(run.parameter_names):
-                    batch.scalars(f"{prefix}/adaptation/{_entity(n)}", run.arrays["theta_hat"][sl, k])
-                for i, j in enumerate(run.joint_names):
-                    batch.scalars(f"{prefix}/torque/{_entity(j)}", run.arrays["tau"][sl, i])
-                batch.send(rec)
-    finally:
-        rec.flush()
-        rec.disconnect()
+    with atomic_write(path) as (tmp,):  # a failed write leaves whatever was at path
+        rec.save(tmp, default_blueprint=rrb.Blueprint(rrb.Tabs(*tabs)))
+        try:
+            for (run_id, run), prefix in zip(runs, prefixes, strict=True):
+                for name, suffix in (("position_norm_mm", "‖e_p‖"), ("rotation_norm_mrad", "‖e_R‖")):
+                    rec.log(f"{prefix}/tracking/{name}", rr.SeriesLines(names=[f"{run_id} {suffix}"]), static=True)
+                for n in run.parameter_names:
+                    rec.log(f"{prefix}/adaptation/{_entity(n)}", rr.SeriesLines(names=[f"{run_id}"]), static=True)
+                for j in run.joint_names:
+                    rec.log(f"{prefix}/torque/{_entity(j)}", rr.SeriesLines(names=[f"{run_id}"]), static=True)
+                n_rows = run.steps
+                for a in range(0, n_rows, SEGMENT * every):
+                    sl = slice(a, min(n_rows, a + SEGMENT * every), every)
+                    e = run.arrays["e"][sl]
+                    batch = _Batch(run.arrays["t"][sl])
+                    batch.scalars(f"{prefix}/tracking/position_norm_mm", np.linalg.norm(e[:, :3], axis=1) * 1e3)
+                    batch.scalars(f"{prefix}/tracking/rotation_norm_mrad", np.linalg.norm(e[:, 3:], axis=1) * 1e3)
+                    batch.scalars(f"{prefix}/control/saturated", run.arrays["saturated"][sl].astype(float))
+                    for k, n in enumerate(run.parameter_names):
+                        batch.scalars(f"{prefix}/adaptation/{_entity(n)}", run.arrays["theta_hat"][sl, k])
+                    for i, j in enumerate(run.joint_names):
+                        batch.scalars(f"{prefix}/torque/{_entity(j)}", run.arrays["tau"][sl, i])
+                    batch.send(rec)
+        finally:
+            rec.flush()
+            rec.disconnect()
     return path
