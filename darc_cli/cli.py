@@ -203,7 +203,7 @@ def _print_metrics(summary: dict[str, Any], folder: Any) -> None:
         for name, value in rows:
             table.add_row(escape(name), escape(value))
         console.print(table)
-    console.print(f"run folder: {escape(str(folder))}")
+    console.print(f"run folder: {escape(str(folder))}", soft_wrap=True)
 
 
 def _parameter_rows(m: dict[str, Any]) -> list[tuple[str, str]]:
@@ -444,7 +444,7 @@ def compare(
     for w in warnings:
         err_console.print(f"[yellow]warning:[/] {escape(w)}", soft_wrap=True)
     for i, r in enumerate(loaded, 1):
-        console.print(f"[{i}] {escape(r.run_id)}  ({escape(str(r.folder))})")
+        console.print(f"[{i}] {escape(r.run_id)}  ({escape(str(r.folder))})", soft_wrap=True)
     table = Table(title="metrics (delta and ratio to run [1])")
     table.add_column("metric")
     table.add_column("unit")

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
 import numpy as np
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from darc_cli.errors import DarcError
@@ -110,7 +111,8 @@ def trajectories(ctx: typer.Context) -> None:
         per_robot = ", ".join(
             f"{robot}: skip" if o.skip else f"{robot}: ×{o.scale:g}" for robot, o in sorted(spec.robots.items())
         )
-        table.add_row(path.stem, spec.kind, f"{traj.duration:.2f}", _yes(traj.closed), per_robot, spec.description)
+        table.add_row(*(escape(x) for x in (path.stem, spec.kind, f"{traj.duration:.2f}", _yes(traj.closed), per_robot,
+                                            spec.description)))
     _console().print(table)
     _console().print("NAME may also be a path to your own .toml spec or .csv of waypoints (t,x,y,z,qx,qy,qz,qw).")
 
@@ -165,10 +167,10 @@ def show(
     if png is not None:  # first, so that a failure to save is the only output
         _save_figure(png, traj, samples, norms, bot.name)
     console = _console()
-    console.print(f"[bold]{traj.name}[/] on {bot.name} (positions scaled ×{scale:g}), "
+    console.print(f"[bold]{escape(traj.name)}[/] on {escape(bot.name)} (positions scaled ×{scale:g}), "
                   f"starting at the home EE pose p = {np.array2string(samples.p[0], precision=4)} m")
     if skip:
-        console.print(f"[yellow]note:[/] the spec says this path is not meant for {bot.name}: {skip}")
+        console.print(f"[yellow]note:[/] the spec says this path is not meant for {escape(bot.name)}: {escape(skip)}")
     table = Table(title="reference")
     for col in ("quantity", "value", "at t [s]"):
         table.add_column(col, justify="right")
@@ -185,7 +187,7 @@ def show(
     table.add_row("breakpoints (segment/blend ends)", str(len(traj.breakpoints)), "")
     console.print(table)
     if png is not None:
-        console.print(f"figure saved to {png}")
+        console.print(f"figure saved to {escape(str(png))}")
 
 
 def _save_figure(path: Path, traj: Trajectory, samples: Samples, norms: dict[str, np.ndarray], robot: str) -> None:
@@ -274,7 +276,7 @@ def check(
     traj, scale, _ = _reference(bot, name)  # the spec's skip is enforced by desired_trajectory
     desired = desired_trajectory(bot, name, rate, traj.duration, parameters)
     console = _console()
-    console.print(f"[bold green]OK[/]: '{traj.name}' is feasible on {bot.name} at {rate:g} Hz "
+    console.print(f"[bold green]OK[/]: '{escape(traj.name)}' is feasible on {escape(bot.name)} at {rate:g} Hz "
                   f"({desired.steps} samples over {traj.duration:.3f} s, positions scaled ×{scale:g})")
     _print_feasibility(console, bot, desired)
     _print_excitation(console, excitation(desired), parameters)
@@ -289,23 +291,24 @@ def _print_feasibility(console: Console, robot: Robot, desired: DesiredTrajector
     fraction = np.abs(desired.qd_dot) / robot.v_max
     k, j = np.unravel_index(int(np.argmax(fraction)), fraction.shape)
     console.print(f"  peak joint speed: {100 * fraction[k, j]:.1f} % of its limit "
-                  f"(joint {j + 1} {joints[j]}: {abs(desired.qd_dot[k, j]):.3f} of {robot.v_max[j]:.2f} rad/s "
+                  f"(joint {j + 1} {escape(joints[j])}: {abs(desired.qd_dot[k, j]):.3f} of {robot.v_max[j]:.2f} rad/s "
                   f"at t = {t[k]:.3f} s)")
     room = np.minimum(desired.q_d - robot.q_min, robot.q_max - desired.q_d)
     k, j = np.unravel_index(int(np.argmin(room)), room.shape)
     side = "lower" if desired.q_d[k, j] - robot.q_min[j] <= robot.q_max[j] - desired.q_d[k, j] else "upper"
-    console.print(f"  closest approach to a joint limit: {room[k, j]:.3f} rad (joint {j + 1} {joints[j]} at "
+    console.print(f"  closest approach to a joint limit: {room[k, j]:.3f} rad (joint {j + 1} {escape(joints[j])} at "
                   f"{desired.q_d[k, j]:.3f} rad, {side} limit, at t = {t[k]:.3f} s; margin "
                   f"{robot.spec.limit_margin:g} rad)")
 
 
 def _print_excitation(console: Console, ex: Excitation, parameters: str) -> None:
     sv = ex.singular_values
-    console.print(f"excitation of θ = {parameters} ({len(ex.names)} parameters), W = ∫ Y_dᵀ Y_d dt over the path:")
+    console.print(f"excitation of θ = {escape(parameters)} ({len(ex.names)} parameters), "
+                  "W = ∫ Y_dᵀ Y_d dt over the path:")
     console.print(f"  σ_min(W) = {ex.sigma_min:.3e}, σ_max(W) = {sv[0]:.3e}, condition number = {ex.condition:.3e}")
     unexcited = int(np.sum(sv <= UNEXCITED * sv[0])) if sv[0] > 0 else sv.size
     if ex.poorly_excited:
-        console.print(f"  poorly excited ({len(ex.poorly_excited)}): {', '.join(ex.poorly_excited)}")
+        console.print(f"  poorly excited ({len(ex.poorly_excited)}): {escape(', '.join(ex.poorly_excited))}")
     else:
         console.print("  poorly excited: none")
     if unexcited:

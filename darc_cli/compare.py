@@ -90,7 +90,7 @@ def flat_metrics(summary: dict[str, Any]) -> dict[str, float]:
     metrics = summary.get("metrics") or {}
     out: dict[str, float] = {}
     for name, value in metrics.items():
-        if name == "parameter_error_norm" and not metrics.get("parameter_error"):
+        if name in ("parameter_error_norm", "parameter_error_relative_norm") and not metrics.get("parameter_error"):
             continue  # a controller without estimates has no parameter error, not a zero one
         if isinstance(value, dict):
             out |= {f"{name}[{k}]": float(v) for k, v in value.items()}

@@ -1,0 +1,192 @@
+"""`darc compare` as a report and as a check (issue 9 §2, §7): exit codes, tolerances, units, θ errors, plot."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_cli_robots import one_line_error
+from typer.testing import CliRunner
+
+from darc_cli.cli import app
+from darc_cli.compare import parameter_errors, parameter_unit, signal_diff, unit_of
+from darc_cli.errors import DarcError
+from darc_cli.metrics import relative_parameter_errors
+from darc_cli.recorders.mcap import read_mcap
+
+runner = CliRunner()
+
+
+def _sim(root: Path, *args: str) -> Path:
+    before = {p.name for p in root.iterdir()} if root.exists() else set()
+    result = runner.invoke(app, ["simulate", "--quiet", "--no-rrd", "--out", str(root), "--duration", "0.4", *args])
+    assert result.exit_code == 0, result.output
+    (new,) = [p for p in root.iterdir() if p.name not in before]
+    return new
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """darc and pd on the payload scenario, and darc again with another seed under disturbance."""
+    root = tmp_path_factory.mktemp("logs")
+    return {
+        "darc": _sim(root, "-c", "darc", "-s", "payload"),
+        "pd": _sim(root, "-c", "pd", "-s", "payload"),
+        "noisy": _sim(root, "-c", "darc", "-s", "payload+disturbance", "--seed", "3"),
+    }
+
+
+def _compare(*args: str):  # type: ignore[no-untyped-def]
+    return runner.invoke(app, ["compare", *map(str, args)], terminal_width=250)
+
+
+def test_plain_compare_is_a_report_and_exits_0(runs: dict[str, Path]) -> None:
+    """darc vs pd differ everywhere, yet a plain compare (table or JSON) is a report: exit 0."""
+    table = _compare(runs["darc"], runs["pd"])
+    assert table.exit_code == 0, table.output
+    assert "out q:" in table.output and "check:" not in table.output
+    report = _compare(runs["darc"], runs["pd"], "--json")
+    assert report.exit_code == 0 and json.loads(report.output)["check"] is False
+
+
+@pytest.mark.parametrize("flags", [["--check"], ["--exact"], ["--abstol", "1e-12"], ["--reltol", "1e-12"]])
+def test_check_flags_make_it_a_check_that_fails_on_differences(runs: dict[str, Path], flags: list[str]) -> None:
+    """--check, --exact, --abstol, --reltol each turn compare into a check: darc vs pd exits 1."""
+    result = _compare(runs["darc"], runs["pd"], *flags)
+    assert result.exit_code == 1, result.output
+    assert "check: fail" in result.output
+
+
+def test_a_check_of_a_run_with_itself_passes(runs: dict[str, Path]) -> None:
+    """The same run twice is within any tolerance, zero included: exit 0."""
+    for flags in (["--check"], ["--exact"], ["--abstol", "0"]):
+        result = _compare(runs["darc"], runs["darc"], *flags)
+        assert result.exit_code == 0 and "check: pass" in result.output, result.output
+
+
+def test_unaligned_signals_fail_a_check(runs: dict[str, Path]) -> None:
+    """θ̂ of darc (24 parameters) and pd (none) cannot be aligned: even a huge --abstol does not pass."""
+    result = _compare(runs["darc"], runs["pd"], "--abstol", "1e12", "--json")
+    out = json.loads(result.output)
+    diff = out["signal_diff"][0]
+    assert diff["out"] == 0 and diff["unaligned"] >= 1
+    assert result.exit_code == 1 and out["ok"] is False
+
+
+@pytest.mark.parametrize(("flag", "value"), [("--abstol", "nan"), ("--abstol", "-1"), ("--abstol", "inf"),
+                                             ("--reltol", "nan"), ("--reltol", "inf"), ("--reltol", "-1"),
+                                             ("--timetol", "nan"), ("--timetol", "-1"), ("--timetol", "inf")])
+def test_tolerances_must_be_finite_and_non_negative(runs: dict[str, Path], flag: str, value: str) -> None:
+    """A NaN, infinite or negative tolerance would pass anything or nothing: one line naming the flag, exit 2."""
+    one_line_error(_compare(runs["darc"], runs["noisy"], flag, value), flag, "finite")
+
+
+def test_signal_diff_refuses_bad_tolerances_and_empty_runs(runs: dict[str, Path]) -> None:
+    """The library refuses them too; a run with no rows cannot be compared (no IndexError)."""
+    a = read_mcap(runs["darc"] / "run.mcap")
+    with pytest.raises(DarcError, match="abstol"):
+        signal_diff(a, a, abstol=float("nan"))
+    empty = read_mcap(runs["darc"] / "run.mcap")
+    empty.arrays = {k: v[:0] for k, v in empty.arrays.items()}
+    with pytest.raises(DarcError, match="no recorded steps"):
+        signal_diff(a, empty, names=("a", "empty"))
+
+
+def test_compare_of_a_run_with_no_steps_is_one_line(runs: dict[str, Path], tmp_path: Path) -> None:
+    """An MCAP cut before its first step, salvaged, holds nothing to compare: one line, exit 2."""
+    folder = tmp_path / runs["pd"].name
+    shutil.copytree(runs["pd"], folder)
+    mcap = folder / "run.mcap"
+    mcap.write_bytes(mcap.read_bytes()[:600])
+    result = _compare(folder, runs["pd"], "--salvage")
+    one_line_error(result)
+
+
+def test_the_signal_diff_gives_units_counts_and_run_order(runs: dict[str, Path]) -> None:
+    """Every difference has its unit, says N of M samples out of rows × columns, and reads [1] vs [2]."""
+    out = _compare(runs["darc"], runs["pd"], "--check").output
+    assert "signals [1] vs [2]" in out
+    q = next(line for line in out.splitlines() if "out q:" in line)
+    rows = read_mcap(runs["darc"] / "run.mcap").steps
+    assert " rad at q." in q and f"of {rows * 6} samples out ({rows} rows × 6 columns)" in q
+    tau = next(line for line in out.splitlines() if "out tau:" in line)
+    assert " N·m at tau." in tau
+    p = next(line for line in out.splitlines() if "out p:" in line)
+    assert " m at p." in p
+
+
+def test_units_follow_the_signal_and_column() -> None:
+    """Task-space six-vectors split into translational and rotational units; θ by parameter."""
+    assert unit_of("e", "e.x") == "m" and unit_of("e", "e.rz") == "rad"
+    assert unit_of("F", "F.y") == "N" and unit_of("F", "F.rx") == "N·m"
+    assert unit_of("e_dot", "e_dot.ry") == "rad/s" and unit_of("v", "v.elbow_joint") == "rad/s"
+    assert [parameter_unit(n) for n in ("payload.m", "payload.mc_y", "payload.I_xz", "fv.elbow_joint",
+                                        "fc.wrist_1_joint")] == ["kg", "kg·m", "kg·m²", "N·m·s/rad", "N·m"]
+    assert unit_of("theta_hat", "theta_hat.payload.mc_x") == "kg·m"
+
+
+def test_relative_parameter_errors_use_the_bound_width_at_zero() -> None:
+    """|θ̂ − θ| / |θ|, or over θ_max − θ_min where θ ≈ 0; a zero θ without bounds is 0 or inf."""
+    rel = relative_parameter_errors(np.array([3.3, 0.02, 0.0, 1.0]), np.array([3.0, 0.0, 0.0, 0.0]),
+                                    np.array([0.0, -0.1, -1.0, -np.inf]), np.array([5.0, 0.1, 1.0, np.inf]))
+    assert rel[:3] == pytest.approx([0.1, 0.1, 0.0]) and rel[3] == np.inf
+
+
+def test_parameter_errors_are_relative_in_compare_and_simulate(runs: dict[str, Path]) -> None:
+    """No norm across kg and N·m: compare shows relative errors and their norm; the summary has them too."""
+    summary = json.loads((runs["darc"] / "summary.json").read_text())["metrics"]
+    errors = parameter_errors(read_mcap(runs["darc"] / "run.mcap"))
+    assert {pe.name for pe in errors} == set(summary["parameter_error_relative"])
+    assert summary["parameter_error_relative_norm"] == pytest.approx(np.linalg.norm([pe.relative for pe in errors]))
+    table = _compare(runs["darc"], runs["pd"]).output
+    assert "parameter_error_norm" not in table
+    row = next(line for line in table.splitlines() if "parameter_error_relative_norm" in line)
+    assert "relative" in row and row.rstrip(" │").endswith("—")  # pd estimates nothing
+    mass = next(line for line in table.splitlines() if "parameter_error[payload.m]" in line)
+    assert "│ kg " in mass
+    shown = runner.invoke(app, ["simulate", "--quiet", "--no-rrd", "--out", str(runs["darc"].parent / "sim"),
+                                "--duration", "0.2", "-s", "payload"], terminal_width=250).output
+    assert "(relative)" in shown and "‖θ̂ − θ‖" not in shown
+
+
+def test_plot_draws_bounds_and_skips_flat_estimates(runs: dict[str, Path], tmp_path: Path) -> None:
+    """--plot: θ̂ with θ and dashed θ_min/θ_max per parameter; pd's θ̂ (none, flat) draws no panel line."""
+    from darc_cli.compare import load_run, plot_runs
+
+    loaded = [load_run(str(runs[k])) for k in ("darc", "pd")]
+    png = plot_runs(loaded, tmp_path / "cmp.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    result = _compare(runs["darc"], runs["pd"], "--plot", tmp_path / "cli.png")
+    assert result.exit_code == 0 and (tmp_path / "cli.png").stat().st_size > 20_000, result.output
+    # the panels' legends: matplotlib keeps them on the figure; rebuild and inspect the artists
+    from matplotlib.figure import Figure
+
+    captured: list[Figure] = []
+    original = Figure.savefig
+
+    def keep(self: Figure, *args: object, **kwargs: object) -> None:
+        captured.append(self)
+        original(self, *args, **kwargs)
+
+    Figure.savefig = keep  # type: ignore[method-assign]
+    try:
+        plot_runs(loaded, tmp_path / "again.png")
+    finally:
+        Figure.savefig = original  # type: ignore[method-assign]
+    labels = [line.get_label() for ax in captured[0].axes[2:] for line in ax.get_lines()]
+    assert {"θ̂ [1]", "θ [1]", "θ_min [1]", "θ_max [1]"} <= set(labels)
+    assert not any(label.endswith("[2]") for label in labels)  # pd adapts nothing
+    dashed = [line for ax in captured[0].axes[2:] for line in ax.get_lines() if line.get_label() == "θ_min [1]"]
+    assert dashed and all(line.get_linestyle() == "--" for line in dashed)
+
+
+def test_plot_to_an_unwritable_place_fails_before_loading(runs: dict[str, Path], tmp_path: Path) -> None:
+    """--plot into /proc, a device, a folder or a run's own file: one line, exit 2, no 'figure:' printed."""
+    for target, needle in (("/proc/darc.png", "cannot use"), ("/dev/null", "not a regular file"),
+                           (str(tmp_path), "is a folder"), (str(runs["pd"] / "summary.json"), "run folder")):
+        result = _compare(runs["darc"], runs["pd"], "--plot", target)
+        one_line_error(result, needle)
+        assert "figure:" not in result.output
