@@ -61,7 +61,8 @@ def test_no_command_writes_over_a_run_folders_own_files(run: Path) -> None:
     before = _digests(run)
     attempts = [["replay", run, "--rrd", run / "run.mcap"], ["replay", run, "--rrd", run / "run.rrd"],
                 ["export", run, "--parquet", run / "run.mcap"], ["export", run, "--parquet", run / "trace.npz"],
-                ["compare", run, run, "--plot", run / "summary.json"], ["compare", run, run, "--rrd", run / "config.toml"]]
+                ["compare", run, run, "--plot", run / "summary.json"],
+                ["compare", run, run, "--rrd", run / "config.toml"]]
     for args in attempts:
         one_line_error(runner.invoke(app, [str(a) for a in args]), "run folder", "own files")
     link = run.parent / "alias.parquet"
