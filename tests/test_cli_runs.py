@@ -103,11 +103,11 @@ def test_darc_vs_pd_ratios_match_the_summaries(runs: dict[str, Path]) -> None:
     assert rms[1] / rms[0] == pytest.approx(b["position_rms_mm"] / a["position_rms_mm"])
     assert out["metrics"]["position_rms_axis_mm[z]"] == [a["position_rms_axis_mm"][2], b["position_rms_axis_mm"][2]]
     assert set(out["config_diff"]) == {"controller.kind"}
-    assert result.exit_code == 1  # the signals differ
+    assert result.exit_code == 0 and out["ok"] is False  # the signals differ, but a plain compare is a report
     # pd estimates nothing: its parameter error is absent ("—"), not a perfect 0; counts print as integers
     assert out["metrics"]["parameter_error_norm"] == [a["parameter_error_norm"], None]
     table = _compare(str(runs["darc"]), str(runs["pd"])).output
-    norm_row = next(line for line in table.splitlines() if "parameter_error_norm" in line)
+    norm_row = next(line for line in table.splitlines() if "parameter_error_relative_norm" in line)
     assert norm_row.rstrip(" │").endswith("—")
     steps_row = next(line for line in table.splitlines() if "│ steps" in line)
     assert f"{a['steps']} " in steps_row and "e+" not in steps_row
