@@ -26,13 +26,16 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from darc_cli.errors import DarcError
 from darc_cli.export import column_names
 from darc_cli.recorders.rundata import RunData
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = [
     "LoadedRun",
@@ -44,6 +47,7 @@ __all__ = [
     "flat_metrics",
     "load_run",
     "metric_unit",
+    "overlay_figure",
     "parameter_errors",
     "parameter_unit",
     "plot_runs",
@@ -334,7 +338,17 @@ def _adapts(run: LoadedRun) -> bool:
 
 
 def plot_runs(runs: list[LoadedRun], path: Path) -> Path:
-    """Overlay error norms of every run and, per parameter, θ̂ with θ and its bounds (PNG, written atomically).
+    """:func:`overlay_figure` of the runs as a PNG, written atomically (a failure leaves ``path`` as it was)."""
+    from darc_cli.outputs import atomic_write
+
+    fig = overlay_figure(runs)
+    with atomic_write(path) as (tmp,):
+        fig.savefig(tmp, dpi=110, format="png")
+    return path
+
+
+def overlay_figure(runs: list[LoadedRun]) -> Figure:
+    """Error norms of every run and, per parameter, θ̂ with θ and its bounds (a Matplotlib figure, Agg).
 
     Up to four parameters (the payload mass and first moments first) get a panel each:
     θ̂ of every adapting run (solid), the true θ (dotted) and the bounds θ_min, θ_max
@@ -342,8 +356,6 @@ def plot_runs(runs: list[LoadedRun], path: Path) -> Path:
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-
-    from darc_cli.outputs import atomic_write
 
     adapting = [(k, r) for k, r in enumerate(runs, 1) if _adapts(r)]
     names = list(dict.fromkeys(n for _, r in adapting for n in r.data.parameter_names))
@@ -377,6 +389,4 @@ def plot_runs(runs: list[LoadedRun], path: Path) -> Path:
         ax.set_ylabel(f"{name} [{unit}]" if unit else name, fontsize=8)
         ax.legend(fontsize=6, loc="upper right", ncol=3)
     axes[-1].set_xlabel("sim time [s]")
-    with atomic_write(path) as (tmp,):
-        fig.savefig(tmp, dpi=110, format="png")
-    return path
+    return fig

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -95,14 +94,34 @@ def test_signal_diff_refuses_bad_tolerances_and_empty_runs(runs: dict[str, Path]
         signal_diff(a, empty, names=("a", "empty"))
 
 
+class _StopAtStart:
+    """A recorder that Ctrl-C's the run during start-up: the run folder then holds a 0-step MCAP."""
+
+    filename = "stop.txt"
+
+    def start(self, ctx: object) -> None:
+        raise KeyboardInterrupt
+
+    def write(self, trace: object, start: int, stop: int) -> None: ...
+
+    def finish(self, trace: object, summary: object) -> None: ...
+
+
 def test_compare_of_a_run_with_no_steps_is_one_line(runs: dict[str, Path], tmp_path: Path) -> None:
-    """An MCAP cut before its first step, salvaged, holds nothing to compare: one line, exit 2."""
-    folder = tmp_path / runs["pd"].name
-    shutil.copytree(runs["pd"], folder)
-    mcap = folder / "run.mcap"
-    mcap.write_bytes(mcap.read_bytes()[:600])
-    result = _compare(folder, runs["pd"], "--salvage")
-    one_line_error(result)
+    """A run interrupted before its first step has nothing to compare: one line naming it, exit 2, either side."""
+    from darc_cli.config import resolve_config
+    from darc_cli.recorders.mcap import McapRecorder
+    from darc_cli.runs import record_run
+    from darc_cli.simulation import prepare
+
+    cfg, robot = resolve_config(None, {"duration": 0.1})
+    with pytest.raises(KeyboardInterrupt):
+        record_run(prepare(cfg, robot), [McapRecorder(process=False), _StopAtStart()], root=tmp_path)
+    (zero,) = tmp_path.iterdir()
+    assert read_mcap(zero / "run.mcap").steps == 0
+    one_line_error(_compare(zero, runs["pd"]), zero.name, "no recorded steps")
+    one_line_error(_compare(runs["pd"], zero, "--check", "--plot", tmp_path / "z.png"), "no recorded steps")
+    assert not (tmp_path / "z.png").exists()
 
 
 def test_the_signal_diff_gives_units_counts_and_run_order(runs: dict[str, Path]) -> None:
@@ -153,34 +172,31 @@ def test_parameter_errors_are_relative_in_compare_and_simulate(runs: dict[str, P
 
 
 def test_plot_draws_bounds_and_skips_flat_estimates(runs: dict[str, Path], tmp_path: Path) -> None:
-    """--plot: θ̂ with θ and dashed θ_min/θ_max per parameter; pd's θ̂ (none, flat) draws no panel line."""
-    from darc_cli.compare import load_run, plot_runs
+    """--plot: θ̂ with θ and dashed θ_min/θ_max per parameter; pd (no θ̂ at all) draws nothing there."""
+    from darc_cli.compare import load_run, overlay_figure
 
-    loaded = [load_run(str(runs[k])) for k in ("darc", "pd")]
-    png = plot_runs(loaded, tmp_path / "cmp.png")
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     result = _compare(runs["darc"], runs["pd"], "--plot", tmp_path / "cli.png")
-    assert result.exit_code == 0 and (tmp_path / "cli.png").stat().st_size > 20_000, result.output
-    # the panels' legends: matplotlib keeps them on the figure; rebuild and inspect the artists
-    from matplotlib.figure import Figure
+    assert result.exit_code == 0 and (tmp_path / "cli.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", result.output
+    fig = overlay_figure([load_run(str(runs[k])) for k in ("darc", "pd")])
+    lines = [line for ax in fig.axes[2:] for line in ax.get_lines()]
+    assert [ax.get_ylabel() for ax in fig.axes[2:]] == ["payload.m [kg]", "payload.mc_x [kg·m]",
+                                                        "payload.mc_y [kg·m]", "payload.mc_z [kg·m]"]
+    assert {"θ̂ [1]", "θ [1]", "θ_min [1]", "θ_max [1]"} <= {line.get_label() for line in lines}
+    assert all(line.get_linestyle() == "--" for line in lines if line.get_label().startswith(("θ_min", "θ_max")))
+    assert not any(line.get_label().endswith("[2]") for line in lines)
 
-    captured: list[Figure] = []
-    original = Figure.savefig
 
-    def keep(self: Figure, *args: object, **kwargs: object) -> None:
-        captured.append(self)
-        original(self, *args, **kwargs)
+def test_plot_skips_a_flat_estimate(runs: dict[str, Path]) -> None:
+    """A run whose θ̂ never moves (a controller that adapts nothing) gets no θ̂ line beside an adapting one."""
+    from darc_cli.compare import load_run, overlay_figure
 
-    Figure.savefig = keep  # type: ignore[method-assign]
-    try:
-        plot_runs(loaded, tmp_path / "again.png")
-    finally:
-        Figure.savefig = original  # type: ignore[method-assign]
-    labels = [line.get_label() for ax in captured[0].axes[2:] for line in ax.get_lines()]
-    assert {"θ̂ [1]", "θ [1]", "θ_min [1]", "θ_max [1]"} <= set(labels)
-    assert not any(label.endswith("[2]") for label in labels)  # pd adapts nothing
-    dashed = [line for ax in captured[0].axes[2:] for line in ax.get_lines() if line.get_label() == "θ_min [1]"]
-    assert dashed and all(line.get_linestyle() == "--" for line in dashed)
+    adapting, flat = load_run(str(runs["darc"])), load_run(str(runs["darc"]))
+    flat.data.arrays = dict(flat.data.arrays)
+    flat.data.arrays["theta_hat"] = np.repeat(flat.data.arrays["theta_hat"][:1], flat.data.steps, axis=0)
+    labels = {line.get_label() for ax in overlay_figure([adapting, flat]).axes[2:] for line in ax.get_lines()}
+    assert "θ̂ [1]" in labels and "θ̂ [2]" not in labels
+    only_flat = overlay_figure([flat, flat])
+    assert len(only_flat.axes) == 2  # nothing to show: no parameter panels at all
 
 
 def test_plot_to_an_unwritable_place_fails_before_loading(runs: dict[str, Path], tmp_path: Path) -> None:
