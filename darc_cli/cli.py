@@ -267,7 +267,10 @@ def simulate(
     from darc_cli.runs import record_run
     from darc_cli.simulation import prepare
 
-    nonempty(out, "--out")
+    if out is not None:  # a folder that can hold run folders, checked before anything runs
+        from darc_cli.outputs import output_folder
+
+        output_folder(out, "--out", ())
     nonempty(config, "--config")
     if spawn:
         _no_display("--spawn")
@@ -358,9 +361,9 @@ def compare(
 ) -> None:
     """Metrics side by side (deltas and ratios to the first run), config diff and signal diff.
 
-    A report: exits 0 whatever the runs' differences (2 on bad input). With --check,
-    --exact, --abstol or --reltol it is a check for scripts and CI: exit 1 when any
-    signal is out of tolerance or could not be aligned, 0 when all are within.
+    A report: exits 0 whatever the differences are, 2 on bad input.
+
+    A check with --check, --exact, --abstol or --reltol: exits 1 when a signal is out of tolerance or unaligned.
     """
     import json
     from pathlib import Path

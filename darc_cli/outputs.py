@@ -34,7 +34,7 @@ _RUN_MARKERS = ("summary.json", "run.mcap")
 def nonempty(value: str | None, flag: str) -> str | None:
     """``value`` unless it is an empty (or blank) path, which is refused rather than read as "the default"."""
     if value is not None and not value.strip():
-        raise DarcError(f"{flag} is empty", f"give {flag} a path (or leave {flag} out)")
+        raise DarcError(f"{flag} is empty", f"give {flag} a path, or drop the option")
     return value
 
 
@@ -90,8 +90,8 @@ def output_file(value: str, flag: str) -> Path:
     return path
 
 
-def output_folder(value: str, flag: str, files: tuple[str, ...]) -> Path:
-    """A folder a command will write ``files`` into, checked before any work."""
+def output_folder(value: str, flag: str, files: tuple[str, ...] = ()) -> Path:
+    """A folder a command will write ``files`` into (or make folders in), checked before any work."""
     nonempty(value, flag)
     folder = Path(value).expanduser()
     if folder.exists() and not folder.is_dir():

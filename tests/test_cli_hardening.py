@@ -160,6 +160,16 @@ def test_atomic_write_removes_only_what_it_created(tmp_path: Path) -> None:
     assert keep.read_bytes() == b"new" and sorted(p.name for p in tmp_path.iterdir()) == ["keep.bin"]
 
 
+def test_simulate_out_must_be_a_writable_folder(tmp_path: Path) -> None:
+    """--out a file, a device, or inside /proc or /sys: one line before anything runs, the file untouched."""
+    existing = tmp_path / "notes.txt"
+    existing.write_text("mine")
+    for out, needle in ((existing, "is not a folder"), ("/dev/null", "is not a folder"),
+                        ("/proc/darc-logs", "cannot use"), ("/sys/darc-logs", "cannot use")):
+        one_line_error(runner.invoke(app, ["simulate", "--quiet", "--no-rrd", "--out", str(out)]), needle)
+    assert existing.read_text() == "mine" and sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+
+
 @pytest.mark.parametrize(("args", "flag"), [
     (["simulate", "--out", ""], "--out"),
     (["simulate", "--config", ""], "--config"),
