@@ -274,3 +274,18 @@ def test_serve_with_a_bad_port_exits_2_before_serving(run: Path, port: str) -> N
         result = runner.invoke(app, ["replay", str(run), "--serve", "--port", value])
         one_line_error(result, "--port")
         assert "serving" not in result.output
+
+
+def test_spawn_whose_viewer_cannot_open_a_window_says_so(run: Path, tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    """A DISPLAY with no X server behind it: the real viewer exits at once, and replay says no viewer could start."""
+    import darc_cli.cli as cli
+
+    monkeypatch.setattr(cli, "SPAWN_GRACE_S", 60.0)  # however slow the machine, the viewer's failure is seen
+    monkeypatch.setenv("DISPLAY", ":97")
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    out = tmp_path / "spawn.rrd"
+    result = runner.invoke(app, ["replay", str(run), "--spawn", "--rrd", str(out)], terminal_width=400)
+    assert result.exit_code == 2, result.output
+    error = [line for line in result.output.splitlines() if line.startswith("error:")]
+    assert len(error) == 1 and "no viewer could start" in error[0] and out.stat().st_size > 0
