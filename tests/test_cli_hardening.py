@@ -289,3 +289,20 @@ def test_spawn_whose_viewer_cannot_open_a_window_says_so(run: Path, tmp_path: Pa
     assert result.exit_code == 2, result.output
     error = [line for line in result.output.splitlines() if line.startswith("error:")]
     assert len(error) == 1 and "no viewer could start" in error[0] and out.stat().st_size > 0
+
+
+def test_a_robot_named_with_markup_shows_and_runs_under_that_name(tmp_path: Path) -> None:
+    """A robot TOML whose name and description hold [/], [red] and :x: prints them verbatim in
+    `robots show` and after a completed `simulate` (the table title and the folder)."""
+    text = (ROOT / "robots" / "ur5.toml").read_text()
+    text = text.replace('name = "ur5"', 'name = "my[/]ur5 :x:"').replace(
+        'description = "Universal Robots UR5 (example-robot-data)"', 'description = "[red]not red[/red] :thumbs_up:"')
+    robot = tmp_path / "odd.toml"
+    robot.write_text(text)
+    shown = runner.invoke(app, ["robots", "show", str(robot)], terminal_width=300)
+    assert shown.exit_code == 0, shown.output
+    assert "my[/]ur5 :x:" in shown.output and "[red]not red[/red] :thumbs_up:" in shown.output
+    ran = runner.invoke(app, ["simulate", "--quiet", "--no-rrd", "-r", str(robot), "--duration", "0.05",
+                              "--out", str(tmp_path / "logs")], terminal_width=300)
+    assert ran.exit_code == 0, ran.output
+    assert "my[/]ur5 :x: · darc" in ran.output
