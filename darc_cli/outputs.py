@@ -141,7 +141,8 @@ def atomic_write(*targets: Path) -> Iterator[list[Path]]:
 
     The temporary names keep the target's suffix (``.png``, ``.rrd``), for writers
     that choose a format by it. On any failure the temporary files and the folders
-    made for them are removed, and the targets stay untouched.
+    made for them are removed, and the targets stay untouched; a failed write
+    (``OSError``: a full disk, a file-size limit) becomes a :class:`DarcError` naming the target.
     """
     for target in targets:  # library callers too: never rename over a device, a folder or a run's own file
         _check_target(target, "output")
@@ -158,7 +159,7 @@ def atomic_write(*targets: Path) -> Iterator[list[Path]]:
             os.chmod(temp, _file_mode(target))
         for temp, target in zip(temps, targets, strict=True):
             os.replace(temp, target)
-    except BaseException:
+    except BaseException as err:
         for temp in temps:
             temp.unlink(missing_ok=True)
         for folder in reversed(created):
@@ -166,4 +167,8 @@ def atomic_write(*targets: Path) -> Iterator[list[Path]]:
                 folder.rmdir()
             except OSError:  # something else was put in it meanwhile: not ours to remove
                 pass
+        if isinstance(err, OSError):  # name the target, not the temporary file the system complained about
+            names = ", ".join(str(t) for t in targets)
+            raise DarcError(f"cannot write {names}: {err.strerror or err}",
+                            "free disk space or choose another path; what was there is unchanged") from None
         raise

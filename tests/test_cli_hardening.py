@@ -126,7 +126,7 @@ def test_a_failed_rerun_write_is_one_line_and_keeps_the_old_file(run: Path, tmp_
         target = tmp_path / "old.rrd"
         target.write_bytes(b"older recording")
         proc = _darc(*args, target, preexec_fn=limit)
-        _one_stderr_line(proc, "cannot write the recording", str(target))
+        _one_stderr_line(proc, "cannot write", str(target))
         assert target.read_bytes() == b"older recording"
         assert sorted(p.name for p in tmp_path.iterdir()) == ["old.rrd"]
 

@@ -30,6 +30,9 @@ from darc_cli.recorders.rundata import Event, RunData, quaternions, stop_event
 __all__ = ["RrdWorker", "Scene", "robot_chunks", "write_comparison_rrd"]
 
 TIMELINE = "sim_time"
+#: Longest wait for Rerun's file sink to take what was logged. A sink whose writer thread died (a full
+#: disk, a file-size limit) sometimes never answers a flush; without a bound the command would hang.
+FLUSH_TIMEOUT_S = 120.0
 GEOMETRY = ("Asset3D:blob", "Mesh3D:vertex_positions", "Boxes3D:half_sizes", "Cylinders3D:lengths",
             "Ellipsoids3D:half_sizes", "Capsules3D:lengths")
 DESIRED, ACTUAL = (40, 170, 60), (255, 130, 20)
@@ -398,7 +401,7 @@ class Scene:
             self._events([stop])
         finally:
             try:
-                self.rec.flush(timeout_sec=5.0 if self.spawn else 1e38)
+                self.rec.flush(timeout_sec=5.0 if self.spawn else FLUSH_TIMEOUT_S)
             except RuntimeError as err:  # the live viewer went away; the file sink is flushed regardless
                 warnings.warn(f"Rerun viewer: {err}", stacklevel=2)
             self.rec.disconnect()  # writes the .rrd footer
@@ -447,30 +450,35 @@ def write_comparison_rrd(runs: list[tuple[str, RunData]], path: str | Path, *, e
     if params:
         tabs.append(rrb.Grid(*(overlay(n, f"adaptation/{_entity(n)}") for n in params), name="parameters"))
     tabs.append(rrb.Grid(*(overlay(j, f"torque/{_entity(j)}") for j in joints), name="torques"))
+    # Into memory, then one plain write: Rerun's file sink, whose writer thread dies on a full disk,
+    # sometimes never answers flush or disconnect again (measured: ~1 in 4 under a file-size limit).
+    memory = rec.memory_recording()
+    rec.send_blueprint(rrb.Blueprint(rrb.Tabs(*tabs)), make_active=False, make_default=True)
+    try:
+        for (run_id, run), prefix in zip(runs, prefixes, strict=True):
+            for name, suffix in (("position_norm_mm", "‖e_p‖"), ("rotation_norm_mrad", "‖e_R‖")):
+                rec.log(f"{prefix}/tracking/{name}", rr.SeriesLines(names=[f"{run_id} {suffix}"]), static=True)
+            for n in run.parameter_names:
+                rec.log(f"{prefix}/adaptation/{_entity(n)}", rr.SeriesLines(names=[f"{run_id}"]), static=True)
+            for j in run.joint_names:
+                rec.log(f"{prefix}/torque/{_entity(j)}", rr.SeriesLines(names=[f"{run_id}"]), static=True)
+            n_rows = run.steps
+            for a in range(0, n_rows, SEGMENT * every):
+                sl = slice(a, min(n_rows, a + SEGMENT * every), every)
+                e = run.arrays["e"][sl]
+                batch = _Batch(run.arrays["t"][sl])
+                batch.scalars(f"{prefix}/tracking/position_norm_mm", np.linalg.norm(e[:, :3], axis=1) * 1e3)
+                batch.scalars(f"{prefix}/tracking/rotation_norm_mrad", np.linalg.norm(e[:, 3:], axis=1) * 1e3)
+                batch.scalars(f"{prefix}/control/saturated", run.arrays["saturated"][sl].astype(float))
+                for k, n in enumerate(run.parameter_names):
+                    batch.scalars(f"{prefix}/adaptation/{_entity(n)}", run.arrays["theta_hat"][sl, k])
+                for i, j in enumerate(run.joint_names):
+                    batch.scalars(f"{prefix}/torque/{_entity(j)}", run.arrays["tau"][sl, i])
+                batch.send(rec)
+    finally:
+        rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+    data = memory.drain_as_bytes()
+    rec.disconnect()
     with atomic_write(path) as (tmp,):  # a failed write leaves whatever was at path
-        rec.save(tmp, default_blueprint=rrb.Blueprint(rrb.Tabs(*tabs)))
-        try:
-            for (run_id, run), prefix in zip(runs, prefixes, strict=True):
-                for name, suffix in (("position_norm_mm", "‖e_p‖"), ("rotation_norm_mrad", "‖e_R‖")):
-                    rec.log(f"{prefix}/tracking/{name}", rr.SeriesLines(names=[f"{run_id} {suffix}"]), static=True)
-                for n in run.parameter_names:
-                    rec.log(f"{prefix}/adaptation/{_entity(n)}", rr.SeriesLines(names=[f"{run_id}"]), static=True)
-                for j in run.joint_names:
-                    rec.log(f"{prefix}/torque/{_entity(j)}", rr.SeriesLines(names=[f"{run_id}"]), static=True)
-                n_rows = run.steps
-                for a in range(0, n_rows, SEGMENT * every):
-                    sl = slice(a, min(n_rows, a + SEGMENT * every), every)
-                    e = run.arrays["e"][sl]
-                    batch = _Batch(run.arrays["t"][sl])
-                    batch.scalars(f"{prefix}/tracking/position_norm_mm", np.linalg.norm(e[:, :3], axis=1) * 1e3)
-                    batch.scalars(f"{prefix}/tracking/rotation_norm_mrad", np.linalg.norm(e[:, 3:], axis=1) * 1e3)
-                    batch.scalars(f"{prefix}/control/saturated", run.arrays["saturated"][sl].astype(float))
-                    for k, n in enumerate(run.parameter_names):
-                        batch.scalars(f"{prefix}/adaptation/{_entity(n)}", run.arrays["theta_hat"][sl, k])
-                    for i, j in enumerate(run.joint_names):
-                        batch.scalars(f"{prefix}/torque/{_entity(j)}", run.arrays["tau"][sl, i])
-                    batch.send(rec)
-        finally:
-            rec.flush()
-            rec.disconnect()
+        tmp.write_bytes(data)
     return path
