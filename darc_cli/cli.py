@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Annotated, Any, TypeVar
 
 import numpy as np
 import typer
-import typer.rich_utils
+import typer.core
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
@@ -27,7 +28,39 @@ _WIDTH = None if sys.stdout.isatty() else 160
 console = Console(width=_WIDTH, emoji=False, highlight=False)
 err_console = Console(stderr=True, width=None if sys.stderr.isatty() else 400, emoji=False, highlight=False)
 
+@contextlib.contextmanager
+def _usage_errors_as_one_line() -> Iterator[None]:
+    """Click's usage errors (a bad flag, a bad value) as darc's one line on stderr, their text as data.
+
+    Typer would draw them in a multi-line panel. Recognized by the interface of click's
+    ``ClickException`` (typer vendors its own click); "no arguments, show the help" is left to typer.
+    """
+    try:
+        yield
+    except Exception as err:
+        if type(err).__name__ == "NoArgsIsHelpError" or not all(
+                hasattr(err, attr) for attr in ("format_message", "exit_code", "show")):
+            raise
+        ctx = getattr(err, "ctx", None)
+        see = f" (see `{ctx.command_path} --help`)" if ctx is not None else ""
+        err_console.print(f"[bold red]error:[/] {escape(err.format_message())}{escape(see)}", soft_wrap=True)
+        raise typer.Exit(err.exit_code) from None
+
+
+class _DarcGroup(typer.core.TyperGroup):
+    """The ``darc`` group: every command and sub-group is parsed inside it, so its usage errors are one line."""
+
+    def make_context(self, *args: Any, **kwargs: Any) -> Any:
+        with _usage_errors_as_one_line():
+            return super().make_context(*args, **kwargs)
+
+    def invoke(self, ctx: Any) -> Any:
+        with _usage_errors_as_one_line():
+            return super().invoke(ctx)
+
+
 app = typer.Typer(
+    cls=_DarcGroup,
     name="darc",
     help="Task-space tracking experiments for 6-DOF robots: PD, nonlinear and direct adaptive robust control.",
     no_args_is_help=True,
@@ -41,15 +74,6 @@ app.add_typer(trajectories_app, name="trajectories")
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-
-def _usage_error(err: Any) -> None:
-    """Typer's usage errors (bad flag, bad value) as darc's one line on stderr, their text as data."""
-    ctx = getattr(err, "ctx", None)
-    see = f" (see `{ctx.command_path} --help`)" if ctx is not None else ""
-    err_console.print(f"[bold red]error:[/] {escape(err.format_message())}{escape(see)}", soft_wrap=True)
-
-
-typer.rich_utils.rich_format_error = _usage_error  # type: ignore[attr-defined]  # typer looks it up per error
 
 
 def user_errors(fn: F) -> F:
