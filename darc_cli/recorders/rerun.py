@@ -185,10 +185,10 @@ def _properties(meta: dict[str, str]) -> dict[str, str]:
     return out
 
 
-def _scene(path: Path, info: _Info, *, spawn: bool) -> Scene:
+def _scene(path: Path, info: _Info, *, spawn: bool, memory: bool = False) -> Scene:
     from darc_cli.recorders.rerun_scene import Scene
 
-    return Scene(path, info, spawn=spawn)
+    return Scene(path, info, spawn=spawn, memory=memory)
 
 
 class RerunRecorder(WorkerRecorder):
@@ -332,11 +332,11 @@ def write_rrd(run: RunData, path: str | Path, *, robot: Robot | None = None, dec
         epsilon=float(np.sum(ctrl.get("epsilon", [0.0]))), properties=_properties(run.metadata),
         config_toml=run.config_toml, slow_every=slow_every,
     )
-    with atomic_write(path) as (tmp,), warnings.catch_warnings(record=True) as caught:
-        # a failed rebuild leaves whatever was at path; the scene reports a failed flush as a
-        # warning (a live viewer may go away), which without a viewer means the file is broken
-        warnings.simplefilter("always")
-        scene = _scene(tmp, info, spawn=spawn)
+    # Without a viewer the recording is built in memory and written in one go: Rerun's file sink,
+    # once its writer thread died on a full disk, sometimes never answers flush or disconnect again.
+    memory = not spawn
+    with atomic_write(path) as (tmp,):  # a failed rebuild leaves whatever was at path
+        scene = _scene(tmp, info, spawn=spawn, memory=memory)
         n = run.steps
         t_all = run.arrays["t"]
         pending = [ev for ev in run.events if ev.kind != "stop"]
@@ -356,10 +356,6 @@ def write_rrd(run: RunData, path: str | Path, *, robot: Robot | None = None, dec
             stops = [ev for ev in run.events if ev.kind == "stop"]
             t_end = float(t_all[-1]) if n else 0.0
             scene.close(stops[-1] if stops else stop_event(t_end, run.stop_reason))
-        broken = [w for w in caught if str(w.message).startswith("Rerun viewer:")]
-        for w in caught:
-            if w not in broken or spawn:
-                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-        if broken and not spawn:
-            raise RuntimeError(str(broken[0].message).removeprefix("Rerun viewer: "))
+        if memory:
+            tmp.write_bytes(scene.data)
     return path

@@ -223,7 +223,10 @@ class Scene:
     path: Path
     info: _Info
     spawn: bool = False
+    # in memory instead of a file sink (``data`` after close): see write_comparison_rrd for why
+    memory: bool = False
     rec: rr.RecordingStream = field(init=False)
+    data: bytes = b""
     rows_done: int = 0
     segments: int = 0
     last: dict[str, Any] = field(default_factory=dict)
@@ -248,6 +251,9 @@ class Scene:
             except Exception as err:  # no viewer binary / no display: still write the file
                 warnings.warn(f"could not spawn the Rerun viewer ({err}); writing {self.path.name} only", stacklevel=2)
             rr.set_sinks(rr.FileSink(str(self.path)), rr.GrpcSink(), default_blueprint=blueprint, recording=self.rec)
+        elif self.memory:
+            self._buffer = self.rec.memory_recording()
+            self.rec.send_blueprint(blueprint, make_active=False, make_default=True)
         else:
             self.rec.save(self.path, default_blueprint=blueprint)
         rec = self.rec
@@ -404,6 +410,8 @@ class Scene:
                 self.rec.flush(timeout_sec=5.0 if self.spawn else FLUSH_TIMEOUT_S)
             except RuntimeError as err:  # the live viewer went away; the file sink is flushed regardless
                 warnings.warn(f"Rerun viewer: {err}", stacklevel=2)
+            if self.memory:
+                self.data = self._buffer.drain_as_bytes()  # before disconnect, which would drop it
             self.rec.disconnect()  # writes the .rrd footer
 
 
