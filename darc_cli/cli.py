@@ -179,6 +179,13 @@ ControllerOpt = Annotated[
 ]
 
 
+#: the flag that sets each config key: a flag's error names the flag, in the user's words
+FLAG_NAMES = {"robot": "--robot", "controller.kind": "--controller", "trajectory": "--trajectory",
+              "scenario": "--scenario", "controller.parameters": "--parameters", "duration": "--duration",
+              "rate": "--rate", "seed": "--seed", "urdf": "--urdf", "ee_frame": "--ee-frame",
+              "controller.gravity_compensation": "--gravity/--no-gravity", "plant.engine": "--plant"}
+
+
 def _overrides(**flags: Any) -> dict[str, Any]:
     """CLI flags that were given, as a nested config dict (unset flags leave the config alone)."""
     nested = {"controller": "kind", "parameters": "parameters", "gravity": "gravity_compensation"}
@@ -188,6 +195,8 @@ def _overrides(**flags: Any) -> dict[str, Any]:
             continue
         if key in nested:
             out.setdefault("controller", {})[nested[key]] = value
+        elif key == "plant":  # --plant names the engine
+            out.setdefault("plant", {})["engine"] = value
         else:
             out[key] = value
     return out
@@ -263,6 +272,8 @@ def simulate(
     seed: Annotated[int | None, typer.Option(help="Seed of every random source (default 0).")] = None,
     gravity: Annotated[bool | None, typer.Option(
         "--gravity/--no-gravity", help="pd: nominal gravity compensation G_x (default on).")] = None,
+    plant: Annotated[str | None, typer.Option(
+        "--plant", help="Plant engine: pinocchio | mujoco (default pinocchio).")] = None,
     config: Annotated[str | None, typer.Option("--config", help="A config TOML (e.g. a run's config.toml).")] = None,
     out: Annotated[str | None, typer.Option("--out", help="Folder for the run folder (default logs/).")] = None,
     urdf: UrdfOpt = None,
@@ -300,8 +311,8 @@ def simulate(
         _no_display("--spawn")
     overrides = _overrides(robot=robot, controller=controller, trajectory=trajectory, scenario=scenario,
                            parameters=parameters, duration=duration, rate=rate, seed=seed, urdf=urdf,
-                           ee_frame=ee_frame, gravity=gravity)
-    cfg, loaded_robot = resolve_config(config, overrides)
+                           ee_frame=ee_frame, gravity=gravity, plant=plant)
+    cfg, loaded_robot = resolve_config(config, overrides, flag_names=FLAG_NAMES)
     recorders: list[Any] = []  # before prepare(): their writer processes start up meanwhile
     if mcap:
         recorders.append(McapRecorder(decimate=decimate))
@@ -578,7 +589,7 @@ def replay(
     import subprocess
     from pathlib import Path
 
-    from darc_cli.compare import load_run
+    from darc_cli.compare import load_run, salvage_note
 
     nonempty(root, "--root")
     out = output_file(rrd, "--rrd") if rrd is not None else None
@@ -592,6 +603,12 @@ def replay(
     loaded = load_run(run, Path(root) if root is not None else None, salvage=salvage)
     out = out or output_file(str(loaded.folder / "replay.rrd"), "the default --rrd")
     _rerun_write(lambda: write_rrd(loaded.data, out), out)
+    note = salvage_note(loaded)
+    if note is not None:  # the stored summary and metrics describe the whole run, not what was recovered
+        console.print(f"[yellow]{escape(note)}[/]", soft_wrap=True)
+        console.print(f"run folder: {escape(str(loaded.folder))}", soft_wrap=True)
+        console.print(f"recording: {escape(str(out))}", soft_wrap=True)
+        return
     summary = dict(loaded.summary)
     summary.setdefault("status", "complete" if loaded.data.completed else "incomplete")
     summary.setdefault("stop_reason", loaded.data.stop_reason)
@@ -631,7 +648,7 @@ def export(
     """Export a run's signals (from its MCAP) as CSV or Parquet, one column per scalar, for pandas/polars."""
     from pathlib import Path
 
-    from darc_cli.compare import load_run
+    from darc_cli.compare import load_run, salvage_note
     from darc_cli.export import CSV_FILES, export_csv, export_parquet
     from darc_cli.outputs import distinct, output_folder
 
@@ -643,6 +660,9 @@ def export(
     targets = [("--csv", csv_dir / name) for name in CSV_FILES] if csv_dir else []
     distinct(targets + ([("--parquet", parquet_path)] if parquet_path else []))
     loaded = load_run(run, Path(root) if root is not None else None, salvage=salvage)
+    note = salvage_note(loaded)
+    if note is not None:
+        console.print(f"[yellow]{escape(note)}[/]", soft_wrap=True)
     written = []
     if csv_dir:
         written += export_csv(loaded.data, csv_dir)

@@ -1,11 +1,16 @@
 """``darc trajectories``: list, show and check the reference trajectories (issue 3; DESIGN.md §3).
 
 - ``darc trajectories``: the shipped specs in ``trajectories/``.
-- ``darc trajectories show NAME --robot R [--png FILE]``: duration, path length, peak
-  speeds and accelerations of the task-space reference; optionally a figure.
-- ``darc trajectories check NAME --robot R``: the feasibility check that runs before every
-  simulation (IK branch, joint limits, joint speeds, singularity, reach), then the
-  excitation diagnostic of ``∫ Y_dᵀ Y_d dt`` for the adapted parameter set.
+- ``darc trajectories show NAME --robot R [--rate HZ] [--png FILE]``: duration, path length,
+  peak speeds and accelerations of the task-space reference sampled at the control rate;
+  optionally a figure (written to a temporary file beside FILE, renamed over it when whole).
+- ``darc trajectories check NAME --robot R --rate HZ``: the feasibility check that runs before
+  every simulation (resolution at the rate, IK branch, joint limits, joint speeds,
+  singularity, reach), then the excitation diagnostic of ``∫ Y_dᵀ Y_d dt`` for the adapted
+  parameter set.
+
+Both refuse exactly the control rates ``darc simulate`` refuses: the flags go through
+the same :func:`darc_cli.config.resolve_config`.
 
 ``NAME`` is a shipped name or a path to a ``.toml`` spec or a ``.csv`` of waypoints.
 
@@ -34,7 +39,7 @@ if TYPE_CHECKING:
 
     from darc_cli.reference import DesiredTrajectory, Excitation
     from darc_cli.robot import Robot
-    from darc_cli.trajectories import Samples, Trajectory
+    from darc_cli.trajectories import Samples, Trajectory, TrajectorySpec
 
 __all__ = ["trajectories_app"]
 
@@ -55,7 +60,9 @@ RobotOpt = Annotated[str, typer.Option("--robot", "-r", help="Robot name (see `d
 UrdfOpt = Annotated[str | None, typer.Option("--urdf", help="Your own URDF instead of a library robot.")]
 EeOpt = Annotated[str | None, typer.Option("--ee-frame", help="End-effector frame name (needed with --urdf).")]
 
-#: Rate at which `show` samples the reference for its statistics and figure (Hz).
+#: A run folder's own files, which only `darc simulate` writes (issue 9 §1: never written over by another command).
+_RUN_FILES = frozenset({"run.mcap", "run.rrd", "summary.json", "config.toml", "trace.npz"})
+#: Default control rate at which `show` samples the reference for its statistics and figure (Hz).
 SHOW_RATE = 1000.0
 #: Singular values of ∫Y_dᵀY_d dt below this fraction of the largest are "not excited at all".
 UNEXCITED = 1e-9
@@ -111,8 +118,8 @@ def trajectories(ctx: typer.Context) -> None:
         per_robot = ", ".join(
             f"{robot}: skip" if o.skip else f"{robot}: ×{o.scale:g}" for robot, o in sorted(spec.robots.items())
         )
-        table.add_row(*(escape(x) for x in (path.stem, spec.kind, f"{traj.duration:.2f}", _yes(traj.closed), per_robot,
-                                            spec.description)))
+        table.add_row(escape(path.stem), spec.kind, f"{traj.duration:.2f}", _yes(traj.closed), escape(per_robot),
+                      escape(spec.description))
     _console().print(table)
     _console().print("NAME may also be a path to your own .toml spec or .csv of waypoints (t,x,y,z,qx,qy,qz,qw).")
 
@@ -122,15 +129,34 @@ def trajectories(ctx: typer.Context) -> None:
 # --------------------------------------------------------------------------
 
 
-def _reference(robot: Robot, name: str) -> tuple[Trajectory, float, str | None]:
-    """The trajectory at the robot's home pose with its per-robot scale, and the spec's skip reason if any."""
+def _reference(robot: Robot, name: str) -> tuple[TrajectorySpec, Trajectory, float, str | None]:
+    """The spec, its trajectory at the robot's home pose with its per-robot scale, and its skip reason if any."""
     from darc_cli.taskspace import TaskSpaceModel
     from darc_cli.trajectories import build_trajectory, load_trajectory_spec, robot_override
 
     spec = load_trajectory_spec(name)
     override = robot_override(spec, robot.name)
     p0, R0 = TaskSpaceModel(robot).pose(robot.q_home)
-    return build_trajectory(spec, p0, R0, scale=override.scale), override.scale, override.skip
+    return spec, build_trajectory(spec, p0, R0, scale=override.scale), override.scale, override.skip
+
+
+def _check_rate(rate: float, spec: TrajectorySpec, flags: dict[str, Any]) -> None:
+    """Refuse ``--rate`` exactly as ``darc simulate`` would with the same robot, trajectory and parameters.
+
+    After the resolution check (which names the feature too short for the rate), the
+    flags go through :func:`darc_cli.config.resolve_config`, the very function
+    ``simulate`` validates its config with (nanosecond grid, periods, memory, ...).
+    """
+    from darc_cli.config import resolve_config
+    from darc_cli.trajectories import check_resolution
+
+    if not (math.isfinite(rate) and rate > 0):
+        raise DarcError(f"--rate must be a number > 0 Hz, finite (got {rate:g})", "e.g. --rate 1000")
+    if not math.isfinite(1e9 / rate):  # its period in ns overflows config's integer arithmetic
+        raise DarcError(f"--rate {rate:g} Hz has a period of {1.0 / rate:g} s, not a whole number of nanoseconds "
+                        "≥ 1 µs", "choose a rate such as 1000, 500, 2000 or 250 Hz")
+    check_resolution(spec, rate)
+    resolve_config(None, {key: value for key, value in flags.items() if value is not None} | {"rate": rate})
 
 
 def _norms(samples: Samples) -> dict[str, np.ndarray]:
@@ -155,17 +181,30 @@ def show(
     urdf: UrdfOpt = None,
     ee_frame: EeOpt = None,
     png: Annotated[
-        Path | None, typer.Option("--png", help="Save a figure: 3-D path and speed/acceleration profiles.")
+        str | None, typer.Option("--png", help="Save a figure: 3-D path and speed/acceleration profiles.")
     ] = None,
+    rate: Annotated[
+        float, typer.Option("--rate", help="Control rate, Hz: the reference is sampled as a simulation would.")
+    ] = SHOW_RATE,
 ) -> None:
     """Duration, path length, peak linear/angular speed and acceleration of the reference on a robot."""
+    from darc_cli.trajectories import unresolved_motion
+
+    target = _png_target(png) if png is not None else None  # before any work: a bad path is the only output
     bot = _robot(robot, urdf, ee_frame)
-    traj, scale, skip = _reference(bot, name)
-    n = max(2, math.ceil(traj.duration * SHOW_RATE) + 1)
+    spec, traj, scale, skip = _reference(bot, name)
+    if target is not None:
+        _not_an_input(target, name, getattr(spec, "file", None))
+    _check_rate(rate, spec, {"robot": robot, "urdf": urdf, "ee_frame": ee_frame, "trajectory": name})
+    n = max(2, math.ceil(traj.duration * rate) + 1)
     samples = traj.sample(np.linspace(0.0, traj.duration, n))
+    unresolved = unresolved_motion(traj, samples)
+    if unresolved is not None:
+        raise DarcError(f"trajectory '{traj.name}' is not resolved at {rate:g} Hz: {unresolved}",
+                        "raise --rate or slow that part of the path")
     norms = _norms(samples)
-    if png is not None:  # first, so that a failure to save is the only output
-        _save_figure(png, traj, samples, norms, bot.name)
+    if target is not None:  # first, so that a failure to save is the only output
+        _save_figure(target, traj, samples, norms, bot.name)
     console = _console()
     console.print(f"[bold]{escape(traj.name)}[/] on {escape(bot.name)} (positions scaled ×{scale:g}), "
                   f"starting at the home EE pose p = {np.array2string(samples.p[0], precision=4)} m")
@@ -186,8 +225,8 @@ def show(
         table.add_row(f"peak {key}", f"{norms[key][k]:.4f} {unit}", at)
     table.add_row("breakpoints (segment/blend ends)", str(len(traj.breakpoints)), "")
     console.print(table)
-    if png is not None:
-        console.print(f"figure saved to {escape(str(png))}")
+    if target is not None:
+        console.print(f"figure saved to {escape(str(target))}")
 
 
 def _save_figure(path: Path, traj: Trajectory, samples: Samples, norms: dict[str, np.ndarray], robot: str) -> None:
@@ -195,8 +234,6 @@ def _save_figure(path: Path, traj: Trajectory, samples: Samples, norms: dict[str
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    if path.parent and not path.parent.is_dir():
-        raise DarcError(f"cannot save the figure: folder {path.parent} does not exist", "create it or pick another")
     fig = Figure(figsize=(12, 6.5), layout="constrained")
     FigureCanvasAgg(fig)
     grid = fig.add_gridspec(2, 2, width_ratios=(1.1, 1.0))
@@ -214,7 +251,8 @@ def _save_figure(path: Path, traj: Trajectory, samples: Samples, norms: dict[str
     ax3.set_zlim(center[2] - half, center[2] + half)
     ax3.set_box_aspect((1.0, 1.0, 1.0))
     ax3.legend(loc="upper left")
-    ax3.set_title(f"{traj.name} on {robot}: EE path (world frame)")
+    title = f"{traj.name} on {robot}".replace("$", r"\$")  # user text, not mathtext
+    ax3.set_title(f"{title}: EE path (world frame)")
     t = samples.t
     for row, (lin, ang, lin_unit, ang_unit) in enumerate(
         (("linear speed", "angular speed", "m/s", "rad/s"),
@@ -232,10 +270,67 @@ def _save_figure(path: Path, traj: Trajectory, samples: Samples, norms: dict[str
         ax.grid(alpha=0.3)
         if row == 1:
             ax.set_xlabel("t [s]")
+    _write_atomically(path, lambda out: fig.savefig(out, format="png", dpi=100))
+
+
+def _png_target(text: str) -> Path:
+    """``--png``'s file, checked before any work: a regular file (or none yet) in an existing folder."""
+    if not text.strip():
+        raise DarcError("--png is empty", "give a file name, e.g. --png path.png")
+    path = Path(text)
+    if path.is_dir():
+        raise DarcError(f"--png {text} is a directory", "give a file name (e.g. inside it)")
+    if path.exists() and not path.is_file():
+        raise DarcError(f"--png {text} is not a regular file", "give a file name")
+    real = path.resolve()
+    if real.name in _RUN_FILES and any((real.parent / marker).is_file() for marker in ("summary.json", "run.mcap")):
+        raise DarcError(f"--png {text} is {real.name} of run folder {real.parent}",
+                        "darc never writes over a run's own files; choose another path")
+    folder = path.parent
+    if not folder.exists():
+        raise DarcError(f"cannot save the figure: folder {folder} does not exist",
+                        "create it or pick another")
+    if not folder.is_dir():
+        raise DarcError(f"cannot save the figure: {folder} is not a folder", "pick another path")
+    return path
+
+
+def _not_an_input(target: Path, name: str, waypoints: str | None) -> None:
+    """The figure must not replace the spec or the waypoint CSV it is drawn from."""
+    real = target.resolve()
+    for source in (Path(name), Path(waypoints) if waypoints else None):
+        if source is not None and source.is_file() and source.resolve() == real:
+            raise DarcError(f"--png {target} is the trajectory file {source} itself", "give the figure its own file")
+
+
+def _write_atomically(path: Path, write: Callable[[Any], None]) -> None:
+    """Write through a temporary file beside ``path``, renamed over it only when complete.
+
+    Nothing but ``path`` itself is ever replaced, and a failed or interrupted write
+    leaves whatever was at ``path`` untouched (the temporary file is removed).
+    """
+    import os
+    import tempfile
+
     try:
-        fig.savefig(path, format="png", dpi=100)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     except OSError as err:
-        raise DarcError(f"cannot save the figure to {path} ({err.strerror or err})", "pick a writable path") from None
+        raise DarcError(f"cannot save the figure in {path.parent} ({err.strerror or err})",
+                        "pick a writable path") from None
+    try:
+        with os.fdopen(fd, "wb") as out:
+            write(out)
+        umask = os.umask(0)
+        os.umask(umask)
+        mode = path.stat().st_mode & 0o7777 if path.is_file() else 0o666 & ~umask  # as a plain open() would
+        os.chmod(tmp, mode)
+        os.replace(tmp, path)
+    except OSError as err:
+        raise DarcError(f"cannot save the figure to {path} ({err.strerror or err})",
+                        "pick a writable path") from None
+    finally:
+        if os.path.lexists(tmp):
+            os.unlink(tmp)  # darc made it in this command: the only file a failure removes
 
 
 # --------------------------------------------------------------------------
@@ -247,7 +342,7 @@ def _check_options(rate: float, parameters: str) -> None:
     from darc_cli.taskspace import PARAMETER_SETS
 
     if not (math.isfinite(rate) and rate > 0):
-        raise DarcError(f"--rate must be a number > 0 Hz (got {rate:g})", "e.g. --rate 1000")
+        raise DarcError(f"--rate must be a number > 0 Hz, finite (got {rate:g})", "e.g. --rate 1000")
     if parameters not in PARAMETER_SETS:
         raise DarcError(f"unknown parameter set '{parameters}'", f"use --parameters {' | '.join(PARAMETER_SETS)}")
 
@@ -273,7 +368,9 @@ def check(
 
     _check_options(rate, parameters)
     bot = _robot(robot, urdf, ee_frame)
-    traj, scale, _ = _reference(bot, name)  # the spec's skip is enforced by desired_trajectory
+    spec, traj, scale, _ = _reference(bot, name)  # the spec's skip is enforced by desired_trajectory
+    _check_rate(rate, spec, {"robot": robot, "urdf": urdf, "ee_frame": ee_frame, "trajectory": name,
+                             "controller": {"parameters": parameters}})
     desired = desired_trajectory(bot, name, rate, traj.duration, parameters)
     console = _console()
     console.print(f"[bold green]OK[/]: '{escape(traj.name)}' is feasible on {escape(bot.name)} at {rate:g} Hz "

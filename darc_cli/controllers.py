@@ -7,7 +7,8 @@ sees the plant. The interface is two calls:
   reference at time ``t`` with the measured joint state; the output's arrays are
   reused by the next call (copy what you keep).
 * ``controller(t, q, v) → τ`` — the same for another simulator or a robot
-  driver, with ``k`` taken from ``t`` (zero-order hold on the reference grid).
+  driver, with ``k`` taken from ``t`` by :meth:`Controller.sample`, which tolerates
+  a host's floating-point clock (zero-order hold on the reference grid).
 
 ``reset()`` restores the initial state (``θ̂(0)``).
 
@@ -129,17 +130,48 @@ class Controller:
         #: the estimated parameters θ̂ and their bounds (none unless the controller has a θ̂)
         self.parameter_names: tuple[str, ...] = ()
         self.theta_min = self.theta_max = np.zeros(0)
+        self._held: tuple[int, np.ndarray] | None = None  # (sample, τ) held by __call__ over its period
 
     def reset(self) -> None:
-        """Back to the initial state; stateless controllers have nothing to reset."""
+        """Back to the initial state (subclasses with state extend this)."""
+        self._held = None
 
     def update(self, k: int, t: float, q: np.ndarray, v: np.ndarray) -> ControlOutput:
         raise NotImplementedError
 
+    #: |t/dt − k| below this is sample k: far above a float clock's drift (≈ 1e-6 after a minute of
+    #: 0.1 ms steps), far below a host step (dt/4 puts points at 0.25 and 0.75 of a period)
+    CLOCK_TOLERANCE = 1e-3
+
+    def sample(self, t: float) -> int:
+        """The reference sample a host simulator's time ``t`` stands for (DESIGN.md §9).
+
+        A host's clock is a float sum of its steps (MuJoCo's ``d.time``): after thousands of
+        steps of ``dt/4`` it is off the grid by many ulps, either way, and ``floor(t/dt)`` falls
+        one sample short whenever it lands just below a grid point. So ``t`` within
+        :attr:`CLOCK_TOLERANCE` periods of a grid point ``k·dt`` is sample ``k`` (round); anywhere
+        else it is the last sample before ``t`` (floor: the zero-order hold a sampled controller
+        applies between its ticks). Clamped to the reference's samples. A tolerance as wide as a
+        quarter period would be wrong for a host stepping at ``dt/4``: ``0.75·dt`` past sample k
+        plus a few ulps would round to ``k + 1``.
+        """
+        x = t / self.dt
+        k = round(x)
+        if abs(x - k) >= self.CLOCK_TOLERANCE:
+            k = int(np.floor(x))
+        return min(max(int(k), 0), self.desired.steps - 1)
+
     def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """``τ`` for time ``t`` (reference held at the last sample ≤ t, as a ZOH controller sees it)."""
-        k = min(max(int(np.floor(t / self.dt + 1e-9)), 0), self.desired.steps - 1)
-        return self.update(k, t, q, v).tau.copy()
+        """``τ`` for time ``t`` at reference sample :meth:`sample` ``(t)`` (a copy: safe to keep).
+
+        A sampled controller: the first call that lands on a sample computes τ (and, for DARC, adapts
+        θ̂ once); later calls within the same sample — a host stepping at dt/4 — get the held τ, the
+        zero-order hold of a real control period, so the adaptation rate does not depend on the host's step.
+        """
+        k = self.sample(t)
+        if self._held is None or self._held[0] != k:
+            self._held = (k, self.update(k, t, q, v).tau.copy())
+        return self._held[1].copy()
 
     def _errors(self, k: int, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Eqs. 2–3 into ``out.e``, ``out.e_dot``, ``out.s`` from the measured state; returns J(q)."""
@@ -189,6 +221,7 @@ class DARC(Controller):
         self.reset()
 
     def reset(self) -> None:
+        super().reset()
         self.theta_hat = self.theta0.copy()
         self.out.theta_hat[:] = self.theta_hat
 
