@@ -306,7 +306,6 @@ def simulate(
         from darc_cli.outputs import output_folder
 
         output_folder(out, "--out", ())
-    nonempty(config, "--config")
     if spawn:
         _no_display("--spawn")
     overrides = _overrides(robot=robot, controller=controller, trajectory=trajectory, scenario=scenario,

@@ -172,7 +172,6 @@ def test_simulate_out_must_be_a_writable_folder(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("args", "flag"), [
     (["simulate", "--out", ""], "--out"),
-    (["simulate", "--config", ""], "--config"),
     (["runs", "--root", ""], "--root"),
     (["export", "RUN", "--csv", ""], "--csv"),
     (["export", "RUN", "--parquet", ""], "--parquet"),
