@@ -87,8 +87,8 @@ def test_simulate_plant_mujoco_records_and_compares(tmp_path: Path) -> None:
     assert read_mcap(mj_dir / "run.mcap").arrays["q"].shape == (500, 6)
     summary = json.loads((mj_dir / "summary.json").read_text())
     assert summary["status"] == "complete"
-    cmp = runner.invoke(app, ["compare", str(pin_dir), str(mj_dir)], terminal_width=250)
-    assert cmp.exit_code == 1, cmp.output  # compare's regression verdict: two engines are not bit-identical
+    cmp = runner.invoke(app, ["compare", str(pin_dir), str(mj_dir), "--check"], terminal_width=250)
+    assert cmp.exit_code == 1, cmp.output  # compare's regression check: two engines are not bit-identical
     assert "plant.engine" in cmp.output and "position_rms_mm" in cmp.output
     again = runner.invoke(app, ["simulate", "--quiet", "--out", str(tmp_path / "again"), "--no-rrd",
                                 "--config", str(mj_dir / "config.toml")])
