@@ -499,8 +499,8 @@ def _print_excitation(console: Console, robot: Robot, desired: DesiredTrajectory
     lo, hi, _, _ = default_bounds(robot, parameters)
     ex = excitation(desired, hi - lo)
     pred = robot_prediction(robot, desired)
-    console.print(f"excitation of θ = {parameters} ({len(ex.names)} parameters), W = ∫ Y_dᵀ Y_d dt over the path, "
-                  "each parameter scaled by its bound width:")
+    console.print(f"excitation of θ = {escape(parameters)} ({len(ex.names)} parameters), "
+                  "W = ∫ Y_dᵀ Y_d dt over the path, each parameter scaled by its bound width:")
     console.print(f"  λ_min(W) = {ex.sigma_min:.3e}, λ_max(W) = {ex.eigenvalues[0]:.3e}, "
                   f"condition number = {ex.condition:.3e}")
     table = Table(title="per parameter (information once the others are estimated too: 1/[W⁻¹]ᵢᵢ)")
@@ -508,7 +508,7 @@ def _print_excitation(console: Console, robot: Robot, desired: DesiredTrajectory
         table.add_column(col, justify="left" if col == "parameter" else "right")
     for i, name in enumerate(ex.names):
         tau = pred.time_constants[i]
-        table.add_row(name, f"{100 * ex.relative[i]:.3g}", f"{100 * ex.ratio[i]:.3g}",
+        table.add_row(escape(name), f"{100 * ex.relative[i]:.3g}", f"{100 * ex.ratio[i]:.3g}",
                       "never" if not np.isfinite(tau) else f"{tau:.3g}")
     console.print(table)
     console.print("  vs best: its information against the best-excited parameter's; kept vs alone: the share left "
@@ -519,10 +519,10 @@ def _print_excitation(console: Console, robot: Robot, desired: DesiredTrajectory
     else:
         console.print("  poorly excited: none")
     if ex.correlated:
-        console.print(f"  correlated with others ({len(ex.correlated)}): {', '.join(ex.correlated)}")
+        console.print(f"  correlated with others ({len(ex.correlated)}): {escape(', '.join(ex.correlated))}")
     for combo in ex.combinations[:6]:
         what = "not excited at all" if combo.relative <= UNEXCITED else "barely excited"
-        console.print(f"  {what}: {combo.text} (scaled; {combo.relative:.1e} of the strongest direction)")
+        console.print(f"  {what}: {escape(combo.text)} (scaled; {combo.relative:.1e} of the strongest direction)")
     if len(ex.combinations) > 6:
         console.print(f"  … and {len(ex.combinations) - 6} more weak combinations")
     if any(c.relative <= UNEXCITED for c in ex.combinations):

@@ -18,12 +18,12 @@ from darc_cli.robot import Robot
 from darc_cli.taskspace import LWA, TaskSpaceModel, pose_error
 
 __all__ = ["CONVERGENCE_TOLERANCES", "Metrics", "compute_metrics", "convergence_metrics", "lyapunov",
-           "metrics_from_arrays", "pose_errors", "true_errors"]
+           "metrics_from_arrays", "pose_errors", "relative_parameter_errors", "true_errors"]
 
-#: the convergence metric's tolerances on |θ̂ᵢ − θᵢ| (fractions of |θᵢ|, or of the bound width for θᵢ ≈ 0)
-CONVERGENCE_TOLERANCES = (0.02, 0.05, 0.10)
-#: θᵢ counts as ≈ 0 (errors judged against the bound width instead) below this fraction of the width
+#: |θᵢ| below this fraction of the bound width counts as zero: the error is then relative to the width.
 NEAR_ZERO = 0.01
+#: the convergence metric's tolerances on the relative error (relative_parameter_errors)
+CONVERGENCE_TOLERANCES = (0.02, 0.05, 0.10)
 #: a settle time needs this long (s), or this share of the run, within tolerance before the end
 MIN_WINDOW_S, MIN_WINDOW_SHARE = 0.5, 0.05
 
@@ -45,6 +45,9 @@ class Metrics:
     parameter_error_norm: float
     steps: int
     duration: float
+    # |θ̂ᵢ − θᵢ| / |θᵢ| (or / (θ_max,ᵢ − θ_min,ᵢ) where θᵢ ≈ 0) at the end: unitless, so it has a norm
+    parameter_error_relative: dict[str, float] = field(default_factory=dict)
+    parameter_error_relative_norm: float = 0.0  # as parameter_error_norm: 0 when nothing is estimated
     # Convergence of θ̂ (DESIGN.md §8), judged on windows, never on the last sample; see convergence_metrics.
     parameter_settle_2pct_s: dict[str, float | None] = field(default_factory=dict)
     parameter_settle_5pct_s: dict[str, float | None] = field(default_factory=dict)
@@ -54,6 +57,26 @@ class Metrics:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def relative_parameter_errors(theta_hat: np.ndarray, theta_true: np.ndarray, theta_min: np.ndarray,
+                              theta_max: np.ndarray) -> np.ndarray:
+    """``|θ̂ᵢ − θᵢ| / |θᵢ|``, or over the bound width ``θ_max,ᵢ − θ_min,ᵢ`` where ``θᵢ`` is about zero.
+
+    Parameters come in kg, kg·m, kg·m², N·m·s/rad and N·m: only relative errors can
+    be put side by side or into one norm. A zero parameter without finite bounds has
+    relative error 0 if estimated exactly and inf otherwise.
+    """
+    err = np.abs(np.asarray(theta_hat, float) - np.asarray(theta_true, float))
+    ref = np.abs(np.asarray(theta_true, float))
+    width = np.asarray(theta_max, float) - np.asarray(theta_min, float)
+    if width.shape != ref.shape[-1:]:
+        width = np.full(ref.shape[-1:], np.inf)
+    usable = np.isfinite(width) & (width > 0)
+    scale = np.where(usable & (ref <= NEAR_ZERO * np.where(usable, width, 0.0)), width, ref)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(scale > 0, err / np.where(scale > 0, scale, 1.0), np.where(err == 0, 0.0, np.inf))
+    return rel
 
 
 def true_errors(robot: Robot, trace: Trace, desired: DesiredTrajectory) -> tuple[np.ndarray, np.ndarray]:
@@ -114,25 +137,29 @@ def metrics_from_arrays(
     ``t`` (n,) and ``q`` (n, 6) are the times and true joint positions; each row is compared with
     the reference sample nearest its time (a host's float clock need not land on the grid).
     Torque, saturation and parameter metrics need ``tau`` (n, 6), ``saturated`` (n,) and
-    ``theta_hat``/``theta_true`` (n, p); without them they are NaN, 0 and empty; the convergence
-    metrics also need the bounds ``theta_min``/``theta_max`` (p,).
+    ``theta_hat``/``theta_true`` (n, p); without them they are NaN, 0 and empty. With the bounds
+    ``theta_min``/``theta_max`` (p,), relative errors of θᵢ ≈ 0 use the bound width and the
+    convergence metrics are computed too.
     """
     t, q = np.asarray(t, dtype=float), np.asarray(q, dtype=float)
     dt = float(desired.t[1] - desired.t[0]) if desired.steps > 1 else 1.0
     k = np.clip(np.rint((t - desired.t[0]) / dt).astype(int), 0, desired.steps - 1)
     e = pose_errors(robot, q, desired.p_d[k], desired.R_d[k])
     n = len(t)
-    theta_err = np.zeros(0)
+    theta_err = theta_rel = np.zeros(0)
+    convergence: dict[str, dict[str, float | None]] = {}
     if theta_hat is not None and theta_true is not None and n:
-        theta_err = np.abs(np.asarray(theta_hat)[n - 1] - np.asarray(theta_true)[n - 1])
+        hat, true = np.asarray(theta_hat, dtype=float), np.asarray(theta_true, dtype=float)
+        lo = np.zeros(0) if theta_min is None else np.asarray(theta_min, dtype=float)
+        hi = np.zeros(0) if theta_max is None else np.asarray(theta_max, dtype=float)
+        theta_err = np.abs(hat[n - 1] - true[n - 1])
+        theta_rel = relative_parameter_errors(hat[n - 1], true[n - 1], lo, hi)  # no bounds: relative to |θᵢ|
+        if theta_min is not None and theta_max is not None and theta_err.size:
+            convergence = convergence_metrics(t, hat, true, lo, hi, parameter_names)
     tau_arr = np.full((n, 6), np.nan) if tau is None else np.asarray(tau, dtype=float)
     sat = np.zeros(n, dtype=bool) if saturated is None else np.asarray(saturated, dtype=bool)
     duration = float(t[-1] - t[0] + dt) if n > 1 else 0.0
-    convergence: dict[str, dict[str, float | None]] = {}
-    if theta_err.size and theta_min is not None and theta_max is not None:
-        convergence = convergence_metrics(t, np.asarray(theta_hat), np.asarray(theta_true), theta_min, theta_max,
-                                          parameter_names)
-    return _summarize(e, tau_arr, sat, theta_err, parameter_names, duration, convergence)
+    return _summarize(e, tau_arr, sat, theta_err, parameter_names, duration, theta_rel, convergence)
 
 
 def convergence_metrics(
@@ -141,12 +168,12 @@ def convergence_metrics(
 ) -> dict[str, dict[str, float | None]]:
     """How θ̂ converged, per parameter, from plain arrays (one row per control step):
 
-    - ``parameter_settle_{2,5,10}pct_s``: the time after which ``|θ̂ᵢ − θᵢ| ≤ x·refᵢ`` holds
-      at every step until the end, ``refᵢ = |θᵢ|`` (or the bound width ``θ_max − θ_min``
-      where ``|θᵢ| < NEAR_ZERO ×`` width: a relative error of a zero is meaningless);
-      None when it never does for a window of at least ``MIN_WINDOW_S`` s and
-      ``MIN_WINDOW_SHARE`` of the run before the end (the last sample alone proves nothing);
-    - ``parameter_error_last_quarter``: ``|θ̂ᵢ − θᵢ| / refᵢ`` averaged over the last quarter;
+    - ``parameter_settle_{2,5,10}pct_s``: the time after which the relative error
+      (:func:`relative_parameter_errors`: of ``|θᵢ|``, or of the bound width where θᵢ ≈ 0)
+      stays within 2/5/10 % at every step until the end; None when it never does for a window
+      of at least ``MIN_WINDOW_S`` s and ``MIN_WINDOW_SHARE`` of the run before the end (the
+      last sample alone proves nothing);
+    - ``parameter_error_last_quarter``: the relative error averaged over the last quarter;
     - ``parameter_on_bound_share``: the share of steps with θ̂ᵢ on a projection bound.
 
     ``θᵢ`` may change during the run (a payload picked or placed): the reference is per step.
@@ -157,14 +184,9 @@ def convergence_metrics(
     if n == 0 or theta_hat.shape[1] == 0:
         return {k: {} for k in ("parameter_settle_2pct_s", "parameter_settle_5pct_s", "parameter_settle_10pct_s",
                                 "parameter_error_last_quarter", "parameter_on_bound_share")}
-    width = np.asarray(theta_max, dtype=float) - np.asarray(theta_min, dtype=float)
-    width = np.where(width > 0, width, 1.0)
-    ref = np.abs(theta_true)
-    ref = np.where(ref >= NEAR_ZERO * width[None, :], ref, width[None, :])
-    rel = np.abs(theta_hat - theta_true) / ref
+    rel = relative_parameter_errors(theta_hat, theta_true, theta_min, theta_max)
     dt = float(t[1] - t[0]) if n > 1 else 0.0
     window = max(MIN_WINDOW_S, MIN_WINDOW_SHARE * n * dt)
-    # the settle time is when the first step of the final in-tolerance stretch starts
     out: dict[str, dict[str, float | None]] = {
         f"parameter_settle_{round(100 * tol)}pct_s": settle_times(t, rel, tol, names, window)
         for tol in CONVERGENCE_TOLERANCES
@@ -183,13 +205,15 @@ def compute_metrics(robot: Robot, trace: Trace, desired: DesiredTrajectory) -> M
         return _summarize(np.zeros((0, 6)), np.zeros((0, 6)), np.zeros(0, dtype=bool), np.zeros(0), (), 0.0)
     e, _ = true_errors(robot, trace, desired)
     theta_err = np.abs(trace.theta_hat[n - 1] - trace.theta_true[n - 1]) if trace.theta_hat.shape[1] else np.zeros(0)
+    theta_rel = (relative_parameter_errors(trace.theta_hat[n - 1], trace.theta_true[n - 1], trace.theta_min,
+                                           trace.theta_max) if theta_err.size else np.zeros(0))
     duration = float(n * (trace.t[1] - trace.t[0])) if n > 1 else 0.0
-    return _summarize(e, trace.tau[:n], trace.saturated[:n], theta_err, trace.parameter_names, duration,
+    return _summarize(e, trace.tau[:n], trace.saturated[:n], theta_err, trace.parameter_names, duration, theta_rel,
                       _adaptive_convergence(trace, n))
 
 
 def _summarize(e: np.ndarray, tau: np.ndarray, saturated: np.ndarray, theta_err: np.ndarray,
-               names: tuple[str, ...], duration: float,
+               names: tuple[str, ...], duration: float, theta_rel: np.ndarray | None = None,
                convergence: dict[str, dict[str, float | None]] | None = None) -> Metrics:
     n = len(e)
     if n == 0:
@@ -199,6 +223,7 @@ def _summarize(e: np.ndarray, tau: np.ndarray, saturated: np.ndarray, theta_err:
     pos = e[:, :3] * 1e3
     rot = e[:, 3:] * 1e3
     norm = np.linalg.norm(pos, axis=1)
+    theta_rel = np.zeros(0) if theta_rel is None else theta_rel
     return Metrics(
         position_rms_mm=float(np.sqrt(np.mean(norm**2))),
         position_max_mm=float(norm.max()),
@@ -215,6 +240,8 @@ def _summarize(e: np.ndarray, tau: np.ndarray, saturated: np.ndarray, theta_err:
         parameter_error_norm=float(np.linalg.norm(theta_err)),
         steps=n,
         duration=duration,
+        parameter_error_relative={name: float(x) for name, x in zip(names, theta_rel, strict=True)},
+        parameter_error_relative_norm=float(np.linalg.norm(theta_rel)),
         **(convergence or {}),  # type: ignore[arg-type]
     )
 

@@ -63,6 +63,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from darc_cli.errors import DarcError
+from darc_cli.outputs import atomic_write
 from darc_cli.recorders.rundata import (
     Event,
     RunData,
@@ -184,10 +185,10 @@ def _properties(meta: dict[str, str]) -> dict[str, str]:
     return out
 
 
-def _scene(path: Path, info: _Info, *, spawn: bool) -> Scene:
+def _scene(path: Path, info: _Info, *, spawn: bool, memory: bool = False) -> Scene:
     from darc_cli.recorders.rerun_scene import Scene
 
-    return Scene(path, info, spawn=spawn)
+    return Scene(path, info, spawn=spawn, memory=memory)
 
 
 class RerunRecorder(WorkerRecorder):
@@ -331,24 +332,30 @@ def write_rrd(run: RunData, path: str | Path, *, robot: Robot | None = None, dec
         epsilon=float(np.sum(ctrl.get("epsilon", [0.0]))), properties=_properties(run.metadata),
         config_toml=run.config_toml, slow_every=slow_every,
     )
-    scene = _scene(path, info, spawn=spawn)
-    n = run.steps
-    t_all = run.arrays["t"]
-    pending = [ev for ev in run.events if ev.kind != "stop"]
-    span = SEGMENT * decimate
-    try:
-        for a in range(0, n, span):
-            b = min(n, a + span)
-            rows = with_lyapunov({k: v[a:b:decimate] for k, v in run.arrays.items()}, robot, scene.rows_done,
-                                 slow_every)
-            t1 = t_all[b] if b < n else np.inf
-            events = [ev for ev in pending if ev.t < t1]
-            pending = pending[len(events):]
-            scene.segment(rows, events)
-        if pending:
-            scene.segment({k: v[:0] for k, v in run.arrays.items()}, pending)
-    finally:
-        stops = [ev for ev in run.events if ev.kind == "stop"]
-        t_end = float(t_all[-1]) if n else 0.0
-        scene.close(stops[-1] if stops else stop_event(t_end, run.stop_reason))
+    # Without a viewer the recording is built in memory and written in one go: Rerun's file sink,
+    # once its writer thread died on a full disk, sometimes never answers flush or disconnect again.
+    memory = not spawn
+    with atomic_write(path) as (tmp,):  # a failed rebuild leaves whatever was at path
+        scene = _scene(tmp, info, spawn=spawn, memory=memory)
+        n = run.steps
+        t_all = run.arrays["t"]
+        pending = [ev for ev in run.events if ev.kind != "stop"]
+        span = SEGMENT * decimate
+        try:
+            for a in range(0, n, span):
+                b = min(n, a + span)
+                rows = with_lyapunov({k: v[a:b:decimate] for k, v in run.arrays.items()}, robot, scene.rows_done,
+                                     slow_every)
+                t1 = t_all[b] if b < n else np.inf
+                events = [ev for ev in pending if ev.t < t1]
+                pending = pending[len(events):]
+                scene.segment(rows, events)
+            if pending:
+                scene.segment({k: v[:0] for k, v in run.arrays.items()}, pending)
+        finally:
+            stops = [ev for ev in run.events if ev.kind == "stop"]
+            t_end = float(t_all[-1]) if n else 0.0
+            scene.close(stops[-1] if stops else stop_event(t_end, run.stop_reason))
+        if memory:
+            tmp.write_bytes(scene.data)
     return path

@@ -23,12 +23,16 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from darc_cli.errors import DarcError
+from darc_cli.outputs import atomic_write
 from darc_cli.recorders.rerun import SEGMENT, Rows, _entity, _Info, _RobotFiles, slow_rows
 from darc_cli.recorders.rundata import Event, RunData, quaternions, stop_event
 
 __all__ = ["RrdWorker", "Scene", "robot_chunks", "write_comparison_rrd"]
 
 TIMELINE = "sim_time"
+#: Longest wait for Rerun's file sink to take what was logged. A sink whose writer thread died (a full
+#: disk, a file-size limit) sometimes never answers a flush; without a bound the command would hang.
+FLUSH_TIMEOUT_S = 120.0
 GEOMETRY = ("Asset3D:blob", "Mesh3D:vertex_positions", "Boxes3D:half_sizes", "Cylinders3D:lengths",
             "Ellipsoids3D:half_sizes", "Capsules3D:lengths")
 DESIRED, ACTUAL = (40, 170, 60), (255, 130, 20)
@@ -219,7 +223,10 @@ class Scene:
     path: Path
     info: _Info
     spawn: bool = False
+    # in memory instead of a file sink (``data`` after close): see write_comparison_rrd for why
+    memory: bool = False
     rec: rr.RecordingStream = field(init=False)
+    data: bytes = b""
     rows_done: int = 0
     segments: int = 0
     last: dict[str, Any] = field(default_factory=dict)
@@ -244,6 +251,9 @@ class Scene:
             except Exception as err:  # no viewer binary / no display: still write the file
                 warnings.warn(f"could not spawn the Rerun viewer ({err}); writing {self.path.name} only", stacklevel=2)
             rr.set_sinks(rr.FileSink(str(self.path)), rr.GrpcSink(), default_blueprint=blueprint, recording=self.rec)
+        elif self.memory:
+            self._buffer = self.rec.memory_recording()
+            self.rec.send_blueprint(blueprint, make_active=False, make_default=True)
         else:
             self.rec.save(self.path, default_blueprint=blueprint)
         rec = self.rec
@@ -397,9 +407,11 @@ class Scene:
             self._events([stop])
         finally:
             try:
-                self.rec.flush(timeout_sec=5.0 if self.spawn else 1e38)
+                self.rec.flush(timeout_sec=5.0 if self.spawn else FLUSH_TIMEOUT_S)
             except RuntimeError as err:  # the live viewer went away; the file sink is flushed regardless
                 warnings.warn(f"Rerun viewer: {err}", stacklevel=2)
+            if self.memory:
+                self.data = self._buffer.drain_as_bytes()  # before disconnect, which would drop it
             self.rec.disconnect()  # writes the .rrd footer
 
 
@@ -446,7 +458,10 @@ def write_comparison_rrd(runs: list[tuple[str, RunData]], path: str | Path, *, e
     if params:
         tabs.append(rrb.Grid(*(overlay(n, f"adaptation/{_entity(n)}") for n in params), name="parameters"))
     tabs.append(rrb.Grid(*(overlay(j, f"torque/{_entity(j)}") for j in joints), name="torques"))
-    rec.save(path, default_blueprint=rrb.Blueprint(rrb.Tabs(*tabs)))
+    # Into memory, then one plain write: Rerun's file sink, whose writer thread dies on a full disk,
+    # sometimes never answers flush or disconnect again (measured: ~1 in 4 under a file-size limit).
+    memory = rec.memory_recording()
+    rec.send_blueprint(rrb.Blueprint(rrb.Tabs(*tabs)), make_active=False, make_default=True)
     try:
         for (run_id, run), prefix in zip(runs, prefixes, strict=True):
             for name, suffix in (("position_norm_mm", "‖e_p‖"), ("rotation_norm_mrad", "‖e_R‖")):
@@ -469,6 +484,9 @@ def write_comparison_rrd(runs: list[tuple[str, RunData]], path: str | Path, *, e
                     batch.scalars(f"{prefix}/torque/{_entity(j)}", run.arrays["tau"][sl, i])
                 batch.send(rec)
     finally:
-        rec.flush()
-        rec.disconnect()
+        rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+    data = memory.drain_as_bytes()
+    rec.disconnect()
+    with atomic_write(path) as (tmp,):  # a failed write leaves whatever was at path
+        tmp.write_bytes(data)
     return path
