@@ -11,8 +11,10 @@ rewritten at the end, so a folder always says what state it is in.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import signal
+import socket
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -30,13 +32,23 @@ from darc_cli.config import dump_toml
 from darc_cli.errors import DarcError
 from darc_cli.loop import Trace
 from darc_cli.recorders import Recorder, RunContext
+from darc_cli.recorders.rundata import set_hurry
 from darc_cli.simulation import Prepared, SimulationResult, simulate
+from darc_cli.stops import STOP_SIGNALS, ignored, stop_exception, stopped_how
 
-__all__ = ["RunRecord", "find_run", "list_runs", "logs_dir", "record_run", "versions"]
+__all__ = ["RunRecord", "find_run", "list_runs", "logs_dir", "read_summary", "record_run", "run_state", "versions"]
 
 SUMMARY = "summary.json"
 CONFIG = "config.toml"
-STATUSES = ("complete", "incomplete", "running", "unreadable")
+#: ``died``: the summary says ``running`` but the process that wrote it is gone (see :func:`run_state`)
+STATUSES = ("complete", "incomplete", "running", "died", "unreadable")
+#: Wall seconds between touches of summary.json's mtime while a run runs (its heartbeat), and the age
+#: after which a heartbeat is stale (used only when the writing process cannot be looked up: another host).
+HEARTBEAT_S = 5.0
+HEARTBEAT_STALE_S = 120.0
+#: Spare room beside summary.json, freed should the final summary not fit on a full disk.
+_RESERVE = ".summary.reserve"
+_RESERVE_BYTES = 1 << 16
 
 
 def logs_dir() -> Path:
@@ -79,9 +91,33 @@ def new_run_folder(prep: Prepared, root: Path) -> tuple[str, Path]:
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write to a temporary file beside ``path`` and rename it over: ``path`` is always whole, old or new.
+
+    On a full disk the spare room kept beside it (:data:`_RESERVE`) is freed and the write tried again.
+    """
+    text = json.dumps(data, indent=2, sort_keys=False, default=_json_default) + "\n"
     tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=False, default=_json_default) + "\n")
-    tmp.replace(path)
+    for attempt in (1, 2):
+        try:
+            with open(tmp, "w", encoding="utf-8") as out:
+                out.write(text)
+            tmp.replace(path)
+            return
+        except OSError:
+            tmp.unlink(missing_ok=True)
+            reserve = path.parent / _RESERVE
+            if attempt == 2 or not reserve.exists():
+                raise
+            reserve.unlink()
+
+
+def _keep_reserve(folder: Path) -> None:
+    """Set room aside for the final summary.json (a full disk must not leave the folder saying ``running``)."""
+    try:
+        (folder / _RESERVE).write_bytes(bytes(_RESERVE_BYTES))
+    except OSError:
+        (folder / _RESERVE).unlink(missing_ok=True)
+        raise
 
 
 def _json_default(x: Any) -> Any:
@@ -93,68 +129,114 @@ def _json_default(x: Any) -> Any:
 
 
 class _CtrlC:
-    """Ctrl-C raises ``KeyboardInterrupt`` between recorder writes, never inside one.
+    """Ctrl-C, SIGTERM and SIGHUP raise ``KeyboardInterrupt`` between recorder writes, never inside one.
 
     A block half handed to a recorder would be handed again by the final flush
-    (duplicate rows), so a Ctrl-C during a write is held and raised right after it.
-    Only the first Ctrl-C stops the run; later ones, and any while the folder is
-    finalized, are ignored so they cannot corrupt the files. Off the main thread
-    signals cannot be caught, and nothing changes.
+    (duplicate rows), so a stop signal during a write is held and raised right after it.
+    Only the first one stops the run; later ones, and any while the folder is
+    finalized, are ignored so they cannot corrupt the files. ``signum`` is the signal
+    that stopped the run (the stop reason and the exit code say which). Any stop signal
+    also tells waits on writer processes to give up sooner (:func:`set_hurry`). A signal
+    the process was started ignoring (``nohup``: SIGHUP) stays ignored. Off the main
+    thread signals cannot be caught, and nothing changes.
     """
 
     def __init__(self) -> None:
         self.held = False
         self.pending = False
         self.fired = False
-        self.installed = False
-        self.previous: Any = None
+        self.signum: int | None = None
+        self.previous: dict[int, Any] = {}
 
     def _handler(self, signum: int, frame: Any) -> None:
+        set_hurry(True)
         if self.fired:
             return
+        self.signum = signum
         if self.held:
             self.pending = True
         else:
             self.fired = True
-            raise KeyboardInterrupt
+            raise stop_exception(signum)
 
     def __enter__(self) -> _CtrlC:
-        try:
-            self.previous = signal.signal(signal.SIGINT, self._handler)
-            self.installed = True
-        except ValueError:  # not the main thread
-            pass
+        for signum in STOP_SIGNALS:
+            if ignored(signum):
+                continue
+            try:
+                self.previous[signum] = signal.signal(signum, self._handler)
+            except ValueError:  # not the main thread
+                break
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if self.installed:  # a handler not set from Python comes back as None: restore the default
-            signal.signal(signal.SIGINT, self.previous if self.previous is not None else signal.default_int_handler)
+        set_hurry(False)
+        for signum, previous in self.previous.items():
+            # a handler not set from Python comes back as None: restore the default
+            default = signal.default_int_handler if signum == signal.SIGINT else signal.SIG_DFL
+            signal.signal(signum, previous if previous is not None else default)
 
     @contextmanager
-    def hold(self) -> Iterator[None]:
-        """Hold Ctrl-C for the block; raise it after, if one came."""
+    def hold(self, *, raise_after: bool = True) -> Iterator[None]:
+        """Hold stop signals for the block; raise after it (or at :meth:`raise_pending`), if one came."""
         self.held = True
         try:
             yield
         finally:
             self.held = False
+        if raise_after:
+            self.raise_pending()
+
+    def raise_pending(self) -> None:
         if self.pending and not self.fired:
             self.pending, self.fired = False, True
-            raise KeyboardInterrupt
+            raise stop_exception(self.signum or signal.SIGINT)
 
     def ignore(self) -> None:
-        """Ignore Ctrl-C from now until the guard exits."""
+        """Ignore stop signals from now until the guard exits."""
         self.fired = True
 
 
 @dataclass
 class RunRecord:
-    """A finished run and where it lives."""
+    """A finished run and where it lives; ``signal``: the signal that stopped it (Ctrl-C, SIGTERM, SIGHUP)."""
 
     run_id: str
     folder: Path
     result: SimulationResult
     summary: dict[str, Any]
+    signal: int | None = None
+
+
+def _create_folder(prep: Prepared, root: Path, recorders: list[Recorder]) -> tuple[str, Path, str, dict[str, Any]]:
+    """The run folder with config.toml and a ``running`` summary.json, or no folder at all (a full disk)."""
+    run_id, folder = new_run_folder(prep, root)
+    cfg = prep.config
+    try:
+        config_toml = dump_toml(cfg.model_dump(mode="json", exclude_none=True))
+        (folder / CONFIG).write_text(config_toml)
+        summary: dict[str, Any] = {
+            "run_id": run_id,
+            "status": "running",
+            "robot": prep.robot.name,
+            "controller": cfg.controller.kind,
+            "trajectory": cfg.trajectory,
+            "scenario": cfg.scenario,
+            "seed": cfg.seed,
+            "created": datetime.now(UTC).isoformat(timespec="seconds"),
+            # who writes the folder: `darc runs` tells a run that died (SIGKILL, power loss) from one running
+            "process": process_identity(),
+            "versions": versions(),
+            "files": [CONFIG, SUMMARY, *(r.filename for r in recorders)],
+            # how each file was recorded: an output choice, not part of the simulation's config
+            "recording": {r.filename: {"decimate": int(getattr(r, "decimate", 1))} for r in recorders},
+        }
+        _keep_reserve(folder)
+        _write_json(folder / SUMMARY, summary)
+    except BaseException:  # nothing ran: a folder without its summary would be neither a run nor gone
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+    return run_id, folder, config_toml, summary
 
 
 def record_run(
@@ -165,26 +247,23 @@ def record_run(
     progress: Callable[[int, int], None] | None = None,
     block: int = 1000,
 ) -> RunRecord:
-    """Run ``prep`` and stream it to ``recorders`` in a new run folder; always finalizes the folder."""
-    run_id, folder = new_run_folder(prep, root or logs_dir())
+    """Run ``prep`` and stream it to ``recorders`` in a new run folder; always finalizes the folder.
+
+    Ctrl-C, SIGTERM and SIGHUP stop the run alike: every step done is handed to the recorders,
+    the files are finalized and summary.json says ``incomplete`` and why (``RunRecord.signal``
+    says which signal). One that comes before the first step raises ``KeyboardInterrupt``
+    (:class:`darc_cli.stops.Stopped` for SIGTERM, SIGHUP) after the folder is finalized.
+    """
+    with _CtrlC() as ctrl_c:
+        with ctrl_c.hold(raise_after=False):  # a stop now is raised once the folder exists, to finalize it
+            run_id, folder, config_toml, summary = _create_folder(prep, root or logs_dir(), recorders)
+        return _run_in(folder, run_id, config_toml, summary, prep, recorders, ctrl_c, progress, block)
+
+
+def _run_in(folder: Path, run_id: str, config_toml: str, summary: dict[str, Any], prep: Prepared,
+            recorders: list[Recorder], ctrl_c: _CtrlC, progress: Callable[[int, int], None] | None,
+            block: int) -> RunRecord:
     cfg = prep.config
-    config_toml = dump_toml(cfg.model_dump(mode="json", exclude_none=True))
-    (folder / CONFIG).write_text(config_toml)
-    summary: dict[str, Any] = {
-        "run_id": run_id,
-        "status": "running",
-        "robot": prep.robot.name,
-        "controller": cfg.controller.kind,
-        "trajectory": cfg.trajectory,
-        "scenario": cfg.scenario,
-        "seed": cfg.seed,
-        "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "versions": versions(),
-        "files": [CONFIG, SUMMARY, *(r.filename for r in recorders)],
-        # how each file was recorded: an output choice, not part of the simulation's config
-        "recording": {r.filename: {"decimate": int(getattr(r, "decimate", 1))} for r in recorders},
-    }
-    _write_json(folder / SUMMARY, summary)
     ctx = RunContext(
         folder=folder,
         run_id=run_id,
@@ -201,9 +280,10 @@ def record_run(
     final = 0  # rows the loop has completed (filled in) and handed to the observer
     marks = [0] * len(recorders)  # rows each recorder has been given
     seen: list[Trace] = []  # the loop's trace, kept should the run fail half-way
+    beat = time.monotonic() + HEARTBEAT_S
 
     def observer(trace: Trace, done: int) -> None:
-        nonlocal final
+        nonlocal final, beat
         seen[:] = [trace]
         final = done
         if not trace.completed or done == cfg.steps():
@@ -213,6 +293,9 @@ def record_run(
                 if done > marks[i]:
                     rec.write(trace, marks[i], done)
                     marks[i] = done
+        if time.monotonic() > beat:  # once per block: the heartbeat costs the loop nothing per step
+            beat = time.monotonic() + HEARTBEAT_S
+            _heartbeat(folder / SUMMARY)
         if progress is not None:
             progress(done, cfg.steps())
 
@@ -221,33 +304,66 @@ def record_run(
     early_stop = "failed before the first step"
     failure: Exception | None = None
     refused = False  # a recorder refused the run (a mesh that does not load): nothing ran, keep no folder
-    with _CtrlC() as ctrl_c:
+    try:
+        ctrl_c.raise_pending()  # a stop while the folder was made
         try:
-            try:
-                for rec in recorders:
-                    rec.start(ctx)
-            except DarcError:
-                refused = True
-                raise
-            result = simulate(prep, observer=observer, block=block)
-        except KeyboardInterrupt:
-            early_stop = "interrupted before the first step"
+            for rec in recorders:
+                rec.start(ctx)
+        except DarcError:
+            refused = True
             raise
-        except Exception as err:
-            failure = err
-            raise
+        result = simulate(prep, observer=observer, block=block)
+    except KeyboardInterrupt:
+        early_stop = f"{stopped_how(ctrl_c.signum)} before the first step"
+        raise
+    except Exception as err:
+        failure = err
+        raise
+    finally:
+        ctrl_c.ignore()
+        trace = _final_trace(prep, result, seen[0] if seen else None, final, early_stop, failure)
+        if ctrl_c.signum is not None and trace.stop_reason.startswith("interrupted at"):
+            trace.stop_reason = trace.stop_reason.replace("interrupted", stopped_how(ctrl_c.signum), 1)
+        summary |= _final_summary(result, trace, time.perf_counter() - started)
+        write_failed: list[str] = []
+        try:
+            _finish_all(recorders, marks, trace, summary, write_failed)
         finally:
-            ctrl_c.ignore()
-            trace = _final_trace(prep, result, seen[0] if seen else None, final, early_stop, failure)
-            summary |= _final_summary(result, trace, time.perf_counter() - started)
-            try:
-                _finish_all(recorders, marks, trace, summary)
-            finally:
-                summary["files"] = [f for f in summary["files"] if f == SUMMARY or (folder / f).exists()]
-                _write_json(folder / SUMMARY, summary)
-                if refused:
-                    shutil.rmtree(folder, ignore_errors=True)
-    return RunRecord(run_id, folder, result, summary)
+            _close_summary(folder, summary, write_failed)
+            if refused:
+                shutil.rmtree(folder, ignore_errors=True)
+    return RunRecord(run_id, folder, result, summary, ctrl_c.signum)
+
+
+def _close_summary(folder: Path, summary: dict[str, Any], write_failed: list[str]) -> None:
+    """The final summary.json: only whole files listed; ``incomplete`` if run.mcap failed or a file could
+    not be written (``write_failed``: a recorder's OSError)."""
+    errors = summary.get("recording_errors", {})
+    summary["files"] = [f for f in summary["files"]
+                        if f == SUMMARY or ((folder / f).exists() and f not in errors)]
+    lost = [text for name, text in errors.items() if name == "run.mcap" or name in write_failed]
+    if lost and summary["status"] == "complete":  # the run completed, its recording did not
+        summary["status"] = "incomplete"
+        summary["stop_reason"] = f"recording failed: {lost[0]}"
+    try:
+        _write_json(folder / SUMMARY, summary)
+    finally:
+        (folder / _RESERVE).unlink(missing_ok=True)
+
+
+def _heartbeat(path: Path) -> None:
+    try:
+        os.utime(path)  # no bytes written: it works on a full disk too
+    except OSError:
+        pass
+
+
+def _error_text(err: BaseException) -> str:
+    """An error as a summary says it: ``/path/run.mcap: no space left on device`` for a write error."""
+    if isinstance(err, OSError) and err.errno is not None:
+        text = (err.strerror or str(err)).lower()
+        return f"{err.filename}: {text}" if err.filename else text
+    return str(err)
 
 
 def _final_trace(prep: Prepared, result: SimulationResult | None, loop_trace: Trace | None, final: int,
@@ -260,19 +376,24 @@ def _final_trace(prep: Prepared, result: SimulationResult | None, loop_trace: Tr
         loop_trace.steps_done = final
         trace = loop_trace.trimmed()
         t = f"t = {final * prep.config.dt:.3f} s"
-        trace.stop_reason = f"interrupted at {t}" if failure is None else f"failed at {t} ({failure})"
+        trace.stop_reason = f"interrupted at {t}" if failure is None else f"failed at {t} ({_error_text(failure)})"
         return trace
-    return _empty_trace(prep, early_stop)
+    return _empty_trace(prep, early_stop if failure is None else f"{early_stop} ({_error_text(failure)})")
 
 
-def _finish_all(recorders: list[Recorder], marks: list[int], trace: Trace, summary: dict[str, Any]) -> None:
+def _finish_all(recorders: list[Recorder], marks: list[int], trace: Trace, summary: dict[str, Any],
+                write_failed: list[str] | None = None) -> None:
     """Bring every recorder to the trace's last step (one may be behind the others if a write failed),
     then finish each, also after one of them failed; the first failure is raised at the end and
-    noted in the summary (``recording_errors``)."""
+    noted in the summary (``recording_errors``). A writer process that was given up (it died, or
+    did not answer) is noted in ``recording_notes``."""
     errors: list[Exception] = []
+    write_failed = [] if write_failed is None else write_failed
 
     def noted(rec: Recorder, err: Exception) -> None:
-        summary.setdefault("recording_errors", {})[rec.filename] = str(err)
+        summary.setdefault("recording_errors", {})[rec.filename] = _error_text(err)
+        if isinstance(err, OSError):  # a file that could not be written: the run is incomplete (_close_summary)
+            write_failed.append(rec.filename)
         errors.append(err)
 
     for rec, mark in zip(recorders, marks, strict=True):
@@ -285,6 +406,9 @@ def _finish_all(recorders: list[Recorder], marks: list[int], trace: Trace, summa
             rec.finish(trace, summary)
         except Exception as err:
             noted(rec, err)
+        note = getattr(rec, "note", None)
+        if note:
+            summary.setdefault("recording_notes", {})[rec.filename] = note
     if errors:
         raise errors[0]
 
@@ -309,10 +433,145 @@ def _final_summary(result: SimulationResult | None, trace: Trace, wall: float) -
     return out
 
 
-def list_runs(root: Path | None = None) -> list[dict[str, Any]]:
-    """Summaries of every run folder under ``root``, newest first (unreadable ones marked).
+# --------------------------------------------------------------------------
+# is the run still running? (the process that writes a folder, and its heartbeat)
+# --------------------------------------------------------------------------
 
-    The id is the folder's name (what :func:`find_run` resolves), whatever the summary says.
+
+def _proc_stat(pid: int) -> list[str] | None:
+    """Fields 3… of /proc/<pid>/stat (state, ppid, …; field 22, the start time, is index 19), or None."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return text.rpartition(")")[2].split()  # the command name, in parentheses, may hold spaces
+
+
+def _start_time(pid: int) -> str | None:
+    """When ``pid`` started: ``<boot id>:<clock ticks since boot>`` (unique across reboots), or None off Linux."""
+    stat = _proc_stat(pid)
+    try:
+        boot = Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        return None
+    return f"{boot}:{stat[19]}" if stat is not None and len(stat) > 19 else None
+
+
+def process_identity() -> dict[str, Any]:
+    """This process, as summary.json names the process writing a run folder."""
+    pid = os.getpid()
+    return {"pid": pid, "host": socket.gethostname(), "started": _start_time(pid)}
+
+
+def _alive(pid: int, started: str | None) -> bool:
+    """True if ``pid`` runs and is the process that started at ``started`` (a pid is reused in time)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process: it exists
+        pass
+    except OSError:
+        return False
+    stat = _proc_stat(pid)
+    if stat is not None and stat[0] in ("Z", "X"):  # killed, not yet reaped by its parent
+        return False
+    now = _start_time(pid)
+    return started is None or now is None or now == started
+
+
+def run_state(summary: dict[str, Any], path: Path) -> str:
+    """The status a run's summary.json stands for: as written, except that ``running`` becomes ``died``
+    when the process that writes the folder is gone (same host: its pid no longer runs, or is
+    another process now; another host, or an older summary without the process: its heartbeat,
+    the file's mtime, is older than :data:`HEARTBEAT_STALE_S`)."""
+    status = summary.get("status")
+    if status != "running":
+        return str(status)
+    proc = summary.get("process")
+    if isinstance(proc, dict) and proc.get("host") == socket.gethostname():
+        pid, started = proc.get("pid"), proc.get("started")
+        if isinstance(pid, int) and not isinstance(pid, bool) and pid > 0:
+            return "running" if _alive(pid, started if isinstance(started, str) else None) else "died"
+    try:
+        age = time.time() - path.stat().st_mtime
+    except OSError:
+        return "died"
+    return "running" if age < HEARTBEAT_STALE_S else "died"
+
+
+# --------------------------------------------------------------------------
+# reading summary.json back: whatever is in it
+# --------------------------------------------------------------------------
+
+#: Keys every summary.json has, as text; a finished run's also has ``steps`` and ``stop_reason``.
+_TEXT_KEYS = ("robot", "controller", "trajectory", "scenario", "created")
+#: Metrics the CLI prints (``darc replay``, ``darc simulate``): a summary with metrics has them all.
+_PRINTED_METRICS = ("position_rms_mm", "position_rms_axis_mm", "position_max_mm", "position_final_mm",
+                    "rotation_rms_mrad", "rotation_max_mrad", "torque_rms", "saturation_fraction",
+                    "parameter_error", "parameter_error_norm")
+
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def _summary_problem(data: Any) -> str | None:
+    """What is wrong with a parsed summary.json, in a few words; None if it is a darc summary."""
+    if not isinstance(data, dict):
+        return f"it holds {type(data).__name__ if data is not None else 'null'}, not a JSON object"
+    status = data.get("status")
+    if status not in ("complete", "incomplete", "running"):
+        return f"its status is {json.dumps(status)[:40]}, not complete, incomplete or running"
+    for key in _TEXT_KEYS + (("stop_reason",) if status != "running" else ()):
+        if not isinstance(data.get(key), str):
+            return f"'{key}' is {'missing' if key not in data else 'not text'}"
+    if status != "running" and not (isinstance(data.get("steps"), int) and not isinstance(data["steps"], bool)
+                                    and data["steps"] >= 0):
+        return "'steps' is missing or not a whole number ≥ 0"
+    metrics = data.get("metrics")
+    if metrics is None:
+        return None
+    if not isinstance(metrics, dict):
+        return "'metrics' is not an object"
+    missing = [k for k in _PRINTED_METRICS if k not in metrics]
+    if missing:
+        return f"'metrics' lacks {', '.join(missing[:3])}"
+    for name, value in metrics.items():
+        values = value.values() if isinstance(value, dict) else value if isinstance(value, list) else [value]
+        if not all(_is_number(v) for v in values):
+            return f"metric '{name}' is not a number (or list or table of numbers)"
+    if not isinstance(metrics["parameter_error"], dict) or not isinstance(metrics["position_rms_axis_mm"], list):
+        return "'metrics' has the wrong shape"
+    return None
+
+
+def read_summary(path: Path) -> dict[str, Any]:
+    """A run's summary.json, checked: a :class:`DarcError` naming the file and what is wrong with it."""
+    fix = "repair or delete it (darc then reads the run from its run.mcap, which holds a copy)"
+    try:
+        raw = path.read_bytes()
+    except OSError as err:
+        raise DarcError(f"{path} cannot be read ({err.strerror or err})", fix) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise DarcError(f"{path} is not UTF-8 text (byte {err.start})", fix) from None
+    try:
+        data = json.loads(text)
+    except ValueError as err:  # JSONDecodeError: cut short, or not JSON at all
+        raise DarcError(f"{path} is not valid JSON ({err})", fix) from None
+    problem = _summary_problem(data)
+    if problem is not None:
+        raise DarcError(f"{path} is not a darc run summary: {problem}", fix)
+    return data
+
+
+def list_runs(root: Path | None = None) -> list[dict[str, Any]]:
+    """Summaries of every run folder under ``root``, newest first (unreadable ones marked, with the problem).
+
+    The id is the folder's name (what :func:`find_run` resolves), whatever the summary says; the
+    status is :func:`run_state`'s (``died`` for a folder whose process is gone).
     """
     root = root or logs_dir()
     if not root.is_dir():
@@ -321,9 +580,10 @@ def list_runs(root: Path | None = None) -> list[dict[str, Any]]:
     for folder in sorted((p for p in root.glob("*") if p.is_dir() and not p.name.startswith(".")), reverse=True):
         path = folder / SUMMARY
         try:
-            summary = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError):
-            summary = {"status": "unreadable"}
+            summary = read_summary(path)
+            summary["status"] = run_state(summary, path)
+        except DarcError as err:
+            summary = {"status": "unreadable", "problem": str(err)}
         summary["run_id"] = folder.name
         summary["folder"] = str(folder)
         runs.append(summary)

@@ -15,7 +15,9 @@ process fed through shared memory, off the loop's core.
 from __future__ import annotations
 
 import os
+import re
 import struct
+import time
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -253,11 +255,47 @@ _worker_main()
 
 
 class WorkerError(RuntimeError):
-    """The writer process failed; the message holds the end of its error output."""
+    """The writer process failed; the message holds the end of its error output.
+
+    ``os_error`` is set when it failed writing its file (a full disk, a read-only folder): the
+    same write would fail in this process too, so the file is not rebuilt here.
+    """
+
+    def __init__(self, message: str, os_error: OSError | None = None) -> None:
+        super().__init__(message)
+        self.os_error = os_error
 
 
 _READY = 0xFF  # on the child's stdout after its handler is built; other bytes are freed slots (< 255)
 _USER_ERROR = "darc-user-error: "  # a DarcError in the child's setup: this prefix and its one line, on stderr
+_OS_ERROR = "darc-os-error: "  # an OSError writing the child's file: errno, path, text (tab-separated)
+#: Rerun's file sink logs its write errors and carries on (the file is cut short, its flush then never
+#: returns): this line on the writer's stderr is how a full disk reaches the run.
+_RERUN_WRITE_ERROR = re.compile(r"Failed to write log stream to (.+?): .*?\(os error (\d+)\)")
+
+#: Seconds a writer process may show no progress (no freed slot, no exit) before it is abandoned:
+#: killed, and its file rebuilt here from the trace. ``DARC_WRITER_TIMEOUT`` overrides it.
+WRITER_TIMEOUT_ENV = "DARC_WRITER_TIMEOUT"
+_WRITER_TIMEOUT = 10.0
+_START_TIMEOUT = 60.0  # until the writer is ready: it imports the Rerun SDK first (≈ 0.5 s idle, more when busy)
+_HURRY_TIMEOUT = 2.0  # once a stop was asked for (Ctrl-C, SIGTERM): a writer still busy acknowledges blocks
+_POLL = 0.1  # s between looks at a writer's error output while waiting on it
+_hurry = False
+
+
+def set_hurry(on: bool) -> None:
+    """A stop was asked for (the run driver's signal guard): waits on writers give up after 2 s of silence."""
+    global _hurry
+    _hurry = on
+
+
+def writer_timeout() -> float:
+    """The no-progress timeout in force (``DARC_WRITER_TIMEOUT`` seconds, else 10 s)."""
+    try:
+        value = float(os.environ.get(WRITER_TIMEOUT_ENV, _WRITER_TIMEOUT))
+    except ValueError:
+        return _WRITER_TIMEOUT
+    return value if value > 0 and value == value and value != float("inf") else _WRITER_TIMEOUT
 
 
 def _shm_dir() -> str | None:
@@ -277,6 +315,11 @@ class Worker:
     the end (``close(None)`` if this process dies first: the child then finalizes the
     file on its own). The child runs in its own session, so a Ctrl-C at the terminal
     reaches only the simulation, which then finishes the files in order.
+
+    No wait on the child is unbounded: a child that frees no slot and does not exit for
+    :func:`writer_timeout` seconds (stopped, hung in a library, swapped out) is killed and
+    :class:`WorkerError` raised, as for a child that died; so is one whose error output
+    says its file cannot be written.
     """
 
     def __init__(self, target: str) -> None:
@@ -287,19 +330,24 @@ class Worker:
         self.path = ""
         self.free: list[int] = []
         self.is_ready = False
+        self.heard = time.monotonic()  # when the child last showed progress
+        self.timeout = writer_timeout()
         self.stderr = tempfile.TemporaryFile()
+        self._stderr_seen = 0
         boot = _BOOT.format(path=str(Path(__file__).resolve().parent))
         root = str(Path(__file__).resolve().parents[2])
         env = os.environ | {"PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)}
         self.env = env  # the child's environment (where it looks up ROS_PACKAGE_PATH, say)
         self.proc = subprocess.Popen([sys.executable, "-c", boot], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=self.stderr, env=env, start_new_session=True)
+        assert self.proc.stdin is not None
         try:  # room for the setup message (URDF, config) before the child reads it
             import fcntl
 
             fcntl.fcntl(self.proc.stdin.fileno(), 1031, 1 << 20)  # F_SETPIPE_SZ
         except (ImportError, OSError):
             pass
+        os.set_blocking(self.proc.stdin.fileno(), False)  # writes wait in _send, with a timeout
         self._send(("import", target))
 
     def start(self, setup: Any, shapes: dict[str, tuple[int, ...]], rows: int, slots: int = 16) -> None:
@@ -318,17 +366,35 @@ class Worker:
         self.free = list(range(slots))
         self._send(("setup", setup, self.path, self.fields, slots, self.slot_size))
 
+    def _patience(self) -> float:
+        """Seconds of silence tolerated now: longer while the child starts, shorter once a stop was asked for."""
+        limit = self.timeout if self.is_ready else max(self.timeout, _START_TIMEOUT)
+        return min(limit, _HURRY_TIMEOUT) if _hurry else limit
+
     def _send(self, message: Any) -> None:
         import pickle
+        import select
 
-        data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
-        try:
-            assert self.proc.stdin is not None
-            self.proc.stdin.write(struct.pack("<I", len(data)) + data)
-            self.proc.stdin.flush()
-        except (BrokenPipeError, OSError):
-            self._user_error()  # the child refused the run (its DarcError), or:
-            raise WorkerError(self._failure("stopped accepting data")) from None
+        data = memoryview(pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL))
+        data = memoryview(struct.pack("<I", len(data)) + data)
+        assert self.proc.stdin is not None
+        fd = self.proc.stdin.fileno()
+        since = time.monotonic()  # a pipe that stays full: the child reads nothing
+        while data:
+            try:
+                n = os.write(fd, data)
+            except BlockingIOError:
+                left = since + self._patience() - time.monotonic()
+                if left <= 0:
+                    self._abandon("did not read its input")
+                select.select([], [fd], [], min(left, _POLL))
+                self._check_stderr()
+                continue
+            except OSError:  # BrokenPipeError: the child refused the run (its DarcError), or:
+                self._user_error()
+                raise self._error("stopped accepting data") from None
+            data = data[n:]
+            since = time.monotonic()
 
     def _acks(self, wait: bool) -> None:
         import select
@@ -336,13 +402,26 @@ class Worker:
         assert self.proc.stdout is not None
         fd = self.proc.stdout.fileno()
         while True:
-            ready, _, _ = select.select([fd], [], [], None if wait else 0)
-            if not ready:
-                return
+            if wait:
+                left = self.heard + self._patience() - time.monotonic()
+                if left <= 0:
+                    self._abandon("freed no slot" if self.is_ready else "did not get ready")
+                ready, _, _ = select.select([fd], [], [], min(left, _POLL))
+                if not ready:
+                    if self.proc.poll() is not None:  # exited, its stdout held open elsewhere (a spawned viewer)
+                        self._user_error()
+                        raise self._error("exited early")
+                    self._check_stderr()
+                    continue
+            else:
+                ready, _, _ = select.select([fd], [], [], 0)
+                if not ready:
+                    return
             data = os.read(fd, 256)
             if not data:
                 self._user_error()
-                raise WorkerError(self._failure("exited early"))
+                raise self._error("exited early")
+            self.heard = time.monotonic()
             self.free.extend(b for b in data if b != _READY)
             self.is_ready = self.is_ready or _READY in data
             wait = False
@@ -360,18 +439,67 @@ class Worker:
         """Raise the child's setup DarcError, if that is why it ended."""
         from darc_cli.errors import DarcError
 
-        self.proc.wait()
-        self.stderr.seek(0)
-        for line in self.stderr.read().decode(errors="replace").splitlines():
+        self._reap()
+        for line in self._stderr_text().splitlines():
             if line.startswith(_USER_ERROR):
                 raise DarcError(line.removeprefix(_USER_ERROR))
 
-    def _failure(self, what: str) -> str:
-        code = self.proc.poll()
+    def _reap(self) -> None:
+        """Wait for the child to exit (it closed its end of a pipe); kill it if it does not."""
+        import subprocess
+
+        try:
+            self.proc.wait(timeout=self._patience())
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+    def _stderr_text(self) -> str:
         self.stderr.seek(0)
-        tail = self.stderr.read().decode(errors="replace").strip().splitlines()[-3:]
+        return self.stderr.read().decode(errors="replace")
+
+    def _os_error(self) -> OSError | None:
+        """The write error the child reported (its own, or Rerun's file sink), if any."""
+        for line in self._stderr_text().splitlines():
+            if line.startswith(_OS_ERROR):
+                number, path, text = [*line.removeprefix(_OS_ERROR).split("\t"), "", ""][:3]
+                code = int(number) if number.isdigit() else 0
+                return OSError(code, text or os.strerror(code), path or None)
+            match = _RERUN_WRITE_ERROR.search(line)
+            if match:
+                code = int(match.group(2))
+                return OSError(code, os.strerror(code), match.group(1))
+        return None
+
+    def _check_stderr(self) -> None:
+        """While waiting: a child that reported a write error will not recover (Rerun's then hangs): give up now."""
+        size = os.fstat(self.stderr.fileno()).st_size
+        if size == self._stderr_seen:
+            return
+        self._stderr_seen = size
+        if self._os_error() is not None:
+            self._abandon("could not write its file")
+
+    def _abandon(self, what: str) -> None:
+        """Kill a child that does not answer (SIGKILL also ends a stopped one) and raise :class:`WorkerError`."""
+        silent = time.monotonic() - self.heard
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait()
+        self.discard()
+        err = self._os_error()
+        if err is not None:
+            raise WorkerError(f"the writer process {what}: {_os_text(err)}", err)
+        raise WorkerError(f"the writer process {what} (no progress for {silent:.1f} s); it was killed")
+
+    def _error(self, what: str) -> WorkerError:
+        code = self.proc.poll()
+        err = self._os_error()
+        if err is not None:
+            return WorkerError(f"the writer process {what}: {_os_text(err)}", err)
+        tail = self._stderr_text().strip().splitlines()[-3:]
         detail = " | ".join(tail) if tail else f"exit code {code}"
-        return f"the writer process {what} ({detail})"
+        return WorkerError(f"the writer process {what} ({detail})")
 
     def send(self, arrays: dict[str, np.ndarray], message: Any) -> None:
         """Copy one block (≤ ``rows`` rows of every field) into a free slot and hand it over."""
@@ -385,22 +513,35 @@ class Worker:
             self.buf[slot, offset : offset + n * size].reshape(n, *shape)[...] = arrays[name]
         self._send(("block", slot, n, message))
 
-    def close(self, message: Any, timeout: float = 300.0) -> None:
-        """Last message; wait until the child has written everything and exited."""
-        import subprocess
+    def close(self, message: Any) -> None:
+        """Last message; wait until the child has written everything and exited (each freed slot is progress)."""
+        import select
 
         try:
             self._send(("close", message))
-            assert self.proc.stdin is not None
+            assert self.proc.stdin is not None and self.proc.stdout is not None
             self.proc.stdin.close()
-            try:
-                code = self.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                raise WorkerError(f"the writer process did not finish within {timeout:g} s") from None
+            fd = self.proc.stdout.fileno()
+            self.heard = time.monotonic()
+            while self.proc.poll() is None:  # each freed slot is progress; its exit, the end
+                left = self.heard + self._patience() - time.monotonic()
+                if left <= 0:
+                    self._abandon("did not finish its file")
+                ready, _, _ = select.select([fd], [], [], min(left, _POLL))
+                if not ready:
+                    self._check_stderr()
+                    continue
+                if not os.read(fd, 256):  # its stdout closed: it is exiting
+                    break
+                self.heard = time.monotonic()
+            self._reap()
+            code = self.proc.returncode
             if code != 0:
                 self._user_error()  # the child refused the run (its DarcError), or:
-                raise WorkerError(self._failure(f"failed (exit code {code})"))
+                raise self._error(f"failed (exit code {code})")
+            err = self._os_error()  # Rerun's file sink: the child exited 0, the file is cut short
+            if err is not None:
+                raise WorkerError(f"the writer process could not write its file: {_os_text(err)}", err)
         finally:
             self.discard()
 
@@ -420,8 +561,14 @@ class Worker:
                 self.proc.stdin.close()
         except OSError:
             pass
-        self.proc.wait()
+        self._reap()
         self.discard()
+
+
+def _os_text(err: OSError) -> str:
+    """``/path/run.mcap: no space left on device``: the file and the system's words, lower case."""
+    text = (err.strerror or str(err)).lower()
+    return f"{err.filename}: {text}" if err.filename else text
 
 
 class WorkerRecorder:
@@ -430,7 +577,9 @@ class WorkerRecorder:
     The process starts when the recorder is built (it imports its libraries while the
     run is prepared), a new one for each later run, and is given up at its first
     failure: ``failed`` then says why and the recorder writes in this process instead,
-    or rebuilds its file from the trace at the end.
+    or rebuilds its file from the trace at the end (``note`` says so, for the run's
+    summary). A writer that cannot write its file (a full disk) is not rebuilt around:
+    its ``OSError`` is raised, as an in-process write would raise it.
     """
 
     #: ``"module:Class"`` that the writer process runs
@@ -438,14 +587,18 @@ class WorkerRecorder:
     process: bool
     worker: Worker | None
     failed: str | None
-    #: the writer refused the run after it had started (its DarcError): raised at the end, not rebuilt around
+    #: the writer refused the run after it had started (its DarcError), or could not write its file
+    #: (OSError): raised at the end, not rebuilt around
     refusal: Exception | None
+    #: what happened to this run's writer process, if anything did (the run's ``recording_notes``)
+    note: str | None
 
     def _init_worker(self, process: bool) -> None:
         self.process = process
         self.worker = None
         self.failed = None
         self.refusal = None
+        self.note = None
         self._spawn_worker()
 
     def _spawn_worker(self) -> None:
@@ -459,6 +612,7 @@ class WorkerRecorder:
                       ready: bool = False) -> bool:
         """Hand the run to the writer process (and wait until it is ``ready``); False: write here."""
         self.refusal = None
+        self.note = None
         self._spawn_worker()
         if self.worker is None:
             return False
@@ -467,7 +621,13 @@ class WorkerRecorder:
             if ready:
                 self.worker.ready()
             return True
-        except (OSError, WorkerError) as err:
+        except WorkerError as err:
+            if err.os_error is not None:  # its file cannot be written here either
+                self._drop_worker()
+                raise err.os_error from None
+            self._lose_worker(err)
+            return False
+        except OSError as err:
             self._lose_worker(err)
             return False
 
@@ -478,16 +638,20 @@ class WorkerRecorder:
         try:
             self.worker.send(rows, message)
         except WorkerError as err:
-            self._lose_worker(err)
+            if err.os_error is None:
+                self._lose_worker(err)  # finish() rebuilds the file from the trace
+                return
+            self.refusal = err.os_error  # the disk is full: rebuilding would fail the same way; the run stops
+            self._drop_worker()
+            raise err.os_error from None
         except DarcError as err:  # its setup failed after the run started: the run goes on, the file is lost
             self.refusal = err  # raised by _close_worker; not `failed`: a later run gets a writer process
-            self.worker.discard()
-            self.worker = None
+            self._drop_worker()
 
     def _close_worker(self, message: Any) -> bool:
         """Let the writer process finalize its file; False if there is none or it failed. The
-        writer's refusal of this run (its DarcError, now or in an earlier send) is raised instead:
-        rebuilding the file here would fail the same way."""
+        writer's refusal of this run (its DarcError or a write error, now or in an earlier send) is
+        raised instead: rebuilding the file here would fail the same way."""
         if self.refusal is not None:
             err, self.refusal = self.refusal, None
             raise err
@@ -498,7 +662,10 @@ class WorkerRecorder:
             worker.close(message)
             return True
         except WorkerError as err:
+            if err.os_error is not None:
+                raise err.os_error from None
             self.failed = str(err)
+            self.note = f"{err}; the file was rebuilt in this process from the trace"
             return False
 
     def _cancel_worker(self) -> None:
@@ -509,6 +676,10 @@ class WorkerRecorder:
 
     def _lose_worker(self, err: BaseException) -> None:
         self.failed = str(err)
+        self.note = f"{err}; the file was rebuilt in this process from the trace"
+        self._drop_worker()
+
+    def _drop_worker(self) -> None:
         if self.worker is not None:
             self.worker.discard()
             self.worker = None
@@ -547,11 +718,20 @@ def _worker_main() -> None:
     _, setup, path, fields, slots, slot_size = message
     from darc_cli.errors import DarcError
 
+    own_file = setup.get("path", "") if isinstance(setup, dict) else ""
+
+    def os_error(err: OSError) -> None:  # the parent reads this line (Worker._os_error) and does not rebuild
+        sys.stderr.write(f"{_OS_ERROR}{err.errno or 0}\t{err.filename or own_file}\t{err.strerror or err}\n")
+        sys.stderr.flush()
+
     try:
         handler = handler_class(setup)
     except DarcError as err:
         sys.stderr.write(f"{_USER_ERROR}{err}\n")
         sys.exit(2)
+    except OSError as err:
+        os_error(err)
+        sys.exit(1)
     orphaned = False  # the simulation died: keep reading to EOF, then finalize
     try:
         stdout.write(bytes([_READY]))
@@ -574,7 +754,11 @@ def _worker_main() -> None:
             for name, (offset, shape) in fields.items():
                 size = int(np.prod(shape, dtype=int))
                 arrays[name] = buf[slot, offset : offset + n * size].reshape(n, *shape)
-            handler.block(arrays, extra)
+            try:
+                handler.block(arrays, extra)
+            except OSError as err:
+                os_error(err)
+                raise
             if not orphaned:
                 try:
                     stdout.write(bytes([slot]))
@@ -582,4 +766,8 @@ def _worker_main() -> None:
                 except OSError:  # BrokenPipeError: nobody reads the acknowledgements any more
                     orphaned = True
     finally:  # always finalize the file: after "close", at EOF, or after an error (re-raised: exit code 1)
-        handler.close(message[1] if message is not None and message[0] == "close" else None)
+        try:
+            handler.close(message[1] if message is not None and message[0] == "close" else None)
+        except OSError as err:
+            os_error(err)
+            raise
