@@ -49,6 +49,11 @@ def user_errors(fn: F) -> F:
         except DarcError as err:
             err_console.print(f"[bold red]error:[/] {err}", highlight=False, soft_wrap=True)
             raise typer.Exit(err.exit_code) from None
+        except KeyboardInterrupt as stop:  # Ctrl-C, SIGTERM, SIGHUP (stops.Stopped): exit 128 + signal number
+            from darc_cli.stops import exit_code
+
+            err_console.print(str(stop) or "interrupted", highlight=False)
+            raise typer.Exit(exit_code(stop)) from None
         except OSError as err:  # an output path that cannot be written, a file that cannot be read, a full disk
             if err.filename:
                 line = f"cannot use {err.filename}: {err.strerror or err}; choose another path"
@@ -271,6 +276,8 @@ def simulate(
 
         record = record_run(prep, recorders, root=Path(out) if out else None, progress=progress)
     _print_metrics(record.summary, record.folder)
+    if record.signal is not None:  # stopped by Ctrl-C, SIGTERM, SIGHUP: the shell's 128 + signal number
+        raise typer.Exit(128 + record.signal)
     if record.summary["status"] != "complete":
         raise typer.Exit(1)
 
@@ -282,7 +289,7 @@ def runs_cmd(
     controller: Annotated[str | None, typer.Option("--controller", "-c", help="Only runs of this controller.")] = None,
     trajectory: Annotated[str | None, typer.Option("--trajectory", "-t", help="Only runs of this trajectory.")] = None,
     scenario: Annotated[str | None, typer.Option("--scenario", "-s", help="Only runs of this scenario.")] = None,
-    status: Annotated[str | None, typer.Option(help="complete | incomplete | running | unreadable")] = None,
+    status: Annotated[str | None, typer.Option(help="complete | incomplete | running | died | unreadable")] = None,
     root: Annotated[str | None, typer.Option("--root", help="Folder of run folders (default logs/).")] = None,
     limit: Annotated[int, typer.Option(help="Show at most this many (newest first).")] = 50,
 ) -> None:
@@ -313,6 +320,9 @@ def runs_cmd(
                       r.get("controller", ""), escape(str(r.get("trajectory", ""))), r.get("scenario", ""),
                       "" if rms is None else f"{rms:.4f}", r.get("status", ""))
     console.print(table)
+    for r in rows[:limit]:
+        if r.get("problem"):
+            err_console.print(f"[yellow]unreadable:[/] {escape(r['problem'])}", highlight=False, soft_wrap=True)
 
 
 @app.command()
@@ -345,7 +355,7 @@ def compare(
     plot_path, rrd_path = (_output(plot) if plot else None), (_output(rrd) if rrd else None)
     loaded = [load_run(r, Path(root) if root else None, salvage=salvage) for r in runs]
     base = loaded[0]
-    warnings = []
+    warnings = [r.note for r in loaded if r.note]
     robots = {r.summary.get("robot") for r in loaded}
     if len(robots) > 1:
         warnings.append(f"runs of different robots ({', '.join(sorted(map(str, robots)))}): joint signals are "
@@ -450,6 +460,8 @@ def replay(
     from darc_cli.recorders.rerun import write_rrd
 
     loaded = load_run(run, Path(root) if root else None, salvage=salvage)
+    if loaded.note:
+        err_console.print(f"[yellow]warning:[/] {escape(loaded.note)}", highlight=False, soft_wrap=True)
     out = _output(rrd) if rrd else loaded.folder / "replay.rrd"
     write_rrd(loaded.data, out)
     summary = dict(loaded.summary)
@@ -496,13 +508,24 @@ def export(
         console.print(f"wrote {path}")
 
 
+def _one_line_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                      line: str | None = None) -> str:
+    return f"warning: {message}\n"
+
+
 def main() -> None:
-    """Console-script entry point."""
+    """Entry point: SIGTERM and SIGHUP stop like Ctrl-C (a run is finalized), exit 128 + the signal number."""
+    import warnings
+
+    from darc_cli import stops
+
+    stops.install()
+    warnings.formatwarning = _one_line_warning  # a rebuilt recording, say: one line on stderr, not two
     try:
         app()
-    except KeyboardInterrupt:
-        err_console.print("interrupted")
-        sys.exit(130)
+    except KeyboardInterrupt as stop:
+        err_console.print(str(stop) or "interrupted", highlight=False)
+        sys.exit(stops.exit_code(stop))
 
 
 if __name__ == "__main__":

@@ -42,6 +42,7 @@ class LoadedRun:
     folder: Path
     data: RunData
     summary: dict[str, Any]
+    note: str | None = None  # something to tell the user about the run (it died: what was read)
 
     @property
     def run_id(self) -> str:
@@ -51,23 +52,45 @@ class LoadedRun:
 def load_run(ref: str, root: Path | None = None, *, salvage: bool = False) -> LoadedRun:
     """A run by id, unique id prefix or folder path, read from its MCAP (the source of truth).
 
-    ``salvage`` keeps what a damaged MCAP holds before the damage instead of refusing it.
+    ``salvage`` keeps what a damaged MCAP holds before the damage instead of refusing it. A run whose
+    process died (summary.json still says ``running``, the process is gone) is read as salvaged:
+    its summary then says ``died`` and ``note`` how far it got. A summary.json that is not a darc
+    summary is a :class:`DarcError` naming it; a missing one is replaced by the MCAP's copy.
     """
-    import json
-
     from darc_cli.recorders.mcap import read_mcap
-    from darc_cli.runs import SUMMARY, find_run
+    from darc_cli.runs import SUMMARY, find_run, read_summary, run_state
 
     folder = find_run(ref, root)
     mcap = folder / "run.mcap"
     if not mcap.exists():
         raise DarcError(f"run {folder.name} has no run.mcap", "it was recorded with --no-mcap; re-run it")
-    data = read_mcap(mcap, salvage=salvage)
-    try:
-        summary = json.loads((folder / SUMMARY).read_text())
-    except (OSError, ValueError):
-        summary = dict(data.summary)
-    return LoadedRun(folder, data, summary)
+    path = folder / SUMMARY
+    stored = read_summary(path) if path.exists() or path.is_symlink() else None
+    state = run_state(stored, path) if stored is not None else None
+    if state == "running" and not salvage:
+        try:
+            data = read_mcap(mcap)
+        except DarcError:
+            proc = _process_of(stored)
+            raise DarcError(f"run {folder.name} is still running (process {proc.get('pid', '?')} on "
+                            f"{proc.get('host', '?')})", "wait until it ends, or read what it wrote so far "
+                            "with --salvage") from None
+    else:
+        data = read_mcap(mcap, salvage=salvage or state == "died")
+    summary = stored if stored is not None else dict(data.summary)
+    note = None
+    if state == "died":
+        t_end = float(data.arrays["t"][-1]) if data.steps else 0.0
+        proc = _process_of(summary)
+        summary = summary | {"status": "died", "stop_reason": f"died at t ≈ {t_end:.3f} s", "steps": data.steps}
+        note = (f"run {folder.name} died at t ≈ {t_end:.3f} s (its process {proc.get('pid', '?')} on "
+                f"{proc.get('host', '?')} is gone); read {data.steps} steps from its run.mcap")
+    return LoadedRun(folder, data, summary, note)
+
+
+def _process_of(summary: dict[str, Any] | None) -> dict[str, Any]:
+    proc = (summary or {}).get("process")
+    return proc if isinstance(proc, dict) else {}
 
 
 def flat_metrics(summary: dict[str, Any]) -> dict[str, float]:
