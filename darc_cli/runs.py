@@ -32,7 +32,7 @@ from darc_cli.config import dump_toml
 from darc_cli.errors import DarcError
 from darc_cli.loop import Trace
 from darc_cli.recorders import Recorder, RunContext
-from darc_cli.recorders.rundata import set_hurry
+from darc_cli.recorders.rundata import as_os_error, set_hurry
 from darc_cli.simulation import Prepared, SimulationResult, simulate
 from darc_cli.stops import STOP_SIGNALS, ignored, stop_exception, stopped_how
 
@@ -327,7 +327,7 @@ def _run_in(folder: Path, run_id: str, config_toml: str, summary: dict[str, Any]
         summary |= _final_summary(result, trace, time.perf_counter() - started)
         write_failed: list[str] = []
         try:
-            _finish_all(recorders, marks, trace, summary, write_failed)
+            _finish_all(recorders, marks, trace, summary, write_failed, folder)
         finally:
             _close_summary(folder, summary, write_failed)
             if refused:
@@ -382,7 +382,7 @@ def _final_trace(prep: Prepared, result: SimulationResult | None, loop_trace: Tr
 
 
 def _finish_all(recorders: list[Recorder], marks: list[int], trace: Trace, summary: dict[str, Any],
-                write_failed: list[str] | None = None) -> None:
+                write_failed: list[str] | None = None, folder: Path | None = None) -> None:
     """Bring every recorder to the trace's last step (one may be behind the others if a write failed),
     then finish each, also after one of them failed; the first failure is raised at the end and
     noted in the summary (``recording_errors``). A writer process that was given up (it died, or
@@ -391,10 +391,11 @@ def _finish_all(recorders: list[Recorder], marks: list[int], trace: Trace, summa
     write_failed = [] if write_failed is None else write_failed
 
     def noted(rec: Recorder, err: Exception) -> None:
-        summary.setdefault("recording_errors", {})[rec.filename] = _error_text(err)
-        if isinstance(err, OSError):  # a file that could not be written: the run is incomplete (_close_summary)
+        written = as_os_error(err, folder / rec.filename if folder is not None else None)
+        summary.setdefault("recording_errors", {})[rec.filename] = _error_text(written or err)
+        if written is not None:  # a file that could not be written: the run is incomplete (_close_summary)
             write_failed.append(rec.filename)
-        errors.append(err)
+        errors.append(written or err)
 
     for rec, mark in zip(recorders, marks, strict=True):
         if mark < trace.steps_done:

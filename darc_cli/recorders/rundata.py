@@ -36,6 +36,7 @@ __all__ = [
     "RunData",
     "Worker",
     "WorkerError",
+    "as_os_error",
     "block_events",
     "block_rows",
     "context_metadata",
@@ -565,6 +566,21 @@ class Worker:
         self.discard()
 
 
+_OS_ERROR_NUMBER = re.compile(r"\(os error (\d+)\)")
+
+
+def as_os_error(err: BaseException, path: str | Path | None) -> OSError | None:
+    """``err`` as the write error it is: an ``OSError``, or a library's error that carries one (the
+    Rerun SDK raises ``RuntimeError: … No space left on device (os error 28)``); None if it is not one."""
+    if isinstance(err, OSError):
+        return err
+    match = _OS_ERROR_NUMBER.search(str(err))
+    if match is None:
+        return None
+    code = int(match.group(1))
+    return OSError(code, os.strerror(code), str(path) if path else None)
+
+
 def _os_text(err: OSError) -> str:
     """``/path/run.mcap: no space left on device``: the file and the system's words, lower case."""
     text = (err.strerror or str(err)).lower()
@@ -720,7 +736,9 @@ def _worker_main() -> None:
 
     own_file = setup.get("path", "") if isinstance(setup, dict) else ""
 
-    def os_error(err: OSError) -> None:  # the parent reads this line (Worker._os_error) and does not rebuild
+    def os_error(err: BaseException) -> None:  # the parent reads this line (Worker._os_error) and does not rebuild
+        if not isinstance(err, OSError):
+            err = as_os_error(err, own_file)
         sys.stderr.write(f"{_OS_ERROR}{err.errno or 0}\t{err.filename or own_file}\t{err.strerror or err}\n")
         sys.stderr.flush()
 
@@ -729,7 +747,9 @@ def _worker_main() -> None:
     except DarcError as err:
         sys.stderr.write(f"{_USER_ERROR}{err}\n")
         sys.exit(2)
-    except OSError as err:
+    except Exception as err:
+        if as_os_error(err, own_file) is None:
+            raise
         os_error(err)
         sys.exit(1)
     orphaned = False  # the simulation died: keep reading to EOF, then finalize
@@ -756,8 +776,9 @@ def _worker_main() -> None:
                 arrays[name] = buf[slot, offset : offset + n * size].reshape(n, *shape)
             try:
                 handler.block(arrays, extra)
-            except OSError as err:
-                os_error(err)
+            except Exception as err:
+                if as_os_error(err, own_file) is not None:
+                    os_error(err)
                 raise
             if not orphaned:
                 try:
@@ -768,6 +789,7 @@ def _worker_main() -> None:
     finally:  # always finalize the file: after "close", at EOF, or after an error (re-raised: exit code 1)
         try:
             handler.close(message[1] if message is not None and message[0] == "close" else None)
-        except OSError as err:
-            os_error(err)
+        except Exception as err:
+            if as_os_error(err, own_file) is not None:
+                os_error(err)
             raise
