@@ -1,8 +1,9 @@
 """``python -m darc_cli`` and the ``darc`` console script.
 
-The CLI's imports (Typer, Rich, NumPy: ≈ 0.3 s) happen inside the guard, so a Ctrl-C,
-SIGTERM or SIGHUP while they load exits with the usual code (130, 143, 129) and one
-word instead of a traceback.
+The CLI's imports (Typer, Rich, NumPy: ≈ 0.3 s) happen with stop signals deferred, so a
+Ctrl-C, SIGTERM or SIGHUP while they load exits, once they are done, with the usual
+code (130, 143, 129) and one line instead of a traceback (a signal raised inside a
+library's import can surface as another error: numpy's ImportError).
 """
 
 from __future__ import annotations
@@ -14,12 +15,15 @@ def main() -> None:
     """Console-script entry point (``darc = "darc_cli.__main__:main"``)."""
     from darc_cli import stops
 
-    stops.install()
+    stops.defer()
     try:
         from darc_cli.cli import main as cli_main
-    except KeyboardInterrupt as stop:
-        sys.stderr.write(f"{str(stop) or 'interrupted'}\n")
-        raise SystemExit(stops.exit_code(stop)) from None
+    except BaseException:
+        if stops.received is None:
+            raise
+    if stops.received is not None:
+        sys.stderr.write(f"{stops.stopped_how(stops.received)}\n")
+        raise SystemExit(128 + stops.received)
     cli_main()
 
 

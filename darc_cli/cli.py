@@ -61,6 +61,13 @@ def user_errors(fn: F) -> F:
                 line = f"the system refused: {err.strerror or err}; free disk space or memory and retry"
             err_console.print(f"[bold red]error:[/] {line}", highlight=False, soft_wrap=True)
             raise typer.Exit(DarcError.exit_code) from None
+        except Exception:  # after a stop signal (an import it cut short fails as ImportError): that stop
+            from darc_cli import stops
+
+            if stops.received is None:
+                raise
+            err_console.print(stops.stopped_how(stops.received), highlight=False)
+            raise typer.Exit(128 + stops.received) from None
 
     return wrapper  # type: ignore[return-value]
 
@@ -515,6 +522,7 @@ def _one_line_warning(message: Warning | str, category: type[Warning], filename:
 
 def main() -> None:
     """Entry point: SIGTERM and SIGHUP stop like Ctrl-C (a run is finalized), exit 128 + the signal number."""
+    import signal
     import warnings
 
     from darc_cli import stops
@@ -523,9 +531,19 @@ def main() -> None:
     warnings.formatwarning = _one_line_warning  # a rebuilt recording, say: one line on stderr, not two
     try:
         app()
+    except SystemExit as done:  # Typer turns a KeyboardInterrupt outside a command into exit 130, whatever stopped it
+        if done.code == 130 and stops.received not in (None, signal.SIGINT):
+            err_console.print(stops.stopped_how(stops.received), highlight=False)
+            sys.exit(128 + (stops.received or 0))
+        raise
     except KeyboardInterrupt as stop:
         err_console.print(str(stop) or "interrupted", highlight=False)
         sys.exit(stops.exit_code(stop))
+    except Exception:  # after a stop signal, whatever it cut short: that stop, not a traceback
+        if stops.received is None:
+            raise
+        err_console.print(stops.stopped_how(stops.received), highlight=False)
+        sys.exit(128 + stops.received)
 
 
 if __name__ == "__main__":

@@ -13,12 +13,25 @@ from __future__ import annotations
 import signal
 from typing import Any
 
-__all__ = ["STOP_SIGNALS", "Stopped", "exit_code", "ignored", "install", "stop_exception", "stopped_how"]
+__all__ = ["STOP_SIGNALS", "Stopped", "defer", "exit_code", "ignored", "install", "note", "received",
+           "stop_exception", "stopped_how"]
 
 #: The signals that stop a run cleanly (SIGHUP does not exist on Windows).
 STOP_SIGNALS: tuple[int, ...] = tuple(
     s for s in (signal.SIGINT, getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)) if s is not None
 )
+
+
+#: The first stop signal this process received (None: none yet). Whatever fails after it (an import
+#: that a signal cut short raises ImportError, say) is reported as that stop, not as a traceback.
+received: int | None = None
+
+
+def note(signum: int) -> None:
+    """Remember the first stop signal (every darc handler calls this)."""
+    global received
+    if received is None:
+        received = signum
 
 
 class Stopped(KeyboardInterrupt):
@@ -45,13 +58,30 @@ def exit_code(stop: BaseException) -> int:
 
 
 def _raise(signum: int, frame: Any) -> None:
-    raise Stopped(signum)
+    note(signum)
+    raise stop_exception(signum)
+
+
+def _remember(signum: int, frame: Any) -> None:
+    note(signum)
+
+
+def defer() -> None:
+    """Stop signals only noted from now on (:data:`received`), not raised: while modules are imported
+    a ``KeyboardInterrupt`` can surface as another error from inside a library (numpy raises
+    ImportError), so the console script checks :data:`received` once its imports are done."""
+    for signum in STOP_SIGNALS:
+        if not ignored(signum):
+            try:
+                signal.signal(signum, _remember)
+            except (ValueError, OSError):  # not the main thread
+                pass
 
 
 def install() -> None:
-    """SIGTERM and SIGHUP raise :class:`Stopped` from now on (Ctrl-C already raises ``KeyboardInterrupt``)."""
+    """SIGTERM and SIGHUP raise :class:`Stopped` from now on, Ctrl-C ``KeyboardInterrupt`` (noted, both)."""
     for signum in STOP_SIGNALS:
-        if signum != signal.SIGINT and not ignored(signum):
+        if not ignored(signum):
             try:
                 signal.signal(signum, _raise)
             except (ValueError, OSError):  # not the main thread

@@ -111,7 +111,11 @@ def test_signals_during_start_up_never_leave_a_running_folder(tmp_path: Path) ->
         assert "Traceback" not in err, err
         if proc.returncode == 0:  # it was done before the signal came
             continue
+        if proc.returncode == -signal.SIGTERM:  # Python itself was still starting: nothing was made
+            assert not root.exists() or not any(root.iterdir())
+            continue
         assert proc.returncode == 143, out + err
+        assert len(err.strip().splitlines()) == 1, err
         for folder in root.iterdir() if root.exists() else ():
             summary = read_summary(folder / "summary.json")
             assert summary["status"] == "incomplete" and summary["stop_reason"].startswith("terminated by SIGTERM")
@@ -218,6 +222,20 @@ def test_a_full_disk_ends_the_run_incomplete_and_says_which_file(small_disk: Pat
         assert not data.complete
 
 
+def fill_up(filler: Path) -> None:
+    """Write zeros to ``filler`` until its disk is full (down to the last byte)."""
+    fd = os.open(filler, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+    try:
+        for size in (1 << 16, 512, 1):
+            try:
+                while True:
+                    os.write(fd, bytes(size))
+            except OSError:
+                pass
+    finally:
+        os.close(fd)
+
+
 def test_a_summary_that_does_not_fit_leaves_the_old_one_whole(small_disk: Path) -> None:
     """summary.json is written beside and renamed over: on a full disk the old file stays byte for byte,
     no temporary file is left; with the spare room a run keeps, the new one is written."""
@@ -227,25 +245,13 @@ def test_a_summary_that_does_not_fit_leaves_the_old_one_whole(small_disk: Path) 
     runs._write_json(path, {"status": "running", "note": "old"})
     before = path.read_bytes()
     filler = small_disk / "filler"
-    with open(filler, "wb") as out:
-        try:
-            while True:
-                out.write(bytes(4096))
-                out.flush()
-        except OSError:
-            pass
+    fill_up(filler)
     with pytest.raises(OSError):
         runs._write_json(path, {"status": "complete", "text": "x" * 100_000})
     assert path.read_bytes() == before and sorted(p.name for p in folder.iterdir()) == ["summary.json"]
     filler.unlink()
     runs._keep_reserve(folder)
-    with open(filler, "wb") as out:  # full again, the reserve kept
-        try:
-            while True:
-                out.write(bytes(4096))
-                out.flush()
-        except OSError:
-            pass
+    fill_up(filler)  # full again, the reserve kept
     runs._write_json(path, {"status": "complete", "text": "y" * 20_000})
     assert json.loads(path.read_text())["status"] == "complete"
     assert sorted(p.name for p in folder.iterdir()) == ["summary.json"]
@@ -311,7 +317,7 @@ def test_a_killed_run_is_died_not_running(tmp_path: Path, writer_too: bool) -> N
     assert f"died at t ≈ {data.arrays['t'][-1]:.3f} s" in replay.output
     assert f"read {data.steps} steps" in replay.output
     compare = runner.invoke(app, ["compare", str(folder), str(folder), "--json"], terminal_width=250)
-    assert compare.exit_code == 0 and "died at t ≈" in compare.output
+    assert compare.exit_code == 0 and "died at t" in json.loads(compare.output)["warnings"][0]
 
 
 def test_running_means_this_very_process_on_this_host(tmp_path: Path) -> None:
