@@ -282,10 +282,11 @@ def killed_run(root: Path, *, writer_too: bool) -> Path:
     writer = int(proc.stdout.readline().split()[1])
     for line in proc.stdout:
         if int(line) >= 2000:
-            if writer_too:
-                os.kill(writer, signal.SIGKILL)
-            proc.kill()
             break
+    wait_for_chunks(root, size=1_000_000)  # the writer has written its first chunk
+    if writer_too:
+        os.kill(writer, signal.SIGKILL)
+    proc.kill()
     proc.wait(timeout=60)
     folder = only_run(root)
     deadline = time.monotonic() + 60
