@@ -304,7 +304,8 @@ def test_a_killed_run_is_died_not_running(tmp_path: Path, writer_too: bool) -> N
     """SIGKILL: summary.json still says running, but `runs` shows `died` (and filters on it), replay and
     compare read what the MCAP holds and say how far it got."""
     folder = killed_run(tmp_path, writer_too=writer_too)
-    assert json.loads((folder / "summary.json").read_text())["status"] == "running"
+    stored = json.loads((folder / "summary.json").read_text())
+    assert stored["status"] == "running" and stored["process"]["host"] == socket.gethostname()
     listed = runner.invoke(app, ["runs", "--root", str(tmp_path)], terminal_width=250)
     assert listed.exit_code == 0 and "died" in listed.output and "running" not in listed.output
     died = runner.invoke(app, ["runs", "--root", str(tmp_path), "--status", "died"], terminal_width=250)
@@ -414,18 +415,21 @@ def test_a_stopped_writer_is_abandoned_and_its_file_rebuilt(tmp_path: Path, monk
     monkeypatch.setenv("DARC_WRITER_TIMEOUT", "1.5")
     recorders = [McapRecorder(), RerunRecorder()]
     target = next(r for r in recorders if r.filename == stalled)
-    assert target.worker is not None
-    pid = target.worker.proc.pid
+    worker = target.worker
+    assert worker is not None
+    pid = worker.proc.pid
+    stopped = []
 
     def stop_it(done: int, total: int) -> None:
-        if done == 2000:
+        if done >= 2000 and worker.is_ready and not stopped:  # once it writes (not while it imports Rerun)
             os.kill(pid, signal.SIGSTOP)
+            stopped.append(done)
 
     prep = prepare({"robot": "ur5", "scenario": "payload", "duration": 12.0})
     started = time.monotonic()
     with pytest.warns(UserWarning, match="no progress"):
         record = record_run(prep, recorders, root=tmp_path, progress=stop_it)
-    assert time.monotonic() - started < 120
+    assert time.monotonic() - started < 120 and stopped
     assert record.summary["status"] == "complete" and record.summary["steps"] == 12000
     assert re.search(r"no progress for [\d.]+ s\); it was killed; the file was rebuilt",
                      record.summary["recording_notes"][stalled])
