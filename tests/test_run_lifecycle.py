@@ -143,6 +143,32 @@ def test_a_signal_while_the_folder_is_made_is_raised_once_it_is_finalized(tmp_pa
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the guard put the default back
 
 
+class _TerminatedInFinish:
+    """A recorder that receives SIGTERM while the folder is finalized (in its finish)."""
+
+    filename = "rows.txt"
+
+    def start(self, ctx) -> None:  # type: ignore[no-untyped-def]
+        self.folder = ctx.folder
+
+    def write(self, trace, start: int, stop: int) -> None:  # type: ignore[no-untyped-def]
+        pass
+
+    def finish(self, trace, summary) -> None:  # type: ignore[no-untyped-def]
+        signal.raise_signal(signal.SIGTERM)
+        (self.folder / self.filename).write_text(str(trace.steps_done))
+
+
+def test_a_signal_during_the_final_write_is_ignored(tmp_path: Path) -> None:
+    """SIGTERM while the files are finalized: ignored, every file is finished and the summary is whole."""
+    prep = prepare({"robot": "ur5", "duration": 2.0})
+    record = record_run(prep, [_TerminatedInFinish(), McapRecorder()], root=tmp_path)
+    assert record.signal is None and record.summary["status"] == "complete"
+    summary = read_summary(record.folder / "summary.json")
+    assert summary["steps"] == 2000 and summary["files"] == ["config.toml", "summary.json", "rows.txt", "run.mcap"]
+    assert (record.folder / "rows.txt").read_text() == "2000" and read_mcap(record.folder / "run.mcap").steps == 2000
+
+
 STARTUP = """
 import builtins, signal, sys
 SIG = getattr(signal, sys.argv[1])
