@@ -62,11 +62,14 @@ def load_run(ref: str, root: Path | None = None, *, salvage: bool = False) -> Lo
 
     folder = find_run(ref, root)
     mcap = folder / "run.mcap"
-    if not mcap.exists():
-        raise DarcError(f"run {folder.name} has no run.mcap", "it was recorded with --no-mcap; re-run it")
     path = folder / SUMMARY
     stored = read_summary(path) if path.exists() or path.is_symlink() else None
     state = run_state(stored, path) if stored is not None else None
+    if not mcap.exists():
+        if state in ("running", "died"):
+            raise DarcError(f"run {folder.name} is {state} and has no run.mcap yet",
+                            "nothing of it was recorded; re-run it" if state == "died" else "wait until it ends")
+        raise DarcError(f"run {folder.name} has no run.mcap", "it was recorded with --no-mcap; re-run it")
     if state == "running" and not salvage:
         try:
             data = read_mcap(mcap)

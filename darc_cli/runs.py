@@ -233,8 +233,10 @@ def _create_folder(prep: Prepared, root: Path, recorders: list[Recorder]) -> tup
         }
         _keep_reserve(folder)
         _write_json(folder / SUMMARY, summary)
-    except BaseException:  # nothing ran: a folder without its summary would be neither a run nor gone
+    except BaseException as err:  # nothing ran: a folder without its summary would be neither a run nor gone
         shutil.rmtree(folder, ignore_errors=True)
+        if isinstance(err, OSError) and err.errno is not None and not err.filename:  # name where (a write's error)
+            raise OSError(err.errno, err.strerror, str(folder)) from None
         raise
     return run_id, folder, config_toml, summary
 

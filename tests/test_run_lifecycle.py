@@ -348,6 +348,27 @@ def test_a_killed_run_is_died_not_running(tmp_path: Path, writer_too: bool) -> N
     assert compare.exit_code == 0 and "died at t" in json.loads(compare.output)["warnings"][0]
 
 
+def test_a_run_still_running_is_refused_until_salvaged(tmp_path: Path) -> None:
+    """replay of a run whose process is alive and writing: one line saying it is still running; --salvage
+    reads what it wrote so far."""
+    proc = subprocess.Popen([sys.executable, "-c", KILLED, str(tmp_path)], stdout=subprocess.PIPE, text=True,
+                            env=ENV)
+    try:
+        assert proc.stdout is not None
+        proc.stdout.readline()
+        wait_for_chunks(tmp_path, size=1_000_000)
+        folder = only_run(tmp_path)
+        rrd = str(tmp_path / "replay.rrd")
+        one_line_error(runner.invoke(app, ["replay", str(folder), "--rrd", rrd]), "is still running",
+                       f"process {proc.pid}")
+        assert [r["status"] for r in runs.list_runs(tmp_path)] == ["running"]
+        salvaged = runner.invoke(app, ["replay", str(folder), "--rrd", rrd, "--salvage"], terminal_width=250)
+        assert salvaged.exit_code == 0, salvaged.output
+    finally:
+        proc.kill()
+        proc.wait()
+
+
 def test_running_means_this_very_process_on_this_host(tmp_path: Path) -> None:
     """`running` only while the pid lives with the start time recorded; another host: a fresh heartbeat."""
     path = tmp_path / "summary.json"
