@@ -282,7 +282,11 @@ def simulate(
             bar.update(task, completed=done, sim=f"t = {done * cfg.dt:6.2f} / {cfg.duration:g} s")
 
         record = record_run(prep, recorders, root=Path(out) if out else None, progress=progress)
-    _print_metrics(record.summary, record.folder)
+    try:
+        _print_metrics(record.summary, record.folder)
+    except OSError:  # the terminal that was closed (SIGHUP) cannot show it; the folder says it all
+        if record.signal is None:
+            raise
     if record.signal is not None:  # stopped by Ctrl-C, SIGTERM, SIGHUP: the shell's 128 + signal number
         raise typer.Exit(128 + record.signal)
     if record.summary["status"] != "complete":

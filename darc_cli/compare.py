@@ -80,7 +80,11 @@ def load_run(ref: str, root: Path | None = None, *, salvage: bool = False) -> Lo
                             "with --salvage") from None
     else:
         data = read_mcap(mcap, salvage=salvage or state == "died")
-    summary = stored if stored is not None else dict(data.summary)
+    if stored is None:  # the MCAP's copy, if it is a summary (a damaged file may hold anything)
+        from darc_cli.runs import summary_problem
+
+        stored = dict(data.summary) if summary_problem(data.summary) is None else {}
+    summary = stored
     note = None
     if state == "died":
         t_end = float(data.arrays["t"][-1]) if data.steps else 0.0

@@ -36,7 +36,8 @@ from darc_cli.recorders.rundata import as_os_error, set_hurry
 from darc_cli.simulation import Prepared, SimulationResult, simulate
 from darc_cli.stops import STOP_SIGNALS, ignored, stop_exception, stopped_how
 
-__all__ = ["RunRecord", "find_run", "list_runs", "logs_dir", "read_summary", "record_run", "run_state", "versions"]
+__all__ = ["RunRecord", "find_run", "list_runs", "logs_dir", "read_summary", "record_run", "run_state",
+           "summary_problem", "versions"]
 
 SUMMARY = "summary.json"
 CONFIG = "config.toml"
@@ -519,7 +520,7 @@ def _is_number(x: Any) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool)
 
 
-def _summary_problem(data: Any) -> str | None:
+def summary_problem(data: Any) -> str | None:
     """What is wrong with a parsed summary.json, in a few words; None if it is a darc summary."""
     if not isinstance(data, dict):
         return f"it holds {type(data).__name__ if data is not None else 'null'}, not a JSON object"
@@ -564,7 +565,7 @@ def read_summary(path: Path) -> dict[str, Any]:
         data = json.loads(text)
     except ValueError as err:  # JSONDecodeError: cut short, or not JSON at all
         raise DarcError(f"{path} is not valid JSON ({err})", fix) from None
-    problem = _summary_problem(data)
+    problem = summary_problem(data)
     if problem is not None:
         raise DarcError(f"{path} is not a darc run summary: {problem}", fix)
     return data
