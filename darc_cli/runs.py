@@ -5,7 +5,12 @@
 reproduces the run), ``summary.json`` (metrics, versions, seed, wall time,
 stop reason, status) and one file per recorder. A folder is never
 overwritten; ``summary.json`` is written first with status ``running`` and
-rewritten at the end, so a folder always says what state it is in.
+rewritten at the end (always to a temporary file renamed over it, with room kept
+in reserve for a full disk), so a folder always says what state it is in. It also
+names the process writing the folder (pid, host, start time) and its mtime is
+touched every few seconds: a ``running`` folder whose process is gone reads as
+``died`` (:func:`run_state`). Ctrl-C, SIGTERM and SIGHUP stop a run alike
+(:class:`_CtrlC`); a file that could not be written makes the run ``incomplete``.
 """
 
 from __future__ import annotations
