@@ -281,7 +281,16 @@ def simulate(
         def progress(done: int, total: int) -> None:
             bar.update(task, completed=done, sim=f"t = {done * cfg.dt:6.2f} / {cfg.duration:g} s")
 
-        record = record_run(prep, recorders, root=Path(out) if out else None, progress=progress)
+        try:
+            record = record_run(prep, recorders, root=Path(out) if out else None, progress=progress)
+        except OSError as err:  # a full disk, say: summary.json says what was kept and which file failed
+            if err.errno is None:
+                raise
+            where = f"{err.filename}: " if err.filename else ""
+            kept = err.filename and (Path(err.filename).parent / "summary.json").is_file()
+            raise DarcError(f"recording failed: {where}{(err.strerror or str(err)).lower()}",
+                            "free disk space or choose another --out" + (
+                                " (the run folder's summary.json says what was kept)" if kept else "")) from None
     try:
         _print_metrics(record.summary, record.folder)
     except OSError:  # the terminal that was closed (SIGHUP) cannot show it; the folder says it all
