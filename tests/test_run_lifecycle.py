@@ -117,8 +117,9 @@ def test_signals_during_start_up_never_leave_a_running_folder(tmp_path: Path) ->
         assert proc.returncode == 143, out + err
         assert len(err.strip().splitlines()) == 1, err
         for folder in root.iterdir() if root.exists() else ():
-            summary = read_summary(folder / "summary.json")
-            assert summary["status"] == "incomplete" and summary["stop_reason"].startswith("terminated by SIGTERM")
+            summary = read_summary(folder / "summary.json")  # (complete: the signal came while it printed)
+            assert summary["status"] == "complete" or summary["stop_reason"].startswith("terminated by SIGTERM")
+            assert run_state(summary, folder / "summary.json") != "running"
             assert not (folder / ".summary.reserve").exists()
 
 
