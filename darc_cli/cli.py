@@ -61,10 +61,10 @@ def user_errors(fn: F) -> F:
                 line = f"the system refused: {err.strerror or err}; free disk space or memory and retry"
             err_console.print(f"[bold red]error:[/] {line}", highlight=False, soft_wrap=True)
             raise typer.Exit(DarcError.exit_code) from None
-        except Exception:  # after a stop signal (an import it cut short fails as ImportError): that stop
+        except Exception as err:  # after a stop signal (an import it cut short fails as ImportError): that stop
             from darc_cli import stops
 
-            if stops.received is None:
+            if stops.received is None or isinstance(err, typer.Exit):
                 raise
             err_console.print(stops.stopped_how(stops.received), highlight=False)
             raise typer.Exit(128 + stops.received) from None
