@@ -166,6 +166,13 @@ ControllerOpt = Annotated[
 ]
 
 
+#: the flag that sets each config key: a flag's error names the flag, in the user's words
+FLAG_NAMES = {"robot": "--robot", "controller.kind": "--controller", "trajectory": "--trajectory",
+              "scenario": "--scenario", "controller.parameters": "--parameters", "duration": "--duration",
+              "rate": "--rate", "seed": "--seed", "urdf": "--urdf", "ee_frame": "--ee-frame",
+              "controller.gravity_compensation": "--gravity/--no-gravity", "plant.engine": "--plant"}
+
+
 def _overrides(**flags: Any) -> dict[str, Any]:
     """CLI flags that were given, as a nested config dict (unset flags leave the config alone)."""
     nested = {"controller": "kind", "parameters": "parameters", "gravity": "gravity_compensation"}
@@ -175,6 +182,8 @@ def _overrides(**flags: Any) -> dict[str, Any]:
             continue
         if key in nested:
             out.setdefault("controller", {})[nested[key]] = value
+        elif key == "plant":  # --plant names the engine
+            out.setdefault("plant", {})["engine"] = value
         else:
             out[key] = value
     return out
@@ -234,6 +243,8 @@ def simulate(
     seed: Annotated[int | None, typer.Option(help="Seed of every random source (default 0).")] = None,
     gravity: Annotated[bool | None, typer.Option(
         "--gravity/--no-gravity", help="pd: nominal gravity compensation G_x (default on).")] = None,
+    plant: Annotated[str | None, typer.Option(
+        "--plant", help="Plant engine: pinocchio | mujoco (default pinocchio).")] = None,
     config: Annotated[str | None, typer.Option("--config", help="A config TOML (e.g. a run's config.toml).")] = None,
     out: Annotated[str | None, typer.Option("--out", help="Folder for the run folder (default logs/).")] = None,
     urdf: UrdfOpt = None,
@@ -264,8 +275,8 @@ def simulate(
 
     overrides = _overrides(robot=robot, controller=controller, trajectory=trajectory, scenario=scenario,
                            parameters=parameters, duration=duration, rate=rate, seed=seed, urdf=urdf,
-                           ee_frame=ee_frame, gravity=gravity)
-    cfg, loaded_robot = resolve_config(config, overrides)
+                           ee_frame=ee_frame, gravity=gravity, plant=plant)
+    cfg, loaded_robot = resolve_config(config, overrides, flag_names=FLAG_NAMES)
     recorders: list[Any] = []  # before prepare(): their writer processes start up meanwhile
     if mcap:
         recorders.append(McapRecorder(decimate=decimate))
@@ -476,7 +487,7 @@ def replay(
     import subprocess
     from pathlib import Path
 
-    from darc_cli.compare import load_run
+    from darc_cli.compare import load_run, salvage_note
     from darc_cli.recorders.rerun import write_rrd
 
     loaded = load_run(run, Path(root) if root else None, salvage=salvage)
@@ -484,6 +495,12 @@ def replay(
         err_console.print(f"[yellow]warning:[/] {escape(loaded.note)}", highlight=False, soft_wrap=True)
     out = _output(rrd) if rrd else loaded.folder / "replay.rrd"
     write_rrd(loaded.data, out)
+    note = salvage_note(loaded)
+    if note is not None:  # the stored summary and metrics describe the whole run, not what was recovered
+        console.print(f"[yellow]{escape(note)}[/]", soft_wrap=True)
+        console.print(f"run folder: {escape(str(loaded.folder))}", soft_wrap=True)
+        console.print(f"recording: {escape(str(out))}", soft_wrap=True)
+        return
     summary = dict(loaded.summary)
     summary.setdefault("status", "complete" if loaded.data.completed else "incomplete")
     summary.setdefault("stop_reason", loaded.data.stop_reason)
@@ -513,12 +530,15 @@ def export(
     """Export a run's signals (from its MCAP) as CSV or Parquet, one column per scalar, for pandas/polars."""
     from pathlib import Path
 
-    from darc_cli.compare import load_run
+    from darc_cli.compare import load_run, salvage_note
     from darc_cli.export import export_csv, export_parquet
 
     if not csv and not parquet:
         raise DarcError("export needs a target", "pass --csv DIR and/or --parquet FILE")
     loaded = load_run(run, Path(root) if root else None, salvage=salvage)
+    note = salvage_note(loaded)
+    if note is not None:
+        console.print(f"[yellow]{escape(note)}[/]", soft_wrap=True)
     written = []
     if csv:
         written += export_csv(loaded.data, Path(csv))

@@ -33,6 +33,7 @@ __all__ = [
     "flat_metrics",
     "load_run",
     "plot_runs",
+    "salvage_note",
     "signal_diff",
 ]
 
@@ -52,7 +53,8 @@ class LoadedRun:
 def load_run(ref: str, root: Path | None = None, *, salvage: bool = False) -> LoadedRun:
     """A run by id, unique id prefix or folder path, read from its MCAP (the source of truth).
 
-    ``salvage`` keeps what a damaged MCAP holds before the damage instead of refusing it. A run whose
+    ``salvage`` keeps what a damaged MCAP holds before the damage instead of refusing it; recovering
+    no step at all is refused (there is nothing to replay, export or compare). A run whose
     process died (summary.json still says ``running``, the process is gone) is read as salvaged:
     its summary then says ``died`` and ``note`` how far it got. A summary.json that is not a darc
     summary is a :class:`DarcError` naming it; a missing one is replaced by the MCAP's copy.
@@ -80,6 +82,12 @@ def load_run(ref: str, root: Path | None = None, *, salvage: bool = False) -> Lo
                             "with --salvage") from None
     else:
         data = read_mcap(mcap, salvage=salvage or state == "died")
+    if not data.complete and data.steps == 0:
+        if state == "died":
+            raise DarcError(f"run {folder.name} died before its run.mcap held a step ({data.problem})",
+                            "nothing of it was recorded; re-run it")
+        raise DarcError(f"--salvage recovered 0 steps from {mcap}: {data.problem}",
+                        "nothing before the damage holds a step; re-run the simulation")
     if stored is None:  # the MCAP's copy, if it is a summary (a damaged file may hold anything)
         from darc_cli.runs import summary_problem
 
@@ -98,6 +106,20 @@ def load_run(ref: str, root: Path | None = None, *, salvage: bool = False) -> Lo
 def _process_of(summary: dict[str, Any] | None) -> dict[str, Any]:
     proc = (summary or {}).get("process")
     return proc if isinstance(proc, dict) else {}
+
+
+def salvage_note(run: LoadedRun) -> str | None:
+    """What a salvaged read recovered, e.g. ``salvaged: 734 of 1000 steps, up to t = 0.733 s (truncated: …)``;
+    ``None`` for a whole recording. The total is the run's own count (summary.json or the MCAP's), in
+    recorded rows (every ``decimate``-th control step)."""
+    data = run.data
+    if data.complete:
+        return None
+    steps = run.summary.get("steps", data.summary.get("steps")) if isinstance(run.summary, dict) else None
+    total = -(-steps // data.decimate) if isinstance(steps, int) and not isinstance(steps, bool) else None
+    of = f" of {total}" if total is not None and total >= data.steps else ""
+    end = float(data.arrays["t"][-1]) if data.steps else 0.0
+    return f"salvaged: {data.steps}{of} steps, up to t = {end:.3f} s ({data.problem})"
 
 
 def flat_metrics(summary: dict[str, Any]) -> dict[str, float]:
