@@ -88,6 +88,11 @@ def user_errors(fn: F) -> F:
         except DarcError as err:
             err_console.print(f"[bold red]error:[/] {escape(str(err))}", soft_wrap=True)
             raise typer.Exit(err.exit_code) from None
+        except KeyboardInterrupt as stop:  # Ctrl-C, SIGTERM, SIGHUP (stops.Stopped): exit 128 + signal number
+            from darc_cli.stops import exit_code
+
+            err_console.print(str(stop) or "interrupted", highlight=False)
+            raise typer.Exit(exit_code(stop)) from None
         except OSError as err:  # an output path that cannot be written, a file that cannot be read, a full disk
             if err.filename:
                 line = f"cannot use {err.filename}: {err.strerror or err}; choose another path"
@@ -95,6 +100,13 @@ def user_errors(fn: F) -> F:
                 line = f"the system refused: {err.strerror or err}; free disk space or memory and retry"
             err_console.print(f"[bold red]error:[/] {escape(line)}", soft_wrap=True)
             raise typer.Exit(DarcError.exit_code) from None
+        except Exception as err:  # after a stop signal (an import it cut short fails as ImportError): that stop
+            from darc_cli import stops
+
+            if stops.received is None or isinstance(err, typer.Exit):
+                raise
+            err_console.print(stops.stopped_how(stops.received), highlight=False)
+            raise typer.Exit(128 + stops.received) from None
 
     return wrapper  # type: ignore[return-value]
 
@@ -333,8 +345,23 @@ def simulate(
         def progress(done: int, total: int) -> None:
             bar.update(task, completed=done, sim=f"t = {done * cfg.dt:6.2f} / {cfg.duration:g} s")
 
-        record = record_run(prep, recorders, root=Path(out) if out is not None else None, progress=progress)
-    _print_metrics(record.summary, record.folder)
+        try:
+            record = record_run(prep, recorders, root=Path(out) if out is not None else None, progress=progress)
+        except OSError as err:  # a full disk, say: summary.json says what was kept and which file failed
+            if err.errno is None:
+                raise
+            where = f"{err.filename}: " if err.filename else ""
+            kept = err.filename and (Path(err.filename).parent / "summary.json").is_file()
+            raise DarcError(f"recording failed: {where}{(err.strerror or str(err)).lower()}",
+                            "free disk space or choose another --out" + (
+                                " (the run folder's summary.json says what was kept)" if kept else "")) from None
+    try:
+        _print_metrics(record.summary, record.folder)
+    except OSError:  # the terminal that was closed (SIGHUP) cannot show it; the folder says it all
+        if record.signal is None:
+            raise
+    if record.signal is not None:  # stopped by Ctrl-C, SIGTERM, SIGHUP: the shell's 128 + signal number
+        raise typer.Exit(128 + record.signal)
     if record.summary["status"] != "complete":
         raise typer.Exit(1)
 
@@ -346,7 +373,7 @@ def runs_cmd(
     controller: Annotated[str | None, typer.Option("--controller", "-c", help="Only runs of this controller.")] = None,
     trajectory: Annotated[str | None, typer.Option("--trajectory", "-t", help="Only runs of this trajectory.")] = None,
     scenario: Annotated[str | None, typer.Option("--scenario", "-s", help="Only runs of this scenario.")] = None,
-    status: Annotated[str | None, typer.Option(help="complete | incomplete | running | unreadable")] = None,
+    status: Annotated[str | None, typer.Option(help="complete | incomplete | running | died | unreadable")] = None,
     root: Annotated[str | None, typer.Option("--root", help="Folder of run folders (default logs/).")] = None,
     limit: Annotated[int, typer.Option(help="Show at most this many (newest first).")] = 50,
 ) -> None:
@@ -379,6 +406,9 @@ def runs_cmd(
             r.get("controller", ""), r.get("trajectory", ""), r.get("scenario", ""),
             "" if rms is None else f"{rms:.4f}", r.get("status", ""))))
     console.print(table)
+    for r in rows[:limit]:
+        if r.get("problem"):
+            err_console.print(f"[yellow]unreadable:[/] {escape(r['problem'])}", highlight=False, soft_wrap=True)
 
 
 @app.command()
@@ -438,7 +468,7 @@ def compare(
             raise DarcError(f"run {r.run_id} has no recorded steps: there is nothing to compare",
                             "compare runs that recorded at least one step (see `darc runs`)")
     base = loaded[0]
-    warnings = []
+    warnings = [r.note for r in loaded if r.note]
     robots = {r.summary.get("robot") for r in loaded}
     if len(robots) > 1:
         warnings.append(f"runs of different robots ({', '.join(sorted(map(str, robots)))}): joint signals are "
@@ -606,6 +636,8 @@ def replay(
     from darc_cli.recorders.rerun import write_rrd
 
     loaded = load_run(run, Path(root) if root is not None else None, salvage=salvage)
+    if loaded.note:
+        err_console.print(f"[yellow]warning:[/] {escape(loaded.note)}", highlight=False, soft_wrap=True)
     out = out or output_file(str(loaded.folder / "replay.rrd"), "the default --rrd")
     _rerun_write(lambda: write_rrd(loaded.data, out), out)
     note = salvage_note(loaded)
@@ -677,16 +709,37 @@ def export(
         console.print(f"wrote {escape(str(path))}", soft_wrap=True)
 
 
+def _one_line_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                      line: str | None = None) -> str:
+    return f"warning: {message}\n"
+
+
 def main() -> None:
-    """Console-script entry point."""
+    """Entry point: SIGTERM and SIGHUP stop like Ctrl-C (a run is finalized), exit 128 + the signal number."""
+    import signal
+    import warnings
+
+    from darc_cli import stops
     from darc_cli.terminal import ascii_fallback
 
     ascii_fallback()  # before anything is printed: a terminal without Unicode gets ASCII, not a crash
+    stops.install()
+    warnings.formatwarning = _one_line_warning  # a rebuilt recording, say: one line on stderr, not two
     try:
         app()
-    except KeyboardInterrupt:
-        err_console.print("interrupted")
-        sys.exit(130)
+    except SystemExit as done:  # Typer turns a KeyboardInterrupt outside a command into exit 130, whatever stopped it
+        if done.code == 130 and stops.received not in (None, signal.SIGINT):
+            err_console.print(stops.stopped_how(stops.received), highlight=False)
+            sys.exit(128 + (stops.received or 0))
+        raise
+    except KeyboardInterrupt as stop:
+        err_console.print(str(stop) or "interrupted", highlight=False)
+        sys.exit(stops.exit_code(stop))
+    except Exception:  # after a stop signal, whatever it cut short: that stop, not a traceback
+        if stops.received is None:
+            raise
+        err_console.print(stops.stopped_how(stops.received), highlight=False)
+        sys.exit(128 + stops.received)
 
 
 if __name__ == "__main__":

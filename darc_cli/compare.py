@@ -62,6 +62,7 @@ class LoadedRun:
     folder: Path
     data: RunData
     summary: dict[str, Any]
+    note: str | None = None  # something to tell the user about the run (it died: what was read)
 
     @property
     def run_id(self) -> str:
@@ -72,26 +73,58 @@ def load_run(ref: str, root: Path | None = None, *, salvage: bool = False) -> Lo
     """A run by id, unique id prefix or folder path, read from its MCAP (the source of truth).
 
     ``salvage`` keeps what a damaged MCAP holds before the damage instead of refusing it; recovering
-    no step at all is refused (there is nothing to replay, export or compare).
+    no step at all is refused (there is nothing to replay, export or compare). A run whose
+    process died (summary.json still says ``running``, the process is gone) is read as salvaged:
+    its summary then says ``died`` and ``note`` how far it got. A summary.json that is not a darc
+    summary is a :class:`DarcError` naming it; a missing one is replaced by the MCAP's copy.
     """
-    import json
-
     from darc_cli.recorders.mcap import read_mcap
-    from darc_cli.runs import SUMMARY, find_run
+    from darc_cli.runs import SUMMARY, find_run, read_summary, run_state
 
     folder = find_run(ref, root)
     mcap = folder / "run.mcap"
+    path = folder / SUMMARY
+    stored = read_summary(path) if path.exists() or path.is_symlink() else None
+    state = run_state(stored, path) if stored is not None else None
     if not mcap.exists():
+        if state in ("running", "died"):
+            raise DarcError(f"run {folder.name} is {state} and has no run.mcap yet",
+                            "nothing of it was recorded; re-run it" if state == "died" else "wait until it ends")
         raise DarcError(f"run {folder.name} has no run.mcap", "it was recorded with --no-mcap; re-run it")
-    data = read_mcap(mcap, salvage=salvage)
+    if state == "running" and not salvage:
+        try:
+            data = read_mcap(mcap)
+        except DarcError:
+            proc = _process_of(stored)
+            raise DarcError(f"run {folder.name} is still running (process {proc.get('pid', '?')} on "
+                            f"{proc.get('host', '?')})", "wait until it ends, or read what it wrote so far "
+                            "with --salvage") from None
+    else:
+        data = read_mcap(mcap, salvage=salvage or state == "died")
     if not data.complete and data.steps == 0:
+        if state == "died":
+            raise DarcError(f"run {folder.name} died before its run.mcap held a step ({data.problem})",
+                            "nothing of it was recorded; re-run it")
         raise DarcError(f"--salvage recovered 0 steps from {mcap}: {data.problem}",
                         "nothing before the damage holds a step; re-run the simulation")
-    try:
-        summary = json.loads((folder / SUMMARY).read_text())
-    except (OSError, ValueError):
-        summary = dict(data.summary)
-    return LoadedRun(folder, data, summary)
+    if stored is None:  # the MCAP's copy, if it is a summary (a damaged file may hold anything)
+        from darc_cli.runs import summary_problem
+
+        stored = dict(data.summary) if summary_problem(data.summary) is None else {}
+    summary = stored
+    note = None
+    if state == "died":
+        t_end = float(data.arrays["t"][-1]) if data.steps else 0.0
+        proc = _process_of(summary)
+        summary = summary | {"status": "died", "stop_reason": f"died at t ≈ {t_end:.3f} s", "steps": data.steps}
+        note = (f"run {folder.name} died at t ≈ {t_end:.3f} s (its process {proc.get('pid', '?')} on "
+                f"{proc.get('host', '?')} is gone); read {data.steps} steps from its run.mcap")
+    return LoadedRun(folder, data, summary, note)
+
+
+def _process_of(summary: dict[str, Any] | None) -> dict[str, Any]:
+    proc = (summary or {}).get("process")
+    return proc if isinstance(proc, dict) else {}
 
 
 def salvage_note(run: LoadedRun) -> str | None:
