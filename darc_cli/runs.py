@@ -549,7 +549,10 @@ def summary_problem(data: Any) -> str | None:
     if missing:
         return f"'metrics' lacks {', '.join(missing[:3])}"
     for name, value in metrics.items():
-        values = value.values() if isinstance(value, dict) else value if isinstance(value, list) else [value]
+        if isinstance(value, dict):  # per parameter; null: a settle time never reached (DESIGN.md §8)
+            values = [v for v in value.values() if v is not None]
+        else:
+            values = value if isinstance(value, list) else [value]
         if not all(_is_number(v) for v in values):
             return f"metric '{name}' is not a number (or list or table of numbers)"
     if not isinstance(metrics["parameter_error"], dict) or not isinstance(metrics["position_rms_axis_mm"], list):

@@ -111,8 +111,9 @@ def test_signals_during_start_up_never_leave_a_running_folder(tmp_path: Path) ->
         assert "Traceback" not in err, err
         # 0: done before the signal came; -15: Python was still starting, or already shutting down
         assert proc.returncode in (0, 143, -signal.SIGTERM), out + err
-        if proc.returncode == 143:
-            assert len(err.strip().splitlines()) == 1, err
+        if proc.returncode == 143:  # one line: on stderr, or (the signal came mid-run) the finalized run's status
+            lines = err.strip().splitlines()
+            assert lines == ["terminated by SIGTERM"] or (not lines and "incomplete: terminated by SIGTERM" in out), err
         for folder in root.iterdir() if root.exists() else ():
             summary = read_summary(folder / "summary.json")  # (complete: the signal came while it printed)
             assert summary["status"] == "complete" or summary["stop_reason"].startswith("terminated by SIGTERM")
