@@ -1,0 +1,235 @@
+"""Run a campaign: expand, share the references, fan out, gather ``runs.parquet`` (DESIGN.md §7).
+
+The campaign folder ``logs/campaigns/<name>-<hash>/`` (the hash is of the run keys, so the
+same spec finds its folder again) holds ``spec.json`` (the validated spec), ``environment.json``
+(versions, git commit, machine, the command), ``runs.parquet`` (rewritten atomically every few
+seconds and at the end, so an interrupted campaign keeps its finished rows), ``representatives.json``
+and ``runs/<key>/`` run folders for what ``record`` asks.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import subprocess
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from darc_cli.campaigns.executors import Executor, make_executor
+from darc_cli.campaigns.expand import Run, check_size, expand
+from darc_cli.campaigns.spec import CampaignSpec
+from darc_cli.campaigns.table import RUNS_FILE, read_rows, run_columns, write_table
+from darc_cli.campaigns.worker import TIMING_COLUMNS, Task
+from darc_cli.errors import DarcError
+
+__all__ = ["RECORD_MODES", "CampaignResult", "campaign_folder", "environment", "estimate_seconds",
+           "representatives", "run_campaign"]
+
+#: none: runs.parquet only; summary (default): + one recorded run per cell and controller (the median
+#: sample); mcap: every run's folder with run.mcap; all: + run.rrd
+RECORD_MODES = ("none", "summary", "mcap", "all")
+#: seconds of CPU per control step and per run, for --dry-run's estimate (measured: benchmarks/campaign.py)
+STEP_COST_S, RUN_COST_S = 60e-6, 0.3
+_WRITE_EVERY_S = 2.0
+REPRESENTATIVES = "representatives.json"
+
+
+@dataclass
+class CampaignResult:
+    folder: Path
+    runs: int  # in the campaign
+    ran: int  # this call
+    failed: int  # rows not complete, in the whole table
+    interrupted: bool = False
+
+
+def _digest(runs: list[Run]) -> str:
+    import hashlib
+
+    return hashlib.sha256("\n".join(r.key for r in runs).encode()).hexdigest()[:8]
+
+
+def campaign_folder(spec: CampaignSpec, runs: list[Run], out: str | Path | None = None) -> Path:
+    if out is not None:
+        return Path(out)
+    from darc_cli.runs import logs_dir
+
+    return logs_dir() / "campaigns" / f"{spec.name}-{_digest(runs)}"
+
+
+def estimate_seconds(runs: list[Run], workers: int) -> float:
+    """Wall time at :data:`STEP_COST_S` per step and :data:`RUN_COST_S` per run, spread over the workers."""
+    cpu = sum(r.steps for r in runs) * STEP_COST_S + len(runs) * RUN_COST_S
+    return cpu / max(1, min(workers, len(runs)))
+
+
+def _git_commit() -> str | None:
+    root = Path(__file__).resolve().parents[2]
+    if not (root / ".git").exists():
+        return None
+    try:
+        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if out.returncode != 0:
+        return None
+    return out.stdout.strip() + (" (with uncommitted changes)" if dirty.stdout.strip() else "")
+
+
+def environment(command: str) -> dict[str, Any]:
+    """What a report states: versions, git commit, machine, the command that reproduces it."""
+    from darc_cli.runs import versions
+
+    libs = versions()
+    for dist in ("pyarrow", "matplotlib", "ray", "scipy"):
+        try:
+            libs[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            pass
+    return {"versions": libs, "git_commit": _git_commit(), "python": platform.python_version(),
+            "machine": f"{platform.node()} · {platform.platform()} · {platform.machine()} · {os.cpu_count()} CPUs",
+            "command": command}
+
+
+def _share_references(runs: list[Run]) -> None:
+    """Compute each distinct reference once, here, before the fan-out: the disk cache hands it to the workers."""
+    import tomllib
+
+    from darc_cli.reference import desired_trajectory
+    from darc_cli.robot import load_robot
+
+    seen: set[tuple[Any, ...]] = set()
+    for run in runs:
+        cfg = tomllib.loads(run.config_toml)
+        what = (cfg["robot"], cfg.get("urdf"), cfg.get("ee_frame"), cfg["trajectory"], cfg["rate"], cfg["duration"],
+                cfg["controller"]["parameters"])
+        if what in seen:
+            continue
+        seen.add(what)
+        try:
+            robot = load_robot(what[0], urdf=what[1], ee_frame=what[2])
+            desired_trajectory(robot, what[3], what[4], what[5], what[6])
+        except DarcError:  # infeasible: each of its runs becomes a failed row with this reason
+            pass
+
+
+def representatives(rows: list[dict[str, Any]]) -> dict[str, dict[str, str]]:
+    """Per cell, one sample run under every controller: the median sample by mean log position RMS.
+
+    Only pairs complete under every controller of the cell count; ties go to the smaller pair label.
+    """
+    cells: dict[str, dict[str, dict[str, dict[str, Any]]]] = {}
+    for row in rows:
+        cells.setdefault(row["cell"], {}).setdefault(row["pair"], {})[row["controller"]] = row
+    out: dict[str, dict[str, str]] = {}
+    for cell, pairs in sorted(cells.items()):
+        controllers = {c for by in pairs.values() for c in by}
+        scored = []
+        for pair, by in pairs.items():
+            if set(by) == controllers and all(r["status"] == "complete" for r in by.values()):
+                score = sum(math.log(max(r["position_rms_mm"], 1e-12)) for r in by.values()) / len(by)
+                scored.append((score, pair))
+        if scored:
+            scored.sort()
+            pair = scored[(len(scored) - 1) // 2][1]
+            out[cell] = {c: pairs[pair][c]["key"] for c in sorted(controllers)}
+    return out
+
+
+def _same(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    keys = (set(a) | set(b)) - set(TIMING_COLUMNS)
+    return all(a.get(k) == b.get(k) or (a.get(k) != a.get(k) and b.get(k) != b.get(k)) for k in keys)
+
+
+def run_campaign(
+    spec: CampaignSpec,
+    *,
+    workers: int = 1,
+    backend: str = "process",
+    address: str | None = None,
+    resume: bool = False,
+    out: str | Path | None = None,
+    record: str = "summary",
+    yes: bool = False,
+    command: str = "",
+    on_progress: Callable[[int, int, int], None] | None = None,
+) -> CampaignResult:
+    """Run every missing run of ``spec`` and write the campaign folder; see the module docstring.
+
+    ``on_progress(done, total, failed)`` is called after each row. A Ctrl-C stops the
+    workers, writes the finished rows and re-raises ``KeyboardInterrupt``.
+    """
+    if record not in RECORD_MODES:
+        raise DarcError(f"unknown --record '{record}'", f"choose one of: {', '.join(RECORD_MODES)}")
+    executor = make_executor(backend, workers, address)
+    check_size(spec, yes)
+    runs = expand(spec)
+    folder = campaign_folder(spec, runs, out)
+    by_key = {r.key: r for r in runs}
+    rows: list[dict[str, Any]] = []
+    if (folder / RUNS_FILE).exists():
+        if not resume:
+            raise DarcError(f"{folder} already holds a campaign ({RUNS_FILE})",
+                            "pass --resume to finish it, or --out for a new folder")
+        old = read_rows(folder)
+        foreign = [r["key"] for r in old if r["key"] not in by_key]
+        if foreign:
+            raise DarcError(f"{folder}/{RUNS_FILE} holds {len(foreign)} runs that are not in this campaign",
+                            "resume with the spec that made it, or use another --out")
+        rows = [r for r in old if r["status"] != "died"]  # a lost worker says nothing about the run: try again
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "spec.json").write_text(json.dumps(spec.model_dump(mode="json"), indent=2) + "\n")
+    (folder / "environment.json").write_text(json.dumps(environment(command), indent=2) + "\n")
+    done_keys = {r["key"] for r in rows}
+    todo = [r for r in runs if r.key not in done_keys]
+    runs_dir = folder / "runs"
+    every = record in ("mcap", "all")
+    if every or record == "summary":
+        runs_dir.mkdir(exist_ok=True)
+    tasks = [Task(r.index, r.key, r.config_toml, record if every else "none", str(runs_dir)) for r in todo]
+    failed = sum(r["status"] != "complete" for r in rows)
+    interrupted = False
+    if tasks:
+        _share_references(todo)
+    last = time.monotonic()
+    try:
+        for row in executor.rows(tasks):
+            run = by_key[row["key"]]
+            rows.append(run_columns(run) | row | {"config": run.config_toml})
+            failed += row["status"] != "complete"
+            if on_progress is not None:
+                on_progress(len(rows), len(runs), failed)
+            if time.monotonic() - last > _WRITE_EVERY_S:
+                write_table(rows, folder)
+                last = time.monotonic()
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
+        write_table(rows, folder)
+    if record != "none" and len(rows) == len(runs):
+        _record_representatives(executor, rows, by_key, runs_dir, every, folder)
+    return CampaignResult(folder, len(runs), len(tasks), failed, interrupted)
+
+
+def _record_representatives(executor: Executor, rows: list[dict[str, Any]], by_key: dict[str, Run], runs_dir: Path,
+                            recorded: bool, folder: Path) -> None:
+    """Record the representative runs (run.mcap) unless every run was; their rows must come out the same."""
+    reps = representatives(rows)
+    keys = sorted({k for by in reps.values() for k in by.values()})
+    missing = [k for k in keys if not (runs_dir / k / "run.mcap").exists()] if not recorded else []
+    tasks = [Task(by_key[k].index, k, by_key[k].config_toml, "mcap", str(runs_dir)) for k in missing]
+    first = {r["key"]: r for r in rows}
+    for row in executor.rows(tasks):
+        if row["status"] != "died" and not _same(row, {k: first[row["key"]].get(k) for k in row}):
+            raise DarcError(f"run {row['key']} recorded gives other numbers than in the campaign",
+                            "a run is not a pure function of its config here: report this as a bug")
+    (folder / REPRESENTATIVES).write_text(json.dumps(reps, indent=2) + "\n")
