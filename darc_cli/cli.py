@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from darc_cli.cli_campaign import campaign_app
 from darc_cli.cli_trajectories import EeOpt, UrdfOpt, trajectories_app
 from darc_cli.errors import DarcError
 
@@ -34,6 +35,7 @@ app = typer.Typer(
 robots_app = typer.Typer(help="The robot library (robots/*.toml).", invoke_without_command=True)
 app.add_typer(robots_app, name="robots")
 app.add_typer(trajectories_app, name="trajectories")
+app.add_typer(campaign_app, name="campaign")
 
 F = TypeVar("F", bound=Callable[..., Any])
 

@@ -1,0 +1,152 @@
+"""``darc campaign run | report``: thin wiring over :mod:`darc_cli.campaigns` (DESIGN.md §7).
+
+``darc_cli.cli`` imports this module at top level, so its ``user_errors`` and consoles are
+looked up at call time (as in ``cli_trajectories``).
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import shlex
+import sys
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Annotated, Any, TypeVar
+
+import typer
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+__all__ = ["campaign_app"]
+
+campaign_app = typer.Typer(
+    help="Campaigns: grids and Monte Carlo over runs, in parallel or on Ray, with a paper-style report.",
+    no_args_is_help=True,
+    rich_markup_mode="rich",
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _consoles() -> tuple[Console, Console]:
+    from darc_cli.cli import console, err_console
+
+    return console, err_console
+
+
+def _user_errors(fn: F) -> F:
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        from darc_cli.cli import user_errors
+
+        return user_errors(fn)(*args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
+
+
+def _minutes(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
+
+
+def _dry_run(runs: list[Any], workers: int, folder: Any, show: int = 12) -> None:
+    from rich.markup import escape
+    from rich.table import Table
+
+    from darc_cli.campaigns.run import estimate_seconds
+
+    console, _ = _consoles()
+    fixed = ("controller.kind", "robot", "scenario", "trajectory", "seed")
+    axes = [k for k in runs[0].swept if k not in fixed]
+    table = Table(title=f"first {min(show, len(runs))} of {len(runs)} runs")
+    for col in ("#", "key", "robot", "controller", "scenario", "trajectory", "seed", "duration [s]", *axes):
+        table.add_column(escape(col), justify="right" if col in ("#", "seed", "duration [s]") else "left")
+    for run in runs[:show]:
+        values = [run.swept[k] for k in axes]
+        table.add_row(str(run.index), run.key, run.robot, run.controller, run.scenario, run.trajectory,
+                      str(run.seed), f"{run.duration:g}",
+                      *(escape(f"{v:.4g}" if isinstance(v, float) else str(v)) for v in values))
+    console.print(table)
+    sim = sum(r.duration for r in runs)
+    console.print(f"{len(runs)} runs, {sim:.0f} s simulated; estimated ≈ {_minutes(estimate_seconds(runs, workers))} "
+                  f"on {workers} worker(s) (a rough per-step cost; measure with benchmarks/campaign.py)")
+    console.print(f"campaign folder: {folder}")
+
+
+@campaign_app.command("run")
+@_user_errors
+def run_cmd(
+    file: Annotated[str, typer.Argument(help="Campaign spec (campaigns/*.toml).")],
+    workers: Annotated[int | None, typer.Option("--workers", "-w", help="Runs at once (default: CPU count).")] = None,
+    backend: Annotated[str, typer.Option(help="process | ray | inline (this process).")] = "process",
+    address: Annotated[str | None, typer.Option(help="Ray cluster address (ray start --head prints it).")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Run only the runs missing from the folder.")] = False,
+    out: Annotated[str | None, typer.Option("--out", help="Campaign folder (default logs/campaigns/<id>).")] = None,
+    record: Annotated[str, typer.Option(
+        help="none | summary (+ the median run per cell and controller recorded) | mcap (every run) | all (+ rrd)."
+    )] = "summary",
+    yes: Annotated[bool, typer.Option("--yes", help="Run a campaign above 5,000 runs.")] = False,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the run count, the first runs and the time.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Run every run of a campaign and gather runs.parquet (Ctrl-C stops cleanly; --resume finishes)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from darc_cli.campaigns.executors import make_executor
+    from darc_cli.campaigns.expand import check_size, expand
+    from darc_cli.campaigns.run import RECORD_MODES, campaign_folder, run_campaign
+    from darc_cli.campaigns.spec import load_spec
+    from darc_cli.errors import DarcError
+
+    console, err_console = _consoles()
+    n_workers = workers if workers is not None else (os.cpu_count() or 1)
+    if record not in RECORD_MODES:
+        raise DarcError(f"unknown --record '{record}'", f"choose one of: {', '.join(RECORD_MODES)}")
+    make_executor(backend, n_workers, address)  # a wrong backend, worker count or address fails before the spec loads
+    spec = load_spec(file)
+    check_size(spec, yes)
+    if dry_run:
+        runs = expand(spec)
+        _dry_run(runs, n_workers, campaign_folder(spec, runs, out))
+        return
+    command = "darc " + shlex.join(sys.argv[1:]) if sys.argv and "campaign" in sys.argv else (
+        f"darc campaign run {shlex.quote(file)} --workers {n_workers} --backend {backend}")
+    with Progress(TextColumn(f"[bold]{spec.name}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[failed]}"),
+                  TimeRemainingColumn(), console=err_console, disable=quiet, transient=True) as bar:
+        task = bar.add_task(spec.name, total=None, failed="")
+
+        def progress(done: int, total: int, failed: int) -> None:
+            bar.update(task, completed=done, total=total, failed=f"[red]{failed} failed[/]" if failed else "")
+
+        try:
+            result = run_campaign(spec, workers=n_workers, backend=backend, address=address, resume=resume, out=out,
+                                  record=record, yes=yes, command=command, on_progress=progress)
+        except KeyboardInterrupt:
+            err_console.print(f"interrupted: the finished runs are kept; `darc campaign run {shlex.quote(file)} "
+                              f"--resume{' --out ' + shlex.quote(out) if out else ''}` runs the rest")
+            raise
+    colour = "green" if result.failed == 0 else "yellow"
+    console.print(f"[{colour}]{result.runs} runs[/] ({result.ran} run now, {result.failed} failed) → "
+                  f"{result.folder / 'runs.parquet'}", highlight=False)
+    console.print(f"report: darc campaign report {result.folder}", highlight=False)
+
+
+@campaign_app.command("report")
+@_user_errors
+def report_cmd(
+    folder: Annotated[str, typer.Argument(help="Campaign folder (logs/campaigns/<id>).")],
+    html: Annotated[str | None, typer.Option(help="HTML file (default <folder>/report.html).")] = None,
+    markdown: Annotated[str | None, typer.Option(help="Markdown file (default <folder>/report.md).")] = None,
+    latex: Annotated[str | None, typer.Option(help="Folder for booktabs LaTeX tables.")] = None,
+) -> None:
+    """A self-contained HTML page and Markdown: per robot × scenario, controllers, paired ratios, figures."""
+    from pathlib import Path
+
+    from darc_cli.campaigns.report import write_report
+
+    console, _ = _consoles()
+    data = write_report(Path(folder), html=html, markdown=markdown, latex=latex)
+    for path in data["written"]:
+        console.print(f"wrote {path}", highlight=False)
