@@ -59,12 +59,12 @@ def _dry_run(runs: list[Any], workers: int, folder: Any, show: int = 12) -> None
 
     console, _ = _consoles()
     fixed = ("controller.kind", "robot", "scenario", "trajectory", "seed")
-    axes = [k for k in runs[0].swept if k not in fixed]
+    axes = [k for k in dict.fromkeys(k for r in runs for k in r.swept) if k not in fixed]
     table = Table(title=f"first {min(show, len(runs))} of {len(runs)} runs")
     for col in ("#", "key", "robot", "controller", "scenario", "trajectory", "seed", "duration [s]", *axes):
         table.add_column(escape(col), justify="right" if col in ("#", "seed", "duration [s]") else "left")
     for run in runs[:show]:
-        values = [run.swept[k] for k in axes]
+        values = [run.swept.get(k, "") for k in axes]
         table.add_row(str(run.index), run.key, run.robot, run.controller, run.scenario, run.trajectory,
                       str(run.seed), f"{run.duration:g}",
                       *(escape(f"{v:.4g}" if isinstance(v, float) else str(v)) for v in values))

@@ -128,7 +128,7 @@ def sample_values(spec: CampaignSpec) -> list[dict[str, Any]]:
         rng = np.random.default_rng([mc.seed, stream])
         for i, value in enumerate(_draw(dist, rng, mc.samples)):
             samples[i][key] = _python(value)
-    if mc.vary_seed and "seed" not in spec.grid and "seed" not in mc.distributions:
+    if mc.vary_seed and "seed" not in spec.axes and "seed" not in mc.distributions:
         seeds = np.random.SeedSequence(mc.seed).generate_state(mc.samples, np.uint64) >> np.uint64(1)
         for i in range(mc.samples):
             samples[i]["seed"] = int(seeds[i])
@@ -136,10 +136,12 @@ def sample_values(spec: CampaignSpec) -> list[dict[str, Any]]:
 
 
 def _grid_points(spec: CampaignSpec) -> list[dict[str, Any]]:
-    keys = list(spec.grid)
-    points = [dict(zip(keys, values, strict=True)) for values in itertools.product(*spec.grid.values())]
+    points = [dict(zip(block, values, strict=True)) for block in spec.grid
+              for values in itertools.product(*block.values())]
+
     def excluded(point: dict[str, Any]) -> bool:
-        return any(all(point[k] == v for k, v in ex.items()) for ex in spec.exclude)
+        return any(all(k in point and point[k] == v for k, v in ex.items()) for ex in spec.exclude)
+
     return [p for p in points if not excluded(p)]
 
 
@@ -181,7 +183,7 @@ def expand(spec: CampaignSpec) -> list[Run]:
     samples = sample_values(spec)
     runs: list[Run] = []
     seen: dict[str, int] = {}
-    cell_axes = [k for k in spec.grid if k not in ("controller.kind", "robot", "scenario", "seed")]
+    cell_axes = [k for k in spec.axes if k not in ("controller.kind", "robot", "scenario", "seed")]
     for point in points:
         for s, drawn in enumerate(samples):
             values = point | drawn
@@ -193,7 +195,7 @@ def expand(spec: CampaignSpec) -> list[Run]:
                                 "remove the axis value or distribution that changes nothing")
             seen[key] = len(runs)
             cell = " · ".join([cfg.robot, cfg.scenario,
-                               *(f"{k}={_label(point[k])}" for k in cell_axes)])
+                               *(f"{k}={_label(point[k])}" for k in cell_axes if k in point)])
             runs.append(Run(index=len(runs), key=key, config_toml=toml, swept=values, sample=s, cell=cell,
                             pair=f"{cell} | seed {cfg.seed} | sample {s}", robot=cfg.robot,
                             controller=cfg.controller.kind, scenario=cfg.scenario, trajectory=cfg.trajectory,

@@ -2,8 +2,9 @@
 
 A spec is a ``name``, a base config (the spec's own top-level keys, exactly those of a
 config.toml, and/or ``base = "path/to/config.toml"``), a ``[grid]`` of dotted RunConfig
-keys with lists of values, an optional ``[monte_carlo]`` with ``samples``, ``seed`` and a
-distribution per dotted key, and an optional ``exclude`` list of partial grid points.
+keys with lists of values (or several ``[[grid]]`` blocks: the union of their products),
+an optional ``[monte_carlo]`` with ``samples``, ``seed`` and a distribution per dotted
+key, and an optional ``exclude`` list of partial grid points.
 Every key is checked against :class:`~darc_cli.config.RunConfig`; a misspelt one is
 named with its probable spelling.
 """
@@ -105,23 +106,37 @@ class CampaignSpec(_Strict):
     description: str = ""
     base: str | None = Field(None, description="a config TOML the base starts from (resolved against the spec)")
     config: dict[str, Any] = Field(default_factory=dict, description="base config keys (the spec's top level)")
-    grid: dict[str, list[Any]] = Field(default_factory=dict)
+    grid: list[dict[str, list[Any]]] = Field(
+        default_factory=lambda: [{}], description="blocks of axes: each a product, the campaign their union")
     monte_carlo: MonteCarlo | None = None
     exclude: list[dict[str, Any]] = Field(default_factory=list, description="grid points to leave out")
     source: str = Field("campaign", description="the file it came from (for messages)")
 
+    @field_validator("grid", mode="before")
+    @classmethod
+    def _blocks(cls, grid: Any) -> Any:
+        return [grid] if isinstance(grid, dict) else grid  # [grid] is one block, [[grid]] several
+
     @field_validator("grid")
     @classmethod
-    def _axes(cls, grid: dict[str, list[Any]]) -> dict[str, list[Any]]:
-        for key, values in grid.items():
-            if not values:
-                raise ValueError(f"axis '{key}' is empty: give it at least one value")
-            if len({_hashable(v) for v in values}) != len(values):
-                raise ValueError(f"axis '{key}' repeats a value: each grid point would run twice")
+    def _axes(cls, grid: list[dict[str, list[Any]]]) -> list[dict[str, list[Any]]]:
+        if not grid:
+            raise ValueError("has no block: give [grid] axes or leave it out")
+        for block in grid:
+            for key, values in block.items():
+                if not values:
+                    raise ValueError(f"axis '{key}' is empty: give it at least one value")
+                if len({_hashable(v) for v in values}) != len(values):
+                    raise ValueError(f"axis '{key}' repeats a value: each grid point would run twice")
         return grid
 
+    @property
+    def axes(self) -> list[str]:
+        """Every grid axis, in the order the blocks first name them."""
+        return list(dict.fromkeys(k for block in self.grid for k in block))
+
     def grid_size(self) -> int:
-        return math.prod(len(v) for v in self.grid.values()) if self.grid else 1
+        return sum(math.prod(len(v) for v in block.values()) for block in self.grid)
 
     def run_count_bound(self) -> int:
         """Runs before exclusions (what the size check refuses)."""
@@ -201,22 +216,23 @@ def parse_spec(data: dict[str, Any], source: str = "campaign", root: Path | None
         spec = CampaignSpec.model_validate(data | {"config": config, "source": source})
     except ValidationError as err:
         raise DarcError(pydantic_error_line(source, err), "fix the campaign spec") from None
-    for key in spec.grid:
+    for key in spec.axes:
         check_dotted(key, f"{source} [grid]")
     if spec.monte_carlo is not None:
         for key in spec.monte_carlo.distributions:
             check_dotted(key, f"{source} [monte_carlo]")
-            if key in spec.grid:
+            if key in spec.axes:
                 raise DarcError(f"{source}: '{key}' is both a grid axis and sampled", "keep it in one of the two")
     for i, point in enumerate(spec.exclude):
         for key, value in point.items():
-            if key not in spec.grid:
-                close = difflib.get_close_matches(key, list(spec.grid), n=1)
+            if key not in spec.axes:
+                close = difflib.get_close_matches(key, spec.axes, n=1)
                 raise DarcError(f"{source}: exclude[{i}] names '{key}', which is not a grid axis",
                                 f"did you mean '{close[0]}'?" if close else "name grid axes only")
-            if _hashable(value) not in {_hashable(v) for v in spec.grid[key]}:
+            on_axis = [v for block in spec.grid for v in block.get(key, [])]
+            if _hashable(value) not in {_hashable(v) for v in on_axis}:
                 raise DarcError(f"{source}: exclude[{i}] '{key}' = {value!r} is not on that axis",
-                                f"choose one of {spec.grid[key]}")
+                                f"choose one of {on_axis}")
     return spec
 
 
