@@ -36,7 +36,7 @@ __all__ = ["RECORD_MODES", "CampaignResult", "campaign_folder", "environment", "
 RECORD_MODES = ("none", "summary", "mcap", "all")
 #: seconds of CPU per control step and per run, for --dry-run's estimate (measured: benchmarks/campaign.py)
 STEP_COST_S, RUN_COST_S = 60e-6, 0.3
-_WRITE_EVERY_S = 2.0
+_WRITE_EVERY_S = 1.0
 REPRESENTATIVES = "representatives.json"
 
 

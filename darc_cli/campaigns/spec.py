@@ -159,6 +159,15 @@ def _submodel(annotation: Any) -> type[BaseModel] | None:
     return None
 
 
+def _leaf_keys(model: type[BaseModel] = RunConfig, prefix: str = "") -> list[str]:
+    """Every dotted key that names a config value (``plant.payload.mass``, ``controller.K``, …)."""
+    out = []
+    for name, info in model.model_fields.items():
+        sub = _submodel(info.annotation)
+        out += _leaf_keys(sub, f"{prefix}{name}.") if sub is not None else [f"{prefix}{name}"]
+    return out
+
+
 def check_dotted(key: str, where: str) -> None:
     """Refuse a dotted key that is not a RunConfig field, naming the probable one."""
     model: type[BaseModel] | None = RunConfig
@@ -169,9 +178,10 @@ def check_dotted(key: str, where: str) -> None:
                             "use a key that names a config value")
         fields = model.model_fields
         if part not in fields:
-            close = difflib.get_close_matches(part, list(fields), n=1)
+            close = difflib.get_close_matches(key, _leaf_keys(), n=1) or [
+                ".".join([*parts[:i], c]) for c in difflib.get_close_matches(part, list(fields), n=1)]
             prefix = ".".join(parts[:i])
-            hint = f"did you mean '{'.'.join([*parts[:i], close[0]])}'?" if close else (
+            hint = f"did you mean '{close[0]}'?" if close else (
                 f"known keys{' under ' + prefix if prefix else ''}: {', '.join(fields)}")
             raise DarcError(f"{where}: '{key}' is not a config key", hint)
         model = _submodel(fields[part].annotation)
