@@ -89,11 +89,11 @@ class ProcessExecutor(Executor):
     def __init__(self, workers: int) -> None:
         self.workers = workers
         self.ctx = mp.get_context("spawn")
-        self.pids: list[int] = []
+        self.procs: list[_Proc] = []  # the live workers (and the task each runs), for observers
 
     def rows(self, tasks: list[Task]) -> Iterator[dict[str, Any]]:
         todo = deque(tasks)
-        procs: list[_Proc] = []
+        procs = self.procs = []
         clean = False
         try:
             for _ in range(min(self.workers, len(todo))):
