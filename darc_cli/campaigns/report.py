@@ -194,7 +194,8 @@ _RATIO_HEAD = ("comparison", "pairs", "ratio (geo. mean)", "95 % CI", "median", 
 
 
 def _ratio_rows(ratios: dict[str, Any]) -> list[list[str]]:
-    return [[f"darc / {ref}", str(r["n"]), _fmt(r["geomean"]), f"[{_fmt(r['low'])}, {_fmt(r['high'])}]",
+    return [[f"darc / {ref}", str(r["n"]), _fmt(r["geomean"]),
+             "–" if r["n"] < 2 else f"[{_fmt(r['low'])}, {_fmt(r['high'])}]",
              _fmt(r["median"]), "–" if r["n"] == 0 else f"{100 * r['wins']:.0f} %"] for ref, r in ratios.items()]
 
 
@@ -206,8 +207,12 @@ def _headline(cells: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
         row = [cell]
         for ref in refs:
             r = c["ratios"].get(ref)
-            row.append("–" if not r or r["n"] == 0 else
-                       f"{r['geomean']:.3f} [{r['low']:.3f}, {r['high']:.3f}] ({100 * r['wins']:.0f} %)")
+            if not r or r["n"] == 0:
+                row.append("–")
+            elif r["n"] == 1:
+                row.append(f"{r['geomean']:.3f} (1 pair: no interval)")
+            else:
+                row.append(f"{r['geomean']:.3f} [{r['low']:.3f}, {r['high']:.3f}] ({100 * r['wins']:.0f} % of {r['n']})")
         rows.append(row)
     return head, rows
 

@@ -52,6 +52,9 @@ def ratio_summary(ratios: np.ndarray, seed: int) -> dict[str, Any]:
     if n == 0:
         return {"n": 0, "geomean": math.nan, "low": math.nan, "high": math.nan, "wins": math.nan, "median": math.nan}
     logs = np.log(ratios)
+    if n == 1:  # one pair: a ratio, but no spread to draw an interval from
+        return {"n": 1, "geomean": float(ratios[0]), "low": math.nan, "high": math.nan,
+                "wins": float(ratios[0] < 1.0), "median": float(ratios[0])}
     rng = np.random.default_rng(seed)
     boot = logs[rng.integers(0, n, (BOOTSTRAP, n))].mean(axis=1)
     low, high = np.percentile(boot, [2.5, 97.5])
