@@ -88,7 +88,7 @@ def run_cmd(
         help="none | summary (+ the median run per cell and controller recorded) | mcap (every run) | all (+ rrd)."
     )] = "summary",
     yes: Annotated[bool, typer.Option("--yes", help="Run a campaign above 5,000 runs.")] = False,
-    dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the run count, the first runs and the time.")] = False,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the run count, first runs and time.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Run every run of a campaign and gather runs.parquet (Ctrl-C stops cleanly; --resume finishes)."""
@@ -113,8 +113,9 @@ def run_cmd(
         return
     command = "darc " + shlex.join(sys.argv[1:]) if sys.argv and "campaign" in sys.argv else (
         f"darc campaign run {shlex.quote(file)} --workers {n_workers} --backend {backend}")
-    with Progress(TextColumn(f"[bold]{spec.name}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[failed]}"),
-                  TimeRemainingColumn(), console=err_console, disable=quiet, transient=True) as bar:
+    columns = (TextColumn(f"[bold]{spec.name}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[failed]}"),
+               TimeRemainingColumn())
+    with Progress(*columns, console=err_console, disable=quiet, transient=True) as bar:
         task = bar.add_task(spec.name, total=None, failed="")
 
         def progress(done: int, total: int, failed: int) -> None:

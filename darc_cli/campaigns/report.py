@@ -212,7 +212,8 @@ def _headline(cells: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
             elif r["n"] == 1:
                 row.append(f"{r['geomean']:.3f} (1 pair: no interval)")
             else:
-                row.append(f"{r['geomean']:.3f} [{r['low']:.3f}, {r['high']:.3f}] ({100 * r['wins']:.0f} % of {r['n']})")
+                row.append(f"{r['geomean']:.3f} [{r['low']:.3f}, {r['high']:.3f}] "
+                           f"({100 * r['wins']:.0f} % of {r['n']})")
         rows.append(row)
     return head, rows
 

@@ -63,7 +63,7 @@ class Distribution(_Strict):
         if kind == "loguniform" and not 0 < self.loguniform[0] < self.loguniform[1]:  # type: ignore[index]
             raise ValueError(f"loguniform = [a, b] needs 0 < a < b (got {list(self.loguniform)})")  # type: ignore[arg-type]
         if kind == "normal":
-            mu, sigma = self.normal  # type: ignore[misc]
+            sigma = self.normal[1]  # type: ignore[index]
             if sigma <= 0:
                 raise ValueError(f"normal = [mu, sigma] needs sigma > 0 (got {sigma})")
             if self.min is not None and self.max is not None and not self.min < self.max:

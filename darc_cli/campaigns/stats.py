@@ -72,7 +72,8 @@ def _controller_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
     return {
         "runs": len(runs), "failures": len(runs) - len(ok),
-        "failure_reasons": sorted({f"{r['status']}: {r.get('stop_reason', '')}" for r in runs if r["status"] != "complete"}),
+        "failure_reasons": sorted({f"{r['status']}: {r.get('stop_reason', '')}" for r in runs
+                                   if r["status"] != "complete"}),
         "rms_mean": float(rms.mean()) if rms.size else math.nan,
         "rms_std": float(rms.std(ddof=1)) if rms.size > 1 else 0.0 if rms.size else math.nan,
         "rms_median": float(np.median(rms)) if rms.size else math.nan,

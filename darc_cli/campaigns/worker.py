@@ -128,6 +128,8 @@ def run_task(task: Task) -> dict[str, Any]:
         trace = result.trace
     except Exception as err:
         return failed_row(task, "error", f"{type(err).__name__}: {err}", who, time.perf_counter() - start)
+    if trace.stop_reason.startswith("interrupted"):  # a Ctrl-C in this very process (inline): stop the campaign
+        raise KeyboardInterrupt
     row: dict[str, Any] = {"key": task.key, "status": "complete" if trace.completed else "diverged",
                            "stop_reason": trace.stop_reason, "steps": int(trace.steps_done)}
     row |= flatten_metrics(metrics)
