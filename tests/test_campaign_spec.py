@@ -142,3 +142,17 @@ def test_same_config_twice_is_refused() -> None:
     spec = spec_of(grid=[{"plant.payload.mass_fraction": [0.0]}, {"plant.payload.mass": [0.0]}])
     with pytest.raises(DarcError, match="same config"):
         expand(spec)
+
+
+def test_base_file_then_spec_keys_then_axes(tmp_path: Any) -> None:
+    """base = "file" is resolved against the spec's folder; the spec's own keys override it; axes override both."""
+    (tmp_path / "base.toml").write_text('robot = "ur10"\nduration = 0.4\nscenario = "payload"\n[plant]\nsubsteps = 2\n')
+    spec_file = tmp_path / "c.toml"
+    spec_file.write_text('name = "b"\nbase = "base.toml"\nduration = 0.3\n[grid]\n"plant.substeps" = [1, 4]\n')
+    runs = expand(load_spec(spec_file))
+    cfgs = [tomllib.loads(r.config_toml) for r in runs]
+    assert [c["robot"] for c in cfgs] == ["ur10", "ur10"] and [c["scenario"] for c in cfgs] == ["payload"] * 2
+    assert [c["duration"] for c in cfgs] == [0.3, 0.3] and [c["plant"]["substeps"] for c in cfgs] == [1, 4]
+    spec_file.write_text('name = "b"\nbase = "missing.toml"\n')
+    with pytest.raises(DarcError, match="does not exist"):
+        expand(load_spec(spec_file))

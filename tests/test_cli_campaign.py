@@ -87,3 +87,12 @@ def test_ctrl_c_keeps_finished_rows_and_resume_runs_only_the_missing(tmp_path: P
     assert len(final) == 12
     for row in kept:  # the kept rows were not run again: even their timing is the first run's
         assert final[row["key"]] == row
+
+
+def test_report_of_a_folder_without_a_campaign_is_one_line(tmp_path: Path) -> None:
+    """`darc campaign report` on a folder without runs.parquet: one line naming it, exit 2."""
+    result = runner.invoke(app, ["campaign", "report", str(tmp_path)])
+    assert result.exit_code == 2 and "has no runs.parquet" in result.output
+    (tmp_path / "runs.parquet").write_text("not parquet")
+    result = runner.invoke(app, ["campaign", "report", str(tmp_path)])
+    assert result.exit_code == 2 and "not a readable Parquet file" in result.output
