@@ -156,7 +156,9 @@ def _fig_theta(folder: Path, reps: dict[str, str]) -> bytes | None:
     true = run.arrays["theta_true"]
     # the parameters whose truth differs most from the nominal start (relative to their bound width) say most
     width = np.maximum(run.theta_max - run.theta_min, 1e-12)
-    order = np.argsort(-np.abs(true - run.arrays["theta_hat"][0]).max(axis=0) / width, kind="stable")[:4]
+    score = np.abs(true - run.arrays["theta_hat"][0]).max(axis=0) / width
+    score[[i for i, n in enumerate(names) if n == "payload.m"]] = np.inf  # the mass first: the headline estimate
+    order = np.argsort(-score, kind="stable")[:4]
     fig, axes = _figure(nrows=2, ncols=2, figsize=(8, 5), sharex=True)
     t = run.arrays["t"]
     step = max(1, t.size // 3000)
