@@ -46,7 +46,6 @@ class CampaignResult:
     runs: int  # in the campaign
     ran: int  # this call
     failed: int  # rows not complete, in the whole table
-    interrupted: bool = False
 
 
 def _digest(runs: list[Run]) -> str:
@@ -196,12 +195,12 @@ def run_campaign(
         runs_dir.mkdir(exist_ok=True)
     tasks = [Task(r.index, r.key, r.config_toml, record if every else "none", str(runs_dir)) for r in todo]
     failed = sum(r["status"] != "complete" for r in rows)
-    interrupted = False
     if tasks:
         _share_references(todo)
     last = time.monotonic()
+    stream = executor.rows(tasks)
     try:
-        for row in executor.rows(tasks):
+        for row in stream:
             run = by_key[row["key"]]
             rows.append(run_columns(run) | row | {"config": run.config_toml})
             failed += row["status"] != "complete"
@@ -210,14 +209,12 @@ def run_campaign(
             if time.monotonic() - last > _WRITE_EVERY_S:
                 write_table(rows, folder)
                 last = time.monotonic()
-    except KeyboardInterrupt:
-        interrupted = True
-        raise
     finally:
+        stream.close()  # stops the workers now, also on Ctrl-C, before the table is written
         write_table(rows, folder)
     if record != "none" and len(rows) == len(runs):
         _record_representatives(executor, rows, by_key, runs_dir, every, folder)
-    return CampaignResult(folder, len(runs), len(tasks), failed, interrupted)
+    return CampaignResult(folder, len(runs), len(tasks), failed)
 
 
 def _record_representatives(executor: Executor, rows: list[dict[str, Any]], by_key: dict[str, Run], runs_dir: Path,
