@@ -14,7 +14,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -49,7 +49,6 @@ class Run:
     seed: int
     duration: float
     steps: int
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 def config_key(cfg: RunConfig) -> tuple[str, str]:
