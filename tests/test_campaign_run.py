@@ -10,7 +10,7 @@ from typing import Any
 import pyarrow.parquet as pq
 import pytest
 
-from darc_cli.campaigns.executors import ProcessExecutor, make_executor
+from darc_cli.campaigns.executors import ProcessExecutor, RayExecutor, make_executor
 from darc_cli.campaigns.expand import expand
 from darc_cli.campaigns.run import run_campaign
 from darc_cli.campaigns.spec import load_spec, parse_spec
@@ -53,11 +53,29 @@ def test_process_pool_gives_the_same_bits(inline: Path, tmp_path: Path, workers:
         assert len(set(pq.read_table(tmp_path / RUNS_FILE).column("worker").to_pylist())) == 2
 
 
-def test_ray_backend_gives_the_same_bits(inline: Path, tmp_path: Path) -> None:
-    """A local Ray with 2 actors writes the same runs.parquet as the in-process run."""
-    pytest.importorskip("ray")
-    run_campaign(load_spec(SMALL), workers=2, backend="ray", out=tmp_path, record="none")
-    assert same_bits(comparable(tmp_path), comparable(inline))
+def test_ray_backend_gives_the_same_bits_and_a_lost_actor_costs_one_row(inline: Path, tmp_path: Path) -> None:
+    """A local Ray with 2 actors writes the same runs.parquet as the in-process run; a killed actor is a 'died' row."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        run_campaign(load_spec(SMALL), workers=2, backend="ray", out=tmp_path, record="none")
+        assert same_bits(comparable(tmp_path), comparable(inline))
+        runs = expand(load_spec(SMALL))[:5]
+        tasks = [Task(r.index, r.key, r.config_toml) for r in runs]
+        executor = RayExecutor(2)
+        rows, killed = [], None
+        for row in executor.rows(tasks):
+            rows.append(row)
+            if killed is None:
+                actor, task = next(iter(executor.pending.values()))
+                killed = task.key
+                ray.kill(actor, no_restart=True)
+    finally:
+        ray.shutdown()
+    assert sorted(r["key"] for r in rows) == sorted(t.key for t in tasks)
+    died = [r for r in rows if r["status"] == "died"]
+    assert [r["key"] for r in died] == [killed] and "Ray actor died" in died[0]["stop_reason"]
+    assert all(r["status"] == "complete" for r in rows if r["key"] != killed)
 
 
 def test_a_diverging_run_is_a_failed_row(tmp_path: Path) -> None:

@@ -157,6 +157,7 @@ class RayExecutor(Executor):
         self.ray = ray
         self.workers = workers
         self.address = address
+        self.pending: dict[Any, tuple[Any, Task]] = {}
 
     def _start(self) -> bool:
         ray = self.ray
@@ -181,6 +182,7 @@ class RayExecutor(Executor):
         todo = deque(tasks)
         actors = [actor_cls.remote(env) for _ in range(min(self.workers, len(todo)))]
         pending: dict[Any, tuple[Any, Task]] = {}
+        self.pending = pending  # object ref → (actor, task) in flight, for observers
         try:
             for actor in actors:
                 task = todo.popleft()
