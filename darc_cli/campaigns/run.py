@@ -188,7 +188,12 @@ def run_campaign(
     (folder / "spec.json").write_text(json.dumps(spec.model_dump(mode="json"), indent=2) + "\n")
     (folder / "environment.json").write_text(json.dumps(environment(command), indent=2) + "\n")
     done_keys = {r["key"] for r in rows}
-    todo = [r for r in runs if r.key not in done_keys]
+    # pair by pair: every controller of a sample runs before the next sample, so a campaign cut short
+    # holds complete pairs (the table is in expansion order whatever the execution order)
+    first: dict[str, int] = {}
+    for r in runs:
+        first.setdefault(r.pair, r.index)
+    todo = sorted((r for r in runs if r.key not in done_keys), key=lambda r: (r.sample, first[r.pair], r.index))
     runs_dir = folder / "runs"
     every = record in ("mcap", "all")
     if every or record == "summary":
