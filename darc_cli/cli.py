@@ -14,6 +14,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from darc_cli.cli_campaign import campaign_app
+from darc_cli.cli_identify import identify_command
 from darc_cli.cli_trajectories import EeOpt, UrdfOpt, trajectories_app
 from darc_cli.errors import DarcError
 
@@ -35,6 +36,7 @@ app = typer.Typer(
 robots_app = typer.Typer(help="The robot library (robots/*.toml).", invoke_without_command=True)
 app.add_typer(robots_app, name="robots")
 app.add_typer(trajectories_app, name="trajectories")
+app.command("identify")(identify_command)
 app.add_typer(campaign_app, name="campaign")
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -156,6 +158,13 @@ ControllerOpt = Annotated[
 ]
 
 
+#: the flag that sets each config key: a flag's error names the flag, in the user's words
+FLAG_NAMES = {"robot": "--robot", "controller.kind": "--controller", "trajectory": "--trajectory",
+              "scenario": "--scenario", "controller.parameters": "--parameters", "duration": "--duration",
+              "rate": "--rate", "seed": "--seed", "urdf": "--urdf", "ee_frame": "--ee-frame",
+              "controller.gravity_compensation": "--gravity/--no-gravity", "plant.engine": "--plant"}
+
+
 def _overrides(**flags: Any) -> dict[str, Any]:
     """CLI flags that were given, as a nested config dict (unset flags leave the config alone)."""
     nested = {"controller": "kind", "parameters": "parameters", "gravity": "gravity_compensation"}
@@ -165,6 +174,8 @@ def _overrides(**flags: Any) -> dict[str, Any]:
             continue
         if key in nested:
             out.setdefault("controller", {})[nested[key]] = value
+        elif key == "plant":  # --plant names the engine
+            out.setdefault("plant", {})["engine"] = value
         else:
             out[key] = value
     return out
@@ -203,6 +214,10 @@ def _print_metrics(summary: dict[str, Any], folder: Any) -> None:
             rows.append(("‖θ̂ − θ‖ at the end", f"{m['parameter_error_norm']:.4g}"))
             worst = sorted(m["parameter_error"].items(), key=lambda kv: -kv[1])[:3]
             rows.append(("largest |θ̂ᵢ − θᵢ|", ", ".join(f"{k} {v:.3g}" for k, v in worst)))
+        settled = {k: v for k, v in (m.get("parameter_settle_5pct_s") or {}).items() if v is not None}
+        if m.get("parameter_settle_5pct_s"):  # DESIGN.md §8: judged on a window, not the last sample
+            last = f", the last from {max(settled.values()):.2f} s" if settled else ""
+            rows.append(("θ̂ᵢ within 5 % until the end", f"{len(settled)} of {len(m['parameter_settle_5pct_s'])}{last}"))
         for name, value in rows:
             table.add_row(escape(name), escape(value))
         console.print(table)
@@ -224,6 +239,8 @@ def simulate(
     seed: Annotated[int | None, typer.Option(help="Seed of every random source (default 0).")] = None,
     gravity: Annotated[bool | None, typer.Option(
         "--gravity/--no-gravity", help="pd: nominal gravity compensation G_x (default on).")] = None,
+    plant: Annotated[str | None, typer.Option(
+        "--plant", help="Plant engine: pinocchio | mujoco (default pinocchio).")] = None,
     config: Annotated[str | None, typer.Option("--config", help="A config TOML (e.g. a run's config.toml).")] = None,
     out: Annotated[str | None, typer.Option("--out", help="Folder for the run folder (default logs/).")] = None,
     urdf: UrdfOpt = None,
@@ -254,8 +271,8 @@ def simulate(
 
     overrides = _overrides(robot=robot, controller=controller, trajectory=trajectory, scenario=scenario,
                            parameters=parameters, duration=duration, rate=rate, seed=seed, urdf=urdf,
-                           ee_frame=ee_frame, gravity=gravity)
-    cfg, loaded_robot = resolve_config(config, overrides)
+                           ee_frame=ee_frame, gravity=gravity, plant=plant)
+    cfg, loaded_robot = resolve_config(config, overrides, flag_names=FLAG_NAMES)
     recorders: list[Any] = []  # before prepare(): their writer processes start up meanwhile
     if mcap:
         recorders.append(McapRecorder(decimate=decimate))
@@ -448,12 +465,18 @@ def replay(
     import subprocess
     from pathlib import Path
 
-    from darc_cli.compare import load_run
+    from darc_cli.compare import load_run, salvage_note
     from darc_cli.recorders.rerun import write_rrd
 
     loaded = load_run(run, Path(root) if root else None, salvage=salvage)
     out = _output(rrd) if rrd else loaded.folder / "replay.rrd"
     write_rrd(loaded.data, out)
+    note = salvage_note(loaded)
+    if note is not None:  # the stored summary and metrics describe the whole run, not what was recovered
+        console.print(f"[yellow]{escape(note)}[/]", soft_wrap=True)
+        console.print(f"run folder: {escape(str(loaded.folder))}", soft_wrap=True)
+        console.print(f"recording: {escape(str(out))}", soft_wrap=True)
+        return
     summary = dict(loaded.summary)
     summary.setdefault("status", "complete" if loaded.data.completed else "incomplete")
     summary.setdefault("stop_reason", loaded.data.stop_reason)
@@ -483,12 +506,15 @@ def export(
     """Export a run's signals (from its MCAP) as CSV or Parquet, one column per scalar, for pandas/polars."""
     from pathlib import Path
 
-    from darc_cli.compare import load_run
+    from darc_cli.compare import load_run, salvage_note
     from darc_cli.export import export_csv, export_parquet
 
     if not csv and not parquet:
         raise DarcError("export needs a target", "pass --csv DIR and/or --parquet FILE")
     loaded = load_run(run, Path(root) if root else None, salvage=salvage)
+    note = salvage_note(loaded)
+    if note is not None:
+        console.print(f"[yellow]{escape(note)}[/]", soft_wrap=True)
     written = []
     if csv:
         written += export_csv(loaded.data, Path(csv))

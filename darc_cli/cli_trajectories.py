@@ -1,11 +1,18 @@
 """``darc trajectories``: list, show and check the reference trajectories (issue 3; DESIGN.md §3).
 
 - ``darc trajectories``: the shipped specs in ``trajectories/``.
-- ``darc trajectories show NAME --robot R [--png FILE]``: duration, path length, peak
-  speeds and accelerations of the task-space reference; optionally a figure.
-- ``darc trajectories check NAME --robot R``: the feasibility check that runs before every
-  simulation (IK branch, joint limits, joint speeds, singularity, reach), then the
-  excitation diagnostic of ``∫ Y_dᵀ Y_d dt`` for the adapted parameter set.
+- ``darc trajectories show NAME --robot R [--rate HZ] [--png FILE]``: duration, path length,
+  peak speeds and accelerations of the task-space reference sampled at the control rate;
+  optionally a figure (written to a temporary file beside FILE, renamed over it when whole).
+- ``darc trajectories check NAME --robot R --rate HZ``: the feasibility check that runs before
+  every simulation (resolution at the rate, IK branch, joint limits, joint speeds,
+  singularity, reach), then the identifiability diagnostic of ``∫ Y_dᵀ Y_d dt`` for the
+  adapted parameter set (DESIGN.md §8).
+- ``darc trajectories design --robot R --parameters SET --duration T --out FILE.toml``: an
+  optimized Fourier excitation path (:mod:`darc_cli.excitation`), written as a ``fourier`` spec.
+
+``show`` and ``check`` refuse exactly the control rates ``darc simulate`` refuses: the flags
+go through the same :func:`darc_cli.config.resolve_config`.
 
 ``NAME`` is a shipped name or a path to a ``.toml`` spec or a ``.csv`` of waypoints.
 
@@ -24,6 +31,7 @@ from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
 import numpy as np
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from darc_cli.errors import DarcError
@@ -31,9 +39,9 @@ from darc_cli.errors import DarcError
 if TYPE_CHECKING:
     from rich.console import Console
 
-    from darc_cli.reference import DesiredTrajectory, Excitation
+    from darc_cli.reference import DesiredTrajectory
     from darc_cli.robot import Robot
-    from darc_cli.trajectories import Samples, Trajectory
+    from darc_cli.trajectories import Samples, Trajectory, TrajectorySpec
 
 __all__ = ["trajectories_app"]
 
@@ -54,7 +62,9 @@ RobotOpt = Annotated[str, typer.Option("--robot", "-r", help="Robot name (see `d
 UrdfOpt = Annotated[str | None, typer.Option("--urdf", help="Your own URDF instead of a library robot.")]
 EeOpt = Annotated[str | None, typer.Option("--ee-frame", help="End-effector frame name (needed with --urdf).")]
 
-#: Rate at which `show` samples the reference for its statistics and figure (Hz).
+#: A run folder's own files, which only `darc simulate` writes (issue 9 §1: never written over by another command).
+_RUN_FILES = frozenset({"run.mcap", "run.rrd", "summary.json", "config.toml", "trace.npz"})
+#: Default control rate at which `show` samples the reference for its statistics and figure (Hz).
 SHOW_RATE = 1000.0
 #: Singular values of ∫Y_dᵀY_d dt below this fraction of the largest are "not excited at all".
 UNEXCITED = 1e-9
@@ -110,7 +120,8 @@ def trajectories(ctx: typer.Context) -> None:
         per_robot = ", ".join(
             f"{robot}: skip" if o.skip else f"{robot}: ×{o.scale:g}" for robot, o in sorted(spec.robots.items())
         )
-        table.add_row(path.stem, spec.kind, f"{traj.duration:.2f}", _yes(traj.closed), per_robot, spec.description)
+        table.add_row(escape(path.stem), spec.kind, f"{traj.duration:.2f}", _yes(traj.closed), escape(per_robot),
+                      escape(spec.description))
     _console().print(table)
     _console().print("NAME may also be a path to your own .toml spec or .csv of waypoints (t,x,y,z,qx,qy,qz,qw).")
 
@@ -120,15 +131,34 @@ def trajectories(ctx: typer.Context) -> None:
 # --------------------------------------------------------------------------
 
 
-def _reference(robot: Robot, name: str) -> tuple[Trajectory, float, str | None]:
-    """The trajectory at the robot's home pose with its per-robot scale, and the spec's skip reason if any."""
+def _reference(robot: Robot, name: str) -> tuple[TrajectorySpec, Trajectory, float, str | None]:
+    """The spec, its trajectory at the robot's home pose with its per-robot scale, and its skip reason if any."""
     from darc_cli.taskspace import TaskSpaceModel
     from darc_cli.trajectories import build_trajectory, load_trajectory_spec, robot_override
 
     spec = load_trajectory_spec(name)
     override = robot_override(spec, robot.name)
     p0, R0 = TaskSpaceModel(robot).pose(robot.q_home)
-    return build_trajectory(spec, p0, R0, scale=override.scale), override.scale, override.skip
+    return spec, build_trajectory(spec, p0, R0, scale=override.scale), override.scale, override.skip
+
+
+def _check_rate(rate: float, spec: TrajectorySpec, flags: dict[str, Any]) -> None:
+    """Refuse ``--rate`` exactly as ``darc simulate`` would with the same robot, trajectory and parameters.
+
+    After the resolution check (which names the feature too short for the rate), the
+    flags go through :func:`darc_cli.config.resolve_config`, the very function
+    ``simulate`` validates its config with (nanosecond grid, periods, memory, ...).
+    """
+    from darc_cli.config import resolve_config
+    from darc_cli.trajectories import check_resolution
+
+    if not (math.isfinite(rate) and rate > 0):
+        raise DarcError(f"--rate must be a number > 0 Hz, finite (got {rate:g})", "e.g. --rate 1000")
+    if not math.isfinite(1e9 / rate):  # its period in ns overflows config's integer arithmetic
+        raise DarcError(f"--rate {rate:g} Hz has a period of {1.0 / rate:g} s, not a whole number of nanoseconds "
+                        "≥ 1 µs", "choose a rate such as 1000, 500, 2000 or 250 Hz")
+    check_resolution(spec, rate)
+    resolve_config(None, {key: value for key, value in flags.items() if value is not None} | {"rate": rate})
 
 
 def _norms(samples: Samples) -> dict[str, np.ndarray]:
@@ -153,22 +183,35 @@ def show(
     urdf: UrdfOpt = None,
     ee_frame: EeOpt = None,
     png: Annotated[
-        Path | None, typer.Option("--png", help="Save a figure: 3-D path and speed/acceleration profiles.")
+        str | None, typer.Option("--png", help="Save a figure: 3-D path and speed/acceleration profiles.")
     ] = None,
+    rate: Annotated[
+        float, typer.Option("--rate", help="Control rate, Hz: the reference is sampled as a simulation would.")
+    ] = SHOW_RATE,
 ) -> None:
     """Duration, path length, peak linear/angular speed and acceleration of the reference on a robot."""
+    from darc_cli.trajectories import unresolved_motion
+
+    target = _png_target(png) if png is not None else None  # before any work: a bad path is the only output
     bot = _robot(robot, urdf, ee_frame)
-    traj, scale, skip = _reference(bot, name)
-    n = max(2, math.ceil(traj.duration * SHOW_RATE) + 1)
+    spec, traj, scale, skip = _reference(bot, name)
+    if target is not None:
+        _not_an_input(target, name, getattr(spec, "file", None))
+    _check_rate(rate, spec, {"robot": robot, "urdf": urdf, "ee_frame": ee_frame, "trajectory": name})
+    n = max(2, math.ceil(traj.duration * rate) + 1)
     samples = traj.sample(np.linspace(0.0, traj.duration, n))
+    unresolved = unresolved_motion(traj, samples)
+    if unresolved is not None:
+        raise DarcError(f"trajectory '{traj.name}' is not resolved at {rate:g} Hz: {unresolved}",
+                        "raise --rate or slow that part of the path")
     norms = _norms(samples)
-    if png is not None:  # first, so that a failure to save is the only output
-        _save_figure(png, traj, samples, norms, bot.name)
+    if target is not None:  # first, so that a failure to save is the only output
+        _save_figure(target, traj, samples, norms, bot.name)
     console = _console()
-    console.print(f"[bold]{traj.name}[/] on {bot.name} (positions scaled ×{scale:g}), "
+    console.print(f"[bold]{escape(traj.name)}[/] on {escape(bot.name)} (positions scaled ×{scale:g}), "
                   f"starting at the home EE pose p = {np.array2string(samples.p[0], precision=4)} m")
     if skip:
-        console.print(f"[yellow]note:[/] the spec says this path is not meant for {bot.name}: {skip}")
+        console.print(f"[yellow]note:[/] the spec says this path is not meant for {escape(bot.name)}: {escape(skip)}")
     table = Table(title="reference")
     for col in ("quantity", "value", "at t [s]"):
         table.add_column(col, justify="right")
@@ -184,8 +227,8 @@ def show(
         table.add_row(f"peak {key}", f"{norms[key][k]:.4f} {unit}", at)
     table.add_row("breakpoints (segment/blend ends)", str(len(traj.breakpoints)), "")
     console.print(table)
-    if png is not None:
-        console.print(f"figure saved to {png}")
+    if target is not None:
+        console.print(f"figure saved to {escape(str(target))}")
 
 
 def _save_figure(path: Path, traj: Trajectory, samples: Samples, norms: dict[str, np.ndarray], robot: str) -> None:
@@ -193,8 +236,6 @@ def _save_figure(path: Path, traj: Trajectory, samples: Samples, norms: dict[str
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    if path.parent and not path.parent.is_dir():
-        raise DarcError(f"cannot save the figure: folder {path.parent} does not exist", "create it or pick another")
     fig = Figure(figsize=(12, 6.5), layout="constrained")
     FigureCanvasAgg(fig)
     grid = fig.add_gridspec(2, 2, width_ratios=(1.1, 1.0))
@@ -212,7 +253,8 @@ def _save_figure(path: Path, traj: Trajectory, samples: Samples, norms: dict[str
     ax3.set_zlim(center[2] - half, center[2] + half)
     ax3.set_box_aspect((1.0, 1.0, 1.0))
     ax3.legend(loc="upper left")
-    ax3.set_title(f"{traj.name} on {robot}: EE path (world frame)")
+    title = f"{traj.name} on {robot}".replace("$", r"\$")  # user text, not mathtext
+    ax3.set_title(f"{title}: EE path (world frame)")
     t = samples.t
     for row, (lin, ang, lin_unit, ang_unit) in enumerate(
         (("linear speed", "angular speed", "m/s", "rad/s"),
@@ -230,10 +272,157 @@ def _save_figure(path: Path, traj: Trajectory, samples: Samples, norms: dict[str
         ax.grid(alpha=0.3)
         if row == 1:
             ax.set_xlabel("t [s]")
+    _write_atomically(path, lambda out: fig.savefig(out, format="png", dpi=100))
+
+
+def _png_target(text: str) -> Path:
+    """``--png``'s file, checked before any work: a regular file (or none yet) in an existing folder."""
+    if not text.strip():
+        raise DarcError("--png is empty", "give a file name, e.g. --png path.png")
+    path = Path(text)
+    if path.is_dir():
+        raise DarcError(f"--png {text} is a directory", "give a file name (e.g. inside it)")
+    if path.exists() and not path.is_file():
+        raise DarcError(f"--png {text} is not a regular file", "give a file name")
+    real = path.resolve()
+    if real.name in _RUN_FILES and any((real.parent / marker).is_file() for marker in ("summary.json", "run.mcap")):
+        raise DarcError(f"--png {text} is {real.name} of run folder {real.parent}",
+                        "darc never writes over a run's own files; choose another path")
+    folder = path.parent
+    if not folder.exists():
+        raise DarcError(f"cannot save the figure: folder {folder} does not exist",
+                        "create it or pick another")
+    if not folder.is_dir():
+        raise DarcError(f"cannot save the figure: {folder} is not a folder", "pick another path")
+    return path
+
+
+def _not_an_input(target: Path, name: str, waypoints: str | None) -> None:
+    """The figure must not replace the spec or the waypoint CSV it is drawn from."""
+    real = target.resolve()
+    for source in (Path(name), Path(waypoints) if waypoints else None):
+        if source is not None and source.is_file() and source.resolve() == real:
+            raise DarcError(f"--png {target} is the trajectory file {source} itself", "give the figure its own file")
+
+
+def _write_atomically(path: Path, write: Callable[[Any], None]) -> None:
+    """Write through a temporary file beside ``path``, renamed over it only when complete.
+
+    Nothing but ``path`` itself is ever replaced, and a failed or interrupted write
+    leaves whatever was at ``path`` untouched (the temporary file is removed).
+    """
+    import os
+    import tempfile
+
     try:
-        fig.savefig(path, format="png", dpi=100)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     except OSError as err:
-        raise DarcError(f"cannot save the figure to {path} ({err.strerror or err})", "pick a writable path") from None
+        raise DarcError(f"cannot save the figure in {path.parent} ({err.strerror or err})",
+                        "pick a writable path") from None
+    try:
+        with os.fdopen(fd, "wb") as out:
+            write(out)
+        umask = os.umask(0)
+        os.umask(umask)
+        mode = path.stat().st_mode & 0o7777 if path.is_file() else 0o666 & ~umask  # as a plain open() would
+        os.chmod(tmp, mode)
+        os.replace(tmp, path)
+    except OSError as err:
+        raise DarcError(f"cannot save the figure to {path} ({err.strerror or err})",
+                        "pick a writable path") from None
+    finally:
+        if os.path.lexists(tmp):
+            os.unlink(tmp)  # darc made it in this command: the only file a failure removes
+
+
+# --------------------------------------------------------------------------
+# darc trajectories design
+# --------------------------------------------------------------------------
+
+
+@trajectories_app.command("design")
+@_user_errors
+def design(
+    robot: RobotOpt = "ur5",
+    parameters: Annotated[
+        str, typer.Option("--parameters", "-p", help="Adapted set θ to excite: payload | friction | payload+friction.")
+    ] = "payload+friction",
+    duration: Annotated[float, typer.Option("--duration", help="s, a whole number of periods.")] = 30.0,
+    period: Annotated[
+        float | None, typer.Option("--period", help="s per period (default: ≤ 10 s, dividing the duration).")
+    ] = None,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Where to write the trajectory spec (.toml).")] = Path(
+        "excite.toml"),
+    harmonics: Annotated[int, typer.Option("--harmonics", help="Fourier harmonics per joint.")] = 5,
+    velocity_fraction: Annotated[float, typer.Option("--velocity-fraction", help="|q̇| ≤ this × v_max.")] = 0.5,
+    max_acceleration: Annotated[float, typer.Option("--max-acceleration", help="|q̈| ≤ this, rad/s².")] = 3.0,
+    torque_fraction: Annotated[
+        float, typer.Option("--torque-fraction", help="|τ| ≤ this × τ_max, carrying the rated payload.")] = 0.8,
+    excursion: Annotated[float, typer.Option("--excursion", help="|q − home| ≤ this, rad.")] = 1.2,
+    manipulability: Annotated[
+        float | None, typer.Option("--manipulability", help="σ_min(J) ≥ this (default 3 × the robot's threshold).")
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the optimizer's random start.")] = 0,
+    maxiter: Annotated[int, typer.Option("--maxiter", help="SLSQP iterations (≈ 0.5–1 s each).")] = 100,
+) -> None:
+    """Design a Fourier excitation path (DESIGN.md §8) that minimizes the scaled cond(∫Y_dᵀY_d dt) of θ.
+
+    Swevers et al. (1997): a finite Fourier series per joint around home, at rest at
+    home at the start and after every period, optimized with SciPy's SLSQP under joint
+    position, speed, acceleration and torque limits, reach and manipulability. The
+    result is written as a trajectory spec of kind `fourier`, checked first by the same
+    feasibility pass as a simulation; nothing is written when no feasible path is found.
+    """
+    from darc_cli.excitation import DesignLimits, design_excitation, spec_toml, write_spec
+
+    if out.suffix != ".toml":
+        raise DarcError(f"--out {out}: a trajectory spec must end in .toml", "e.g. --out trajectories/excite.toml")
+    if out.is_dir() or not out.parent.is_dir():
+        raise DarcError(f"--out {out}: its folder does not exist or it is a folder",
+                        "give a file in an existing folder")
+    bot = _robot(robot, None, None)
+    limits = DesignLimits(velocity_fraction, max_acceleration, torque_fraction, excursion, manipulability)
+    console = _console()
+    console.print(f"designing a {duration:g} s excitation of θ = {parameters} on {bot.name} (SLSQP, ≤ {maxiter} "
+                  "iterations) …")
+    result = design_excitation(bot, parameters, duration, period, harmonics=harmonics, limits=limits, seed=seed,
+                               maxiter=maxiter)
+    name = out.stem
+    text = spec_toml(result, name, result.condition)
+    condition, others, gamma = _design_conditions(bot, text, name, parameters)
+    write_spec(out, spec_toml(result, name, condition, others, gamma))
+    console.print(f"[bold green]wrote[/] {out}: {result.periods} × {result.period:g} s, scaled cond(W) = "
+                  f"{condition:.4g}" + "".join(f"; {k}: {v:.4g} ({v / condition:.3g}× larger)"
+                                               for k, v in others.items()))
+
+
+def _design_conditions(robot: Robot, text: str, name: str,
+                       parameters: str) -> tuple[float, dict[str, float], np.ndarray]:
+    """The designed path's scaled cond(W) through the simulation's own feasibility pass at 100 Hz,
+    lissajous's for comparison (DarcError if the design fails the pass: nothing is written then), and
+    the Γ that gives every parameter the same mean time constant on it (DESIGN.md §8)."""
+    import tempfile
+
+    from darc_cli.excitation import suggested_gamma
+    from darc_cli.identification import default_bounds
+    from darc_cli.reference import desired_trajectory, excitation
+
+    lo, hi, _, _ = default_bounds(robot, parameters)
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / f"{name}.toml"
+        path.write_text(text, encoding="utf-8")
+        traj, _, _ = _reference(robot, str(path))
+        desired = desired_trajectory(robot, str(path), 100.0, traj.duration, parameters, use_cache=False)
+        condition = excitation(desired, hi - lo).condition
+        gamma = suggested_gamma(robot, desired)
+    others = {}
+    try:
+        liss, _, _ = _reference(robot, "lissajous")
+        ref = desired_trajectory(robot, "lissajous", 100.0, liss.duration, parameters)
+        others["lissajous"] = excitation(ref, hi - lo).condition
+    except DarcError:  # lissajous is not feasible on this robot: nothing to compare with
+        pass
+    return condition, others, gamma
 
 
 # --------------------------------------------------------------------------
@@ -245,7 +434,7 @@ def _check_options(rate: float, parameters: str) -> None:
     from darc_cli.taskspace import PARAMETER_SETS
 
     if not (math.isfinite(rate) and rate > 0):
-        raise DarcError(f"--rate must be a number > 0 Hz (got {rate:g})", "e.g. --rate 1000")
+        raise DarcError(f"--rate must be a number > 0 Hz, finite (got {rate:g})", "e.g. --rate 1000")
     if parameters not in PARAMETER_SETS:
         raise DarcError(f"unknown parameter set '{parameters}'", f"use --parameters {' | '.join(PARAMETER_SETS)}")
 
@@ -267,17 +456,19 @@ def check(
     The same check runs before every simulation; its result is cached, so a
     simulation at the same rate and parameter set reuses it.
     """
-    from darc_cli.reference import desired_trajectory, excitation
+    from darc_cli.reference import desired_trajectory
 
     _check_options(rate, parameters)
     bot = _robot(robot, urdf, ee_frame)
-    traj, scale, _ = _reference(bot, name)  # the spec's skip is enforced by desired_trajectory
+    spec, traj, scale, _ = _reference(bot, name)  # the spec's skip is enforced by desired_trajectory
+    _check_rate(rate, spec, {"robot": robot, "urdf": urdf, "ee_frame": ee_frame, "trajectory": name,
+                             "controller": {"parameters": parameters}})
     desired = desired_trajectory(bot, name, rate, traj.duration, parameters)
     console = _console()
-    console.print(f"[bold green]OK[/]: '{traj.name}' is feasible on {bot.name} at {rate:g} Hz "
+    console.print(f"[bold green]OK[/]: '{escape(traj.name)}' is feasible on {escape(bot.name)} at {rate:g} Hz "
                   f"({desired.steps} samples over {traj.duration:.3f} s, positions scaled ×{scale:g})")
     _print_feasibility(console, bot, desired)
-    _print_excitation(console, excitation(desired), parameters)
+    _print_excitation(console, bot, desired, parameters)
 
 
 def _print_feasibility(console: Console, robot: Robot, desired: DesiredTrajectory) -> None:
@@ -289,31 +480,57 @@ def _print_feasibility(console: Console, robot: Robot, desired: DesiredTrajector
     fraction = np.abs(desired.qd_dot) / robot.v_max
     k, j = np.unravel_index(int(np.argmax(fraction)), fraction.shape)
     console.print(f"  peak joint speed: {100 * fraction[k, j]:.1f} % of its limit "
-                  f"(joint {j + 1} {joints[j]}: {abs(desired.qd_dot[k, j]):.3f} of {robot.v_max[j]:.2f} rad/s "
+                  f"(joint {j + 1} {escape(joints[j])}: {abs(desired.qd_dot[k, j]):.3f} of {robot.v_max[j]:.2f} rad/s "
                   f"at t = {t[k]:.3f} s)")
     room = np.minimum(desired.q_d - robot.q_min, robot.q_max - desired.q_d)
     k, j = np.unravel_index(int(np.argmin(room)), room.shape)
     side = "lower" if desired.q_d[k, j] - robot.q_min[j] <= robot.q_max[j] - desired.q_d[k, j] else "upper"
-    console.print(f"  closest approach to a joint limit: {room[k, j]:.3f} rad (joint {j + 1} {joints[j]} at "
+    console.print(f"  closest approach to a joint limit: {room[k, j]:.3f} rad (joint {j + 1} {escape(joints[j])} at "
                   f"{desired.q_d[k, j]:.3f} rad, {side} limit, at t = {t[k]:.3f} s; margin "
                   f"{robot.spec.limit_margin:g} rad)")
 
 
-def _print_excitation(console: Console, ex: Excitation, parameters: str) -> None:
-    sv = ex.singular_values
-    console.print(f"excitation of θ = {parameters} ({len(ex.names)} parameters), W = ∫ Y_dᵀ Y_d dt over the path:")
-    console.print(f"  σ_min(W) = {ex.sigma_min:.3e}, σ_max(W) = {sv[0]:.3e}, condition number = {ex.condition:.3e}")
-    unexcited = int(np.sum(sv <= UNEXCITED * sv[0])) if sv[0] > 0 else sv.size
+def _print_excitation(console: Console, robot: Robot, desired: DesiredTrajectory, parameters: str) -> None:
+    """DESIGN.md §8: scaled W, information per parameter once the others are estimated, weak combinations,
+    and the linearized adaptation's time constants with the robot's default Γ and gains."""
+    from darc_cli.identification import default_bounds, robot_prediction
+    from darc_cli.reference import excitation
+
+    lo, hi, _, _ = default_bounds(robot, parameters)
+    ex = excitation(desired, hi - lo)
+    pred = robot_prediction(robot, desired)
+    console.print(f"excitation of θ = {parameters} ({len(ex.names)} parameters), W = ∫ Y_dᵀ Y_d dt over the path, "
+                  "each parameter scaled by its bound width:")
+    console.print(f"  λ_min(W) = {ex.sigma_min:.3e}, λ_max(W) = {ex.eigenvalues[0]:.3e}, "
+                  f"condition number = {ex.condition:.3e}")
+    table = Table(title="per parameter (information once the others are estimated too: 1/[W⁻¹]ᵢᵢ)")
+    for col in ("parameter", "vs best [%]", "kept vs alone [%]", "time constant [s]"):
+        table.add_column(col, justify="left" if col == "parameter" else "right")
+    for i, name in enumerate(ex.names):
+        tau = pred.time_constants[i]
+        table.add_row(name, f"{100 * ex.relative[i]:.3g}", f"{100 * ex.ratio[i]:.3g}",
+                      "never" if not np.isfinite(tau) else f"{tau:.3g}")
+    console.print(table)
+    console.print("  vs best: its information against the best-excited parameter's; kept vs alone: the share left "
+                  "once the others are estimated (low = a combination of others); time constant: the linearized "
+                  "adaptation θ̃̇ = −Γ Y_dᵀ K_eff⁻¹ Y_d θ̃ with the default Γ, projected on the parameter")
     if ex.poorly_excited:
-        console.print(f"  poorly excited ({len(ex.poorly_excited)}): {', '.join(ex.poorly_excited)}")
+        console.print(f"  poorly excited ({len(ex.poorly_excited)}): {escape(', '.join(ex.poorly_excited))}")
     else:
         console.print("  poorly excited: none")
-    if unexcited:
-        console.print(f"  [yellow]not persistently exciting[/]: {unexcited} of {sv.size} directions of θ are not "
-                      "excited at all, so those combinations cannot converge on this path "
-                      "(a richer path such as lissajous excites every parameter)")
-    elif ex.poorly_excited:
-        console.print("  [yellow]weakly exciting[/]: the estimates of the parameters above converge slowly, "
-                      "if at all, on this path")
+    if ex.correlated:
+        console.print(f"  correlated with others ({len(ex.correlated)}): {', '.join(ex.correlated)}")
+    for combo in ex.combinations[:6]:
+        what = "not excited at all" if combo.relative <= UNEXCITED else "barely excited"
+        console.print(f"  {what}: {combo.text} (scaled; {combo.relative:.1e} of the strongest direction)")
+    if len(ex.combinations) > 6:
+        console.print(f"  … and {len(ex.combinations) - 6} more weak combinations")
+    if any(c.relative <= UNEXCITED for c in ex.combinations):
+        console.print("  [yellow]not persistently exciting[/]: some combinations of θ are not excited at all and "
+                      "cannot converge on this path (`darc trajectories design` makes an exciting one)")
+    elif not ex.persistently_exciting:
+        console.print("  [yellow]weakly exciting[/]: the parameters and combinations above converge slowly, if at "
+                      "all, on this path")
     else:
-        console.print("  [green]persistently exciting[/]: every parameter is excited, the estimates can converge")
+        console.print("  [green]persistently exciting[/]: every parameter and combination is excited, "
+                      "the estimates can converge")
