@@ -67,7 +67,7 @@ def _controller_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
     rms = np.array([r[METRIC] for r in ok], dtype=float)
 
     def mean(name: str) -> float:
-        values = [r[name] for r in ok if name in r]
+        values = [r[name] for r in ok if r.get(name) is not None]
         return float(np.mean(values)) if values else math.nan
 
     return {

@@ -86,5 +86,5 @@ def read_table(folder: Path) -> pa.Table:
 
 
 def read_rows(folder: Path) -> list[dict[str, Any]]:
-    """The rows of ``folder/runs.parquet`` as dicts (no nulls: a missing value is left out)."""
-    return [{k: v for k, v in row.items() if v is not None} for row in read_table(folder).to_pylist()]
+    """The rows of ``folder/runs.parquet`` as dicts (nulls kept: a resumed table has the same columns)."""
+    return read_table(folder).to_pylist()

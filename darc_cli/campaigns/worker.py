@@ -42,21 +42,27 @@ class Task:
     runs_dir: str = ""  # where run folders go (record != none)
 
 
-def flatten_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
-    """summary.json's metrics as flat columns: per-axis ``.x/.y/.z``, per-joint ``.j1…``, per-parameter ``.<name>``."""
+def flatten_metrics(metrics: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """summary.json's metrics as flat columns: per-axis ``.x/.y/.z``, per-joint ``.j1…``, per-parameter ``.<name>``.
+
+    Nested tables flatten recursively; a value the run has not got (None) stays None (a null cell).
+    """
     out: dict[str, Any] = {}
     for name, value in metrics.items():
-        if name == "steps":  # the row has it for every status
+        column = f"{prefix}{name}"
+        if not prefix and name == "steps":  # the row has it for every status
             continue
-        if name == "duration":  # the config's duration is a column already: this is what was simulated
+        if not prefix and name == "duration":  # the config's duration is a column already: this is what was simulated
             out["simulated_s"] = value
         elif isinstance(value, dict):
-            out |= {f"{name}.{k}": float(v) for k, v in value.items()}
+            out |= flatten_metrics(value, f"{column}.")
         elif isinstance(value, list | tuple):
             labels = _AXES if "axis" in name and len(value) == 3 else [f"j{i + 1}" for i in range(len(value))]
-            out |= {f"{name}.{label}": float(v) for label, v in zip(labels, value, strict=True)}
+            out |= flatten_metrics(dict(zip(labels, value, strict=True)), f"{column}.")
+        elif isinstance(value, int) and not isinstance(value, bool):
+            out[column] = float(value) if prefix else value  # numbers in a table of numbers: one type
         else:
-            out[name] = value
+            out[column] = value
     return out
 
 
