@@ -16,6 +16,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from darc_cli.cli_campaign import campaign_app
 from darc_cli.cli_identify import identify_command
 from darc_cli.cli_trajectories import EeOpt, UrdfOpt, trajectories_app
 from darc_cli.errors import DarcError
@@ -73,6 +74,7 @@ robots_app = typer.Typer(help="The robot library (robots/*.toml).", invoke_witho
 app.add_typer(robots_app, name="robots")
 app.add_typer(trajectories_app, name="trajectories")
 app.command("identify")(identify_command)
+app.add_typer(campaign_app, name="campaign")
 
 F = TypeVar("F", bound=Callable[..., Any])
 
