@@ -43,7 +43,7 @@ LONG = {"robot": "ur5", "controller": {"kind": "pd"}, "duration": 1.5}  # two ch
 
 
 def _record_run(config: dict, root: Path) -> Path:
-    record = record_run(prepare(config), [McapRecorder()], root=root)
+    record = record_run(prepare(config), [McapRecorder(view_hz=None)], root=root)
     assert record.summary["status"] == "complete"
     return record.folder
 
@@ -465,8 +465,8 @@ def test_arrays_of_the_wrong_size_and_broken_layouts_are_damaged(short: Path, tm
         return msg
 
     def third_layout(topic: str, k: int, msg: Message) -> Message:
-        if topic == "/joint_state" and k == 50:
-            msg.data = msg.data + b"\x55\x00\x00\x00\x00"  # an unknown fixed32 field: a third message size
+        if topic == "/joint_state" and k in (50, 51):  # unknown fixed32 fields: two more message sizes
+            msg.data = msg.data + b"\x55\x00\x00\x00\x00" * (k - 49)
         return msg
 
     def not_a_log(topic: str, k: int, msg: Message) -> Message:

@@ -128,11 +128,11 @@ def test_mcap_arrays_equal_trace_with_protobuf_and_mcap_library(run):
     np.testing.assert_allclose(np.hstack([xyz(ee, "linear_velocity"), xyz(ee, "angular_velocity")]),
                                d.xd_dot[:n] - tr.e_dot[:n], atol=1e-12)
     np.testing.assert_allclose([m.position_error_norm_mm for m in te], np.linalg.norm(tr.e[:n, :3], axis=1) * 1e3)
-    for k in (0, 1000, 2000):  # constant fields: in the first message of each chunk only
+    for k in (0, 1, 999, 1000, 2000):  # constant fields: in every message (issue 14: each message self-describing)
         assert list(ad[k].name) == list(prep.parameter_names) and ee[k].frame_id == "world"
+        assert list(js[k].name) == list(prep.robot.model.names[1:])
         np.testing.assert_array_equal(ad[k].theta_min, prep.controller.theta_min)
         np.testing.assert_array_equal(js[k].effort_limit, prep.robot.tau_max)
-    assert len(ad[1].theta_min) == 0 and len(js[999].name) == 0
     assert times["/joint_state"] == [round(t * 1e9) for t in tr.t[:n]]  # sim time as log time
     quat = xyz(ee, "pose.orientation", "xyzw")
     for k in (0, n // 2, n - 1):

@@ -55,6 +55,7 @@ trace bit for bit, or the file is refused as damaged / truncated.
 from __future__ import annotations
 
 import json
+import math
 import struct
 import time
 import zlib
@@ -371,6 +372,26 @@ FILLS: dict[str, _Fill] = {
 }
 
 
+AXES = ("x", "y", "z", "rx", "ry", "rz")  # a 6-vector: linear then angular, world frame
+
+
+def channel_names(topic: str, joints: tuple[str, ...], parameters: tuple[str, ...]) -> dict[str, str]:
+    """Channel metadata naming what every element of every array field of ``topic`` is: ``frame_id`` and
+    ``names`` (JSON, field → element names), so a message read alone is never a row of bare numbers."""
+    J, P, six, xyz = list(joints), list(parameters), list(AXES), ["x", "y", "z"]
+    names: dict[str, list[str]] = {
+        "/joint_state": dict.fromkeys(("position", "velocity", "effort", "effort_command", "position_measured",
+                                       "velocity_measured", "effort_limit"), J),
+        "/ee/actual": {"rotation_matrix": [f"R{i}{j}" for i in range(3) for j in range(3)]},
+        "/ee/desired": {"rotation_matrix": [f"R{i}{j}" for i in range(3) for j in range(3)]},
+        "/tracking_error": {"e": six, "e_dot": six, "s": six, "position_error_mm": xyz},
+        "/control": {"F": six, "F_a": six, "F_s1": six, "F_s2": six, "tau": J},
+        "/adaptation": dict.fromkeys(("theta_hat", "theta_true", "theta_min", "theta_max"), P),
+        "/disturbance": {"force": xyz, "torque": xyz},
+    }.get(topic, {})
+    return {"frame_id": "world", "names": json.dumps(names)}
+
+
 # --------------------------------------------------------------------------
 # block encoder: all channels of N steps as one (N, W) byte array
 # --------------------------------------------------------------------------
@@ -523,8 +544,10 @@ class _McapFile:
         self.stream.write(data_bytes)
 
     # chunks
-    def add_chunk(self, records: bytes | memoryview, index: dict[int, tuple[np.ndarray, np.ndarray]]) -> None:
-        """``records``: concatenated Message records; ``index``: channel → (log times, offsets in records)."""
+    def add_chunk(self, records: bytes | memoryview, index: dict[int, tuple[np.ndarray, np.ndarray]],
+                  level: int | None = None) -> None:
+        """``records``: concatenated Message records; ``index``: channel → (log times, offsets in records);
+        ``level``: a zstd level other than the file's for this chunk."""
         start = min(int(times[0]) for times, _ in index.values())
         end = max(int(times[-1]) for times, _ in index.values())
         st = self.stats
@@ -535,7 +558,8 @@ class _McapFile:
             st.channel_message_counts[cid] += times.size
             st.message_count += times.size
         st.chunk_count += 1
-        compressed = self.compressor.compress(records)
+        compressor = self.compressor if level is None else zstandard.ZstdCompressor(level=level)
+        compressed = compressor.compress(records)
         size = memoryview(records).nbytes
         chunk = Chunk(message_start_time=start, message_end_time=end, uncompressed_size=size,
                       uncompressed_crc=zlib.crc32(records), compression="zstd", data=compressed)
@@ -627,14 +651,26 @@ class _McapWriter:
             meta = {"decimate": str(setup["decimate"]), "rate_hz": f"{setup['rate']:g}"}
             if topic == "/adaptation":
                 meta["parameter_names"] = json.dumps(list(names))
+            meta |= channel_names(topic, joints, names)
             cid = f.add_channel(topic, schema_ids[schema], meta)
             if topic == "/events":
                 self.event_channel = cid
             else:
                 extra = {"name": names} if topic == "/adaptation" else {}
                 layouts[cid] = (topic, _layout(schema, counts, strings | extra))
-                lean[cid] = (topic, _layout(schema, counts, strings | extra, lean=True))
+                lean[cid] = layouts[cid]  # every message carries its names, frame ids, bounds and limits
         self.encoder = _BlockEncoder(layouts, lean, max_rows=_BLOCK_ROWS)
+        self.view: Any = None  # the 3-D channels (foxglove_view), when the setup asks for them
+        self.view_channels: dict[str, int] = {}
+        self.view_seq: dict[int, int] = defaultdict(int)
+        if setup.get("view"):
+            from darc_cli.recorders.foxglove_view import VIEW_TOPICS, View, schema_data
+
+            self.view = View(setup["view"])
+            for topic, schema in VIEW_TOPICS.items():
+                if schema not in schema_ids:
+                    schema_ids[schema] = f.add_schema(schema, schema_data(schema))
+                self.view_channels[topic] = f.add_channel(topic, schema_ids[schema], self.view.channel_metadata(topic))
         f.add_metadata("darc", setup["metadata"])
         for name, media_type, data in setup["attachments"]:
             f.add_attachment(name, media_type, data)
@@ -659,7 +695,22 @@ class _McapWriter:
         log_ns = np.round(t * 1e9).astype(np.uint64)
         blob, row_offsets, channel_offsets = self.encoder.encode(rows, np.asarray(rows["seq"]).astype(np.uint32),
                                                                  log_ns)
-        self._chunk(blob, row_offsets, channel_offsets, log_ns, t, events)
+        extras = [(round(ev.t * 1e9), self.event_channel, rec)
+                  for ev, rec in zip(events, self._event_records(events), strict=True)]
+        if self.view is not None:
+            if not self.view_seq:  # the robot's meshes: megabytes, so a chunk of their own ahead of the steps
+                self._extras_only([(ns, self.view_channels[topic], self._view_record(self.view_channels[topic], ns,
+                                                                                      data))
+                                   for ns, topic, data in self.view.first()], level=max(self.file.level, 1))
+            extras += [(ns, self.view_channels[topic], self._view_record(self.view_channels[topic], ns, data))
+                       for ns, topic, data in self.view.block(rows, log_ns)]
+            extras.sort(key=lambda x: x[0])  # stable: events before the 3-D messages of the same time
+        self._chunk(blob, row_offsets, channel_offsets, log_ns, extras)
+
+    def _view_record(self, cid: int, ns: int, data: bytes) -> bytes:
+        seq = self.view_seq[cid]
+        self.view_seq[cid] = seq + 1
+        return struct.pack("<BQHIQQ", OP_MESSAGE, 2 + 4 + 8 + 8 + len(data), cid, seq, ns, ns) + data
 
     def close(self, end: tuple[Event, dict[str, str]] | None) -> None:
         """The stop event (last), the result metadata, the summary; ``None``: the run vanished mid-way."""
@@ -682,6 +733,18 @@ class _McapWriter:
             out.append(_record(msg))
         return out
 
+    def _extras_only(self, extras: list[tuple[int, int, bytes]], level: int | None = None) -> None:
+        """A chunk of records outside the steps: (log time ns, channel, Message record), in time order."""
+        index: dict[int, tuple[list[int], list[int]]] = defaultdict(lambda: ([], []))
+        pos = 0
+        for ns, cid, rec in extras:
+            index[cid][0].append(ns)
+            index[cid][1].append(pos)
+            pos += len(rec)
+        self.file.add_chunk(b"".join(rec for _n, _c, rec in extras),
+                            {cid: (np.array(t, dtype=np.uint64), np.array(o, dtype=np.uint64))
+                             for cid, (t, o) in index.items()}, level)
+
     def _events_only(self, events: list[Event]) -> None:
         records = self._event_records(events)
         offsets = np.cumsum([0, *(len(r) for r in records[:-1])]).astype(np.uint64)
@@ -689,24 +752,24 @@ class _McapWriter:
         self.file.add_chunk(b"".join(records), {self.event_channel: (times, offsets)})
 
     def _chunk(self, blob: np.ndarray, row_offsets: np.ndarray, channel_offsets: dict[int, np.ndarray],
-               log_ns: np.ndarray, t: np.ndarray, events: list[Event]) -> None:
-        """One chunk: the block's steps with its events slotted in at their times (log-time order)."""
+               log_ns: np.ndarray, extras: list[tuple[int, int, bytes]]) -> None:
+        """One chunk: the block's steps with ``extras`` (log time ns, channel, Message record: events, 3-D
+        messages; in time order) slotted in after the steps of their time (log-time order)."""
         n = row_offsets.size
         data = memoryview(blob).cast("B")
-        cut = np.searchsorted(t, [ev.t for ev in events], side="right")  # event after the rows with t ≤ its time
-        event_records = self._event_records(events)
+        cut = np.searchsorted(log_ns, np.array([ns for ns, _c, _r in extras], dtype=np.uint64), side="right")
         pieces: list[bytes | memoryview] = []
         shift = np.zeros(n, dtype=np.int64)
-        ev_times, ev_offsets = [], []
+        extra_index: dict[int, tuple[list[int], list[int]]] = defaultdict(lambda: ([], []))
         pos = done = 0  # bytes out, bytes of blob consumed
-        for c, rec, ev in zip(cut, event_records, events, strict=True):
+        for c, (ns, cid, rec) in zip(cut, extras, strict=True):
             at = int(row_offsets[c]) if c < n else len(data)
             if at > done:
                 pieces.append(data[done:at])
                 pos += at - done
                 done = at
-            ev_times.append(round(ev.t * 1e9))
-            ev_offsets.append(pos)
+            extra_index[cid][0].append(ns)
+            extra_index[cid][1].append(pos)
             pieces.append(rec)
             pos += len(rec)
             shift[c:] += len(rec)
@@ -717,8 +780,8 @@ class _McapWriter:
         index: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         for cid, offsets in channel_offsets.items():
             index[cid] = (log_ns, (row_start + offsets).astype(np.uint64))
-        if events:
-            index[self.event_channel] = (np.array(ev_times, dtype=np.uint64), np.array(ev_offsets, dtype=np.uint64))
+        for cid, (times, offs) in extra_index.items():
+            index[cid] = (np.array(times, dtype=np.uint64), np.array(offs, dtype=np.uint64))
         self.file.add_chunk(records, index)
 
 
@@ -737,9 +800,14 @@ class McapRecorder(WorkerRecorder):
     filename = "run.mcap"
     worker_target = f"{__name__}:_McapWriter"
 
-    def __init__(self, decimate: int = 1, *, level: int = -1, process: bool = True) -> None:
+    def __init__(self, decimate: int = 1, *, level: int = -1, process: bool = True,
+                 view_hz: float | None = 100.0) -> None:
         if decimate < 1:
             raise DarcError(f"MCAP decimation must be ≥ 1 (got {decimate})", "pass decimate=1 to keep every step")
+        if view_hz is not None and not (math.isfinite(view_hz) and view_hz > 0):
+            raise DarcError(f"the 3-D view rate must be a positive number of Hz (got {view_hz})",
+                            "pass view_hz=100, or None for no 3-D channels")
+        self.view_hz = view_hz
         self.decimate = int(decimate)
         self.level = level
         self.writer: _McapWriter | None = None
@@ -770,6 +838,10 @@ class McapRecorder(WorkerRecorder):
             "static": {"tau_max": robot.tau_max.tolist(), "theta_min": np.asarray(ctx.theta_min, float).tolist(),
                        "theta_max": np.asarray(ctx.theta_max, float).tolist()},
         }
+        if self.view_hz is not None:
+            from darc_cli.recorders.foxglove_view import view_setup
+
+            self.setup["view"] = view_setup(robot, ctx.desired.p_d, cfg.rate, self.decimate, self.view_hz)
         self.shapes = {"seq": ()} | row_shapes(n_theta)
         self._active = True
         if not self._start_worker(self.setup, self.shapes, rows=_BLOCK_ROWS, slots=16):
@@ -1059,9 +1131,18 @@ def _names(value: Any, what: str) -> tuple[str, ...]:
 
 def _check_channels(contents: Contents, complete: bool) -> dict[str, int]:
     """topic → channel id, for darc's channels with darc's schemas."""
+    from darc_cli.recorders.foxglove_view import VIEW_TOPICS
+
     by_topic: dict[str, int] = {}
+    views: set[str] = set()
     for cid, channel in contents.channels.items():
         schema = contents.schemas.get(channel.schema_id)
+        if channel.topic in VIEW_TOPICS and channel.topic not in views:  # 3-D channels: for viewers, not read back
+            if schema is None or schema.name != VIEW_TOPICS[channel.topic] or channel.message_encoding != "protobuf":
+                raise DamagedError(f"its channel {channel.topic} does not have Foxglove's protobuf schema "
+                                   f"{VIEW_TOPICS[channel.topic]}")
+            views.add(channel.topic)
+            continue
         if channel.topic not in TOPICS or channel.topic in by_topic:
             raise DamagedError(f"its channel {cid} has topic {channel.topic!r}, not one darc writes (once)")
         if schema is None or schema.name != TOPICS[channel.topic] or schema.encoding != "protobuf" or \

@@ -1,0 +1,341 @@
+"""The robot in 3-D for Foxglove: the ``/tf``, ``/scene`` and EE ``PoseInFrame`` channels of ``run.mcap``.
+
+Schemas are Foxglove's published ones (the ``foxglove-schemas-protobuf`` package's
+descriptors, registered as they are), so Foxglove's 3-D panel draws the run from the
+MCAP alone:
+
+=================  ========================  ==============================================
+topic              schema                    what
+=================  ========================  ==============================================
+/tf                foxglove.FrameTransforms  one transform per URDF joint, parent link →
+                                             child link, from Pinocchio forward kinematics of
+                                             the recorded ``q``; plus ``world`` → the root
+                                             link when the URDF's root is not ``world``
+/scene             foxglove.SceneUpdate      at t = 0: one entity per link carrying its
+                                             visuals (meshes embedded as ``ModelPrimitive``
+                                             data, so no package path is needed; boxes,
+                                             cylinders, spheres as primitives) and the whole
+                                             desired EE path (line strip); then per block the
+                                             actual EE path's next segment (its own entity)
+/ee/actual/pose    foxglove.PoseInFrame      the true EE pose, frame ``world``
+/ee/desired/pose   foxglove.PoseInFrame      the reference pose, frame ``world``
+=================  ========================  ==============================================
+
+These channels are decimated to ``view_hz`` (default 100 Hz; the 1 kHz numeric
+channels stay): a sample is every ``round(rate / (decimate · view_hz))``-th recorded
+step, at that step's log time. Every message names its frames itself (frame ids
+are fields of these schemas). The encoding runs in the MCAP writer process, so the
+loop never pays for forward kinematics or protobuf; it costs there ≈ 40 µs per
+sample (≈ 0.25 s of the writer's CPU for 60 s at 100 Hz; measured in
+``benchmarks/recorders.py``).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
+from foxglove_schemas_protobuf.ModelPrimitive_pb2 import ModelPrimitive
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from google.protobuf import descriptor_pb2
+from google.protobuf.descriptor import FileDescriptor
+
+from darc_cli.recorders.rundata import quaternions
+
+__all__ = ["VIEW_TOPICS", "View", "Visual", "schema_data", "urdf_tree", "urdf_visuals", "view_setup"]
+
+#: topic → Foxglove schema name, in channel order (after darc's own channels)
+VIEW_TOPICS = {
+    "/tf": "foxglove.FrameTransforms",
+    "/scene": "foxglove.SceneUpdate",
+    "/ee/actual/pose": "foxglove.PoseInFrame",
+    "/ee/desired/pose": "foxglove.PoseInFrame",
+}
+_CLASSES = {"foxglove.FrameTransforms": FrameTransforms, "foxglove.SceneUpdate": SceneUpdate,
+            "foxglove.PoseInFrame": PoseInFrame}
+WORLD = "world"
+MEDIA_TYPES = {".stl": "model/stl", ".dae": "model/vnd.collada+xml", ".glb": "model/gltf-binary",
+               ".gltf": "model/gltf+json", ".obj": "model/obj"}
+DESIRED_RGBA, ACTUAL_RGBA, GREY = (40 / 255, 170 / 255, 60 / 255, 1.0), (1.0, 130 / 255, 20 / 255, 1.0), \
+    (0.7, 0.7, 0.7, 1.0)
+
+
+@cache
+def schema_data(schema: str) -> bytes:
+    """The serialized ``FileDescriptorSet`` of a Foxglove schema and everything it imports (its MCAP Schema data)."""
+    seen: dict[str, descriptor_pb2.FileDescriptorProto] = {}
+
+    def add(fd: FileDescriptor) -> None:
+        if fd.name in seen:
+            return
+        for dep in fd.dependencies:
+            add(dep)
+        proto = descriptor_pb2.FileDescriptorProto()
+        fd.CopyToProto(proto)
+        seen[fd.name] = proto
+
+    add(_CLASSES[schema].DESCRIPTOR.file)
+    return descriptor_pb2.FileDescriptorSet(file=list(seen.values())).SerializeToString()
+
+
+# --------------------------------------------------------------------------
+# the URDF: joint tree and visuals
+# --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Visual:
+    """One ``<visual>`` of a link: its pose in the link frame and its geometry."""
+
+    link: str
+    xyz: tuple[float, float, float]
+    quat: tuple[float, float, float, float]  # x, y, z, w
+    kind: str  # mesh | box | cylinder | sphere
+    size: tuple[float, ...]  # mesh: scale; box: size; cylinder: radius, length; sphere: radius
+    rgba: tuple[float, float, float, float] | None
+    path: Path | None = None  # mesh file, resolved
+    filename: str = ""  # as the URDF writes it
+
+
+def _floats(text: str | None, default: tuple[float, ...]) -> tuple[float, ...]:
+    return tuple(float(x) for x in text.split()) if text else default
+
+
+def _rpy_quat(r: float, p: float, y: float) -> tuple[float, float, float, float]:
+    """URDF rpy (R = Rz(y) Ry(p) Rx(r)) as a quaternion (x, y, z, w)."""
+    cr, sr, cp, sp, cy, sy = (math.cos(r / 2), math.sin(r / 2), math.cos(p / 2), math.sin(p / 2),
+                              math.cos(y / 2), math.sin(y / 2))
+    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy)
+
+
+def urdf_tree(urdf: Path) -> tuple[str, list[tuple[str, str]]]:
+    """The root link and every joint's ``(parent link, child link)``, in file order."""
+    root = ET.parse(urdf).getroot()
+    pairs = [(j.find("parent").get("link", ""), j.find("child").get("link", ""))  # type: ignore[union-attr]
+             for j in root.findall("joint") if j.find("parent") is not None and j.find("child") is not None]
+    children = {c for _, c in pairs}
+    links = [link.get("name", "") for link in root.findall("link")]
+    roots = [name for name in links if name not in children]
+    return (roots[0] if roots else WORLD), pairs
+
+
+def _resolve(filename: str, urdf: Path, package_dirs: tuple[Path, ...]) -> Path | None:
+    if filename.startswith("package://"):
+        rest = filename.removeprefix("package://")
+        hits = [Path(d) / rest for d in package_dirs if (Path(d) / rest).is_file()]
+        return hits[0] if hits else None
+    path = Path(filename.removeprefix("file://"))
+    path = path if path.is_absolute() else urdf.parent / path
+    return path if path.is_file() else None
+
+
+def urdf_visuals(urdf: Path, package_dirs: tuple[Path, ...]) -> tuple[list[Visual], list[str]]:
+    """Every ``<visual>`` of the URDF, and the mesh files that could not be found."""
+    root = ET.parse(urdf).getroot()
+    colors = {m.get("name"): _floats(m.find("color").get("rgba"), GREY)  # type: ignore[union-attr]
+              for m in root.findall("material") if m.find("color") is not None}
+    out, missing = [], []
+    for link in root.findall("link"):
+        for vis in link.findall("visual"):
+            origin = vis.find("origin")
+            xyz = _floats(origin.get("xyz") if origin is not None else None, (0.0, 0.0, 0.0))
+            rpy = _floats(origin.get("rpy") if origin is not None else None, (0.0, 0.0, 0.0))
+            mat = vis.find("material")
+            rgba = None
+            if mat is not None:
+                color = mat.find("color")
+                rgba = _floats(color.get("rgba"), GREY) if color is not None else colors.get(mat.get("name"))
+            geom = vis.find("geometry")
+            if geom is None or len(geom) == 0:
+                continue
+            shape = geom[0]
+            common = {"link": link.get("name", ""), "xyz": xyz, "quat": _rpy_quat(*rpy), "rgba": rgba}
+            if shape.tag == "mesh":
+                filename = shape.get("filename", "")
+                path = _resolve(filename, urdf, package_dirs)
+                if path is None:
+                    missing.append(filename)
+                    continue
+                out.append(Visual(kind="mesh", size=_floats(shape.get("scale"), (1.0, 1.0, 1.0)), path=path,
+                                  filename=filename, **common))  # type: ignore[arg-type]
+            elif shape.tag == "box":
+                out.append(Visual(kind="box", size=_floats(shape.get("size"), (0.0, 0.0, 0.0)), **common))  # type: ignore[arg-type]
+            elif shape.tag == "cylinder":
+                out.append(Visual(kind="cylinder", size=(float(shape.get("radius", 0)), float(shape.get("length", 0))),
+                                  **common))  # type: ignore[arg-type]
+            elif shape.tag == "sphere":
+                out.append(Visual(kind="sphere", size=(float(shape.get("radius", 0)),), **common))  # type: ignore[arg-type]
+    return out, missing
+
+
+def _set_pose(pose: Any, xyz: Any, quat: Any) -> None:
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in xyz)
+    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (float(v) for v in quat)
+
+
+def _set_color(color: Any, rgba: tuple[float, ...]) -> None:
+    color.r, color.g, color.b, color.a = (float(v) for v in rgba)
+
+
+def _link_entities(visuals: list[Visual]) -> list[SceneEntity]:
+    """One frame-locked entity per link with visuals: meshes embedded, primitives as Foxglove primitives."""
+    by_link: dict[str, SceneEntity] = {}
+    for vis in visuals:
+        entity = by_link.get(vis.link)
+        if entity is None:
+            entity = by_link[vis.link] = SceneEntity(frame_id=vis.link, id=f"robot/{vis.link}", frame_locked=True)
+            meta = entity.metadata.add()
+            meta.key, meta.value = "link", vis.link
+        if vis.kind == "mesh":
+            assert vis.path is not None
+            model = entity.models.add(data=vis.path.read_bytes(),
+                                      media_type=MEDIA_TYPES.get(vis.path.suffix.lower(), "model/stl"),
+                                      override_color=vis.rgba is not None and vis.path.suffix.lower() == ".stl")
+            model.scale.x, model.scale.y, model.scale.z = vis.size
+            _set_pose(model.pose, vis.xyz, vis.quat)
+            _set_color(model.color, vis.rgba or GREY)
+            meta = entity.metadata.add()
+            meta.key, meta.value = "mesh", vis.filename
+        elif vis.kind == "box":
+            cube = entity.cubes.add()
+            _set_pose(cube.pose, vis.xyz, vis.quat)
+            cube.size.x, cube.size.y, cube.size.z = vis.size
+            _set_color(cube.color, vis.rgba or GREY)
+        elif vis.kind == "cylinder":
+            cyl = entity.cylinders.add(bottom_scale=1.0, top_scale=1.0)
+            _set_pose(cyl.pose, vis.xyz, vis.quat)
+            r, length = vis.size
+            cyl.size.x, cyl.size.y, cyl.size.z = 2 * r, 2 * r, length
+            _set_color(cyl.color, vis.rgba or GREY)
+        else:
+            sphere = entity.spheres.add()
+            _set_pose(sphere.pose, vis.xyz, vis.quat)
+            sphere.size.x = sphere.size.y = sphere.size.z = 2 * vis.size[0]
+            _set_color(sphere.color, vis.rgba or GREY)
+    return list(by_link.values())
+
+
+def _path_entity(entity_id: str, points: np.ndarray, rgba: tuple[float, ...], t_ns: int) -> SceneEntity:
+    entity = SceneEntity(frame_id=WORLD, id=entity_id)
+    entity.timestamp.FromNanoseconds(t_ns)
+    line = entity.lines.add(type=LinePrimitive.LINE_STRIP, thickness=2.0, scale_invariant=True)
+    line.pose.orientation.w = 1.0
+    _set_color(line.color, rgba)
+    for x, y, z in points:
+        pt = line.points.add()
+        pt.x, pt.y, pt.z = float(x), float(y), float(z)
+    return entity
+
+
+# --------------------------------------------------------------------------
+# the channels, sample by sample (in the writer process)
+# --------------------------------------------------------------------------
+
+
+@dataclass
+class View:
+    """Builds the 3-D messages of a run: ``setup`` is plain data (see :func:`view_setup`)."""
+
+    setup: dict[str, Any]
+    every: int = 1  # a sample every this many recorded rows
+    last_actual: np.ndarray | None = None
+    segments: int = 0
+    missing: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        import pinocchio as pin  # the writer process's only use of Pinocchio: kinematics of the recorded q
+
+        s = self.setup
+        self.pin = pin
+        urdf = Path(s["urdf"])
+        self.model = pin.buildModelFromUrdf(str(urdf))
+        self.data = self.model.createData()
+        self.root, pairs = urdf_tree(urdf)
+        self.pairs = [(WORLD, self.root)] if self.root != WORLD else []
+        self.pairs += pairs
+        frames = {f.name: i for i, f in enumerate(self.model.frames)}
+        self.frame_ids = {name: frames.get(name, 0) for pair in self.pairs for name in pair}
+        self.every = max(1, round(s["rate"] / (s["decimate"] * s["view_hz"])))
+        self.visuals, self.missing = urdf_visuals(urdf, tuple(Path(d) for d in s["package_dirs"]))
+        if self.missing:
+            warnings.warn(f"/scene lacks {len(self.missing)} mesh(es) that could not be found: "
+                          f"{', '.join(self.missing[:3])}", stacklevel=2)
+
+    def channel_metadata(self, topic: str) -> dict[str, str]:
+        """What a viewer needs besides the messages: the rate and, for /scene, the URDF's meshes."""
+        import json
+
+        meta = {"view_hz": f"{self.setup['rate'] / (self.setup['decimate'] * self.every):g}",
+                "sample_every_recorded_steps": str(self.every), "frame_id": WORLD}
+        if topic == "/tf":
+            meta["frames"] = json.dumps([list(p) for p in self.pairs])
+        if topic == "/scene":
+            meta["meshes"] = json.dumps([v.filename for v in self.visuals if v.kind == "mesh"])
+            meta["missing_meshes"] = json.dumps(self.missing)
+        return meta
+
+    def first(self) -> list[tuple[int, str, bytes]]:
+        """The t = 0 scene: the robot's visuals and the whole desired EE path."""
+        update = SceneUpdate(entities=_link_entities(self.visuals))
+        desired = np.asarray(self.setup["desired_path"], dtype=float).reshape(-1, 3)
+        if desired.size:
+            update.entities.append(_path_entity("ee/desired/path", desired, DESIRED_RGBA, 0))
+        return [(0, "/scene", update.SerializeToString())]
+
+    def block(self, rows: dict[str, np.ndarray], log_ns: np.ndarray) -> list[tuple[int, str, bytes]]:
+        """``(log time ns, topic, message)`` of this block's samples, in time order."""
+        seq = np.asarray(rows["seq"]).astype(np.int64)
+        pick = np.flatnonzero((seq // self.setup["decimate"]) % self.every == 0)
+        if pick.size == 0:
+            return []
+        pin, model, data = self.pin, self.model, self.data
+        q_all = np.asarray(rows["q"], dtype=float)
+        out: list[tuple[int, str, bytes]] = []
+        poses = {"/ee/actual/pose": (rows["p"], quaternions(np.asarray(rows["R"])[pick])),
+                 "/ee/desired/pose": (rows["p_d"], quaternions(np.asarray(rows["R_d"])[pick]))}
+        for j, i in enumerate(pick):
+            t_ns = int(log_ns[i])
+            pin.framesForwardKinematics(model, data, q_all[i])
+            msg = FrameTransforms()
+            for parent, child in self.pairs:
+                T = data.oMf[self.frame_ids[parent]].actInv(data.oMf[self.frame_ids[child]])
+                tf = msg.transforms.add(parent_frame_id=parent, child_frame_id=child)
+                tf.timestamp.FromNanoseconds(t_ns)
+                tf.translation.x, tf.translation.y, tf.translation.z = (float(v) for v in T.translation)
+                x, y, z, w = pin.Quaternion(T.rotation).coeffs()
+                tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = float(x), float(y), float(z), float(w)
+            out.append((t_ns, "/tf", msg.SerializeToString()))
+            for topic, (p, quat) in poses.items():
+                pose = PoseInFrame(frame_id=WORLD)
+                pose.timestamp.FromNanoseconds(t_ns)
+                _set_pose(pose.pose, p[i], quat[j])
+                out.append((t_ns, topic, pose.SerializeToString()))
+        points = np.asarray(rows["p"], dtype=float)[pick]
+        if self.last_actual is not None:
+            points = np.vstack([self.last_actual, points])
+        self.last_actual = points[-1:].copy()
+        end_ns = int(log_ns[pick[-1]])
+        entity = _path_entity(f"ee/actual/path/{self.segments:06d}", points, ACTUAL_RGBA, end_ns)
+        self.segments += 1
+        out.append((end_ns, "/scene", SceneUpdate(entities=[entity]).SerializeToString()))
+        return out
+
+
+def view_setup(robot: Any, desired_p: np.ndarray, rate: float, decimate: int, view_hz: float) -> dict[str, Any]:
+    """Plain data for :class:`View` (it crosses into the writer process)."""
+    every = max(1, round(rate / (decimate * view_hz)))
+    return {"urdf": str(robot.urdf_path), "package_dirs": [str(d) for d in robot.package_dirs], "rate": rate,
+            "decimate": decimate, "view_hz": view_hz,
+            "desired_path": np.asarray(desired_p, dtype=float)[:: decimate * every].tolist()}
+
