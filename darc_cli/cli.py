@@ -232,6 +232,12 @@ def simulate(
     decimate: Annotated[int, typer.Option(help="Record every n-th control step (MCAP and Rerun).", min=1)] = 1,
     spawn: Annotated[bool, typer.Option("--spawn", help="Open the Rerun viewer live (needs a display).")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    live: Annotated[str | None, typer.Option(
+        "--live", help="Stream the run while it runs: foxglove (WebSocket server) | rerun (the viewer).")] = None,
+    live_port: Annotated[int, typer.Option(help="--live foxglove: port on 127.0.0.1 (0: any free one).")] = 8765,
+    realtime: Annotated[float | None, typer.Option(
+        help="--live foxglove: pace the run to wall-clock time times FACTOR (1: real time).")] = None,
+    view_hz: Annotated[float, typer.Option(help="Rate of the MCAP's 3-D channels (/tf, /scene, poses), Hz.")] = 100.0,
 ) -> None:
     """Run one closed-loop experiment and write its run folder.
 
@@ -254,11 +260,23 @@ def simulate(
                            parameters=parameters, duration=duration, rate=rate, seed=seed, urdf=urdf,
                            ee_frame=ee_frame, gravity=gravity)
     cfg, loaded_robot = resolve_config(config, overrides)
+    from darc_cli.errors import DarcError
+
+    if live not in (None, "foxglove", "rerun"):
+        raise DarcError(f"--live {live} is not a live viewer", "pass --live foxglove or --live rerun")
+    if live == "rerun" and not rrd:
+        raise DarcError("--live rerun streams the Rerun recording, which --no-rrd turns off", "drop --no-rrd")
+    if realtime is not None and live != "foxglove":
+        raise DarcError("--realtime paces the --live foxglove stream", "add --live foxglove, or drop --realtime")
     recorders: list[Any] = []  # before prepare(): their writer processes start up meanwhile
     if mcap:
-        recorders.append(McapRecorder(decimate=decimate))
+        recorders.append(McapRecorder(decimate=decimate, view_hz=view_hz))
     if rrd:
-        recorders.append(RerunRecorder(decimate=decimate, spawn=spawn))
+        recorders.append(RerunRecorder(decimate=decimate, spawn=spawn or live == "rerun"))
+    if live == "foxglove":
+        from darc_cli.recorders.live import FoxgloveLive
+
+        recorders.append(FoxgloveLive(port=live_port, realtime=realtime))
     if npz:
         recorders.append(NpzRecorder())
     prep = prepare(cfg, loaded_robot)  # an infeasible reference ends the command here: idle writers exit with it

@@ -622,6 +622,31 @@ class _McapFile:
 # --------------------------------------------------------------------------
 
 
+def topic_layouts(joints: tuple[str, ...], names: tuple[str, ...]) -> dict[str, _Layout]:
+    """The byte layout of every darc data channel of a run (no /adaptation without parameters)."""
+    n_theta = len(names)
+    counts = {"position": 6, "velocity": 6, "effort": 6, "effort_command": 6, "position_measured": 6,
+              "velocity_measured": 6, "effort_limit": 6, "rotation_matrix": 9, "e": 6, "e_dot": 6, "s": 6,
+              "F": 6, "F_a": 6, "F_s1": 6, "F_s2": 6, "tau": 6, "theta_hat": n_theta, "theta_true": n_theta,
+              "theta_min": n_theta, "theta_max": n_theta}
+    strings = {"name": joints, "frame_id": "world"}
+    out = {}
+    for topic, schema in TOPICS.items():
+        if topic == "/events" or (topic == "/adaptation" and n_theta == 0):
+            continue
+        out[topic] = _layout(schema, counts, strings | ({"name": names} if topic == "/adaptation" else {}))
+    return out
+
+
+def channel_metadata(topic: str, joints: tuple[str, ...], names: tuple[str, ...],
+                     setup: dict[str, Any]) -> dict[str, str]:
+    """A darc channel's metadata: rate, decimation, and what each array element is (:func:`channel_names`)."""
+    meta = {"decimate": str(setup["decimate"]), "rate_hz": f"{setup['rate']:g}"}
+    if topic == "/adaptation":
+        meta["parameter_names"] = json.dumps(list(names))
+    return meta | channel_names(topic, joints, names)
+
+
 class _McapWriter:
     """The whole file from plain data: used in-process or in the writer process (:class:`Worker`).
 
@@ -632,33 +657,22 @@ class _McapWriter:
         self.file = _McapFile(Path(setup["path"]), level=setup["level"], library=setup["library"])
         f = self.file
         joints, names = tuple(setup["joints"]), tuple(setup["parameter_names"])
-        n_theta = len(names)
-        counts = {"position": 6, "velocity": 6, "effort": 6, "effort_command": 6, "position_measured": 6,
-                  "velocity_measured": 6, "effort_limit": 6, "rotation_matrix": 9, "e": 6, "e_dot": 6, "s": 6,
-                  "F": 6, "F_a": 6, "F_s1": 6, "F_s2": 6, "tau": 6, "theta_hat": n_theta, "theta_true": n_theta,
-                  "theta_min": n_theta, "theta_max": n_theta}
-        strings = {"name": joints, "frame_id": "world"}
         descriptor = _file_descriptor_set().SerializeToString()
         schema_ids: dict[str, int] = {}
         layouts: dict[int, tuple[str, _Layout]] = {}
-        lean: dict[int, tuple[str, _Layout]] = {}
         self.event_channel = 0
+        by_topic = topic_layouts(joints, names)
         for topic, schema in TOPICS.items():
-            if topic == "/adaptation" and n_theta == 0:
+            if topic != "/events" and topic not in by_topic:
                 continue  # controllers without an estimate have no adaptation channel
             if schema not in schema_ids:
                 schema_ids[schema] = f.add_schema(schema, descriptor)
-            meta = {"decimate": str(setup["decimate"]), "rate_hz": f"{setup['rate']:g}"}
-            if topic == "/adaptation":
-                meta["parameter_names"] = json.dumps(list(names))
-            meta |= channel_names(topic, joints, names)
-            cid = f.add_channel(topic, schema_ids[schema], meta)
+            cid = f.add_channel(topic, schema_ids[schema], channel_metadata(topic, joints, names, setup))
             if topic == "/events":
                 self.event_channel = cid
             else:
-                extra = {"name": names} if topic == "/adaptation" else {}
-                layouts[cid] = (topic, _layout(schema, counts, strings | extra))
-                lean[cid] = layouts[cid]  # every message carries its names, frame ids, bounds and limits
+                layouts[cid] = (topic, by_topic[topic])
+        lean = layouts  # every message carries its names, frame ids, bounds and limits (issue 14)
         self.encoder = _BlockEncoder(layouts, lean, max_rows=_BLOCK_ROWS)
         self.view: Any = None  # the 3-D channels (foxglove_view), when the setup asks for them
         self.view_channels: dict[str, int] = {}

@@ -1,0 +1,226 @@
+"""``darc simulate --live foxglove``: the run streamed to Foxglove while it runs.
+
+:class:`FoxgloveLive` is a recorder that writes no file: a writer process
+(:class:`~darc_cli.recorders.rundata.Worker`, fed through shared memory like the MCAP
+writer) runs the Foxglove SDK's WebSocket server (``foxglove-sdk``; 127.0.0.1 only
+unless told otherwise) and publishes the same channels, schemas and channel
+metadata as ``run.mcap`` — darc's numeric channels, ``/events``, ``/tf``,
+``/scene``, the EE ``PoseInFrame`` s — at ``live_hz`` (default 100 Hz, every
+channel), so Foxglove opened on ``ws://127.0.0.1:PORT`` with the shipped layout
+shows what it shows for the file.
+
+It only observes: the loop pays one copy per block, results and recordings are the
+same bits as without ``--live``. The SDK never blocks on a client (each client has
+a bounded queue; a slow one loses messages, a vanished one is dropped), and
+messages logged while no client is subscribed to their channel are counted as
+dropped: the count is printed to stderr when the run ends. ``realtime`` paces the
+run to wall-clock time (``realtime = 2``: twice as fast): the loop waits at the end
+of each block, the writer spreads the block's messages over its span.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from darc_cli.errors import DarcError
+from darc_cli.recorders.rundata import Event, WorkerRecorder, block_events, block_rows, row_shapes
+
+if TYPE_CHECKING:
+    from darc_cli.loop import Trace
+    from darc_cli.recorders import RunContext
+
+__all__ = ["FoxgloveLive"]
+
+_BLOCK_ROWS = 1000
+
+
+class _LiveServer:
+    """The writer-process side: a Foxglove WebSocket server fed block by block."""
+
+    def __init__(self, setup: dict[str, Any]) -> None:
+        import foxglove
+
+        from darc_cli.recorders.foxglove_view import VIEW_TOPICS, View, schema_data
+        from darc_cli.recorders.mcap import (
+            LOG,
+            TOPICS,
+            _BlockEncoder,
+            _file_descriptor_set,
+            _log_message,
+            channel_metadata,
+            topic_layouts,
+        )
+
+        self.log_message = _log_message
+        joints, names = tuple(setup["joints"]), tuple(setup["parameter_names"])
+        self.context = foxglove.Context()
+        self.subscribed: dict[int, int] = {}  # channel id → subscribers
+        live = self
+
+        class Listener(foxglove.ServerListener):  # type: ignore[misc]
+            def on_subscribe(self, client: Any, channel: Any) -> None:
+                live.subscribed[channel.id] = live.subscribed.get(channel.id, 0) + 1
+
+            def on_unsubscribe(self, client: Any, channel: Any) -> None:
+                live.subscribed[channel.id] = max(0, live.subscribed.get(channel.id, 0) - 1)
+
+        try:
+            self.server = foxglove.start_server(name="darc", host=setup["host"], port=setup["port"],
+                                                context=self.context, server_listener=Listener())
+        except Exception as err:  # the SDK raises plain exceptions (address in use, bad host)
+            raise DarcError(f"cannot start the Foxglove live server on {setup['host']}:{setup['port']} ({err})",
+                            "pass another --live-port, or stop what listens there") from None
+        sys.stderr.write(f"darc live: Foxglove WebSocket server on ws://{setup['host']}:{self.server.port}\n")
+        sys.stderr.flush()
+        descriptor = _file_descriptor_set().SerializeToString()
+        layouts = topic_layouts(joints, names)
+        self.channels: dict[str, Any] = {}
+        meta_setup = {"decimate": setup["decimate"], "rate": setup["rate"]}
+        for topic, schema in TOPICS.items():
+            if topic != "/events" and topic not in layouts:
+                continue
+            self.channels[topic] = foxglove.Channel(
+                topic, schema=foxglove.Schema(name=schema if topic != "/events" else LOG, encoding="protobuf",
+                                              data=descriptor),
+                message_encoding="protobuf", context=self.context,
+                metadata=channel_metadata(topic, joints, names, meta_setup))
+        ids = {i + 1: (topic, lay) for i, (topic, lay) in enumerate(layouts.items())}
+        self.topic_of = {cid: topic for cid, (topic, _) in ids.items()}
+        self.encoder = _BlockEncoder(ids, ids, max_rows=_BLOCK_ROWS)
+        self.view = View(setup["view"])
+        for topic, schema in VIEW_TOPICS.items():
+            self.channels[topic] = foxglove.Channel(
+                topic, schema=foxglove.Schema(name=schema, encoding="protobuf", data=schema_data(schema)),
+                message_encoding="protobuf", context=self.context, metadata=self.view.channel_metadata(topic))
+        self.realtime = setup["realtime"]
+        self.sent = self.dropped = 0
+        self.first = True
+
+    def _log(self, topic: str, data: bytes | memoryview, ns: int) -> None:
+        channel = self.channels[topic]
+        if self.subscribed.get(channel.id, 0):
+            self.sent += 1
+        else:
+            self.dropped += 1
+        channel.log(bytes(data), log_time=ns)
+
+    def _pace(self, ns: int, wall0: float) -> None:
+        if self.realtime:
+            wait = wall0 + ns * 1e-9 / self.realtime - time.time()
+            if wait > 0:
+                time.sleep(wait)
+
+    def block(self, rows: dict[str, np.ndarray], extra: tuple[list[Event], float]) -> None:
+        events, wall0 = extra
+        if self.first:
+            self.first = False
+            for ns, topic, data in self.view.first():
+                self._log(topic, data, ns)
+        for ev in events:
+            self._log("/events", self.log_message(ev), round(ev.t * 1e9))
+        t = rows["t"]
+        if not t.size:
+            return
+        rows = dict(rows)
+        rows["saturated"] = np.asarray(rows["saturated"]) > 0.5
+        log_ns = np.round(t * 1e9).astype(np.uint64)
+        blob, row_offsets, channel_offsets = self.encoder.encode(rows, np.asarray(rows["seq"]).astype(np.uint32),
+                                                                 log_ns)
+        data = memoryview(blob).cast("B")
+        views: dict[int, list[tuple[int, str, bytes]]] = {}
+        for ns, topic, msg in self.view.block(rows, log_ns):
+            views.setdefault(ns, []).append((ns, topic, msg))
+        for i in range(t.size):
+            ns = int(log_ns[i])
+            self._pace(ns, wall0)
+            for cid, offsets in channel_offsets.items():
+                start = int(row_offsets[i] + offsets[i])
+                length = int.from_bytes(data[start + 1 : start + 9], "little")
+                self._log(self.topic_of[cid], data[start + 31 : start + 9 + length], ns)
+            for ns_v, topic, msg in views.get(ns, []):
+                self._log(topic, msg, ns_v)
+
+    def close(self, end: Any) -> None:
+        try:
+            if end is not None:
+                stop, _ = end
+                self._log("/events", self.log_message(stop), round(stop.t * 1e9))
+            sys.stderr.write(f"darc live: {self.sent} messages to subscribed channels, {self.dropped} dropped "
+                             "(logged with no client subscribed)\n")
+        finally:
+            self.server.stop()
+
+
+class FoxgloveLive(WorkerRecorder):
+    """Streams a run to a Foxglove WebSocket server while it runs; writes no file (see the module docstring)."""
+
+    filename = "live:foxglove"  # never a file: record_run drops it from the folder's file list
+    worker_target = f"{__name__}:_LiveServer"
+
+    def __init__(self, *, host: str = "127.0.0.1", port: int = 8765, live_hz: float = 100.0,
+                 realtime: float | None = None) -> None:
+        if not (np.isfinite(live_hz) and live_hz > 0):
+            raise DarcError(f"the live rate must be a positive number of Hz (got {live_hz})", "pass live_hz=100")
+        if realtime is not None and not (np.isfinite(realtime) and realtime > 0):
+            raise DarcError(f"--realtime needs a positive factor (got {realtime})",
+                            "pass --realtime 1 for wall-clock pace, 2 for twice as fast")
+        if not 0 <= port <= 65535:
+            raise DarcError(f"--live-port {port} is not a TCP port", "pass a port in 1…65535 (0: any free one)")
+        self.host, self.port, self.live_hz, self.realtime = host, port, live_hz, realtime
+        self.wall0 = 0.0
+        self._saturated = False
+        self._active = False
+        self._init_worker(True)
+
+    def start(self, ctx: RunContext) -> None:
+        from darc_cli.recorders.foxglove_view import view_setup
+
+        cfg = ctx.config
+        self.ctx, self.config, self.dt = ctx, cfg.model_dump(mode="json"), cfg.dt
+        self.every = max(1, round(cfg.rate / self.live_hz))
+        robot = ctx.robot
+        joints = tuple(robot.model.names[i] for i in range(1, robot.model.njoints))
+        view = view_setup(robot, ctx.desired.p_d, cfg.rate, self.every, cfg.rate / self.every)
+        setup = {"host": self.host, "port": self.port, "joints": joints, "parameter_names": tuple(ctx.parameter_names),
+                 "decimate": self.every, "rate": cfg.rate, "view": view, "realtime": self.realtime}
+        self.static = {"tau_max": robot.tau_max, "theta_min": np.asarray(ctx.theta_min, float),
+                       "theta_max": np.asarray(ctx.theta_max, float)}
+        self.shapes = {"seq": (), "tau_max": (6,), "theta_min": (len(ctx.parameter_names),),
+                       "theta_max": (len(ctx.parameter_names),)} | row_shapes(len(ctx.parameter_names))
+        # ready=True: a port already in use ends the command here, before the run
+        self._active = self._start_worker(setup, self.shapes, rows=_BLOCK_ROWS, slots=4, ready=True)
+        if self.refusal is not None:
+            raise self.refusal
+        if not self._active:
+            raise DarcError(f"the Foxglove live server could not start ({self.failed})", "run without --live")
+        self.wall0 = time.time()
+
+    def write(self, trace: Trace, start: int, stop: int) -> None:
+        if not self._active or self.worker is None or stop <= start:
+            return
+        events, self._saturated = block_events(self.config, self.dt, trace, start, stop, self._saturated)
+        first = start + (-start) % self.every
+        rows = block_rows(trace, self.ctx.desired, slice(first, stop, self.every))
+        n = rows["t"].shape[0]
+        rows["seq"] = np.arange(first, stop, self.every)
+        rows |= {k: np.broadcast_to(v, (n, v.size)) for k, v in self.static.items()}
+        self._send_to_worker(rows, (events, self.wall0))  # a lost live server never stops the run
+        if self.realtime:
+            wait = self.wall0 + stop * self.dt / self.realtime - time.time()
+            if wait > 0:
+                time.sleep(wait)
+
+    def finish(self, trace: Trace, summary: dict[str, Any]) -> None:
+        from darc_cli.recorders.rundata import stop_event
+
+        if not self._active:
+            self._cancel_worker()
+            return
+        self._active = False
+        n = trace.steps_done
+        stop = stop_event(float(trace.t[n - 1]) if n else 0.0, trace.stop_reason)
+        self._close_worker((stop, {}))
