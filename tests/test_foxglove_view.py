@@ -88,7 +88,7 @@ def test_tf_equals_pinocchio_forward_kinematics_of_recorded_q(recorded):
     pdata = model.createData()
     t_index = {round(t * 1e9): k for k, t in enumerate(data.t)}
     tf = msgs["/tf"]
-    assert len(tf) == 15 and [t for t, _ in tf] == [round(k * 0.01 * 1e9) for k in range(15)]  # 100 Hz of 1.5 s
+    assert len(tf) == 150 and [t for t, _ in tf] == [round(k * 0.01 * 1e9) for k in range(150)]  # 100 Hz, 1.5 s
     links = [f.name for f in model.frames if f.type == pin.FrameType.BODY]
     for log_time, message in tf:
         k = t_index[log_time]
@@ -141,7 +141,7 @@ def test_pose_in_frame_channels_equal_the_recorded_ee_poses(recorded):
     data = read_mcap(path)
     _, msgs = _decoded(path)
     for topic, p, R in (("/ee/actual/pose", data.p, data.R), ("/ee/desired/pose", data.p_d, data.R_d)):
-        assert len(msgs[topic]) == 15
+        assert len(msgs[topic]) == 150
         for log_time, m in msgs[topic]:
             k = round(log_time * 1e-9 / 0.001)
             assert m.frame_id == "world" and m.timestamp.ToNanoseconds() == log_time
@@ -160,7 +160,7 @@ def test_every_message_carries_or_its_channel_names_its_elements(recorded):
         names = json.loads(channel.metadata.get("names", "{}"))
         for _, m in msgs[topic]:
             for fd, value in m.ListFields():
-                if fd.label == fd.LABEL_REPEATED and fd.type == fd.TYPE_DOUBLE:  # a vector: its elements named
+                if fd.is_repeated and fd.type == fd.TYPE_DOUBLE:  # a vector: its elements named
                     assert len(names[fd.name]) == len(value), (topic, fd.name)
             if topic == "/joint_state":
                 assert list(m.name) == joints and len(m.effort_limit) == 6
@@ -179,9 +179,10 @@ def test_every_message_carries_or_its_channel_names_its_elements(recorded):
 
 def test_view_rate_is_configurable_and_optional(tmp_path):
     """view_hz=50 halves the 3-D samples; view_hz=None writes none; a rate ≤ 0 is refused."""
-    prep = prepare({"robot": "ur5", "controller": {"kind": "pd"}, "duration": 0.2})
-    slow = record_run(prep, [McapRecorder(view_hz=50, process=False)], root=tmp_path / "a").folder / "run.mcap"
-    none = record_run(prep, [McapRecorder(view_hz=None, process=False)], root=tmp_path / "b").folder / "run.mcap"
+    config = {"robot": "ur5", "controller": {"kind": "pd"}, "duration": 0.2}
+    slow = record_run(prepare(config), [McapRecorder(view_hz=50, process=False)], root=tmp_path / "a").folder
+    none = record_run(prepare(config), [McapRecorder(view_hz=None, process=False)], root=tmp_path / "b").folder
+    slow, none = slow / "run.mcap", none / "run.mcap"
     assert len(_decoded(slow)[1]["/tf"]) == 10
     assert not set(VIEW_TOPICS) & set(_decoded(none)[0])
     np.testing.assert_array_equal(read_mcap(slow).q, read_mcap(none).q)

@@ -13,7 +13,8 @@ It only observes: the loop pays one copy per block, results and recordings are t
 same bits as without ``--live``. The SDK never blocks on a client (each client has
 a bounded queue; a slow one loses messages, a vanished one is dropped), and
 messages logged while no client is subscribed to their channel are counted as
-dropped: the count is printed to stderr when the run ends. ``realtime`` paces the
+dropped: the count is printed to stderr when the run ends, after the server's
+address when it starts. ``realtime`` paces the
 run to wall-clock time (``realtime = 2``: twice as fast): the loop waits at the end
 of each block, the writer spreads the block's messages over its span.
 """
@@ -74,8 +75,6 @@ class _LiveServer:
         except Exception as err:  # the SDK raises plain exceptions (address in use, bad host)
             raise DarcError(f"cannot start the Foxglove live server on {setup['host']}:{setup['port']} ({err})",
                             "pass another --live-port, or stop what listens there") from None
-        sys.stderr.write(f"darc live: Foxglove WebSocket server on ws://{setup['host']}:{self.server.port}\n")
-        sys.stderr.flush()
         descriptor = _file_descriptor_set().SerializeToString()
         layouts = topic_layouts(joints, names)
         self.channels: dict[str, Any] = {}
@@ -97,6 +96,7 @@ class _LiveServer:
                 topic, schema=foxglove.Schema(name=schema, encoding="protobuf", data=schema_data(schema)),
                 message_encoding="protobuf", context=self.context, metadata=self.view.channel_metadata(topic))
         self.realtime = setup["realtime"]
+        self.static = {k: np.asarray(v, dtype=float) for k, v in setup["static"].items()}
         self.sent = self.dropped = 0
         self.first = True
 
@@ -125,7 +125,7 @@ class _LiveServer:
         t = rows["t"]
         if not t.size:
             return
-        rows = dict(rows)
+        rows = dict(rows) | self.static
         rows["saturated"] = np.asarray(rows["saturated"]) > 0.5
         log_ns = np.round(t * 1e9).astype(np.uint64)
         blob, row_offsets, channel_offsets = self.encoder.encode(rows, np.asarray(rows["seq"]).astype(np.uint32),
@@ -185,12 +185,17 @@ class FoxgloveLive(WorkerRecorder):
         robot = ctx.robot
         joints = tuple(robot.model.names[i] for i in range(1, robot.model.njoints))
         view = view_setup(robot, ctx.desired.p_d, cfg.rate, self.every, cfg.rate / self.every)
+        if self.port == 0:  # any free port, chosen here so this process can say which
+            import socket
+
+            with socket.socket() as sock:
+                sock.bind((self.host, 0))
+                self.port = sock.getsockname()[1]
         setup = {"host": self.host, "port": self.port, "joints": joints, "parameter_names": tuple(ctx.parameter_names),
                  "decimate": self.every, "rate": cfg.rate, "view": view, "realtime": self.realtime}
-        self.static = {"tau_max": robot.tau_max, "theta_min": np.asarray(ctx.theta_min, float),
-                       "theta_max": np.asarray(ctx.theta_max, float)}
-        self.shapes = {"seq": (), "tau_max": (6,), "theta_min": (len(ctx.parameter_names),),
-                       "theta_max": (len(ctx.parameter_names),)} | row_shapes(len(ctx.parameter_names))
+        setup["static"] = {"tau_max": robot.tau_max.tolist(), "theta_min": np.asarray(ctx.theta_min, float).tolist(),
+                           "theta_max": np.asarray(ctx.theta_max, float).tolist()}
+        self.shapes = {"seq": ()} | row_shapes(len(ctx.parameter_names))
         # ready=True: a port already in use ends the command here, before the run
         self._active = self._start_worker(setup, self.shapes, rows=_BLOCK_ROWS, slots=4, ready=True)
         if self.refusal is not None:
@@ -198,6 +203,8 @@ class FoxgloveLive(WorkerRecorder):
         if not self._active:
             raise DarcError(f"the Foxglove live server could not start ({self.failed})", "run without --live")
         self.wall0 = time.time()
+        sys.stderr.write(f"darc live: Foxglove WebSocket server on ws://{self.host}:{self.port}\n")
+        sys.stderr.flush()
 
     def write(self, trace: Trace, start: int, stop: int) -> None:
         if not self._active or self.worker is None or stop <= start:
@@ -205,9 +212,7 @@ class FoxgloveLive(WorkerRecorder):
         events, self._saturated = block_events(self.config, self.dt, trace, start, stop, self._saturated)
         first = start + (-start) % self.every
         rows = block_rows(trace, self.ctx.desired, slice(first, stop, self.every))
-        n = rows["t"].shape[0]
         rows["seq"] = np.arange(first, stop, self.every)
-        rows |= {k: np.broadcast_to(v, (n, v.size)) for k, v in self.static.items()}
         self._send_to_worker(rows, (events, self.wall0))  # a lost live server never stops the run
         if self.realtime:
             wait = self.wall0 + stop * self.dt / self.realtime - time.time()
@@ -223,4 +228,11 @@ class FoxgloveLive(WorkerRecorder):
         self._active = False
         n = trace.steps_done
         stop = stop_event(float(trace.t[n - 1]) if n else 0.0, trace.stop_reason)
-        self._close_worker((stop, {}))
+        worker = self.worker
+        if self._close_worker((stop, {})) and worker is not None:  # its count of messages sent and dropped
+            worker.stderr.seek(0)
+            for line in worker.stderr.read().decode(errors="replace").splitlines():
+                if line.startswith("darc live:"):
+                    sys.stderr.write(line + "\n")
+        if self.failed:  # the run and its files are whole; only the live stream stopped
+            sys.stderr.write(f"darc live: the live stream stopped: {self.failed}\n")

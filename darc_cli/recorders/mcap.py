@@ -804,17 +804,19 @@ class McapRecorder(WorkerRecorder):
     """Streams a run to ``run.mcap`` block by block (see the module docstring for the layout).
 
     ``decimate`` keeps every n-th control step (events and the stop message are always
-    kept); ``level`` is the zstd level (−1, zstd's fast mode: 5% larger than level 3 at
-    40% of its time; 1 is 2% larger than 3 at 50%). ``process=True`` (default) encodes, compresses and
-    writes in a child process fed through shared memory, so the loop pays one copy
-    of each block; if that process fails, the file is rewritten here from the trace
-    at the end. ``process=False`` does everything in this process.
+    kept); ``level`` is the zstd level (1: 2% larger than level 3 at 50% of its time; −1,
+    zstd's fast mode, is 5% larger than 3 at 40%: with the 3-D channels it would put the
+    60 s benchmark folder over 100 MB). ``view_hz`` is the rate of the Foxglove 3-D channels
+    (:mod:`~darc_cli.recorders.foxglove_view`; ``None``: none). ``process=True`` (default)
+    encodes, compresses and writes in a child process fed through shared memory, so the
+    loop pays one copy of each block; if that process fails, the file is rewritten here
+    from the trace at the end. ``process=False`` does everything in this process.
     """
 
     filename = "run.mcap"
     worker_target = f"{__name__}:_McapWriter"
 
-    def __init__(self, decimate: int = 1, *, level: int = -1, process: bool = True,
+    def __init__(self, decimate: int = 1, *, level: int = 1, process: bool = True,
                  view_hz: float | None = 100.0) -> None:
         if decimate < 1:
             raise DarcError(f"MCAP decimation must be ≥ 1 (got {decimate})", "pass decimate=1 to keep every step")

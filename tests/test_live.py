@@ -1,0 +1,114 @@
+"""``darc simulate --live foxglove`` (issue 14): a real WebSocket client watches a run that stays the same bits."""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import json
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import websockets
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from typer.testing import CliRunner
+
+from darc_cli.cli import app
+from darc_cli.errors import DarcError
+from darc_cli.recorders.live import FoxgloveLive
+from darc_cli.recorders.mcap import read_mcap
+
+ARGS = ["simulate", "--duration", "1.0", "-c", "darc", "--no-rrd", "-q"]
+ROOT = Path(__file__).resolve().parents[1]
+
+
+async def _watch(url: str, leave_after: int) -> tuple[list[dict], dict[str, list[bytes]]]:
+    """Connect as Foxglove does, subscribe to every channel, keep ``leave_after`` messages, then vanish."""
+    channels: list[dict] = []
+    got: dict[str, list[bytes]] = {}
+    async with websockets.connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
+                                  max_size=None) as ws:  # /scene carries megabytes of meshes
+        info = json.loads(await ws.recv())
+        assert info["op"] == "serverInfo"
+        while sum(len(v) for v in got.values()) < leave_after:
+            frame = await asyncio.wait_for(ws.recv(), 20)
+            if isinstance(frame, str):
+                msg = json.loads(frame)
+                if msg["op"] == "advertise":
+                    channels += msg["channels"]
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                        {"id": c["id"], "channelId": c["id"]} for c in msg["channels"]]}))
+                continue
+            assert frame[0] == 1  # message data: subscription id, log time, payload
+            sub, _log_time = struct.unpack("<IQ", frame[1:13])
+            topic = next(c["topic"] for c in channels if c["id"] == sub)
+            got.setdefault(topic, []).append(frame[13:])
+    return channels, got  # leaving the block closes the socket mid-run: the run must not care
+
+
+def test_live_foxglove_streams_the_run_and_changes_nothing(tmp_path):
+    """A client on --live foxglove (127.0.0.1, a free port) gets every channel advertised with its schema and
+    metadata and decodable messages, vanishes mid-run; the run ends normally and its recording equals the same
+    run without --live, array for array, bit for bit."""
+    proc = subprocess.Popen([sys.executable, "-m", "darc_cli", *ARGS, "--out", str(tmp_path / "live"),
+                             "--live", "foxglove", "--live-port", "0", "--realtime", "1"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        assert proc.stderr is not None
+        line = proc.stderr.readline()
+        assert line.startswith("darc live: Foxglove WebSocket server on ws://127.0.0.1:"), line
+        channels, got = asyncio.run(_watch(line.split()[-1], leave_after=300))
+        rest = proc.stderr.read()
+        assert proc.wait(timeout=120) == 0, rest
+    finally:
+        proc.kill()
+    assert "dropped" in rest
+    topics = {c["topic"]: c for c in channels}
+    assert {"/joint_state", "/control", "/adaptation", "/events", "/tf", "/scene", "/ee/actual/pose"} <= set(topics)
+    assert json.loads(topics["/control"]["metadata"]["names"])["tau"][0] == "shoulder_pan_joint"
+    js = topics["/joint_state"]
+    pool = descriptor_pool.DescriptorPool()
+    for f in descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(js["schema"])).file:
+        pool.Add(f)
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(js["schemaName"]))
+    first = cls.FromString(got["/joint_state"][0])
+    assert list(first.name)[0] == "shoulder_pan_joint" and len(first.position) == 6
+    tf = FrameTransforms.FromString(got["/tf"][0])
+    assert {t.child_frame_id for t in tf.transforms} >= {"base_link", "wrist_3_link", "tool0"}
+    result = CliRunner().invoke(app, [*ARGS, "--out", str(tmp_path / "plain")])
+    assert result.exit_code == 0, result.output
+    live = read_mcap(next((tmp_path / "live").iterdir()) / "run.mcap")
+    plain = read_mcap(next((tmp_path / "plain").iterdir()) / "run.mcap")
+    assert live.arrays.keys() == plain.arrays.keys()
+    for key, value in plain.arrays.items():
+        assert live.arrays[key].tobytes() == value.tobytes(), key
+    assert live.events == plain.events and live.stop_reason == plain.stop_reason
+
+
+def test_live_options_are_checked():
+    """Bad live options are one-line errors before anything runs: rate, pace, port, viewer name, combinations."""
+    for kwargs in ({"live_hz": 0.0}, {"realtime": -1.0}, {"realtime": float("inf")}, {"port": 70000}):
+        with pytest.raises(DarcError):
+            FoxgloveLive(**kwargs)  # type: ignore[arg-type]
+    for extra in (["--live", "vlc"], ["--realtime", "1"], ["--live", "rerun", "--no-rrd"]):
+        result = CliRunner().invoke(app, ["simulate", "--duration", "0.01", "-q", *extra])
+        assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+
+
+def test_live_port_in_use_is_refused_before_the_run(tmp_path):
+    """--live-port of a port already listening ends the command with one line; no run folder is left."""
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        sock.listen()
+        port = sock.getsockname()[1]
+        result = CliRunner().invoke(app, [*ARGS, "--duration", "0.01", "--out", str(tmp_path),
+                                          "--live", "foxglove", "--live-port", str(port)])
+    assert result.exit_code == 2 and "Foxglove live server" in result.output, result.output
+    assert not any(tmp_path.iterdir())
+    np.testing.assert_equal(port > 0, True)
