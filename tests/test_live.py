@@ -76,7 +76,7 @@ def test_live_foxglove_streams_the_run_and_changes_nothing(tmp_path):
         pool.Add(f)
     cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(js["schemaName"]))
     first = cls.FromString(got["/joint_state"][0])
-    assert list(first.name)[0] == "shoulder_pan_joint" and len(first.position) == 6
+    assert first.name[0] == "shoulder_pan_joint" and len(first.position) == 6
     tf = FrameTransforms.FromString(got["/tf"][0])
     assert {t.child_frame_id for t in tf.transforms} >= {"base_link", "wrist_3_link", "tool0"}
     result = CliRunner().invoke(app, [*ARGS, "--out", str(tmp_path / "plain")])
