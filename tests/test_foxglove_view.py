@@ -205,3 +205,35 @@ def test_reader_decodes_a_file_written_before_the_3d_channels():
         pin.framesForwardKinematics(model, pdata, data.q[k])
         np.testing.assert_allclose(pdata.oMf[ee].translation, data.p[k], atol=1e-12)
     np.testing.assert_array_equal(data.t, np.arange(50) * 1e-3)
+
+
+def test_shipped_layout_names_only_channels_and_fields_the_recording_has(recorded):
+    """layouts/darc.json: every panel is placed, every plotted path resolves to a number in a recorded message,
+    the 3-D panel's topics and the log panel's topic are channels of run.mcap."""
+    import re
+
+    _, path = recorded
+    channels, msgs = _decoded(path)
+    layout = json.loads((Path(__file__).parents[1] / "layouts" / "darc.json").read_text())
+    configs = layout["configById"]
+
+    def placed(node: object) -> list[str]:
+        return [node] if isinstance(node, str) else placed(node["first"]) + placed(node["second"])  # type: ignore[index]
+
+    assert sorted(placed(layout["layout"])) == sorted(configs)
+    kinds = {key.split("!")[0] for key in configs}
+    assert {"3D", "Plot", "RosOut"} <= kinds
+    for key, config in configs.items():
+        if key.startswith("Plot!"):
+            for p in config["paths"]:
+                topic, *fields = p["value"].split(".")
+                value = msgs[topic][-1][1]
+                for f in fields:
+                    name, index = re.fullmatch(r"(\w+)(?:\[(\d+)\])?", f).groups()  # type: ignore[union-attr]
+                    value = getattr(value, name)
+                    value = value[int(index)] if index is not None else value
+                assert isinstance(value, float), p["value"]
+        elif key.startswith("3D!"):
+            assert set(config["topics"]) <= set(channels)
+        elif key.startswith("RosOut!"):
+            assert config["topicToRender"] in channels
