@@ -20,7 +20,22 @@ topic              schema                  fields (SI, world frame; 6-vectors ar
 /disturbance       darc.Disturbance        t, force, torque (the EE wrench d of Eq. 1)
 /events            foxglove.Log            scenario events (payload pick/place, disturbance),
                                            saturation start/stop, and last the stop reason
+/tf, /scene,       Foxglove's own          the robot in 3-D at ``view_hz`` (default 100 Hz):
+/ee/actual/pose,   FrameTransforms,        transforms from forward kinematics of q, meshes
+/ee/desired/pose   SceneUpdate,            embedded, EE paths, EE poses (see
+                   PoseInFrame             :mod:`~darc_cli.recorders.foxglove_view`)
 =================  ======================  ==================================================
+
+**Every message describes itself** (issue 14). Names, frame ids, limits and bounds
+(``CONSTANT``: ``name``, ``frame_id``, ``effort_limit``, ``theta_min``, ``theta_max``)
+are in every message — a ``/joint_state`` message read alone names its joints; an
+``/adaptation`` one its parameters and their bounds. What a field cannot carry
+itself is in its channel's metadata, which Foxglove shows with the topic: ``frame_id``
+(``world``) and ``names``, JSON mapping every array field to its element names
+(``tau`` → the joint names, ``F`` / ``e`` → ``x y z rx ry rz``, ``force`` → ``x y z``);
+``/adaptation`` also has ``parameter_names``. Files written before (up to the
+``mcap-integrity`` format: the constants in the first message of each chunk only,
+no 3-D channels; ``tests/data/run_v0_mcap-integrity.mcap``) read back the same way.
 
 ``/ee/actual``'s pose is the true EE pose; its twist ``ẋ_d − ė`` is the one the
 controller measured. ``foxglove.Pose`` / ``Vector3`` / ``Quaternion`` / ``Log``
@@ -34,12 +49,13 @@ summary JSON). Attachments: ``config.toml`` and the robot's URDF.
 **Cost** (measured, 60 s of 1 kHz darc on ur5: ``benchmarks/recorders.py``). A
 Python MCAP writer pays ≈ 3.4 µs per message (NOTES.md): 7 messages per step would
 add ≈ 45% to a 50 µs loop. Here every message of a channel has one byte layout
-(doubles are fixed 8-byte fields; the fields constant within a run — names, frame
-ids, bounds, limits: ``CONSTANT`` — go in the first message of each chunk only), so a
+(doubles are fixed 8-byte fields, the constants are the same bytes in every message), so a
 block of 1000 steps is encoded at once with NumPy into a kept buffer whose constant
 bytes never change: only the doubles are written, column by column (≈ 1.5 µs per
-step for all 7 channels). Chunks (one per block, zstd level −1: ≈ 2.5–3 µs per step,
-≈ 1.25 kB per step, 75 MB per 60 s), message indexes, chunk indexes, statistics and
+step for all 7 channels). Chunks (one per block, zstd level 1: ≈ 3 µs per step,
+≈ 1.25 kB per step; 60 s with the 3-D channels ≈ 78 MB, of which the 3-D channels
+≈ 3.4 MB and the UR5 meshes, a chunk of their own ahead of the first block, 2 MB),
+message indexes, chunk indexes, statistics and
 summary are written here with the ``mcap`` library's record classes, except the
 per-message records and message indexes, which are NumPy arrays too. In all ≈ 5 µs
 per step of CPU. That work runs in a writer process (:class:`~darc_cli.recorders.rundata.Worker`)
@@ -50,6 +66,19 @@ The same fixed layout makes :func:`read_mcap` a NumPy reshape per channel after
 and index the format offers; ≈ 2 s for 60 s of data); a message that departs from it
 is reported, not guessed at. Floats are float64 throughout: a read-back equals the
 trace bit for bit, or the file is refused as damaged / truncated.
+
+**Why not the Foxglove SDK's MCAP writer** (``foxglove.open_mcap``, Rust core; measured
+with ``benchmarks/foxglove_writer.py`` on this 2-core machine while ~7 other jobs ran:
+read as ratios). Logging darc's pre-encoded messages through raw SDK channels costs
+17.8 µs of CPU per step (7 messages: ≈ 2.5 µs each, ≈ 1 µs on an idle machine), against
+6.9 µs per step for everything this module's container code does (records, chunks,
+indexes, summary; 10.5 µs with the block encoding, which the SDK would need as well:
+21.3). The SDK takes one Python call per message; this writer one NumPy pass per
+block of 7000. With the SDK the writer process would need twice the CPU (it keeps up
+with a 50 µs loop on a free core, not on a busy machine) and chunk boundaries would
+follow its 1 MB chunk size instead of darc's blocks, which :func:`read_mcap`'s salvage
+reports by. So the container stays hand-written; the SDK serves ``--live foxglove``
+(:mod:`~darc_cli.recorders.live`), where one call per message at 100 Hz is cheap.
 """
 
 from __future__ import annotations
