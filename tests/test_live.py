@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import websockets
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from typer.testing import CliRunner
 
@@ -22,7 +23,7 @@ from darc_cli.errors import DarcError
 from darc_cli.recorders.live import FoxgloveLive
 from darc_cli.recorders.mcap import read_mcap
 
-ARGS = ["simulate", "--duration", "1.0", "-c", "darc", "--no-rrd", "-q"]
+ARGS = ["simulate", "--duration", "2.0", "-c", "darc", "--no-rrd", "-q"]  # paced: 2 s to connect and watch
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -77,6 +78,8 @@ def test_live_foxglove_streams_the_run_and_changes_nothing(tmp_path):
     cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(js["schemaName"]))
     first = cls.FromString(got["/joint_state"][0])
     assert first.name[0] == "shoulder_pan_joint" and len(first.position) == 6
+    scene = SceneUpdate.FromString(got["/scene"][0])  # sent again to a client that subscribes mid-run
+    assert sum(len(e.models) for e in scene.entities) == 7
     tf = FrameTransforms.FromString(got["/tf"][0])
     assert {t.child_frame_id for t in tf.transforms} >= {"base_link", "wrist_3_link", "tool0"}
     result = CliRunner().invoke(app, [*ARGS, "--out", str(tmp_path / "plain")])

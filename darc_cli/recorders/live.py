@@ -99,6 +99,7 @@ class _LiveServer:
         self.static = {k: np.asarray(v, dtype=float) for k, v in setup["static"].items()}
         self.sent = self.dropped = 0
         self.first = True
+        self.scene_watchers = 0  # /scene subscribers when the robot's meshes were last sent
 
     def _log(self, topic: str, data: bytes | memoryview, ns: int) -> None:
         channel = self.channels[topic]
@@ -108,6 +109,15 @@ class _LiveServer:
             self.dropped += 1
         channel.log(bytes(data), log_time=ns)
 
+    def _scene(self, ns: int) -> None:
+        """The robot's meshes and the desired path: first thing, and again whenever a client subscribes."""
+        watching = self.subscribed.get(self.channels["/scene"].id, 0)
+        if self.first or watching > self.scene_watchers:
+            self.first = False
+            for _ns, topic, data in self.view.first():
+                self._log(topic, data, ns)
+        self.scene_watchers = watching
+
     def _pace(self, ns: int, wall0: float) -> None:
         if self.realtime:
             wait = wall0 + ns * 1e-9 / self.realtime - time.time()
@@ -116,14 +126,15 @@ class _LiveServer:
 
     def block(self, rows: dict[str, np.ndarray], extra: tuple[list[Event], float]) -> None:
         events, wall0 = extra
-        if self.first:
-            self.first = False
-            for ns, topic, data in self.view.first():
-                self._log(topic, data, ns)
+        self._scene(round(float(rows["t"][0]) * 1e9) if rows["t"].size else 0)
         for ev in events:
             self._log("/events", self.log_message(ev), round(ev.t * 1e9))
         t = rows["t"]
         if not t.size:
+            return
+        if not any(self.subscribed.values()):  # nobody watches: count the block's messages, spend nothing
+            self.dropped += t.size * (len(self.topic_of) + 3) + 1  # + /tf and 2 poses per sample, a path segment
+            self.view.last_actual = None  # the next segment starts afresh
             return
         rows = dict(rows) | self.static
         rows["saturated"] = np.asarray(rows["saturated"]) > 0.5
@@ -137,6 +148,7 @@ class _LiveServer:
         for i in range(t.size):
             ns = int(log_ns[i])
             self._pace(ns, wall0)
+            self._scene(ns)
             for cid, offsets in channel_offsets.items():
                 start = int(row_offsets[i] + offsets[i])
                 length = int.from_bytes(data[start + 1 : start + 9], "little")
