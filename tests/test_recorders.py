@@ -217,8 +217,11 @@ def test_truncated_mcap_is_one_line_error_and_salvageable(run, tmp_path):
     """A run.mcap cut in half raises a one-line DarcError; salvage=True keeps the steps before the cut."""
     _, record = run
     data = (record.folder / "run.mcap").read_bytes()
+    with open(record.folder / "run.mcap", "rb") as f:  # issue 14: the first chunk holds the meshes; cut after it
+        first = min(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    after_meshes = first.chunk_start_offset + first.chunk_length + first.message_index_length
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: len(data) // 2])
+    cut.write_bytes(data[: (after_meshes + len(data)) // 2])
     with pytest.raises(DarcError, match="truncated") as err:
         read_mcap(cut)
     assert "\n" not in str(err.value)
