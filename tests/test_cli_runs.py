@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from test_cli_robots import one_line_error
 from typer.testing import CliRunner
 
@@ -169,7 +170,10 @@ def test_damaged_mcap_is_one_line(runs: dict[str, Path], tmp_path: Path, damage:
     shutil.copytree(runs["pd"], folder)
     path = folder / "run.mcap"
     data = bytearray(path.read_bytes())
-    at = len(data) * 4 // 5  # inside the second chunk: the first 1000 steps are whole
+    with open(path, "rb") as f:  # inside the chunk of steps 1000…: the first 1000 steps are whole
+        chunk = min((c for c in make_reader(f).get_summary().chunk_indexes if c.message_start_time >= 10**9),
+                    key=lambda c: c.chunk_start_offset)
+    at = chunk.chunk_start_offset + chunk.chunk_length // 2
     if damage == "truncate":
         path.write_bytes(bytes(data[:at]))
     else:
