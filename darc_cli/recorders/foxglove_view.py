@@ -24,10 +24,15 @@ topic              schema                    what
 These channels are decimated to ``view_hz`` (default 100 Hz; the 1 kHz numeric
 channels stay): a sample is every ``round(rate / (decimate · view_hz))``-th recorded
 step, at that step's log time. Every message names its frames itself (frame ids
-are fields of these schemas). The encoding runs in the MCAP writer process, so the
-loop never pays for forward kinematics or protobuf; it costs there ≈ 40 µs per
-sample (≈ 0.25 s of the writer's CPU for 60 s at 100 Hz; measured in
-``benchmarks/recorders.py``).
+are fields of these schemas). The encoding runs in the MCAP writer process (and the
+``--live`` one), so the loop never pays for forward kinematics or protobuf. There,
+Pinocchio's ``framesForwardKinematics`` runs per sample, the relative transforms and
+quaternions are NumPy over the block, and ``/tf`` and the poses are written as
+protobuf bytes by hand with Foxglove's field numbers (``_vec_quats``; the tests decode
+them with ``foxglove-schemas-protobuf``): ≈ 50 µs per sample on this busy 2-core
+machine, against ≈ 160 µs building the message objects — ≈ 5 µs per control step at
+100 Hz, ≈ 0.3 s of the writer's CPU for a 60 s run. The meshes (6.6 MB of COLLADA for
+the UR5) are read and sent once, in a chunk of their own.
 """
 
 from __future__ import annotations
@@ -238,6 +243,50 @@ def _path_entity(entity_id: str, points: np.ndarray, rgba: tuple[float, ...], t_
 
 
 # --------------------------------------------------------------------------
+# protobuf by hand for the per-sample messages: Foxglove's field numbers (checked against
+# foxglove-schemas-protobuf in the tests); ≈ 10× faster than building message objects
+# --------------------------------------------------------------------------
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        b, n = n & 0x7F, n >> 7
+        out.append(b | (0x80 if n else 0))
+        if not n:
+            return bytes(out)
+
+
+def _field(number: int, data: bytes) -> bytes:
+    """A length-delimited field (message or string)."""
+    return _varint(number << 3 | 2) + _varint(len(data)) + data
+
+
+def _timestamp(ns: int) -> bytes:
+    """``google.protobuf.Timestamp``: seconds (1), nanos (2); zeros left out as protobuf does."""
+    sec, nanos = divmod(ns, 1_000_000_000)
+    return (b"\x08" + _varint(sec) if sec else b"") + (b"\x10" + _varint(nanos) if nanos else b"")
+
+
+#: ``Vector3`` then ``Quaternion`` as two length-delimited fields, every double written (zeros too: valid
+#: protobuf, one layout), tags included: filled for a whole block at once with NumPy.
+_VQ = np.dtype([("vtag", "u1", 2), ("x", [("tag", "u1"), ("v", "<f8")], 3),
+                ("qtag", "u1", 2), ("q", [("tag", "u1"), ("v", "<f8")], 4)])
+
+
+def _vec_quats(xyz: np.ndarray, quat: np.ndarray, vec_field: int, quat_field: int) -> np.ndarray:
+    """(n, 65) bytes: ``xyz`` (n, 3) as a ``foxglove.Vector3`` field and ``quat`` (n, 4, xyzw) as a
+    ``foxglove.Quaternion`` field (FrameTransform: fields 4, 5; Pose: 1, 2)."""
+    out = np.empty(xyz.shape[0], dtype=_VQ)
+    out["vtag"] = (vec_field << 3 | 2, 27)
+    out["qtag"] = (quat_field << 3 | 2, 36)
+    out["x"]["tag"] = (0x09, 0x11, 0x19)
+    out["q"]["tag"] = (0x09, 0x11, 0x19, 0x21)
+    out["x"]["v"], out["q"]["v"] = xyz, quat
+    return out.view(np.uint8).reshape(xyz.shape[0], _VQ.itemsize)
+
+
+# --------------------------------------------------------------------------
 # the channels, sample by sample (in the writer process)
 # --------------------------------------------------------------------------
 
@@ -266,6 +315,9 @@ class View:
         frames = {f.name: i for i, f in enumerate(self.model.frames)}
         self.frame_ids = {name: frames.get(name, 0) for pair in self.pairs for name in pair}
         self.every = max(1, round(s["rate"] / (s["decimate"] * s["view_hz"])))
+        # FrameTransform fields 2, 3 (parent, child) and PoseInFrame field 2 (frame_id): the same bytes every sample
+        self.heads = [_field(2, p.encode()) + _field(3, c.encode()) for p, c in self.pairs]
+        self.world = _field(2, WORLD.encode())
         self.visuals, self.missing = urdf_visuals(urdf, tuple(Path(d) for d in s["package_dirs"]))
         if self.missing:
             warnings.warn(f"/scene lacks {len(self.missing)} mesh(es) that could not be found: "
@@ -300,26 +352,33 @@ class View:
             return []
         pin, model, data = self.pin, self.model, self.data
         q_all = np.asarray(rows["q"], dtype=float)
+        frames = sorted(set(self.frame_ids.values()))
+        slot = {f: u for u, f in enumerate(frames)}
+        n, m = pick.size, len(self.pairs)
+        H = np.empty((n, len(frames), 4, 4))
+        oMf = data.oMf
+        for j, i in enumerate(pick):  # Pinocchio's forward kinematics; the rest is NumPy over the block
+            pin.framesForwardKinematics(model, data, q_all[i])
+            for u, f in enumerate(frames):
+                H[j, u] = oMf[f].homogeneous
+        oMp = H[:, [slot[self.frame_ids[a]] for a, _ in self.pairs]]
+        oMc = H[:, [slot[self.frame_ids[c]] for _, c in self.pairs]]
+        Rp_T = np.swapaxes(oMp[..., :3, :3], -1, -2)
+        R = Rp_T @ oMc[..., :3, :3]  # parent → child: oMp⁻¹ · oMc
+        p = (Rp_T @ (oMc[..., :3, 3] - oMp[..., :3, 3])[..., None])[..., 0]
+        quat = quaternions(R.reshape(-1, 3, 3)).reshape(n, m, 4)
+        poses = {"/ee/actual/pose": (np.asarray(rows["p"])[pick], quaternions(np.asarray(rows["R"])[pick])),
+                 "/ee/desired/pose": (np.asarray(rows["p_d"])[pick], quaternions(np.asarray(rows["R_d"])[pick]))}
+        vq = _vec_quats(p.reshape(-1, 3), quat.reshape(-1, 4), 4, 5).reshape(n, m, -1)
+        pose_bytes = {topic: _vec_quats(pos, q, 1, 2) for topic, (pos, q) in poses.items()}
         out: list[tuple[int, str, bytes]] = []
-        poses = {"/ee/actual/pose": (rows["p"], quaternions(np.asarray(rows["R"])[pick])),
-                 "/ee/desired/pose": (rows["p_d"], quaternions(np.asarray(rows["R_d"])[pick]))}
         for j, i in enumerate(pick):
             t_ns = int(log_ns[i])
-            pin.framesForwardKinematics(model, data, q_all[i])
-            msg = FrameTransforms()
-            for parent, child in self.pairs:
-                T = data.oMf[self.frame_ids[parent]].actInv(data.oMf[self.frame_ids[child]])
-                tf = msg.transforms.add(parent_frame_id=parent, child_frame_id=child)
-                tf.timestamp.FromNanoseconds(t_ns)
-                tf.translation.x, tf.translation.y, tf.translation.z = (float(v) for v in T.translation)
-                x, y, z, w = pin.Quaternion(T.rotation).coeffs()
-                tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = float(x), float(y), float(z), float(w)
-            out.append((t_ns, "/tf", msg.SerializeToString()))
-            for topic, (p, quat) in poses.items():
-                pose = PoseInFrame(frame_id=WORLD)
-                pose.timestamp.FromNanoseconds(t_ns)
-                _set_pose(pose.pose, p[i], quat[j])
-                out.append((t_ns, topic, pose.SerializeToString()))
+            stamp = _field(1, _timestamp(t_ns))
+            out.append((t_ns, "/tf", b"".join(
+                _field(1, stamp + head + vq[j, k].tobytes()) for k, head in enumerate(self.heads))))
+            for topic, body in pose_bytes.items():
+                out.append((t_ns, topic, stamp + self.world + _field(3, body[j].tobytes())))
         points = np.asarray(rows["p"], dtype=float)[pick]
         if self.last_actual is not None:
             points = np.vstack([self.last_actual, points])
