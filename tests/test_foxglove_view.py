@@ -237,3 +237,20 @@ def test_shipped_layout_names_only_channels_and_fields_the_recording_has(recorde
             assert set(config["topics"]) <= set(channels)
         elif key.startswith("RosOut!"):
             assert config["topicToRender"] in channels
+
+
+def test_hand_written_pose_bytes_decode_to_the_same_doubles():
+    """The NumPy-written Vector3/Quaternion fields parse with Foxglove's classes to the very doubles given,
+    zeros and negative zeros included (every double is written)."""
+    from foxglove_schemas_protobuf.Pose_pb2 import Pose
+
+    from darc_cli.recorders.foxglove_view import _vec_quats
+
+    rng = np.random.default_rng(3)
+    xyz = np.vstack([rng.normal(size=(4, 3)), [[0.0, -0.0, 1e-300]]])
+    quat = np.vstack([rng.normal(size=(4, 4)), [[0.0, 0.0, -0.0, 1.0]]])
+    for row, (p, q) in zip(_vec_quats(xyz, quat, 1, 2), zip(xyz, quat, strict=True), strict=True):
+        pose = Pose.FromString(row.tobytes())
+        got = [pose.position.x, pose.position.y, pose.position.z]
+        rot = [pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w]
+        assert np.array(got).tobytes() == p.tobytes() and np.array(rot).tobytes() == q.tobytes()
