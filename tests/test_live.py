@@ -92,6 +92,41 @@ def test_live_foxglove_streams_the_run_and_changes_nothing(tmp_path):
     assert live.events == plain.events and live.stop_reason == plain.stop_reason
 
 
+async def _subscribe_and_stall(url: str, proc: subprocess.Popen) -> int:
+    """Subscribe to every channel, then read nothing more until the run is over: a client that cannot keep up."""
+    async with websockets.connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
+                                  max_size=None, max_queue=1) as ws:
+        while True:
+            msg = json.loads(await asyncio.wait_for(ws.recv(), 20))
+            if msg["op"] == "advertise":
+                break
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": c["id"], "channelId": c["id"]} for c in msg["channels"]]}))
+        while proc.poll() is None:
+            await asyncio.sleep(0.1)
+        return len(msg["channels"])
+
+
+def test_a_client_that_stops_reading_never_holds_the_run_back(tmp_path):
+    """A subscribed client that stops reading (its socket fills up) neither blocks nor fails the run: it ends
+    on time, exit 0, with its run folder whole."""
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "darc_cli", *ARGS, "--out", str(tmp_path), "--live", "foxglove",
+                             "--live-port", "0", "--realtime", "1"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        assert proc.stderr is not None
+        line = proc.stderr.readline()
+        started = time.monotonic()
+        assert asyncio.run(_subscribe_and_stall(line.split()[-1], proc)) >= 10
+        assert proc.wait(timeout=120) == 0, proc.stderr.read()
+        assert time.monotonic() - started < 60  # 2 s of paced run, plus start-up and finishing
+    finally:
+        proc.kill()
+    assert read_mcap(next(tmp_path.iterdir()) / "run.mcap").steps == 2000
+
+
 def test_live_options_are_checked():
     """Bad live options are one-line errors before anything runs: rate, pace, port, viewer name, combinations."""
     for kwargs in ({"live_hz": 0.0}, {"realtime": -1.0}, {"realtime": float("inf")}, {"port": 70000}):
