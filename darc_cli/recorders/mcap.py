@@ -20,7 +20,22 @@ topic              schema                  fields (SI, world frame; 6-vectors ar
 /disturbance       darc.Disturbance        t, force, torque (the EE wrench d of Eq. 1)
 /events            foxglove.Log            scenario events (payload pick/place, disturbance),
                                            saturation start/stop, and last the stop reason
+/tf, /scene,       Foxglove's own          the robot in 3-D at ``view_hz`` (default 100 Hz):
+/ee/actual/pose,   FrameTransforms,        transforms from forward kinematics of q, meshes
+/ee/desired/pose   SceneUpdate,            embedded, EE paths, EE poses (see
+                   PoseInFrame             :mod:`~darc_cli.recorders.foxglove_view`)
 =================  ======================  ==================================================
+
+**Every message describes itself** (issue 14). Names, frame ids, limits and bounds
+(``CONSTANT``: ``name``, ``frame_id``, ``effort_limit``, ``theta_min``, ``theta_max``)
+are in every message — a ``/joint_state`` message read alone names its joints; an
+``/adaptation`` one its parameters and their bounds. What a field cannot carry
+itself is in its channel's metadata, which Foxglove shows with the topic: ``frame_id``
+(``world``) and ``names``, JSON mapping every array field to its element names
+(``tau`` → the joint names, ``F`` / ``e`` → ``x y z rx ry rz``, ``force`` → ``x y z``);
+``/adaptation`` also has ``parameter_names``. Files written before (up to the
+``mcap-integrity`` format: the constants in the first message of each chunk only,
+no 3-D channels; ``tests/data/run_v0_mcap-integrity.mcap``) read back the same way.
 
 ``/ee/actual``'s pose is the true EE pose; its twist ``ẋ_d − ė`` is the one the
 controller measured. ``foxglove.Pose`` / ``Vector3`` / ``Quaternion`` / ``Log``
@@ -34,12 +49,13 @@ summary JSON). Attachments: ``config.toml`` and the robot's URDF.
 **Cost** (measured, 60 s of 1 kHz darc on ur5: ``benchmarks/recorders.py``). A
 Python MCAP writer pays ≈ 3.4 µs per message (NOTES.md): 7 messages per step would
 add ≈ 45% to a 50 µs loop. Here every message of a channel has one byte layout
-(doubles are fixed 8-byte fields; the fields constant within a run — names, frame
-ids, bounds, limits: ``CONSTANT`` — go in the first message of each chunk only), so a
+(doubles are fixed 8-byte fields, the constants are the same bytes in every message), so a
 block of 1000 steps is encoded at once with NumPy into a kept buffer whose constant
 bytes never change: only the doubles are written, column by column (≈ 1.5 µs per
-step for all 7 channels). Chunks (one per block, zstd level −1: ≈ 2.5–3 µs per step,
-≈ 1.25 kB per step, 75 MB per 60 s), message indexes, chunk indexes, statistics and
+step for all 7 channels). Chunks (one per block, zstd level 1: ≈ 3 µs per step,
+≈ 1.25 kB per step; 60 s with the 3-D channels ≈ 78 MB, of which the 3-D channels
+≈ 3.4 MB and the UR5 meshes, a chunk of their own ahead of the first block, 2 MB),
+message indexes, chunk indexes, statistics and
 summary are written here with the ``mcap`` library's record classes, except the
 per-message records and message indexes, which are NumPy arrays too. In all ≈ 5 µs
 per step of CPU. That work runs in a writer process (:class:`~darc_cli.recorders.rundata.Worker`)
@@ -50,11 +66,25 @@ The same fixed layout makes :func:`read_mcap` a NumPy reshape per channel after
 and index the format offers; ≈ 2 s for 60 s of data); a message that departs from it
 is reported, not guessed at. Floats are float64 throughout: a read-back equals the
 trace bit for bit, or the file is refused as damaged / truncated.
+
+**Why not the Foxglove SDK's MCAP writer** (``foxglove.open_mcap``, Rust core; measured
+with ``benchmarks/foxglove_writer.py`` on this 2-core machine while ~7 other jobs ran:
+read as ratios). Logging darc's pre-encoded messages through raw SDK channels costs
+17.8 µs of CPU per step (7 messages: ≈ 2.5 µs each, ≈ 1 µs on an idle machine), against
+6.9 µs per step for everything this module's container code does (records, chunks,
+indexes, summary; 10.5 µs with the block encoding, which the SDK would need as well:
+21.3). The SDK takes one Python call per message; this writer one NumPy pass per
+block of 7000. With the SDK the writer process would need twice the CPU (it keeps up
+with a 50 µs loop on a free core, not on a busy machine) and chunk boundaries would
+follow its 1 MB chunk size instead of darc's blocks, which :func:`read_mcap`'s salvage
+reports by. So the container stays hand-written; the SDK serves ``--live foxglove``
+(:mod:`~darc_cli.recorders.live`), where one call per message at 100 Hz is cheap.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import struct
 import time
 import zlib
@@ -371,6 +401,26 @@ FILLS: dict[str, _Fill] = {
 }
 
 
+AXES = ("x", "y", "z", "rx", "ry", "rz")  # a 6-vector: linear then angular, world frame
+
+
+def channel_names(topic: str, joints: tuple[str, ...], parameters: tuple[str, ...]) -> dict[str, str]:
+    """Channel metadata naming what every element of every array field of ``topic`` is: ``frame_id`` and
+    ``names`` (JSON, field → element names), so a message read alone is never a row of bare numbers."""
+    J, P, six, xyz = list(joints), list(parameters), list(AXES), ["x", "y", "z"]
+    names: dict[str, list[str]] = {
+        "/joint_state": dict.fromkeys(("position", "velocity", "effort", "effort_command", "position_measured",
+                                       "velocity_measured", "effort_limit"), J),
+        "/ee/actual": {"rotation_matrix": [f"R{i}{j}" for i in range(3) for j in range(3)]},
+        "/ee/desired": {"rotation_matrix": [f"R{i}{j}" for i in range(3) for j in range(3)]},
+        "/tracking_error": {"e": six, "e_dot": six, "s": six, "position_error_mm": xyz},
+        "/control": {"F": six, "F_a": six, "F_s1": six, "F_s2": six, "tau": J},
+        "/adaptation": dict.fromkeys(("theta_hat", "theta_true", "theta_min", "theta_max"), P),
+        "/disturbance": {"force": xyz, "torque": xyz},
+    }.get(topic, {})
+    return {"frame_id": "world", "names": json.dumps(names)}
+
+
 # --------------------------------------------------------------------------
 # block encoder: all channels of N steps as one (N, W) byte array
 # --------------------------------------------------------------------------
@@ -528,8 +578,10 @@ class _McapFile:
         self._write(data_bytes)
 
     # chunks
-    def add_chunk(self, records: bytes | memoryview, index: dict[int, tuple[np.ndarray, np.ndarray]]) -> None:
-        """``records``: concatenated Message records; ``index``: channel → (log times, offsets in records)."""
+    def add_chunk(self, records: bytes | memoryview, index: dict[int, tuple[np.ndarray, np.ndarray]],
+                  level: int | None = None) -> None:
+        """``records``: concatenated Message records; ``index``: channel → (log times, offsets in records);
+        ``level``: a zstd level other than the file's for this chunk."""
         start = min(int(times[0]) for times, _ in index.values())
         end = max(int(times[-1]) for times, _ in index.values())
         st = self.stats
@@ -540,7 +592,8 @@ class _McapFile:
             st.channel_message_counts[cid] += times.size
             st.message_count += times.size
         st.chunk_count += 1
-        compressed = self.compressor.compress(records)
+        compressor = self.compressor if level is None else zstandard.ZstdCompressor(level=level)
+        compressed = compressor.compress(records)
         size = memoryview(records).nbytes
         chunk = Chunk(message_start_time=start, message_end_time=end, uncompressed_size=size,
                       uncompressed_crc=zlib.crc32(records), compression="zstd", data=compressed)
@@ -603,6 +656,31 @@ class _McapFile:
 # --------------------------------------------------------------------------
 
 
+def topic_layouts(joints: tuple[str, ...], names: tuple[str, ...]) -> dict[str, _Layout]:
+    """The byte layout of every darc data channel of a run (no /adaptation without parameters)."""
+    n_theta = len(names)
+    counts = {"position": 6, "velocity": 6, "effort": 6, "effort_command": 6, "position_measured": 6,
+              "velocity_measured": 6, "effort_limit": 6, "rotation_matrix": 9, "e": 6, "e_dot": 6, "s": 6,
+              "F": 6, "F_a": 6, "F_s1": 6, "F_s2": 6, "tau": 6, "theta_hat": n_theta, "theta_true": n_theta,
+              "theta_min": n_theta, "theta_max": n_theta}
+    strings = {"name": joints, "frame_id": "world"}
+    out = {}
+    for topic, schema in TOPICS.items():
+        if topic == "/events" or (topic == "/adaptation" and n_theta == 0):
+            continue
+        out[topic] = _layout(schema, counts, strings | ({"name": names} if topic == "/adaptation" else {}))
+    return out
+
+
+def channel_metadata(topic: str, joints: tuple[str, ...], names: tuple[str, ...],
+                     setup: dict[str, Any]) -> dict[str, str]:
+    """A darc channel's metadata: rate, decimation, and what each array element is (:func:`channel_names`)."""
+    meta = {"decimate": str(setup["decimate"]), "rate_hz": f"{setup['rate']:g}"}
+    if topic == "/adaptation":
+        meta["parameter_names"] = json.dumps(list(names))
+    return meta | channel_names(topic, joints, names)
+
+
 class _McapWriter:
     """The whole file from plain data: used in-process or in the writer process (:class:`Worker`).
 
@@ -613,33 +691,34 @@ class _McapWriter:
         self.file = _McapFile(Path(setup["path"]), level=setup["level"], library=setup["library"])
         f = self.file
         joints, names = tuple(setup["joints"]), tuple(setup["parameter_names"])
-        n_theta = len(names)
-        counts = {"position": 6, "velocity": 6, "effort": 6, "effort_command": 6, "position_measured": 6,
-                  "velocity_measured": 6, "effort_limit": 6, "rotation_matrix": 9, "e": 6, "e_dot": 6, "s": 6,
-                  "F": 6, "F_a": 6, "F_s1": 6, "F_s2": 6, "tau": 6, "theta_hat": n_theta, "theta_true": n_theta,
-                  "theta_min": n_theta, "theta_max": n_theta}
-        strings = {"name": joints, "frame_id": "world"}
         descriptor = _file_descriptor_set().SerializeToString()
         schema_ids: dict[str, int] = {}
         layouts: dict[int, tuple[str, _Layout]] = {}
-        lean: dict[int, tuple[str, _Layout]] = {}
         self.event_channel = 0
+        by_topic = topic_layouts(joints, names)
         for topic, schema in TOPICS.items():
-            if topic == "/adaptation" and n_theta == 0:
+            if topic != "/events" and topic not in by_topic:
                 continue  # controllers without an estimate have no adaptation channel
             if schema not in schema_ids:
                 schema_ids[schema] = f.add_schema(schema, descriptor)
-            meta = {"decimate": str(setup["decimate"]), "rate_hz": f"{setup['rate']:g}"}
-            if topic == "/adaptation":
-                meta["parameter_names"] = json.dumps(list(names))
-            cid = f.add_channel(topic, schema_ids[schema], meta)
+            cid = f.add_channel(topic, schema_ids[schema], channel_metadata(topic, joints, names, setup))
             if topic == "/events":
                 self.event_channel = cid
             else:
-                extra = {"name": names} if topic == "/adaptation" else {}
-                layouts[cid] = (topic, _layout(schema, counts, strings | extra))
-                lean[cid] = (topic, _layout(schema, counts, strings | extra, lean=True))
+                layouts[cid] = (topic, by_topic[topic])
+        lean = layouts  # every message carries its names, frame ids, bounds and limits (issue 14)
         self.encoder = _BlockEncoder(layouts, lean, max_rows=_BLOCK_ROWS)
+        self.view: Any = None  # the 3-D channels (foxglove_view), when the setup asks for them
+        self.view_channels: dict[str, int] = {}
+        self.view_seq: dict[int, int] = defaultdict(int)
+        if setup.get("view"):
+            from darc_cli.recorders.foxglove_view import VIEW_TOPICS, View, schema_data
+
+            self.view = View(setup["view"])
+            for topic, schema in VIEW_TOPICS.items():
+                if schema not in schema_ids:
+                    schema_ids[schema] = f.add_schema(schema, schema_data(schema))
+                self.view_channels[topic] = f.add_channel(topic, schema_ids[schema], self.view.channel_metadata(topic))
         f.add_metadata("darc", setup["metadata"])
         for name, media_type, data in setup["attachments"]:
             f.add_attachment(name, media_type, data)
@@ -664,7 +743,22 @@ class _McapWriter:
         log_ns = np.round(t * 1e9).astype(np.uint64)
         blob, row_offsets, channel_offsets = self.encoder.encode(rows, np.asarray(rows["seq"]).astype(np.uint32),
                                                                  log_ns)
-        self._chunk(blob, row_offsets, channel_offsets, log_ns, t, events)
+        extras = [(round(ev.t * 1e9), self.event_channel, rec)
+                  for ev, rec in zip(events, self._event_records(events), strict=True)]
+        if self.view is not None:
+            if not self.view_seq:  # the robot's meshes: megabytes, so a chunk of their own ahead of the steps
+                self._extras_only([(ns, self.view_channels[topic], self._view_record(self.view_channels[topic], ns,
+                                                                                      data))
+                                   for ns, topic, data in self.view.first()], level=max(self.file.level, 1))
+            extras += [(ns, self.view_channels[topic], self._view_record(self.view_channels[topic], ns, data))
+                       for ns, topic, data in self.view.block(rows, log_ns)]
+            extras.sort(key=lambda x: x[0])  # stable: events before the 3-D messages of the same time
+        self._chunk(blob, row_offsets, channel_offsets, log_ns, extras)
+
+    def _view_record(self, cid: int, ns: int, data: bytes) -> bytes:
+        seq = self.view_seq[cid]
+        self.view_seq[cid] = seq + 1
+        return struct.pack("<BQHIQQ", OP_MESSAGE, 2 + 4 + 8 + 8 + len(data), cid, seq, ns, ns) + data
 
     def close(self, end: tuple[Event, dict[str, str]] | None) -> None:
         """The stop event (last), the result metadata, the summary; ``None``: the run vanished mid-way."""
@@ -687,6 +781,18 @@ class _McapWriter:
             out.append(_record(msg))
         return out
 
+    def _extras_only(self, extras: list[tuple[int, int, bytes]], level: int | None = None) -> None:
+        """A chunk of records outside the steps: (log time ns, channel, Message record), in time order."""
+        index: dict[int, tuple[list[int], list[int]]] = defaultdict(lambda: ([], []))
+        pos = 0
+        for ns, cid, rec in extras:
+            index[cid][0].append(ns)
+            index[cid][1].append(pos)
+            pos += len(rec)
+        self.file.add_chunk(b"".join(rec for _n, _c, rec in extras),
+                            {cid: (np.array(t, dtype=np.uint64), np.array(o, dtype=np.uint64))
+                             for cid, (t, o) in index.items()}, level)
+
     def _events_only(self, events: list[Event]) -> None:
         records = self._event_records(events)
         offsets = np.cumsum([0, *(len(r) for r in records[:-1])]).astype(np.uint64)
@@ -694,24 +800,24 @@ class _McapWriter:
         self.file.add_chunk(b"".join(records), {self.event_channel: (times, offsets)})
 
     def _chunk(self, blob: np.ndarray, row_offsets: np.ndarray, channel_offsets: dict[int, np.ndarray],
-               log_ns: np.ndarray, t: np.ndarray, events: list[Event]) -> None:
-        """One chunk: the block's steps with its events slotted in at their times (log-time order)."""
+               log_ns: np.ndarray, extras: list[tuple[int, int, bytes]]) -> None:
+        """One chunk: the block's steps with ``extras`` (log time ns, channel, Message record: events, 3-D
+        messages; in time order) slotted in after the steps of their time (log-time order)."""
         n = row_offsets.size
         data = memoryview(blob).cast("B")
-        cut = np.searchsorted(t, [ev.t for ev in events], side="right")  # event after the rows with t ≤ its time
-        event_records = self._event_records(events)
+        cut = np.searchsorted(log_ns, np.array([ns for ns, _c, _r in extras], dtype=np.uint64), side="right")
         pieces: list[bytes | memoryview] = []
         shift = np.zeros(n, dtype=np.int64)
-        ev_times, ev_offsets = [], []
+        extra_index: dict[int, tuple[list[int], list[int]]] = defaultdict(lambda: ([], []))
         pos = done = 0  # bytes out, bytes of blob consumed
-        for c, rec, ev in zip(cut, event_records, events, strict=True):
+        for c, (ns, cid, rec) in zip(cut, extras, strict=True):
             at = int(row_offsets[c]) if c < n else len(data)
             if at > done:
                 pieces.append(data[done:at])
                 pos += at - done
                 done = at
-            ev_times.append(round(ev.t * 1e9))
-            ev_offsets.append(pos)
+            extra_index[cid][0].append(ns)
+            extra_index[cid][1].append(pos)
             pieces.append(rec)
             pos += len(rec)
             shift[c:] += len(rec)
@@ -722,8 +828,8 @@ class _McapWriter:
         index: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         for cid, offsets in channel_offsets.items():
             index[cid] = (log_ns, (row_start + offsets).astype(np.uint64))
-        if events:
-            index[self.event_channel] = (np.array(ev_times, dtype=np.uint64), np.array(ev_offsets, dtype=np.uint64))
+        for cid, (times, offs) in extra_index.items():
+            index[cid] = (np.array(times, dtype=np.uint64), np.array(offs, dtype=np.uint64))
         self.file.add_chunk(records, index)
 
 
@@ -732,19 +838,26 @@ class McapRecorder(WorkerRecorder):
     """Streams a run to ``run.mcap`` block by block (see the module docstring for the layout).
 
     ``decimate`` keeps every n-th control step (events and the stop message are always
-    kept); ``level`` is the zstd level (−1, zstd's fast mode: 5% larger than level 3 at
-    40% of its time; 1 is 2% larger than 3 at 50%). ``process=True`` (default) encodes, compresses and
-    writes in a child process fed through shared memory, so the loop pays one copy
-    of each block; if that process fails, the file is rewritten here from the trace
-    at the end. ``process=False`` does everything in this process.
+    kept); ``level`` is the zstd level (1: 2% larger than level 3 at 50% of its time; −1,
+    zstd's fast mode, is 5% larger than 3 at 40%: with the 3-D channels it would put the
+    60 s benchmark folder over 100 MB). ``view_hz`` is the rate of the Foxglove 3-D channels
+    (:mod:`~darc_cli.recorders.foxglove_view`; ``None``: none). ``process=True`` (default)
+    encodes, compresses and writes in a child process fed through shared memory, so the
+    loop pays one copy of each block; if that process fails, the file is rewritten here
+    from the trace at the end. ``process=False`` does everything in this process.
     """
 
     filename = "run.mcap"
     worker_target = f"{__name__}:_McapWriter"
 
-    def __init__(self, decimate: int = 1, *, level: int = -1, process: bool = True) -> None:
+    def __init__(self, decimate: int = 1, *, level: int = 1, process: bool = True,
+                 view_hz: float | None = 100.0) -> None:
         if decimate < 1:
             raise DarcError(f"MCAP decimation must be ≥ 1 (got {decimate})", "pass decimate=1 to keep every step")
+        if view_hz is not None and not (math.isfinite(view_hz) and view_hz > 0):
+            raise DarcError(f"the 3-D view rate must be a positive number of Hz (got {view_hz})",
+                            "pass view_hz=100, or None for no 3-D channels")
+        self.view_hz = view_hz
         self.decimate = int(decimate)
         self.level = level
         self.writer: _McapWriter | None = None
@@ -775,6 +888,10 @@ class McapRecorder(WorkerRecorder):
             "static": {"tau_max": robot.tau_max.tolist(), "theta_min": np.asarray(ctx.theta_min, float).tolist(),
                        "theta_max": np.asarray(ctx.theta_max, float).tolist()},
         }
+        if self.view_hz is not None:
+            from darc_cli.recorders.foxglove_view import view_setup
+
+            self.setup["view"] = view_setup(robot, ctx.desired.p_d, cfg.rate, self.decimate, self.view_hz)
         self.shapes = {"seq": ()} | row_shapes(n_theta)
         self._active = True
         if not self._start_worker(self.setup, self.shapes, rows=_BLOCK_ROWS, slots=16):
@@ -1064,9 +1181,18 @@ def _names(value: Any, what: str) -> tuple[str, ...]:
 
 def _check_channels(contents: Contents, complete: bool) -> dict[str, int]:
     """topic → channel id, for darc's channels with darc's schemas."""
+    from darc_cli.recorders.foxglove_view import VIEW_TOPICS
+
     by_topic: dict[str, int] = {}
+    views: set[str] = set()
     for cid, channel in contents.channels.items():
         schema = contents.schemas.get(channel.schema_id)
+        if channel.topic in VIEW_TOPICS and channel.topic not in views:  # 3-D channels: for viewers, not read back
+            if schema is None or schema.name != VIEW_TOPICS[channel.topic] or channel.message_encoding != "protobuf":
+                raise DamagedError(f"its channel {channel.topic} does not have Foxglove's protobuf schema "
+                                   f"{VIEW_TOPICS[channel.topic]}")
+            views.add(channel.topic)
+            continue
         if channel.topic not in TOPICS or channel.topic in by_topic:
             raise DamagedError(f"its channel {cid} has topic {channel.topic!r}, not one darc writes (once)")
         if schema is None or schema.name != TOPICS[channel.topic] or schema.encoding != "protobuf" or \
