@@ -22,6 +22,7 @@ from typer.testing import CliRunner
 
 from darc_cli import runs
 from darc_cli.cli import app
+from darc_cli.errors import DarcError
 from darc_cli.recorders.mcap import McapRecorder, read_mcap
 from darc_cli.recorders.rerun import RerunRecorder
 from darc_cli.runs import read_summary, record_run, run_state
@@ -59,14 +60,21 @@ def rrd_verifies(path: Path) -> bool:
     return check.returncode == 0
 
 
-def wait_for_chunks(root: Path, size: int = 300_000, timeout: float = 180.0) -> None:
-    """Until the run's MCAP holds its first chunks: the loop is running."""
+def wait_for_chunks(root: Path, size: int = 300_000, timeout: float = 180.0, steps: int = 0) -> None:
+    """Until the run's MCAP holds its first chunks (the loop is running); with ``steps``, until a salvage
+    of it reads that many (the 3-D scene's mesh chunk comes first and holds none)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         files = [p / "run.mcap" for p in root.iterdir() if (p / "run.mcap").exists()]
         if files and files[0].stat().st_size > size:
-            return
-        time.sleep(0.05)
+            if not steps:
+                return
+            try:
+                if read_mcap(files[0], salvage=True).steps >= steps:
+                    return
+            except DarcError:  # no chunk of steps yet
+                pass
+        time.sleep(0.1)
     raise AssertionError("the run did not start")
 
 
@@ -81,7 +89,7 @@ def test_a_stop_signal_mid_run_finalizes_the_folder(tmp_path: Path, sig: int, wo
     """SIGINT, SIGTERM, SIGHUP mid-run: exit 128 + signal, summary incomplete with the reason, and the MCAP
     (darc's reader and the mcap library) holds exactly the steps the summary and the command report."""
     proc = darc("simulate", "--quiet", "--no-rrd", "--out", str(tmp_path), "--duration", "60", "-s", "payload")
-    wait_for_chunks(tmp_path)
+    wait_for_chunks(tmp_path, steps=1000)
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=180)
     assert proc.returncode == 128 + sig, out + err
@@ -308,7 +316,7 @@ def killed_run(root: Path, *, writer_too: bool) -> Path:
     for line in proc.stdout:
         if int(line) >= 2000:
             break
-    wait_for_chunks(root, size=1_000_000)  # the writer has written its first chunk
+    wait_for_chunks(root, steps=1000)  # the writer has written its first chunk of steps
     if writer_too:
         os.kill(writer, signal.SIGKILL)
     proc.kill()
@@ -355,7 +363,7 @@ def test_a_run_still_running_is_refused_until_salvaged(tmp_path: Path) -> None:
     try:
         assert proc.stdout is not None
         proc.stdout.readline()
-        wait_for_chunks(tmp_path, size=1_000_000)
+        wait_for_chunks(tmp_path, steps=1000)
         folder = only_run(tmp_path)
         rrd = str(tmp_path / "replay.rrd")
         one_line_error(runner.invoke(app, ["replay", str(folder), "--rrd", rrd]), "is still running",
