@@ -44,10 +44,11 @@ from darc_cli import __version__
 from darc_cli.errors import DarcError
 from darc_cli.robot import Robot
 from darc_cli.taskspace import (
+    LWA,
     PARAMETER_SETS,
+    IKResult,
     TaskSpaceModel,
     parameter_names,
-    singularity_measures,
 )
 from darc_cli.trajectories import (
     Samples,
@@ -349,69 +350,36 @@ def _load(path: Path) -> DesiredTrajectory:
 def compute_desired(
     robot: Robot, samples: Samples, parameter_set: str, *, margin: float | None = None
 ) -> tuple[DesiredTrajectory, Infeasible | None]:
-    """One pass over the samples: IK, joint rates, regressor; the first infeasibility found, if any.
+    """IK, joint rates, regressor; the first infeasibility found, if any.
 
-    On an infeasible sample the arrays after it are left zero and the pass stops.
+    Only the IK continuation is sequential (:func:`_ik_block`); everything that is
+    independent across samples once ``q_d`` is known (the round-trip check, Jacobians,
+    ``σ_min``, the joint rates, ``J̇ q̇``, the feasibility checks, ``Y_d``, ``F_nom,d``)
+    is batched, block by block, so an infeasible path stops within one block of its
+    first bad sample. On an infeasible sample the arrays from it on are left zero
+    (``σ_min`` is kept at a singular or too fast sample, where it was computed).
     """
     if parameter_set not in PARAMETER_SETS:
         raise DarcError(f"unknown parameter set '{parameter_set}'", f"choose one of: {', '.join(PARAMETER_SETS)}")
     ts = TaskSpaceModel(robot)
     margin = robot.spec.limit_margin if margin is None else margin
-    lo, hi, vmax = robot.q_min + margin, robot.q_max - margin, robot.v_max
     names = tuple(parameter_names(parameter_set, list(robot.model.names[1:])))
-    n_theta = len(names)
     N = samples.t.size
     xd_dot = np.hstack((samples.v, samples.w))
     xd_ddot = np.hstack((samples.a, samples.dw))
     q_d = np.zeros((N, 6))
     qd_dot = np.zeros((N, 6))
     qd_ddot = np.zeros((N, 6))
-    Y_d = np.zeros((N, 6, n_theta))
+    Y_d = np.zeros((N, 6, len(names)))
     F_nom = np.zeros((N, 6))
     sig = np.zeros(N)
-    seed = robot.q_home.copy()
     bad: Infeasible | None = None
     dt = float(samples.t[1] - samples.t[0]) if N > 1 else 0.0
-    for k in range(N):
-        p_k, R_k = samples.p[k], samples.R[k]
-        result = ts.ik(p_k, R_k, seed, tol=1e-11, max_iter=100)
-
-        def fail(reason: str, p_k: np.ndarray = p_k, R_k: np.ndarray = R_k, k: int = k) -> Infeasible:
-            return Infeasible(float(samples.t[k]), p_k.copy(), pin.rpy.matrixToRpy(R_k), reason)
-
-        if not result.success:
-            residual = f"{result.position_error * 1e3:.2f} mm, {result.rotation_error * 1e3:.2f} mrad"
-            bad = fail(f"out of reach (IK residual {residual})")
+    for start in range(0, N, BLOCK):
+        stop = min(N, start + BLOCK)
+        bad = _reference_block(robot, ts, samples, xd_dot, xd_ddot, margin, start, stop, q_d, qd_dot, qd_ddot, sig)
+        if bad is not None:
             break
-        q = result.q
-        if k > 0 and np.max(np.abs(q - q_d[k - 1])) > BRANCH_JUMP:
-            j = int(np.argmax(np.abs(q - q_d[k - 1])))
-            bad = fail(f"IK changed branch (joint {j + 1} jumps {q[j] - q_d[k - 1][j]:+.3f} rad in one sample)")
-            break
-        out = np.flatnonzero((q < lo) | (q > hi))
-        if out.size:
-            j = int(out[0])
-            bad = fail(
-                f"joint {j + 1} at {q[j]:.3f} rad passes its limit [{robot.q_min[j]:.3f}, {robot.q_max[j]:.3f}]"
-                f" with margin {margin} rad"
-            )
-            break
-        J = ts.jacobian(q)
-        sig[k] = singularity_measures(J).sigma_min
-        if sig[k] < robot.spec.singular_threshold:
-            bad = fail(f"too close to a singularity (σ_min(J) = {sig[k]:.2e} < {robot.spec.singular_threshold})")
-            break
-        v = np.linalg.solve(J, xd_dot[k])
-        over = np.flatnonzero(np.abs(v) > vmax)
-        if over.size:
-            j = int(over[0])
-            over_by = 100.0 * (abs(v[j]) / vmax[j] - 1.0)
-            bad = fail(f"joint {j + 1} needs {abs(v[j]):.4g} rad/s, {over_by:.2g} % above its limit "
-                       f"{vmax[j]:.4g} rad/s")
-            break
-        a = np.linalg.solve(J, xd_ddot[k] - ts.jdot_qdot(q, v))
-        q_d[k], qd_dot[k], qd_ddot[k] = q, v, a
-        seed = q + v * dt  # predictor keeps IK on the branch and saves iterations
     if bad is None:
         _model_terms(robot, q_d, qd_dot, qd_ddot, dt, parameter_set, Y_d, F_nom)
     desired = DesiredTrajectory(
@@ -430,6 +398,161 @@ def compute_desired(
         parameter_names=names,
     )
     return desired, bad
+
+
+#: samples per block of the batched pass: bounds the temporaries and the work past a first bad sample
+BLOCK = 2048
+#: IK tolerance (m, rad) on the Eq. 2 residual, the round trip every ``q_d`` passes
+IK_TOL = 1e-11
+#: a predicted Newton step larger than this (rad) goes through the full damped IK instead
+NEWTON_TRUST = 1e-3
+
+
+def _predict(q_d: np.ndarray, k: int, q_home: np.ndarray) -> np.ndarray:
+    """IK seed for sample ``k``: the quadratic through the last three ``q_d`` (error O(q⃛ dt³))."""
+    if k >= 3:
+        return 3.0 * (q_d[k - 1] - q_d[k - 2]) + q_d[k - 3]
+    if k == 2:
+        return 2.0 * q_d[1] - q_d[0]
+    return q_d[0].copy() if k == 1 else q_home.copy()
+
+
+def _ik_block(ts: TaskSpaceModel, samples: Samples, q_home: np.ndarray, start: int, stop: int,
+              q_d: np.ndarray) -> tuple[int, IKResult | None]:
+    """The sequential part: ``q_d[start:stop]`` by IK continuation; (samples done, the failed IK if one failed).
+
+    From the predictor a single undamped Newton step ``Δq = J⁻¹ e`` (Eq. 2's error) lands
+    within ≈ |e|² of the solution; it is checked afterwards with the batched round trip
+    (:func:`_kinematics`). A step longer than :data:`NEWTON_TRUST` (the start, a kink in the
+    path, a near-singularity) goes through :meth:`TaskSpaceModel.ik` as before.
+    """
+    model, data, fid = ts.model, ts.data, ts.fid
+    jacobians, place, frame_jacobian, log3 = (
+        pin.computeJointJacobians, pin.updateFramePlacement, pin.getFrameJacobian, pin.log3)
+    dgesv = _dgesv()
+    P, R = samples.p, samples.R
+    e = np.empty(6)
+    for k in range(start, stop):
+        q = _predict(q_d, k, q_home)
+        jacobians(model, data, q)
+        oMee = place(model, data, fid)
+        np.subtract(P[k], oMee.translation, out=e[:3])
+        e[3:] = log3(np.dot(R[k], oMee.rotation.T))
+        dq = dgesv(frame_jacobian(model, data, fid, LWA), e)[2]
+        if not np.max(np.abs(dq)) < NEWTON_TRUST:  # also catches a singular J (NaN/inf)
+            result = ts.ik(P[k], R[k], q, tol=IK_TOL, max_iter=100)
+            if not result.success:
+                return k, result
+            q_d[k] = result.q
+        else:
+            np.add(q, dq, out=q_d[k])
+    return stop, None
+
+
+@cache
+def _dgesv():  # type: ignore[no-untyped-def]
+    """LAPACK's ``dgesv`` without NumPy's per-call overhead (a 6×6 solve per IK step)."""
+    from scipy.linalg import lapack
+
+    return lapack.dgesv
+
+
+def _kinematics(ts: TaskSpaceModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``J(q_k)``, EE positions and rotations for the rows of ``q``: one Pinocchio pass each, preallocated."""
+    n = q.shape[0]
+    J, p, R = np.empty((n, 6, 6)), np.empty((n, 3)), np.empty((n, 3, 3))
+    model, data, fid = ts.model, ts.data, ts.fid
+    for i in range(n):
+        pin.computeJointJacobians(model, data, q[i])
+        oMee = pin.updateFramePlacement(model, data, fid)
+        J[i] = pin.getFrameJacobian(model, data, fid, LWA)
+        p[i] = oMee.translation
+        R[i] = oMee.rotation
+    return J, p, R
+
+
+def _rotation_residual(R_d: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """``|log₃(R_d Rᵀ)|`` for stacks, exact to O(θ³) where θ is small, ∞ where it is not (not small: not converged)."""
+    E = R_d @ np.swapaxes(R, 1, 2)
+    w = 0.5 * np.stack((E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0], E[:, 1, 0] - E[:, 0, 1]), axis=1)
+    theta = np.linalg.norm(w, axis=1)  # sin θ
+    return np.where(np.trace(E, axis1=1, axis2=2) > 3.0 - 1e-6, theta, np.inf)
+
+
+def _reference_block(
+    robot: Robot, ts: TaskSpaceModel, samples: Samples, xd_dot: np.ndarray, xd_ddot: np.ndarray, margin: float,
+    start: int, stop: int, q_d: np.ndarray, qd_dot: np.ndarray, qd_ddot: np.ndarray, sig: np.ndarray,
+) -> Infeasible | None:
+    """``q_d, q̇_d, q̈_d, σ_min`` on samples ``[start, stop)`` with every feasibility check; the first bad sample."""
+    done, failed = _ik_block(ts, samples, robot.q_home, start, stop, q_d)
+    s = slice(start, done)
+    J, p, R = _kinematics(ts, q_d[s])
+    # the round trip: a Newton step that did not land within IK_TOL is finished by the full IK
+    pos_err = np.linalg.norm(samples.p[s] - p, axis=1)
+    rot_err = _rotation_residual(samples.R[s], R)
+    for i in np.flatnonzero(~((pos_err < IK_TOL) & (rot_err < IK_TOL))):
+        k = start + int(i)
+        result = ts.ik(samples.p[k], samples.R[k], q_d[k], tol=IK_TOL, max_iter=100)
+        if not result.success:
+            done, failed, s = k, result, slice(start, k)
+            J, p, R = J[:i], p[:i], R[:i]
+            break
+        q_d[k] = result.q
+        J[i] = ts.jacobian(result.q)
+    q = q_d[s]
+    n = q.shape[0]
+    sig[s] = np.linalg.svd(J, compute_uv=False)[:, -1] if n else 0.0
+    with np.errstate(all="ignore"):  # a singular J gives inf rates: refused below as a singularity
+        v = np.linalg.solve(J, xd_dot[s][..., None])[..., 0] if n else np.zeros((0, 6))
+    # each check's first bad sample, in the order of the sequential pass: branch, limits, σ_min, speed
+    lo, hi, vmax = robot.q_min + margin, robot.q_max - margin, robot.v_max
+    prev = q_d[start - 1] if start > 0 else q[0] if n else robot.q_home
+    step = np.abs(np.diff(q, axis=0, prepend=prev[None]))
+    checks = (
+        np.any(step > BRANCH_JUMP, axis=1),
+        np.any((q < lo) | (q > hi), axis=1),
+        sig[s] < robot.spec.singular_threshold,
+        np.any(np.abs(v) > vmax, axis=1),
+    )
+    first = [int(np.argmax(c)) if c.any() else n for c in checks]
+    i = min(first)  # rows [0, i) are good; the failed IK, if any, is at row n
+    jdq = np.empty((i, 6))
+    model, data, fid, zero = ts.model, ts.data, ts.fid, np.zeros(6)
+    for r in range(i):
+        pin.forwardKinematics(model, data, q[r], v[r], zero)
+        jdq[r] = pin.getFrameClassicalAcceleration(model, data, fid, LWA).vector
+    qd_dot[start : start + i] = v[:i]
+    if i:
+        qd_ddot[start : start + i] = np.linalg.solve(J[:i], (xd_ddot[start : start + i] - jdq)[..., None])[..., 0]
+    k = start + i
+    if i == n and failed is None:
+        return None
+    q_d[k:stop] = 0.0
+    if i == n:
+        sig[k:stop] = 0.0
+        return _fail(samples, k, f"out of reach (IK residual {failed.position_error * 1e3:.2f} mm, "  # type: ignore[union-attr]
+                                 f"{failed.rotation_error * 1e3:.2f} mrad)")  # type: ignore[union-attr]
+    reason = first.index(i)
+    sig[k + (1 if reason >= 2 else 0) : stop] = 0.0  # σ_min was computed at a singular or too fast sample
+    if reason == 0:
+        jumps = q[i] - (q[i - 1] if i else prev)
+        j = int(np.argmax(np.abs(jumps)))
+        why = f"IK changed branch (joint {j + 1} jumps {jumps[j]:+.3f} rad in one sample)"
+    elif reason == 1:
+        j = int(np.flatnonzero((q[i] < lo) | (q[i] > hi))[0])
+        why = (f"joint {j + 1} at {q[i, j]:.3f} rad passes its limit [{robot.q_min[j]:.3f}, {robot.q_max[j]:.3f}]"
+               f" with margin {margin} rad")
+    elif reason == 2:
+        why = f"too close to a singularity (σ_min(J) = {sig[k]:.2e} < {robot.spec.singular_threshold})"
+    else:
+        j = int(np.flatnonzero(np.abs(v[i]) > vmax)[0])
+        over_by = 100.0 * (abs(v[i, j]) / vmax[j] - 1.0)
+        why = f"joint {j + 1} needs {abs(v[i, j]):.4g} rad/s, {over_by:.2g} % above its limit {vmax[j]:.4g} rad/s"
+    return _fail(samples, k, why)
+
+
+def _fail(samples: Samples, k: int, reason: str) -> Infeasible:
+    return Infeasible(float(samples.t[k]), samples.p[k].copy(), pin.rpy.matrixToRpy(samples.R[k]), reason)
 
 
 def _model_terms(
@@ -451,18 +574,37 @@ def _model_terms(
     over the interval. Measured on ur5 ``nominal``/``circle``: RMS tracking error of the
     model-based controllers 1.25 µm at ``t_k``, 0.55 µm at the midpoint.
     """
+    n_theta = Y_d.shape[2]
+    if q_d.shape[0] == 0:
+        return
     ts = TaskSpaceModel(robot)
+    model, data, fid, j = ts.model, ts.data, ts.fid, ts.last_joint
     v_s = robot.spec.friction.v_s
     v_next = np.vstack((qd_dot[1:], qd_dot[-1:]))
     a_next = np.vstack((qd_ddot[1:], qd_ddot[-1:]))
     q_mid = q_d + qd_dot * (0.5 * dt) + qd_ddot * (0.125 * dt * dt)
     v_mid = 0.5 * (qd_dot + v_next)
     a_mid = 0.5 * (qd_ddot + a_next)
-    for k in range(q_d.shape[0]):
-        q, v, a = q_mid[k], v_mid[k], a_mid[k]
-        JT = ts.jacobian(q).T
-        F_nom[k] = np.linalg.solve(JT, ts.rnea(q, v, a))
-        Y_d[k] = np.linalg.solve(JT, ts.Y_theta(q, v, a, parameter_set, v_s))  # Y_x of Eq. 1, J⁻ᵀ Y_θ
+    payload, friction = "payload" in parameter_set, "friction" in parameter_set
+    rows, body = np.arange(6), slice(10 * (j - 1), 10 * j)  # the payload's body: its 10 columns of Y_q
+    for start in range(0, q_d.shape[0], BLOCK):
+        s = slice(start, min(q_d.shape[0], start + BLOCK))
+        q, v, a = q_mid[s], v_mid[s], a_mid[s]
+        n = q.shape[0]
+        JT = np.empty((n, 6, 6))
+        rhs = np.zeros((n, 6, 1 + n_theta))  # [τ_nom | Y_θ]: one batched solve with J⁻ᵀ for both
+        for i in range(n):
+            JT[i] = pin.computeFrameJacobian(model, data, q[i], fid, LWA).T
+            rhs[i, :, 0] = pin.rnea(model, data, q[i], v[i], a[i])
+            if payload:
+                rhs[i, :, 1:11] = pin.computeJointTorqueRegressor(model, data, q[i], v[i], a[i])[:, body]
+        if friction:  # friction_regressor's [diag(q̇), diag(tanh(q̇/v_s))], all samples at once
+            off = 11 if payload else 1
+            rhs[:, rows, off + rows] = v
+            rhs[:, rows, off + 6 + rows] = np.tanh(v / v_s)
+        out = np.linalg.solve(JT, rhs)  # Y_x of Eq. 1, J⁻ᵀ Y_θ, and J⁻ᵀ τ_nom
+        F_nom[s] = out[:, :, 0]
+        Y_d[s] = out[:, :, 1:]
 
 
 @dataclass(frozen=True)
