@@ -471,6 +471,16 @@ def _kinematics(ts: TaskSpaceModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return J, p, R
 
 
+def _jdot_qdot(ts: TaskSpaceModel, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``J̇(q_k, q̇_k) q̇_k`` for the rows of ``q, v`` (:meth:`TaskSpaceModel.jdot_qdot`, preallocated)."""
+    out = np.empty((q.shape[0], 6))
+    model, data, fid, zero = ts.model, ts.data, ts.fid, np.zeros(ts.n)
+    for i in range(q.shape[0]):
+        pin.forwardKinematics(model, data, q[i], v[i], zero)
+        out[i] = pin.getFrameClassicalAcceleration(model, data, fid, LWA).vector
+    return out
+
+
 def _rotation_residual(R_d: np.ndarray, R: np.ndarray) -> np.ndarray:
     """``|log₃(R_d Rᵀ)|`` for stacks, exact to O(θ³) where θ is small, ∞ where it is not (not small: not converged)."""
     E = R_d @ np.swapaxes(R, 1, 2)
@@ -516,13 +526,9 @@ def _reference_block(
     )
     first = [int(np.argmax(c)) if c.any() else n for c in checks]
     i = min(first)  # rows [0, i) are good; the failed IK, if any, is at row n
-    jdq = np.empty((i, 6))
-    model, data, fid, zero = ts.model, ts.data, ts.fid, np.zeros(6)
-    for r in range(i):
-        pin.forwardKinematics(model, data, q[r], v[r], zero)
-        jdq[r] = pin.getFrameClassicalAcceleration(model, data, fid, LWA).vector
     qd_dot[start : start + i] = v[:i]
     if i:
+        jdq = _jdot_qdot(ts, q[:i], v[:i])
         qd_ddot[start : start + i] = np.linalg.solve(J[:i], (xd_ddot[start : start + i] - jdq)[..., None])[..., 0]
     k = start + i
     if i == n and failed is None:

@@ -1,0 +1,138 @@
+"""Reference precompute cost against the closed loop's own cost for the same run (issue 15 §2).
+
+    python benchmarks/reference.py [--robot ur5] [--trajectory lissajous] [--duration 120] [--repeats 3]
+
+A new reference (disk cache off, memory cache cleared: what the first run of a new
+path, duration, robot or parameter set pays) is timed with `desired_trajectory`, then the
+loop of the same run (`darc` controller, ``payload+friction``, no recorders:
+`darc_cli.loop.run_loop`) right after it; the ratio is the median of the pairs' ratios,
+so a change in the machine's load between repeats cancels. Target: ≤ 1×.
+
+The breakdown times the parts of the precompute one at a time on the same samples:
+sampling and the resolution check, the sequential IK continuation (with how many samples
+needed the full damped IK), the batched Pinocchio passes (J and FK at q_d, J̇ q̇, the
+model terms Y_d and F_nom,d), the robust gains the `darc` controller builds from Y_d, and
+the rest (NumPy batches: round trip, σ_min, rates, checks; Python) as total − parts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+import numpy as np
+
+from darc_cli import reference
+from darc_cli.controllers import robust_gains
+from darc_cli.loop import run_loop
+from darc_cli.simulation import prepare
+from darc_cli.taskspace import TaskSpaceModel
+from darc_cli.trajectories import unresolved_motion
+
+PARAMETERS = "payload+friction"
+
+
+def pair(config: dict) -> tuple[float, float, int]:
+    """(reference seconds, loop seconds, steps) of one new run."""
+    reference._MEMORY.clear()
+    small = prepare({**config, "duration": 0.01})  # resolves the robot and the rate, cheaply
+    start = time.perf_counter()
+    desired = reference.desired_trajectory(small.robot, config["trajectory"], small.config.rate, config["duration"],
+                                           PARAMETERS)
+    t_ref = time.perf_counter() - start
+    prep = prepare(config)  # the reference now comes from memory
+    cfg = prep.config
+    start = time.perf_counter()
+    trace = run_loop(prep.controller, prep.plant, cfg.steps(), cfg.rate, prep.theta_true,
+                     max_position_error=cfg.stop.max_position_error, max_rotation_error=cfg.stop.max_rotation_error)
+    t_loop = time.perf_counter() - start
+    assert trace.completed, trace.stop_reason
+    return t_ref, t_loop, desired.steps
+
+
+def breakdown(config: dict) -> tuple[dict[str, float], int, int]:
+    """Seconds per part of one precompute, the steps, and the samples that took the full IK."""
+    prep = prepare({**config, "duration": 0.01})
+    robot, rate = prep.robot, prep.config.rate
+    traj, _ = reference.reference_for(robot, config["trajectory"])
+    steps = round(config["duration"] * rate)
+    parts: dict[str, float] = {}
+    t0 = time.perf_counter()
+    samples = traj.sample(np.arange(steps) / rate)
+    unresolved_motion(traj, samples)
+    parts["sampling + resolution check"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    desired, bad = reference.compute_desired(robot, samples, PARAMETERS)
+    total = time.perf_counter() - t0
+    assert bad is None, bad
+    ts = TaskSpaceModel(robot)
+    full = 0
+    ik = ts.ik
+
+    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
+        nonlocal full
+        full += 1
+        return ik(*args, **kwargs)
+
+    ts.ik = counted  # type: ignore[method-assign]
+    q = np.zeros_like(desired.q_d)
+    t0 = time.perf_counter()
+    reference._ik_block(ts, samples, robot.q_home, 0, steps, q)
+    parts["IK continuation (sequential)"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    reference._kinematics(ts, desired.q_d)
+    parts["J, FK at q_d (Pinocchio loop)"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    reference._jdot_qdot(ts, desired.q_d, desired.qd_dot)
+    parts["J̇q̇ (Pinocchio loop)"] = time.perf_counter() - t0
+    Y, F = np.zeros_like(desired.Y_d), np.zeros_like(desired.F_nom_d)
+    t0 = time.perf_counter()
+    reference._model_terms(robot, desired.q_d, desired.qd_dot, desired.qd_ddot, 1.0 / rate, PARAMETERS, Y, F)
+    parts["Y_d, F_nom,d (Pinocchio loop + 1 solve)"] = time.perf_counter() - t0
+    c = prep.config.controller
+    t0 = time.perf_counter()
+    robust_gains(desired.Y_d, np.array(c.theta_min), np.array(c.theta_max), np.array(c.delta_d), np.array(c.epsilon))
+    robust = time.perf_counter() - t0
+    parts["rest: NumPy batches, checks, Python"] = total - sum(v for k, v in parts.items() if not k.startswith("sampl"))
+    parts["robust gains (controller build)"] = robust
+    return parts, steps, full
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robot", default="ur5")
+    parser.add_argument("--scenario", default="payload")
+    parser.add_argument("--trajectory", default="lissajous")
+    parser.add_argument("--duration", type=float, default=120.0)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--no-breakdown", action="store_true", help="skip the part-by-part timing")
+    args = parser.parse_args()
+    os.environ[reference.CACHE_ENV] = "off"  # every repeat computes a new reference, as a first run does
+    config = {"robot": args.robot, "scenario": args.scenario, "trajectory": args.trajectory,
+              "duration": args.duration, "controller": {"kind": "darc", "parameters": PARAMETERS}}
+    pair({**config, "duration": min(args.duration, 0.2)})  # warm-up: imports, first Pinocchio calls
+    refs, loops, ratios = [], [], []
+    steps = 0
+    for _ in range(args.repeats):
+        t_ref, t_loop, steps = pair(config)
+        refs.append(t_ref / steps)
+        loops.append(t_loop / steps)
+        ratios.append(t_ref / t_loop)
+    print(f"reference precompute on {args.robot}, {args.scenario}/{args.trajectory}, {PARAMETERS}, "
+          f"{steps} steps, cache off, median of {args.repeats}")
+    print(f"reference {statistics.median(refs) * 1e6:8.1f} µs/step")
+    print(f"loop      {statistics.median(loops) * 1e6:8.1f} µs/step  (darc, no recorders)")
+    ratio = statistics.median(ratios)
+    print(f"ratio     {ratio:8.2f} × the loop  target ≤ 1×: {'met' if ratio <= 1.0 else 'MISSED'}")
+    if not args.no_breakdown:
+        parts, n, full = breakdown(config)
+        total = sum(v for k, v in parts.items() if not k.startswith("robust"))
+        print(f"breakdown, one precompute ({n} steps; {full} samples took the full damped IK):")
+        for name, seconds in parts.items():
+            print(f"  {name:42s} {seconds / n * 1e6:7.1f} µs/step  {100 * seconds / total:5.1f} %")
+
+
+if __name__ == "__main__":
+    main()
