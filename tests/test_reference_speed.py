@@ -139,7 +139,7 @@ def test_one_newton_step_lands_where_the_full_damped_ik_does(name: str, monkeypa
 
 
 def test_a_newton_step_that_misses_the_tolerance_is_finished_by_the_full_ik(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A poor predictor (the last sample held) leaves ≈ 1e-7 residuals: the round trip catches and refines every one."""
+    """A predictor 3e-4 rad off leaves ≈ 1e-8 residuals after its Newton step: the round trip refines every one."""
     robot = load_robot("ur5")
     samples = shipped_samples(robot, "lissajous", 0.3)
     good, _ = compute_desired(robot, samples, "payload+friction")
@@ -151,10 +151,10 @@ def test_a_newton_step_that_misses_the_tolerance_is_finished_by_the_full_ik(monk
         return ik(self, *args, **kwargs)
 
     monkeypatch.setattr(TaskSpaceModel, "ik", counted)
-    monkeypatch.setattr(reference, "_predict", lambda q_d, k, q_home: (q_d[k - 1] if k else q_home).copy())
+    monkeypatch.setattr(reference, "_predict", lambda q_d, k, q_home: (q_d[k - 1] if k else q_home) + 3e-4)
     poor, bad = compute_desired(robot, samples, "payload+friction")
     assert bad is None
-    assert calls["n"] > poor.steps // 2  # the round trip sent most samples to the full IK
+    assert calls["n"] >= 0.9 * poor.steps  # the round trip sent (nearly) every sample to the full IK
     assert np.max(np.abs(poor.q_d - good.q_d)) < 1e-10
 
 
