@@ -13,6 +13,7 @@ sampling and the resolution check, the sequential IK continuation (with how many
 needed the full damped IK), the batched Pinocchio passes (J and FK at q_d, J̇ q̇, the
 model terms Y_d and F_nom,d), the robust gains the `darc` controller builds from Y_d, and
 the rest (NumPy batches: round trip, σ_min, rates, checks; Python) as total − parts.
+Each part (and the total) is the faster of two runs, so a load spike moves the rest less.
 """
 
 from __future__ import annotations
@@ -52,21 +53,26 @@ def pair(config: dict) -> tuple[float, float, int]:
     return t_ref, t_loop, desired.steps
 
 
+def _best(fn, runs: int = 2) -> float:  # type: ignore[no-untyped-def]
+    """The faster of ``runs`` timings of ``fn()`` (s)."""
+    best = float("inf")
+    for _ in range(runs):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
 def breakdown(config: dict) -> tuple[dict[str, float], int, int]:
     """Seconds per part of one precompute, the steps, and the samples that took the full IK."""
     prep = prepare({**config, "duration": 0.01})
     robot, rate = prep.robot, prep.config.rate
     traj, _ = reference.reference_for(robot, config["trajectory"])
     steps = round(config["duration"] * rate)
-    parts: dict[str, float] = {}
-    t0 = time.perf_counter()
     samples = traj.sample(np.arange(steps) / rate)
-    unresolved_motion(traj, samples)
-    parts["sampling + resolution check"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
     desired, bad = reference.compute_desired(robot, samples, PARAMETERS)
-    total = time.perf_counter() - t0
     assert bad is None, bad
+    total = _best(lambda: reference.compute_desired(robot, samples, PARAMETERS))
     ts = TaskSpaceModel(robot)
     full = 0
     ik = ts.ik
@@ -78,25 +84,19 @@ def breakdown(config: dict) -> tuple[dict[str, float], int, int]:
 
     ts.ik = counted  # type: ignore[method-assign]
     q = np.zeros_like(desired.q_d)
-    t0 = time.perf_counter()
-    reference._ik_block(ts, samples, robot.q_home, 0, steps, q)
-    parts["IK continuation (sequential)"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    reference._kinematics(ts, desired.q_d)
-    parts["J, FK at q_d (Pinocchio loop)"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    reference._jdot_qdot(ts, desired.q_d, desired.qd_dot)
-    parts["J̇q̇ (Pinocchio loop)"] = time.perf_counter() - t0
     Y, F = np.zeros_like(desired.Y_d), np.zeros_like(desired.F_nom_d)
-    t0 = time.perf_counter()
-    reference._model_terms(robot, desired.q_d, desired.qd_dot, desired.qd_ddot, 1.0 / rate, PARAMETERS, Y, F)
-    parts["Y_d, F_nom,d (Pinocchio loop + 1 solve)"] = time.perf_counter() - t0
     c = prep.config.controller
-    t0 = time.perf_counter()
-    robust_gains(desired.Y_d, np.array(c.theta_min), np.array(c.theta_max), np.array(c.delta_d), np.array(c.epsilon))
-    robust = time.perf_counter() - t0
+    parts = {
+        "sampling + resolution check": _best(lambda: unresolved_motion(traj, traj.sample(np.arange(steps) / rate))),
+        "IK continuation (sequential)": _best(lambda: reference._ik_block(ts, samples, robot.q_home, 0, steps, q), 1),
+        "J, FK at q_d (Pinocchio loop)": _best(lambda: reference._kinematics(ts, desired.q_d)),
+        "J̇q̇ (Pinocchio loop)": _best(lambda: reference._jdot_qdot(ts, desired.q_d, desired.qd_dot)),
+        "Y_d, F_nom,d (Pinocchio loop + 1 solve)": _best(lambda: reference._model_terms(
+            robot, desired.q_d, desired.qd_dot, desired.qd_ddot, 1.0 / rate, PARAMETERS, Y, F)),
+    }
     parts["rest: NumPy batches, checks, Python"] = total - sum(v for k, v in parts.items() if not k.startswith("sampl"))
-    parts["robust gains (controller build)"] = robust
+    parts["robust gains (controller build)"] = _best(lambda: robust_gains(
+        desired.Y_d, np.array(c.theta_min), np.array(c.theta_max), np.array(c.delta_d), np.array(c.epsilon)))
     return parts, steps, full
 
 

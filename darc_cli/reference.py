@@ -17,8 +17,9 @@ set) and cached in memory and under ``logs/.cache/`` (``DARC_CACHE_DIR`` moves i
 ``off``, turns it off; least recently used entries beyond 2 GiB are dropped).
 
 The feasibility check (reach, branch, limits, velocity, singularity) runs on
-the same pass, so a reference a simulation would refuse is named with its
-first bad time, pose and reason. Before it, the spec must be resolved at the
+the same pass, block by block (only the IK continuation is sequential), so a
+reference a simulation would refuse is named with its first bad time, pose and
+reason. Before it, the spec must be resolved at the
 rate (every move, blend, ramp, waypoint step and period spans enough samples,
 and the samples agree with their derivatives: see
 :func:`darc_cli.trajectories.check_resolution`), and the samples must fit in
@@ -33,6 +34,7 @@ import math
 import os
 import uuid
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from functools import cache
 from pathlib import Path
@@ -400,6 +402,8 @@ def compute_desired(
     return desired, bad
 
 
+LOCAL = pin.ReferenceFrame.LOCAL
+
 #: samples per block of the batched pass: bounds the temporaries and the work past a first bad sample
 BLOCK = 2048
 #: IK tolerance (m, rad) on the Eq. 2 residual, the round trip every ``q_d`` passes
@@ -439,7 +443,7 @@ def _ik_block(ts: TaskSpaceModel, samples: Samples, q_home: np.ndarray, start: i
         np.subtract(P[k], oMee.translation, out=e[:3])
         e[3:] = log3(np.dot(R[k], oMee.rotation.T))
         dq = dgesv(frame_jacobian(model, data, fid, LWA), e)[2]
-        if not np.max(np.abs(dq)) < NEWTON_TRUST:  # also catches a singular J (NaN/inf)
+        if not abs(dq).max() < NEWTON_TRUST:  # also catches a singular J (NaN/inf)
             result = ts.ik(P[k], R[k], q, tol=IK_TOL, max_iter=100)
             if not result.success:
                 return k, result
@@ -450,7 +454,7 @@ def _ik_block(ts: TaskSpaceModel, samples: Samples, q_home: np.ndarray, start: i
 
 
 @cache
-def _dgesv():  # type: ignore[no-untyped-def]
+def _dgesv() -> Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
     """LAPACK's ``dgesv`` without NumPy's per-call overhead (a 6×6 solve per IK step)."""
     from scipy.linalg import lapack
 
@@ -534,10 +538,10 @@ def _reference_block(
     if i == n and failed is None:
         return None
     q_d[k:stop] = 0.0
-    if i == n:
+    if i == n and failed is not None:
         sig[k:stop] = 0.0
-        return _fail(samples, k, f"out of reach (IK residual {failed.position_error * 1e3:.2f} mm, "  # type: ignore[union-attr]
-                                 f"{failed.rotation_error * 1e3:.2f} mrad)")  # type: ignore[union-attr]
+        residual = f"{failed.position_error * 1e3:.2f} mm, {failed.rotation_error * 1e3:.2f} mrad"
+        return _fail(samples, k, f"out of reach (IK residual {residual})")
     reason = first.index(i)
     sig[k + (1 if reason >= 2 else 0) : stop] = 0.0  # σ_min was computed at a singular or too fast sample
     if reason == 0:
@@ -592,18 +596,23 @@ def _model_terms(
     v_mid = 0.5 * (qd_dot + v_next)
     a_mid = 0.5 * (qd_ddot + a_next)
     payload, friction = "payload" in parameter_set, "friction" in parameter_set
-    rows, body = np.arange(6), slice(10 * (j - 1), 10 * j)  # the payload's body: its 10 columns of Y_q
+    rows = np.arange(6)
     for start in range(0, q_d.shape[0], BLOCK):
         s = slice(start, min(q_d.shape[0], start + BLOCK))
         q, v, a = q_mid[s], v_mid[s], a_mid[s]
         n = q.shape[0]
-        JT = np.empty((n, 6, 6))
+        JT, J_body, Y_body = np.empty((n, 6, 6)), np.empty((n, 6, 6)), np.empty((n, 6, 10))
         rhs = np.zeros((n, 6, 1 + n_theta))  # [τ_nom | Y_θ]: one batched solve with J⁻ᵀ for both
         for i in range(n):
-            JT[i] = pin.computeFrameJacobian(model, data, q[i], fid, LWA).T
-            rhs[i, :, 0] = pin.rnea(model, data, q[i], v[i], a[i])
+            pin.computeJointJacobians(model, data, q[i])
+            JT[i] = pin.getFrameJacobian(model, data, fid, LWA).T
             if payload:
-                rhs[i, :, 1:11] = pin.computeJointTorqueRegressor(model, data, q[i], v[i], a[i])[:, body]
+                J_body[i] = pin.getJointJacobian(model, data, j, LOCAL)
+            rhs[i, :, 0] = pin.rnea(model, data, q[i], v[i], a[i])
+            if payload:  # the payload body's wrench regressor, from this RNEA pass
+                Y_body[i] = pin.jointBodyRegressor(model, data, j)
+        if payload:  # its 10 columns of Pinocchio's joint-torque regressor, J_bodyᵀ Y_body, without the other 50
+            rhs[:, :, 1:11] = np.swapaxes(J_body, 1, 2) @ Y_body
         if friction:  # friction_regressor's [diag(q̇), diag(tanh(q̇/v_s))], all samples at once
             off = 11 if payload else 1
             rhs[:, rows, off + rows] = v

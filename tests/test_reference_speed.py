@@ -187,3 +187,16 @@ def test_reference_benchmark_prints_both_costs_the_ratio_and_the_breakdown() -> 
     assert float(ref[1]) > 0 and float(loop[1]) > 0 and float(ratio[1]) > 0
     for part in ("sampling", "IK continuation", "J, FK at q_d", "J̇q̇", "Y_d, F_nom,d", "rest", "robust gains"):
         assert re.search(rf"^  {re.escape(part)}.*µs/step", out, re.MULTILINE), (part, out)
+
+
+def test_each_parameter_set_is_its_columns_of_the_full_set() -> None:
+    """payload and friction alone give the payload+friction Y_d's columns and the same F_nom,d, to 1e-12 relative."""
+    robot = load_robot("ur10")
+    samples = shipped_samples(robot, "helix", 0.2)
+    full, _ = compute_desired(robot, samples, "payload+friction")
+    scale = np.abs(full.Y_d).max()
+    for name, cols in (("payload", slice(0, 10)), ("friction", slice(10, 22))):
+        part, bad = compute_desired(robot, samples, name)
+        assert bad is None and part.parameter_names == full.parameter_names[cols]
+        assert np.max(np.abs(part.Y_d - full.Y_d[:, :, cols])) < 1e-12 * scale
+        assert np.max(np.abs(part.F_nom_d - full.F_nom_d)) < 1e-12 * np.abs(full.F_nom_d).max()
