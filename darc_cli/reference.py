@@ -442,8 +442,8 @@ def _ik_block(ts: TaskSpaceModel, samples: Samples, q_home: np.ndarray, start: i
         oMee = place(model, data, fid)
         np.subtract(P[k], oMee.translation, out=e[:3])
         e[3:] = log3(np.dot(R[k], oMee.rotation.T))
-        dq = dgesv(frame_jacobian(model, data, fid, LWA), e)[2]
-        if not abs(dq).max() < NEWTON_TRUST:  # also catches a singular J (NaN/inf)
+        _, _, dq, info = dgesv(frame_jacobian(model, data, fid, LWA), e)
+        if info or not abs(dq).max() < NEWTON_TRUST:  # a singular J, a NaN residual or a long step
             result = ts.ik(P[k], R[k], q, tol=IK_TOL, max_iter=100)
             if not result.success:
                 return k, result
