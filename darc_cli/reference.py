@@ -538,13 +538,11 @@ def _reference_block(
     k = start + i
     if i == n and failed is None:
         return None
-    q_d[k:stop] = 0.0
     if i == n and failed is not None:
-        sig[k:stop] = 0.0
+        q_d[k:stop] = sig[k:stop] = 0.0
         residual = f"{failed.position_error * 1e3:.2f} mm, {failed.rotation_error * 1e3:.2f} mrad"
         return _fail(samples, k, f"out of reach (IK residual {residual})")
     reason = first.index(i)
-    sig[k + (1 if reason >= 2 else 0) : stop] = 0.0  # σ_min was computed at a singular or too fast sample
     if reason == 0:
         jumps = q[i] - (q[i - 1] if i else prev)
         j = int(np.argmax(np.abs(jumps)))
@@ -559,6 +557,8 @@ def _reference_block(
         j = int(np.flatnonzero(np.abs(v[i]) > vmax)[0])
         over_by = 100.0 * (abs(v[i, j]) / vmax[j] - 1.0)
         why = f"joint {j + 1} needs {abs(v[i, j]):.4g} rad/s, {over_by:.2g} % above its limit {vmax[j]:.4g} rad/s"
+    q_d[k:stop] = 0.0  # only now: q is a view of these rows
+    sig[k + (1 if reason >= 2 else 0) : stop] = 0.0  # σ_min was computed at a singular or too fast sample
     return _fail(samples, k, why)
 
 

@@ -23,7 +23,7 @@ import pytest
 
 import darc_cli.reference as reference
 from darc_cli.reference import BRANCH_JUMP, DesiredTrajectory, compute_desired, reference_for
-from darc_cli.robot import Robot, load_robot
+from darc_cli.robot import Robot, load_robot, shipped_robot_names
 from darc_cli.taskspace import Payload, TaskSpaceModel, attach_payload, friction_torque, payload_parameters
 from darc_cli.trajectories import Samples, load_trajectory_spec, robot_override, trajectories_dir
 
@@ -49,7 +49,7 @@ def random_payload(rng: np.random.Generator) -> Payload:
                    inertia=(I_c[0, 0], I_c[1, 1], I_c[2, 2], I_c[0, 1], I_c[0, 2], I_c[1, 2]))
 
 
-@pytest.mark.parametrize("robot_name", ["ur5", "ur10"])
+@pytest.mark.parametrize("robot_name", shipped_robot_names())
 @pytest.mark.parametrize("name", SHIPPED)
 def test_every_shipped_path_satisfies_the_reference_invariants(robot_name: str, name: str) -> None:
     """FK(q_d) = x_d to 1e-9, J q̇_d = ẋ_d, J q̈_d + J̇q̇ = ẍ_d, q_d on one branch, F_nom,d + Y_d θ = J⁻ᵀ τ(θ)."""
@@ -200,3 +200,37 @@ def test_each_parameter_set_is_its_columns_of_the_full_set() -> None:
         assert bad is None and part.parameter_names == full.parameter_names[cols]
         assert np.max(np.abs(part.Y_d - full.Y_d[:, :, cols])) < 1e-12 * scale
         assert np.max(np.abs(part.F_nom_d - full.F_nom_d)) < 1e-12 * np.abs(full.F_nom_d).max()
+
+
+def test_a_joint_limit_is_reported_with_the_joint_value_ik_reaches_there() -> None:
+    """puma560 on a circle twice the size: the named joint's value is the IK's at that sample, beyond limit − margin."""
+    robot = load_robot("puma560")
+    traj, _ = reference_for(robot, "circle", scale=2.0)
+    samples = traj.sample(np.arange(round(traj.duration * 500)) / 500.0)
+    d, bad = compute_desired(robot, samples, "payload+friction")
+    assert bad is not None
+    found = re.match(r"joint (\d) at (-?[\d.]+) rad passes its limit", bad.reason)
+    assert found, bad.reason
+    j, value, k = int(found[1]) - 1, float(found[2]), round(bad.time * 500)
+    assert not d.q_d[k:].any() and d.q_d[k - 1].any()
+    q = TaskSpaceModel(robot).ik(samples.p[k], samples.R[k], d.q_d[k - 1], tol=1e-11).q
+    margin = robot.spec.limit_margin
+    assert abs(q[j] - value) < 1e-3 and not (robot.q_min[j] + margin <= q[j] <= robot.q_max[j] - margin)
+
+
+def test_a_branch_jump_is_reported_at_the_first_step_over_the_threshold(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With the jump threshold lowered under the path's steps, the first larger step is named, joint and size."""
+    robot = load_robot("ur5")
+    samples = shipped_samples(robot, "lissajous")
+    d, _ = compute_desired(robot, samples, "payload+friction")
+    steps = np.abs(np.diff(d.q_d, axis=0))
+    threshold = 0.5 * steps.max()
+    k = int(np.argmax(steps.max(axis=1) > threshold)) + 1
+    j = int(np.argmax(steps[k - 1]))
+    monkeypatch.setattr(reference, "BLOCK", 64)  # the jump in a later block than the first
+    monkeypatch.setattr(reference, "BRANCH_JUMP", threshold)
+    small, bad = compute_desired(robot, samples, "payload+friction")
+    assert bad is not None and round(bad.time * RATE) == k
+    jump = d.q_d[k, j] - d.q_d[k - 1, j]
+    assert bad.reason == f"IK changed branch (joint {j + 1} jumps {jump:+.3f} rad in one sample)"
+    assert not small.q_d[k:].any() and np.array_equal(small.q_d[:k], d.q_d[:k])
