@@ -584,6 +584,9 @@ def _model_terms(
     expansion ``q_d + q̇_d dt/2 + q̈_d dt²/8`` with rates and accelerations averaged
     over the interval. Measured on ur5 ``nominal``/``circle``: RMS tracking error of the
     model-based controllers 1.25 µm at ``t_k``, 0.55 µm at the midpoint.
+
+    Per block: one Pinocchio loop (J, RNEA, the payload body's regressor) into
+    preallocated arrays, the friction columns for all samples at once, one stacked solve.
     """
     n_theta = Y_d.shape[2]
     if q_d.shape[0] == 0:
