@@ -24,7 +24,10 @@ def main() -> None:
     if stops.received is not None:
         sys.stderr.write(f"{stops.stopped_how(stops.received)}\n")
         raise SystemExit(128 + stops.received)
-    cli_main()
+    try:
+        cli_main()
+    finally:  # the command is over: a signal during the interpreter's exit is noted, never a silent kill
+        stops.defer()
 
 
 if __name__ == "__main__":

@@ -140,6 +140,7 @@ def test_a_signal_while_the_folder_is_made_is_raised_once_it_is_finalized(tmp_pa
         return versions()
 
     monkeypatch.setattr(runs, "versions", terminated_meanwhile)
+    before = signal.getsignal(signal.SIGTERM)  # the default, or what a library (Ray) installed earlier
     prep = prepare({"robot": "ur5", "duration": 1.0})
     with pytest.raises(Stopped):
         record_run(prep, [McapRecorder()], root=tmp_path)
@@ -147,7 +148,7 @@ def test_a_signal_while_the_folder_is_made_is_raised_once_it_is_finalized(tmp_pa
     assert summary["status"] == "incomplete" and summary["steps"] == 0
     assert summary["stop_reason"] == "terminated by SIGTERM before the first step"
     assert summary["files"] == ["config.toml", "summary.json"]
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the guard put the default back
+    assert signal.getsignal(signal.SIGTERM) is before  # the guard put back what was there
 
 
 class _TerminatedInFinish:
