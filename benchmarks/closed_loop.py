@@ -14,6 +14,13 @@ Plant engines (DESIGN.md §9): the `darc` loop and the plant's step alone (repla
 recorded run's torques) on the MuJoCo plant, native ``frictionloss`` and the ``tanh``
 cross-check, each paired with the Pinocchio plant right before it; ratios only.
 
+Compiled plant step (issue 13): every controller runs twice, on the compiled plant step and
+kinematics (``darc_cli._native``, what darc runs when it is built) and on the pure-Python
+reference (:func:`darc_cli.native.python_only`, darc before issue 13), each paired with a floor
+run; and a plain MuJoCo loop (a user's forty lines: ``mj_forward``, the same task-space PD and
+computed-torque laws in NumPy, ``mj_step`` with RK4 at 1 ms) on the same robot, payload and
+friction. The machine may be shared: compare the ratios, measured in one process.
+
 ``--breakdown`` also times the parts of the `darc` step one at a time, replaying a
 recorded run: the controller's update, the plant's RK4 step, the actuator saturation;
 what the loop costs on top (sensing, stores, checks) is the total minus those parts.
@@ -25,11 +32,13 @@ import argparse
 import statistics
 import time
 
+import mujoco
 import numpy as np
 import pinocchio as pin
 
+from darc_cli import native
 from darc_cli.loop import run_loop
-from darc_cli.simulation import prepare
+from darc_cli.simulation import Prepared, prepare
 
 CONTROLLERS = ("pd", "nonlinear", "computed-torque", "darc")
 
@@ -53,8 +62,15 @@ def floor_loop(model: pin.Model, q0: np.ndarray, steps: int, dt: float) -> float
     return time.perf_counter() - start
 
 
-def loop_time(config: dict) -> tuple[float, int]:
-    prep = prepare(config)
+def _prepare(config: dict, python: bool = False) -> Prepared:
+    if python:  # the pure-Python plant and controllers, as before the compiled step
+        with native.python_only():
+            return prepare(config)
+    return prepare(config)
+
+
+def loop_time(config: dict, python: bool = False) -> tuple[float, int]:
+    prep = _prepare(config, python)
     cfg = prep.config
     start = time.perf_counter()
     trace = run_loop(prep.controller, prep.plant, cfg.steps(), cfg.rate, prep.theta_true,
@@ -102,6 +118,51 @@ def _per_step(fn, steps: int) -> float:  # type: ignore[no-untyped-def]
     return (time.perf_counter() - start) / steps
 
 
+def mujoco_loop(config: dict, kind: str) -> tuple[float, int]:
+    """Seconds for a plain MuJoCo loop of the run ``config`` describes: ``mj_forward``, task-space
+    ``pd`` (``τ = Jᵀ(K_p e + K_d ė) + bias``) or ``computed-torque`` (``τ = M J⁻¹(ẍ_d + K_d ė + K_p e − J̇q̇)
+    + bias``) in NumPy, then ``mj_step`` (RK4 at the control period, τ held) — the loop a user
+    writes by hand. The model is the MuJoCo plant's (the same payload and viscous friction)."""
+    from darc_cli.plants.mujoco import MujocoPlant
+
+    prep = prepare(config)
+    cfg, robot, des = prep.config, prep.robot, prep.desired
+    plant = MujocoPlant(robot, cfg.model_copy(update={"plant": cfg.plant.model_copy(update={"substeps": 1})}),
+                        prep.q0)
+    m, d, body = plant.model, plant.data, plant.ee_body
+    m.dof_frictionloss[:] = 0.0  # viscous only (as issue 13 timed it): less work than darc's tanh Coulomb
+    d.qpos[:], d.qvel[:] = prep.q0, 0.0
+    steps, nv = cfg.steps(), m.nv
+    jacp, jacr, jdp, jdr = (np.zeros((3, nv)) for _ in range(4))
+    M, quat, w = np.zeros((nv, nv)), np.zeros(4), np.zeros(3)
+    Lam, K = np.array(cfg.controller.Lambda), np.array(cfg.controller.K)
+    Kp, Kd = (K * Lam, K) if kind == "pd" else (np.array(cfg.controller.ct_Kp), np.array(cfg.controller.ct_Kd))
+    p_d, R_d, xd_dot, xd_ddot = des.p_d, des.R_d, des.xd_dot, des.xd_ddot
+    start = time.perf_counter()
+    for k in range(steps):
+        mujoco.mj_forward(m, d)
+        mujoco.mj_jacBody(m, d, jacp, jacr, body)
+        J = np.vstack((jacp, jacr))
+        v = d.qvel
+        mujoco.mju_mat2Quat(quat, (R_d[k] @ d.xmat[body].reshape(3, 3).T).ravel())
+        mujoco.mju_quat2Vel(w, quat, 1.0)
+        e = np.concatenate((p_d[k] - d.xpos[body], w))
+        e_dot = xd_dot[k] - J @ v
+        if kind == "pd":
+            tau = J.T @ (Kp * e + Kd * e_dot) + d.qfrc_bias
+        else:
+            mujoco.mj_jacDot(m, d, jdp, jdr, d.xpos[body], body)
+            a = np.linalg.solve(J, xd_ddot[k] + Kd * e_dot + Kp * e - np.concatenate((jdp @ v, jdr @ v)))
+            mujoco.mj_fullM(m, M, d.qM)
+            tau = M @ a + d.qfrc_bias
+        d.qfrc_applied[:] = tau
+        mujoco.mj_step(m, d)
+    elapsed = time.perf_counter() - start
+    p_err = float(np.linalg.norm(p_d[steps - 1] - d.xpos[body]))
+    assert np.isfinite(p_err) and p_err < 0.05, f"the MuJoCo {kind} loop lost the path ({p_err:.3f} m)"
+    return elapsed, steps
+
+
 def breakdown(config: dict, repeats: int) -> dict[str, float]:
     """Median µs per step of each part of the loop, each replayed alone over one recorded run."""
     prep = prepare(config)
@@ -143,26 +204,63 @@ def main() -> None:
     prep = prepare(base)
     steps, dt = prep.config.steps(), prep.config.dt
     floor_loop(prep.robot.model, prep.robot.q_home, 1000, dt)  # warm-up
-    rows = []
+    compiled = native.available()
+    rows, before = [], {}
     floors = []
     for kind in CONTROLLERS:
         config = {**base, "controller": {"kind": kind}}
         loop_time(config)  # warm-up: reference cache, imports
-        times, ratios = [], []
+        times, ratios, py_times, py_ratios = [], [], [], []
         for _ in range(args.repeats):  # each loop run is paired with a floor run right after it
             t, n = loop_time(config)
             floor_here = floor_loop(prep.robot.model, prep.robot.q_home, steps, dt) / steps
             times.append(t / n)
             floors.append(floor_here)
             ratios.append(t / n / floor_here)
+            if compiled:  # the same loop on the pure-Python plant and controllers (before issue 13)
+                t, n = loop_time(config, python=True)
+                py_times.append(t / n)
+                py_ratios.append(t / n / floor_here)
         rows.append((kind, statistics.median(times), statistics.median(ratios)))
+        if compiled:
+            speedup = statistics.median(a / b for a, b in zip(times, py_times, strict=True))
+            before[kind] = (statistics.median(py_times), statistics.median(py_ratios), speedup)
     floor = statistics.median(floors)
     print(f"closed loop on {args.robot}, {args.scenario}/{args.trajectory}, {steps} steps at {1 / dt:g} Hz, "
           f"median of {args.repeats}")
+    print(native.status())
     print(f"floor (RK4, 4× pin.aba per step): {floor * 1e6:6.1f} µs/step  {1 / floor:9.0f} steps/s")
     print(f"{'controller':16s} {'µs/step':>8s} {'steps/s':>9s} {'× floor':>8s}")
     for kind, per_step, ratio in rows:
         print(f"{kind:16s} {per_step * 1e6:8.1f} {1 / per_step:9.0f} {ratio:8.2f}")
+    if compiled:
+        print("before (pure-Python plant and controllers) → after (compiled step), paired per repeat:")
+        head = f"{'before µs':>9s} {'× floor':>8s} {'after µs':>9s} {'× floor':>8s} {'after/before':>12s}"
+        print(f"{'controller':16s} {head}")
+        for kind, per_step, ratio in rows:
+            b_step, b_ratio, speedup = before[kind]
+            print(f"  {kind:14s} {b_step * 1e6:9.1f} {b_ratio:8.2f} {per_step * 1e6:9.1f} {ratio:8.2f} {speedup:12.2f}")
+        darc_step, darc_ratio = next((r[1], r[2]) for r in rows if r[0] == "darc")
+        others = all(before[k][2] <= 0.5 for k in ("pd", "nonlinear", "computed-torque"))
+        print(f"targets: darc ≤ 20 µs/step and ≤ 1.1× floor: "
+              f"{'met' if darc_step <= 20e-6 and darc_ratio <= 1.1 else 'MISSED'} "
+              f"({darc_step * 1e6:.1f} µs, {darc_ratio:.2f}×); pd, nonlinear, computed-torque ≤ 0.5× before: "
+              f"{'met' if others else 'MISSED'}; stretch darc ≤ 12 µs: {'met' if darc_step <= 12e-6 else 'MISSED'}")
+    mj_rows = []
+    for kind in ("pd", "computed-torque"):
+        config = {**base, "controller": {"kind": kind}}
+        mujoco_loop(config, kind)  # warm-up
+        times, vs_darc = [], []
+        for _ in range(args.repeats):  # paired with darc's own loop of the same controller
+            t_mj, n = mujoco_loop(config, kind)
+            t_darc, _ = loop_time(config)
+            times.append(t_mj / n)
+            vs_darc.append(t_mj / t_darc)
+        mj_rows.append((kind, statistics.median(times), statistics.median(vs_darc)))
+    print("plain MuJoCo loop (mj_forward + NumPy law + mj_step, RK4 at the control period), same job:")
+    print(f"{'mujoco loop':16s} {'µs/step':>8s} {'× darc':>8s}")
+    for kind, per_step, ratio in mj_rows:
+        print(f"mujoco-{kind:9s} {per_step * 1e6:8.1f} {ratio:8.2f}")
     if not args.no_engines:
         print("plant engines, darc controller, ratio to the Pinocchio plant (same substeps), median of pairs:")
         print(f"{'engine':24s} {'loop ×':>7s} {'plant step ×':>13s}")

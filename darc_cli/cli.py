@@ -38,6 +38,24 @@ app.add_typer(trajectories_app, name="trajectories")
 F = TypeVar("F", bound=Callable[..., Any])
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        from darc_cli import __version__
+        from darc_cli.native import status
+
+        console.print(f"darc {__version__}\n{status()}", highlight=False)
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[bool, typer.Option("--version", callback=_print_version, is_eager=True,
+                                          help="Print darc's version and whether the native plant step is available.")]
+    = False,
+) -> None:
+    """Task-space tracking experiments for 6-DOF robots: PD, nonlinear and direct adaptive robust control."""
+
+
 
 def user_errors(fn: F) -> F:
     """Turn a :class:`DarcError` into one line on stderr and exit code 2, no traceback."""
@@ -266,6 +284,11 @@ def simulate(
     if npz:
         recorders.append(NpzRecorder())
     prep = prepare(cfg, loaded_robot)  # an infeasible reference ends the command here: idle writers exit with it
+    if getattr(prep.plant, "implementation", "") == "python":
+        from darc_cli.native import notice
+
+        if line := notice():
+            err_console.print(line, highlight=False, soft_wrap=True)
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[sim]}"),
                   TimeRemainingColumn(), console=err_console, disable=quiet, transient=True) as bar:
         task = bar.add_task(f"{prep.robot.name} · {cfg.controller.kind}", total=cfg.steps(), sim="")

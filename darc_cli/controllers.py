@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from darc_cli import native
 from darc_cli.config import ControllerConfig
 from darc_cli.reference import DesiredTrajectory
 from darc_cli.robot import Robot
@@ -130,6 +131,11 @@ class Controller:
         #: the estimated parameters θ̂ and their bounds (none unless the controller has a θ̂)
         self.parameter_names: tuple[str, ...] = ()
         self.theta_min = self.theta_max = np.zeros(0)
+        # The same kinematics compiled (FK, J, pose error, J̇q̇ in one call each, darc_cli/native.py);
+        # the Python below is the reference it is tested against.
+        ext = native.module()
+        self._kin = None if ext is None else ext.Kinematics(self.model.saveToString(), self.fid)
+        self._J = np.zeros((6, self.model.nv))
 
     def reset(self) -> None:
         """Back to the initial state; stateless controllers have nothing to reset."""
@@ -166,6 +172,10 @@ class Controller:
     def _errors(self, k: int, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Eqs. 2–3 into ``out.e``, ``out.e_dot``, ``out.s`` from the measured state; returns J(q)."""
         model, data, out = self.model, self.data, self.out
+        if self._kin is not None:
+            self._kin.errors(q, v, self._p_d[k], self._R_d[k], self._xd_dot[k], self.Lambda, out.e, out.e_dot, out.s,
+                             self._J)
+            return self._J
         pin.computeJointJacobians(model, data, q)
         oMf = pin.updateFramePlacement(model, data, self.fid)
         J = pin.getFrameJacobian(model, data, self.fid, LWA)
@@ -282,6 +292,7 @@ class ComputedTorque(Controller):
         self.Kp = np.array(config.ct_Kp)
         self.Kd = np.array(config.ct_Kd)
         self._zero = np.zeros(self.model.nv)
+        self._jdqd = np.zeros(6)
         # The torque is held over [t_k, t_k+dt): feed the interval's mean reference acceleration
         # (as Y_d and F_nom,d are taken at the hold midpoint, see reference._model_terms).
         a = desired.xd_ddot
@@ -290,14 +301,22 @@ class ComputedTorque(Controller):
     def update(self, k: int, t: float, q: np.ndarray, v: np.ndarray) -> ControlOutput:
         out = self.out
         J = self._errors(k, q, v)
-        pin.forwardKinematics(self.model, self.data, q, v, self._zero)
-        jdqd = pin.getFrameClassicalAcceleration(self.model, self.data, self.fid, LWA).vector
+        jdqd = self._jdot_qdot(q, v)
         x_ddot = self.xd_ddot_mid[k] + self.Kd * out.e_dot + self.Kp * out.e - jdqd
         a = np.linalg.solve(J, x_ddot)
         out.tau[:] = pin.rnea(self.model, self.data, q, v, a)
         out.F[:] = np.linalg.solve(J.T, out.tau)
         out.F_a[:] = out.F
         return out
+
+
+    def _jdot_qdot(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``J̇ q̇``: the EE classical acceleration at zero joint acceleration."""
+        if self._kin is not None:
+            self._kin.jdot_qdot(q, v, self._jdqd)
+            return self._jdqd
+        pin.forwardKinematics(self.model, self.data, q, v, self._zero)
+        return pin.getFrameClassicalAcceleration(self.model, self.data, self.fid, LWA).vector
 
 
 def build_controller(robot: Robot, desired: DesiredTrajectory, config: ControllerConfig) -> Controller:

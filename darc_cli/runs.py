@@ -29,6 +29,7 @@ from darc_cli import __version__
 from darc_cli.config import dump_toml
 from darc_cli.errors import DarcError
 from darc_cli.loop import Trace
+from darc_cli.plants import implementation_note
 from darc_cli.recorders import Recorder, RunContext
 from darc_cli.simulation import Prepared, SimulationResult, simulate
 
@@ -182,6 +183,9 @@ def record_run(
         "seed": cfg.seed,
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "versions": versions(),
+        # which code stepped the plant (issue 13): "native" (compiled), "python" or "mujoco", and why
+        "plant_implementation": getattr(prep.plant, "implementation", "python"),
+        "plant_implementation_note": implementation_note(prep.plant, cfg),
         "files": [CONFIG, SUMMARY, *(r.filename for r in recorders)],
         # how each file was recorded: an output choice, not part of the simulation's config
         "recording": {r.filename: {"decimate": int(getattr(r, "decimate", 1))} for r in recorders},

@@ -26,6 +26,14 @@ def test_closed_loop_benchmark_reports_every_controller_against_the_floor() -> N
         assert row, f"no row for {kind} in:\n{out}"
         per_step, ratio = float(row[1]), float(row[3])
         assert per_step > 0 and math.isfinite(ratio) and ratio > 0
+    assert re.search(r"^native plant step: ", out, re.MULTILINE)
+    for kind in ("pd", "computed-torque"):
+        row = re.search(rf"^mujoco-{re.escape(kind)}\s+([\d.]+)\s+([\d.]+)$", out, re.MULTILINE)
+        assert row and float(row[1]) > 0 and float(row[2]) > 0, f"no MuJoCo loop row for {kind} in:\n{out}"
+    if "before (pure-Python" in out:  # the compiled step is built: before → after for every controller
+        for kind in ("pd", "nonlinear", "computed-torque", "darc"):
+            assert re.search(rf"^  {re.escape(kind)}(\s+[\d.]+){{5}}$", out, re.MULTILINE), out
+        assert re.search(r"^targets: darc ≤ 20 µs/step", out, re.MULTILINE)
     parts = dict(re.findall(r"(total|controller|plant|saturation|loop) (-?[\d.]+)", out))
     assert set(parts) == {"total", "controller", "plant", "saturation", "loop"}
     total = float(parts["total"])

@@ -70,6 +70,8 @@ def mujoco_spec(robot: Robot) -> mujoco.MjSpec:
 class MujocoPlant:
     """Truth plant on MuJoCo (implements :class:`~darc_cli.plants.protocol.Plant`); see the module text."""
 
+    implementation = "mujoco"  # summary.json ``plant_implementation``
+
     def __init__(self, robot: Robot, cfg: RunConfig, q0: np.ndarray, v0: np.ndarray | None = None) -> None:
         self.robot = robot
         self.cfg = cfg

@@ -58,6 +58,9 @@ class PinocchioPlant:
     (saturation, delay and lag).
     """
 
+    #: which implementation steps it (summary.json ``plant_implementation``; the compiled subclass says "native")
+    implementation = "python"
+
     def __init__(self, robot: Robot, cfg: RunConfig, q0: np.ndarray, v0: np.ndarray | None = None) -> None:
         self.robot = robot
         self.cfg = cfg

@@ -1,0 +1,48 @@
+"""The Pinocchio truth plant with its rigid step compiled (issue 13, DESIGN.md §4, §9).
+
+Everything but :meth:`NativePinocchioPlant.step` and the plain saturation is
+:class:`~darc_cli.plants.pinocchio.PinocchioPlant`'s own code: the same truth models
+(handed to C++ as Pinocchio's serialization, so the same bits), wrench draw, sensors and
+actuator chain. The step is the same RK4 on ``M q̈ + C q̇ + g + τ_f + Jᵀ d = τ`` with the
+same friction law and the payload on or off per step (pick and place), one C++ call per
+control period; tests/test_plants_native.py holds it to the Python step within 1e-12 rad.
+Elastic joints have no compiled step: :func:`darc_cli.plants.build_plant` gives those to the
+Python plant and the run's summary says so.
+"""
+
+from __future__ import annotations
+
+from types import ModuleType
+
+import numpy as np
+
+from darc_cli.config import RunConfig
+from darc_cli.plants.pinocchio import PinocchioPlant
+from darc_cli.robot import Robot
+
+__all__ = ["NativePinocchioPlant"]
+
+
+class NativePinocchioPlant(PinocchioPlant):
+    """:class:`PinocchioPlant` whose rigid step (and plain saturation) run in ``darc_cli._native``."""
+
+    implementation = "native"
+
+    def __init__(self, native: ModuleType, robot: Robot, cfg: RunConfig, q0: np.ndarray,
+                 v0: np.ndarray | None = None) -> None:
+        super().__init__(robot, cfg, q0, v0)
+        if self.elastic:
+            raise ValueError("the compiled step has no elastic joints: use PinocchioPlant")
+        self._native = native.RigidStep(
+            self.model_empty.saveToString(), self.model_loaded.saveToString(), self.fid,
+            self.viscous, self.coulomb, self.inv_vs, self.h, self.substeps,
+            np.ascontiguousarray(self.d, dtype=float), np.ascontiguousarray(self.attached, dtype=bool),
+            self.tau_max, bool(self.saturation))
+        self._native_step = self._native.step
+        if self.passthrough:  # with a delay or lag the actuator chain (Python) has the method
+            self.saturate = self._native.saturate  # type: ignore[method-assign]
+
+    def step(self, k: int, tau: np.ndarray) -> None:
+        """One control period in one compiled call (rows of a fresh array: earlier measurements stay untouched)."""
+        x = self._native_step(k, tau, self.q, self.v)
+        self.q, self.v = x[0], x[1]

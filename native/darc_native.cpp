@@ -1,0 +1,213 @@
+// darc's compiled hot path (issue 13): the rigid Pinocchio plant's control step and the
+// controllers' shared kinematics, each one call from Python. The readable reference is
+// darc_cli/plants/pinocchio.py (PinocchioPlant.step) and darc_cli/controllers.py
+// (Controller._errors); tests/test_plants_native.py holds the two to 1e-12.
+//
+// The models come from Python as Pinocchio's own text serialization (pin.Model.saveToString),
+// so the C++ side integrates exactly the model the Python plant built (payload, link scale,
+// armature) and nothing crosses the boost::python / nanobind boundary but a string.
+
+#include <pinocchio/config.hpp>
+#if PINOCCHIO_VERSION_AT_LEAST(3, 90, 0)  // Pinocchio 4 gathers multibody, spatial and serialization
+#include <pinocchio/multibody.hpp>
+#include <pinocchio/serialization.hpp>
+#include <pinocchio/spatial.hpp>
+#else
+#include <pinocchio/multibody/data.hpp>
+#include <pinocchio/multibody/model.hpp>
+#include <pinocchio/serialization/model.hpp>
+#include <pinocchio/spatial/explog.hpp>
+#endif
+#include <pinocchio/algorithm/aba.hpp>
+#include <pinocchio/algorithm/frames.hpp>
+#include <pinocchio/algorithm/jacobian.hpp>
+#include <pinocchio/algorithm/kinematics.hpp>
+
+#include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/string.h>
+
+#include <cmath>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+namespace nb = nanobind;
+namespace pin = pinocchio;
+
+using Vec6 = Eigen::Matrix<double, 6, 1>;
+using Mat6R = Eigen::Matrix<double, 6, 6, Eigen::RowMajor>;
+using Mat3R = Eigen::Matrix<double, 3, 3, Eigen::RowMajor>;
+using Mat6xR = Eigen::Matrix<double, 6, Eigen::Dynamic>;
+
+template <auto... Shape>
+using In = nb::ndarray<const double, nb::shape<Shape...>, nb::c_contig, nb::device::cpu>;
+template <auto... Shape>
+using Out = nb::ndarray<double, nb::shape<Shape...>, nb::c_contig, nb::device::cpu>;
+using Vec6In = In<6>;
+using Vec6Out = Out<6>;
+
+static Eigen::Map<const Vec6> map6(const Vec6In& a) { return Eigen::Map<const Vec6>(a.data()); }
+static Eigen::Map<Vec6> map6(Vec6Out& a) { return Eigen::Map<Vec6>(a.data()); }
+
+static pin::Model load_model(const std::string& text) {
+  pin::Model model;
+  model.loadFromString(text);
+  if (model.nq != 6 || model.nv != 6)
+    throw std::invalid_argument("the native step is compiled for 6-DOF models with nq = nv = 6");
+  return model;
+}
+
+// The rigid plant of PinocchioPlant.step: classic RK4 over `substeps` steps of h per control
+// period, τ and d[k] held, at every stage u = τ − f_v q̇ − f_c tanh(q̇/v_s) − J(q)ᵀ d[k]
+// (DESIGN.md §4), q̈ = ABA(q, q̇, u) on the empty or loaded truth model of step k.
+class RigidStep {
+ public:
+  RigidStep(const std::string& empty, const std::string& loaded, std::size_t frame,
+            In<6> viscous, In<6> coulomb, double inv_vs, double h, int substeps,
+            nb::ndarray<const double, nb::shape<-1, 6>, nb::c_contig, nb::device::cpu> wrench,
+            nb::ndarray<const bool, nb::shape<-1>, nb::c_contig, nb::device::cpu> attached,
+            In<6> tau_max, bool saturation)
+      : empty_(load_model(empty)), loaded_(load_model(loaded)), data_empty_(empty_), data_loaded_(loaded_),
+        fid_(frame), viscous_(map6(viscous)), coulomb_(map6(coulomb)), inv_vs_(inv_vs), h_(h),
+        substeps_(substeps), tau_max_(map6(tau_max)), saturation_(saturation) {
+    if (fid_ >= empty_.frames.size()) throw std::invalid_argument("frame index out of range");
+    if (attached.shape(0) != wrench.shape(0)) throw std::invalid_argument("wrench and attached differ in length");
+    has_friction_ = viscous_.any() || coulomb_.any();
+    const std::size_t n = wrench.shape(0);
+    d_.resize(6, static_cast<Eigen::Index>(n));
+    wrench_on_.resize(n);
+    attached_.resize(n);
+    for (std::size_t k = 0; k < n; ++k) {
+      bool on = false;
+      for (int i = 0; i < 6; ++i) {
+        d_(i, static_cast<Eigen::Index>(k)) = wrench.data()[6 * k + i];
+        on = on || wrench.data()[6 * k + i] != 0.0;
+      }
+      wrench_on_[k] = on;
+      attached_[k] = attached.data()[k];
+    }
+    J_.setZero(6, 6);
+  }
+
+  // One control period from (q, v) with τ held; a fresh (2, 6) array: rows q(t+dt), q̇(t+dt).
+  nb::ndarray<nb::numpy, double, nb::shape<2, 6>> step(std::size_t k, Vec6In tau, Vec6In q0, Vec6In v0) {
+    if (k >= attached_.size()) throw std::out_of_range("step index past the run's steps");
+    const bool loaded = attached_[k];
+    const pin::Model& model = loaded ? loaded_ : empty_;
+    pin::Data& data = loaded ? data_loaded_ : data_empty_;
+    const Eigen::Map<const Vec6> t(tau.data());
+    const bool wrench = wrench_on_[k];
+    Vec6 q = map6(q0), v = map6(v0), a1, a2, a3, a4;
+    const double h = h_, h2 = h * h;
+    auto accel = [&](const Vec6& qi, const Vec6& vi, Vec6& out) {
+      Vec6 u = t;
+      if (has_friction_) u -= viscous_.cwiseProduct(vi) + coulomb_.cwiseProduct((inv_vs_ * vi).array().tanh().matrix());
+      if (wrench) {
+        pin::computeFrameJacobian(model, data, qi, fid_, pin::LOCAL_WORLD_ALIGNED, J_);
+        u.noalias() -= J_.transpose() * d_.col(static_cast<Eigen::Index>(k));
+      }
+      out = pin::aba(model, data, qi, vi, u);
+    };
+    for (int s = 0; s < substeps_; ++s) {
+      accel(q, v, a1);
+      accel(q + h / 2 * v, v + h / 2 * a1, a2);
+      accel(q + h / 2 * v + h2 / 4 * a1, v + h / 2 * a2, a3);
+      accel(q + h * v + h2 / 2 * a2, v + h * a3, a4);
+      q = q + h * v + h2 / 6 * a1 + h2 / 6 * a2 + h2 / 6 * a3;
+      v = v + h / 6 * a1 + h / 3 * a2 + h / 3 * a3 + h / 6 * a4;
+    }
+    double* buf = new double[12];
+    Eigen::Map<Vec6> q_out(buf), v_out(buf + 6);
+    q_out = q;
+    v_out = v;
+    nb::capsule owner(buf, [](void* p) noexcept { delete[] static_cast<double*>(p); });
+    return nb::ndarray<nb::numpy, double, nb::shape<2, 6>>(buf, {2, 6}, owner);
+  }
+
+  // PinocchioPlant.saturate: (τ itself, False) when no joint is past its limit, else (clipped copy, True).
+  nb::object saturate(nb::object tau_obj) {
+    auto tau = nb::cast<Vec6In>(tau_obj);
+    const Eigen::Map<const Vec6> t(tau.data());
+    if (!saturation_ || !(t.array().abs() > tau_max_.array()).any()) return nb::make_tuple(tau_obj, false);
+    double* buf = new double[6];
+    Eigen::Map<Vec6> clipped(buf);
+    clipped = t.cwiseMax(-tau_max_).cwiseMin(tau_max_);
+    nb::capsule owner(buf, [](void* p) noexcept { delete[] static_cast<double*>(p); });
+    return nb::make_tuple(nb::ndarray<nb::numpy, double, nb::shape<6>>(buf, {6}, owner), true);
+  }
+
+  std::size_t steps() const { return attached_.size(); }
+
+ private:
+  pin::Model empty_, loaded_;
+  pin::Data data_empty_, data_loaded_;
+  std::size_t fid_;
+  Vec6 viscous_, coulomb_;
+  double inv_vs_, h_;
+  int substeps_;
+  Vec6 tau_max_;
+  bool saturation_, has_friction_ = false;
+  Mat6xR d_;
+  std::vector<bool> wrench_on_, attached_;
+  pin::Data::Matrix6x J_;
+};
+
+// Controller._errors in one call (Eqs. 2–3): FK, J(q) in LOCAL_WORLD_ALIGNED, the SE(3) pose error
+// e = (p_d − p, log₃(R_d Rᵀ)), ė = ẋ_d − J q̇, s = ė + Λ e; and J̇ q̇ for computed torque.
+class Kinematics {
+ public:
+  Kinematics(const std::string& model, std::size_t frame) : model_(load_model(model)), data_(model_), fid_(frame) {
+    if (fid_ >= model_.frames.size()) throw std::invalid_argument("frame index out of range");
+    J_.setZero(6, 6);
+  }
+
+  void errors(Vec6In q, Vec6In v, In<3> p_d, In<3, 3> R_d, Vec6In xd_dot, Vec6In lambda, Vec6Out e, Vec6Out e_dot,
+              Vec6Out s, Out<6, 6> J) {
+    const auto qm = map6(q);
+    pin::computeJointJacobians(model_, data_, qm);
+    const pin::SE3& oMf = pin::updateFramePlacement(model_, data_, fid_);
+    J_.setZero();
+    pin::getFrameJacobian(model_, data_, fid_, pin::LOCAL_WORLD_ALIGNED, J_);
+    Eigen::Map<Mat6R>(J.data()) = J_;
+    auto em = map6(e), edm = map6(e_dot), sm = map6(s);
+    const Eigen::Map<const Mat3R> Rd(R_d.data());
+    em.head<3>() = Eigen::Map<const Eigen::Vector3d>(p_d.data()) - oMf.translation();
+    const Eigen::Matrix3d Rerr = Rd * oMf.rotation().transpose();
+    em.tail<3>() = pin::log3(Rerr);
+    edm = map6(xd_dot) - J_ * map6(v);
+    sm = map6(lambda).cwiseProduct(em) + edm;
+  }
+
+  // J̇ q̇: the frame's classical acceleration at zero joint acceleration (TaskSpaceModel.jdot_qdot).
+  void jdot_qdot(Vec6In q, Vec6In v, Vec6Out out) {
+    pin::forwardKinematics(model_, data_, map6(q), map6(v), Vec6::Zero());
+    map6(out) = pin::getFrameClassicalAcceleration(model_, data_, fid_, pin::LOCAL_WORLD_ALIGNED).toVector();
+  }
+
+ private:
+  pin::Model model_;
+  pin::Data data_;
+  std::size_t fid_;
+  pin::Data::Matrix6x J_;
+};
+
+NB_MODULE(_native, m) {
+  m.doc() = "darc's compiled rigid plant step and controller kinematics (issue 13)";
+  m.attr("pinocchio_version") = PINOCCHIO_VERSION;
+  nb::class_<RigidStep>(m, "RigidStep")
+      .def(nb::init<const std::string&, const std::string&, std::size_t, In<6>, In<6>, double, double, int,
+                    nb::ndarray<const double, nb::shape<-1, 6>, nb::c_contig, nb::device::cpu>,
+                    nb::ndarray<const bool, nb::shape<-1>, nb::c_contig, nb::device::cpu>, In<6>, bool>(),
+           nb::arg("empty"), nb::arg("loaded"), nb::arg("frame"), nb::arg("viscous"), nb::arg("coulomb"),
+           nb::arg("inv_vs"), nb::arg("h"), nb::arg("substeps"), nb::arg("wrench"), nb::arg("attached"),
+           nb::arg("tau_max"), nb::arg("saturation"))
+      .def("step", &RigidStep::step, nb::arg("k"), nb::arg("tau"), nb::arg("q"), nb::arg("v"))
+      .def("saturate", &RigidStep::saturate, nb::arg("tau"))
+      .def_prop_ro("steps", &RigidStep::steps);
+  nb::class_<Kinematics>(m, "Kinematics")
+      .def(nb::init<const std::string&, std::size_t>(), nb::arg("model"), nb::arg("frame"))
+      .def("errors", &Kinematics::errors, nb::arg("q"), nb::arg("v"), nb::arg("p_d"), nb::arg("R_d"),
+           nb::arg("xd_dot"), nb::arg("Lambda"), nb::arg("e"), nb::arg("e_dot"), nb::arg("s"), nb::arg("J"))
+      .def("jdot_qdot", &Kinematics::jdot_qdot, nb::arg("q"), nb::arg("v"), nb::arg("out"));
+}

@@ -1,0 +1,139 @@
+"""The compiled plant step and controller kinematics (darc_cli._native) against the Python reference.
+
+Each comparison builds both stacks in one process: :func:`darc_cli.native.python_only` gives the
+pure-Python plant and controllers, outside it the compiled ones. Skipped where the extension is
+not built or ``DARC_NATIVE=0`` (then every other test runs on the Python plant).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from darc_cli import native
+from darc_cli.plants import PinocchioPlant
+from darc_cli.runs import record_run
+from darc_cli.simulation import SimulationResult, prepare, simulate
+
+needs_native = pytest.mark.skipif(not native.available(), reason=native.status())
+
+SCENARIOS = ("nominal", "payload", "disturbance", "payload+disturbance", "payload-change", "convergence")
+
+
+def _both(config: dict[str, Any]) -> tuple[SimulationResult, SimulationResult]:
+    with native.python_only():
+        reference = prepare(config)
+    compiled = prepare(config)
+    assert reference.plant.implementation == "python"  # type: ignore[attr-defined]
+    assert compiled.plant.implementation == "native"  # type: ignore[attr-defined]
+    return simulate(reference), simulate(compiled)
+
+
+def _flat(metrics: dict[str, Any], prefix: str = "") -> dict[str, float]:
+    out: dict[str, float] = {}
+    for key, value in metrics.items():
+        if isinstance(value, dict):
+            out |= _flat(value, f"{prefix}{key}.")
+        elif isinstance(value, list | tuple):
+            out |= {f"{prefix}{key}[{i}]": float(x) for i, x in enumerate(value)}
+        else:
+            out[f"{prefix}{key}"] = float(value)
+    return out
+
+
+def _assert_same_run(py: SimulationResult, nat: SimulationResult) -> None:
+    assert py.trace.stop_reason == nat.trace.stop_reason == "completed"
+    assert py.trace.steps_done == nat.trace.steps_done
+    assert np.max(np.abs(py.trace.q - nat.trace.q)) <= 1e-12  # rad, every step
+    assert np.array_equal(py.trace.saturated, nat.trace.saturated)
+    a, b = _flat(py.metrics.to_dict()), _flat(nat.metrics.to_dict())
+    assert a.keys() == b.keys()
+    off = {k: (a[k], b[k]) for k in a if not math.isclose(a[k], b[k], rel_tol=1e-9, abs_tol=1e-12)}
+    assert not off, off
+
+
+@needs_native
+@pytest.mark.parametrize("robot", ["ur5", "ur10"])
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_native_run_equals_the_python_run_on_every_shipped_rigid_scenario(robot: str, scenario: str) -> None:
+    """10 s of darc on each shipped rigid scenario: the same trajectory to 1e-12 rad per step, metrics to 1e-9."""
+    py, nat = _both({"robot": robot, "scenario": scenario, "duration": 10.0})
+    _assert_same_run(py, nat)
+
+
+@needs_native
+@pytest.mark.parametrize("kind", ["pd", "nonlinear", "computed-torque"])
+def test_native_run_equals_the_python_run_for_every_controller(kind: str) -> None:
+    """pd, nonlinear and computed-torque on the compiled kinematics and plant track the Python run to 1e-12 rad."""
+    py, nat = _both({"robot": "ur5", "scenario": "payload+disturbance", "duration": 3.0, "controller": {"kind": kind}})
+    _assert_same_run(py, nat)
+
+
+@needs_native
+def test_native_step_runs_behind_the_python_actuator_chain_and_sensors() -> None:
+    """Delay, lag and an estimated velocity stay Python; the compiled step integrates what they apply."""
+    config = {"robot": "ur5", "scenario": "payload+disturbance", "duration": 3.0,
+              "plant": {"actuation_delay": 0.002, "actuator_lag": [0.002] * 6, "substeps": 2},
+              "sensing": {"velocity_cutoff": 100.0}}
+    py, nat = _both(config)
+    _assert_same_run(py, nat)
+
+
+@needs_native
+def test_native_saturation_returns_the_command_itself_or_a_clipped_copy() -> None:
+    """Below the limits the command object itself comes back unsaturated; past them a clipped copy, flagged."""
+    plant = prepare({"robot": "ur5", "scenario": "payload", "duration": 0.1}).plant
+    tau = np.zeros(6)
+    out, sat = plant.saturate(tau)
+    assert out is tau and sat is False
+    big = plant.tau_max * np.array([2.0, -2.0, 0.5, 1.0, -3.0, 0.0])  # type: ignore[attr-defined]
+    out, sat = plant.saturate(big)
+    assert sat is True
+    assert np.array_equal(out, PinocchioPlant.saturate(plant, big)[0])  # type: ignore[arg-type]
+
+
+@needs_native
+def test_native_plant_integrates_the_python_plants_own_truth_models() -> None:
+    """The models cross as Pinocchio's serialization: the loaded model read back equals the Python plant's."""
+    plant = prepare({"robot": "ur10", "scenario": "payload", "duration": 0.1}).plant
+    back = pin.Model()
+    back.loadFromString(plant.model_loaded.saveToString())  # type: ignore[attr-defined]
+    assert back == plant.model_loaded  # type: ignore[attr-defined]
+
+
+@needs_native
+def test_compiled_kinematics_equal_the_python_kinematics() -> None:
+    """e, ė, s, J and J̇q̇ from one compiled call each agree with Pinocchio's Python calls to 1e-12."""
+    config = {"robot": "ur5", "scenario": "payload", "duration": 1.0, "controller": {"kind": "computed-torque"}}
+    prep = prepare(config)
+    with native.python_only():
+        ref = prepare(config)
+    fast, slow = prep.controller, ref.controller
+    rng = np.random.default_rng(3)
+    for k in range(0, 1000, 97):
+        q = prep.desired.q_d[k] + rng.normal(0, 0.05, 6)
+        v = rng.normal(0, 0.5, 6)
+        J_fast = fast._errors(k, q, v).copy()
+        e_fast, ed_fast, s_fast = fast.out.e.copy(), fast.out.e_dot.copy(), fast.out.s.copy()
+        J_slow = slow._errors(k, q, v)
+        assert np.max(np.abs(J_fast - J_slow)) <= 1e-12
+        for a, b in ((e_fast, slow.out.e), (ed_fast, slow.out.e_dot), (s_fast, slow.out.s)):
+            assert np.max(np.abs(a - b)) <= 1e-12
+        assert np.max(np.abs(fast._jdot_qdot(q, v) - slow._jdot_qdot(q, v))) <= 1e-12  # type: ignore[attr-defined]
+
+
+@needs_native
+def test_summary_says_which_plant_implementation_ran(tmp_path: Any) -> None:
+    """summary.json names the implementation: native for a rigid scenario, python (and why) for elastic joints."""
+    rigid = record_run(prepare({"robot": "ur5", "scenario": "payload", "duration": 0.05}), [], root=tmp_path)
+    elastic = record_run(prepare({"robot": "ur5", "scenario": "unmodelled", "duration": 0.05}), [], root=tmp_path)
+    with native.python_only():
+        reference = record_run(prepare({"robot": "ur5", "scenario": "payload", "duration": 0.05}), [], root=tmp_path)
+    summaries = [json.loads((r.folder / "summary.json").read_text()) for r in (rigid, elastic, reference)]
+    assert [s["plant_implementation"] for s in summaries] == ["native", "python", "python"]
+    assert "elastic" in summaries[1]["plant_implementation_note"]
