@@ -32,7 +32,9 @@ def _load() -> tuple[ModuleType | None, str]:
     try:
         from darc_cli import _native  # type: ignore[attr-defined]
     except ImportError as err:
-        return None, f"not built ({err}); `pip install -e .` with a C++ compiler and CMake builds it"
+        if "_native" in str(err) and "cannot import name" in str(err):  # no darc_cli/_native*.so
+            return None, "not built (`pip install -e .` with a C++ compiler builds it)"
+        return None, f"cannot be loaded ({err}); rebuild with `pip install -e .`"
     if _native.pinocchio_version != pin.__version__:
         # the models cross as Pinocchio's own serialization: both sides must be one version
         return None, (f"built against Pinocchio {_native.pinocchio_version} but {pin.__version__} is installed; "
