@@ -153,7 +153,7 @@ def mujoco_loop(config: dict, kind: str) -> tuple[float, int]:
         else:
             mujoco.mj_jacDot(m, d, jdp, jdr, d.xpos[body], body)
             a = np.linalg.solve(J, xd_ddot[k] + Kd * e_dot + Kp * e - np.concatenate((jdp @ v, jdr @ v)))
-            mujoco.mj_fullM(m, M, d.qM)
+            mujoco.mj_fullM(m, d, M)  # MuJoCo 4 signature
             tau = M @ a + d.qfrc_bias
         d.qfrc_applied[:] = tau
         mujoco.mj_step(m, d)

@@ -9,6 +9,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -137,3 +142,34 @@ def test_summary_says_which_plant_implementation_ran(tmp_path: Any) -> None:
     summaries = [json.loads((r.folder / "summary.json").read_text()) for r in (rigid, elastic, reference)]
     assert [s["plant_implementation"] for s in summaries] == ["native", "python", "python"]
     assert "elastic" in summaries[1]["plant_implementation_note"]
+
+
+def test_version_says_whether_the_native_step_runs() -> None:
+    """``darc --version`` prints the native step's status; ``DARC_NATIVE=0`` reports it disabled."""
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    on = subprocess.run([sys.executable, "-m", "darc_cli", "--version"], capture_output=True, text=True, env=env,
+                        check=True, timeout=120).stdout
+    off = subprocess.run([sys.executable, "-m", "darc_cli", "--version"], capture_output=True, text=True,
+                         env={**env, native.ENV: "0"}, check=True, timeout=120).stdout
+    assert on.startswith("darc ") and "native plant step: " in on
+    assert ("available (Pinocchio" in on) == native.available()
+    assert "native plant step: disabled (DARC_NATIVE=0)" in off
+
+
+def test_without_the_extension_darc_runs_the_python_plant_with_a_one_line_notice(tmp_path: Path) -> None:
+    """A checkout whose extension was never built simulates on the Python plant, says so once, records "python"."""
+    root = Path(__file__).resolve().parents[1]
+    shutil.copytree(root / "darc_cli", tmp_path / "darc_cli", ignore=shutil.ignore_patterns("_native*", "__pycache__"))
+    for folder in ("robots", "trajectories", "scenarios"):
+        (tmp_path / folder).symlink_to(root / folder)
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    env.pop(native.ENV, None)
+    done = subprocess.run([sys.executable, "-m", "darc_cli", "simulate", "--robot", "ur5", "--scenario", "payload",
+                           "--duration", "0.05", "-q", "--no-rrd", "--out", str(tmp_path / "runs")],
+                          capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300, check=False)
+    assert done.returncode == 0, done.stderr
+    notices = [line for line in done.stderr.splitlines() if line.startswith("notice:")]
+    assert notices == ["notice: running the Python plant: the native plant step is not built "
+                       "(`pip install -e .` with a C++ compiler builds it)"]
+    (summary,) = (tmp_path / "runs").glob("*/summary.json")
+    assert json.loads(summary.read_text())["plant_implementation"] == "python"
