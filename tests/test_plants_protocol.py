@@ -157,6 +157,6 @@ def test_metrics_from_plain_arrays_equal_the_runs() -> None:
 def test_build_plant_follows_the_engine() -> None:
     """plant.engine picks the engine; the Pinocchio plant is the default."""
     prep = prepare({"robot": "ur5", "duration": 0.5})
-    assert type(prep.plant).__name__ == "PinocchioPlant"
+    assert isinstance(prep.plant, PinocchioPlant)  # the Python plant or its compiled step (issue 13)
     cfg = prep.config.model_copy(update={"plant": prep.config.plant.model_copy(update={"engine": "mujoco"})})
     assert type(build_plant(prep.robot, cfg, prep.q0)).__name__ == "MujocoPlant"
