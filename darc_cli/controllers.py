@@ -137,6 +137,14 @@ class Controller:
         self._kin = None if ext is None else ext.Kinematics(self.model.saveToString(), self.fid)
         self._J = np.zeros((6, self.model.nv))
 
+    def _solve(self, J: np.ndarray, b: np.ndarray, out: np.ndarray, transpose: bool = False) -> np.ndarray:
+        """``J⁻¹ b`` (``J⁻ᵀ b`` with ``transpose``) into ``out``, ``J`` the one :meth:`_errors` just returned."""
+        if self._kin is not None:  # LU of that same J, compiled
+            (self._kin.solve_transpose if transpose else self._kin.solve)(b, out)
+        else:
+            out[:] = np.linalg.solve(J.T if transpose else J, b)
+        return out
+
     def reset(self) -> None:
         """Back to the initial state; stateless controllers have nothing to reset."""
 
@@ -268,7 +276,7 @@ class PD(Controller):
         if self.gravity:
             g = pin.computeGeneralizedGravity(self.model, self.data, q)
             out.tau += g
-            out.F_a[:] = np.linalg.solve(J.T, g)
+            self._solve(J, g, out.F_a, transpose=True)  # G_x = J⁻ᵀ g
         out.F[:] = out.F_a + out.F_s1
         return out
 
@@ -292,7 +300,7 @@ class ComputedTorque(Controller):
         self.Kp = np.array(config.ct_Kp)
         self.Kd = np.array(config.ct_Kd)
         self._zero = np.zeros(self.model.nv)
-        self._jdqd = np.zeros(6)
+        self._jdqd, self._a = np.zeros(6), np.zeros(self.model.nv)
         # The torque is held over [t_k, t_k+dt): feed the interval's mean reference acceleration
         # (as Y_d and F_nom,d are taken at the hold midpoint, see reference._model_terms).
         a = desired.xd_ddot
@@ -303,9 +311,9 @@ class ComputedTorque(Controller):
         J = self._errors(k, q, v)
         jdqd = self._jdot_qdot(q, v)
         x_ddot = self.xd_ddot_mid[k] + self.Kd * out.e_dot + self.Kp * out.e - jdqd
-        a = np.linalg.solve(J, x_ddot)
+        a = self._solve(J, x_ddot, self._a)
         out.tau[:] = pin.rnea(self.model, self.data, q, v, a)
-        out.F[:] = np.linalg.solve(J.T, out.tau)
+        self._solve(J, out.tau, out.F, transpose=True)
         out.F_a[:] = out.F
         return out
 

@@ -21,6 +21,8 @@ __all__ = ["ENV", "available", "module", "notice", "python_only", "status"]
 
 #: ``DARC_NATIVE=0`` runs the Python plant and controllers even where the extension is built
 ENV = "DARC_NATIVE"
+#: the interface version of native/darc_native.cpp this code calls (a module built from older sources is refused)
+INTERFACE = 2
 
 
 @functools.cache
@@ -35,6 +37,8 @@ def _load() -> tuple[ModuleType | None, str]:
         if "_native" in str(err) and "cannot import name" in str(err):  # no darc_cli/_native*.so
             return None, "not built (`pip install -e .` with a C++ compiler builds it)"
         return None, f"cannot be loaded ({err}); rebuild with `pip install -e .`"
+    if getattr(_native, "interface", 0) != INTERFACE:
+        return None, "built from older sources; rebuild with `pip install -e .`"
     if _native.pinocchio_version != pin.__version__:
         # the models cross as Pinocchio's own serialization: both sides must be one version
         return None, (f"built against Pinocchio {_native.pinocchio_version} but {pin.__version__} is installed; "

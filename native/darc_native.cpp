@@ -23,6 +23,8 @@
 #include <pinocchio/algorithm/jacobian.hpp>
 #include <pinocchio/algorithm/kinematics.hpp>
 
+#include <Eigen/LU>
+
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/string.h>
@@ -169,7 +171,9 @@ class Kinematics {
     const pin::SE3& oMf = pin::updateFramePlacement(model_, data_, fid_);
     J_.setZero();
     pin::getFrameJacobian(model_, data_, fid_, pin::LOCAL_WORLD_ALIGNED, J_);
-    Eigen::Map<Mat6R>(J.data()) = J_;
+    Eigen::Map<Mat6R> J_out(J.data());
+    J_out = J_;
+    lu_fresh_ = false;
     auto em = map6(e), edm = map6(e_dot), sm = map6(s);
     const Eigen::Map<const Mat3R> Rd(R_d.data());
     em.head<3>() = Eigen::Map<const Eigen::Vector3d>(p_d.data()) - oMf.translation();
@@ -179,6 +183,11 @@ class Kinematics {
     sm = map6(lambda).cwiseProduct(em) + edm;
   }
 
+  // J⁻¹ b and J⁻ᵀ b with the J of the last errors() call (its LU computed once, on first use):
+  // what np.linalg.solve(J, b) and np.linalg.solve(J.T, b) give, without NumPy's per-call overhead.
+  void solve(Vec6In b, Vec6Out out) { map6(out) = lu().solve(map6(b)); }
+  void solve_transpose(Vec6In b, Vec6Out out) { map6(out) = lu().transpose().solve(map6(b)); }
+
   // J̇ q̇: the frame's classical acceleration at zero joint acceleration (TaskSpaceModel.jdot_qdot).
   void jdot_qdot(Vec6In q, Vec6In v, Vec6Out out) {
     pin::forwardKinematics(model_, data_, map6(q), map6(v), Vec6::Zero());
@@ -186,15 +195,26 @@ class Kinematics {
   }
 
  private:
+  const Eigen::PartialPivLU<Eigen::Matrix<double, 6, 6>>& lu() {
+    if (!lu_fresh_) {
+      lu_.compute(J_);
+      lu_fresh_ = true;
+    }
+    return lu_;
+  }
+
   pin::Model model_;
   pin::Data data_;
   std::size_t fid_;
   pin::Data::Matrix6x J_;
+  Eigen::PartialPivLU<Eigen::Matrix<double, 6, 6>> lu_;
+  bool lu_fresh_ = false;
 };
 
 NB_MODULE(_native, m) {
   m.doc() = "darc's compiled rigid plant step and controller kinematics (issue 13)";
   m.attr("pinocchio_version") = PINOCCHIO_VERSION;
+  m.attr("interface") = 2;  // darc_cli/native.py INTERFACE: what this module offers (a stale build is refused)
   nb::class_<RigidStep>(m, "RigidStep")
       .def(nb::init<const std::string&, const std::string&, std::size_t, In<6>, In<6>, double, double, int,
                     nb::ndarray<const double, nb::shape<-1, 6>, nb::c_contig, nb::device::cpu>,
@@ -209,5 +229,7 @@ NB_MODULE(_native, m) {
       .def(nb::init<const std::string&, std::size_t>(), nb::arg("model"), nb::arg("frame"))
       .def("errors", &Kinematics::errors, nb::arg("q"), nb::arg("v"), nb::arg("p_d"), nb::arg("R_d"),
            nb::arg("xd_dot"), nb::arg("Lambda"), nb::arg("e"), nb::arg("e_dot"), nb::arg("s"), nb::arg("J"))
+      .def("solve", &Kinematics::solve, nb::arg("b"), nb::arg("out"))
+      .def("solve_transpose", &Kinematics::solve_transpose, nb::arg("b"), nb::arg("out"))
       .def("jdot_qdot", &Kinematics::jdot_qdot, nb::arg("q"), nb::arg("v"), nb::arg("out"));
 }
