@@ -136,6 +136,7 @@ class Controller:
         ext = native.module()
         self._kin = None if ext is None else ext.Kinematics(self.model.saveToString(), self.fid)
         self._J = np.zeros((6, self.model.nv))
+        self._bound: ControlOutput | None = None  # the outputs the compiled kinematics write into
 
     def _solve(self, J: np.ndarray, b: np.ndarray, out: np.ndarray, transpose: bool = False) -> np.ndarray:
         """``J⁻¹ b`` (``J⁻ᵀ b`` with ``transpose``) into ``out``, ``J`` the one :meth:`_errors` just returned."""
@@ -181,8 +182,10 @@ class Controller:
         """Eqs. 2–3 into ``out.e``, ``out.e_dot``, ``out.s`` from the measured state; returns J(q)."""
         model, data, out = self.model, self.data, self.out
         if self._kin is not None:
-            self._kin.errors(q, v, self._p_d[k], self._R_d[k], self._xd_dot[k], self.Lambda, out.e, out.e_dot, out.s,
-                             self._J)
+            if self._bound is not out:  # subclasses replace self.out after __init__: bind the one in use
+                self._kin.bind(self._p_d, self._R_d, self._xd_dot, self.Lambda, out.e, out.e_dot, out.s, self._J)
+                self._bound = out
+            self._kin.errors_at(k, q, v)
             return self._J
         pin.computeJointJacobians(model, data, q)
         oMf = pin.updateFramePlacement(model, data, self.fid)

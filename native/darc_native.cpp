@@ -166,21 +166,34 @@ class Kinematics {
 
   void errors(Vec6In q, Vec6In v, In<3> p_d, In<3, 3> R_d, Vec6In xd_dot, Vec6In lambda, Vec6Out e, Vec6Out e_dot,
               Vec6Out s, Out<6, 6> J) {
-    const auto qm = map6(q);
-    pin::computeJointJacobians(model_, data_, qm);
-    const pin::SE3& oMf = pin::updateFramePlacement(model_, data_, fid_);
-    J_.setZero();
-    pin::getFrameJacobian(model_, data_, fid_, pin::LOCAL_WORLD_ALIGNED, J_);
-    Eigen::Map<Mat6R> J_out(J.data());
-    J_out = J_;
-    lu_fresh_ = false;
-    auto em = map6(e), edm = map6(e_dot), sm = map6(s);
-    const Eigen::Map<const Mat3R> Rd(R_d.data());
-    em.head<3>() = Eigen::Map<const Eigen::Vector3d>(p_d.data()) - oMf.translation();
-    const Eigen::Matrix3d Rerr = Rd * oMf.rotation().transpose();
-    em.tail<3>() = pin::log3(Rerr);
-    edm = map6(xd_dot) - J_ * map6(v);
-    sm = map6(lambda).cwiseProduct(em) + edm;
+    compute(q.data(), v.data(), p_d.data(), R_d.data(), xd_dot.data(), lambda.data(), e.data(), e_dot.data(),
+            s.data(), J.data());
+  }
+
+  // Binds the reference (p_d, R_d, ẋ_d per sample), Λ and the output arrays once, so each step's
+  // call passes only (k, q, q̇): converting ten arrays per call cost more than the kinematics.
+  void bind(nb::ndarray<const double, nb::shape<-1, 3>, nb::c_contig, nb::device::cpu> p_d,
+            nb::ndarray<const double, nb::shape<-1, 3, 3>, nb::c_contig, nb::device::cpu> R_d,
+            nb::ndarray<const double, nb::shape<-1, 6>, nb::c_contig, nb::device::cpu> xd_dot, Vec6In lambda,
+            Vec6Out e, Vec6Out e_dot, Vec6Out s, Out<6, 6> J) {
+    if (R_d.shape(0) != p_d.shape(0) || xd_dot.shape(0) != p_d.shape(0))
+      throw std::invalid_argument("the reference arrays differ in length");
+    ref_p_ = p_d;
+    ref_R_ = R_d;
+    ref_xd_ = xd_dot;
+    lambda_ = lambda;
+    e_ = e;
+    e_dot_ = e_dot;
+    s_ = s;
+    J_out_ = J;
+    bound_ = true;
+  }
+
+  void errors_at(std::size_t k, Vec6In q, Vec6In v) {
+    if (!bound_) throw std::logic_error("Kinematics.bind() first");
+    if (k >= ref_p_.shape(0)) throw std::out_of_range("reference sample past the trajectory");
+    compute(q.data(), v.data(), ref_p_.data() + 3 * k, ref_R_.data() + 9 * k, ref_xd_.data() + 6 * k, lambda_.data(),
+            e_.data(), e_dot_.data(), s_.data(), J_out_.data());
   }
 
   // J⁻¹ b and J⁻ᵀ b with the J of the last errors() call (its LU computed once, on first use):
@@ -195,6 +208,25 @@ class Kinematics {
   }
 
  private:
+  void compute(const double* q, const double* v, const double* p_d, const double* R_d, const double* xd_dot,
+               const double* lambda, double* e, double* e_dot, double* s, double* J) {
+    const Eigen::Map<const Vec6> qm(q), vm(v);
+    pin::computeJointJacobians(model_, data_, qm);
+    const pin::SE3& oMf = pin::updateFramePlacement(model_, data_, fid_);
+    J_.setZero();
+    pin::getFrameJacobian(model_, data_, fid_, pin::LOCAL_WORLD_ALIGNED, J_);
+    Eigen::Map<Mat6R> J_out(J);
+    J_out = J_;
+    lu_fresh_ = false;
+    Eigen::Map<Vec6> em(e), edm(e_dot), sm(s);
+    const Eigen::Map<const Mat3R> Rd(R_d);
+    em.head<3>() = Eigen::Map<const Eigen::Vector3d>(p_d) - oMf.translation();
+    const Eigen::Matrix3d Rerr = Rd * oMf.rotation().transpose();
+    em.tail<3>() = pin::log3(Rerr);
+    edm = Eigen::Map<const Vec6>(xd_dot) - J_ * vm;
+    sm = Eigen::Map<const Vec6>(lambda).cwiseProduct(em) + edm;
+  }
+
   const Eigen::PartialPivLU<Eigen::Matrix<double, 6, 6>>& lu() {
     if (!lu_fresh_) {
       lu_.compute(J_);
@@ -209,12 +241,19 @@ class Kinematics {
   pin::Data::Matrix6x J_;
   Eigen::PartialPivLU<Eigen::Matrix<double, 6, 6>> lu_;
   bool lu_fresh_ = false;
+  nb::ndarray<const double, nb::shape<-1, 3>, nb::c_contig, nb::device::cpu> ref_p_;
+  nb::ndarray<const double, nb::shape<-1, 3, 3>, nb::c_contig, nb::device::cpu> ref_R_;
+  nb::ndarray<const double, nb::shape<-1, 6>, nb::c_contig, nb::device::cpu> ref_xd_;
+  Vec6In lambda_;
+  Vec6Out e_, e_dot_, s_;
+  Out<6, 6> J_out_;
+  bool bound_ = false;
 };
 
 NB_MODULE(_native, m) {
   m.doc() = "darc's compiled rigid plant step and controller kinematics (issue 13)";
   m.attr("pinocchio_version") = PINOCCHIO_VERSION;
-  m.attr("interface") = 2;  // darc_cli/native.py INTERFACE: what this module offers (a stale build is refused)
+  m.attr("interface") = 3;  // darc_cli/native.py INTERFACE: what this module offers (a stale build is refused)
   nb::class_<RigidStep>(m, "RigidStep")
       .def(nb::init<const std::string&, const std::string&, std::size_t, In<6>, In<6>, double, double, int,
                     nb::ndarray<const double, nb::shape<-1, 6>, nb::c_contig, nb::device::cpu>,
@@ -229,6 +268,9 @@ NB_MODULE(_native, m) {
       .def(nb::init<const std::string&, std::size_t>(), nb::arg("model"), nb::arg("frame"))
       .def("errors", &Kinematics::errors, nb::arg("q"), nb::arg("v"), nb::arg("p_d"), nb::arg("R_d"),
            nb::arg("xd_dot"), nb::arg("Lambda"), nb::arg("e"), nb::arg("e_dot"), nb::arg("s"), nb::arg("J"))
+      .def("bind", &Kinematics::bind, nb::arg("p_d"), nb::arg("R_d"), nb::arg("xd_dot"), nb::arg("Lambda"),
+           nb::arg("e"), nb::arg("e_dot"), nb::arg("s"), nb::arg("J"))
+      .def("errors_at", &Kinematics::errors_at, nb::arg("k"), nb::arg("q"), nb::arg("v"))
       .def("solve", &Kinematics::solve, nb::arg("b"), nb::arg("out"))
       .def("solve_transpose", &Kinematics::solve_transpose, nb::arg("b"), nb::arg("out"))
       .def("jdot_qdot", &Kinematics::jdot_qdot, nb::arg("q"), nb::arg("v"), nb::arg("out"));
