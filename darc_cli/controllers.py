@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from darc_cli import native
 from darc_cli.config import ControllerConfig
 from darc_cli.reference import DesiredTrajectory
 from darc_cli.robot import Robot
@@ -131,6 +132,20 @@ class Controller:
         self.parameter_names: tuple[str, ...] = ()
         self.theta_min = self.theta_max = np.zeros(0)
         self._held: tuple[int, np.ndarray] | None = None  # (sample, τ) held by __call__ over its period
+        # The same kinematics compiled (FK, J, pose error, J̇q̇ in one call each, darc_cli/native.py);
+        # the Python below is the reference it is tested against.
+        ext = native.module()
+        self._kin = None if ext is None else ext.Kinematics(self.model.saveToString(), self.fid)
+        self._J = np.zeros((6, self.model.nv))
+        self._bound: ControlOutput | None = None  # the outputs the compiled kinematics write into
+
+    def _solve(self, J: np.ndarray, b: np.ndarray, out: np.ndarray, transpose: bool = False) -> np.ndarray:
+        """``J⁻¹ b`` (``J⁻ᵀ b`` with ``transpose``) into ``out``, ``J`` the one :meth:`_errors` just returned."""
+        if self._kin is not None:  # LU of that same J, compiled
+            (self._kin.solve_transpose if transpose else self._kin.solve)(b, out)
+        else:
+            out[:] = np.linalg.solve(J.T if transpose else J, b)
+        return out
 
     def reset(self) -> None:
         """Back to the initial state (subclasses with state extend this)."""
@@ -176,6 +191,12 @@ class Controller:
     def _errors(self, k: int, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Eqs. 2–3 into ``out.e``, ``out.e_dot``, ``out.s`` from the measured state; returns J(q)."""
         model, data, out = self.model, self.data, self.out
+        if self._kin is not None:
+            if self._bound is not out:  # subclasses replace self.out after __init__: bind the one in use
+                self._kin.bind(self._p_d, self._R_d, self._xd_dot, self.Lambda, out.e, out.e_dot, out.s, self._J)
+                self._bound = out
+            self._kin.errors_at(k, q, v)
+            return self._J
         pin.computeJointJacobians(model, data, q)
         oMf = pin.updateFramePlacement(model, data, self.fid)
         J = pin.getFrameJacobian(model, data, self.fid, LWA)
@@ -269,7 +290,7 @@ class PD(Controller):
         if self.gravity:
             g = pin.computeGeneralizedGravity(self.model, self.data, q)
             out.tau += g
-            out.F_a[:] = np.linalg.solve(J.T, g)
+            self._solve(J, g, out.F_a, transpose=True)  # G_x = J⁻ᵀ g
         out.F[:] = out.F_a + out.F_s1
         return out
 
@@ -293,6 +314,7 @@ class ComputedTorque(Controller):
         self.Kp = np.array(config.ct_Kp)
         self.Kd = np.array(config.ct_Kd)
         self._zero = np.zeros(self.model.nv)
+        self._jdqd, self._a = np.zeros(6), np.zeros(self.model.nv)
         # The torque is held over [t_k, t_k+dt): feed the interval's mean reference acceleration
         # (as Y_d and F_nom,d are taken at the hold midpoint, see reference._model_terms).
         a = desired.xd_ddot
@@ -301,14 +323,22 @@ class ComputedTorque(Controller):
     def update(self, k: int, t: float, q: np.ndarray, v: np.ndarray) -> ControlOutput:
         out = self.out
         J = self._errors(k, q, v)
-        pin.forwardKinematics(self.model, self.data, q, v, self._zero)
-        jdqd = pin.getFrameClassicalAcceleration(self.model, self.data, self.fid, LWA).vector
+        jdqd = self._jdot_qdot(q, v)
         x_ddot = self.xd_ddot_mid[k] + self.Kd * out.e_dot + self.Kp * out.e - jdqd
-        a = np.linalg.solve(J, x_ddot)
+        a = self._solve(J, x_ddot, self._a)
         out.tau[:] = pin.rnea(self.model, self.data, q, v, a)
-        out.F[:] = np.linalg.solve(J.T, out.tau)
+        self._solve(J, out.tau, out.F, transpose=True)
         out.F_a[:] = out.F
         return out
+
+
+    def _jdot_qdot(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``J̇ q̇``: the EE classical acceleration at zero joint acceleration."""
+        if self._kin is not None:
+            self._kin.jdot_qdot(q, v, self._jdqd)
+            return self._jdqd
+        pin.forwardKinematics(self.model, self.data, q, v, self._zero)
+        return pin.getFrameClassicalAcceleration(self.model, self.data, self.fid, LWA).vector
 
 
 def build_controller(robot: Robot, desired: DesiredTrajectory, config: ControllerConfig) -> Controller:
