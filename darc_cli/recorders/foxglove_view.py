@@ -54,6 +54,7 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf import descriptor_pb2
 from google.protobuf.descriptor import FileDescriptor
 
+from darc_cli.recorders.mcap import _varint  # the protobuf wire format's varint, written once
 from darc_cli.recorders.rundata import quaternions
 
 __all__ = ["VIEW_TOPICS", "View", "Visual", "schema_data", "urdf_tree", "urdf_visuals", "view_setup"]
@@ -248,13 +249,6 @@ def _path_entity(entity_id: str, points: np.ndarray, rgba: tuple[float, ...], t_
 # --------------------------------------------------------------------------
 
 
-def _varint(n: int) -> bytes:
-    out = bytearray()
-    while True:
-        b, n = n & 0x7F, n >> 7
-        out.append(b | (0x80 if n else 0))
-        if not n:
-            return bytes(out)
 
 
 def _field(number: int, data: bytes) -> bytes:
