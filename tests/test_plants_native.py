@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -46,8 +45,8 @@ def _flat(metrics: dict[str, Any], prefix: str = "") -> dict[str, float]:
             out |= _flat(value, f"{prefix}{key}.")
         elif isinstance(value, list | tuple):
             out |= {f"{prefix}{key}[{i}]": float(x) for i, x in enumerate(value)}
-        else:
-            out[f"{prefix}{key}"] = float(value)
+        else:  # None: a settle time never reached
+            out[f"{prefix}{key}"] = math.nan if value is None else float(value)
     return out
 
 
@@ -58,7 +57,18 @@ def _assert_same_run(py: SimulationResult, nat: SimulationResult) -> None:
     assert np.array_equal(py.trace.saturated, nat.trace.saturated)
     a, b = _flat(py.metrics.to_dict()), _flat(nat.metrics.to_dict())
     assert a.keys() == b.keys()
-    off = {k: (a[k], b[k]) for k in a if not math.isclose(a[k], b[k], rel_tol=1e-9, abs_tol=1e-12)}
+    # Threshold crossings (θ̂ on a bound, within x % from t on) may flip a step where the trajectories
+    # differ by rounding: those metrics agree to a few control steps, the rest to 1e-9 relative.
+    dt, n = py.config.dt, py.trace.steps_done
+    def close(k: str) -> bool:
+        if math.isnan(a[k]) or math.isnan(b[k]):
+            return math.isnan(a[k]) and math.isnan(b[k])
+        if ".parameter_on_bound_share." in f".{k}" or k.startswith("parameter_on_bound_share"):
+            return abs(a[k] - b[k]) <= 3.0 / n
+        if k.startswith("parameter_settle_"):
+            return abs(a[k] - b[k]) <= 3.0 * dt
+        return math.isclose(a[k], b[k], rel_tol=1e-9, abs_tol=1e-12)
+    off = {k: (a[k], b[k]) for k in a if not close(k)}
     assert not off, off
 
 
@@ -157,19 +167,19 @@ def test_version_says_whether_the_native_step_runs() -> None:
 
 
 def test_without_the_extension_darc_runs_the_python_plant_with_a_one_line_notice(tmp_path: Path) -> None:
-    """A checkout whose extension was never built simulates on the Python plant, says so once, records "python"."""
-    root = Path(__file__).resolve().parents[1]
-    shutil.copytree(root / "darc_cli", tmp_path / "darc_cli", ignore=shutil.ignore_patterns("_native*", "__pycache__"))
-    for folder in ("robots", "trajectories", "scenarios"):
-        (tmp_path / folder).symlink_to(root / folder)
-    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    """Where the extension cannot be imported, darc simulates on the Python plant, says so once, records "python"."""
+    # an installed checkout's module cannot be hidden by PYTHONPATH (scikit-build-core's in-place editable
+    # finder resolves darc_cli there first): make its import fail in this process instead
+    script = ("import sys; sys.modules['darc_cli._native'] = None; sys.argv[0] = 'darc'; "
+              "from darc_cli.__main__ import main; main()")
+    env = dict(os.environ)
     env.pop(native.ENV, None)
-    done = subprocess.run([sys.executable, "-m", "darc_cli", "simulate", "--robot", "ur5", "--scenario", "payload",
+    done = subprocess.run([sys.executable, "-c", script, "simulate", "--robot", "ur5", "--scenario", "payload",
                            "--duration", "0.05", "-q", "--no-rrd", "--out", str(tmp_path / "runs")],
-                          capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300, check=False)
+                          capture_output=True, text=True, env=env, timeout=300, check=False)
     assert done.returncode == 0, done.stderr
     notices = [line for line in done.stderr.splitlines() if line.startswith("notice:")]
-    assert notices == ["notice: running the Python plant: the native plant step is not built "
-                       "(`pip install -e .` with a C++ compiler builds it)"]
+    assert len(notices) == 1 and notices[0].startswith("notice: running the Python plant: the native plant step ")
+    assert "pip install -e ." in notices[0]
     (summary,) = (tmp_path / "runs").glob("*/summary.json")
     assert json.loads(summary.read_text())["plant_implementation"] == "python"
