@@ -35,6 +35,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from darc_cli.errors import DarcError
+from darc_cli.outputs import RUN_FILES
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -62,8 +63,6 @@ RobotOpt = Annotated[str, typer.Option("--robot", "-r", help="Robot name (see `d
 UrdfOpt = Annotated[str | None, typer.Option("--urdf", help="Your own URDF instead of a library robot.")]
 EeOpt = Annotated[str | None, typer.Option("--ee-frame", help="End-effector frame name (needed with --urdf).")]
 
-#: A run folder's own files, which only `darc simulate` writes (issue 9 §1: never written over by another command).
-_RUN_FILES = frozenset({"run.mcap", "run.rrd", "summary.json", "config.toml", "trace.npz"})
 #: Default control rate at which `show` samples the reference for its statistics and figure (Hz).
 SHOW_RATE = 1000.0
 #: Singular values of ∫Y_dᵀY_d dt below this fraction of the largest are "not excited at all".
@@ -285,7 +284,7 @@ def _png_target(text: str) -> Path:
     if path.exists() and not path.is_file():
         raise DarcError(f"--png {text} is not a regular file", "give a file name")
     real = path.resolve()
-    if real.name in _RUN_FILES and any((real.parent / marker).is_file() for marker in ("summary.json", "run.mcap")):
+    if real.name in RUN_FILES and any((real.parent / marker).is_file() for marker in ("summary.json", "run.mcap")):
         raise DarcError(f"--png {text} is {real.name} of run folder {real.parent}",
                         "darc never writes over a run's own files; choose another path")
     folder = path.parent
