@@ -61,8 +61,8 @@ def test_dry_run_prints_count_runs_and_time_and_runs_nothing(tmp_path: Path) -> 
 def test_ctrl_c_keeps_finished_rows_and_resume_runs_only_the_missing(tmp_path: Path) -> None:
     """SIGINT mid-campaign: exit 130, finished rows kept; --resume runs the rest and leaves the kept rows alone."""
     spec = tmp_path / "ctrlc.toml"
-    spec.write_text('name = "ctrlc"\nduration = 3.0\nscenario = "disturbance"\n[controller]\nkind = "pd"\n'
-                    "[grid]\nseed = [" + ", ".join(map(str, range(12))) + "]\n")  # long enough to stop mid-way
+    spec.write_text('name = "ctrlc"\nduration = 30.0\nscenario = "disturbance"\n[controller]\nkind = "pd"\n'
+                    "[grid]\nseed = [" + ", ".join(map(str, range(12))) + "]\n")  # ≈ 1 s a run: 12 outlast the 1 s table cadence
     out = tmp_path / "campaign"
     cmd = [sys.executable, "-m", "darc_cli", "campaign", "run", str(spec), "--workers", "1", "--record", "none",
            "--out", str(out), "--quiet"]
@@ -73,7 +73,7 @@ def test_ctrl_c_keeps_finished_rows_and_resume_runs_only_the_missing(tmp_path: P
         path = out / "runs.parquet"
         if path.exists() and pq.read_metadata(path).num_rows >= 2:
             break
-        time.sleep(0.2)
+        time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
