@@ -22,6 +22,7 @@ from darc_cli.plants import Plant, build_plant, true_parameters
 from darc_cli.plants.truth import Sensing
 from darc_cli.reference import DesiredTrajectory, desired_trajectory
 from darc_cli.robot import Robot, check_start
+from darc_cli.window import InputWindow, desired_rows
 
 __all__ = ["Prepared", "SimulationResult", "prepare", "simulate"]
 
@@ -104,6 +105,12 @@ class Prepared:
     @property
     def saturation(self) -> bool:
         return bool(self.plant.saturation)  # type: ignore[attr-defined]
+
+    def inputs(self, k0: int, k1: int) -> InputWindow:
+        """The run's per-step inputs for control steps ``[k0, k1)`` (clipped to the run), in order of
+        increasing ``k0``: what the loop, the recorders and the metrics read window by window."""
+        k0, k1 = max(0, k0), min(k1, self.config.steps())
+        return InputWindow(k0, desired_rows(self.desired, k0, k1), self.theta_true[k0:k1], self.wrench[k0:k1])
 
     def reset(self) -> None:
         """Plant state, actuator and sensor memories, and controller state (θ̂) back to t = 0; every
