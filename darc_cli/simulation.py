@@ -112,6 +112,11 @@ class Prepared:
         k0, k1 = max(0, k0), min(k1, self.config.steps())
         return InputWindow(k0, desired_rows(self.desired, k0, k1), self.theta_true[k0:k1], self.wrench[k0:k1])
 
+    def desired_path(self, every: int = 1) -> np.ndarray:
+        """(m, 3) the desired EE positions ``p_d`` at steps ``0, every, 2·every, …`` (what a 3-D view
+        draws as the path), without the rest of the reference."""
+        return self.desired.p_d[:: max(1, int(every))]
+
     def reset(self) -> None:
         """Plant state, actuator and sensor memories, and controller state (θ̂) back to t = 0; every
         random draw is made once, up front, so nothing else carries over between runs."""
