@@ -49,6 +49,7 @@ __all__ = [
     "information_matrix",
     "predict_convergence",
     "robot_prediction",
+    "settle_time",
     "settle_times",
 ]
 
@@ -335,14 +336,19 @@ def settle_times(t: np.ndarray, rel_error: np.ndarray, tol: float, names: tuple[
     for i, name in enumerate(names):
         outside = np.flatnonzero(rel_error[:, i] > tol)
         if outside.size == 0:
-            start = float(t[0])
+            start: float | None = float(t[0])
         elif outside[-1] + 1 < t.size:
             start = float(t[outside[-1] + 1])
         else:
-            out[name] = None
-            continue
-        out[name] = start if end - start >= min_window else None
+            start = None
+        out[name] = settle_time(start, end, min_window)
     return out
+
+
+def settle_time(start: float | None, end: float, min_window: float) -> float | None:
+    """``start`` (the time from which the error stays within tolerance; None: the last step is outside)
+    when the run goes on for at least ``min_window`` after it, else None."""
+    return start if start is not None and end - start >= min_window else None
 
 
 # --------------------------------------------------------------------------

@@ -60,6 +60,7 @@ class Trace:
     theta_max: np.ndarray = field(default_factory=lambda: np.zeros(0))
     steps_done: int = 0
     stop_reason: str = "completed"
+    k0: int = 0  # the control step of row 0 (a window of a streamed run; 0 for a whole trace)
     #: (steps, width) block behind the controller's fields, laid out as ``ControlOutput.buffer``
     control: np.ndarray | None = field(default=None, repr=False)
 

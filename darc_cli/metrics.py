@@ -17,8 +17,11 @@ from darc_cli.reference import DesiredTrajectory
 from darc_cli.robot import Robot
 from darc_cli.taskspace import LWA, TaskSpaceModel, pose_error
 
-__all__ = ["CONVERGENCE_TOLERANCES", "Metrics", "compute_metrics", "convergence_metrics", "lyapunov",
-           "metrics_from_arrays", "pose_errors", "relative_parameter_errors", "true_errors"]
+__all__ = ["CONVERGENCE_TOLERANCES", "ErrorRows", "Metrics", "Totals", "adapts", "compute_metrics", "convergence_from",
+           "convergence_metrics", "error_rows", "final_parameter_errors", "fk_errors", "last_quarter_start",
+           "lyapunov", "metrics_from_arrays", "metrics_from_totals", "on_bound", "pose_errors",
+           "relative_parameter_errors", "run_duration", "sensing_is_ideal", "settle_window", "torque_rows",
+           "true_errors"]
 
 #: |θᵢ| below this fraction of the bound width counts as zero: the error is then relative to the width.
 NEAR_ZERO = 0.01
@@ -79,21 +82,36 @@ def relative_parameter_errors(theta_hat: np.ndarray, theta_true: np.ndarray, the
     return rel
 
 
-def true_errors(robot: Robot, trace: Trace, desired: DesiredTrajectory) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. 2 pose error ``e`` and twist error ``ė`` of the true state, per step."""
-    n = trace.steps_done
-    if np.array_equal(trace.q[:n], trace.q_meas[:n]) and np.array_equal(trace.v[:n], trace.v_meas[:n]):
-        # ideal sensing: the controller already computed these from this very state, same formula
-        return trace.e[:n].copy(), trace.e_dot[:n].copy()
-    model, data, fid = robot.model, robot.model.createData(), robot.ee_frame_id
+def sensing_is_ideal(q: np.ndarray, q_meas: np.ndarray, v: np.ndarray, v_meas: np.ndarray) -> bool:
+    """Whether these rows were measured exactly (NaN rows of a blown-up state count as measured: a copy is a copy)."""
+    return bool(np.array_equal(q, q_meas, equal_nan=True) and np.array_equal(v, v_meas, equal_nan=True))
+
+
+def fk_errors(robot: Robot, q: np.ndarray, v: np.ndarray, desired: DesiredTrajectory, data: pin.Data | None = None,
+              rates: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 2 ``e`` and ``ė`` of the true rows ``q, v`` against the reference rows ``desired`` (FK per row);
+    ``rates=False`` leaves ``ė`` zero (``e`` is the same bits either way)."""
+    model, fid = robot.model, robot.ee_frame_id
+    data = model.createData() if data is None else data
+    n = len(q)
     e = np.zeros((n, 6))
     e_dot = np.zeros((n, 6))
     for k in range(n):
-        pin.computeJointJacobians(model, data, trace.q[k])
+        pin.computeJointJacobians(model, data, q[k])
         oMf = pin.updateFramePlacement(model, data, fid)
         pose_error(desired.p_d[k], desired.R_d[k], oMf.translation, oMf.rotation, out=e[k])
-        e_dot[k] = desired.xd_dot[k] - pin.getFrameJacobian(model, data, fid, LWA) @ trace.v[k]
+        if rates:
+            e_dot[k] = desired.xd_dot[k] - pin.getFrameJacobian(model, data, fid, LWA) @ v[k]
     return e, e_dot
+
+
+def true_errors(robot: Robot, trace: Trace, desired: DesiredTrajectory) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 2 pose error ``e`` and twist error ``ė`` of the true state, per step."""
+    n = trace.steps_done
+    if sensing_is_ideal(trace.q[:n], trace.q_meas[:n], trace.v[:n], trace.v_meas[:n]):
+        # ideal sensing: the controller already computed these from this very state, same formula
+        return trace.e[:n].copy(), trace.e_dot[:n].copy()
+    return fk_errors(robot, trace.q[:n], trace.v[:n], desired)
 
 
 def lyapunov(
@@ -159,7 +177,36 @@ def metrics_from_arrays(
     tau_arr = np.full((n, 6), np.nan) if tau is None else np.asarray(tau, dtype=float)
     sat = np.zeros(n, dtype=bool) if saturated is None else np.asarray(saturated, dtype=bool)
     duration = float(t[-1] - t[0] + dt) if n > 1 else 0.0
-    return _summarize(e, tau_arr, sat, theta_err, parameter_names, duration, theta_rel, convergence)
+    return metrics_from_totals(Totals.of(e, tau_arr, sat), theta_err, parameter_names, duration, theta_rel,
+                               convergence)
+
+
+def settle_window(n: int, t: np.ndarray) -> float:
+    """How long (s) θ̂ must stay within tolerance before the end of an ``n``-step run for a settle time
+    (``t`` its first two times): ``MIN_WINDOW_S``, or ``MIN_WINDOW_SHARE`` of the run if longer."""
+    dt = float(t[1] - t[0]) if n > 1 else 0.0
+    return max(MIN_WINDOW_S, MIN_WINDOW_SHARE * n * dt)
+
+
+def last_quarter_start(n: int) -> int:
+    """The first step of the last quarter of an ``n``-step run (at least the last step)."""
+    return n - max(1, n // 4)
+
+
+def on_bound(theta_hat: np.ndarray, theta_min: np.ndarray, theta_max: np.ndarray) -> np.ndarray:
+    """(n, p) whether θ̂ᵢ sits on a projection bound at each step."""
+    return (theta_hat <= np.asarray(theta_min)[None, :]) | (theta_hat >= np.asarray(theta_max)[None, :])
+
+
+def convergence_from(settle: dict[float, dict[str, float | None]], last_quarter: np.ndarray,
+                     on_share: np.ndarray, names: tuple[str, ...]) -> dict[str, dict[str, float | None]]:
+    """The convergence metrics' dict from their reduced values: settle times per tolerance, the last
+    quarter's mean relative error and the share of steps on a bound, per parameter."""
+    out: dict[str, dict[str, float | None]] = {
+        f"parameter_settle_{round(100 * tol)}pct_s": settle[tol] for tol in CONVERGENCE_TOLERANCES}
+    out["parameter_error_last_quarter"] = {name: float(x) for name, x in zip(names, last_quarter, strict=True)}
+    out["parameter_on_bound_share"] = {name: float(x) for name, x in zip(names, on_share, strict=True)}
+    return out
 
 
 def convergence_metrics(
@@ -185,57 +232,120 @@ def convergence_metrics(
         return {k: {} for k in ("parameter_settle_2pct_s", "parameter_settle_5pct_s", "parameter_settle_10pct_s",
                                 "parameter_error_last_quarter", "parameter_on_bound_share")}
     rel = relative_parameter_errors(theta_hat, theta_true, theta_min, theta_max)
-    dt = float(t[1] - t[0]) if n > 1 else 0.0
-    window = max(MIN_WINDOW_S, MIN_WINDOW_SHARE * n * dt)
-    out: dict[str, dict[str, float | None]] = {
-        f"parameter_settle_{round(100 * tol)}pct_s": settle_times(t, rel, tol, names, window)
-        for tol in CONVERGENCE_TOLERANCES
-    }
-    last = rel[n - max(1, n // 4):]
-    out["parameter_error_last_quarter"] = {name: float(x) for name, x in zip(names, last.mean(axis=0), strict=True)}
-    on = (theta_hat <= np.asarray(theta_min)[None, :]) | (theta_hat >= np.asarray(theta_max)[None, :])
-    out["parameter_on_bound_share"] = {name: float(x) for name, x in zip(names, on.mean(axis=0), strict=True)}
-    return out
+    window = settle_window(n, t)
+    settle = {tol: settle_times(t, rel, tol, names, window) for tol in CONVERGENCE_TOLERANCES}
+    last = rel[last_quarter_start(n):]
+    return convergence_from(settle, last.mean(axis=0), on_bound(theta_hat, theta_min, theta_max).mean(axis=0), names)
+
+
+def run_duration(n: int, t: np.ndarray) -> float:
+    """A trace's duration (s): ``n`` control periods (``t`` its first two times), 0 for fewer than two steps."""
+    return float(n * (t[1] - t[0])) if n > 1 else 0.0
+
+
+def final_parameter_errors(theta_hat: np.ndarray, theta_true: np.ndarray, theta_min: np.ndarray,
+                           theta_max: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``|θ̂ − θ|`` and its relative form (:func:`relative_parameter_errors`) at the last step (empty without θ̂)."""
+    if not theta_hat.size:
+        return np.zeros(0), np.zeros(0)
+    return np.abs(theta_hat - theta_true), relative_parameter_errors(theta_hat, theta_true, theta_min, theta_max)
 
 
 def compute_metrics(robot: Robot, trace: Trace, desired: DesiredTrajectory) -> Metrics:
     """The metrics of a run's trace (true state against the reference, DESIGN.md §6)."""
     n = trace.steps_done
     if n == 0:
-        return _summarize(np.zeros((0, 6)), np.zeros((0, 6)), np.zeros(0, dtype=bool), np.zeros(0), (), 0.0)
+        return metrics_from_totals(Totals.of(np.zeros((0, 6)), np.zeros((0, 6)), np.zeros(0, dtype=bool)),
+                                   np.zeros(0), (), 0.0)
     e, _ = true_errors(robot, trace, desired)
-    theta_err = np.abs(trace.theta_hat[n - 1] - trace.theta_true[n - 1]) if trace.theta_hat.shape[1] else np.zeros(0)
-    theta_rel = (relative_parameter_errors(trace.theta_hat[n - 1], trace.theta_true[n - 1], trace.theta_min,
-                                           trace.theta_max) if theta_err.size else np.zeros(0))
-    duration = float(n * (trace.t[1] - trace.t[0])) if n > 1 else 0.0
-    return _summarize(e, trace.tau[:n], trace.saturated[:n], theta_err, trace.parameter_names, duration, theta_rel,
-                      _adaptive_convergence(trace, n))
+    theta_err, theta_rel = final_parameter_errors(trace.theta_hat[n - 1], trace.theta_true[n - 1], trace.theta_min,
+                                                  trace.theta_max)
+    return metrics_from_totals(Totals.of(e, trace.tau[:n], trace.saturated[:n]), theta_err, trace.parameter_names,
+                               run_duration(n, trace.t), theta_rel, _adaptive_convergence(trace, n))
 
 
-def _summarize(e: np.ndarray, tau: np.ndarray, saturated: np.ndarray, theta_err: np.ndarray,
-               names: tuple[str, ...], duration: float, theta_rel: np.ndarray | None = None,
-               convergence: dict[str, dict[str, float | None]] | None = None) -> Metrics:
-    n = len(e)
+@dataclass(frozen=True)
+class ErrorRows:
+    """Per-step terms of the error metrics (mm, mrad), of any rows of ``e``: everything the §6
+    reductions read. ``p2, r2`` are ``|e_p|², |e_r|²`` (the RMS's 1-D means)."""
+
+    p2: np.ndarray  # (m,)
+    r2: np.ndarray  # (m,)
+    pos2: np.ndarray  # (m, 3) e_p² per axis
+    abs_pos: np.ndarray  # (m, 3)
+    norm: np.ndarray  # (m,) |e_p|
+    rot_norm: np.ndarray  # (m,) |e_r|
+
+
+def error_rows(e: np.ndarray) -> ErrorRows:
+    """The per-step terms of rows ``e`` (m, 6) of Eq. 2's pose error (m, rad)."""
+    pos = e[:, :3] * 1e3
+    rot = e[:, 3:] * 1e3
+    norm = np.linalg.norm(pos, axis=1)
+    return ErrorRows(norm**2, np.sum(rot**2, axis=1), pos**2, np.abs(pos), norm, np.linalg.norm(rot, axis=1))
+
+
+def torque_rows(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(|τ|², τ²)`` per step of rows ``tau`` (m, 6): the torque RMS's 1-D and per-joint terms."""
+    tau2 = tau**2
+    return np.sum(tau2, axis=1), tau2
+
+
+@dataclass(frozen=True)
+class Totals:
+    """The reduced values the run metrics are made of (sums as NumPy's ``np.mean`` computes them:
+    pairwise over the whole length for the 1-D series, row by row along axis 0 for the others)."""
+
+    n: int
+    p2_sum: float
+    r2_sum: float
+    t2_sum: float
+    pos2_sum: np.ndarray  # (3,)
+    tau2_sum: np.ndarray  # (6,)
+    norm_max: float
+    rot_max: float
+    abs_pos_max: np.ndarray  # (3,)
+    norm_final: float
+    abs_pos_final: np.ndarray  # (3,)
+    saturated: int  # steps
+
+    @classmethod
+    def of(cls, e: np.ndarray, tau: np.ndarray, saturated: np.ndarray) -> Totals:
+        """The totals of whole arrays ``e`` (n, 6), ``tau`` (n, 6), ``saturated`` (n,)."""
+        n = len(e)
+        if n == 0:
+            return cls(0, np.nan, np.nan, np.nan, np.full(3, np.nan), np.full(6, np.nan), np.nan, np.nan,
+                       np.full(3, np.nan), np.nan, np.full(3, np.nan), 0)
+        rows = error_rows(e)
+        t2, tau2 = torque_rows(tau)
+        return cls(n, np.add.reduce(rows.p2), np.add.reduce(rows.r2), np.add.reduce(t2),
+                   np.add.reduce(rows.pos2, axis=0), np.add.reduce(tau2, axis=0), rows.norm.max(),
+                   rows.rot_norm.max(), rows.abs_pos.max(axis=0), rows.norm[-1], rows.abs_pos[-1],
+                   int(np.count_nonzero(saturated)))
+
+
+def metrics_from_totals(totals: Totals, theta_err: np.ndarray, names: tuple[str, ...], duration: float,
+                        theta_rel: np.ndarray | None = None,
+                        convergence: dict[str, dict[str, float | None]] | None = None) -> Metrics:
+    """:class:`Metrics` from a run's :class:`Totals` and its final parameter errors (DESIGN.md §6)."""
+    n = totals.n
     if n == 0:
         nan3 = (float("nan"),) * 3
         return Metrics(float("nan"), float("nan"), float("nan"), nan3, nan3, nan3, float("nan"), float("nan"),
                        float("nan"), (float("nan"),) * 6, 0.0, {}, float("nan"), 0, 0.0)
-    pos = e[:, :3] * 1e3
-    rot = e[:, 3:] * 1e3
-    norm = np.linalg.norm(pos, axis=1)
     theta_rel = np.zeros(0) if theta_rel is None else theta_rel
     return Metrics(
-        position_rms_mm=float(np.sqrt(np.mean(norm**2))),
-        position_max_mm=float(norm.max()),
-        position_final_mm=float(norm[-1]),
-        position_rms_axis_mm=tuple(float(x) for x in np.sqrt(np.mean(pos**2, axis=0))),  # type: ignore[arg-type]
-        position_max_axis_mm=tuple(float(x) for x in np.abs(pos).max(axis=0)),  # type: ignore[arg-type]
-        position_final_axis_mm=tuple(float(x) for x in np.abs(pos[-1])),  # type: ignore[arg-type]
-        rotation_rms_mrad=float(np.sqrt(np.mean(np.sum(rot**2, axis=1)))),
-        rotation_max_mrad=float(np.linalg.norm(rot, axis=1).max()),
-        torque_rms=float(np.sqrt(np.mean(np.sum(tau**2, axis=1)))),
-        torque_rms_joint=tuple(float(x) for x in np.sqrt(np.mean(tau**2, axis=0))),
-        saturation_fraction=float(np.mean(saturated)),
+        position_rms_mm=float(np.sqrt(totals.p2_sum / n)),
+        position_max_mm=float(totals.norm_max),
+        position_final_mm=float(totals.norm_final),
+        position_rms_axis_mm=tuple(float(x) for x in np.sqrt(totals.pos2_sum / n)),  # type: ignore[arg-type]
+        position_max_axis_mm=tuple(float(x) for x in totals.abs_pos_max),  # type: ignore[arg-type]
+        position_final_axis_mm=tuple(float(x) for x in totals.abs_pos_final),  # type: ignore[arg-type]
+        rotation_rms_mrad=float(np.sqrt(totals.r2_sum / n)),
+        rotation_max_mrad=float(totals.rot_max),
+        torque_rms=float(np.sqrt(totals.t2_sum / n)),
+        torque_rms_joint=tuple(float(x) for x in np.sqrt(totals.tau2_sum / n)),
+        saturation_fraction=totals.saturated / n,
         parameter_error={name: float(x) for name, x in zip(names, theta_err, strict=True)},
         parameter_error_norm=float(np.linalg.norm(theta_err)),
         steps=n,
@@ -246,9 +356,14 @@ def _summarize(e: np.ndarray, tau: np.ndarray, saturated: np.ndarray, theta_err:
     )
 
 
+def adapts(theta_hat: np.ndarray) -> bool:
+    """Whether θ̂ changed during the run (False without θ̂ or with Γ = 0: no convergence metrics)."""
+    return bool(theta_hat.shape[1]) and not np.all(theta_hat == theta_hat[0])
+
+
 def _adaptive_convergence(trace: Trace, n: int) -> dict[str, dict[str, float | None]]:
     """:func:`convergence_metrics` for a controller that adapts (empty for one without θ̂ or with Γ = 0)."""
-    if not trace.theta_hat.shape[1] or np.all(trace.theta_hat[:n] == trace.theta_hat[0]):
+    if not adapts(trace.theta_hat[:n]):
         return {}
     return convergence_metrics(trace.t[:n], trace.theta_hat[:n], trace.theta_true[:n], trace.theta_min,
                                trace.theta_max, trace.parameter_names)
