@@ -93,7 +93,7 @@ def pairwise_sum(table: _Table, lo: int, hi: int) -> np.ndarray:
     """(width,) ``np.add.reduce(x[lo:hi, j])`` of each column ``j``, bit for bit, read back by
     NumPy's own pairwise tree (subtrees up to :data:`LEAF_BYTES` summed by NumPy on a copy)."""
     n = hi - lo
-    if 8 * n <= LEAF_BYTES:
+    if n <= 128 or 8 * table.width * n <= LEAF_BYTES:  # NumPy's own leaves are at most 128
         return np.add.reduce(np.ascontiguousarray(table.read(lo, hi).T), axis=1)
     half = n // 2
     half -= half % 8
