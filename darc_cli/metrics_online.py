@@ -64,9 +64,13 @@ class _Table:
         self._file = tempfile.TemporaryFile(prefix="darc-metrics-", dir=directory, buffering=0)
 
     def append(self, block: np.ndarray) -> None:
+        """Rows after the last counted one: written at their offset, so an append cut short (Ctrl-C)
+        and made again overwrites what it left."""
         data = memoryview(np.ascontiguousarray(block, dtype=np.float64)).cast("B")
-        while data:  # a raw write may be partial
-            data = data[self._file.write(data):]
+        at = 8 * self.width * self.rows
+        while data:  # a write may be partial
+            done = os.pwrite(self._file.fileno(), data, at)
+            data, at = data[done:], at + done
         self.rows += len(block)
 
     def read(self, lo: int, hi: int) -> np.ndarray:
@@ -194,11 +198,22 @@ class MetricsAccumulator:
         a, b = self.n - trace.k0, rows
         if a >= b:
             return
+        saved = self._save()
         try:
             self._add(trace, window, a, b)
-        except BaseException:
-            self.close()
+        except BaseException:  # Ctrl-C included: as if this call never happened, so it may be made again
+            self._restore(saved)
             raise
+
+    def _save(self) -> list[tuple[object, dict[str, object]]]:
+        objects: list[object] = [self, *self._streams.values(), *self._tables]
+        return [(o, {k: v.copy() if isinstance(v, np.ndarray | dict | list) else v for k, v in vars(o).items()})
+                for o in objects]
+
+    @staticmethod
+    def _restore(saved: list[tuple[object, dict[str, object]]]) -> None:
+        for o, state in saved:
+            vars(o).update(state)
 
     def _add(self, trace: Trace, window: InputWindow, a: int, b: int) -> None:
         t = trace.t[a:b]
@@ -228,10 +243,7 @@ class MetricsAccumulator:
                 raise ValueError(f"ideal_sensing, but the measured state differs from the true one in steps "
                                  f"{trace.k0 + a} … {trace.k0 + b - 1}")
             self._measured_true = False
-            dropped = self._streams.pop("controller", None)
-            if dropped is not None:
-                self._tables.remove(dropped.table)
-                dropped.table.close()
+            self._streams.pop("controller", None)  # its table stays open until close(): this call may be undone
         if self._measured_true:
             self._stream("controller").add(trace.e[a:b])
         if not self.ideal_sensing:
@@ -276,13 +288,6 @@ class MetricsAccumulator:
 
     def result(self) -> Metrics:
         """The metrics of the steps added so far (the scratch file stays: more steps may follow)."""
-        try:
-            return self._result()
-        except BaseException:
-            self.close()
-            raise
-
-    def _result(self) -> Metrics:
         n = self.n
         if n == 0:
             return metrics_from_totals(Totals.of(np.zeros((0, 6)), np.zeros((0, 6)), np.zeros(0, dtype=bool)),
@@ -321,6 +326,13 @@ class MetricsAccumulator:
     def scratch_bytes(self) -> int:
         """Bytes in the scratch file(s) so far."""
         return sum(table.bytes for table in self._tables)
+
+    @property
+    def scratch_bytes_per_step(self) -> int:
+        """What the scratch file grows by per step (for a disk-space check before the run): |e_p|², |e_r|²
+        and |τ|², the relative θ errors unless ``adapting=False``, and FK's e twice while the measured
+        state has equalled the true one (non-ideal sensing: normally the first window only)."""
+        return 8 * (3 + (0 if self._promised_constant else len(self.names)))
 
     def close(self) -> None:
         """Release the scratch file (idempotent)."""

@@ -283,18 +283,49 @@ def test_memory_is_flat_and_the_scratch_file_grows_then_goes(tmp_path: Path) -> 
 
 
 def test_scratch_file_goes_on_error_too(tmp_path: Path) -> None:
-    """An add that fails (ideal_sensing claimed, measured state differs) releases the scratch file."""
+    """A failing add (ideal_sensing claimed, measured state differs) inside ``with`` releases the scratch file."""
     rng = np.random.default_rng(7)
     tr = synthetic_trace(100, 2, rng)
     tr.q_meas[50] += 1e-3
-    acc = MetricsAccumulator(None, tr.parameter_names, tr.theta_min, tr.theta_max,  # type: ignore[arg-type]
-                             rate=1000.0, steps=100, ideal_sensing=True, scratch_dir=tmp_path)
     empty = synthetic_desired()
-    acc.add(trace_window(tr, 0, 40), InputWindow(0, empty, tr.theta_true[:40], tr.d[:40]), 40)
-    assert _open_in(tmp_path)
-    with pytest.raises(ValueError, match="measured state differs"):
+    with pytest.raises(ValueError, match="measured state differs"), MetricsAccumulator(
+            None, tr.parameter_names, tr.theta_min, tr.theta_max,  # type: ignore[arg-type]
+            rate=1000.0, steps=100, ideal_sensing=True, scratch_dir=tmp_path) as acc:
+        acc.add(trace_window(tr, 0, 40), InputWindow(0, empty, tr.theta_true[:40], tr.d[:40]), 40)
+        assert _open_in(tmp_path)
         acc.add(trace_window(tr, 40, 100), InputWindow(40, empty, tr.theta_true[40:], tr.d[40:]), 60)
     assert _open_in(tmp_path) == []
+
+
+@pytest.mark.parametrize(("name", "where"), [("identification-noisy", "fk_errors"),
+                                             ("identification-noisy", "relative_parameter_errors"),
+                                             ("pick-place", "torque_rows"), ("pick-place", "on_bound")])
+def test_an_add_interrupted_by_ctrl_c_can_be_made_again(name: str, where: str,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ctrl-C inside add() leaves the accumulator as before the call: handing the window again gives the bits."""
+    result = run(**SCENARIOS[name])
+    trace, desired = result.trace, result.desired
+    n = trace.steps_done
+    original = getattr(metrics_online, where)
+    calls = {"n": 0}
+
+    def interrupted(*args: Any, **kwargs: Any) -> Any:
+        calls["n"] += 1
+        if calls["n"] == 3:  # the third window, after the tables exist and the first write
+            raise KeyboardInterrupt
+        return original(*args, **kwargs)
+    monkeypatch.setattr(metrics_online, where, interrupted)
+    with accumulator(result, trace) as acc:
+        for k in range(0, n, 333):
+            k1 = min(n, k + 333)
+            try:
+                acc.add(trace_window(trace, k, k1), input_window(trace, desired, k, k1), k1 - k)
+            except KeyboardInterrupt:
+                acc.add(trace_window(trace, k, k1), input_window(trace, desired, k, k1), k1 - k)
+        got = acc.result().to_dict()
+    assert calls["n"] > 3  # the interruption happened, and the run went on
+    reference = result.metrics.to_dict()
+    assert [key for key in reference if not same(got[key], reference[key])] == []
 
 
 def test_windows_must_be_contiguous_and_inside_the_run() -> None:
