@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from darc_cli import metrics_online
+from darc_cli.config import shipped_scenarios
 from darc_cli.loop import Trace
 from darc_cli.metrics import compute_metrics
 from darc_cli.metrics_online import MetricsAccumulator, _Table, pairwise_sum
@@ -36,6 +37,10 @@ SCENARIOS: dict[str, dict[str, Any]] = {
     "computed-torque": {"scenario": "nominal", "duration": 1.0, "controller": {"kind": "computed-torque"}},
     "nonlinear-gamma0": {"scenario": "payload", "duration": 1.0,
                          "controller": {"kind": "nonlinear", "gamma": GAMMA0}},
+    "mujoco-noisy": {"scenario": "payload+disturbance", "duration": 1.0, "plant": {"engine": "mujoco"}},
+    # the rest of the shipped scenarios, short
+    **{name: {"scenario": name, "duration": 1.0}
+       for name in ("nominal", "convergence", "identification-not-in-span", "payload+disturbance")},
 }
 
 
@@ -120,6 +125,7 @@ def test_scenarios_cover_every_path() -> None:
     assert results["stop-threshold"].trace.stop_reason.startswith("diverged: position")
     assert not np.isfinite(results["blow-up"].trace.q).all()
     assert results["pick-place"].trace.theta_true[0, 0] != results["pick-place"].trace.theta_true[-1, 0]
+    assert {cfg["scenario"] for cfg in SCENARIOS.values()} == set(shipped_scenarios())
 
 
 def synthetic_trace(n: int, p: int, rng: np.random.Generator, adapting: bool = True) -> Trace:
