@@ -50,3 +50,11 @@ def test_recorder_benchmark_reports_every_variant_and_the_targets() -> None:
     assert sizes["loop"] == 0 and sizes["mcap"] > 0 and sizes["rrd"] > 0
     assert sizes["both"] >= max(sizes["mcap"], sizes["rrd"])
     assert re.search(r"^targets: both ≤ 30% of the loop: (met|MISSED)", out, re.MULTILINE)
+
+
+def test_metrics_online_benchmark_reports_both_sensings_and_the_same_bits() -> None:
+    out = _run("metrics_online.py", "--duration", "0.5", "--block", "97")
+    for case in ("ideal", "measured"):
+        row = re.search(rf"^{case} .*?\s([\d.]+)\s+([\d.]+)\s+([\d.]+)\s+[\d.]+\s+[\d.]+\s+(\d+) (True|False)$", out,
+                        re.MULTILINE)
+        assert row and float(row[1]) > 0 and float(row[2]) > 0 and row[5] == "True", out
