@@ -153,7 +153,9 @@ class MetricsAccumulator:
     ``ideal_sensing`` is the plant's: then the controller's ``e`` is the true error; else ``e`` is
     recomputed by FK from the true ``q`` per row (and the controller's kept as well while the rows
     show measured = true, as compute_metrics decides from the data). ``adapting=False`` promises
-    θ̂ stays at θ̂(0) (no θ̂, or Γ = 0): the relative errors are then not stored.
+    θ̂ stays at θ̂(0) (no θ̂, or Γ = 0): the relative errors are then not stored. ``rate, steps``
+    are the run's plan (no window may pass ``steps``); the times themselves are read from the trace,
+    as compute_metrics reads them. Use it as a context manager, or call :meth:`close`.
     """
 
     def __init__(self, robot: Robot, parameter_names: tuple[str, ...], theta_min: np.ndarray,

@@ -18,6 +18,7 @@ from darc_cli.loop import Trace
 from darc_cli.metrics import compute_metrics
 from darc_cli.metrics_online import MetricsAccumulator, _Table, pairwise_sum
 from darc_cli.reference import DesiredTrajectory
+from darc_cli.robot import Robot
 from darc_cli.simulation import SimulationResult
 from darc_cli.window import InputWindow, desired_rows
 from tests.sims import run
@@ -34,6 +35,7 @@ SCENARIOS: dict[str, dict[str, Any]] = {
     "blow-up": {"scenario": "payload", "duration": 1.0, "plant": {"saturation": False},
                 "controller": {"kind": "pd", "K": [1e9] * 6}},
     "pd": {"scenario": "payload", "duration": 1.0, "controller": {"kind": "pd"}},
+    "saturating": {"scenario": "unmodelled", "duration": 1.0, "plant": {"initial_offset": [0.02, 0, 0, 0, 0, 0]}},
     "computed-torque": {"scenario": "nominal", "duration": 1.0, "controller": {"kind": "computed-torque"}},
     "nonlinear-gamma0": {"scenario": "payload", "duration": 1.0,
                          "controller": {"kind": "nonlinear", "gamma": GAMMA0}},
@@ -115,13 +117,15 @@ def test_random_windows_and_stops_give_compute_metrics_bits(name: str) -> None:
 
 
 def test_scenarios_cover_every_path() -> None:
-    """The scenarios above cover ideal and measured sensing, adaptation, Γ = 0, no θ̂, early stops and NaN."""
+    """The scenarios above cover ideal and measured sensing, adaptation, Γ = 0, no θ̂, saturation, early stops
+    and a state that blew up."""
     results = {name: run(**cfg) for name, cfg in SCENARIOS.items()}
     assert not np.array_equal(results["disturbance-noisy"].trace.v, results["disturbance-noisy"].trace.v_meas)
     assert not np.array_equal(results["unmodelled"].trace.q, results["unmodelled"].trace.q_meas)
     assert results["identification"].metrics.parameter_settle_10pct_s
     assert not results["nonlinear-gamma0"].metrics.parameter_settle_10pct_s
     assert results["pd"].trace.parameter_names == ()
+    assert 0 < results["saturating"].metrics.saturation_fraction < 1
     assert results["stop-threshold"].trace.stop_reason.startswith("diverged: position")
     assert not np.isfinite(results["blow-up"].trace.q).all()
     assert results["pick-place"].trace.theta_true[0, 0] != results["pick-place"].trace.theta_true[-1, 0]
@@ -155,6 +159,11 @@ def synthetic_desired() -> DesiredTrajectory:
     return desired_rows(run(**SCENARIOS["payload"]).desired, 0, 0)
 
 
+def ur5() -> Robot:
+    """The robot of the cached payload run (synthetic traces with ideal sensing never need its FK)."""
+    return run(**SCENARIOS["payload"]).robot
+
+
 @pytest.mark.parametrize("p", [1, 2, 7])
 def test_synthetic_long_runs_with_small_leaves(p: int, monkeypatch: pytest.MonkeyPatch) -> None:
     """Long synthetic runs (p = 1: NumPy's pairwise column; p ≥ 2: row by row), read back by many leaves."""
@@ -164,8 +173,8 @@ def test_synthetic_long_runs_with_small_leaves(p: int, monkeypatch: pytest.Monke
     tr = synthetic_trace(n, p, rng)
     empty = synthetic_desired()
     for stop in (n, 20000, 7777, 129, 1):
-        reference = compute_metrics(None, replace(tr, steps_done=stop), empty).to_dict()  # type: ignore[arg-type]
-        acc = MetricsAccumulator(None, tr.parameter_names, tr.theta_min, tr.theta_max,  # type: ignore[arg-type]
+        reference = compute_metrics(ur5(), replace(tr, steps_done=stop), empty).to_dict()
+        acc = MetricsAccumulator(ur5(), tr.parameter_names, tr.theta_min, tr.theta_max,
                                  rate=1000.0, steps=n, ideal_sensing=True)
         with acc:
             k = 0
@@ -265,7 +274,7 @@ def test_memory_is_flat_and_the_scratch_file_grows_then_goes(tmp_path: Path) -> 
     p, block, windows = 4, 1000, 300
     source = synthetic_trace(block, p, rng)
     empty = synthetic_desired()
-    acc = MetricsAccumulator(None, source.parameter_names, source.theta_min, source.theta_max,  # type: ignore[arg-type]
+    acc = MetricsAccumulator(ur5(), source.parameter_names, source.theta_min, source.theta_max,
                              rate=1000.0, steps=block * windows, ideal_sensing=True, scratch_dir=tmp_path)
     window = trace_window(source, 0, block)
     tracemalloc.start()
@@ -295,7 +304,7 @@ def test_scratch_file_goes_on_error_too(tmp_path: Path) -> None:
     tr.q_meas[50] += 1e-3
     empty = synthetic_desired()
     with pytest.raises(ValueError, match="measured state differs"), MetricsAccumulator(
-            None, tr.parameter_names, tr.theta_min, tr.theta_max,  # type: ignore[arg-type]
+            ur5(), tr.parameter_names, tr.theta_min, tr.theta_max,
             rate=1000.0, steps=100, ideal_sensing=True, scratch_dir=tmp_path) as acc:
         acc.add(trace_window(tr, 0, 40), InputWindow(0, empty, tr.theta_true[:40], tr.d[:40]), 40)
         assert _open_in(tmp_path)
@@ -341,7 +350,7 @@ def test_windows_must_be_contiguous_and_inside_the_run() -> None:
     empty = synthetic_desired()
 
     def fresh(**kw: Any) -> MetricsAccumulator:
-        return MetricsAccumulator(None, tr.parameter_names, tr.theta_min, tr.theta_max,  # type: ignore[arg-type]
+        return MetricsAccumulator(ur5(), tr.parameter_names, tr.theta_min, tr.theta_max,
                                   rate=1000.0, steps=100, ideal_sensing=True, **kw)
     with fresh() as acc, pytest.raises(ValueError, match="never added"):
         acc.add(trace_window(tr, 10, 20), InputWindow(10, empty, tr.theta_true[10:20], tr.d[10:20]), 10)
@@ -358,19 +367,19 @@ def test_promised_constant_theta_stores_no_relative_errors() -> None:
     rng = np.random.default_rng(9)
     tr = synthetic_trace(500, 3, rng, adapting=False)
     empty = synthetic_desired()
-    with MetricsAccumulator(None, tr.parameter_names, tr.theta_min, tr.theta_max,  # type: ignore[arg-type]
+    with MetricsAccumulator(ur5(), tr.parameter_names, tr.theta_min, tr.theta_max,
                             rate=1000.0, steps=500, ideal_sensing=True, adapting=False) as acc:
         acc.add(trace_window(tr, 0, 500), InputWindow(0, empty, tr.theta_true, tr.d), 500)
         assert acc.scratch_bytes == 24 * 500
         got = acc.result().to_dict()
-    reference = compute_metrics(None, tr, empty).to_dict()  # type: ignore[arg-type]
+    reference = compute_metrics(ur5(), tr, empty).to_dict()
     assert [key for key in reference if not same(got[key], reference[key])] == []
 
 
 def test_no_steps_gives_the_empty_metrics() -> None:
     """An accumulator fed nothing gives compute_metrics' result for a run of 0 steps."""
     tr = synthetic_trace(10, 2, np.random.default_rng(10))
-    with MetricsAccumulator(None, tr.parameter_names, tr.theta_min, tr.theta_max,  # type: ignore[arg-type]
+    with MetricsAccumulator(ur5(), tr.parameter_names, tr.theta_min, tr.theta_max,
                             rate=1000.0, steps=10, ideal_sensing=True) as acc:
         got = acc.result().to_dict()
-    assert same(got, compute_metrics(None, replace(tr, steps_done=0), synthetic_desired()).to_dict())  # type: ignore[arg-type]
+    assert same(got, compute_metrics(ur5(), replace(tr, steps_done=0), synthetic_desired()).to_dict())
