@@ -34,24 +34,30 @@ GOLDEN: dict[str, Any] = json.loads(golden.GOLDEN.read_text(encoding="utf-8"))
 CASES = sorted(GOLDEN["cases"])
 
 
-@pytest.fixture(scope="module")
-def recomputed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """Every case recomputed now, by the script, in a process of its own."""
-    shifted = [f"{k} {GOLDEN['generated_with'][k]} → {v}" for k, v in golden.environment().items()
+def _skip_unless_golden_libraries() -> None:
+    shifted = [f"{k} {GOLDEN['generated_with'].get(k)} → {v}" for k, v in golden.environment().items()
                if GOLDEN["generated_with"].get(k) != v]
     if shifted:  # the bits belong to the libraries that made them: regenerate after an upgrade
         pytest.skip("golden made with other library versions: " + ", ".join(shifted))
+
+
+def _skip_unless_golden_plant(case: str, now: dict[str, Any]) -> None:
+    if GOLDEN["cases"][case]["plant_implementation"] == "native" and now["plant_implementation"] != "native":
+        # the Python plant agrees to ≈ 1e-12, not to the bit
+        pytest.skip(f"golden made with the compiled plant step, which did not run here ({case}): "
+                    "build darc_cli._native (pip install -e .)")
+
+
+@pytest.fixture(scope="module")
+def recomputed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """Every case recomputed now, by the script, in a process of its own."""
+    _skip_unless_golden_libraries()
     out = tmp_path_factory.mktemp("golden") / "recomputed.json"
     env = {k: v for k, v in os.environ.items() if k != "DARC_NATIVE"}  # the default: the compiled step
     done = subprocess.run([sys.executable, str(SCRIPT), "--out", str(out)], env=env, capture_output=True,
                           text=True, timeout=600)
     assert done.returncode == 0, f"make_golden.py failed:\n{done.stderr[-3000:]}"
     now = json.loads(out.read_text(encoding="utf-8"))
-    fallen = [name for name, c in GOLDEN["cases"].items()
-              if c["plant_implementation"] == "native" and now["cases"][name]["plant_implementation"] != "native"]
-    if fallen:  # the Python plant agrees to ≈ 1e-12, not to the bit
-        pytest.skip(f"golden made with the compiled plant step, which did not run here ({', '.join(fallen)}): "
-                    "build darc_cli._native (pip install -e .)")
     return now
 
 
@@ -70,6 +76,7 @@ def test_cases_cover_every_shipped_scenario_and_controller() -> None:
 def test_run_matches_golden(case: str, recomputed: dict[str, Any]) -> None:
     """A case's summary (status, steps, stop reason, every metric's bits) and run.mcap match the golden."""
     expected, actual = GOLDEN["cases"][case], recomputed["cases"][case]
+    _skip_unless_golden_plant(case, actual)
     first = golden.first_difference({k: v for k, v in expected.items() if k != "mcap"},
                                     {k: v for k, v in actual.items() if k != "mcap"})
     assert first is None, f"{case}: summary differs at {first}"
@@ -78,6 +85,24 @@ def test_run_matches_golden(case: str, recomputed: dict[str, Any]) -> None:
     first = golden.first_difference({k: v for k, v in expected["mcap"].items() if k != "channels"},
                                     {k: v for k, v in actual["mcap"].items() if k != "channels"}, "run.mcap ")
     assert first is None, f"{case}: {first}"
+
+
+def test_darc_simulate_writes_the_golden_run(tmp_path: Path) -> None:
+    """``darc simulate`` itself (the console command, --no-rrd) writes one golden case's run bit for bit."""
+    case = "ur5-payload-pd"
+    _skip_unless_golden_libraries()
+    expected = GOLDEN["cases"][case]
+    o = expected["overrides"]
+    env = {k: v for k, v in os.environ.items() if k != "DARC_NATIVE"} | {"DARC_CACHE_DIR": "off"}
+    done = subprocess.run([sys.executable, "-m", "darc_cli", "simulate", "-r", o["robot"], "-s", o["scenario"],
+                           "-c", o["controller"]["kind"], "--duration", str(o["duration"]), "--no-rrd", "-q",
+                           "--out", str(tmp_path)], env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    (folder,) = tmp_path.iterdir()
+    actual = golden.fingerprint_folder(folder, o)
+    _skip_unless_golden_plant(case, actual)
+    first = golden.first_difference(expected, actual)
+    assert first is None, f"darc simulate, {case}: {first}"
 
 
 def test_first_difference_names_the_path_and_both_values() -> None:

@@ -150,13 +150,18 @@ def run_case(overrides: dict[str, Any], root: Path) -> dict[str, Any]:
     cfg, robot = resolve_config(None, overrides)
     recorders: list[Any] = [McapRecorder()]  # the CLI's defaults: decimate 1, 3-D view at 100 Hz
     record = record_run(prepare(cfg, robot), recorders, root=root)
-    summary = json.loads((record.folder / "summary.json").read_text(encoding="utf-8"))
+    return fingerprint_folder(record.folder, overrides)
+
+
+def fingerprint_folder(folder: Path, overrides: dict[str, Any]) -> dict[str, Any]:
+    """The fingerprint of a run folder (summary.json, config.toml, run.mcap) made with ``overrides``."""
+    summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
     return {
         "overrides": overrides,
         **{key: exact(summary.get(key)) for key in SUMMARY_KEYS},
         "metrics": exact(summary.get("metrics")),
-        "config_toml_sha256": _sha([(record.folder / "config.toml").read_bytes()]),
-        "mcap": fingerprint_mcap(record.folder / "run.mcap"),
+        "config_toml_sha256": _sha([(folder / "config.toml").read_bytes()]),
+        "mcap": fingerprint_mcap(folder / "run.mcap"),
     }
 
 
