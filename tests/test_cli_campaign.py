@@ -62,7 +62,7 @@ def test_ctrl_c_keeps_finished_rows_and_resume_runs_only_the_missing(tmp_path: P
     """SIGINT mid-campaign: exit 130, finished rows kept; --resume runs the rest and leaves the kept rows alone."""
     spec = tmp_path / "ctrlc.toml"
     spec.write_text('name = "ctrlc"\nduration = 30.0\nscenario = "disturbance"\n[controller]\nkind = "pd"\n'
-                    "[grid]\nseed = [" + ", ".join(map(str, range(12))) + "]\n")  # ≈ 1 s a run: 12 outlast the 1 s table cadence
+                    "[grid]\nseed = [" + ", ".join(map(str, range(12))) + "]\n")  # ≈ 1 s a run: 12 outlast 1 s
     out = tmp_path / "campaign"
     cmd = [sys.executable, "-m", "darc_cli", "campaign", "run", str(spec), "--workers", "1", "--record", "none",
            "--out", str(out), "--quiet"]
