@@ -252,6 +252,9 @@ class MetricsAccumulator:
             if self._data is None:
                 self._data = self.robot.model.createData()
             desired = desired_rows(window.desired, a, b)
+            if desired.steps != b - a:
+                raise ValueError(f"the inputs hold steps {window.k0} … {window.k1 - 1}, not up to step "
+                                 f"{trace.k0 + b - 1}")
             e, _ = fk_errors(self.robot, trace.q[a:b], trace.v[a:b], desired, self._data, rates=False)
             self._stream("fk").add(e)
 
@@ -332,8 +335,9 @@ class MetricsAccumulator:
     @property
     def scratch_bytes_per_step(self) -> int:
         """What the scratch file grows by per step (for a disk-space check before the run): |e_p|², |e_r|²
-        and |τ|², the relative θ errors unless ``adapting=False``, and FK's e twice while the measured
-        state has equalled the true one (non-ideal sensing: normally the first window only)."""
+        and |τ|², the relative θ errors unless ``adapting=False`` (with measured sensing, 16 more while
+        every measured row has equalled the true one: the controller's e is kept too, normally for
+        the first window only)."""
         return 8 * (3 + (0 if self._promised_constant else len(self.names)))
 
     def close(self) -> None:

@@ -344,7 +344,7 @@ def test_an_add_interrupted_by_ctrl_c_can_be_made_again(name: str, where: str,
 
 
 def test_windows_must_be_contiguous_and_inside_the_run() -> None:
-    """A gap, inputs of other steps, rows past the run's steps and a broken Γ = 0 promise are refused."""
+    """A gap, inputs of other steps or too few, rows past the run's steps and a broken Γ = 0 promise are refused."""
     rng = np.random.default_rng(8)
     tr = synthetic_trace(100, 2, rng)
     empty = synthetic_desired()
@@ -358,6 +358,9 @@ def test_windows_must_be_contiguous_and_inside_the_run() -> None:
         acc.add(trace_window(tr, 0, 20), InputWindow(5, empty, tr.theta_true[5:25], tr.d[5:25]), 20)
     with fresh() as acc, pytest.raises(ValueError, match="past the run"):
         acc.add(trace_window(tr, 0, 100, spare=5), InputWindow(0, empty, tr.theta_true, tr.d), 105)
+    noisy = run(**SCENARIOS["identification-noisy"])
+    with accumulator(noisy, noisy.trace) as acc, pytest.raises(ValueError, match="not up to step 19"):
+        acc.add(trace_window(noisy.trace, 0, 20), input_window(noisy.trace, noisy.desired, 0, 10), 20)
     with fresh(adapting=False) as acc, pytest.raises(ValueError, match="θ̂ changed"):
         acc.add(trace_window(tr, 0, 100), InputWindow(0, empty, tr.theta_true, tr.d), 100)
 
