@@ -5,7 +5,10 @@ sees the plant. The interface is two calls:
 
 * ``update(k, t, q, v) → ControlOutput`` — step ``k`` of the precomputed
   reference at time ``t`` with the measured joint state; the output's arrays are
-  reused by the next call (copy what you keep).
+  reused by the next call (copy what you keep). ``k`` is the run's global step: the
+  controller holds one block of the reference (a :class:`~darc_cli.reference.ReferenceStream`'s,
+  or all of a reference held whole) and fetches the block holding ``k`` when ``k`` leaves it
+  (one range test per step; any order is correct, in order each block is fetched once).
 * ``controller(t, q, v) → τ`` — the same for another simulator or a robot
   driver, with ``k`` taken from ``t`` by :meth:`Controller.sample`, which tolerates
   a host's floating-point clock (zero-order hold on the reference grid).
@@ -23,7 +26,7 @@ import pinocchio as pin
 
 from darc_cli import native
 from darc_cli.config import ControllerConfig
-from darc_cli.reference import DesiredTrajectory
+from darc_cli.reference import DesiredTrajectory, HeldReference, ReferenceBlock, ReferenceStream
 from darc_cli.robot import Robot
 from darc_cli.taskspace import LWA, pose_error
 
@@ -116,16 +119,19 @@ class Controller:
 
     name = "controller"
 
-    def __init__(self, robot: Robot, desired: DesiredTrajectory, config: ControllerConfig) -> None:
+    def __init__(self, robot: Robot, desired: DesiredTrajectory | ReferenceStream | HeldReference,
+                 config: ControllerConfig) -> None:
         self.robot = robot
         self.model = pin.Model(robot.model)  # own nominal model: never the plant's
         self.data = self.model.createData()
         self.fid = robot.ee_frame_id
-        self.desired = desired
+        #: the reference, by block (a reference given whole is one block)
+        self.reference = HeldReference(desired) if isinstance(desired, DesiredTrajectory) else desired
+        self.steps = self.reference.steps
         self.config = config
-        self.dt = float(desired.t[1] - desired.t[0]) if desired.steps > 1 else 1e-3
+        self.dt = self.reference.dt
         self.out = ControlOutput()
-        self._p_d, self._R_d, self._xd_dot = desired.p_d, desired.R_d, desired.xd_dot
+        self._k0 = self._n = self._i = 0  # the block held: steps [_k0, _k0 + _n); _i the row of the last step
         self.K = np.array(config.K)
         self.Lambda = np.array(config.Lambda)
         #: the estimated parameters θ̂ and their bounds (none unless the controller has a θ̂)
@@ -138,6 +144,28 @@ class Controller:
         self._kin = None if ext is None else ext.Kinematics(self.model.saveToString(), self.fid)
         self._J = np.zeros((6, self.model.nv))
         self._bound: ControlOutput | None = None  # the outputs the compiled kinematics write into
+        self._use(self.reference.block_at(0))
+
+    @property
+    def desired(self) -> DesiredTrajectory:
+        """The whole reference, materialized on first access (a run reads it block by block)."""
+        return self.reference.whole()
+
+    def _fetch(self, k: int) -> int:
+        """Hold the block of step ``k`` (raises :class:`~darc_cli.reference.ReferenceInfeasible` where the
+        stream cannot compute it); returns ``k``'s row in it."""
+        block = self.reference.block_at(k)
+        self._use(block)
+        return k - block.k0
+
+    def _use(self, block: ReferenceBlock) -> None:
+        """Point the per-step rows at ``block`` (subclasses add theirs); the arrays stay referenced
+        here while the compiled kinematics hold their pointers."""
+        rows = block.rows
+        self._block = block
+        self._k0, self._n = block.k0, rows.steps
+        self._p_d, self._R_d, self._xd_dot = rows.p_d, rows.R_d, rows.xd_dot
+        self._bound = None  # rebind the compiled kinematics to these rows
 
     def _solve(self, J: np.ndarray, b: np.ndarray, out: np.ndarray, transpose: bool = False) -> np.ndarray:
         """``J⁻¹ b`` (``J⁻ᵀ b`` with ``transpose``) into ``out``, ``J`` the one :meth:`_errors` just returned."""
@@ -174,7 +202,7 @@ class Controller:
         k = round(x)
         if abs(x - k) >= self.CLOCK_TOLERANCE:
             k = int(np.floor(x))
-        return min(max(int(k), 0), self.desired.steps - 1)
+        return min(max(int(k), 0), self.steps - 1)
 
     def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``τ`` for time ``t`` at reference sample :meth:`sample` ``(t)`` (a copy: safe to keep).
@@ -189,19 +217,24 @@ class Controller:
         return self._held[1].copy()
 
     def _errors(self, k: int, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Eqs. 2–3 into ``out.e``, ``out.e_dot``, ``out.s`` from the measured state; returns J(q)."""
+        """Eqs. 2–3 into ``out.e``, ``out.e_dot``, ``out.s`` from the measured state at global step ``k``
+        (its row of the block held is left in ``_i`` for the subclass); returns J(q)."""
+        i = k - self._k0
+        if not 0 <= i < self._n:  # the first step of a block (or a host restarting at t = 0)
+            i = self._fetch(k)
+        self._i = i
         model, data, out = self.model, self.data, self.out
         if self._kin is not None:
-            if self._bound is not out:  # subclasses replace self.out after __init__: bind the one in use
+            if self._bound is not out:  # a new block, or subclasses replaced self.out: bind the one in use
                 self._kin.bind(self._p_d, self._R_d, self._xd_dot, self.Lambda, out.e, out.e_dot, out.s, self._J)
                 self._bound = out
-            self._kin.errors_at(k, q, v)
+            self._kin.errors_at(i, q, v)
             return self._J
         pin.computeJointJacobians(model, data, q)
         oMf = pin.updateFramePlacement(model, data, self.fid)
         J = pin.getFrameJacobian(model, data, self.fid, LWA)
-        pose_error(self._p_d[k], self._R_d[k], oMf.translation, oMf.rotation, out=out.e)
-        np.subtract(self._xd_dot[k], np.dot(J, v), out=out.e_dot)
+        pose_error(self._p_d[i], self._R_d[i], oMf.translation, oMf.rotation, out=out.e)
+        np.subtract(self._xd_dot[i], np.dot(J, v), out=out.e_dot)
         np.multiply(self.Lambda, out.e, out=out.s)
         out.s += out.e_dot
         return J
@@ -225,21 +258,27 @@ class DARC(Controller):
 
     name = "darc"
 
-    def __init__(self, robot: Robot, desired: DesiredTrajectory, config: ControllerConfig) -> None:
+    def __init__(self, robot: Robot, desired: DesiredTrajectory | ReferenceStream | HeldReference,
+                 config: ControllerConfig) -> None:
+        # what _use needs for the robust gains, before the base class holds the first block
+        self._box = (np.array(config.theta_min, dtype=float), np.array(config.theta_max, dtype=float))
+        self._delta_d, self._epsilon = np.array(config.delta_d), np.array(config.epsilon)
         super().__init__(robot, desired, config)
-        self.parameter_names = tuple(desired.parameter_names)
-        self.theta_min = np.array(config.theta_min, dtype=float)
-        self.theta_max = np.array(config.theta_max, dtype=float)
+        self.theta_min, self.theta_max = self._box
+        self.parameter_names = tuple(self.reference.parameter_names)
         self.theta0 = np.array(config.theta_nominal, dtype=float)
         self.gamma_dt = np.array(config.gamma, dtype=float) * self.dt
         self.adapting = bool(np.any(self.gamma_dt > 0))
         self.k_e = float(config.k_e)
         self.out = ControlOutput(self.theta0.size)
-        self.k_s2, _ = robust_gains(
-            desired.Y_d, self.theta_min, self.theta_max, np.array(config.delta_d), np.array(config.epsilon)
-        )
-        self.Y_d, self.F_nom_d = desired.Y_d, desired.F_nom_d  # shared, read-only: no per-controller copy
         self.reset()
+
+    def _use(self, block: ReferenceBlock) -> None:
+        super()._use(block)
+        rows = block.rows
+        self.Y_d, self.F_nom_d = rows.Y_d, rows.F_nom_d  # shared, read-only: no per-controller copy
+        # per block: each row's gain depends on that row alone (tests/test_window.py: the same bits)
+        self.k_s2, _ = robust_gains(rows.Y_d, *self._box, self._delta_d, self._epsilon)
 
     def reset(self) -> None:
         super().reset()
@@ -249,13 +288,14 @@ class DARC(Controller):
     def update(self, k: int, t: float, q: np.ndarray, v: np.ndarray) -> ControlOutput:
         out = self.out
         J = self._errors(k, q, v)
+        i = self._i
         s, e = out.s, out.e
-        Y = self.Y_d[k]
+        Y = self.Y_d[i]
         out.theta_hat[:] = self.theta_hat
         np.dot(Y, self.theta_hat, out=out.F_a)
-        out.F_a += self.F_nom_d[k]
+        out.F_a += self.F_nom_d[i]
         np.multiply(self.K + self.k_e * np.dot(e, e), s, out=out.F_s1)
-        np.multiply(self.k_s2[k], s, out=out.F_s2)
+        np.multiply(self.k_s2[i], s, out=out.F_s2)
         np.add(out.F_a, out.F_s1, out=out.F)
         out.F += out.F_s2
         np.dot(out.F, J, out=out.tau)  # Jᵀ F
@@ -276,7 +316,8 @@ class PD(Controller):
 
     name = "pd"
 
-    def __init__(self, robot: Robot, desired: DesiredTrajectory, config: ControllerConfig) -> None:
+    def __init__(self, robot: Robot, desired: DesiredTrajectory | ReferenceStream | HeldReference,
+                 config: ControllerConfig) -> None:
         super().__init__(robot, desired, config)
         self.Kp = self.K * self.Lambda
         self.Kd = self.K
@@ -309,22 +350,33 @@ class ComputedTorque(Controller):
 
     name = "computed-torque"
 
-    def __init__(self, robot: Robot, desired: DesiredTrajectory, config: ControllerConfig) -> None:
+    def __init__(self, robot: Robot, desired: DesiredTrajectory | ReferenceStream | HeldReference,
+                 config: ControllerConfig) -> None:
         super().__init__(robot, desired, config)
         self.Kp = np.array(config.ct_Kp)
         self.Kd = np.array(config.ct_Kd)
         self._zero = np.zeros(self.model.nv)
         self._jdqd, self._a = np.zeros(6), np.zeros(self.model.nv)
+
+    def _use(self, block: ReferenceBlock) -> None:
+        super()._use(block)
         # The torque is held over [t_k, t_k+dt): feed the interval's mean reference acceleration
-        # (as Y_d and F_nom,d are taken at the hold midpoint, see reference._model_terms).
-        a = desired.xd_ddot
-        self.xd_ddot_mid = 0.5 * (a + np.vstack((a[1:], a[-1:])))
+        # (as Y_d and F_nom,d are taken at the hold midpoint, see reference._model_terms); the block's
+        # last row takes the next block's first (the row itself at the run's end).
+        a = block.rows.xd_ddot
+        self._mid = 0.5 * (a + np.vstack((a[1:], block.xd_ddot_next[None])))
+
+    @property
+    def xd_ddot_mid(self) -> np.ndarray:
+        """(steps, 6) the hold-interval mean ``ẍ_d`` of every step (whole, for tests and analysis)."""
+        a = self.desired.xd_ddot
+        return 0.5 * (a + np.vstack((a[1:], a[-1:])))  # type: ignore[no-any-return]
 
     def update(self, k: int, t: float, q: np.ndarray, v: np.ndarray) -> ControlOutput:
         out = self.out
         J = self._errors(k, q, v)
         jdqd = self._jdot_qdot(q, v)
-        x_ddot = self.xd_ddot_mid[k] + self.Kd * out.e_dot + self.Kp * out.e - jdqd
+        x_ddot = self._mid[self._i] + self.Kd * out.e_dot + self.Kp * out.e - jdqd
         a = self._solve(J, x_ddot, self._a)
         out.tau[:] = pin.rnea(self.model, self.data, q, v, a)
         self._solve(J, out.tau, out.F, transpose=True)
@@ -341,7 +393,8 @@ class ComputedTorque(Controller):
         return pin.getFrameClassicalAcceleration(self.model, self.data, self.fid, LWA).vector
 
 
-def build_controller(robot: Robot, desired: DesiredTrajectory, config: ControllerConfig) -> Controller:
+def build_controller(robot: Robot, desired: DesiredTrajectory | ReferenceStream | HeldReference,
+                     config: ControllerConfig) -> Controller:
     """The controller named by ``config.kind``; ``nonlinear`` is DARC with Γ = 0."""
     if config.kind == "darc":
         return DARC(robot, desired, config)

@@ -65,13 +65,19 @@ from darc_cli.trajectories import (
 )
 
 __all__ = [
+    "WHOLE_MAX_BYTES",
     "DesiredTrajectory",
     "Excitation",
+    "HeldReference",
     "Infeasible",
+    "ReferenceBlock",
+    "ReferenceInfeasible",
+    "ReferenceStream",
     "cache_dir",
     "desired_trajectory",
     "excitation",
     "reference_for",
+    "reference_stream",
 ]
 
 #: A joint moving more than this in one sample means IK jumped to another branch.
@@ -144,9 +150,10 @@ def _code_hash() -> str:
 
 
 def _prune(folder: Path, keep: Path) -> None:
-    """Drop the least recently used entries beyond :data:`CACHE_MAX_BYTES` (never ``keep``)."""
+    """Drop the least recently used entries beyond :data:`CACHE_MAX_BYTES` (never ``keep``, a file or a
+    reference's folder of blocks)."""
     entries = []
-    for path in folder.glob("*.npz"):
+    for path in folder.rglob("*.npz"):
         try:
             st = path.stat()
         except OSError:
@@ -156,7 +163,7 @@ def _prune(folder: Path, keep: Path) -> None:
     for _, size, path in sorted(entries):
         if total <= CACHE_MAX_BYTES:
             break
-        if path != keep:
+        if path != keep and keep not in path.parents:
             path.unlink(missing_ok=True)
             total -= size
 
@@ -234,62 +241,56 @@ def desired_trajectory(
     use_cache: bool = True,
     scale: float | None = None,
 ) -> DesiredTrajectory:
-    """``q_d, q̇_d, q̈_d, Y_d, F_nom,d`` at ``rate`` over ``duration`` (raises :class:`DarcError` if infeasible)."""
+    """``q_d, q̇_d, q̈_d, Y_d, F_nom,d`` at ``rate`` over ``duration``, held whole (raises
+    :class:`ReferenceInfeasible`, a :class:`DarcError`, if infeasible anywhere).
+
+    The blocks of :func:`reference_stream` concatenated (the same bits); refused before anything
+    is allocated if the whole would not fit in half the memory. References up to
+    :data:`WHOLE_MAX_BYTES` are kept in memory for the process (campaign workers share them).
+    """
+    stream = reference_stream(robot, trajectory, rate, duration, parameter_set, use_cache=use_cache, scale=scale)
+    return stream.whole()
+
+
+def reference_stream(
+    robot: Robot,
+    trajectory: str,
+    rate: float,
+    duration: float,
+    parameter_set: str,
+    *,
+    use_cache: bool = True,
+    scale: float | None = None,
+) -> ReferenceStream | HeldReference:
+    """The reference of :func:`desired_trajectory` as a stream of :data:`BLOCK`-row blocks computed on
+    demand (nothing is computed here: :meth:`ReferenceStream.block_at` does it, the first call
+    checks the path's resolution). A reference already held whole in memory comes back as a
+    :class:`HeldReference`."""
     spec = load_trajectory_spec(trajectory)
     traj, s = reference_for(robot, trajectory, scale, spec)
     check_resolution(spec, rate)
-    steps = _steps(duration, rate, len(parameter_names(parameter_set, list(robot.model.names[1:]))))
+    if parameter_set not in PARAMETER_SETS:
+        raise DarcError(f"unknown parameter set '{parameter_set}'", f"choose one of: {', '.join(PARAMETER_SETS)}")
+    names = tuple(parameter_names(parameter_set, list(robot.model.names[1:])))
+    steps = _steps(duration, rate, len(names), check_memory=False)
     key = _key(robot, trajectory, spec, s, rate, steps, parameter_set)
     if use_cache and key in _MEMORY:
-        return _MEMORY[key]
+        return HeldReference(_MEMORY[key])
     folder = cache_dir() if use_cache else None
-    path = None if folder is None else folder / f"{key}.npz"
-    if path is not None and path.exists():
-        try:
-            desired = _frozen(_load(path))
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
-            desired = None
-            try:
-                path.unlink(missing_ok=True)  # a damaged cache entry is recomputed, never trusted
-            except OSError:  # a read-only cache: recompute, leave it
-                pass
-        if desired is not None:
-            _MEMORY[key] = desired
-            try:
-                os.utime(path)  # recently used: kept longest by _prune
-            except OSError:
-                pass
-            return desired
-    samples = traj.sample(np.arange(steps) / rate)
-    unresolved = unresolved_motion(traj, samples)
-    if unresolved is not None:
-        raise DarcError(
-            f"trajectory '{spec.name}' is not resolved at {rate:g} Hz: {unresolved}",
-            "raise the control rate or slow that part of the path",
-        )
-    desired, bad = compute_desired(robot, samples, parameter_set)
-    if bad is not None:
-        raise DarcError(
-            bad.message(spec.name, robot.name),
-            "shrink or slow the path (its spec, or robots.<name>.scale), or choose another robot or home pose",
-        )
-    if use_cache:
-        _MEMORY[key] = _frozen(desired)
-    if path is not None:
-        try:
-            _save(path, desired)
-            _prune(path.parent, keep=path)
-        except OSError:  # a read-only or full disk costs the next run a recomputation, nothing else
-            pass
-    return desired
+    stream = ReferenceStream(robot, traj, spec.name, rate, steps, parameter_set, names,
+                             key=key, folder=None if folder is None else folder / key, remember=use_cache)
+    if stream.nbytes > CACHE_MAX_BYTES:  # a reference larger than the whole cache is simply not cached
+        stream.folder = None
+    return stream
 
 
 #: bytes held per reference sample: the samples, q_d and its rates, F_nom,d, and Y_d (per θ) with temporaries
 _BYTES_PER_SAMPLE, _BYTES_PER_THETA = 8 * 120, 8 * 12
 
 
-def _steps(duration: float, rate: float, n_theta: int) -> int:
-    """Samples of a reference of ``duration`` at ``rate``; refused before allocating if they would not fit.
+def _steps(duration: float, rate: float, n_theta: int, *, check_memory: bool = True) -> int:
+    """Samples of a reference of ``duration`` at ``rate``; refused before allocating if they would not fit
+    held whole (``check_memory``; a stream holds a few blocks whatever the duration).
 
     Half of this machine's memory is the limit (``simulate`` checks its larger trace
     buffers the same way before it gets here).
@@ -300,7 +301,7 @@ def _steps(duration: float, rate: float, n_theta: int) -> int:
         raise DarcError(f"duration {duration!r} s must be a finite number >= 0", "give the run's length in seconds")
     samples = duration * rate
     need = samples * (_BYTES_PER_SAMPLE + _BYTES_PER_THETA * n_theta)
-    have = _memory()
+    have = _memory() if check_memory else None
     if not math.isfinite(samples) or (have is not None and need > 0.5 * have):
         have_text = f"this machine's {have / 2**30:.0f} GiB" if have is not None else "any machine's memory"
         raise DarcError(
@@ -624,6 +625,330 @@ def _model_terms(
         out = np.linalg.solve(JT, rhs)  # Y_x of Eq. 1, J⁻ᵀ Y_θ, and J⁻ᵀ τ_nom
         F_nom[s] = out[:, :, 0]
         Y_d[s] = out[:, :, 1:]
+
+
+# --------------------------------------------------------------------------
+# The reference as a stream of blocks (issue 15: a run of any length in bounded memory)
+# --------------------------------------------------------------------------
+
+#: a reference up to this size is held whole (computed up front by ``prepare``, kept in memory for
+#: the process, shared by a campaign's runs); a larger one streams block by block. 64 MiB is ≈ 44 s
+#: at 1 kHz with the 22 parameters of ``payload+friction`` (≈ 1.5 KB per sample).
+WHOLE_MAX_BYTES = 64 * 2**20
+#: finished blocks a stream keeps in memory (the loop's, the controller's look-ahead, a recorder's)
+KEEP_BLOCKS = 4
+
+
+class ReferenceInfeasible(DarcError):  # noqa: N818 (the name the loop and the brief use)
+    """The reference cannot be tracked from some sample on: today's one-line message (its first bad
+    time, pose and reason) and fix. Raised by :func:`desired_trajectory` and ``prepare`` when the path is
+    refused up front, and by a stream's :meth:`ReferenceStream.block_at` when a streamed run reaches a
+    block it cannot compute (the loop stops there, ``stop_reason = "reference infeasible: …"``): the
+    block before the first bad sample is the last one delivered (the midpoint model terms of a block's
+    last row need the next block's first row)."""
+
+    FIX = "shrink or slow the path (its spec, or robots.<name>.scale), or choose another robot or home pose"
+
+    def __init__(self, message: str, time: float) -> None:
+        super().__init__(message, self.FIX)
+        self.message = message
+        self.time = time  # s, the first bad sample
+
+
+@dataclass(frozen=True)
+class ReferenceBlock:
+    """Rows ``[k0, k0 + rows.steps)`` of a reference and the task-space acceleration ``ẍ_d`` of the row
+    after them (the row itself at the run's end): computed torque's hold-midpoint look-ahead."""
+
+    k0: int
+    rows: DesiredTrajectory
+    xd_ddot_next: np.ndarray  # (6,)
+
+    @property
+    def k1(self) -> int:
+        return self.k0 + self.rows.steps
+
+
+def _row_slice(desired: DesiredTrajectory, k0: int, k1: int) -> DesiredTrajectory:
+    arrays = {f.name: getattr(desired, f.name)[k0:k1] for f in fields(desired)
+              if isinstance(getattr(desired, f.name), np.ndarray)}
+    return DesiredTrajectory(**(arrays | {"parameter_set": desired.parameter_set,
+                                         "parameter_names": desired.parameter_names}))
+
+
+def _concat(parts: list[DesiredTrajectory]) -> DesiredTrajectory:
+    if len(parts) == 1:
+        return parts[0]
+    arrays = {f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(DesiredTrajectory)
+              if isinstance(getattr(parts[0], f.name), np.ndarray)}
+    return DesiredTrajectory(**(arrays | {"parameter_set": parts[0].parameter_set,
+                                         "parameter_names": parts[0].parameter_names}))
+
+
+class HeldReference:
+    """A reference held whole, behind the interface of :class:`ReferenceStream` (one block: all rows)."""
+
+    def __init__(self, desired: DesiredTrajectory) -> None:
+        self.desired = desired
+        self.steps = desired.steps
+        self.parameter_set = desired.parameter_set
+        self.parameter_names = desired.parameter_names
+        self.dt = float(desired.t[1] - desired.t[0]) if desired.steps > 1 else 1e-3
+        self._block = ReferenceBlock(0, desired, desired.xd_ddot[-1])
+        self.nbytes = sum(getattr(desired, f.name).nbytes for f in fields(desired)
+                          if isinstance(getattr(desired, f.name), np.ndarray))
+
+    def block_at(self, k: int) -> ReferenceBlock:
+        return self._block
+
+    def rows(self, k0: int, k1: int) -> DesiredTrajectory:
+        return _row_slice(self.desired, max(0, k0), min(k1, self.steps))
+
+    def whole(self) -> DesiredTrajectory:
+        return self.desired
+
+    def path(self, every: int = 1) -> np.ndarray:
+        return self.desired.p_d[:: max(1, int(every))]
+
+
+@dataclass
+class _Stage1:
+    """A block's sequential pass: the task-space samples, ``q_d``, the rates, ``σ_min`` (rows of the block)."""
+
+    samples: Samples
+    xd_dot: np.ndarray
+    xd_ddot: np.ndarray
+    q_d: np.ndarray
+    qd_dot: np.ndarray
+    qd_ddot: np.ndarray
+    sig: np.ndarray
+    bad: Infeasible | None
+    good: int  # rows before the first bad sample
+
+
+class ReferenceStream:
+    """The reference of :func:`desired_trajectory`, computed :data:`BLOCK` rows at a time on demand.
+
+    Blocks are aligned to :data:`BLOCK` from step 0, the blocks :func:`compute_desired` works in, so
+    each is bit-identical to those rows of the whole: the IK continuation is carried from the previous
+    block (its last three ``q_d``: the predictor and the branch check), and the hold-midpoint model
+    terms of a block's last row take the next block's first rates (one sample of look-ahead, DESIGN.md
+    §3). At most :data:`KEEP_BLOCKS` finished blocks (and as many sequential passes) are held; in
+    order, each block is computed once. On disk (``folder``) each block is one ``.npz`` in the
+    reference's key folder, so a second run loads instead of computing (``computed`` and ``loaded``
+    count both). The path's resolution is checked before the first block is computed
+    (:func:`~darc_cli.trajectories.unresolved_motion` on the samples up to the trajectory's end: past
+    it the pose is held, with nothing to resolve).
+    """
+
+    def __init__(self, robot: Robot, traj: Trajectory, name: str, rate: float, steps: int, parameter_set: str,
+                 names: tuple[str, ...], *, key: str = "", folder: Path | None = None, remember: bool = True) -> None:
+        self.robot, self.traj, self.name, self.rate, self.steps = robot, traj, name, float(rate), steps
+        self.parameter_set, self.parameter_names = parameter_set, names
+        self.key, self.folder, self.remember = key, folder, remember
+        self.blocks = -(-steps // BLOCK)
+        # dt as compute_desired takes it from the sample times t = arange(N) / rate
+        self._dt = float(np.float64(1.0) / self.rate - 0.0) if steps > 1 else 0.0
+        self.dt = self._dt if steps > 1 else 1e-3
+        self.nbytes = steps * (8 * (1 + 3 + 9 + 6 * 6 + 1) + 48 * len(names))
+        self._ts = TaskSpaceModel(robot)
+        self._stage1: dict[int, _Stage1] = {}
+        self._done: dict[int, ReferenceBlock] = {}
+        self._whole: DesiredTrajectory | None = None
+        self._checked = False
+        self.computed = self.loaded = 0
+
+    # -- the interface the controllers, Prepared.inputs and the views use --
+    def block_at(self, k: int) -> ReferenceBlock:
+        """The block holding step ``k`` (clamped to the run); raises :class:`ReferenceInfeasible`."""
+        return self._block(min(max(int(k), 0), self.steps - 1) // BLOCK)
+
+    def rows(self, k0: int, k1: int) -> DesiredTrajectory:
+        """Rows ``[k0, k1)`` (clipped to the run): views of one block, or a copy spanning several."""
+        k0, k1 = max(0, k0), min(k1, self.steps)
+        if k1 <= k0:
+            return _row_slice(self._block(0).rows, 0, 0)
+        parts = []
+        for b in range(k0 // BLOCK, (k1 - 1) // BLOCK + 1):
+            start = b * BLOCK
+            parts.append(_row_slice(self._block(b).rows, max(k0, start) - start, min(k1, start + BLOCK) - start))
+        return _concat(parts)
+
+    def whole(self) -> DesiredTrajectory:
+        """Every row held at once (kept, and remembered for the process when small): what
+        ``prep.desired`` materializes on first access. Refused if it would not fit in memory."""
+        if self._whole is not None:
+            return self._whole
+        if self.remember and self.key in _MEMORY:
+            self._whole = _MEMORY[self.key]
+            return self._whole
+        _steps(self.steps / self.rate, self.rate, len(self.parameter_names))
+        whole = _frozen(_concat([self._block(b).rows for b in range(self.blocks)]))
+        if self.remember and self.nbytes <= WHOLE_MAX_BYTES:
+            _MEMORY[self.key] = whole
+        self._whole = whole
+        return whole
+
+    def path(self, every: int = 1) -> np.ndarray:
+        """``p_d[::every]`` from the task-space samples alone (no IK), sampled a block's worth at a time."""
+        every = max(1, int(every))
+        k = np.arange(0, self.steps, every)
+        out = np.empty((k.size, 3))
+        chunk = max(1, 16 * BLOCK // every) if every < 16 * BLOCK else 1
+        for i in range(0, k.size, chunk):
+            out[i : i + chunk] = self.traj.sample(k[i : i + chunk] / self.rate).p
+        return out
+
+    # -- blocks --
+    def _block(self, b: int) -> ReferenceBlock:
+        done = self._done.get(b)
+        if done is not None:
+            return done
+        block = self._load(b)
+        if block is None:
+            block = self._compute(b)
+            self._save(b, block)
+        self._done[b] = block
+        while len(self._done) > KEEP_BLOCKS:
+            self._done.pop(next(iter(self._done)))
+        return block
+
+    def _bounds(self, b: int) -> tuple[int, int]:
+        return b * BLOCK, min(self.steps, (b + 1) * BLOCK)
+
+    def _compute(self, b: int) -> ReferenceBlock:
+        s1 = self._pass(b)
+        if s1.bad is not None:
+            raise ReferenceInfeasible(s1.bad.message(self.name, self.robot.name), s1.bad.time)
+        start, stop = self._bounds(b)
+        n = stop - start
+        rows = (s1.q_d, s1.qd_dot, s1.qd_ddot)
+        if b + 1 < self.blocks:  # the look-ahead row the midpoint model terms of the last row need
+            nxt = self._pass(b + 1)
+            if nxt.good == 0 and nxt.bad is not None:
+                raise ReferenceInfeasible(nxt.bad.message(self.name, self.robot.name), nxt.bad.time)
+            rows = tuple(np.vstack((x, y[:1])) for x, y in zip(rows, (nxt.q_d, nxt.qd_dot, nxt.qd_ddot), strict=True))
+            xd_ddot_next = nxt.xd_ddot[0].copy()
+        else:
+            xd_ddot_next = s1.xd_ddot[-1].copy()
+        m = rows[0].shape[0]
+        Y_d, F_nom = np.zeros((m, 6, len(self.parameter_names))), np.zeros((m, 6))
+        _model_terms(self.robot, *rows, self._dt, self.parameter_set, Y_d, F_nom)
+        smp = s1.samples
+        desired = _frozen(DesiredTrajectory(
+            t=smp.t, p_d=smp.p, R_d=smp.R, xd_dot=s1.xd_dot, xd_ddot=s1.xd_ddot, q_d=s1.q_d, qd_dot=s1.qd_dot,
+            qd_ddot=s1.qd_ddot, Y_d=Y_d[:n], F_nom_d=F_nom[:n], sigma_min=s1.sig,
+            parameter_set=self.parameter_set, parameter_names=self.parameter_names))
+        self.computed += 1
+        return ReferenceBlock(start, desired, xd_ddot_next)
+
+    def _pass(self, b: int) -> _Stage1:
+        """Block ``b``'s sequential pass, the earlier blocks' first where their last ``q_d`` are not at hand."""
+        if b in self._stage1:
+            return self._stage1[b]
+        first = b
+        while first > 0 and self._tail(first - 1) is None:
+            first -= 1
+        for c in range(first, b + 1):
+            if c not in self._stage1:
+                self._stage1[c] = self._run_pass(c, None if c == 0 else self._tail(c - 1))
+                while len(self._stage1) > KEEP_BLOCKS:
+                    self._stage1.pop(next(iter(self._stage1)))
+        return self._stage1[b]
+
+    def _tail(self, b: int) -> np.ndarray | None:
+        """The last (up to) three ``q_d`` of block ``b`` if known without computing it (None if it failed)."""
+        if b in self._stage1:
+            s1 = self._stage1[b]
+            return s1.q_d[-3:] if s1.bad is None else None
+        if b in self._done:
+            return self._done[b].rows.q_d[-3:]
+        block = self._load(b)
+        return None if block is None else block.rows.q_d[-3:]
+
+    def _run_pass(self, b: int, tail: np.ndarray | None) -> _Stage1:
+        if not self._checked:
+            self._check_resolution()
+        start, stop = self._bounds(b)
+        off = 0 if tail is None else tail.shape[0]
+        samples = self.traj.sample(np.arange(start - off, stop) / self.rate)
+        m = off + stop - start
+        xd_dot = np.hstack((samples.v, samples.w))
+        xd_ddot = np.hstack((samples.a, samples.dw))
+        q_d, qd_dot, qd_ddot, sig = np.zeros((m, 6)), np.zeros((m, 6)), np.zeros((m, 6)), np.zeros(m)
+        if tail is not None:
+            q_d[:off] = tail
+        margin = self.robot.spec.limit_margin
+        bad = _reference_block(self.robot, self._ts, samples, xd_dot, xd_ddot, margin, off, m, q_d, qd_dot, qd_ddot,
+                               sig)
+        good = stop - start if bad is None else round(bad.time * self.rate) - start
+        rows = slice(off, m)
+        kept = Samples(t=samples.t[rows], p=samples.p[rows], R=samples.R[rows], v=samples.v[rows],
+                       w=samples.w[rows], a=samples.a[rows], dw=samples.dw[rows])
+        return _Stage1(kept, xd_dot[rows], xd_ddot[rows], q_d[rows], qd_dot[rows], qd_ddot[rows], sig[rows], bad,
+                       good)
+
+    def _check_resolution(self) -> None:
+        # past the trajectory's end every sample holds its final pose at rest: no change to resolve
+        n = min(self.steps, math.floor(self.traj.duration * self.rate) + 2)
+        samples = self.traj.sample(np.arange(n) / self.rate)
+        unresolved = unresolved_motion(self.traj, samples)
+        if unresolved is not None:
+            raise DarcError(
+                f"trajectory '{self.name}' is not resolved at {self.rate:g} Hz: {unresolved}",
+                "raise the control rate or slow that part of the path",
+            )
+        self._checked = True
+
+    # -- the disk cache, one file per block --
+    def _file(self, b: int) -> Path | None:
+        return None if self.folder is None else self.folder / f"b{b:06d}.npz"
+
+    def _load(self, b: int) -> ReferenceBlock | None:
+        path = self._file(b)
+        if path is None or not path.exists():
+            return None
+        start, stop = self._bounds(b)
+        try:
+            with np.load(path) as z:
+                values = {f.name: z[f.name] for f in fields(DesiredTrajectory)}
+                nxt = z["xd_ddot_next"]
+            values["parameter_set"] = str(values["parameter_set"])
+            values["parameter_names"] = tuple(str(x) for x in values["parameter_names"])
+            desired = DesiredTrajectory(**values)
+            rows = {v.shape[0] if v.ndim else -1 for v in values.values() if isinstance(v, np.ndarray)}
+            if (rows != {stop - start} or desired.Y_d.shape[1:] != (6, len(self.parameter_names))
+                    or desired.parameter_names != self.parameter_names or nxt.shape != (6,)):
+                raise ValueError(f"{path.name}: inconsistent array shapes")
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            try:
+                path.unlink(missing_ok=True)  # a damaged cache entry is recomputed, never trusted
+            except OSError:  # a read-only cache: recompute, leave it
+                pass
+            return None
+        try:
+            os.utime(path)  # recently used: kept longest by _prune
+        except OSError:
+            pass
+        self.loaded += 1
+        return ReferenceBlock(start, _frozen(desired), nxt)
+
+    def _save(self, b: int, block: ReferenceBlock) -> None:
+        path = self._file(b)
+        if path is None:
+            return
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            # a private temporary name: parallel runs of a sweep may write the same block at once
+            tmp = path.with_name(f"{path.stem}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp.npz")
+            desired = block.rows
+            arrays = {f.name: getattr(desired, f.name) for f in fields(desired)}
+            arrays["parameter_names"] = np.array(desired.parameter_names)
+            np.savez(tmp, xd_ddot_next=block.xd_ddot_next, **arrays)
+            tmp.replace(path)  # atomic: a concurrent reader never sees half a file
+            _prune(path.parent.parent, keep=path.parent)
+        except OSError:  # a read-only or full disk costs the next run a recomputation, nothing else
+            pass
 
 
 #: the excitation diagnostic's result (DESIGN.md §8), kept under its old name

@@ -20,9 +20,15 @@ from darc_cli.loop import Trace, run_loop
 from darc_cli.metrics import Metrics, compute_metrics
 from darc_cli.plants import Plant, build_plant, true_parameters
 from darc_cli.plants.truth import Sensing
-from darc_cli.reference import DesiredTrajectory, desired_trajectory
+from darc_cli.reference import (
+    WHOLE_MAX_BYTES,
+    DesiredTrajectory,
+    HeldReference,
+    ReferenceStream,
+    reference_stream,
+)
 from darc_cli.robot import Robot, check_start
-from darc_cli.window import InputWindow, desired_rows
+from darc_cli.window import InputWindow
 
 __all__ = ["Prepared", "SimulationResult", "prepare", "simulate"]
 
@@ -64,14 +70,40 @@ class Prepared:
     The truth a run starts from is public: :attr:`q0`, :attr:`v0` (the plant's initial state),
     :attr:`wrench` (the EE wrench ``d`` per control step), :attr:`sensing` (the sensor model),
     :attr:`tau_max` and :attr:`saturation` (the actuator limits).
+
+    Per-step inputs are read by window, :meth:`inputs` (issue 15): a reference of up to
+    :data:`~darc_cli.reference.WHOLE_MAX_BYTES` is held whole, a larger one streams block by block
+    (:class:`~darc_cli.reference.ReferenceStream`), and the plant's truth profiles come by window
+    (:class:`~darc_cli.plants.truth.Truth`), so a prepared run of any length holds a bounded amount of
+    memory. :attr:`desired`, :attr:`theta_true` and :attr:`wrench` are the whole arrays, materialized
+    on first access (with the memory check of a reference held whole).
     """
 
     config: RunConfig
     robot: Robot
-    desired: DesiredTrajectory
+    reference: ReferenceStream | HeldReference
     controller: Controller
     plant: Plant
-    theta_true: np.ndarray  # (steps, p) the plant's value of the adapted parameters
+
+    @property
+    def desired(self) -> DesiredTrajectory:
+        """The whole reference, materialized on first access."""
+        return self.reference.whole()
+
+    @property
+    def theta_true(self) -> np.ndarray:
+        """(steps, p) the plant's value of the adapted parameters at every step, materialized on first access."""
+        whole = self.__dict__.get("_theta_true")
+        if whole is None:
+            whole = self._theta_rows(0, self.config.steps())
+            self.__dict__["_theta_true"] = whole
+        return whole  # type: ignore[no-any-return]
+
+    def _theta_rows(self, k0: int, k1: int) -> np.ndarray:
+        truth = getattr(self.plant, "truth", None)
+        if truth is None:  # a plant without windows: the whole profile, sliced
+            return true_parameters(self.robot, self.config, self.parameter_names, self.config.steps())[k0:k1]
+        return truth.theta_rows(self.robot, self.parameter_names, k0, k1)  # type: ignore[no-any-return]
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
@@ -108,14 +140,21 @@ class Prepared:
 
     def inputs(self, k0: int, k1: int) -> InputWindow:
         """The run's per-step inputs for control steps ``[k0, k1)`` (clipped to the run), in order of
-        increasing ``k0``: what the loop, the recorders and the metrics read window by window."""
+        increasing ``k0``: what the loop, the recorders and the metrics read window by window.
+
+        Streamed: nothing whole is touched (any order is correct; in order each block of the reference
+        and each truth window is computed once). Raises :class:`~darc_cli.reference.ReferenceInfeasible`
+        where a streamed reference turns infeasible (``stop_reason = "reference infeasible: …"``)."""
         k0, k1 = max(0, k0), min(k1, self.config.steps())
-        return InputWindow(k0, desired_rows(self.desired, k0, k1), self.theta_true[k0:k1], self.wrench[k0:k1])
+        k1 = max(k0, k1)
+        truth = getattr(self.plant, "truth", None)
+        d = self.wrench[k0:k1] if truth is None else truth.d_window_rows(k0, k1)
+        return InputWindow(k0, self.reference.rows(k0, k1), self._theta_rows(k0, k1), d)
 
     def desired_path(self, every: int = 1) -> np.ndarray:
         """(m, 3) the desired EE positions ``p_d`` at steps ``0, every, 2·every, …`` (what a 3-D view
-        draws as the path), without the rest of the reference."""
-        return self.desired.p_d[:: max(1, int(every))]
+        draws as the path), from the task-space samples alone (no IK, nothing whole)."""
+        return self.reference.path(every)
 
     def reset(self) -> None:
         """Plant state, actuator and sensor memories, and controller state (θ̂) back to t = 0; every
@@ -130,12 +169,16 @@ def prepare(config: RunConfig | dict[str, Any] | str | Path | None = None, robot
     ``config, robot`` as :func:`~darc_cli.config.resolve_config` returned them are used as they are.
     """
     cfg, robot = (config, robot) if isinstance(config, RunConfig) and robot is not None else _as_config(config)
-    desired = desired_trajectory(robot, cfg.trajectory, cfg.rate, cfg.duration or 0.0, cfg.controller.parameters)
-    controller = build_controller(robot, desired, cfg.controller)
-    check_start(robot, desired.q_d[0], np.array(cfg.plant.initial_offset))  # before any folder is made
-    plant = build_plant(robot, cfg, q0=desired.q_d[0] + np.array(cfg.plant.initial_offset))
-    theta_true = true_parameters(robot, cfg, controller.parameter_names, cfg.steps())
-    return Prepared(cfg, robot, desired, controller, plant, theta_true)
+    reference = reference_stream(robot, cfg.trajectory, cfg.rate, cfg.duration or 0.0, cfg.controller.parameters)
+    if isinstance(reference, ReferenceStream) and reference.nbytes <= WHOLE_MAX_BYTES:
+        # small: held whole, computed (and refused if infeasible anywhere) up front, shared in memory
+        reference = HeldReference(reference.whole())
+    # the controller holds the first block: a path infeasible at its start is refused here
+    controller = build_controller(robot, reference, cfg.controller)
+    q_d0 = reference.block_at(0).rows.q_d[0]
+    check_start(robot, q_d0, np.array(cfg.plant.initial_offset))  # before any folder is made
+    plant = build_plant(robot, cfg, q0=q_d0 + np.array(cfg.plant.initial_offset))
+    return Prepared(cfg, robot, reference, controller, plant)
 
 
 def simulate(

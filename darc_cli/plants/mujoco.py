@@ -36,11 +36,10 @@ from darc_cli.errors import DarcError
 from darc_cli.plants.pinocchio import rk4_tableau
 from darc_cli.plants.truth import (
     Actuators,
-    attached_steps,
-    disturbance_profile,
+    Truth,
+    TruthRows,
     payload_of,
-    random_streams,
-    sensing,
+    streamed_sensing,
 )
 from darc_cli.robot import Robot
 
@@ -67,7 +66,7 @@ def mujoco_spec(robot: Robot) -> mujoco.MjSpec:
                         "use plant.engine = \"pinocchio\" (--plant pinocchio) or fix the URDF") from None
 
 
-class MujocoPlant:
+class MujocoPlant(TruthRows):
     """Truth plant on MuJoCo (implements :class:`~darc_cli.plants.protocol.Plant`); see the module text."""
 
     implementation = "mujoco"  # summary.json ``plant_implementation``
@@ -89,8 +88,8 @@ class MujocoPlant:
         for joint in spec.joints:
             joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
         payload = payload_of(cfg)
-        self.attached = attached_steps(cfg, steps)
-        self.has_payload = bool(self.attached.any())
+        self.truth = Truth(cfg, steps)
+        self.has_payload = self.truth.any_attached()
         if self.has_payload:
             ee.add_body(name="darc_payload", pos=[0.0, 0.0, 0.0], ipos=list(payload.com), mass=payload.mass,
                         fullinertia=list(payload.inertia), explicitinertial=True)
@@ -120,21 +119,18 @@ class MujocoPlant:
         if self.has_payload:
             self.payload_body = m.body("darc_payload").id
             self._payload_on = (float(m.body_mass[self.payload_body]), m.body_inertia[self.payload_body].copy())
-            self._set_payload(bool(self.attached[0]))
+            self._set_payload(bool(self.truth.window_at(0).attached[0]))
         if np.any(m.body_ipos[self.ee_body]) or m.body_mass[self.ee_body] > 0:
             raise DarcError(f"the EE link '{robot.ee_frame}' has its own inertia in {robot.urdf_path.name}: "
                             "MuJoCo would apply the EE wrench at its CoM, not at the EE point",
                             "use plant.engine = \"pinocchio\" for this robot")
         self.tau_max = robot.tau_max.copy()
         self.saturation = cfg.plant.saturation
-        rng_d, rng_s = random_streams(cfg.seed)
-        self.d = disturbance_profile(cfg.disturbance, cfg.rate, steps, rng_d)
-        self.wrench_on = np.any(self.d, axis=1)
-        self.sensing = sensing(cfg.sensing, steps, rng_s, cfg.dt)
+        self.sensing = streamed_sensing(cfg.sensing, self.truth, cfg.dt)
         self.actuators = Actuators(self.tau_max, self.saturation, round(cfg.plant.actuation_delay * cfg.rate),
                                    np.array(cfg.plant.actuator_lag), cfg.dt)
         self.passthrough = not self.actuators.active
-        self.ideal_sensing = (self.sensing.resolution == 0 and not np.any(self.sensing.velocity_noise)
+        self.ideal_sensing = (self.sensing.resolution == 0 and not self.sensing.noisy
                               and self.sensing.alpha is None)
         self.substeps = cfg.plant.substeps
         self.h = cfg.dt / cfg.plant.substeps
@@ -166,7 +162,7 @@ class MujocoPlant:
         """Back to ``q0, v0``, MuJoCo's data cleared, empty actuator queues, a fresh velocity estimator."""
         mujoco.mj_resetData(self.model, self.data)
         if self.has_payload:
-            self._set_payload(bool(self.attached[0]))
+            self._set_payload(bool(self.truth.window_at(0).attached[0]))
         self.q, self.v = self.q0.copy(), self.v0.copy()
         self.actuators.reset()
         self.sensing.reset()
@@ -191,9 +187,12 @@ class MujocoPlant:
     def step(self, k: int, tau: np.ndarray) -> None:
         """Advance one control period with ``tau`` and ``d[k]`` held (ZOH), ``substeps`` RK4 steps."""
         m, d = self.model, self.data
-        if self.has_payload and bool(self.attached[k]) != self._loaded:
-            self._set_payload(bool(self.attached[k]))
-        d.xfrc_applied[self.ee_body] = -self.d[k] if self.wrench_on[k] else 0.0
+        i = k - self._w0
+        if not 0 <= i < self._wn:  # the first step of a window (or a restart): its rows
+            i = self._window(k)
+        if self.has_payload and bool(self._attached[i]) != self._loaded:
+            self._set_payload(bool(self._attached[i]))
+        d.xfrc_applied[self.ee_body] = -self._d[i] if self._wrench_on[i] else 0.0
         d.qpos[:] = self.q
         d.qvel[:] = self.v
         if not self.tanh:

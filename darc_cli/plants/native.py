@@ -33,16 +33,27 @@ class NativePinocchioPlant(PinocchioPlant):
         super().__init__(robot, cfg, q0, v0)
         if self.elastic:
             raise ValueError("the compiled step has no elastic joints: use PinocchioPlant")
-        self._native = native.RigidStep(
-            self.model_empty.saveToString(), self.model_loaded.saveToString(), self.fid,
-            self.viscous, self.coulomb, self.inv_vs, self.h, self.substeps,
-            np.ascontiguousarray(self.d, dtype=float), np.ascontiguousarray(self.attached, dtype=bool),
-            self.tau_max, bool(self.saturation))
-        self._native_step = self._native.step
+        self._ext = native
+        self._models = (self.model_empty.saveToString(), self.model_loaded.saveToString())
+        self._window(0)
         if self.passthrough:  # with a delay or lag the actuator chain (Python) has the method
             self.saturate = self._native.saturate  # type: ignore[method-assign]
 
+    def _window(self, k: int) -> int:
+        """The rows of the window holding ``k``, handed to a compiled step built for them (its
+        indices are the window's rows; the arrays are copied into it)."""
+        i = super()._window(k)
+        self._native = self._ext.RigidStep(
+            *self._models, self.fid, self.viscous, self.coulomb, self.inv_vs, self.h, self.substeps,
+            np.ascontiguousarray(self._d, dtype=float), np.ascontiguousarray(self._attached, dtype=bool),
+            self.tau_max, bool(self.saturation))
+        self._native_step = self._native.step
+        return i
+
     def step(self, k: int, tau: np.ndarray) -> None:
         """One control period in one compiled call (rows of a fresh array: earlier measurements stay untouched)."""
-        x = self._native_step(k, tau, self.q, self.v)
+        i = k - self._w0
+        if not 0 <= i < self._wn:
+            i = self._window(k)
+        x = self._native_step(i, tau, self.q, self.v)
         self.q, self.v = x[0], x[1]

@@ -26,11 +26,12 @@ from darc_cli.config import RunConfig
 from darc_cli.plants.truth import (
     Actuators,
     Sensing,
-    attached_steps,
+    Truth,
+    TruthRows,
     disturbance_profile,
     payload_of,
-    random_streams,
     sensing,
+    streamed_sensing,
     true_parameters,
 )
 from darc_cli.robot import Robot
@@ -49,13 +50,14 @@ def _scaled_model(robot: Robot, link_scale: tuple[float, ...]) -> pin.Model:
     return model
 
 
-class PinocchioPlant:
+class PinocchioPlant(TruthRows):
     """Truth model + RK4 integrator (implements :class:`~darc_cli.plants.protocol.Plant`).
 
     State ``(q, v)`` (the link side); ``step`` advances one control period. Public parts of
     the truth: ``q0, v0`` (initial state), ``d`` (the EE wrench per step), ``sensing`` (the
     sensor model), ``tau_max`` and ``saturation`` (the actuator limits), ``actuators``
-    (saturation, delay and lag).
+    (saturation, delay and lag), ``truth`` (the profiles by window: :class:`~darc_cli.plants.truth.Truth`;
+    the step reads its rows a window at a time, see :class:`~darc_cli.plants.truth.TruthRows`).
     """
 
     #: which implementation steps it (summary.json ``plant_implementation``; the compiled subclass says "native")
@@ -69,7 +71,7 @@ class PinocchioPlant:
         payload = payload_of(cfg)
         self.model_empty = base
         self.model_loaded = attach_payload(base, robot.ee_frame_id, payload)
-        self.attached = attached_steps(cfg, steps)
+        self.truth = Truth(cfg, steps)
         self.data_empty = self.model_empty.createData()
         self.datas_empty = [self.model_empty.createData() for _ in range(4)]
         self.datas_loaded = [self.model_loaded.createData() for _ in range(4)]
@@ -83,10 +85,7 @@ class PinocchioPlant:
         self.has_friction = bool(np.any(self.viscous) or np.any(self.coulomb))
         self.tau_max = robot.tau_max.copy()
         self.saturation = cfg.plant.saturation
-        rng_d, rng_s = random_streams(cfg.seed)
-        self.d = disturbance_profile(cfg.disturbance, cfg.rate, steps, rng_d)
-        self.wrench_on = np.any(self.d, axis=1)  # steps whose Jᵀd term is not zero
-        self.sensing = sensing(cfg.sensing, steps, rng_s, cfg.dt)
+        self.sensing = streamed_sensing(cfg.sensing, self.truth, cfg.dt)
         self.actuators = Actuators(self.tau_max, self.saturation, round(cfg.plant.actuation_delay * cfg.rate),
                                    np.array(cfg.plant.actuator_lag), cfg.dt)
         self.h = cfg.dt / cfg.plant.substeps
@@ -99,7 +98,7 @@ class PinocchioPlant:
         self.elastic = el.enabled
         self.motor_encoder = el.enabled and el.encoder == "motor"
         #: exact encoders, noiseless velocity: the measured state is the state itself
-        self.ideal_sensing = (self.sensing.resolution == 0 and not np.any(self.sensing.velocity_noise)
+        self.ideal_sensing = (self.sensing.resolution == 0 and not self.sensing.noisy
                               and self.sensing.alpha is None and not self.motor_encoder)
         # The features bind their own methods, so with all of them off the hot path is the rigid one.
         self.passthrough = not self.actuators.active
@@ -153,7 +152,10 @@ class PinocchioPlant:
         (checked on load), where ``pin.integrate(q, dv)`` is ``q + dv`` (tested), so the
         manifold step is this linear combination. One Pinocchio ``data`` per stage.
         """
-        if self.attached[k]:
+        i = k - self._w0
+        if not 0 <= i < self._wn:  # the first step of a window (or a restart): its rows
+            i = self._window(k)
+        if self._attached[i]:
             model, datas = self.model_loaded, self.datas_loaded
         else:
             model, datas = self.model_empty, self.datas_empty
@@ -163,27 +165,27 @@ class PinocchioPlant:
         q, v = self.q, self.v
         slots[0], slots[1] = q, v
         for _ in range(self.substeps):
-            slots[2] = aba(model, d1, q, v, force(model, d1, k, tau, q, v, self.inv_vs * v))
+            slots[2] = aba(model, d1, q, v, force(model, d1, i, tau, q, v, self.inv_vs * v))
             x = dot(c2, slots)
-            slots[3] = aba(model, d2, x[0], x[1], force(model, d2, k, tau, x[0], x[1], x[2]))
+            slots[3] = aba(model, d2, x[0], x[1], force(model, d2, i, tau, x[0], x[1], x[2]))
             x = dot(c3, slots)
-            slots[4] = aba(model, d3, x[0], x[1], force(model, d3, k, tau, x[0], x[1], x[2]))
+            slots[4] = aba(model, d3, x[0], x[1], force(model, d3, i, tau, x[0], x[1], x[2]))
             x = dot(c4, slots)
-            slots[5] = aba(model, d4, x[0], x[1], force(model, d4, k, tau, x[0], x[1], x[2]))
+            slots[5] = aba(model, d4, x[0], x[1], force(model, d4, i, tau, x[0], x[1], x[2]))
             x = dot(end, slots)
             slots[:2] = x
             q, v = x[0], x[1]
         self.q, self.v = q, v  # rows of a fresh array: earlier measurements stay untouched
 
-    def _joint_force(self, model: pin.Model, data: pin.Data, k: int, tau: np.ndarray, q: np.ndarray,
+    def _joint_force(self, model: pin.Model, data: pin.Data, i: int, tau: np.ndarray, q: np.ndarray,
                      v: np.ndarray, v_over_vs: np.ndarray) -> np.ndarray:
         """``τ − τ_f(q̇) − J(q)ᵀ d[k]``: what ABA integrates at each stage (DESIGN.md §4), with only
-        the terms this plant has at step ``k``."""
+        the terms this plant has at step ``k`` (row ``i`` of the window held)."""
         u = tau
         if self.has_friction:
             u = u - self.viscous * v - self.coulomb * np.tanh(v_over_vs)
-        if self.wrench_on[k]:
-            u = u - np.dot(self.d[k], pin.computeFrameJacobian(model, data, q, self.fid, LWA))
+        if self._wrench_on[i]:
+            u = u - np.dot(self._d[i], pin.computeFrameJacobian(model, data, q, self.fid, LWA))
         return u
 
 
@@ -204,7 +206,7 @@ class PinocchioPlant:
 
     def _motor_rest(self) -> np.ndarray:
         """Motor positions holding the link still at ``q0`` against gravity (the springs pre-loaded by g(q0))."""
-        model = self.model_loaded if self.attached[0] else self.model_empty
+        model = self.model_loaded if self.truth.window_at(0).attached[0] else self.model_empty
         g = pin.computeGeneralizedGravity(model, model.createData(), self.q0)
         return self.q0 + g / self.K_el
 
@@ -212,8 +214,8 @@ class PinocchioPlant:
                        v: np.ndarray, th: np.ndarray, om: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         spring = self.K_el * (th - q) + self.D_el * (om - v)
         u = spring
-        if self.wrench_on[k]:
-            u = u - np.dot(self.d[k], pin.computeFrameJacobian(model, data, q, self.fid, LWA))
+        if self._wrench_on[k]:  # k: the row of the window held
+            u = u - np.dot(self._d[k], pin.computeFrameJacobian(model, data, q, self.fid, LWA))
         a_link = pin.aba(model, data, q, v, u).copy()
         friction = self.viscous * om + self.coulomb * np.tanh(self.inv_vs * om) if self.has_friction else 0.0
         a_motor = (tau - friction - spring) / self.B
@@ -221,18 +223,21 @@ class PinocchioPlant:
 
     def _step_elastic(self, k: int, tau: np.ndarray) -> None:
         """Classic RK4 on ``(q, q̇, θ, θ̇)`` with ``tau`` and ``d[k]`` held (the elastic plant above)."""
-        model, data = (self.model_loaded, self.datas_loaded[0]) if self.attached[k] else \
+        i = k - self._w0
+        if not 0 <= i < self._wn:
+            i = self._window(k)
+        model, data = (self.model_loaded, self.datas_loaded[0]) if self._attached[i] else \
             (self.model_empty, self.datas_empty[0])
         q, v, th, om, h = self.q, self.v, self.theta, self.omega, self.h
         f = self._elastic_rates
         for _ in range(self.substeps):
-            a1, b1 = f(model, data, k, tau, q, v, th, om)
+            a1, b1 = f(model, data, i, tau, q, v, th, om)
             q2, v2, th2, om2 = q + h / 2 * v, v + h / 2 * a1, th + h / 2 * om, om + h / 2 * b1
-            a2, b2 = f(model, data, k, tau, q2, v2, th2, om2)
+            a2, b2 = f(model, data, i, tau, q2, v2, th2, om2)
             q3, v3, th3, om3 = q + h / 2 * v2, v + h / 2 * a2, th + h / 2 * om2, om + h / 2 * b2
-            a3, b3 = f(model, data, k, tau, q3, v3, th3, om3)
+            a3, b3 = f(model, data, i, tau, q3, v3, th3, om3)
             q4, v4, th4, om4 = q + h * v3, v + h * a3, th + h * om3, om + h * b3
-            a4, b4 = f(model, data, k, tau, q4, v4, th4, om4)
+            a4, b4 = f(model, data, i, tau, q4, v4, th4, om4)
             q, v = q + h / 6 * (v + 2 * v2 + 2 * v3 + v4), v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
             th, om = th + h / 6 * (om + 2 * om2 + 2 * om3 + om4), om + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
         self.q, self.v, self.theta, self.omega = q, v, th, om

@@ -5,8 +5,9 @@ the same disturbance draw, the same noise and the same actuators.
 
 from __future__ import annotations
 
+import copy
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -15,8 +16,11 @@ from darc_cli.robot import Robot
 from darc_cli.taskspace import Payload, payload_parameters
 
 __all__ = [
+    "TRUTH_WINDOW",
     "Actuators",
     "Sensing",
+    "Truth",
+    "TruthWindow",
     "attached_steps",
     "disturbance_profile",
     "payload_of",
@@ -114,32 +118,55 @@ def disturbance_profile(cfg: DisturbanceConfig, rate: float, steps: int, rng: np
     return d
 
 
-@dataclass
 class Sensing:
-    """Encoder quantization and the velocity measurement, noise drawn up front from the run's seed.
+    """Encoder quantization and the velocity measurement, noise drawn from the run's seed.
 
     Velocity: the true q̇ plus white noise, or with ``alpha`` set (``sensing.velocity_cutoff > 0``) the
     finite difference of the quantized encoder through a first-order low-pass,
     ``y_k = y_{k−1} + α ((q_m,k − q_m,k−1)/dt − y_{k−1})``, ``α = 1 − exp(−2π f_c dt)`` (the exact
     discretization of ``1/(1 + s/(2π f_c))``), plus the same noise. Its state starts at rest
     (``y = v(0)``, previous reading the first one) and ``reset`` restores that.
+
+    The noise is either held whole (``velocity_noise``, one row per step) or drawn window by window from
+    a :class:`Truth` (``truth``): ``measure(k)`` fetches the window holding ``k`` when ``k`` leaves the one
+    it holds; :attr:`velocity_noise` materializes the whole array on first access.
     """
 
-    resolution: float
-    velocity_noise: np.ndarray  # (N, 6)
-    alpha: float | None = None
-    dt: float = 1e-3
-    _prev: np.ndarray | None = field(default=None, repr=False)
-    _y: np.ndarray | None = field(default=None, repr=False)
-    _last: tuple[int, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    def __init__(self, resolution: float, velocity_noise: np.ndarray | None = None, alpha: float | None = None,
+                 dt: float = 1e-3, *, truth: Truth | None = None) -> None:
+        self.resolution, self.alpha, self.dt = resolution, alpha, dt
+        self._whole, self._truth = velocity_noise, truth
+        #: whether any noise is added (the truth's config says; a held array: any non-zero row)
+        self.noisy = bool(truth.noise_std > 0) if truth is not None else bool(np.any(velocity_noise))
+        self._k0, self._n, self._noise = 0, 0, np.zeros((0, 6))
+        if velocity_noise is not None:
+            self._n, self._noise = velocity_noise.shape[0], velocity_noise
+        self.reset()
+
+    @property
+    def velocity_noise(self) -> np.ndarray:
+        """(steps, 6) the velocity noise of every step, held whole (materialized on first access)."""
+        if self._whole is None:
+            assert self._truth is not None
+            self._whole = self._truth.noise_rows(0, self._truth.steps)
+        return self._whole
 
     def quantize(self, q: np.ndarray) -> np.ndarray:
         return np.round(q / self.resolution) * self.resolution if self.resolution > 0 else q
 
+    def _row(self, k: int) -> np.ndarray:
+        i = k - self._k0
+        if not 0 <= i < self._n:
+            assert self._truth is not None, f"step {k} past the held velocity noise"
+            w = self._truth.window_at(k)
+            self._k0, self._n, self._noise = w.k0, w.noise.shape[0], w.noise
+            i = k - self._k0
+        return self._noise[i]  # type: ignore[no-any-return]
+
     def measure(self, k: int, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         q_m = self.quantize(q)
         if self.alpha is None:
-            return q_m, v + self.velocity_noise[k]
+            return q_m, v + self._row(k)
         if self._last is not None and self._last[0] == k:  # asked twice for one step: same reading
             return self._last[1], self._last[2]
         if self._prev is None or self._y is None:
@@ -147,12 +174,14 @@ class Sensing:
         raw = (q_m - self._prev) / self.dt
         self._y = self._y + self.alpha * (raw - self._y)
         self._prev = q_m
-        out = (q_m, self._y + self.velocity_noise[k])
+        out = (q_m, self._y + self._row(k))
         self._last = (k, *out)
         return out
 
     def reset(self) -> None:
-        self._prev = self._y = self._last = None
+        self._prev: np.ndarray | None = None
+        self._y: np.ndarray | None = None
+        self._last: tuple[int, np.ndarray, np.ndarray] | None = None
 
 
 def sensing(cfg: SensingConfig, steps: int, rng: np.random.Generator, dt: float = 1e-3) -> Sensing:
@@ -208,3 +237,288 @@ class Actuators:
             u = prev + self.beta * (u - prev)
             self._tau = u
         return u, sat
+
+
+# --------------------------------------------------------------------------
+# The truth profiles by window (issue 15: a run of any length in bounded memory)
+# --------------------------------------------------------------------------
+
+#: steps per truth window (aligned to step 0): a plant refetches its rows this often (the compiled
+#: step is rebuilt per window, ≈ 0.7 ms: 0.04 µs per step at this size)
+TRUTH_WINDOW = 16384
+#: a random stream keeps its generator and filter state every this many steps (a backward seek
+#: regenerates at most this many rows)
+CHECKPOINT = 16 * TRUTH_WINDOW
+
+
+def _deterministic(cfg: DisturbanceSource, rate: float, k0: int, k1: int) -> np.ndarray:
+    """Rows ``[k0, k1)`` of :func:`_source_profile` for the kinds that draw nothing (pointwise in t)."""
+    t = np.arange(k0, k1) / rate
+    n = k1 - k0
+    amp = np.array(cfg.wrench, dtype=float)
+    if cfg.kind == "none":
+        return np.zeros((n, 6))
+    if cfg.kind == "constant":
+        return np.tile(amp, (n, 1))
+    active = t >= cfg.start - 1e-12
+    if cfg.duration is not None:
+        active &= t < cfg.start + cfg.duration - 1e-12
+    if cfg.kind == "step":
+        return active[:, None] * amp[None, :]
+    if cfg.kind == "impulse":
+        width = cfg.duration if cfg.duration is not None else 1.0 / rate
+        pulse = (t >= cfg.start - 1e-12) & (t < cfg.start + max(width, 1.0 / rate) - 1e-12)
+        return pulse[:, None] * amp[None, :]
+    phase = 2 * np.pi * cfg.frequency * (t - cfg.start)  # sine
+    return (active * np.sin(phase))[:, None] * amp[None, :]
+
+
+class _Draws:
+    """A generator's ``standard_normal((steps, 6))``, optionally through a filter, row blocks on demand.
+
+    The same generator consumed in the same order gives the same numbers in chunks, and ``lfilter``
+    with its state carried (``zi``) the same output as over the whole (tests/test_window.py checks
+    both). The generator and filter state are kept every :data:`CHECKPOINT` steps, so a backward
+    seek regenerates from the last checkpoint before it.
+    """
+
+    def __init__(self, rng: np.random.Generator, steps: int, ba: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        self.steps, self.ba = steps, ba
+        self._checkpoints: dict[int, tuple[np.random.Generator, np.ndarray | None]] = {}
+        self._zi0 = None if ba is None else np.zeros((max(len(ba[0]), len(ba[1])) - 1, 6))
+        self._checkpoints[0] = (copy.deepcopy(rng), None if self._zi0 is None else self._zi0.copy())
+        self._seek_to(0)
+
+    def _seek_to(self, k: int) -> None:
+        start = max(c for c in self._checkpoints if c <= k)
+        rng, zi = self._checkpoints[start]
+        self._rng, self._zi, self._pos = copy.deepcopy(rng), None if zi is None else zi.copy(), start
+        while self._pos < k:
+            self._draw(min(k - self._pos, TRUTH_WINDOW))
+
+    def _draw(self, n: int) -> np.ndarray:
+        pos = self._pos
+        x = self._rng.standard_normal((n, 6))
+        if self.ba is not None:
+            from scipy import signal
+
+            x, self._zi = signal.lfilter(self.ba[0], self.ba[1], x, axis=0, zi=self._zi)
+        self._pos = pos + n
+        # a checkpoint where a window of rows starts (draws are made window by window from 0)
+        if self._pos % CHECKPOINT == 0 and self._pos not in self._checkpoints and self._pos < self.steps:
+            self._checkpoints[self._pos] = (copy.deepcopy(self._rng), None if self._zi is None else self._zi.copy())
+        return x
+
+    def rows(self, k0: int, k1: int) -> np.ndarray:
+        if k0 != self._pos:
+            self._seek_to(k0)
+        out = [self._draw(min(k1 - self._pos, TRUTH_WINDOW - self._pos % TRUTH_WINDOW))
+               for _ in iter(lambda: self._pos < k1, False)]
+        return out[0] if len(out) == 1 else np.concatenate(out) if out else np.zeros((0, 6))
+
+
+def _column_std(draws: _Draws, steps: int) -> np.ndarray:
+    """``x.std(axis=0)`` of the whole ``(steps, 6)`` draw, to the last bit, from two passes of windows.
+
+    NumPy's ``std`` along axis 0 of a C-ordered array: the mean is a row-by-row sum (each column's
+    running sum plus the next row, in order: no pairwise tree along axis 0) divided by ``n``, then the
+    same sum of the squared deviations, divided by ``n``, and its square root. Each pass continues the
+    running sum across windows by stacking it on top of the next window (the same additions in the
+    same order)."""
+
+    def total(square_from: np.ndarray | None) -> np.ndarray:
+        acc: np.ndarray | None = None
+        for k0 in range(0, steps, TRUTH_WINDOW):
+            x = draws.rows(k0, min(steps, k0 + TRUTH_WINDOW))
+            if square_from is not None:
+                x = x - square_from
+                x = np.multiply(x, x, out=x)
+            acc = np.add.reduce(x if acc is None else np.vstack((acc[None], x)), axis=0)
+        assert acc is not None
+        return acc
+
+    mean = total(None) / steps
+    return np.sqrt(total(mean) / steps)  # type: ignore[no-any-return]
+
+
+class _Source:
+    """One disturbance source's rows: pointwise in t, or (``random``) filtered draws over the run's std."""
+
+    def __init__(self, cfg: DisturbanceSource, rate: float, steps: int, rng: np.random.Generator) -> None:
+        self.cfg, self.rate = cfg, rate
+        self.draws: _Draws | None = None
+        if cfg.kind == "random":
+            from scipy import signal
+
+            ba = signal.butter(2, min(cfg.bandwidth / (0.5 * rate), 0.99))
+            self.draws = _Draws(rng, steps, (np.asarray(ba[0]), np.asarray(ba[1])))
+            std = _column_std(self.draws, steps)
+            std[std == 0] = 1.0
+            self.std = std
+            self.amp = np.array(cfg.wrench, dtype=float)
+
+    def rows(self, k0: int, k1: int) -> np.ndarray:
+        if self.draws is None:
+            return _deterministic(self.cfg, self.rate, k0, k1)
+        cfg = self.cfg
+        t = np.arange(k0, k1) / self.rate
+        active = t >= cfg.start - 1e-12
+        if cfg.duration is not None:
+            active &= t < cfg.start + cfg.duration - 1e-12
+        return active[:, None] * (self.draws.rows(k0, k1) / self.std) * self.amp[None, :]  # type: ignore[no-any-return]
+
+
+@dataclass(frozen=True)
+class TruthWindow:
+    """Rows ``[k0, k0 + n)`` of the truth profiles a plant reads per step."""
+
+    k0: int
+    d: np.ndarray  # (n, 6) the EE wrench
+    wrench_on: np.ndarray  # (n,) whether d is not zero
+    attached: np.ndarray  # (n,) whether the payload is on
+    noise: np.ndarray  # (n, 6) the velocity noise
+
+
+class Truth:
+    """A run's truth profiles (:func:`disturbance_profile`, :func:`attached_steps`, the velocity noise of
+    :func:`sensing`, :func:`true_parameters`) by window, bit-identical to the whole arrays those give.
+
+    ``random`` disturbances are normalized by the whole run's sample std: computed here, exactly, by
+    two passes over the regenerated draws (:func:`_column_std`). Windows of :data:`TRUTH_WINDOW` steps
+    aligned to step 0; the last two are kept.
+    """
+
+    def __init__(self, cfg: RunConfig, steps: int | None = None) -> None:
+        self.cfg = cfg
+        self.steps = cfg.steps() if steps is None else steps
+        self.rate = cfg.rate
+        rng_d, rng_s = random_streams(cfg.seed)
+        dist = cfg.disturbance
+        self._sources = [_Source(dist, self.rate, self.steps, rng_d)]
+        if dist.sources:
+            seeds = rng_d.bit_generator.seed_seq.spawn(len(dist.sources))  # type: ignore[attr-defined]
+            self._sources += [_Source(src, self.rate, self.steps, np.random.default_rng(seed))
+                              for src, seed in zip(dist.sources, seeds, strict=True)]
+        self.noise_std = float(cfg.sensing.velocity_noise)
+        self._noise = _Draws(rng_s, self.steps) if self.noise_std > 0 else None
+        self._windows: dict[int, TruthWindow] = {}
+        self._payload: np.ndarray | None = None
+
+    def d_rows(self, k0: int, k1: int) -> np.ndarray:
+        """Rows of :func:`disturbance_profile`: ``kind``'s, plus each source's, added in that order."""
+        d = self._sources[0].rows(k0, k1)
+        for src in self._sources[1:]:
+            d = d + src.rows(k0, k1)
+        return d
+
+    def noise_rows(self, k0: int, k1: int) -> np.ndarray:
+        if self._noise is None:
+            return np.zeros((max(0, k1 - k0), 6))
+        return self._noise.rows(k0, k1) * self.noise_std  # type: ignore[no-any-return]
+
+    def attached_rows(self, k0: int, k1: int) -> np.ndarray:
+        """Rows of :func:`attached_steps` (pointwise in t)."""
+        cfg = self.cfg
+        t = np.arange(k0, k1) * cfg.dt
+        p = cfg.plant.payload
+        on = np.ones(k1 - k0, dtype=bool) if p.pick_time is None else t >= p.pick_time - 1e-12
+        if p.place_time is not None:
+            on &= t < p.place_time - 1e-12
+        return on & (float(p.mass or 0.0) > 0)
+
+    def any_attached(self) -> bool:
+        """Whether the payload is on at any step of the run (without the whole profile)."""
+        return any(bool(self.attached_rows(k0, min(self.steps, k0 + TRUTH_WINDOW)).any())
+                   for k0 in range(0, self.steps, TRUTH_WINDOW))
+
+    def theta_rows(self, robot: Robot, names: tuple[str, ...], k0: int, k1: int) -> np.ndarray:
+        """Rows of :func:`true_parameters`."""
+        k0, k1 = max(0, k0), min(k1, self.steps)
+        theta = np.zeros((max(0, k1 - k0), len(names)))
+        col = 0
+        if any(n.startswith("payload.") for n in names):
+            if self._payload is None:
+                self._payload = payload_parameters(robot.model, robot.ee_frame_id, payload_of(self.cfg))
+            theta[:, :10] = self.attached_rows(k0, k1)[:, None] * self._payload[None, :]
+            col = 10
+        if any(n.startswith("fv.") for n in names):
+            theta[:, col : col + 6] = self.cfg.plant.viscous
+            theta[:, col + 6 : col + 12] = self.cfg.plant.coulomb
+        return theta
+
+    def d_window_rows(self, k0: int, k1: int) -> np.ndarray:
+        """Rows ``[k0, k1)`` of the wrench cut from the windows (the random draws stay in order)."""
+        parts = []
+        for w in range(k0 // TRUTH_WINDOW, max(k0, k1 - 1) // TRUTH_WINDOW + 1):
+            win = self.window_at(w * TRUTH_WINDOW)
+            parts.append(win.d[max(k0, win.k0) - win.k0 : min(k1, win.k0 + win.d.shape[0]) - win.k0])
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+    def window_at(self, k: int) -> TruthWindow:
+        """The window holding step ``k`` (clamped to the run)."""
+        w = min(max(int(k), 0), self.steps - 1) // TRUTH_WINDOW
+        got = self._windows.get(w)
+        if got is None:
+            k0, k1 = w * TRUTH_WINDOW, min(self.steps, (w + 1) * TRUTH_WINDOW)
+            d = self.d_rows(k0, k1)
+            got = TruthWindow(k0, d, np.any(d, axis=1), self.attached_rows(k0, k1), self.noise_rows(k0, k1))
+            self._windows[w] = got
+            while len(self._windows) > 2:
+                self._windows.pop(next(iter(self._windows)))
+        return got
+
+
+def streamed_sensing(cfg: SensingConfig, truth: Truth, dt: float = 1e-3) -> Sensing:
+    """:func:`sensing` with the noise drawn window by window from ``truth`` (the same bits)."""
+    alpha = 1.0 - float(np.exp(-2 * np.pi * cfg.velocity_cutoff * dt)) if cfg.velocity_cutoff > 0 else None
+    return Sensing(cfg.encoder_resolution, None, alpha, dt, truth=truth)
+
+
+class TruthRows:
+    """What a plant reads of its :class:`Truth` per step, a window at a time.
+
+    The hot path is ``i = k − _w0``, one range test, then rows ``_d[i]``, ``_wrench_on[i]``,
+    ``_attached[i]``; :meth:`_window` moves to the window holding ``k`` (forward in a run, back to
+    the start when a host simulator restarts). ``d``, ``wrench_on`` and ``attached`` are the whole
+    profiles, materialized on first access (for tests and analysis; a run never needs them).
+    """
+
+    truth: Truth
+    _w0 = 0
+    _wn = 0
+    _d: np.ndarray
+    _wrench_on: np.ndarray
+    _attached: np.ndarray
+
+    def _window(self, k: int) -> int:
+        w = self.truth.window_at(k)
+        self._w0, self._wn = w.k0, w.d.shape[0]
+        self._d, self._wrench_on, self._attached = w.d, w.wrench_on, w.attached
+        return k - w.k0
+
+    def _whole(self, name: str) -> np.ndarray:
+        cache = self.__dict__.setdefault("_whole_truth", {})
+        if name not in cache:
+            steps = self.truth.steps
+            if name == "attached":
+                cache[name] = self.truth.attached_rows(0, steps)
+            elif name == "d":
+                cache[name] = self.truth.d_rows(0, steps)
+            else:
+                cache[name] = np.any(self._whole("d"), axis=1)
+        return cache[name]  # type: ignore[no-any-return]
+
+    @property
+    def d(self) -> np.ndarray:
+        """(steps, 6) the EE wrench of every step (N, N·m, world frame), held whole on first access."""
+        return self._whole("d")
+
+    @property
+    def wrench_on(self) -> np.ndarray:
+        """(steps,) the steps whose ``Jᵀ d`` term is not zero."""
+        return self._whole("wrench_on")
+
+    @property
+    def attached(self) -> np.ndarray:
+        """(steps,) whether the payload is on at each step."""
+        return self._whole("attached")
