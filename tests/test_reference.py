@@ -354,28 +354,30 @@ def assert_same_arrays(a: DesiredTrajectory, b: DesiredTrajectory) -> None:
 
 @pytest.fixture
 def counted(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """Counts calls of compute_desired (the expensive pass) made by desired_trajectory."""
+    """Counts the computations of a whole reference (its first block, the expensive pass) made by desired_trajectory."""
     calls: list[int] = []
-    original = reference.compute_desired
+    original = reference.ReferenceStream._compute
 
-    def wrapper(*args, **kwargs):  # type: ignore[no-untyped-def]
-        calls.append(1)
-        return original(*args, **kwargs)
+    def wrapper(self, b):  # type: ignore[no-untyped-def]
+        if b == 0:
+            calls.append(1)
+        return original(self, b)
 
-    monkeypatch.setattr(reference, "compute_desired", wrapper)
+    monkeypatch.setattr(reference.ReferenceStream, "_compute", wrapper)
     return calls
 
 
 def test_second_call_comes_from_memory_then_from_disk(
     private_cache: Path, counted: list[int], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Same arguments: the very same object from memory; after clearing memory, identical arrays from the npz."""
+    """Same arguments: the very same object from memory; after clearing memory, identical arrays from the
+    reference's folder of block files."""
     robot = load_robot("ur5")
     first = desired_trajectory(robot, "circle", 100.0, 14.0, "payload")
     assert counted == [1]
     assert desired_trajectory(robot, "circle", 100.0, 14.0, "payload") is first
-    files = list(private_cache.glob("*.npz"))
-    assert len(files) == 1 and not list(private_cache.glob("*.tmp*"))
+    files = list(private_cache.glob("*/*.npz"))
+    assert len(files) == 1 and not list(private_cache.glob("*/*.tmp*"))
     monkeypatch.setattr(reference, "_MEMORY", {})  # a fresh process
     again = desired_trajectory(robot, "circle", 100.0, 14.0, "payload")
     assert counted == [1], "loaded from disk, not recomputed"
@@ -391,7 +393,7 @@ def test_cache_env_moves_or_disables_the_disk_cache(
     robot = load_robot("ur5")
     monkeypatch.setenv(reference.CACHE_ENV, str(tmp_path / "elsewhere"))
     desired_trajectory(robot, "circle", 50.0, 14.0, "payload")
-    assert len(list((tmp_path / "elsewhere").glob("*.npz"))) == 1
+    assert len(list((tmp_path / "elsewhere").glob("*/*.npz"))) == 1
     monkeypatch.setenv(reference.CACHE_ENV, "off")
     monkeypatch.setattr(reference, "_MEMORY", {})
     assert reference.cache_dir() is None
@@ -410,6 +412,13 @@ def test_cache_keeps_the_most_recent_entries_within_its_size(
     monkeypatch.setattr(reference, "CACHE_MAX_BYTES", 2500)
     reference._prune(private_cache, keep=private_cache / "old0.npz")
     assert sorted(p.name for p in private_cache.glob("*.npz")) == ["old0.npz", "old4.npz"]
+    # a reference's folder of blocks is one entry to keep: its files stay, older ones elsewhere go
+    for i in range(3):
+        (private_cache / "key" / f"b{i:06d}.npz").parent.mkdir(exist_ok=True)
+        (private_cache / "key" / f"b{i:06d}.npz").write_bytes(bytes(1000))
+        os.utime(private_cache / "key" / f"b{i:06d}.npz", (0, 0))
+    reference._prune(private_cache, keep=private_cache / "key")
+    assert len(list((private_cache / "key").glob("*.npz"))) == 3 and not list(private_cache.glob("*.npz"))
 
 
 def test_cache_key_follows_the_code_that_computes_references() -> None:
@@ -430,7 +439,7 @@ def test_a_damaged_cache_entry_is_recomputed_not_trusted(
     """A garbage, empty, truncated, bit-flipped or inconsistent npz is recomputed and rewritten."""
     robot = load_robot("ur5")
     good = desired_trajectory(robot, "circle", 50.0, 14.0, "payload")
-    (path,) = private_cache.glob("*.npz")
+    (path,) = private_cache.glob("*/*.npz")
     raw = path.read_bytes()
     if damage == "garbage":
         path.write_bytes(b"not an npz at all")
@@ -458,7 +467,7 @@ def test_a_damaged_cache_entry_is_recomputed_not_trusted(
 def test_cache_key_follows_rate_parameters_and_the_spec_files(tmp_path: Path, private_cache: Path) -> None:
     """Changing the rate, the parameter set, the spec file or the CSV it reads gives a new cache entry."""
     robot = load_robot("ur5")
-    entries = lambda: len(list(private_cache.glob("*.npz")))  # noqa: E731
+    entries = lambda: len(list(private_cache.glob("*/*.npz")))  # noqa: E731
     desired_trajectory(robot, "circle", 50.0, 14.0, "payload")
     desired_trajectory(robot, "circle", 60.0, 14.0, "payload")
     assert entries() == 2
