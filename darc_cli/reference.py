@@ -78,6 +78,7 @@ __all__ = [
     "excitation",
     "reference_for",
     "reference_stream",
+    "share_reference",
 ]
 
 #: A joint moving more than this in one sample means IK jumped to another branch.
@@ -282,6 +283,20 @@ def reference_stream(
     if stream.nbytes > CACHE_MAX_BYTES:  # a reference larger than the whole cache is simply not cached
         stream.folder = None
     return stream
+
+
+def share_reference(robot: Robot, trajectory: str, rate: float, duration: float, parameter_set: str) -> None:
+    """Compute a reference once so other processes find it (a campaign, before its fan-out): a small one
+    whole (memory and disk), a larger one block by block into the disk cache (bounded memory); one
+    larger than the cache, or with the cache off, is left to each run to stream."""
+    stream = reference_stream(robot, trajectory, rate, duration, parameter_set)
+    if isinstance(stream, HeldReference):
+        return
+    if stream.nbytes <= WHOLE_MAX_BYTES:
+        stream.whole()
+    elif stream.folder is not None:
+        for b in range(stream.blocks):
+            stream.block_at(b * BLOCK)
 
 
 #: bytes held per reference sample: the samples, q_d and its rates, F_nom,d, and Y_d (per θ) with temporaries
@@ -850,10 +865,16 @@ class ReferenceStream:
         while first > 0 and self._tail(first - 1) is None:
             first -= 1
         for c in range(first, b + 1):
-            if c not in self._stage1:
-                self._stage1[c] = self._run_pass(c, None if c == 0 else self._tail(c - 1))
-                while len(self._stage1) > KEEP_BLOCKS:
-                    self._stage1.pop(next(iter(self._stage1)))
+            if c in self._stage1:
+                continue
+            tail = None if c == 0 else self._tail(c - 1)
+            if c > 0 and tail is None:  # the block before failed (just computed): nothing to carry on from
+                bad = self._stage1[c - 1].bad
+                assert bad is not None
+                raise ReferenceInfeasible(bad.message(self.name, self.robot.name), bad.time)
+            self._stage1[c] = self._run_pass(c, tail)
+            while len(self._stage1) > KEEP_BLOCKS:
+                self._stage1.pop(next(iter(self._stage1)))
         return self._stage1[b]
 
     def _tail(self, b: int) -> np.ndarray | None:

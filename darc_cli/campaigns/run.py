@@ -99,10 +99,11 @@ def environment(command: str) -> dict[str, Any]:
 
 
 def _share_references(runs: list[Run]) -> None:
-    """Compute each distinct reference once, here, before the fan-out: the disk cache hands it to the workers."""
+    """Compute each distinct reference once, here, before the fan-out: the disk cache hands it to the workers
+    (a long one block by block, in bounded memory: :func:`~darc_cli.reference.share_reference`)."""
     import tomllib
 
-    from darc_cli.reference import desired_trajectory
+    from darc_cli.reference import share_reference
     from darc_cli.robot import load_robot
 
     seen: set[tuple[Any, ...]] = set()
@@ -115,7 +116,7 @@ def _share_references(runs: list[Run]) -> None:
         seen.add(what)
         try:
             robot = load_robot(what[0], urdf=what[1], ee_frame=what[2])
-            desired_trajectory(robot, what[3], what[4], what[5], what[6])
+            share_reference(robot, what[3], what[4], what[5], what[6])
         except DarcError:  # infeasible: each of its runs becomes a failed row with this reason
             pass
 
