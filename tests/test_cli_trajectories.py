@@ -109,7 +109,7 @@ def test_check_lissajous_reports_its_unexcited_inertia(private_cache: Path) -> N
     out = ok(invoke("check", "lissajous", "--rate", "200"))
     assert "22 parameters" in out and "poorly excited (" in out and "payload.I_xx" in out
     assert "barely excited: payload.I_zz" in out and "weakly exciting" in out and "persistently exciting" not in out
-    assert len(list(private_cache.glob("*.npz"))) == 1
+    assert len({p.parent for p in private_cache.glob("*/b*.npz")}) == 1  # one reference's folder of blocks
 
 
 # --------------------------------------------------------------------------

@@ -109,6 +109,7 @@ class PinocchioPlant(TruthRows):
             self.step = self._step_elastic  # type: ignore[method-assign]
         if self.motor_encoder:
             self.measure = self._measure_motor  # type: ignore[method-assign]
+        TruthRows._window(self, 0)  # hold the first window's rows (the compiled subclass builds its step after)
         self.reset()
 
     def reset(self) -> None:
