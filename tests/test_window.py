@@ -281,3 +281,36 @@ def test_the_disk_cache_by_block_is_reused_by_a_second_run(private_cache: Path, 
     monkeypatch.setattr(reference, "WHOLE_MAX_BYTES", 2**30)
     assert same(desired_trajectory(robot, "circle", 1000.0, 5.0, "payload"), a)  # the whole from the same files
     assert os.environ[reference.CACHE_ENV] == str(private_cache)
+
+
+STREAMED_GOLDEN = """
+import runpy, sys
+import darc_cli.plants.truth as T, darc_cli.reference as R, darc_cli.simulation as S
+R.WHOLE_MAX_BYTES = S.WHOLE_MAX_BYTES = 0
+T.TRUTH_WINDOW, T.CHECKPOINT = 777, 2331
+sys.argv = ["make_golden.py", "--out", sys.argv[1]]
+runpy.run_path({script!r}, run_name="__main__")
+"""
+
+
+def test_golden_runs_streamed_are_the_golden_bit_for_bit(tmp_path: Path) -> None:
+    """Every golden case (all scenarios and controllers, summary metrics and run.mcap) with every reference
+    streamed by block and truth windows of 777 steps: the golden fingerprints exactly."""
+    import json
+    import subprocess
+    import sys
+
+    from test_golden import GOLDEN, SCRIPT, _skip_unless_golden_libraries
+
+    _skip_unless_golden_libraries()
+    if not native.available():
+        pytest.skip("the golden was made with the compiled plant step")
+    out = tmp_path / "streamed.json"
+    env = {k: v for k, v in os.environ.items() if k != "DARC_NATIVE"} | {reference.CACHE_ENV: "off"}
+    done = subprocess.run([sys.executable, "-c", STREAMED_GOLDEN.format(script=str(SCRIPT)), str(out)], env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    now = json.loads(out.read_text(encoding="utf-8"))["cases"]
+    assert sorted(now) == sorted(GOLDEN["cases"])
+    for case, expected in GOLDEN["cases"].items():
+        assert now[case] == expected, case
