@@ -13,8 +13,11 @@ From the sampled task-space reference ``(x_d, ẋ_d, ẍ_d)``::
 
 They depend on the reference alone, never on the measured state: what makes
 DARC "direct". Computed once per (robot, trajectory, rate, duration, parameter
-set) and cached in memory and under ``logs/.cache/`` (``DARC_CACHE_DIR`` moves it or, set to
-``off``, turns it off; least recently used entries beyond 2 GiB are dropped).
+set), block by block (:class:`ReferenceStream`, :data:`BLOCK` samples aligned to step 0, issue 15:
+a run of any length holds a few blocks), and cached under ``logs/.cache/<key>/`` one file per block
+(``DARC_CACHE_DIR`` moves it or, set to ``off``, turns it off; least recently used files beyond
+2 GiB are dropped, a reference larger than that is not cached); a reference up to
+:data:`WHOLE_MAX_BYTES` is also held whole in memory for the process (:func:`desired_trajectory`).
 
 The feasibility check (reach, branch, limits, velocity, singularity) runs on
 the same pass, block by block (only the IK continuation is sequential), so a
@@ -341,28 +344,6 @@ def _frozen(desired: DesiredTrajectory) -> DesiredTrajectory:
         value = getattr(desired, f.name)
         if isinstance(value, np.ndarray):
             value.flags.writeable = False
-    return desired
-
-
-def _save(path: Path, desired: DesiredTrajectory) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # A private temporary name: parallel runs of a sweep may write the same entry at once.
-    tmp = path.with_name(f"{path.stem}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp.npz")
-    arrays = {f.name: getattr(desired, f.name) for f in fields(desired)}
-    arrays["parameter_names"] = np.array(desired.parameter_names)
-    np.savez(tmp, **arrays)
-    tmp.replace(path)  # atomic: a concurrent reader never sees half a file
-
-
-def _load(path: Path) -> DesiredTrajectory:
-    with np.load(path) as z:
-        values = {f.name: z[f.name] for f in fields(DesiredTrajectory)}
-    values["parameter_set"] = str(values["parameter_set"])
-    values["parameter_names"] = tuple(str(x) for x in values["parameter_names"])
-    desired = DesiredTrajectory(**values)
-    rows = {v.shape[0] if v.ndim else -1 for v in values.values() if isinstance(v, np.ndarray)}
-    if rows != {desired.steps} or desired.Y_d.shape[1:] != (6, len(desired.parameter_names)):
-        raise ValueError(f"{path.name}: inconsistent array shapes")  # a damaged or foreign entry
     return desired
 
 

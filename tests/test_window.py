@@ -314,3 +314,19 @@ def test_golden_runs_streamed_are_the_golden_bit_for_bit(tmp_path: Path) -> None
     assert sorted(now) == sorted(GOLDEN["cases"])
     for case, expected in GOLDEN["cases"].items():
         assert now[case] == expected, case
+
+
+def test_a_campaign_shares_a_long_reference_block_by_block(
+    private_cache: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """share_reference writes a reference too large to hold whole into the disk cache block by block,
+    without holding it whole; the runs' streams then load every block."""
+    monkeypatch.setattr(reference, "WHOLE_MAX_BYTES", 0)
+    robot = load_robot("ur5")
+    reference.share_reference(robot, "circle", 1000.0, 5.0, "payload")
+    assert not reference._MEMORY
+    stream = reference_stream(robot, "circle", 1000.0, 5.0, "payload")
+    assert isinstance(stream, ReferenceStream)
+    assert len(list(private_cache.glob(f"{stream.key}/b*.npz"))) == stream.blocks == 3
+    stream.rows(0, 5000)
+    assert stream.computed == 0 and stream.loaded == 3
