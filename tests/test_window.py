@@ -330,3 +330,26 @@ def test_a_campaign_shares_a_long_reference_block_by_block(
     assert len(list(private_cache.glob(f"{stream.key}/b*.npz"))) == stream.blocks == 3
     stream.rows(0, 5000)
     assert stream.computed == 0 and stream.loaded == 3
+
+
+def test_the_mujoco_plant_steps_the_same_bits_window_by_window(monkeypatch: pytest.MonkeyPatch) -> None:
+    """MuJoCo with a random wrench, noise and a pick/place payload: 333-step truth windows, the trajectory
+    of one window holding the whole run."""
+    pytest.importorskip("mujoco")
+    from darc_cli.plants import build_plant
+
+    cfg, robot = resolve_config(None, {"scenario": "payload-change", "duration": 2.0, "plant": {
+        "engine": "mujoco", "payload": {"pick_time": 0.4, "place_time": 1.3}},
+        "disturbance": {"kind": "random", "wrench": [5, 5, 5, 0.3, 0.3, 0.3]}, "sensing": {"velocity_noise": 1e-3}})
+
+    def run(window: int) -> list[np.ndarray]:
+        monkeypatch.setattr(truth, "TRUTH_WINDOW", window)
+        plant = build_plant(robot, cfg, q0=robot.q_home)
+        rows = []
+        for k in range(cfg.steps()):
+            q, v = plant.measure(k)
+            rows.append(np.concatenate((q, v)))
+            plant.step(k, np.zeros(6))
+        return rows
+
+    assert all(np.array_equal(a, b) for a, b in zip(run(16384), run(333), strict=True))
