@@ -562,3 +562,106 @@ def test_zstd_errors_never_escape(short: Path, tmp_path: Path) -> None:
     assert zstandard.frame_content_size(src[header:end]) > 0
     for pos, bit in ((header + 5, 6), (header, 0), (header + 4, 7)):  # content size, magic, frame descriptor
         damaged(write(tmp_path, _flip(src, pos, bit)), f"the chunk at byte {chunk}")
+
+
+# --------------------------------------------------------------------------
+# salvage past a damaged chunk of the 3-D view channels (issue 14)
+# --------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def viewed(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 1.5 s pd run folder with the 3-D channels: the mesh chunk (/scene alone), two data chunks, /events."""
+    record = record_run(prepare(LONG), [McapRecorder()], root=tmp_path_factory.mktemp("logs"))
+    return record.folder
+
+
+def _chunk_topics(src: bytes) -> list[tuple[int, int, set[str]]]:
+    """(start, end, topics) of every chunk, from an intact file's summary (read with the mcap library)."""
+    import io
+
+    from mcap.reader import make_reader
+
+    summary = make_reader(io.BytesIO(src)).get_summary()
+    assert summary is not None
+    topic = {c.id: c.topic for c in summary.channels.values()}
+    return [(ci.chunk_start_offset, ci.chunk_start_offset + ci.chunk_length,
+             {topic[c] for c in ci.message_index_offsets}) for ci in summary.chunk_indexes]
+
+
+def test_salvage_steps_over_a_damaged_mesh_chunk(viewed: Path, tmp_path: Path) -> None:
+    """Bytes flipped in the mesh chunk (compressed data, or its CRC), with or without a readable summary:
+    refused without --salvage; salvage reads every step bit for bit and names the chunk it skipped."""
+    src = (viewed / "run.mcap").read_bytes()
+    ref = read_mcap(viewed / "run.mcap")
+    chunks = _chunk_topics(src)
+    mesh, end, topics = chunks[0]
+    assert topics == {"/scene"} and end - mesh > 1_000_000  # the robot's meshes, first in the file
+    a, _ = _at(src, 0x04, 0, summary=True)
+    for pos in (mesh + (end - mesh) // 3, end - 200, mesh + 9 + 8 + 8 + 8):  # its zstd data; its uncompressed_crc
+        for summary_ok in (True, False):
+            buf = _flip(src, pos) if summary_ok else _flip(_flip(src, pos), a + 12)  # + a summary failing its CRC
+            path = write(tmp_path, buf)
+            refused(path, "is damaged", f"the chunk at byte {mesh}" if summary_ok else "summary")
+            part = read_mcap(path, salvage=True)
+            assert part.steps == ref.steps == 1500 and not part.complete
+            assert f"the chunk at byte {mesh}" in (part.problem or "") and "(skipped: it holds only /scene)" in \
+                (part.problem or ""), part.problem
+            assert_prefix(ref, part)
+            assert part.events == ref.events and part.stop_reason == ref.stop_reason
+
+
+def test_a_damaged_chunk_with_steps_still_ends_the_salvage(viewed: Path, tmp_path: Path) -> None:
+    """A flip in a data chunk (numeric channels with /tf and the poses) ends the salvage at the last whole step
+    before it, as without the 3-D channels: 0 steps for the first, 1000 for the second; so does a mesh chunk
+    whose message index now names a numeric channel (its sources disagree)."""
+    src = (viewed / "run.mcap").read_bytes()
+    ref = read_mcap(viewed / "run.mcap")
+    chunks = _chunk_topics(src)
+    for k, steps in ((1, 0), (2, 1000)):
+        start, end, topics = chunks[k]
+        assert {"/joint_state", "/tf"} <= topics
+        part = read_mcap(write(tmp_path, _flip(src, (start + end) // 2)), salvage=True)
+        assert part.steps == steps and f"the chunk at byte {start} fails its CRC" in (part.problem or "")
+        assert "skipped" not in (part.problem or "")
+        assert_prefix(ref, part)
+    mesh, end, _ = chunks[0]
+    index = end  # its message index record follows it: opcode, length, then the channel id
+    assert src[index] == 0x07
+    js = next(cid for cid, t in _channel_ids(src).items() if t == "/joint_state")
+    buf = bytearray(_flip(src, mesh + 1000))
+    struct.pack_into("<H", buf, index + 9, js)
+    for data in (bytes(buf), _flip(bytes(buf), _at(src, 0x04, 0, summary=True)[0] + 12)):  # summary whole, damaged
+        part = read_mcap(write(tmp_path, data), salvage=True)
+        assert part.steps == 0 and "skipped" not in (part.problem or ""), part.problem
+
+
+def _channel_ids(src: bytes) -> dict[int, str]:
+    import io
+
+    from mcap.reader import make_reader
+
+    summary = make_reader(io.BytesIO(src)).get_summary()
+    assert summary is not None
+    return {c.id: c.topic for c in summary.channels.values()}
+
+
+def test_cli_on_a_run_with_a_damaged_mesh_chunk(viewed: Path, tmp_path: Path) -> None:
+    """`darc runs` lists the folder; `replay` refuses it in one line; `replay --salvage` recovers every step
+    and says which chunk it skipped."""
+    import shutil
+
+    folder = tmp_path / "logs" / viewed.name
+    shutil.copytree(viewed, folder)
+    src = (viewed / "run.mcap").read_bytes()
+    mesh, end, _ = _chunk_topics(src)[0]
+    (folder / "run.mcap").write_bytes(_flip(src, (mesh + end) // 2))
+    listed = runner.invoke(app, ["runs", "--root", str(tmp_path / "logs")], terminal_width=250)
+    assert listed.exit_code == 0 and viewed.name in listed.output, listed.output
+    one_line_error(runner.invoke(app, ["replay", str(folder), "--rrd", str(tmp_path / "r.rrd")],
+                                 terminal_width=250), "damaged", "--salvage")
+    replay = runner.invoke(app, ["replay", str(folder), "--salvage", "--rrd", str(tmp_path / "s.rrd")],
+                           terminal_width=250)
+    assert replay.exit_code == 0, replay.output
+    assert "salvaged: 1500 of 1500 steps" in replay.output and "skipped: it holds only /scene" in replay.output
+    assert "Traceback" not in replay.output and (tmp_path / "s.rrd").stat().st_size > 0

@@ -1133,7 +1133,10 @@ def read_mcap(path: str | Path, *, salvage: bool = False) -> RunData:
     :class:`DarcError` with one line saying so. ``salvage=True`` returns instead
     what the data section holds before the first damage, whole CRC-valid chunks
     only (``complete=False``, ``problem`` says what was damaged and where); what
-    it returns is a prefix of the recorded steps, never a guess.
+    it returns is a prefix of the recorded steps, never a guess. A damaged chunk
+    of the 3-D view channels alone (``/tf``, ``/scene``, the EE poses: the robot's
+    meshes are such a chunk, first in the file) is skipped and named in
+    ``problem`` ("… (skipped: it holds only /scene)"); the steps after it are read.
     """
     path = Path(path)
     if path.is_dir():
@@ -1148,7 +1151,10 @@ def read_mcap(path: str | Path, *, salvage: bool = False) -> RunData:
         raise DarcError(f"{path} is not an MCAP file (it does not start with the MCAP magic bytes)",
                         "pass a darc run folder or its run.mcap")
     try:
-        contents = read_records(buf, salvage=salvage)
+        from darc_cli.recorders.foxglove_view import VIEW_TOPICS
+
+        # the 3-D channels are not read back: a damaged chunk of theirs alone does not end a salvage
+        contents = read_records(buf, salvage=salvage, skippable=frozenset(VIEW_TOPICS))
     except DamagedError as err:
         state = "truncated" if err.truncated else "damaged"
         fix = "nothing before the damage can be salvaged; re-run the simulation" if salvage else SALVAGE_FIX

@@ -20,7 +20,16 @@ reads into the library's record classes.
 
 ``salvage=True``: reading stops at the first damage in the data section and
 returns what came before it (whole, CRC-valid chunks only), with the damage as
-``problem``; a damaged or missing summary is then only reported.
+``problem``; a damaged or missing summary is then only reported. One exception:
+a damaged chunk whose channels all have a topic in ``skippable`` (darc's 3-D view
+channels, which its reader does not read back — the robot's meshes are a chunk of
+their own ahead of the steps) is stepped over, named in ``problem`` with its
+topics, and the walk goes on with the next record. Its channels are taken from
+the summary's chunk index when the summary passed its CRC (and gives this chunk
+the length its record frames), else from the message index records that follow
+it, and — when it still decompresses — from its own message records too: every
+source there is must name only skippable topics, so a chunk holding any step is
+never skipped (the steps stay a prefix, never a gap).
 """
 
 from __future__ import annotations
@@ -167,8 +176,9 @@ def looks_like_mcap(buf: bytes) -> bool:
     return _hamming(buf[:8], MAGIC[: len(buf[:8])]) <= 4
 
 
-def read_records(buf: bytes, *, salvage: bool = False) -> Contents:
-    """Every record of an MCAP file held in ``buf``, verified (see the module docstring)."""
+def read_records(buf: bytes, *, salvage: bool = False, skippable: frozenset[str] = frozenset()) -> Contents:
+    """Every record of an MCAP file held in ``buf``, verified (see the module docstring); ``skippable``: the
+    topics of chunks a salvage may step over when damaged."""
     if len(buf) < len(MAGIC) and MAGIC.startswith(buf):
         raise DamagedError(f"it ends at byte {len(buf)}, before its first record", truncated=True)
     if len(buf) < len(MAGIC) or buf[:8] != MAGIC:
@@ -187,7 +197,7 @@ def read_records(buf: bytes, *, salvage: bool = False) -> Contents:
             raise
         problems.append(err)
     limit = summary.data_end + DATA_END_SIZE if summary is not None else footer_at if footer_at > 0 else len(buf)
-    walk = _DataWalk(buf, out, summary, limit, truncatable=footer_at < 0, salvage=salvage)
+    walk = _DataWalk(buf, out, summary, limit, truncatable=footer_at < 0, salvage=salvage, skippable=skippable)
     try:
         walk.run()
     except DamagedError as err:
@@ -336,9 +346,11 @@ class _DataWalk:
     """The data section, record by record, each checked against itself and against the summary."""
 
     def __init__(self, buf: bytes, out: Contents, summary: _Summary | None, limit: int, *, truncatable: bool,
-                 salvage: bool) -> None:
+                 salvage: bool, skippable: frozenset[str] = frozenset()) -> None:
         self.buf, self.out, self.summary, self.limit, self.truncatable = buf, out, summary, limit, truncatable
-        self.salvage = salvage
+        self.salvage, self.skippable = salvage, skippable
+        self.skipped_chunks = 0  # salvage: damaged chunks of skippable topics stepped over
+        self.after_skipped = False  # the records now read are the message indexes of a skipped chunk
         self.skipped: list[DamagedError] = []  # salvage: damaged records stepped over (their framing was whole)
         if salvage and summary is not None:
             # the summary passed its CRC: its schemas and channels stand in for damaged copies in the data section
@@ -364,6 +376,10 @@ class _DataWalk:
                 raise DamagedError(f"it ends at byte {pos}, after a whole record but before its DataEnd record",
                              truncated=True)
             opcode, end = _frame(buf, pos, self.limit, "the data section", self.truncatable)
+            if self.after_skipped and opcode == MESSAGE_INDEX:
+                pos = end  # the index of a chunk already reported skipped: nothing to check it against
+                continue
+            self.after_skipped = False
             if opcode != MESSAGE_INDEX:
                 try:
                     self._close_chunk(pos)
@@ -380,11 +396,69 @@ class _DataWalk:
                 self._record(opcode, c, pos, end)
             except DamagedError as err:
                 # salvage steps over a damaged record that holds no steps (the next one's framing is checked
-                # in turn); a chunk that fails ends it, so what it returns is a prefix of the steps
+                # in turn); a chunk that fails ends it, so what it returns is a prefix of the steps, unless it
+                # holds only skippable topics (the 3-D view's)
+                topics = self._skippable_chunk(pos, end) if self.salvage and opcode == CHUNK else None
+                if topics is not None:
+                    self.skipped.append(DamagedError(f"{err} (skipped: it holds only {', '.join(topics)})",
+                                                     truncated=err.truncated))
+                    self.skipped_chunks += 1
+                    self.last_chunk, self.after_skipped = None, True
+                    pos = end
+                    continue
                 if not self.salvage or opcode not in (SCHEMA, CHANNEL, ATTACHMENT, METADATA, MESSAGE_INDEX):
                     raise
                 self.skipped.append(err)
             pos = end
+
+    def _skippable_chunk(self, pos: int, end: int) -> list[str] | None:
+        """The topics of the damaged chunk at ``pos`` if every source names only skippable ones, else None."""
+        if not self.skippable:
+            return None
+        sources: list[set[int]] = []
+        s = self.summary
+        if s is not None:
+            index = s.chunks.get(pos)
+            if index is None or index.chunk_length != end - pos:  # the framing itself is in doubt
+                return None
+            sources.append(set(index.message_index_offsets))
+        following: set[int] = set()
+        at = end
+        while at + 15 <= self.limit and self.buf[at] == MESSAGE_INDEX:  # opcode, length, channel id
+            following.add(int.from_bytes(self.buf[at + 9 : at + 11], "little"))
+            at += 9 + int.from_bytes(self.buf[at + 1 : at + 9], "little")
+        if following or s is None:
+            sources.append(following)
+        own = self._own_channels(pos, end)
+        if own is not None:
+            sources.append(own)
+        topic = {cid: ch.topic for cid, ch in self.out.channels.items()}
+        names: set[str] = set()
+        for ids in sources:
+            if not ids or any(topic.get(cid) not in self.skippable for cid in ids):
+                return None
+            names |= {topic[cid] for cid in ids}
+        return sorted(names) if sources else None
+
+    def _own_channels(self, pos: int, end: int) -> set[int] | None:
+        """Channel ids of the message records of the chunk at ``pos`` if it still decompresses, else None."""
+        try:
+            c = _Cursor(self.buf, pos + 9, end, "")
+            c.u64(), c.u64()
+            size, _crc = c.u64(), c.u32()
+            compression, length = c.string(), c.u64()
+            data_at = c.skip(length)
+            if size > MAX_CHUNK:
+                return None
+            records = self._decompress(memoryview(self.buf)[data_at : data_at + length], compression, size, "")
+        except DamagedError:
+            return None
+        ids: set[int] = set()
+        at = 0
+        while at + 11 <= len(records):
+            ids.add(int.from_bytes(records[at + 9 : at + 11], "little"))
+            at += 9 + int.from_bytes(records[at + 1 : at + 9], "little")
+        return ids
 
     def _record(self, opcode: int, c: _Cursor, pos: int, end: int) -> None:
         if opcode == SCHEMA:
@@ -569,12 +643,14 @@ class _DataWalk:
     def _data_end(self, c: _Cursor, pos: int) -> None:
         crc = c.u32()
         c.done()
-        if crc != 0 and zlib.crc32(memoryview(self.buf)[:pos]) != crc:
+        # after a skipped chunk the damage is named already: the CRC and the counts cannot agree with it
+        if crc != 0 and not self.skipped_chunks and zlib.crc32(memoryview(self.buf)[:pos]) != crc:
             raise DamagedError(f"its data section (bytes 0–{pos}) fails its CRC")
         if self.summary is not None:
             if pos != self.summary.data_end:
                 raise DamagedError(f"its DataEnd record at byte {pos} is not where the summary begins")
-            self._check_statistics()
+            if not self.skipped_chunks:
+                self._check_statistics()
 
     def _check_statistics(self) -> None:
         s = self.summary
