@@ -95,6 +95,8 @@ class _LiveServer:
             self.channels[topic] = foxglove.Channel(
                 topic, schema=foxglove.Schema(name=schema, encoding="protobuf", data=schema_data(schema)),
                 message_encoding="protobuf", context=self.context, metadata=self.view.channel_metadata(topic))
+        # Channel.id is a method (the listener's channel views have an id attribute): looked up once
+        self.ids = {topic: int(channel.id()) for topic, channel in self.channels.items()}
         self.realtime = setup["realtime"]
         self.static = {k: np.asarray(v, dtype=float) for k, v in setup["static"].items()}
         self.sent = self.dropped = 0
@@ -103,7 +105,7 @@ class _LiveServer:
 
     def _log(self, topic: str, data: bytes | memoryview, ns: int) -> None:
         channel = self.channels[topic]
-        if self.subscribed.get(channel.id, 0):
+        if self.subscribed.get(self.ids[topic], 0):
             self.sent += 1
         else:
             self.dropped += 1
@@ -111,7 +113,7 @@ class _LiveServer:
 
     def _scene(self, ns: int) -> None:
         """The robot's meshes and the desired path: first thing, and again whenever a client subscribes."""
-        watching = self.subscribed.get(self.channels["/scene"].id, 0)
+        watching = self.subscribed.get(self.ids["/scene"], 0)
         if self.first or watching > self.scene_watchers:
             self.first = False
             for _ns, topic, data in self.view.first():
