@@ -65,7 +65,7 @@ from darc_cli.recorders.mcap import McapRecorder
 from darc_cli.recorders.live import FoxgloveLive
 from darc_cli.recorders.rerun import RerunRecorder
 
-variant, config, out, script, seconds = sys.argv[1], json.loads(sys.argv[2]), Path(sys.argv[3]), sys.argv[4], sys.argv[5]
+variant, config, out, script, seconds = sys.argv[1], json.loads(sys.argv[2]), Path(sys.argv[3]), *sys.argv[4:6]
 client = None
 in_write = [0.0]
 
