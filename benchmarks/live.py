@@ -24,10 +24,12 @@ extra cost is the live stream alone:
   viewer: ``spawn`` finds it listening and opens no window); ``rerun`` is compared
   with ``rrd``.
 
-Reported per variant, medians over the repeats: the loop's wall time (µs per
-step) and its ratio to ``plain`` (``rerun``: to ``rrd``); the time the loop spent
+Reported per variant, medians over the repeats (µs per step): the loop's wall
+time and its ratio to ``plain`` (``rerun``: to ``rrd``); the time the loop spent
 in the live recorder's ``write`` (its copy into shared memory, and any wait for a
-free slot while the live writer process is behind); the live writer's count of
+free slot while the live writer process is behind); the extra CPU time of the
+simulating process, of its writer processes (the live server: encoding, the SDK's
+sending) and of the client, over ``plain``'s; the live writer's count of
 messages sent to subscribed channels and dropped; what the client received; and
 whether the recorded messages (topic, log time, bytes of every message of
 ``run.mcap``) equal ``plain``'s. The machine may be busy (2 cores, other jobs):
@@ -56,7 +58,7 @@ RERUN = ("rrd", "rerun")
 RERUN_PORT = 9876  # rerun.GrpcSink()'s default, where --live rerun's recorder sends
 
 CHILD = r"""
-import hashlib, json, os, subprocess, sys, time
+import hashlib, json, os, resource, subprocess, sys, time
 from pathlib import Path
 from mcap.reader import make_reader
 from darc_cli.simulation import prepare
@@ -93,7 +95,9 @@ if variant in ("rrd", "rerun"):
 elif variant != "plain":
     recorders.append(Watched(port=0))
 prep = prepare(config)
+c0 = resource.getrusage(resource.RUSAGE_SELF)
 record = record_run(prep, recorders, root=out)
+c1 = resource.getrusage(resource.RUSAGE_SELF)
 got = None
 if client is not None:
     try:
@@ -101,11 +105,13 @@ if client is not None:
     except Exception as err:
         client.kill()
         got = {"error": str(err)}
+kids = resource.getrusage(resource.RUSAGE_CHILDREN)  # the writer processes and the client, reaped
 digest = hashlib.sha256()
 with open(record.folder / "run.mcap", "rb") as f:
     for _s, ch, m in make_reader(f).iter_messages(log_time_order=False):
         digest.update(ch.topic.encode() + m.log_time.to_bytes(8, "little") + m.data)
 print(json.dumps({"loop": record.result.wall_time, "steps": prep.config.steps(), "in_write": in_write[0],
+                  "cpu": c1.ru_utime + c1.ru_stime - c0.ru_utime - c0.ru_stime, "children": kids.ru_utime + kids.ru_stime,
                   "client": got, "messages": digest.hexdigest(), "status": record.summary["status"]}))
 """
 
@@ -114,7 +120,7 @@ async def _client(url: str, mode: str, seconds: float) -> dict[str, int]:
     """Subscribe to every channel; then read everything (client), nothing (slow), or for ``seconds`` (vanish)."""
     import websockets
 
-    got = {"messages": 0, "bytes": 0, "channels": 0}
+    got: dict[str, float] = {"messages": 0, "bytes": 0, "channels": 0}
     # foxglove-sdk 0.30's server answers 400 to a client offering only the older name, foxglove.websocket.v1
     async with websockets.connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], max_size=None,
                                   max_queue=1 if mode == "slow" else 1024) as ws:
@@ -147,6 +153,7 @@ def client_main(url: str, mode: str, seconds: float) -> None:
         got = asyncio.run(_client(url, mode, seconds))
     except Exception as err:  # the server closed a slow client, or the run ended under it
         got = {"closed": type(err).__name__}
+    got["cpu"] = time.process_time()
     print(json.dumps(got), flush=True)
 
 
@@ -160,6 +167,8 @@ def run_variant(variant: str, config: dict, out: Path, seconds: float, env: dict
     if counts:  # "darc live: N messages to subscribed channels, M dropped (…)"
         words = counts[-1].split()
         res["sent"], res["dropped"] = int(words[2]), int(words[7])
+    res["notes"] = [line for line in proc.stderr.splitlines() if line.startswith("darc live:")
+                    and "server on ws://" not in line and (line not in counts or "fell behind" in line)]
     return res
 
 
@@ -169,6 +178,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--rerun", action="store_true", help="also --live rerun (needs the `rerun` binary)")
     parser.add_argument("--quick", action="store_true", help="1 s, 1 repeat: a smoke run, no timing claims")
+    parser.add_argument("--variants", nargs="+", choices=VARIANTS + RERUN, help="only these (and plain)")
     parser.add_argument("--client", nargs=3, metavar=("URL", "MODE", "SECONDS"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.client:
@@ -177,6 +187,10 @@ def main() -> None:
     if args.quick:
         args.duration, args.repeats = 1.0, 1
     variants = VARIANTS + (RERUN if args.rerun else ())
+    if args.variants:
+        variants = tuple(v for v in variants if v == "plain" or v in args.variants) + tuple(
+            v for v in RERUN if v in args.variants and not args.rerun)
+    args.rerun = args.rerun or "rerun" in variants
     env = dict(os.environ)
     viewer = None
     if args.rerun:
@@ -214,19 +228,26 @@ def main() -> None:
 
 def report(results: dict[str, list[dict]], repeats: int) -> None:
     steps = results["plain"][0]["steps"]
-    med = {v: {k: statistics.median(r[k] for r in rs) for k in ("loop", "in_write")} for v, rs in results.items()}
+    med = {v: {k: statistics.median(r[k] for r in rs) for k in ("loop", "in_write", "cpu", "children")}
+           for v, rs in results.items()}
     ref = results["plain"][0]["messages"]
     print(f"\n{steps} steps, median of {repeats}; loop time relative to the run without --live")
-    print(f"{'variant':8s} {'loop µs/step':>13s} {'ratio':>7s} {'in write µs/step':>17s} {'sent':>9s} "
-          f"{'dropped':>9s} {'client got':>11s}  same messages")
+    print(f"{'variant':8s} {'loop µs/step':>13s} {'ratio':>7s} {'in write':>9s} {'+CPU sim':>9s} {'+CPU rest':>10s} "
+          f"{'client CPU':>11s} {'sent':>9s} {'dropped':>9s} {'client got':>11s}  same messages")
     for v, rs in results.items():
         base = med["rrd" if v == "rerun" else "plain"]["loop"]
         last = rs[-1]
         got = last.get("client") or {}
+        ref_v = med["rrd" if v == "rerun" else "plain"]
+        client_cpu = statistics.median((r.get("client") or {}).get("cpu", 0.0) for r in rs)
         print(f"{v:8s} {med[v]['loop'] / steps * 1e6:13.1f} {med[v]['loop'] / base:7.3f} "
-              f"{med[v]['in_write'] / steps * 1e6:17.2f} {last.get('sent', '-'):>9} {last.get('dropped', '-'):>9} "
+              f"{med[v]['in_write'] / steps * 1e6:9.2f} {(med[v]['cpu'] - ref_v['cpu']) / steps * 1e6:9.1f} "
+              f"{(med[v]['children'] - ref_v['children']) / steps * 1e6 - client_cpu / steps * 1e6:10.1f} "
+              f"{client_cpu / steps * 1e6:11.1f} {last.get('sent', '-'):>9} {last.get('dropped', '-'):>9} "
               f"{got.get('messages', got.get('closed', '-')):>11}  "
               f"{all(r['messages'] == ref for r in rs) and all(r['status'] == 'complete' for r in rs)}")
+        for note in sorted({n for r in rs for n in r.get("notes", [])}):
+            print(f"         {note}")
     if "client" in med:
         extra = med["client"]["loop"] / med["plain"]["loop"] - 1
         print(f"\ntarget: ≤ 10 % extra loop time with a client that keeps up: "

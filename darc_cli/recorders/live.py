@@ -21,7 +21,10 @@ of each block, the writer spreads the block's messages over its span.
 
 from __future__ import annotations
 
+import logging
+import os
 import sys
+import threading
 import time
 from typing import TYPE_CHECKING, Any
 
@@ -37,6 +40,20 @@ if TYPE_CHECKING:
 __all__ = ["FoxgloveLive"]
 
 _BLOCK_ROWS = 1000
+_STOP_WAIT = 2.0  # s: how long the server's stop may wait on a client that stopped reading (measured: ≈ 50 s)
+
+
+class _Behind(logging.Handler):
+    """Counts the clients the SDK reports falling behind ("outbox for client … full", logged once per client)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.INFO)
+        self.clients: set[str] = set()
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = record.getMessage()
+        if text.startswith("outbox for client ") and text.endswith(" full"):
+            self.clients.add(text[len("outbox for client ") : -len(" full")])
 
 
 class _LiveServer:
@@ -57,6 +74,14 @@ class _LiveServer:
         )
 
         self.log_message = _log_message
+        # the SDK's only word on a client that cannot keep up is an INFO log line: counted, never printed
+        self.behind = _Behind()
+        sdk_log = logging.getLogger("foxglove")
+        sdk_log.propagate = False
+        sdk_log.setLevel(logging.INFO)
+        sdk_log.addHandler(self.behind)
+        logging.getLogger().addHandler(logging.NullHandler())  # so set_log_level configures no stderr handler
+        foxglove.set_log_level("INFO")
         joints, names = tuple(setup["joints"]), tuple(setup["parameter_names"])
         self.context = foxglove.Context()
         self.subscribed: dict[int, int] = {}  # channel id → subscribers
@@ -163,10 +188,25 @@ class _LiveServer:
             if end is not None:
                 stop, _ = end
                 self._log("/events", self.log_message(stop), round(stop.t * 1e9))
+            behind = len(self.behind.clients)
             sys.stderr.write(f"darc live: {self.sent} messages to subscribed channels, {self.dropped} dropped "
-                             "(logged with no client subscribed)\n")
+                             "(logged with no client subscribed)"
+                             + (f"; {behind} client{'s' * (behind > 1)} fell behind and lost messages"
+                                if behind else "") + "\n")
+            sys.stderr.flush()
         finally:
-            self.server.stop()
+            self._stop_server()
+
+    def _stop_server(self) -> None:
+        """Stop the server, waiting at most ``_STOP_WAIT``: a client that stopped reading holds the SDK's stop (its
+        closing handshake waits on a full socket); this process's exit closes its socket instead."""
+        stopper = threading.Thread(target=self.server.stop, daemon=True)
+        stopper.start()
+        stopper.join(_STOP_WAIT)
+        if stopper.is_alive():
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(0)  # everything is sent or counted; atexit's SDK shutdown would wait on the same client
 
 
 class FoxgloveLive(WorkerRecorder):
