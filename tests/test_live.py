@@ -5,6 +5,8 @@ from __future__ import annotations
 import asyncio
 import base64
 import json
+import re
+import socket
 import struct
 import subprocess
 import sys
@@ -25,6 +27,32 @@ from darc_cli.recorders.mcap import read_mcap
 
 ARGS = ["simulate", "--duration", "2.0", "-c", "darc", "--no-rrd", "-q"]  # paced: 2 s to connect and watch
 ROOT = Path(__file__).resolve().parents[1]
+COUNTS = re.compile(r"^darc live: (\d+) messages to subscribed channels, (\d+) dropped \(logged with no client "
+                    r"subscribed\)(; 1 client fell behind and lost messages)?$", re.MULTILINE)
+
+
+LONG = [*ARGS, "--duration", "20.0"]  # paced ten times faster: ≈ 20000 messages, more than the SDK queues
+
+
+def _plain(out: Path, args: list[str]) -> Path:
+    result = CliRunner().invoke(app, [*args, "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    return next(out.iterdir()) / "run.mcap"
+
+
+@pytest.fixture(scope="module")
+def plain(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The run of ARGS without --live: its run.mcap."""
+    return _plain(tmp_path_factory.mktemp("plain"), ARGS)
+
+
+def assert_same_recording(path: Path, plain: Path) -> None:
+    """The two run.mcap hold the same arrays bit for bit, the same events and stop reason."""
+    live, ref = read_mcap(path), read_mcap(plain)
+    assert live.arrays.keys() == ref.arrays.keys()
+    for key, value in ref.arrays.items():
+        assert live.arrays[key].tobytes() == value.tobytes(), key
+    assert live.events == ref.events and live.stop_reason == ref.stop_reason
 
 
 async def _watch(url: str, leave_after: int) -> tuple[list[dict], dict[str, list[bytes]]]:
@@ -51,7 +79,7 @@ async def _watch(url: str, leave_after: int) -> tuple[list[dict], dict[str, list
     return channels, got  # leaving the block closes the socket mid-run: the run must not care
 
 
-def test_live_foxglove_streams_the_run_and_changes_nothing(tmp_path):
+def test_live_foxglove_streams_the_run_and_changes_nothing(tmp_path, plain):
     """A client on --live foxglove (127.0.0.1, a free port) gets every channel advertised with its schema and
     metadata and decodable messages, vanishes mid-run; the run ends normally and its recording equals the same
     run without --live, array for array, bit for bit."""
@@ -67,7 +95,9 @@ def test_live_foxglove_streams_the_run_and_changes_nothing(tmp_path):
         assert proc.wait(timeout=120) == 0, rest
     finally:
         proc.kill()
-    assert "dropped" in rest
+    counts = COUNTS.search(rest)
+    assert counts, rest
+    assert int(counts[1]) >= 300 and int(counts[2]) > 0  # sent while it watched; dropped once it had left
     topics = {c["topic"]: c for c in channels}
     assert {"/joint_state", "/control", "/adaptation", "/events", "/tf", "/scene", "/ee/actual/pose"} <= set(topics)
     assert json.loads(topics["/control"]["metadata"]["names"])["tau"][0] == "shoulder_pan_joint"
@@ -82,19 +112,16 @@ def test_live_foxglove_streams_the_run_and_changes_nothing(tmp_path):
     assert sum(len(e.models) for e in scene.entities) == 7
     tf = FrameTransforms.FromString(got["/tf"][0])
     assert {t.child_frame_id for t in tf.transforms} >= {"base_link", "wrist_3_link", "tool0"}
-    result = CliRunner().invoke(app, [*ARGS, "--out", str(tmp_path / "plain")])
-    assert result.exit_code == 0, result.output
-    live = read_mcap(next((tmp_path / "live").iterdir()) / "run.mcap")
-    plain = read_mcap(next((tmp_path / "plain").iterdir()) / "run.mcap")
-    assert live.arrays.keys() == plain.arrays.keys()
-    for key, value in plain.arrays.items():
-        assert live.arrays[key].tobytes() == value.tobytes(), key
-    assert live.events == plain.events and live.stop_reason == plain.stop_reason
+    assert_same_recording(next((tmp_path / "live").iterdir()) / "run.mcap", plain)
 
 
 async def _subscribe_and_stall(url: str, proc: subprocess.Popen) -> int:
     """Subscribe to every channel, then read nothing more until the run is over: a client that cannot keep up."""
-    async with websockets.connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
+    host, port = url.removeprefix("ws://").rsplit(":", 1)
+    sock = socket.socket()
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # a small window: its socket fills at once
+    sock.connect((host, int(port)))
+    async with websockets.connect(url, sock=sock, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
                                   max_size=None, max_queue=1) as ws:
         while True:
             msg = json.loads(await asyncio.wait_for(ws.recv(), 20))
@@ -109,22 +136,27 @@ async def _subscribe_and_stall(url: str, proc: subprocess.Popen) -> int:
 
 def test_a_client_that_stops_reading_never_holds_the_run_back(tmp_path):
     """A subscribed client that stops reading (its socket fills up) neither blocks nor fails the run: it ends
-    on time, exit 0, with its run folder whole."""
+    on time, exit 0, with its run folder whole and the same recording as without --live; the stream's counts
+    say that a client fell behind, and the live server was not given up on (it stopped on its own)."""
     import time
 
-    proc = subprocess.Popen([sys.executable, "-m", "darc_cli", *ARGS, "--out", str(tmp_path), "--live", "foxglove",
-                             "--live-port", "0", "--realtime", "1"],
+    proc = subprocess.Popen([sys.executable, "-m", "darc_cli", *LONG, "--out", str(tmp_path / "live"), "--live",
+                             "foxglove", "--live-port", "0", "--realtime", "10"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     try:
         assert proc.stderr is not None
         line = proc.stderr.readline()
         started = time.monotonic()
         assert asyncio.run(_subscribe_and_stall(line.split()[-1], proc)) >= 10
-        assert proc.wait(timeout=120) == 0, proc.stderr.read()
-        assert time.monotonic() - started < 60  # 2 s of paced run, plus start-up and finishing
+        rest = proc.stderr.read()
+        assert proc.wait(timeout=120) == 0, rest
+        assert time.monotonic() - started < 30  # 2 s of paced run, plus finishing
     finally:
         proc.kill()
-    assert read_mcap(next(tmp_path.iterdir()) / "run.mcap").steps == 2000
+    counts = COUNTS.search(rest)
+    assert counts and counts[3], rest  # the SDK lost messages to it, and said so
+    assert "stream stopped" not in rest, rest
+    assert_same_recording(next((tmp_path / "live").iterdir()) / "run.mcap", _plain(tmp_path / "plain", LONG))
 
 
 def test_live_options_are_checked():
