@@ -212,8 +212,9 @@ def main() -> None:
     try:
         with tempfile.TemporaryDirectory(prefix="darc-live-") as tmp:
             tmpdir = Path(tmp)
-            warm = run_variant("plain", config, tmpdir / "warm", 0.0, env)  # the reference cache, the file cache
-            seconds = warm["loop"] / 2  # vanish: read for half of the loop, then leave
+            seconds = 0.0  # --quick: vanish leaves as soon as it has subscribed
+            if not args.quick:  # warm-up: the reference cache, the file cache; vanish reads for half the loop
+                seconds = run_variant("plain", config, tmpdir / "warm", 0.0, env)["loop"] / 2
             results: dict[str, list[dict]] = {v: [] for v in variants}
             for i in range(args.repeats):
                 for variant in variants:

@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
@@ -50,3 +52,20 @@ def test_recorder_benchmark_reports_every_variant_and_the_targets() -> None:
     assert sizes["loop"] == 0 and sizes["mcap"] > 0 and sizes["rrd"] > 0
     assert sizes["both"] >= max(sizes["mcap"], sizes["rrd"])
     assert re.search(r"^targets: both ≤ 30% of the loop: (met|MISSED)", out, re.MULTILINE)
+
+
+@pytest.mark.slow  # six processes that each start a simulation (≈ 80 s on a busy 2-core machine)
+def test_live_benchmark_runs_every_variant() -> None:
+    """benchmarks/live.py --quick: a row per variant (no live, no client, a client keeping up, a stalled one, one
+    that leaves), each run's recorded messages equal to the run without --live, and the client that keeps up
+    receives what was sent to it."""
+    out = _run("live.py", "--quick")
+    rows = {m[1]: m[2].split() for m in re.finditer(r"^(plain|live|client|slow|vanish)\s+(.*)$", out, re.MULTILINE)}
+    assert set(rows) == {"plain", "live", "client", "slow", "vanish"}, out
+    for name, cells in rows.items():
+        assert cells[-1] == "True", f"{name}: the recording differs from the run without --live\n{out}"
+        assert float(cells[0]) > 0 and math.isfinite(float(cells[1])), out
+    sent, dropped, got = (int(x) for x in rows["client"][6:9])
+    assert sent > 0 and dropped == 0 and got >= sent - 1, out  # (the stop event may leave with the server)
+    assert int(rows["live"][6]) == 0 and int(rows["live"][7]) > 0, out  # no client: everything counted dropped
+    assert re.search(r"^target: ≤ 10 % extra loop time with a client that keeps up: (met|MISSED)", out, re.MULTILINE)
