@@ -111,7 +111,8 @@ with open(record.folder / "run.mcap", "rb") as f:
     for _s, ch, m in make_reader(f).iter_messages(log_time_order=False):
         digest.update(ch.topic.encode() + m.log_time.to_bytes(8, "little") + m.data)
 print(json.dumps({"loop": record.result.wall_time, "steps": prep.config.steps(), "in_write": in_write[0],
-                  "cpu": c1.ru_utime + c1.ru_stime - c0.ru_utime - c0.ru_stime, "children": kids.ru_utime + kids.ru_stime,
+                  "cpu": c1.ru_utime + c1.ru_stime - c0.ru_utime - c0.ru_stime,
+                  "children": kids.ru_utime + kids.ru_stime,
                   "client": got, "messages": digest.hexdigest(), "status": record.summary["status"]}))
 """
 
