@@ -28,7 +28,8 @@ from darc_cli.recorders.mcap import read_mcap
 ARGS = ["simulate", "--duration", "2.0", "-c", "darc", "--no-rrd", "-q"]  # paced: 2 s to connect and watch
 ROOT = Path(__file__).resolve().parents[1]
 COUNTS = re.compile(r"^darc live: (\d+) messages to subscribed channels, (\d+) dropped \(logged with no client "
-                    r"subscribed\)(; 1 client fell behind and lost messages)?$", re.MULTILINE)
+                    r"subscribed\)(?:; (\d+) samples left out to hold 100 a wall-clock second)?"
+                    r"(; 1 client fell behind and lost messages)?$", re.MULTILINE)
 
 
 LONG = [*ARGS, "--duration", "20.0"]  # paced ten times faster: ≈ 20000 messages, more than the SDK queues
@@ -154,7 +155,7 @@ def test_a_client_that_stops_reading_never_holds_the_run_back(tmp_path):
     finally:
         proc.kill()
     counts = COUNTS.search(rest)
-    assert counts and counts[3], rest  # the SDK lost messages to it, and said so
+    assert counts and counts[4] and not counts[3], rest  # the SDK lost messages to it (paced: none thinned)
     assert "stream stopped" not in rest, rest
     assert_same_recording(next((tmp_path / "live").iterdir()) / "run.mcap", _plain(tmp_path / "plain", LONG))
 

@@ -124,7 +124,9 @@ class _LiveServer:
         self.ids = {topic: int(channel.id()) for topic, channel in self.channels.items()}
         self.realtime = setup["realtime"]
         self.static = {k: np.asarray(v, dtype=float) for k, v in setup["static"].items()}
-        self.sent = self.dropped = 0
+        self.sent = self.dropped = self.thinned = 0
+        self.hz = setup["rate"] / setup["decimate"]  # the stream's samples per simulated second
+        self.credit, self.wall_last = 0.0, -1.0  # unpaced runs: samples allowed now, when the last block came
         self.first = True
         self.scene_watchers = 0  # /scene subscribers when the robot's meshes were last sent
 
@@ -145,6 +147,20 @@ class _LiveServer:
                 self._log(topic, data, ns)
         self.scene_watchers = watching
 
+    def _thin(self, n: int) -> np.ndarray | None:
+        """An unpaced run goes many times faster than real time, and no viewer shows more than ``hz`` samples a
+        wall-clock second: the rows of this block to send (evenly spread; None: all of them) so that the stream
+        holds at most ``hz`` samples per wall-clock second as well as per simulated one (a token bucket)."""
+        now = time.monotonic()
+        last, self.wall_last = self.wall_last, now
+        self.credit = float(n) if last < 0 else min(float(n), self.credit + (now - last) * self.hz)
+        k = int(self.credit)
+        if k >= n:
+            self.credit -= n
+            return None
+        self.credit -= k
+        return np.unique(np.linspace(0, n - 1, k).round().astype(np.intp)) if k else np.empty(0, np.intp)
+
     def _pace(self, ns: int, wall0: float) -> None:
         if self.realtime:
             wait = wall0 + ns * 1e-9 / self.realtime - time.time()
@@ -163,6 +179,14 @@ class _LiveServer:
             self.dropped += t.size * (len(self.topic_of) + 3) + 1  # + /tf and 2 poses per sample, a path segment
             self.view.last_actual = None  # the next segment starts afresh
             return
+        if self.realtime is None:
+            keep = self._thin(t.size)
+            if keep is not None:
+                self.thinned += t.size - keep.size
+                if not keep.size:
+                    return
+                rows = {key: np.asarray(value)[keep] for key, value in rows.items()}
+                t = rows["t"]
         rows = dict(rows) | self.static
         rows["saturated"] = np.asarray(rows["saturated"]) > 0.5
         log_ns = np.round(t * 1e9).astype(np.uint64)
@@ -191,6 +215,8 @@ class _LiveServer:
             behind = len(self.behind.clients)
             sys.stderr.write(f"darc live: {self.sent} messages to subscribed channels, {self.dropped} dropped "
                              "(logged with no client subscribed)"
+                             + (f"; {self.thinned} samples left out to hold {self.hz:g} a wall-clock second"
+                                if self.thinned else "")
                              + (f"; {behind} client{'s' * (behind > 1)} fell behind and lost messages"
                                 if behind else "") + "\n")
             sys.stderr.flush()
