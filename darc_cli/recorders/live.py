@@ -10,13 +10,41 @@ channel), so Foxglove opened on ``ws://127.0.0.1:PORT`` with the shipped layout
 shows what it shows for the file.
 
 It only observes: the loop pays one copy per block, results and recordings are the
-same bits as without ``--live``. The SDK never blocks on a client (each client has
-a bounded queue; a slow one loses messages, a vanished one is dropped), and
-messages logged while no client is subscribed to their channel are counted as
-dropped: the count is printed to stderr when the run ends, after the server's
-address when it starts. ``realtime`` paces the
-run to wall-clock time (``realtime = 2``: twice as fast): the loop waits at the end
-of each block, the writer spreads the block's messages over its span.
+same bits as without ``--live``. ``realtime`` paces the run to wall-clock time
+(``realtime = 2``: twice as fast): the loop waits at the end of each block, the
+writer spreads the block's messages over its span. An unpaced run goes many times
+faster than real time (≈ 20× for darc on ur5), and no viewer shows more than
+``live_hz`` samples a wall-clock second: the server then sends each block's rows
+thinned, evenly, to at most ``live_hz`` samples per wall-clock second (a token
+bucket; events and the scene are always sent) — a client that keeps up receives
+≈ 1 300 messages a second instead of ≈ 24 000.
+
+Slow and vanished clients. ``channel.log`` never blocks: the SDK queues each
+client's messages in a bounded outbox and drops what does not fit; it says so only
+in one INFO log line per client ("outbox for client … full"), which the server
+counts. A client that closes its socket is unsubscribed. A client that stopped
+reading also holds the SDK's ``stop`` (its closing handshake waits on a full socket:
+≈ 50 s measured), so the server's stop is given ``_STOP_WAIT`` (2 s) and the process
+then exits without it. When the run ends, stderr gets one line::
+
+    darc live: N messages to subscribed channels, M dropped (logged with no client
+    subscribed)[; K samples left out to hold 100 a wall-clock second][; C clients
+    fell behind and lost messages]
+
+``N`` counts messages handed to the server while some client was subscribed to
+their channel (what a client that fell behind actually lost inside the SDK is not
+told by the SDK), ``M`` those logged with nobody subscribed (nothing is encoded
+for them). The SDK (0.30) answers HTTP 400 to a client offering only the older
+subprotocol name ``foxglove.websocket.v1``: a client must offer ``foxglove.sdk.v1``
+(today's Foxglove app does; older Foxglove Studio and Lichtblick releases do not).
+
+Measured (``benchmarks/live.py``, see docs/foxglove.md for the tables): loop time
+with ``--live foxglove`` and no client 1.00× the run without it; with a client that
+keeps up 2.12× before the thinning above (the client and the server's per-message
+work competing with the loop for the 2 cores; the loop itself waited < 5 µs/step
+in ``write``), 0.92× after (within this machine's noise, ±20 %); a stalled or a
+vanishing client never blocked or failed the run and its recording stayed the same
+bits.
 """
 
 from __future__ import annotations
