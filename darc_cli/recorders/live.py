@@ -42,9 +42,10 @@ Measured (``benchmarks/live.py``, see docs/foxglove.md for the tables): loop tim
 with ``--live foxglove`` and no client 1.00× the run without it; with a client that
 keeps up 2.12× before the thinning above (the client and the server's per-message
 work competing with the loop for the 2 cores; the loop itself waited < 5 µs/step
-in ``write``), 0.92× after (within this machine's noise, ±20 %); a stalled or a
-vanishing client never blocked or failed the run and its recording stayed the same
-bits.
+in ``write``), 0.92× and 1.35× after in two sessions (inside the ±20–30 % spread of
+variants doing the same work on this loaded machine: not decidable here); a stalled
+or a vanishing client never blocked or failed the run and its recording stayed the
+same bits.
 """
 
 from __future__ import annotations
