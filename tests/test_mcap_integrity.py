@@ -591,7 +591,8 @@ def _chunk_topics(src: bytes) -> list[tuple[int, int, set[str]]]:
 
 def test_salvage_steps_over_a_damaged_mesh_chunk(viewed: Path, tmp_path: Path) -> None:
     """Bytes flipped in the mesh chunk (compressed data, or its CRC), with or without a readable summary:
-    refused without --salvage; salvage reads every step bit for bit and names the chunk it skipped."""
+    refused without --salvage; salvage reads every step bit for bit and names the chunk it skipped; cut in the
+    second data chunk as well, it reads the first 1000."""
     src = (viewed / "run.mcap").read_bytes()
     ref = read_mcap(viewed / "run.mcap")
     chunks = _chunk_topics(src)
@@ -609,6 +610,11 @@ def test_salvage_steps_over_a_damaged_mesh_chunk(viewed: Path, tmp_path: Path) -
                 (part.problem or ""), part.problem
             assert_prefix(ref, part)
             assert part.events == ref.events and part.stop_reason == ref.stop_reason
+    second, second_end, _ = chunks[2]
+    cut = write(tmp_path, _flip(src, mesh + 1000)[: (second + second_end) // 2])  # and cut in the second data chunk
+    part = read_mcap(cut, salvage=True)
+    assert part.steps == 1000 and "(skipped: it holds only /scene); and it ends at byte" in (part.problem or "")
+    assert_prefix(ref, part)
 
 
 def test_a_damaged_chunk_with_steps_still_ends_the_salvage(viewed: Path, tmp_path: Path) -> None:
