@@ -183,3 +183,26 @@ def test_live_port_in_use_is_refused_before_the_run(tmp_path):
     assert result.exit_code == 2 and "Foxglove live server" in result.output, result.output
     assert not any(tmp_path.iterdir())
     np.testing.assert_equal(port > 0, True)
+
+
+def test_a_client_that_subscribes_mid_run_gets_the_robot(tmp_path):
+    """A client that connects after the stream began still gets the robot's meshes first on /scene (sent again to
+    each new subscriber) and is counted as subscribed."""
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "darc_cli", *ARGS, "--duration", "4.0", "--out", str(tmp_path),
+                             "--live", "foxglove", "--live-port", "0", "--realtime", "1"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        assert proc.stderr is not None
+        line = proc.stderr.readline()
+        time.sleep(1.5)  # the first block (1 s of the paced run) went to nobody
+        _, got = asyncio.run(_watch(line.split()[-1], leave_after=200))
+        rest = proc.stderr.read()
+        assert proc.wait(timeout=120) == 0, rest
+    finally:
+        proc.kill()
+    scene = SceneUpdate.FromString(got["/scene"][0])
+    assert sum(len(e.models) for e in scene.entities) == 7
+    counts = COUNTS.search(rest)
+    assert counts and int(counts[1]) >= 200 and int(counts[2]) > 0, rest
