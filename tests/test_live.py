@@ -47,8 +47,17 @@ def plain(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _plain(tmp_path_factory.mktemp("plain"), ARGS)
 
 
+def _messages(path: Path) -> list[tuple[str, int, bytes]]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [(ch.topic, m.log_time, m.data) for _s, ch, m in make_reader(f).iter_messages(log_time_order=False)]
+
+
 def assert_same_recording(path: Path, plain: Path) -> None:
-    """The two run.mcap hold the same arrays bit for bit, the same events and stop reason."""
+    """The two run.mcap hold the same messages (topic, log time, bytes: the 3-D channels too), hence the same
+    arrays bit for bit, events and stop reason."""
+    assert _messages(path) == _messages(plain)
     live, ref = read_mcap(path), read_mcap(plain)
     assert live.arrays.keys() == ref.arrays.keys()
     for key, value in ref.arrays.items():
