@@ -10,18 +10,50 @@ channel), so Foxglove opened on ``ws://127.0.0.1:PORT`` with the shipped layout
 shows what it shows for the file.
 
 It only observes: the loop pays one copy per block, results and recordings are the
-same bits as without ``--live``. The SDK never blocks on a client (each client has
-a bounded queue; a slow one loses messages, a vanished one is dropped), and
-messages logged while no client is subscribed to their channel are counted as
-dropped: the count is printed to stderr when the run ends, after the server's
-address when it starts. ``realtime`` paces the
-run to wall-clock time (``realtime = 2``: twice as fast): the loop waits at the end
-of each block, the writer spreads the block's messages over its span.
+same bits as without ``--live``. ``realtime`` paces the run to wall-clock time
+(``realtime = 2``: twice as fast): the loop waits at the end of each block, the
+writer spreads the block's messages over its span. An unpaced run goes many times
+faster than real time (≈ 20× for darc on ur5), and no viewer shows more than
+``live_hz`` samples a wall-clock second: the server then sends each block's rows
+thinned, evenly, to at most ``live_hz`` samples per wall-clock second (a token
+bucket; events and the scene are always sent) — a client that keeps up receives
+≈ 1 300 messages a second instead of ≈ 24 000.
+
+Slow and vanished clients. ``channel.log`` never blocks: the SDK queues each
+client's messages in a bounded outbox and drops what does not fit; it says so only
+in one INFO log line per client ("outbox for client … full"), which the server
+counts. A client that closes its socket is unsubscribed. A client that stopped
+reading also holds the SDK's ``stop`` (its closing handshake waits on a full socket:
+≈ 50 s measured), so the server's stop is given ``_STOP_WAIT`` (2 s) and the process
+then exits without it. When the run ends, stderr gets one line::
+
+    darc live: N messages to subscribed channels, M dropped (logged with no client
+    subscribed)[; K samples left out to hold 100 a wall-clock second][; C clients
+    fell behind and lost messages]
+
+``N`` counts messages handed to the server while some client was subscribed to
+their channel (what a client that fell behind actually lost inside the SDK is not
+told by the SDK), ``M`` those logged with nobody subscribed (nothing is encoded
+for them). The SDK (0.30) answers HTTP 400 to a client offering only the older
+subprotocol name ``foxglove.websocket.v1``: a client must offer ``foxglove.sdk.v1``
+(today's Foxglove app does; older Foxglove Studio and Lichtblick releases do not).
+
+Measured (``benchmarks/live.py``, see docs/foxglove.md for the tables): loop time
+with ``--live foxglove`` and no client 1.00× the run without it; with a client that
+keeps up 2.12× before the thinning above (the client and the server's per-message
+work competing with the loop for the 2 cores; the loop itself waited < 5 µs/step
+in ``write``), 0.92× and 1.35× after in two sessions (inside the ±20–30 % spread of
+variants doing the same work on this loaded machine: not decidable here); a stalled
+or a vanishing client never blocked or failed the run and its recording stayed the
+same bits.
 """
 
 from __future__ import annotations
 
+import logging
+import os
 import sys
+import threading
 import time
 from typing import TYPE_CHECKING, Any
 
@@ -37,6 +69,20 @@ if TYPE_CHECKING:
 __all__ = ["FoxgloveLive"]
 
 _BLOCK_ROWS = 1000
+_STOP_WAIT = 2.0  # s: how long the server's stop may wait on a client that stopped reading (measured: ≈ 50 s)
+
+
+class _Behind(logging.Handler):
+    """Counts the clients the SDK reports falling behind ("outbox for client … full", logged once per client)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.INFO)
+        self.clients: set[str] = set()
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = record.getMessage()
+        if text.startswith("outbox for client ") and text.endswith(" full"):
+            self.clients.add(text[len("outbox for client ") : -len(" full")])
 
 
 class _LiveServer:
@@ -57,6 +103,14 @@ class _LiveServer:
         )
 
         self.log_message = _log_message
+        # the SDK's only word on a client that cannot keep up is an INFO log line: counted, never printed
+        self.behind = _Behind()
+        sdk_log = logging.getLogger("foxglove")
+        sdk_log.propagate = False
+        sdk_log.setLevel(logging.INFO)
+        sdk_log.addHandler(self.behind)
+        logging.getLogger().addHandler(logging.NullHandler())  # so set_log_level configures no stderr handler
+        foxglove.set_log_level("INFO")
         joints, names = tuple(setup["joints"]), tuple(setup["parameter_names"])
         self.context = foxglove.Context()
         self.subscribed: dict[int, int] = {}  # channel id → subscribers
@@ -95,15 +149,19 @@ class _LiveServer:
             self.channels[topic] = foxglove.Channel(
                 topic, schema=foxglove.Schema(name=schema, encoding="protobuf", data=schema_data(schema)),
                 message_encoding="protobuf", context=self.context, metadata=self.view.channel_metadata(topic))
+        # Channel.id is a method (the listener's channel views have an id attribute): looked up once
+        self.ids = {topic: int(channel.id()) for topic, channel in self.channels.items()}
         self.realtime = setup["realtime"]
         self.static = {k: np.asarray(v, dtype=float) for k, v in setup["static"].items()}
-        self.sent = self.dropped = 0
+        self.sent = self.dropped = self.thinned = 0
+        self.hz = setup["rate"] / setup["decimate"]  # the stream's samples per simulated second
+        self.credit, self.wall_last = 0.0, -1.0  # unpaced runs: samples allowed now, when the last block came
         self.first = True
         self.scene_watchers = 0  # /scene subscribers when the robot's meshes were last sent
 
     def _log(self, topic: str, data: bytes | memoryview, ns: int) -> None:
         channel = self.channels[topic]
-        if self.subscribed.get(channel.id, 0):
+        if self.subscribed.get(self.ids[topic], 0):
             self.sent += 1
         else:
             self.dropped += 1
@@ -111,12 +169,26 @@ class _LiveServer:
 
     def _scene(self, ns: int) -> None:
         """The robot's meshes and the desired path: first thing, and again whenever a client subscribes."""
-        watching = self.subscribed.get(self.channels["/scene"].id, 0)
+        watching = self.subscribed.get(self.ids["/scene"], 0)
         if self.first or watching > self.scene_watchers:
             self.first = False
             for _ns, topic, data in self.view.first():
                 self._log(topic, data, ns)
         self.scene_watchers = watching
+
+    def _thin(self, n: int) -> np.ndarray | None:
+        """An unpaced run goes many times faster than real time, and no viewer shows more than ``hz`` samples a
+        wall-clock second: the rows of this block to send (evenly spread; None: all of them) so that the stream
+        holds at most ``hz`` samples per wall-clock second as well as per simulated one (a token bucket)."""
+        now = time.monotonic()
+        last, self.wall_last = self.wall_last, now
+        self.credit = float(n) if last < 0 else min(float(n), self.credit + (now - last) * self.hz)
+        k = int(self.credit)
+        if k >= n:
+            self.credit -= n
+            return None
+        self.credit -= k
+        return np.unique(np.linspace(0, n - 1, k).round().astype(np.intp)) if k else np.empty(0, np.intp)
 
     def _pace(self, ns: int, wall0: float) -> None:
         if self.realtime:
@@ -136,6 +208,14 @@ class _LiveServer:
             self.dropped += t.size * (len(self.topic_of) + 3) + 1  # + /tf and 2 poses per sample, a path segment
             self.view.last_actual = None  # the next segment starts afresh
             return
+        if self.realtime is None:
+            keep = self._thin(t.size)
+            if keep is not None:
+                self.thinned += t.size - keep.size
+                if not keep.size:
+                    return
+                rows = {key: np.asarray(value)[keep] for key, value in rows.items()}
+                t = rows["t"]
         rows = dict(rows) | self.static
         rows["saturated"] = np.asarray(rows["saturated"]) > 0.5
         log_ns = np.round(t * 1e9).astype(np.uint64)
@@ -161,10 +241,27 @@ class _LiveServer:
             if end is not None:
                 stop, _ = end
                 self._log("/events", self.log_message(stop), round(stop.t * 1e9))
+            behind = len(self.behind.clients)
             sys.stderr.write(f"darc live: {self.sent} messages to subscribed channels, {self.dropped} dropped "
-                             "(logged with no client subscribed)\n")
+                             "(logged with no client subscribed)"
+                             + (f"; {self.thinned} samples left out to hold {self.hz:g} a wall-clock second"
+                                if self.thinned else "")
+                             + (f"; {behind} client{'s' * (behind > 1)} fell behind and lost messages"
+                                if behind else "") + "\n")
+            sys.stderr.flush()
         finally:
-            self.server.stop()
+            self._stop_server()
+
+    def _stop_server(self) -> None:
+        """Stop the server, waiting at most ``_STOP_WAIT``: a client that stopped reading holds the SDK's stop (its
+        closing handshake waits on a full socket); this process's exit closes its socket instead."""
+        stopper = threading.Thread(target=self.server.stop, daemon=True)
+        stopper.start()
+        stopper.join(_STOP_WAIT)
+        if stopper.is_alive():
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(0)  # everything is sent or counted; atexit's SDK shutdown would wait on the same client
 
 
 class FoxgloveLive(WorkerRecorder):
