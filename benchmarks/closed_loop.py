@@ -73,7 +73,7 @@ def loop_time(config: dict, python: bool = False) -> tuple[float, int]:
     prep = _prepare(config, python)
     cfg = prep.config
     start = time.perf_counter()
-    trace = run_loop(prep.controller, prep.plant, cfg.steps(), cfg.rate, prep.theta_true,
+    trace = run_loop(prep.controller, prep.plant, cfg.steps(), cfg.rate, prep.inputs,
                      max_position_error=cfg.stop.max_position_error, max_rotation_error=cfg.stop.max_rotation_error)
     elapsed = time.perf_counter() - start
     assert trace.completed, trace.stop_reason
@@ -87,7 +87,7 @@ def plant_step_time(config: dict) -> float:
     """Seconds per plant step alone, replaying the torques of the run ``config`` gives."""
     prep = prepare(config)
     cfg = prep.config
-    trace = run_loop(prep.controller, prep.plant, cfg.steps(), cfg.rate, prep.theta_true,
+    trace = run_loop(prep.controller, prep.plant, cfg.steps(), cfg.rate, prep.inputs,
                      max_position_error=cfg.stop.max_position_error, max_rotation_error=cfg.stop.max_rotation_error)
     plant, tau = prep.plant, trace.tau
     plant.reset()
@@ -167,7 +167,7 @@ def breakdown(config: dict, repeats: int) -> dict[str, float]:
     """Median µs per step of each part of the loop, each replayed alone over one recorded run."""
     prep = prepare(config)
     cfg = prep.config
-    trace = run_loop(prep.controller, prep.plant, cfg.steps(), cfg.rate, prep.theta_true,
+    trace = run_loop(prep.controller, prep.plant, cfg.steps(), cfg.rate, prep.inputs,
                      max_position_error=cfg.stop.max_position_error, max_rotation_error=cfg.stop.max_rotation_error)
     n, dt = trace.steps_done, cfg.dt
     q, v, q_m, v_m, tau, tau_cmd = trace.q, trace.v, trace.q_meas, trace.v_meas, trace.tau, trace.tau_cmd

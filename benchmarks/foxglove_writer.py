@@ -72,7 +72,7 @@ def main() -> None:
         writer = _McapWriter(rec.setup | {"path": str(tmp / f"enc{r}.mcap")})
         t0 = time.process_time()
         for a in range(0, n, _BLOCK_ROWS):
-            rows = block_rows(trace, prep.desired, slice(a, min(n, a + _BLOCK_ROWS)))
+            rows = block_rows(trace, slice(a, min(n, a + _BLOCK_ROWS)))
             rows = dict(rows) | writer.static
             rows["seq"] = np.arange(a, min(n, a + _BLOCK_ROWS))
             writer.encoder.encode(rows, rows["seq"].astype(np.uint32), np.round(rows["t"] * 1e9).astype(np.uint64))

@@ -46,7 +46,7 @@ def pair(config: dict) -> tuple[float, float, int]:
     prep = prepare(config)  # the reference now comes from memory
     cfg = prep.config
     start = time.perf_counter()
-    trace = run_loop(prep.controller, prep.plant, cfg.steps(), cfg.rate, prep.theta_true,
+    trace = run_loop(prep.controller, prep.plant, cfg.steps(), cfg.rate, prep.inputs,
                      max_position_error=cfg.stop.max_position_error, max_rotation_error=cfg.stop.max_rotation_error)
     t_loop = time.perf_counter() - start
     assert trace.completed, trace.stop_reason

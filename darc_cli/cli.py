@@ -375,6 +375,9 @@ def simulate(
         recorders.append(FoxgloveLive(port=live_port, realtime=realtime))
     if npz:
         recorders.append(NpzRecorder())
+    from darc_cli.runs import check_disk_space, logs_dir
+
+    check_disk_space(cfg, recorders, Path(out) if out is not None else logs_dir())  # before the reference is built
     prep = prepare(cfg, loaded_robot)  # an infeasible reference ends the command here: idle writers exit with it
     if getattr(prep.plant, "implementation", "") == "python":
         from darc_cli.native import notice

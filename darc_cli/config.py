@@ -527,7 +527,7 @@ def _fill_defaults(cfg: RunConfig, robot: Robot, words: _Words | None = None) ->
         duration = float(traj.duration)
     _check_rate(cfg.rate, plant.substeps, duration, said)
     plant = _check_unmodelled(cfg, plant, spec, said)
-    _check_memory(duration, cfg.rate, len(ctrl.theta_min or ()))
+    # what a run holds whole is checked where it is held: simulate(keep_trace=True), the reference (issue 15)
     load_trajectory_spec(cfg.trajectory)  # unknown/malformed specs fail here, before anything runs
     out = cfg.model_copy(update={"controller": ctrl, "plant": plant, "duration": duration})
     try:  # what resolving computed is held to the rules of what a file may say (nothing is written as inf)
@@ -551,27 +551,6 @@ def _check_finite_plant(cfg: RunConfig, robot: Robot, mass: float, said: _Words)
         if not np.all(np.isfinite(payload)):
             raise DarcError(f"a payload of {mass:g} kg with its centre of mass at {com.tolist()} m has inertial "
                             "parameters that overflow to inf", "put plant.payload.com within reach of the flange")
-
-
-#: doubles held per control step: reference (≈ 50 + 6 per θ), trace (≈ 100 + 2 per θ), plant and gains
-_DOUBLES_PER_STEP, _DOUBLES_PER_THETA = 170, 8
-
-
-def _check_memory(duration: float, rate: float, n_theta: int) -> None:
-    """Refuse a run whose preallocated arrays would not fit in half of this machine's memory."""
-    import os
-
-    need = duration * rate * (_DOUBLES_PER_STEP + _DOUBLES_PER_THETA * n_theta) * 8.0
-    try:
-        have = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return
-    if need > 0.5 * have:
-        raise DarcError(
-            f"a {duration:g} s run at {rate:g} Hz needs ≈ {need / 2**30:.1f} GiB of arrays, more than half of "
-            f"this machine's {have / 2**30:.0f} GiB",
-            "shorten --duration or lower --rate",
-        )
 
 
 def _tuple(values: Any) -> tuple[float, ...]:

@@ -1,22 +1,29 @@
-"""Fixed-rate closed loop: controller ⇄ plant, preallocated trace (DESIGN.md §5).
+"""Fixed-rate closed loop: controller ⇄ plant, a preallocated trace window (DESIGN.md §5).
 
-The loop does no I/O. Observers (progress bars, recorders) get a callback every
-``block`` steps and only read the trace; they never steer the loop. A run that
-diverges, or is interrupted (Ctrl-C), stops with a stated reason and keeps
-every step up to that point.
+The loop does no I/O. It reads the run's per-step inputs window by window
+(:class:`~darc_cli.window.InputWindow`) and writes a :class:`Trace` of the same rows:
+either one window for the whole run (``window=None``: the trace a notebook keeps) or a
+bounded window that is reused, so a run of any length holds the same memory (issue 15).
+Observers (progress bars, recorders: the store of a streamed run) get a callback every
+``block`` steps and only read the trace; they never steer the loop. Each full window is
+then handed to ``accumulate`` (the online metrics) and reused. A run that diverges, is
+interrupted (Ctrl-C), or whose reference turns out infeasible part-way stops with a
+stated reason and keeps every step up to that point.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field, fields
 
 import numpy as np
 
 from darc_cli.controllers import Controller, control_views, control_width
+from darc_cli.errors import DarcError
 from darc_cli.plants.protocol import Plant
-from darc_cli.reference import DesiredTrajectory
 from darc_cli.taskspace import exp3_batch
+from darc_cli.window import InputWindow
 
 __all__ = ["CHECK_EVERY", "Trace", "run_loop"]
 
@@ -33,6 +40,12 @@ class Trace:
     ``[t_k, t_k+1)`` (saturated, and delayed and lagged when the plant has those); ``d`` the EE
     wrench; ``theta_hat`` the estimate used at step k; ``theta_true`` the plant's value of the
     same parameters.
+
+    Row ``i`` is control step ``k0 + i``: a streamed run's trace is a window of the run that the
+    loop reuses (``k0`` moves on); a kept trace has ``k0 = 0`` and every step. ``steps_done``
+    counts steps of the whole run, so the window holds ``steps_done − k0`` filled rows.
+    ``window`` is the :class:`~darc_cli.window.InputWindow` of the same steps (the reference rows
+    the recorders draw beside the trace).
     """
 
     t: np.ndarray
@@ -62,6 +75,10 @@ class Trace:
     stop_reason: str = "completed"
     #: (steps, width) block behind the controller's fields, laid out as ``ControlOutput.buffer``
     control: np.ndarray | None = field(default=None, repr=False)
+    #: the control step of row 0
+    k0: int = 0
+    #: the run's inputs for the steps of these rows (rows ``[k0, k0 + len)``), set by the loop
+    window: InputWindow | None = field(default=None, repr=False)
 
     @classmethod
     def allocate(cls, steps: int, n_theta: int) -> Trace:
@@ -85,9 +102,14 @@ class Trace:
     def completed(self) -> bool:
         return self.stop_reason == "completed"
 
+    @property
+    def rows(self) -> int:
+        """Rows of this window that hold steps run (``steps_done − k0``)."""
+        return max(0, self.steps_done - self.k0)
+
     def arrays(self) -> dict[str, np.ndarray]:
-        """The per-step arrays, trimmed to the steps actually run."""
-        n = self.steps_done
+        """The per-step arrays, trimmed to the steps actually run (of this window)."""
+        n = self.rows
         return {
             f.name: getattr(self, f.name)[:n]
             for f in fields(self)
@@ -96,22 +118,24 @@ class Trace:
 
     def trimmed(self) -> Trace:
         """The same trace holding only the steps run (views: nothing is copied)."""
-        control = None if self.control is None else self.control[: self.steps_done]
+        control = None if self.control is None else self.control[: self.rows]
         return Trace(**self.arrays(), control=control, parameter_names=self.parameter_names,
                      theta_min=self.theta_min, theta_max=self.theta_max, steps_done=self.steps_done,
-                     stop_reason=self.stop_reason)
+                     stop_reason=self.stop_reason, k0=self.k0, window=self.window)
 
 
-def _fill_known(
-    trace: Trace, plant: Plant, desired: DesiredTrajectory, dt: float, ideal: bool, start: int, stop: int,
-    passthrough: bool = True,
-) -> None:
-    """Rows known without running the step, filled in bulk: time, the precomputed wrench and,
-    with ideal sensing, the measured state and the EE pose (from the pose error, exactly:
-    ``p = p_d − e_p``, ``R = exp(e_r)ᵀ R_d`` since ``e_r = log(R_d Rᵀ)``)."""
-    rows = slice(start, stop)
+def _fill_known(trace: Trace, dt: float, ideal: bool, start: int, stop: int, passthrough: bool = True) -> None:
+    """Rows of steps ``[start, stop)`` known without running the step, filled in bulk from the
+    trace's input window: time, the wrench, the plant's θ and, with ideal sensing, the measured
+    state and the EE pose (from the pose error, exactly: ``p = p_d − e_p``, ``R = exp(e_r)ᵀ R_d``
+    since ``e_r = log(R_d Rᵀ)``)."""
+    window = trace.window
+    assert window is not None
+    rows = slice(start - trace.k0, stop - trace.k0)
+    inputs = slice(start - window.k0, stop - window.k0)
     trace.t[rows] = np.arange(start, stop) * dt
-    trace.d[rows] = plant.d[rows]
+    trace.d[rows] = window.d[inputs]
+    trace.theta_true[rows] = window.theta_true[inputs]
     if passthrough:  # else every row's applied τ was stored by the loop (delay, lag)
         unsaturated = ~trace.saturated[rows]
         trace.tau[rows][unsaturated] = trace.tau_cmd[rows][unsaturated]
@@ -119,8 +143,8 @@ def _fill_known(
         trace.q_meas[rows] = trace.q[rows]
         trace.v_meas[rows] = trace.v[rows]
         e = trace.e[rows]
-        trace.p[rows] = desired.p_d[rows] - e[:, :3]
-        trace.R[rows] = np.swapaxes(exp3_batch(e[:, 3:]), 1, 2) @ desired.R_d[rows]
+        trace.p[rows] = window.desired.p_d[inputs] - e[:, :3]
+        trace.R[rows] = np.swapaxes(exp3_batch(e[:, 3:]), 1, 2) @ window.desired.R_d[inputs]
 
 
 def _error_too_large(e: np.ndarray, max_p2: float, max_r2: float, t: float) -> str:
@@ -140,27 +164,42 @@ def _diverged(q: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, t: f
     return f"diverged: joint {j + 1} passed its limit at t = {t:.3f} s (q = {q[j]:.3f} rad)"
 
 
+#: What the loop hands each window to once its observers have seen it: ``(trace, window, rows)``
+#: (the metrics accumulator's ``add``).
+Accumulate = Callable[[Trace, InputWindow, int], None]
+
+
 def run_loop(
     controller: Controller,
     plant: Plant,
     steps: int,
     rate: float,
-    theta_true: np.ndarray,
+    inputs: Callable[[int, int], InputWindow],
     *,
     max_position_error: float,
     max_rotation_error: float,
     observer: Callable[[Trace, int], None] | None = None,
     block: int = 1000,
+    window: int | None = None,
+    accumulate: Accumulate | None = None,
+    guard: Callable[[], AbstractContextManager[object]] | None = None,
 ) -> Trace:
     """Run ``steps`` control periods; the result's ``stop_reason`` says how it ended.
 
-    ``plant`` is any :class:`~darc_cli.plants.protocol.Plant`; the loop uses only its protocol."""
-    n_theta = theta_true.shape[1]
-    trace = Trace.allocate(steps, n_theta)
-    trace.theta_true[:] = theta_true
-    if n_theta != len(controller.parameter_names):
-        raise ValueError(f"theta_true has {n_theta} columns for the controller's {len(controller.parameter_names)} "
-                         "parameters")
+    ``plant`` is any :class:`~darc_cli.plants.protocol.Plant`; the loop uses only its protocol.
+    ``inputs(k0, k1)`` gives the run's inputs of steps ``[k0, k1)`` (``Prepared.inputs``), asked
+    for window by window in order. ``window``: rows of the trace, reused (rounded up to whole
+    ``block``s when there is an observer); None: one window for the whole run, the trace kept.
+    Every full window is handed to ``observer`` (as every block), then to ``accumulate``, then
+    reused; the last one, however far it got, too. ``guard()`` wraps each ``accumulate`` call
+    (the run driver holds stop signals there, so a window is never added twice).
+    A :class:`~darc_cli.errors.DarcError` from the inputs (a reference found infeasible part-way)
+    stops the run: ``stop_reason = "reference infeasible: …"``, every step before it kept."""
+    n_theta = len(controller.parameter_names)
+    size = steps if window is None else max(1, min(steps, int(window)))
+    if observer is not None and size < steps:  # observers see whole blocks of one window
+        size = -(-size // block) * block
+    trace = Trace.allocate(size, n_theta)
     trace.parameter_names = controller.parameter_names
     trace.theta_min, trace.theta_max = controller.theta_min, controller.theta_max
     lo, hi = plant.robot.q_min, plant.robot.q_max
@@ -170,51 +209,88 @@ def run_loop(
     assert control is not None
     ideal = plant.ideal_sensing  # then the measured state is the state and the controller's FK the true pose
     passthrough = plant.passthrough  # then an unsaturated step applies τ_cmd itself, stored in bulk
-    filled = 0
+    hold = guard if guard is not None else nullcontext
+    filled = 0  # steps whose known rows are filled
+    added = -1  # the k0 of the last window handed to accumulate
     q_rows, v_rows, saturated, tau_rows = trace.q, trace.v, trace.saturated, trace.tau
     try:
-        for k in range(steps):
-            t = k * dt
-            q, v = plant.q, plant.v
-            check = k % CHECK_EVERY == 0
-            # NaN fails both comparisons, so one test covers "not finite" and "past a limit"
-            if check and not ((q >= lo).all() and (q <= hi).all() and np.isfinite(v).all()):
-                trace.stop_reason = _diverged(q, v, lo, hi, t)
-                break
-            q_m, v_m = plant.measure(k)
-            out = controller.update(k, t, q_m, v_m)
-            tau, sat = plant.saturate(out.tau)
-            control[k] = out.buffer
-            q_rows[k] = q
-            v_rows[k] = v
-            if sat:  # unsaturated rows get tau = tau_cmd in bulk
-                saturated[k] = True
-                tau_rows[k] = tau
-            elif not passthrough:
-                tau_rows[k] = tau
-            if not ideal:
-                trace.p[k], trace.R[k] = plant.ee_pose()
-                trace.q_meas[k] = q_m
-                trace.v_meas[k] = v_m
-            if check:
-                reason = _error_too_large(out.e, max_p2, max_r2, t)
-                if reason:
-                    trace.steps_done = k + 1
-                    trace.stop_reason = reason
+        k0 = 0
+        while True:
+            k1 = min(steps, k0 + size)
+            trace.window = None  # until the inputs come: the rows before k0 are all handed over
+            win = inputs(k0, k1)
+            if win.k0 != k0 or win.k1 != k1:
+                raise ValueError(f"inputs({k0}, {k1}) gave the rows [{win.k0}, {win.k1})")
+            if n_theta != win.theta_true.shape[1]:
+                raise ValueError(f"theta_true has {win.theta_true.shape[1]} columns for the controller's {n_theta} "
+                                 "parameters")
+            trace.k0, trace.window = k0, win
+            stopped = False
+            for i in range(k1 - k0):
+                k = k0 + i
+                t = k * dt
+                q, v = plant.q, plant.v
+                check = k % CHECK_EVERY == 0
+                # NaN fails both comparisons, so one test covers "not finite" and "past a limit"
+                if check and not ((q >= lo).all() and (q <= hi).all() and np.isfinite(v).all()):
+                    trace.stop_reason = _diverged(q, v, lo, hi, t)
+                    stopped = True
                     break
-            plant.step(k, tau)
-            trace.steps_done = k + 1
-            if observer is not None and (k + 1) % block == 0:
-                _fill_known(trace, plant, controller.desired, dt, ideal, filled, k + 1, passthrough)
-                filled = k + 1
-                observer(trace, k + 1)
+                q_m, v_m = plant.measure(k)
+                out = controller.update(k, t, q_m, v_m)
+                tau, sat = plant.saturate(out.tau)
+                control[i] = out.buffer
+                q_rows[i] = q
+                v_rows[i] = v
+                if sat:  # unsaturated rows get tau = tau_cmd in bulk
+                    saturated[i] = True
+                    tau_rows[i] = tau
+                elif not passthrough:
+                    tau_rows[i] = tau
+                if not ideal:
+                    trace.p[i], trace.R[i] = plant.ee_pose()
+                    trace.q_meas[i] = q_m
+                    trace.v_meas[i] = v_m
+                if check:
+                    reason = _error_too_large(out.e, max_p2, max_r2, t)
+                    if reason:
+                        trace.steps_done = k + 1
+                        trace.stop_reason = reason
+                        stopped = True
+                        break
+                plant.step(k, tau)
+                trace.steps_done = k + 1
+                if observer is not None and (k + 1) % block == 0:
+                    _fill_known(trace, dt, ideal, filled, k + 1, passthrough)
+                    filled = k + 1
+                    observer(trace, k + 1)
+            if stopped or k1 >= steps:
+                break
+            # a full window, not the last: every observer has seen it (it ends on a block); hand it on, reuse it
+            _fill_known(trace, dt, ideal, filled, k1, passthrough)
+            filled = k1
+            if accumulate is not None:
+                with hold():
+                    accumulate(trace, win, k1 - k0)
+                    added = k0
+            saturated[:] = False  # the only rows the loop sets on some steps only
+            k0 = k1
     except KeyboardInterrupt:
         trace.stop_reason = f"interrupted at t = {trace.steps_done * dt:.3f} s"
+    except DarcError as err:  # the streamed reference (or another input) is infeasible from here on
+        trace.stop_reason = f"reference infeasible: {err}"
+    if trace.window is None:  # stopped fetching the next window's inputs: every step run is handed over
+        trace.k0 = trace.steps_done
     while True:  # the last rows and the observer's last call, even through a Ctrl-C (both are idempotent)
         try:
-            _fill_known(trace, plant, controller.desired, dt, ideal, filled, trace.steps_done, passthrough)
+            if trace.window is not None:
+                _fill_known(trace, dt, ideal, filled, trace.steps_done, passthrough)
             if observer is not None:
                 observer(trace, trace.steps_done)
+            if accumulate is not None and added != trace.k0 and trace.window is not None:
+                with hold():
+                    accumulate(trace, trace.window, trace.rows)
+                    added = trace.k0
             return trace
         except KeyboardInterrupt:
             continue

@@ -11,6 +11,11 @@ names the process writing the folder (pid, host, start time) and its mtime is
 touched every few seconds: a ``running`` folder whose process is gone reads as
 ``died`` (:func:`run_state`). Ctrl-C, SIGTERM and SIGHUP stop a run alike
 (:class:`_CtrlC`); a file that could not be written makes the run ``incomplete``.
+
+A recorded run streams (issue 15): the loop reuses a bounded trace window and the
+recorders are the store, so a run of any length holds the same memory; before the
+folder is made, the recorders' bytes per simulated second times the duration are held
+against the free space of the folder's file system (:func:`check_disk_space`).
 """
 
 from __future__ import annotations
@@ -33,17 +38,17 @@ import numpy as np
 import pinocchio as pin
 
 from darc_cli import __version__
-from darc_cli.config import dump_toml
+from darc_cli.config import RunConfig, dump_toml
 from darc_cli.errors import DarcError
 from darc_cli.loop import Trace
 from darc_cli.plants import implementation_note
 from darc_cli.recorders import Recorder, RunContext
 from darc_cli.recorders.rundata import as_os_error, set_hurry
-from darc_cli.simulation import Prepared, SimulationResult, simulate
+from darc_cli.simulation import WINDOW, Prepared, SimulationResult, simulate
 from darc_cli.stops import STOP_SIGNALS, ignored, stop_exception, stopped_how
 
-__all__ = ["RunRecord", "find_run", "list_runs", "logs_dir", "read_summary", "record_run", "run_state",
-           "summary_problem", "versions"]
+__all__ = ["RunRecord", "check_disk_space", "estimate_folder_bytes", "find_run", "list_runs", "logs_dir",
+           "read_summary", "record_run", "run_state", "summary_problem", "versions"]
 
 SUMMARY = "summary.json"
 CONFIG = "config.toml"
@@ -253,6 +258,50 @@ def _create_folder(prep: Prepared, root: Path, recorders: list[Recorder]) -> tup
     return run_id, folder, config_toml, summary
 
 
+#: Bytes of a folder besides the recorders' files (config.toml, summary.json and its reserve, slack).
+_FOLDER_BYTES = 1 << 20
+
+
+def estimate_folder_bytes(config: RunConfig, recorders: list[Recorder]) -> int:
+    """Bytes a run folder will take: each recorder's estimate (its bytes per recorded step and per
+    second, measured, times the run's length; ``estimate_bytes``) and the folder's small files."""
+    need = float(_FOLDER_BYTES)
+    for rec in recorders:
+        estimate = getattr(rec, "estimate_bytes", None)
+        if estimate is not None:
+            need += float(estimate(config))
+    return int(need)
+
+
+def _free_bytes(root: Path) -> tuple[Path, int] | None:
+    """Free bytes of the file system ``root`` is (or will be made) on, and the folder asked; None if unknown."""
+    where = root.absolute()
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    try:
+        return where, shutil.disk_usage(where).free
+    except OSError:
+        return None
+
+
+def check_disk_space(config: RunConfig, recorders: list[Recorder], root: Path) -> None:
+    """Refuse, before anything is created, a run whose folder would not fit in the free space of ``root``'s
+    file system (issue 15: a run longer than the disk can hold says so before it starts)."""
+    need = estimate_folder_bytes(config, recorders)
+    free = _free_bytes(root)
+    if free is None or need <= free[1]:
+        return
+    names = ", ".join(rec.filename for rec in recorders)
+    raise DarcError(
+        f"a {config.duration:g} s run at {config.rate:g} Hz needs ≈ {_size(need)} for its files ({names}), "
+        f"but {free[0]} has {_size(free[1])} free",
+        "shorten --duration, record less (--no-rrd, --decimate N) or choose another --out")
+
+
+def _size(n: float) -> str:
+    return f"{n / 2**30:.1f} GiB" if n >= 2**30 else f"{n / 2**20:.0f} MB"
+
+
 def record_run(
     prep: Prepared,
     recorders: list[Recorder],
@@ -260,23 +309,32 @@ def record_run(
     root: Path | None = None,
     progress: Callable[[int, int], None] | None = None,
     block: int = 1000,
+    keep_trace: bool = False,
 ) -> RunRecord:
     """Run ``prep`` and stream it to ``recorders`` in a new run folder; always finalizes the folder.
+
+    The run streams (a bounded trace window; the recorders are the store): the result has the
+    metrics, stop reason and final state, and its ``arrays()`` reads the run back from run.mcap.
+    ``keep_trace=True`` also keeps the whole trace in memory (``result.trace``), as
+    :func:`~darc_cli.simulation.simulate` does by default. A run whose files would not fit in the
+    free space of ``root``'s file system is refused before anything is created (:func:`check_disk_space`).
 
     Ctrl-C, SIGTERM and SIGHUP stop the run alike: every step done is handed to the recorders,
     the files are finalized and summary.json says ``incomplete`` and why (``RunRecord.signal``
     says which signal). One that comes before the first step raises ``KeyboardInterrupt``
     (:class:`darc_cli.stops.Stopped` for SIGTERM, SIGHUP) after the folder is finalized.
     """
+    root = root or logs_dir()
+    check_disk_space(prep.config, recorders, root)
     with _CtrlC() as ctrl_c:
         with ctrl_c.hold(raise_after=False):  # a stop now is raised once the folder exists, to finalize it
-            run_id, folder, config_toml, summary = _create_folder(prep, root or logs_dir(), recorders)
-        return _run_in(folder, run_id, config_toml, summary, prep, recorders, ctrl_c, progress, block)
+            run_id, folder, config_toml, summary = _create_folder(prep, root, recorders)
+        return _run_in(folder, run_id, config_toml, summary, prep, recorders, ctrl_c, progress, block, keep_trace)
 
 
 def _run_in(folder: Path, run_id: str, config_toml: str, summary: dict[str, Any], prep: Prepared,
             recorders: list[Recorder], ctrl_c: _CtrlC, progress: Callable[[int, int], None] | None,
-            block: int) -> RunRecord:
+            block: int, keep_trace: bool) -> RunRecord:
     cfg = prep.config
     ctx = RunContext(
         folder=folder,
@@ -284,7 +342,7 @@ def _run_in(folder: Path, run_id: str, config_toml: str, summary: dict[str, Any]
         config=cfg,
         config_toml=config_toml,
         robot=prep.robot,
-        desired=prep.desired,
+        desired_path=prep.desired_path,
         controller=prep.controller.name,
         parameter_names=prep.parameter_names,
         theta_min=prep.controller.theta_min,
@@ -326,7 +384,11 @@ def _run_in(folder: Path, run_id: str, config_toml: str, summary: dict[str, Any]
         except DarcError:
             refused = True
             raise
-        result = simulate(prep, observer=observer, block=block)
+        window = max(block, WINDOW)
+        result = simulate(prep, observer=observer, block=block, keep_trace=keep_trace, window=window,
+                          guard=ctrl_c.hold)
+        if any(rec.filename == "run.mcap" for rec in recorders):
+            result.source = folder / "run.mcap"
     except KeyboardInterrupt:
         early_stop = f"{stopped_how(ctrl_c.signum)} before the first step"
         raise
@@ -385,7 +447,10 @@ def _final_trace(prep: Prepared, result: SimulationResult | None, loop_trace: Tr
     """What the recorders finish with: the run's trace; if the run failed half-way, the steps the
     loop had completed and handed over (the rows after them were never filled in)."""
     if result is not None:
-        return result.trace
+        if result.kept_trace is not None:
+            return result.kept_trace
+        if loop_trace is not None:  # a streamed run: the loop's last window, which says how it ended
+            return loop_trace
     if loop_trace is not None and final:
         loop_trace.steps_done = final
         trace = loop_trace.trimmed()
@@ -430,7 +495,7 @@ def _finish_all(recorders: list[Recorder], marks: list[int], trace: Trace, summa
 
 def _empty_trace(prep: Prepared, reason: str) -> Trace:
     """An empty trace for a run that ended before its first step (recorders still finish)."""
-    trace = Trace.allocate(0, prep.theta_true.shape[1])
+    trace = Trace.allocate(0, len(prep.parameter_names))
     trace.stop_reason = reason
     return trace
 

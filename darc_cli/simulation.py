@@ -2,13 +2,21 @@
 
 RunConfig → Robot → Reference (q_d, Y_d, F_nom,d) → Controller ⇄ Plant → Loop → metrics.
 This is the Python API for notebooks; ``darc simulate`` adds the run folder.
+
+``simulate(config)`` keeps the whole trace (``keep_trace=True``: what a notebook plots; the
+memory it needs is checked, and named, before the run). ``keep_trace=False`` streams: the
+loop reuses a bounded trace window, the metrics are accumulated online, and a run of any
+length holds the same memory (issue 15); the result then has the metrics, the stop reason
+and the final state, and the recorders of :func:`darc_cli.runs.record_run` are the store.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from contextlib import AbstractContextManager
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -16,35 +24,86 @@ import numpy as np
 
 from darc_cli.config import RunConfig, resolve_config
 from darc_cli.controllers import Controller, build_controller
+from darc_cli.errors import DarcError
 from darc_cli.loop import Trace, run_loop
 from darc_cli.metrics import Metrics, compute_metrics
+from darc_cli.metrics_stopgap import MetricsAccumulator  # at merge: darc_cli.metrics_online (S2a)
 from darc_cli.plants import Plant, build_plant, true_parameters
 from darc_cli.plants.truth import Sensing
 from darc_cli.reference import DesiredTrajectory, desired_trajectory
 from darc_cli.robot import Robot, check_start
 from darc_cli.window import InputWindow, desired_rows
 
-__all__ = ["Prepared", "SimulationResult", "prepare", "simulate"]
+__all__ = ["WINDOW", "Prepared", "SimulationResult", "kept_trace_bytes", "prepare", "simulate"]
+
+#: Rows of the trace window a streamed run reuses (a multiple of the observers' 1000-step block).
+WINDOW = 1000
 
 
 @dataclass
 class SimulationResult:
-    """A finished (or stopped) run: its resolved config, reference, trace and metrics."""
+    """A finished (or stopped) run: its resolved config, metrics, how it stopped and its final state;
+    and, when it was kept (``simulate(keep_trace=True)``), its whole trace and reference.
+
+    A streamed run's (``keep_trace=False``) :attr:`trace`, :attr:`desired` and :meth:`arrays` raise
+    a :class:`DarcError` that names the fix; :func:`darc_cli.runs.record_run`'s result reads the
+    arrays back from the run folder's run.mcap.
+    """
 
     config: RunConfig
     robot: Robot
-    desired: DesiredTrajectory
-    trace: Trace
+    kept_trace: Trace | None
     metrics: Metrics
     wall_time: float  # s, the closed loop only
+    stop_reason: str = "completed"
+    steps_done: int = 0
+    q_final: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (6,) true state after the last step
+    v_final: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    theta_hat_final: np.ndarray = field(default_factory=lambda: np.zeros(0))  # θ̂ used at the last step
+    kept_desired: DesiredTrajectory | None = None
+    #: where the run's arrays can be read back from (a run folder's run.mcap), for a streamed run
+    source: Path | None = None
 
     @property
     def completed(self) -> bool:
-        return self.trace.completed
+        return self.stop_reason == "completed"
+
+    @property
+    def trace(self) -> Trace:
+        """The whole trace (``keep_trace=True`` only)."""
+        if self.kept_trace is None:
+            raise DarcError("this run was streamed (keep_trace=False): its trace was not kept in memory",
+                            self._fix())
+        return self.kept_trace
+
+    @property
+    def desired(self) -> DesiredTrajectory:
+        """The whole reference of the run (``keep_trace=True`` only)."""
+        if self.kept_desired is None:
+            raise DarcError("this run was streamed (keep_trace=False): its reference was not kept in memory",
+                            self._fix())
+        return self.kept_desired
+
+    def _fix(self) -> str:
+        return ("run it with simulate(config, keep_trace=True), or record it with record_run and read "
+                "its run.mcap (darc_cli.recorders.mcap.read_mcap)")
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """Trace arrays (trimmed to the steps run) for pandas/NumPy use."""
-        return self.trace.arrays()
+        """Trace arrays (trimmed to the steps run) for pandas/NumPy use; a streamed run's from its run.mcap."""
+        if self.kept_trace is not None:
+            return self.kept_trace.arrays()
+        if self.source is not None and self.source.is_file():
+            from darc_cli.recorders.mcap import read_mcap
+
+            run = read_mcap(self.source, salvage=True)
+            if run.decimate != 1:
+                raise DarcError(f"{self.source} holds every {run.decimate}th step only, not the whole trace",
+                                "record with decimate=1, or run with simulate(config, keep_trace=True)")
+            from darc_cli.recorders.rundata import TRACE_FIELDS
+
+            return {name: run.arrays[name] for name in TRACE_FIELDS}
+        raise DarcError("this run was streamed (keep_trace=False) and has no run.mcap to read its arrays from",
+                        self._fix())
 
 
 def _as_config(config: RunConfig | dict[str, Any] | str | Path | None) -> tuple[RunConfig, Robot]:
@@ -138,34 +197,83 @@ def prepare(config: RunConfig | dict[str, Any] | str | Path | None = None, robot
     return Prepared(cfg, robot, desired, controller, plant, theta_true)
 
 
+def kept_trace_bytes(cfg: RunConfig) -> int:
+    """Bytes a kept run holds whole (``keep_trace=True``): its trace and, with it, its reference."""
+    from darc_cli.reference import _BYTES_PER_SAMPLE, _BYTES_PER_THETA
+
+    n_theta = len(cfg.controller.theta_min or ())
+    probe = Trace.allocate(1, n_theta)
+    per_step = sum(getattr(probe, f).nbytes for f in ("t", "p", "R", "saturated", "theta_true", "q", "v", "q_meas",
+                                                      "v_meas", "tau", "d"))
+    per_step += 0 if probe.control is None else probe.control.nbytes
+    return int(cfg.steps() * (per_step + _BYTES_PER_SAMPLE + _BYTES_PER_THETA * n_theta))
+
+
+def _check_kept_memory(cfg: RunConfig) -> None:
+    """Refuse, before the run, a kept trace that would not fit in half of this machine's memory."""
+    need = kept_trace_bytes(cfg)
+    try:
+        have = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return
+    if need > 0.5 * have:
+        raise DarcError(
+            f"keeping the whole trace of a {cfg.duration:g} s run at {cfg.rate:g} Hz needs ≈ {need / 2**20:,.0f} MB, "
+            f"more than half of this machine's {have / 2**30:.0f} GiB",
+            "stream it (simulate(config, keep_trace=False), or record_run: the recorders keep the run) "
+            "or shorten the run")
+
+
 def simulate(
     config: RunConfig | dict[str, Any] | str | Path | Prepared | None = None,
     *,
     observer: Callable[[Trace, int], None] | None = None,
     block: int = 1000,
+    keep_trace: bool = True,
+    window: int = WINDOW,
+    guard: Callable[[], AbstractContextManager[object]] | None = None,
 ) -> SimulationResult:
     """Run one closed-loop experiment.
 
     ``config`` is a :class:`RunConfig`, a dict of overrides (``{"controller": {"kind": "pd"}}``),
     a path to a config TOML, or an already :func:`prepare`-d run; missing values come from the
-    scenario and robot.
+    scenario and robot. ``keep_trace=True`` keeps the whole trace (refused before the run, naming
+    the memory it needs, if it would not fit); ``keep_trace=False`` streams through a trace of
+    ``window`` rows (``observer`` sees each block of it; row ``i`` is step ``trace.k0 + i``) and
+    computes the metrics online, bit-identical to the kept run's. ``guard`` wraps each hand-over
+    of a window to the metrics (see :func:`~darc_cli.loop.run_loop`).
     """
     prep = config if isinstance(config, Prepared) else prepare(config)
-    cfg, robot, desired, controller, plant = prep.config, prep.robot, prep.desired, prep.controller, prep.plant
-    theta_true = prep.theta_true
+    cfg, robot, controller, plant = prep.config, prep.robot, prep.controller, prep.plant
+    if keep_trace:
+        _check_kept_memory(cfg)
     prep.reset()  # a Prepared may be run again: each run starts from t = 0
+    accumulator = None if keep_trace else MetricsAccumulator(
+        robot, controller.parameter_names, controller.theta_min, controller.theta_max, rate=cfg.rate,
+        steps=cfg.steps(), ideal_sensing=plant.ideal_sensing)
     start = time.perf_counter()
     trace = run_loop(
         controller,
         plant,
         cfg.steps(),
         cfg.rate,
-        theta_true,
+        prep.inputs,
         max_position_error=cfg.stop.max_position_error,
         max_rotation_error=cfg.stop.max_rotation_error,
         observer=observer,
         block=block,
+        window=None if keep_trace else window,
+        accumulate=None if accumulator is None else accumulator.add,
+        guard=guard,
     )
     wall = time.perf_counter() - start
-    trace = trace.trimmed()
-    return SimulationResult(cfg, robot, desired, trace, compute_metrics(robot, trace, desired), wall)
+    rows = trace.rows
+    final = {"stop_reason": trace.stop_reason, "steps_done": trace.steps_done,
+             "q_final": plant.q.copy(), "v_final": plant.v.copy(),
+             "theta_hat_final": trace.theta_hat[rows - 1].copy() if rows else np.zeros(trace.theta_hat.shape[1])}
+    if accumulator is None:
+        trace = trace.trimmed()
+        desired = trace.window.desired if trace.window is not None else prep.inputs(0, 0).desired
+        return SimulationResult(cfg, robot, trace, compute_metrics(robot, trace, desired), wall, **final,
+                                kept_desired=desired)
+    return SimulationResult(cfg, robot, None, accumulator.result(), wall, **final)

@@ -113,7 +113,7 @@ def test_run_loop_and_metrics_accept_any_plant() -> None:
     plant = _LoggingPlant(prep.plant)
     assert isinstance(plant, Plant)
     cfg = prep.config
-    trace = run_loop(prep.controller, plant, cfg.steps(), cfg.rate, prep.theta_true,
+    trace = run_loop(prep.controller, plant, cfg.steps(), cfg.rate, prep.inputs,
                      max_position_error=cfg.stop.max_position_error, max_rotation_error=cfg.stop.max_rotation_error)
     n = cfg.steps()
     assert plant.calls == {"measure": n, "saturate": n, "step": n, "ee_pose": n}

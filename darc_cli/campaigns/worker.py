@@ -128,16 +128,15 @@ def run_task(task: Task) -> dict[str, Any]:
             metrics = summary.get("metrics") or {}
             loop = float(summary.get("loop_time_s", 0.0))
         else:
-            result = simulate(prep)
+            result = simulate(prep, keep_trace=False)  # a row needs the metrics only: stream, any length
             metrics = result.metrics.to_dict()
             loop = result.wall_time
-        trace = result.trace
     except Exception as err:
         return failed_row(task, "error", f"{type(err).__name__}: {err}", who, time.perf_counter() - start)
-    if trace.stop_reason.startswith("interrupted"):  # a Ctrl-C in this very process (inline): stop the campaign
+    if result.stop_reason.startswith("interrupted"):  # a Ctrl-C in this very process (inline): stop the campaign
         raise KeyboardInterrupt
-    row: dict[str, Any] = {"key": task.key, "status": "complete" if trace.completed else "diverged",
-                           "stop_reason": trace.stop_reason, "steps": int(trace.steps_done)}
+    row: dict[str, Any] = {"key": task.key, "status": "complete" if result.completed else "diverged",
+                           "stop_reason": result.stop_reason, "steps": int(result.steps_done)}
     row |= flatten_metrics(metrics)
     row |= {"wall_time_s": time.perf_counter() - start, "loop_time_s": loop, "worker": who}
     return row

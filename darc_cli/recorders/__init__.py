@@ -1,13 +1,18 @@
 """Recorders: observers of the loop that turn a run into files (DESIGN.md §5–§6).
 
 Every recorder implements the same three calls; the run driver
-(:mod:`darc_cli.runs`) streams blocks of the preallocated trace to each one and
+(:mod:`darc_cli.runs`) streams blocks of the loop's trace window to each one and
 always calls :meth:`Recorder.finish`, also after Ctrl-C or divergence, so every
 file is finalized. Recorders only read: they never change the trace or the loop.
+In a streamed run the recorders are the store: the trace is a window that the loop
+reuses (row = step − ``trace.k0``), and the reference rows beside it come from its
+input window (``trace.window.desired``); the whole desired path, for the 3-D views,
+from :attr:`RunContext.desired_path`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -16,7 +21,6 @@ import numpy as np
 
 from darc_cli.config import RunConfig
 from darc_cli.loop import Trace
-from darc_cli.reference import DesiredTrajectory
 from darc_cli.robot import Robot
 
 __all__ = ["Recorder", "RunContext"]
@@ -31,7 +35,8 @@ class RunContext:
     config: RunConfig
     config_toml: str  # the resolved config, as written to config.toml
     robot: Robot
-    desired: DesiredTrajectory
+    #: ``desired_path(every)``: the desired EE positions ``p_d`` at steps 0, every, 2·every, … (m, 3)
+    desired_path: Callable[[int], np.ndarray]
     controller: str
     parameter_names: tuple[str, ...]
     theta_min: np.ndarray
@@ -48,7 +53,7 @@ class Recorder(Protocol):
     def start(self, ctx: RunContext) -> None: ...
 
     def write(self, trace: Trace, start: int, stop: int) -> None:
-        """Rows ``[start, stop)`` of ``trace`` are final; record them."""
+        """Control steps ``[start, stop)`` are final (rows ``start − trace.k0 …`` of the window); record them."""
 
     def finish(self, trace: Trace, summary: dict[str, Any]) -> None:
         """Last call: ``trace.stop_reason`` says how the run ended; flush and close."""

@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 import warnings
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -384,10 +385,14 @@ class View:
         return out
 
 
-def view_setup(robot: Any, desired_p: np.ndarray, rate: float, decimate: int, view_hz: float) -> dict[str, Any]:
-    """Plain data for :class:`View` (it crosses into the writer process)."""
+def view_setup(robot: Any, desired_path: Callable[[int], np.ndarray] | np.ndarray, rate: float, decimate: int,
+               view_hz: float) -> dict[str, Any]:
+    """Plain data for :class:`View` (it crosses into the writer process). ``desired_path(every)``
+    gives the desired EE positions at every ``every``-th step (``Prepared.desired_path``); an array
+    is the whole ``p_d``."""
     every = max(1, round(rate / (decimate * view_hz)))
+    path = (desired_path(decimate * every) if callable(desired_path)
+            else np.asarray(desired_path, dtype=float)[:: decimate * every])
     return {"urdf": str(robot.urdf_path), "package_dirs": [str(d) for d in robot.package_dirs], "rate": rate,
-            "decimate": decimate, "view_hz": view_hz,
-            "desired_path": np.asarray(desired_p, dtype=float)[:: decimate * every].tolist()}
+            "decimate": decimate, "view_hz": view_hz, "desired_path": np.asarray(path, dtype=float).tolist()}
 

@@ -196,7 +196,7 @@ class FoxgloveLive(WorkerRecorder):
         self.every = max(1, round(cfg.rate / self.live_hz))
         robot = ctx.robot
         joints = tuple(robot.model.names[i] for i in range(1, robot.model.njoints))
-        view = view_setup(robot, ctx.desired.p_d, cfg.rate, self.every, cfg.rate / self.every)
+        view = view_setup(robot, ctx.desired_path, cfg.rate, self.every, cfg.rate / self.every)
         if self.port == 0:  # any free port, chosen here so this process can say which
             import socket
 
@@ -223,7 +223,7 @@ class FoxgloveLive(WorkerRecorder):
             return
         events, self._saturated = block_events(self.config, self.dt, trace, start, stop, self._saturated)
         first = start + (-start) % self.every
-        rows = block_rows(trace, self.ctx.desired, slice(first, stop, self.every))
+        rows = block_rows(trace, slice(first, stop, self.every))
         rows["seq"] = np.arange(first, stop, self.every)
         self._send_to_worker(rows, (events, self.wall0))  # a lost live server never stops the run
         if self.realtime:
@@ -239,7 +239,7 @@ class FoxgloveLive(WorkerRecorder):
             return
         self._active = False
         n = trace.steps_done
-        stop = stop_event(float(trace.t[n - 1]) if n else 0.0, trace.stop_reason)
+        stop = stop_event((n - 1) * self.dt if n else 0.0, trace.stop_reason)
         worker = self.worker
         if self._close_worker((stop, {})) and worker is not None:  # its count of messages sent and dropped
             worker.stderr.seek(0)

@@ -132,6 +132,7 @@ from darc_cli.recorders.rundata import (
 )
 
 if TYPE_CHECKING:  # the writer process imports this module without the simulation stack
+    from darc_cli.config import RunConfig
     from darc_cli.loop import Trace
     from darc_cli.recorders import RunContext
 
@@ -865,6 +866,14 @@ class McapRecorder(WorkerRecorder):
         self._active = False
         self._init_worker(process)
 
+    def estimate_bytes(self, config: RunConfig) -> float:
+        """Bytes run.mcap will take, from its size measured per recorded step and per 3-D view message
+        (ur5, 10 and 30 s at 250, 500 and 1000 Hz: 0.35 KB per step + 3.2 KB per view update, about 5 MB
+        of meshes and attachments; +20 % and 8 MB to spare)."""
+        rows = config.steps() / self.decimate
+        view = 0.0 if self.view_hz is None else min(self.view_hz, config.rate / self.decimate) * (config.duration or 0)
+        return 1.2 * (350.0 * rows + 3200.0 * view) + 8e6
+
     def start(self, ctx: RunContext) -> None:
         from darc_cli import __version__
 
@@ -891,7 +900,7 @@ class McapRecorder(WorkerRecorder):
         if self.view_hz is not None:
             from darc_cli.recorders.foxglove_view import view_setup
 
-            self.setup["view"] = view_setup(robot, ctx.desired.p_d, cfg.rate, self.decimate, self.view_hz)
+            self.setup["view"] = view_setup(robot, ctx.desired_path, cfg.rate, self.decimate, self.view_hz)
         self.shapes = {"seq": ()} | row_shapes(n_theta)
         self._active = True
         if not self._start_worker(self.setup, self.shapes, rows=_BLOCK_ROWS, slots=16):
@@ -906,7 +915,7 @@ class McapRecorder(WorkerRecorder):
         first = start + (-start) % self.decimate
         for a in range(first, stop, _BLOCK_ROWS * self.decimate):  # a block never exceeds a slot
             b = min(stop, a + _BLOCK_ROWS * self.decimate)
-            rows = block_rows(trace, self.ctx.desired, slice(a, b, self.decimate))
+            rows = block_rows(trace, slice(a, b, self.decimate))
             rows["seq"] = np.arange(a, b, self.decimate)
             here = [ev for ev in events if (a == first or ev.t >= a * self.dt) and (b == stop or ev.t < b * self.dt)]
             self._block(rows, here)
@@ -925,7 +934,7 @@ class McapRecorder(WorkerRecorder):
             return
         self._active = False
         n = trace.steps_done
-        stop = stop_event(float(trace.t[n - 1]) if n else 0.0, trace.stop_reason)
+        stop = stop_event((n - 1) * self.dt if n else 0.0, trace.stop_reason)
         result = {"status": "complete" if trace.completed else "incomplete", "stop_reason": trace.stop_reason,
                   "steps": str(n), "summary_json": json.dumps(summary, default=_json_default, sort_keys=False)}
         if self._close_worker((stop, result)):

@@ -67,6 +67,7 @@ from darc_cli.outputs import atomic_write
 from darc_cli.recorders.rundata import (
     Event,
     RunData,
+    WorkerError,
     WorkerRecorder,
     block_events,
     block_rows,
@@ -76,6 +77,7 @@ from darc_cli.recorders.rundata import (
 )
 
 if TYPE_CHECKING:  # the writer process imports this module without the simulation stack (no pinocchio)
+    from darc_cli.config import RunConfig
     from darc_cli.loop import Trace
     from darc_cli.recorders import RunContext
     from darc_cli.recorders.rerun_scene import Scene
@@ -215,6 +217,11 @@ class RerunRecorder(WorkerRecorder):
         self._active = False
         self._init_worker(process)  # it imports the Rerun SDK (≈ 0.5 s) while the run is prepared
 
+    def estimate_bytes(self, config: RunConfig) -> float:
+        """Bytes run.rrd will take, from its size measured per recorded step (ur5, 10 and 30 s at 250,
+        500 and 1000 Hz: 0.19–0.24 KB per step, about 5 MB of meshes; 0.3 KB and 8 MB here, to spare)."""
+        return 300.0 * config.steps() / self.decimate + 8e6
+
     def start(self, ctx: RunContext) -> None:
         self.ctx = ctx
         cfg = ctx.config
@@ -244,24 +251,49 @@ class RerunRecorder(WorkerRecorder):
 
     def _reset(self) -> None:
         self.next_k = 0  # first control step of the next segment
+        self.taken = 0  # first control step not yet copied into the segment being gathered
         self.rows_done = 0
         self.saturated = False
+        self.gathered: list[Rows] = []  # the segment's rows so far (copies: the trace window is reused)
+        self.gathered_events: list[Event] = []
 
     def write(self, trace: Trace, start: int, stop: int) -> None:
         span = SEGMENT * self.decimate
-        while self._active and self.next_k + span <= stop:
-            self._segment(trace, self.next_k, self.next_k + span)
+        while self._active and self.taken < stop:
+            end = self.next_k + span
+            self._gather(trace, self.taken, min(stop, end))
+            if self.taken == end:
+                self._segment()
 
-    def _segment(self, trace: Trace, k0: int, k1: int) -> None:
-        self.next_k = k1
+    def _gather(self, trace: Trace, a: int, b: int) -> None:
+        """Copy steps ``[a, b)`` of the window into the segment being gathered (a segment may span windows)."""
+        self.taken = b
         if self.worker is None and self.scene is None:
-            return  # the writer process failed: finish() rebuilds the recording from the trace
-        events, self.saturated = block_events(self.config, self.dt, trace, k0, k1, self.saturated)
-        rows = block_rows(trace, self.ctx.desired, slice(k0, k1, self.decimate))
+            return  # the writer process failed: finish() rebuilds the recording
+        events, self.saturated = block_events(self.config, self.dt, trace, a, b, self.saturated)
+        self.gathered_events += events
+        first = a + (-a) % self.decimate
+        if first < b:
+            self.gathered.append({name: np.array(x) for name, x in block_rows(trace, slice(first, b,
+                                                                                           self.decimate)).items()})
+
+    def _segment(self) -> None:
+        """Draw the gathered segment (steps ``[next_k, taken)``)."""
+        self.next_k = self.taken
+        parts, events = self.gathered, self.gathered_events
+        self.gathered, self.gathered_events = [], []
+        if self.worker is None and self.scene is None:
+            return  # the writer process failed: finish() rebuilds the recording
+        if len(parts) == 1:
+            rows = parts[0]
+        elif parts:
+            rows = {name: np.concatenate([part[name] for part in parts]) for name in parts[0]}
+        else:
+            rows = {name: np.zeros((0, *shape)) for name, shape in row_shapes(len(self.ctx.parameter_names)).items()}
         rows = with_lyapunov(rows, self.ctx.robot, self.rows_done, self.slow_every)
         self.rows_done += rows["t"].shape[0]
         if self.worker is not None:
-            self._send_to_worker(rows, events)  # if it fails, finish() rebuilds the recording from the trace
+            self._send_to_worker(rows, events)  # if it fails, finish() rebuilds the recording
         elif self.scene is not None:
             self.scene.segment(rows, events)
 
@@ -270,10 +302,12 @@ class RerunRecorder(WorkerRecorder):
             self._cancel_worker()
             return
         n = trace.steps_done
-        stop = stop_event(float(trace.t[n - 1]) if n else 0.0, trace.stop_reason)
+        stop = stop_event((n - 1) * self.dt if n else 0.0, trace.stop_reason)
         try:
+            if self.taken < n:
+                self.write(trace, self.taken, n)
             if self.next_k < n:
-                self._segment(trace, self.next_k, n)
+                self._segment()
         finally:
             self._active = False
             done = self._close(stop)
@@ -291,19 +325,41 @@ class RerunRecorder(WorkerRecorder):
         return False
 
     def _rebuild(self, trace: Trace, stop: Event) -> None:
-        """The writer process failed: draw the whole recording here, from the trace."""
+        """The writer process failed: draw the whole recording here, from the trace if it holds every
+        step (a kept trace), else from the run folder's finished run.mcap (a streamed run)."""
+        n = trace.steps_done
+        if trace.k0 > 0 or (n and trace.rows < n):
+            self._rebuild_from_mcap(stop)
+            return
         warnings.warn(f"Rerun {self.failed}; rebuilt {self.filename} in-process", stacklevel=3)
         self._reset()
         self.scene = _scene(self.path, self.info, spawn=False)
         self._active = True
         try:
-            n = trace.steps_done
-            while self.next_k < n:
-                self._segment(trace, self.next_k, min(n, self.next_k + SEGMENT * self.decimate))
+            self.write(trace, 0, n)
+            if self.next_k < n:
+                self._segment()
         finally:
             self._active = False
             scene, self.scene = self.scene, None
             scene.close(stop)
+
+    def _rebuild_from_mcap(self, stop: Event) -> None:
+        """A streamed run's trace is gone: the recording is drawn from run.mcap (``darc replay``'s way)."""
+        from darc_cli.recorders.mcap import read_mcap
+
+        source = self.ctx.folder / "run.mcap"
+        if not source.is_file():
+            raise WorkerError(f"{self.failed}; the run was streamed and has no run.mcap to rebuild {self.filename} "
+                              "from")
+        run = read_mcap(source, salvage=True)
+        if run.decimate != self.decimate:
+            raise WorkerError(f"{self.failed}; run.mcap keeps every {run.decimate}th step, not every "
+                              f"{self.decimate}th: {self.filename} cannot be rebuilt from it")
+        warnings.warn(f"Rerun {self.failed}; rebuilt {self.filename} in-process", stacklevel=4)
+        if self.note:
+            self.note = self.note.replace("from the trace", "from run.mcap (the run was streamed)")
+        write_rrd(run, self.path, robot=self.ctx.robot, decimate=1, slow_every=self.slow_every)
 
 
 def write_rrd(run: RunData, path: str | Path, *, robot: Robot | None = None, decimate: int = 1,

@@ -28,7 +28,6 @@ import numpy as np
 if TYPE_CHECKING:  # the writer processes import this module without the simulation stack
     from darc_cli.loop import Trace
     from darc_cli.recorders import RunContext
-    from darc_cli.reference import DesiredTrajectory
 
 __all__ = [
     "TRACE_FIELDS",
@@ -73,20 +72,29 @@ def row_shapes(n_theta: int) -> dict[str, tuple[int, ...]]:
     return shapes | dict.fromkeys(_SIX, (6,))
 
 
-def block_rows(trace: Trace, desired: DesiredTrajectory, rows: slice) -> dict[str, np.ndarray]:
-    """The recorded fields of ``rows`` of a live run: views into the trace and the reference."""
-    out = {name: getattr(trace, name)[rows] for name in TRACE_FIELDS}
-    return out | {name: getattr(desired, name)[rows] for name in REFERENCE_FIELDS}
+def block_rows(trace: Trace, rows: slice) -> dict[str, np.ndarray]:
+    """The recorded fields of control steps ``rows`` (``range(start, stop, step)``, steps of the run) of a
+    live run: views into the trace window (row = step − ``trace.k0``) and its input window's reference."""
+    window = trace.window
+    if window is None:
+        raise ValueError("the trace has no input window (its reference rows)")
+    here = slice(rows.start - trace.k0, rows.stop - trace.k0, rows.step)
+    there = slice(rows.start - window.k0, rows.stop - window.k0, rows.step)
+    if here.start < 0 or there.start < 0:
+        raise ValueError(f"step {rows.start} is before the trace window (step {trace.k0} on)")
+    out = {name: getattr(trace, name)[here] for name in TRACE_FIELDS}
+    return out | {name: getattr(window.desired, name)[there] for name in REFERENCE_FIELDS}
 
 
 def block_events(config: dict[str, Any], dt: float, trace: Trace, k0: int, k1: int,
                  saturated: bool) -> tuple[list[Event], bool]:
-    """Scenario and saturation events of control steps ``[k0, k1)`` in time order, and the
-    saturation state after them (``saturated``: the state before)."""
+    """Scenario and saturation events of control steps ``[k0, k1)`` (in the trace window) in time order,
+    and the saturation state after them (``saturated``: the state before)."""
+    a, b = k0 - trace.k0, k1 - trace.k0
     events = scenario_events(config, k0 * dt, k1 * dt)
-    events += saturation_events(trace.t[k0:k1], trace.saturated[k0:k1], saturated)
+    events += saturation_events(trace.t[a:b], trace.saturated[a:b], saturated)
     events.sort(key=lambda ev: ev.t)
-    return events, bool(trace.saturated[k1 - 1]) if k1 > k0 else saturated
+    return events, bool(trace.saturated[b - 1]) if k1 > k0 else saturated
 
 
 @dataclass(frozen=True)
