@@ -278,7 +278,7 @@ def run_loop(
     except KeyboardInterrupt:
         trace.stop_reason = f"interrupted at t = {trace.steps_done * dt:.3f} s"
     except DarcError as err:  # the streamed reference (or another input) is infeasible from here on
-        trace.stop_reason = f"reference infeasible: {err}"
+        trace.stop_reason = f"reference infeasible: {getattr(err, 'message', None) or err}"
     if trace.window is None:  # stopped fetching the next window's inputs: every step run is handed over
         trace.k0 = trace.steps_done
     while True:  # the last rows and the observer's last call, even through a Ctrl-C (both are idempotent)

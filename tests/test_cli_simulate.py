@@ -100,7 +100,7 @@ BAD = [
     (["--trajectory", "nope"], "nope"),
     (["--seed", "-1"], "--seed must be ≥ 0 (got -1)"),
     (["--duration", "inf"], "--duration must be a finite number (got inf)"),
-    (["--duration", "1e7"], "GiB of arrays"),
+    (["--duration", "1e7"], "for its files (run.mcap, run.rrd)"),
 ]
 
 

@@ -51,7 +51,8 @@ CONFIG = {
 def run(tmp_path_factory: pytest.TempPathFactory):
     """One 2.5 s darc run on ur5 with a pick at 0.5 s, a place at 1.5 s and a step wrench, both recorders."""
     prep = prepare(CONFIG)
-    record = record_run(prep, [McapRecorder(), RerunRecorder()], root=tmp_path_factory.mktemp("logs"))
+    record = record_run(prep, [McapRecorder(), RerunRecorder()], root=tmp_path_factory.mktemp("logs"),
+                        keep_trace=True)
     assert record.summary["status"] == "complete"
     return prep, record
 
@@ -278,7 +279,7 @@ def test_diverged_run_leaves_finalized_files_with_stop_reason(tmp_path):
     """A run stopped by divergence still leaves a finalized MCAP whose last /events message gives the reason."""
     prep = prepare({"robot": "ur5", "scenario": "payload", "duration": 2.0, "stop": {"max_position_error": 2e-6}})
     record = record_run(prep, [McapRecorder(), RerunRecorder()], root=tmp_path)
-    reason = record.result.trace.stop_reason
+    reason = record.result.stop_reason
     assert reason.startswith("diverged") and record.summary["status"] == "incomplete"
     msgs, _, summary = decode_mcap(record.folder / "run.mcap")
     assert summary is not None  # footer, summary and index are there
@@ -298,7 +299,7 @@ def test_mcap_in_process_decimated_and_writer_failure(run, tmp_path):
     def replay(recorder, folder: Path, kill_after: int | None = None):
         folder.mkdir()
         ctx = RunContext(folder=folder, run_id="again", config=prep.config, config_toml="x = 1\n", robot=prep.robot,
-                         desired=prep.desired, controller="darc", parameter_names=prep.parameter_names,
+                         desired_path=prep.desired_path, controller="darc", parameter_names=prep.parameter_names,
                          theta_min=prep.controller.theta_min, theta_max=prep.controller.theta_max, versions={})
         recorder.start(ctx)
         for a in range(0, n, 1000):
@@ -412,7 +413,8 @@ def test_a_dead_rerun_writer_is_rebuilt_in_process(run, tmp_path):
     tr = record.result.trace
     n = tr.steps_done
     ctx = RunContext(folder=tmp_path, run_id=record.folder.name, config=prep.config, config_toml="x = 1\n",
-                     robot=prep.robot, desired=prep.desired, controller="darc", parameter_names=prep.parameter_names,
+                     robot=prep.robot, desired_path=prep.desired_path, controller="darc",
+                     parameter_names=prep.parameter_names,
                      theta_min=prep.controller.theta_min, theta_max=prep.controller.theta_max, versions={})
     recorder = RerunRecorder()
     recorder.start(ctx)

@@ -359,7 +359,12 @@ class RerunRecorder(WorkerRecorder):
         warnings.warn(f"Rerun {self.failed}; rebuilt {self.filename} in-process", stacklevel=4)
         if self.note:
             self.note = self.note.replace("from the trace", "from run.mcap (the run was streamed)")
-        write_rrd(run, self.path, robot=self.ctx.robot, decimate=1, slow_every=self.slow_every)
+        staged = self.path.with_name(f".{self.filename}.rebuilt.rrd")  # write_rrd never writes a run's own file
+        try:
+            write_rrd(run, staged, robot=self.ctx.robot, decimate=1, slow_every=self.slow_every)
+            os.replace(staged, self.path)
+        finally:
+            staged.unlink(missing_ok=True)
 
 
 def write_rrd(run: RunData, path: str | Path, *, robot: Robot | None = None, decimate: int = 1,
