@@ -85,6 +85,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import struct
 import time
 import zlib
@@ -761,6 +762,10 @@ class _McapWriter:
         self.view_seq[cid] = seq + 1
         return struct.pack("<BQHIQQ", OP_MESSAGE, 2 + 4 + 8 + 8 + len(data), cid, seq, ns, ns) + data
 
+    def flush(self) -> None:
+        """Hand what is written so far to the OS (the writer process does before it acknowledges a block)."""
+        self.file.stream.flush()
+
     def close(self, end: tuple[Event, dict[str, str]] | None) -> None:
         """The stop event (last), the result metadata, the summary; ``None``: the run vanished mid-way."""
         try:
@@ -903,6 +908,8 @@ class McapRecorder(WorkerRecorder):
             self.setup["view"] = view_setup(robot, ctx.desired_path, cfg.rate, self.decimate, self.view_hz)
         self.shapes = {"seq": ()} | row_shapes(n_theta)
         self._active = True
+        self.spans: list[tuple[int, int, list[Event]]] = []  # every block handed over: steps [a, b), events
+        self.staged: Path | None = None  # where a file completed here after its writer process was lost goes
         if not self._start_worker(self.setup, self.shapes, rows=_BLOCK_ROWS, slots=16):
             self.writer = _McapWriter(self.setup)
 
@@ -918,15 +925,68 @@ class McapRecorder(WorkerRecorder):
             rows = block_rows(trace, slice(a, b, self.decimate))
             rows["seq"] = np.arange(a, b, self.decimate)
             here = [ev for ev in events if (a == first or ev.t >= a * self.dt) and (b == stop or ev.t < b * self.dt)]
-            self._block(rows, here)
+            self._block(rows, here, a, b)
         if first >= stop and events:
-            self._block({name: np.zeros((0, *shape)) for name, shape in self.shapes.items()}, events)
+            self._block({name: np.zeros((0, *shape)) for name, shape in self.shapes.items()}, events, start, stop)
 
-    def _block(self, rows: Rows, events: list[Event]) -> None:
+    def _block(self, rows: Rows, events: list[Event], a: int, b: int) -> None:
         if self.worker is not None:
-            self._send_to_worker(rows, events)  # if it fails, finish() rewrites the file from the trace
+            self.spans.append((a, b, events))
+            handed = self.worker.handed
+            self._send_to_worker(rows, events)
+            if self.worker is None and self.lost is not None and self.refusal is None:
+                # lost: complete its file here from what it wrote and what it had not (this block too)
+                self._recover(None if self.lost.handed > handed else (rows, events))
         elif self.writer is not None:
             self.writer.block(rows, events)
+
+    def _recover(self, current: tuple[Rows, list[Event]] | None = None) -> None:
+        """The writer process was lost: write a new file here, from the blocks its file holds (read back,
+        bit for bit) and those it had not written (still in their shared-memory slots), in the order and
+        with the events they were handed over; the run then goes on writing here. A streamed run's trace
+        is gone by now, so the file is completed from what was handed over, not rebuilt from the trace."""
+        import warnings
+
+        worker, self.lost = self.lost, None
+        assert worker is not None
+        if worker.proc.poll() is None:  # it finalizes its file on its way out: let it, then read it
+            try:
+                worker.proc.wait(timeout=5)
+            except Exception:
+                worker.proc.kill()
+                worker.proc.wait()
+        unacked = worker.unacked()
+        worker.discard()
+        warnings.warn(f"MCAP {self.failed}; rewrote {self.filename} in-process", stacklevel=4)
+        self.note = f"{self.failed}; the file was rebuilt in this process from what it had written and been given"
+        path = Path(self.setup["path"])
+        self.staged = path.with_name(f".{path.name}.recovered")
+        writer = _McapWriter(dict(self.setup, path=str(self.staged)))
+        rows_in_file = 0
+        arrays: dict[str, np.ndarray] = {}
+        try:
+            run = read_mcap(path, salvage=True)
+            rows_in_file, arrays = run.steps, run.arrays
+        except (DarcError, OSError):
+            pass
+        d = self.decimate
+        done = 0  # spans written from the file
+        for a, b, events in self.spans:
+            ra, rb = -(-a // d), -(-b // d)
+            if rb > rows_in_file or (rb == ra and ra >= rows_in_file):
+                break
+            rows = {name: arrays[name][ra:rb] for name in self.shapes if name != "seq"}
+            rows["seq"] = np.arange(ra, rb) * d
+            writer.block(rows, events)
+            done += 1
+        if current is not None:  # the block being handed over when the process was found lost
+            unacked.append(current)
+        rest = len(self.spans) - done  # spans still to come: the last of them are the unacknowledged blocks
+        if rest > len(unacked):
+            self.note += f"; {rest - len(unacked)} blocks from step {self.spans[done][0]} on were lost"
+        for rows, events in unacked[max(0, len(unacked) - rest):]:
+            writer.block(rows, events)
+        self.writer = writer
 
     def finish(self, trace: Trace, summary: dict[str, Any]) -> None:
         if not self._active:
@@ -939,9 +999,14 @@ class McapRecorder(WorkerRecorder):
                   "steps": str(n), "summary_json": json.dumps(summary, default=_json_default, sort_keys=False)}
         if self._close_worker((stop, result)):
             return
+        if self.lost is not None and self.writer is None and (trace.k0 > 0 or trace.rows < n):
+            self._recover()  # lost at the end, and the trace no longer holds the run: complete the file here
         if self.writer is not None:
             writer, self.writer = self.writer, None
             writer.close((stop, result))
+            if self.staged is not None:
+                staged, self.staged = self.staged, None
+                os.replace(staged, self.setup["path"])
             return
         # the writer process failed: write the whole file here, from the trace
         self._rewrite(trace, stop, result)

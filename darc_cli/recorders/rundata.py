@@ -338,6 +338,10 @@ class Worker:
 
         self.path = ""
         self.free: list[int] = []
+        #: blocks handed over and not yet acknowledged, in order: (slot, rows, message); their rows stay in
+        #: the slot until it is freed, so a file the child did not finish can be completed here (unacked())
+        self.pending: list[tuple[int, int, Any]] = []
+        self.handed = 0  # blocks put in the pending list (the recorder tells whether a send got that far)
         self.is_ready = False
         self.heard = time.monotonic()  # when the child last showed progress
         self.timeout = writer_timeout()
@@ -431,7 +435,12 @@ class Worker:
                 self._user_error()
                 raise self._error("exited early")
             self.heard = time.monotonic()
-            self.free.extend(b for b in data if b != _READY)
+            freed = [b for b in data if b != _READY]
+            self.free.extend(freed)
+            for b in freed:  # slots are written (and acknowledged) in the order they were sent
+                at = next((i for i, entry in enumerate(self.pending) if entry[0] == b), None)
+                if at is not None:
+                    del self.pending[at]
             self.is_ready = self.is_ready or _READY in data
             wait = False
 
@@ -520,7 +529,20 @@ class Worker:
         for name, (offset, shape) in self.fields.items():
             size = int(np.prod(shape, dtype=int))
             self.buf[slot, offset : offset + n * size].reshape(n, *shape)[...] = arrays[name]
+        self.pending.append((slot, n, message))  # before the send: a child that dies now may not have it
+        self.handed += 1
         self._send(("block", slot, n, message))
+
+    def unacked(self) -> list[tuple[dict[str, np.ndarray], Any]]:
+        """Copies of the blocks the child has not acknowledged (written), in order: ``(rows, message)``."""
+        out = []
+        for slot, n, message in self.pending:
+            rows = {}
+            for name, (offset, shape) in self.fields.items():
+                size = int(np.prod(shape, dtype=int))
+                rows[name] = np.array(self.buf[slot, offset : offset + n * size].reshape(n, *shape))
+            out.append((rows, message))
+        return out
 
     def close(self, message: Any) -> None:
         """Last message; wait until the child has written everything and exited (each freed slot is progress)."""
@@ -637,6 +659,7 @@ class WorkerRecorder:
         """Hand the run to the writer process (and wait until it is ``ready``); False: write here."""
         self.refusal = None
         self.note = None
+        self.lost = None
         self._spawn_worker()
         if self.worker is None:
             return False
@@ -672,6 +695,9 @@ class WorkerRecorder:
             self.refusal = err  # raised by _close_worker; not `failed`: a later run gets a writer process
             self._drop_worker()
 
+    #: the writer process given up in this run, if any (what it had not written is still in its slots)
+    lost: Worker | None = None
+
     def _close_worker(self, message: Any) -> bool:
         """Let the writer process finalize its file; False if there is none or it failed. The
         writer's refusal of this run (its DarcError or a write error, now or in an earlier send) is
@@ -686,6 +712,7 @@ class WorkerRecorder:
             worker.close(message)
             return True
         except WorkerError as err:
+            self.lost = worker
             if err.os_error is not None:
                 raise err.os_error from None
             self.failed = str(err)
@@ -699,6 +726,7 @@ class WorkerRecorder:
             self.worker = None
 
     def _lose_worker(self, err: BaseException) -> None:
+        self.lost = self.worker
         self.failed = str(err)
         self.note = f"{err}; the file was rebuilt in this process from the trace"
         self._drop_worker()
@@ -784,6 +812,9 @@ def _worker_main() -> None:
                 arrays[name] = buf[slot, offset : offset + n * size].reshape(n, *shape)
             try:
                 handler.block(arrays, extra)
+                flush = getattr(handler, "flush", None)
+                if flush is not None:  # acknowledged means in the file: the parent may complete it from there
+                    flush()
             except Exception as err:
                 if as_os_error(err, own_file) is not None:
                     os_error(err)
