@@ -248,3 +248,25 @@ def test_a_two_hour_run_is_accepted_and_stops_cleanly_on_sigint(tmp_path: Path) 
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["status"] == "incomplete" and 0 < summary["steps"] < 7_200_000
     assert read_mcap(folder / "run.mcap").steps == summary["steps"]
+
+
+def test_a_killed_mcap_writer_in_a_streamed_run_still_gives_every_message(tmp_path: Path) -> None:
+    """SIGKILL of the MCAP writer process after 2 of 5 windows: the file is completed in this process from the
+    chunks the writer had written and the blocks it had not, and holds the undisturbed run's messages."""
+    config = {"scenario": "payload", "duration": 5.0}
+    reference = record_run(prepare(config), [McapRecorder()], root=tmp_path / "whole")
+    recorder = McapRecorder()
+    killed: list[int] = []
+
+    def kill_it(done: int, total: int) -> None:
+        if done >= 2000 and not killed and recorder.worker is not None:
+            recorder.worker.proc.kill()
+            recorder.worker.proc.wait()
+            killed.append(done)
+
+    with pytest.warns(UserWarning, match="rewrote run.mcap"):
+        record = record_run(prepare(config), [recorder], root=tmp_path / "killed", progress=kill_it)
+    assert killed and record.summary["status"] == "complete"
+    assert "rebuilt in this process" in record.summary["recording_notes"]["run.mcap"]
+    assert _messages(record.folder / "run.mcap") == _messages(reference.folder / "run.mcap")
+    assert not list(record.folder.glob(".*recovered"))
