@@ -132,7 +132,9 @@ def test_a_recorded_streamed_run_writes_the_kept_runs_mcap_messages(recorded) ->
     assert _messages(streamed.folder / "run.mcap") == _messages(kept.folder / "run.mcap")
     assert streamed.summary["metrics"] == kept.summary["metrics"]
     assert (streamed.summary["status"], streamed.summary["steps"]) == ("complete", 3500)
-    assert (streamed.folder / "run.rrd").stat().st_size > 0
+    size = sum(f.stat().st_size for f in streamed.folder.iterdir())
+    need = estimate_folder_bytes(streamed.result.config, [McapRecorder(process=False), RerunRecorder(process=False)])
+    assert size < need < 2.5 * size  # the disk check's estimate: an upper bound, not a wild one
 
 
 def test_arrays_of_a_recorded_run_are_read_back_from_its_mcap(recorded) -> None:  # type: ignore[no-untyped-def]

@@ -126,6 +126,7 @@ from darc_cli.recorders.rundata import (
     block_events,
     block_rows,
     context_metadata,
+    measured_bytes,
     quaternions,
     row_shapes,
     stop_event,
@@ -872,12 +873,9 @@ class McapRecorder(WorkerRecorder):
         self._init_worker(process)
 
     def estimate_bytes(self, config: RunConfig) -> float:
-        """Bytes run.mcap will take, from its size measured per recorded step and per 3-D view message
-        (ur5, 10 and 30 s at 250, 500 and 1000 Hz: 0.35 KB per step + 3.2 KB per view update, about 5 MB
-        of meshes and attachments; +20 % and 8 MB to spare)."""
-        rows = config.steps() / self.decimate
-        view = 0.0 if self.view_hz is None else min(self.view_hz, config.rate / self.decimate) * (config.duration or 0)
-        return 1.2 * (350.0 * rows + 3200.0 * view) + 8e6
+        """Bytes run.mcap will take: :data:`BYTES_PER_SECOND` at the run's recorded-row rate times its
+        duration, 8 MB of meshes and attachments, 15 % to spare (:func:`~darc_cli.recorders.rundata.measured_bytes`)."""
+        return measured_bytes(BYTES_PER_SECOND, config.rate / self.decimate, config.duration or 0.0, 8e6)
 
     def start(self, ctx: RunContext) -> None:
         from darc_cli import __version__
@@ -1027,6 +1025,10 @@ class McapRecorder(WorkerRecorder):
 
 
 _BLOCK_ROWS = 1000  # rows per chunk (record_run streams blocks of 1000 steps)
+#: run.mcap's growth in bytes per simulated second against recorded rows per second, measured with the
+#: 3-D channels at 100 Hz (ur5, darc, payload, circle; 10 and 30 s runs at 100, 250, 500 and 1000 Hz;
+#: decimate 2 and 10 at 1 kHz gave less than these: 351 KB/s at 500 rows/s, 93 KB/s at 100)
+BYTES_PER_SECOND = {100.0: 112.8e3, 250.0: 290.0e3, 500.0: 491.3e3, 1000.0: 666.5e3}
 
 
 def _json_default(x: Any) -> Any:

@@ -72,6 +72,7 @@ from darc_cli.recorders.rundata import (
     block_events,
     block_rows,
     context_metadata,
+    measured_bytes,
     row_shapes,
     stop_event,
 )
@@ -86,6 +87,10 @@ if TYPE_CHECKING:  # the writer process imports this module without the simulati
 __all__ = ["RerunRecorder", "write_rrd"]
 
 SEGMENT = 1000  # rows per send_columns batch and per path strip
+#: run.rrd's growth in bytes per simulated second against recorded rows per second (ur5, darc, payload,
+#: circle, slow_every 10; 10 and 30 s runs at 100, 250, 500 and 1000 Hz; decimate 2 and 10 at 1 kHz
+#: gave 94 KB/s at 500 rows/s and 19 KB/s at 100)
+BYTES_PER_SECOND = {100.0: 21.4e3, 250.0: 59.8e3, 500.0: 116.2e3, 1000.0: 188.4e3}
 
 Rows = dict[str, np.ndarray]
 
@@ -218,9 +223,9 @@ class RerunRecorder(WorkerRecorder):
         self._init_worker(process)  # it imports the Rerun SDK (≈ 0.5 s) while the run is prepared
 
     def estimate_bytes(self, config: RunConfig) -> float:
-        """Bytes run.rrd will take, from its size measured per recorded step (ur5, 10 and 30 s at 250,
-        500 and 1000 Hz: 0.19–0.24 KB per step, about 5 MB of meshes; 0.3 KB and 8 MB here, to spare)."""
-        return 300.0 * config.steps() / self.decimate + 8e6
+        """Bytes run.rrd will take: :data:`BYTES_PER_SECOND` at the run's recorded-row rate times its
+        duration, 8 MB of meshes, 15 % to spare (:func:`~darc_cli.recorders.rundata.measured_bytes`)."""
+        return measured_bytes(BYTES_PER_SECOND, config.rate / self.decimate, config.duration or 0.0, 8e6)
 
     def start(self, ctx: RunContext) -> None:
         self.ctx = ctx

@@ -97,6 +97,21 @@ def block_events(config: dict[str, Any], dt: float, trace: Trace, k0: int, k1: i
     return events, bool(trace.saturated[b - 1]) if k1 > k0 else saturated
 
 
+def measured_bytes(table: dict[float, float], rows_per_s: float, seconds: float, fixed: float,
+                   margin: float = 1.15) -> float:
+    """A file's size from its measured bytes per second at a few recorded-row rates (``table``: rows per
+    second → bytes per second), interpolated linearly between them and at the nearest end's bytes per
+    row outside, times ``seconds``, plus ``fixed`` bytes (meshes, attachments), with ``margin`` to spare."""
+    rates = sorted(table)
+    if rows_per_s <= rates[0]:
+        per_s = table[rates[0]] * rows_per_s / rates[0]
+    elif rows_per_s >= rates[-1]:
+        per_s = table[rates[-1]] * rows_per_s / rates[-1]
+    else:
+        per_s = float(np.interp(rows_per_s, rates, [table[r] for r in rates]))
+    return margin * per_s * seconds + fixed
+
+
 @dataclass(frozen=True)
 class Event:
     """A moment worth a line in a log: ``kind`` is ``payload``, ``disturbance``, ``saturation`` or ``stop``."""
