@@ -13,6 +13,8 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -213,33 +215,55 @@ def test_the_console_script_guards_its_imports() -> None:
 # --------------------------------------------------------------------------
 
 
-@pytest.fixture
-def small_disk(tmp_path: Path):  # type: ignore[no-untyped-def]
-    """A 2 MB tmpfs mounted under tmp_path (skipped where mount is not allowed); unmounted afterwards."""
-    disk = tmp_path / "disk"
-    disk.mkdir()
-    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2M", "tmpfs", str(disk)],
+@contextmanager
+def _tmpfs(where: Path, size: str) -> Iterator[Path]:
+    """A tmpfs of ``size`` mounted at ``where`` (skipped where mount is not allowed); unmounted afterwards."""
+    where.mkdir()
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
                                            capture_output=True).returncode != 0:
         pytest.skip("needs root to mount a small tmpfs")
     try:
-        yield disk
+        yield where
     finally:
-        subprocess.run(["umount", "-l", str(disk)], check=False)
+        subprocess.run(["umount", "-l", str(where)], check=False)
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path):  # type: ignore[no-untyped-def]
+    """A 2 MB tmpfs mounted under tmp_path."""
+    with _tmpfs(tmp_path / "disk", "2M") as disk:
+        yield disk
+
+
+@pytest.fixture
+def disk(tmp_path: Path):  # type: ignore[no-untyped-def]
+    """A 128 MB tmpfs mounted under tmp_path: room for a 60 s run, until something else fills it."""
+    with _tmpfs(tmp_path / "disk", "128M") as disk:
+        yield disk
 
 
 @pytest.mark.parametrize(("flags", "failing"), [(["--no-rrd"], "run.mcap"), (["--no-mcap"], "run.rrd"),
                                                 ([], None)])
-def test_a_full_disk_ends_the_run_incomplete_and_says_which_file(small_disk: Path, flags: list[str],
+def test_a_full_disk_ends_the_run_incomplete_and_says_which_file(disk: Path, flags: list[str],
                                                                  failing: str | None) -> None:
-    """A run that does not fit on its disk: exit 2 with one line naming the file and "no space left on
-    device", summary.json written (incomplete, the reason, recording_errors), only whole files listed."""
+    """A disk that fills up while a streamed run of 60 windows writes (it fitted when the run started):
+    exit 2 with one line naming the file and "no space left on device", summary.json written
+    (incomplete, the reason, recording_errors), only whole files listed."""
     env = ENV | {"DARC_WRITER_TIMEOUT": "5"}
-    proc = darc("simulate", "--quiet", "--out", str(small_disk), "--duration", "5", "-s", "payload", *flags, env=env)
+    proc = darc("simulate", "--quiet", "--out", str(disk), "--duration", "60", "-s", "payload", *flags, env=env)
+    started = time.monotonic()
+
+    def written() -> int:  # the meshes (≈ 5 MB) and a few windows' blocks are in its files
+        return sum(f.stat().st_size for f in disk.glob("*/run.*"))
+
+    while written() < 7e6 and proc.poll() is None and time.monotonic() - started < 120:
+        time.sleep(0.02)
+    fill_up(disk / "filler")  # someone else's file takes the rest of the disk
     out, err = proc.communicate(timeout=180)
     assert proc.returncode == 2 and "Traceback" not in err, out + err
     lines = [line for line in err.splitlines() if line.strip() and not line.startswith("warning:")]
     assert len(lines) == 1 and "no space left on device" in lines[0].lower(), err
-    folder = only_run(small_disk)
+    folder = only_run(disk)
     summary = read_summary(folder / "summary.json")
     errors = summary["recording_errors"]
     assert summary["status"] == "incomplete" and "no space left on device" in summary["stop_reason"]
