@@ -76,8 +76,6 @@ class Trace:
     k0: int = 0  # the control step of row 0 (a window of a streamed run; 0 for a whole trace)
     #: (steps, width) block behind the controller's fields, laid out as ``ControlOutput.buffer``
     control: np.ndarray | None = field(default=None, repr=False)
-    #: the control step of row 0
-    k0: int = 0
     #: the run's inputs for the steps of these rows (rows ``[k0, k0 + len)``), set by the loop
     window: InputWindow | None = field(default=None, repr=False)
 

@@ -264,8 +264,11 @@ _FOLDER_BYTES = 1 << 20
 
 def estimate_folder_bytes(config: RunConfig, recorders: list[Recorder]) -> int:
     """Bytes a run folder will take: each recorder's estimate (its bytes per recorded step and per
-    second, measured, times the run's length; ``estimate_bytes``) and the folder's small files."""
+    second, measured, times the run's length; ``estimate_bytes``), the folder's small files and the
+    online metrics' scratch file (:class:`~darc_cli.metrics_online.MetricsAccumulator`, kept there)."""
     need = float(_FOLDER_BYTES)
+    # the online metrics' scratch file (unlinked, in the folder while the run runs): 8·(3 + p) B/step at most
+    need += 8.0 * (3 + len(config.controller.theta_min or ())) * config.steps()
     for rec in recorders:
         estimate = getattr(rec, "estimate_bytes", None)
         if estimate is not None:
@@ -386,7 +389,7 @@ def _run_in(folder: Path, run_id: str, config_toml: str, summary: dict[str, Any]
             raise
         window = max(block, WINDOW)
         result = simulate(prep, observer=observer, block=block, keep_trace=keep_trace, window=window,
-                          guard=ctrl_c.hold)
+                          guard=ctrl_c.hold, scratch_dir=folder)
         if any(rec.filename == "run.mcap" for rec in recorders):
             result.source = folder / "run.mcap"
     except KeyboardInterrupt:

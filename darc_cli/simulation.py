@@ -15,7 +15,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
-from contextlib import AbstractContextManager
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,7 +27,7 @@ from darc_cli.controllers import Controller, build_controller
 from darc_cli.errors import DarcError
 from darc_cli.loop import Trace, run_loop
 from darc_cli.metrics import Metrics, compute_metrics
-from darc_cli.metrics_stopgap import MetricsAccumulator  # at merge: darc_cli.metrics_online (S2a)
+from darc_cli.metrics_online import MetricsAccumulator
 from darc_cli.plants import Plant, build_plant, true_parameters
 from darc_cli.plants.truth import Sensing
 from darc_cli.reference import DesiredTrajectory, desired_trajectory
@@ -232,6 +232,7 @@ def simulate(
     keep_trace: bool = True,
     window: int = WINDOW,
     guard: Callable[[], AbstractContextManager[object]] | None = None,
+    scratch_dir: Path | None = None,
 ) -> SimulationResult:
     """Run one closed-loop experiment.
 
@@ -240,8 +241,9 @@ def simulate(
     scenario and robot. ``keep_trace=True`` keeps the whole trace (refused before the run, naming
     the memory it needs, if it would not fit); ``keep_trace=False`` streams through a trace of
     ``window`` rows (``observer`` sees each block of it; row ``i`` is step ``trace.k0 + i``) and
-    computes the metrics online, bit-identical to the kept run's. ``guard`` wraps each hand-over
-    of a window to the metrics (see :func:`~darc_cli.loop.run_loop`).
+    computes the metrics online (:class:`~darc_cli.metrics_online.MetricsAccumulator`, its scratch
+    file in ``scratch_dir``, default the system's temporary folder), bit-identical to the kept run's.
+    ``guard`` wraps each hand-over of a window to the metrics (see :func:`~darc_cli.loop.run_loop`).
     """
     prep = config if isinstance(config, Prepared) else prepare(config)
     cfg, robot, controller, plant = prep.config, prep.robot, prep.controller, prep.plant
@@ -250,7 +252,16 @@ def simulate(
     prep.reset()  # a Prepared may be run again: each run starts from t = 0
     accumulator = None if keep_trace else MetricsAccumulator(
         robot, controller.parameter_names, controller.theta_min, controller.theta_max, rate=cfg.rate,
-        steps=cfg.steps(), ideal_sensing=plant.ideal_sensing)
+        steps=cfg.steps(), ideal_sensing=plant.ideal_sensing, adapting=getattr(controller, "adapting", False),
+        scratch_dir=scratch_dir)
+    with accumulator if accumulator is not None else nullcontext():  # its scratch file is released either way
+        return _run(prep, accumulator, observer, block, None if keep_trace else window, guard)
+
+
+def _run(prep: Prepared, accumulator: MetricsAccumulator | None, observer: Callable[[Trace, int], None] | None,
+         block: int, window: int | None, guard: Callable[[], AbstractContextManager[object]] | None
+         ) -> SimulationResult:
+    cfg, robot, controller, plant = prep.config, prep.robot, prep.controller, prep.plant
     start = time.perf_counter()
     trace = run_loop(
         controller,
@@ -262,7 +273,7 @@ def simulate(
         max_rotation_error=cfg.stop.max_rotation_error,
         observer=observer,
         block=block,
-        window=None if keep_trace else window,
+        window=window,
         accumulate=None if accumulator is None else accumulator.add,
         guard=guard,
     )
