@@ -209,6 +209,7 @@ def run_loop(
     ideal = plant.ideal_sensing  # then the measured state is the state and the controller's FK the true pose
     passthrough = plant.passthrough  # then an unsaturated step applies τ_cmd itself, stored in bulk
     hold = guard if guard is not None else nullcontext
+    observing = False  # inside an observer call (its DarcError is not an input's)
     filled = 0  # steps whose known rows are filled
     added = -1  # the k0 of the last window handed to accumulate
     q_rows, v_rows, saturated, tau_rows = trace.q, trace.v, trace.saturated, trace.tau
@@ -262,7 +263,9 @@ def run_loop(
                 if observer is not None and (k + 1) % block == 0:
                     _fill_known(trace, dt, ideal, filled, k + 1, passthrough)
                     filled = k + 1
+                    observing = True
                     observer(trace, k + 1)
+                    observing = False
             if stopped or k1 >= steps:
                 break
             # a full window, not the last: every observer has seen it (it ends on a block); hand it on, reuse it
@@ -277,6 +280,8 @@ def run_loop(
     except KeyboardInterrupt:
         trace.stop_reason = f"interrupted at t = {trace.steps_done * dt:.3f} s"
     except DarcError as err:  # the streamed reference (or another input) is infeasible from here on
+        if observing:  # an observer's own error is not the run's: it fails the run as before
+            raise
         trace.stop_reason = f"reference infeasible: {getattr(err, 'message', None) or err}"
     if trace.window is None:  # stopped fetching the next window's inputs: every step run is handed over
         trace.k0 = trace.steps_done

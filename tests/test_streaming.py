@@ -96,6 +96,18 @@ def test_a_reference_infeasible_part_way_stops_the_run_and_keeps_every_step() ->
     assert trace.steps_done == 2000 and seen[-1] == 2000 and trace.rows == 0
 
 
+def test_an_observers_own_darc_error_is_raised_not_taken_for_the_reference() -> None:
+    """A DarcError from an observer (a recorder) propagates; only the inputs' DarcError is a stated stop."""
+    prep = prepare({"scenario": "payload", "duration": 2.0})
+
+    def observer(trace: Trace, done: int) -> None:
+        if done == 1000:
+            raise DarcError("the viewer went away", "run without --live")
+
+    with pytest.raises(DarcError, match="the viewer went away"):
+        simulate(prep, keep_trace=False, observer=observer)
+
+
 def test_the_trace_window_does_not_grow_with_duration() -> None:
     """The trace a streamed run holds is the same size for 2 s and 20 s (1000 rows, ≈ 1 MB), while the kept
     trace and the stated memory need grow with the run."""
