@@ -279,9 +279,14 @@ def _run(prep: Prepared, accumulator: MetricsAccumulator | None, observer: Calla
     )
     wall = time.perf_counter() - start
     rows = trace.rows
+    if rows:
+        theta_hat = trace.theta_hat[rows - 1].copy()
+    elif trace.steps_done:  # stopped on a window's edge: the window before, whole, ends with the last step
+        theta_hat = trace.theta_hat[-1].copy()
+    else:
+        theta_hat = np.zeros(trace.theta_hat.shape[1])
     final = {"stop_reason": trace.stop_reason, "steps_done": trace.steps_done,
-             "q_final": plant.q.copy(), "v_final": plant.v.copy(),
-             "theta_hat_final": trace.theta_hat[rows - 1].copy() if rows else np.zeros(trace.theta_hat.shape[1])}
+             "q_final": plant.q.copy(), "v_final": plant.v.copy(), "theta_hat_final": theta_hat}
     if accumulator is None:
         trace = trace.trimmed()
         desired = trace.window.desired if trace.window is not None else prep.inputs(0, 0).desired

@@ -94,6 +94,8 @@ def test_a_reference_infeasible_part_way_stops_the_run_and_keeps_every_step() ->
                      observer=lambda tr, done: seen.append(done), window=1000)
     assert trace.stop_reason == "reference infeasible: the path leaves the workspace at t = 2.000 s; shrink the path"
     assert trace.steps_done == 2000 and seen[-1] == 2000 and trace.rows == 0
+    kept = simulate(prep)
+    np.testing.assert_array_equal(trace.theta_hat[-1], kept.trace.theta_hat[1999])  # the window before is whole
 
 
 def test_an_observers_own_darc_error_is_raised_not_taken_for_the_reference() -> None:
