@@ -28,7 +28,6 @@ import numpy as np
 if TYPE_CHECKING:  # the writer processes import this module without the simulation stack
     from darc_cli.loop import Trace
     from darc_cli.recorders import RunContext
-    from darc_cli.reference import DesiredTrajectory
 
 __all__ = [
     "TRACE_FIELDS",
@@ -73,20 +72,44 @@ def row_shapes(n_theta: int) -> dict[str, tuple[int, ...]]:
     return shapes | dict.fromkeys(_SIX, (6,))
 
 
-def block_rows(trace: Trace, desired: DesiredTrajectory, rows: slice) -> dict[str, np.ndarray]:
-    """The recorded fields of ``rows`` of a live run: views into the trace and the reference."""
-    out = {name: getattr(trace, name)[rows] for name in TRACE_FIELDS}
-    return out | {name: getattr(desired, name)[rows] for name in REFERENCE_FIELDS}
+def block_rows(trace: Trace, rows: slice) -> dict[str, np.ndarray]:
+    """The recorded fields of control steps ``rows`` (``range(start, stop, step)``, steps of the run) of a
+    live run: views into the trace window (row = step − ``trace.k0``) and its input window's reference."""
+    window = trace.window
+    if window is None:
+        raise ValueError("the trace has no input window (its reference rows)")
+    here = slice(rows.start - trace.k0, rows.stop - trace.k0, rows.step)
+    there = slice(rows.start - window.k0, rows.stop - window.k0, rows.step)
+    if here.start < 0 or there.start < 0:
+        raise ValueError(f"step {rows.start} is before the trace window (step {trace.k0} on)")
+    out = {name: getattr(trace, name)[here] for name in TRACE_FIELDS}
+    return out | {name: getattr(window.desired, name)[there] for name in REFERENCE_FIELDS}
 
 
 def block_events(config: dict[str, Any], dt: float, trace: Trace, k0: int, k1: int,
                  saturated: bool) -> tuple[list[Event], bool]:
-    """Scenario and saturation events of control steps ``[k0, k1)`` in time order, and the
-    saturation state after them (``saturated``: the state before)."""
+    """Scenario and saturation events of control steps ``[k0, k1)`` (in the trace window) in time order,
+    and the saturation state after them (``saturated``: the state before)."""
+    a, b = k0 - trace.k0, k1 - trace.k0
     events = scenario_events(config, k0 * dt, k1 * dt)
-    events += saturation_events(trace.t[k0:k1], trace.saturated[k0:k1], saturated)
+    events += saturation_events(trace.t[a:b], trace.saturated[a:b], saturated)
     events.sort(key=lambda ev: ev.t)
-    return events, bool(trace.saturated[k1 - 1]) if k1 > k0 else saturated
+    return events, bool(trace.saturated[b - 1]) if k1 > k0 else saturated
+
+
+def measured_bytes(table: dict[float, float], rows_per_s: float, seconds: float, fixed: float,
+                   margin: float = 1.15) -> float:
+    """A file's size from its measured bytes per second at a few recorded-row rates (``table``: rows per
+    second → bytes per second), interpolated linearly between them and at the nearest end's bytes per
+    row outside, times ``seconds``, plus ``fixed`` bytes (meshes, attachments), with ``margin`` to spare."""
+    rates = sorted(table)
+    if rows_per_s <= rates[0]:
+        per_s = table[rates[0]] * rows_per_s / rates[0]
+    elif rows_per_s >= rates[-1]:
+        per_s = table[rates[-1]] * rows_per_s / rates[-1]
+    else:
+        per_s = float(np.interp(rows_per_s, rates, [table[r] for r in rates]))
+    return margin * per_s * seconds + fixed
 
 
 @dataclass(frozen=True)
@@ -330,6 +353,10 @@ class Worker:
 
         self.path = ""
         self.free: list[int] = []
+        #: blocks handed over and not yet acknowledged, in order: (slot, rows, message); their rows stay in
+        #: the slot until it is freed, so a file the child did not finish can be completed here (unacked())
+        self.pending: list[tuple[int, int, Any]] = []
+        self.handed = 0  # blocks put in the pending list (the recorder tells whether a send got that far)
         self.is_ready = False
         self.heard = time.monotonic()  # when the child last showed progress
         self.timeout = writer_timeout()
@@ -423,7 +450,12 @@ class Worker:
                 self._user_error()
                 raise self._error("exited early")
             self.heard = time.monotonic()
-            self.free.extend(b for b in data if b != _READY)
+            freed = [b for b in data if b != _READY]
+            self.free.extend(freed)
+            for b in freed:  # slots are written (and acknowledged) in the order they were sent
+                at = next((i for i, entry in enumerate(self.pending) if entry[0] == b), None)
+                if at is not None:
+                    del self.pending[at]
             self.is_ready = self.is_ready or _READY in data
             wait = False
 
@@ -512,7 +544,20 @@ class Worker:
         for name, (offset, shape) in self.fields.items():
             size = int(np.prod(shape, dtype=int))
             self.buf[slot, offset : offset + n * size].reshape(n, *shape)[...] = arrays[name]
+        self.pending.append((slot, n, message))  # before the send: a child that dies now may not have it
+        self.handed += 1
         self._send(("block", slot, n, message))
+
+    def unacked(self) -> list[tuple[dict[str, np.ndarray], Any]]:
+        """Copies of the blocks the child has not acknowledged (written), in order: ``(rows, message)``."""
+        out = []
+        for slot, n, message in self.pending:
+            rows = {}
+            for name, (offset, shape) in self.fields.items():
+                size = int(np.prod(shape, dtype=int))
+                rows[name] = np.array(self.buf[slot, offset : offset + n * size].reshape(n, *shape))
+            out.append((rows, message))
+        return out
 
     def close(self, message: Any) -> None:
         """Last message; wait until the child has written everything and exited (each freed slot is progress)."""
@@ -629,6 +674,7 @@ class WorkerRecorder:
         """Hand the run to the writer process (and wait until it is ``ready``); False: write here."""
         self.refusal = None
         self.note = None
+        self.lost = None
         self._spawn_worker()
         if self.worker is None:
             return False
@@ -664,6 +710,9 @@ class WorkerRecorder:
             self.refusal = err  # raised by _close_worker; not `failed`: a later run gets a writer process
             self._drop_worker()
 
+    #: the writer process given up in this run, if any (what it had not written is still in its slots)
+    lost: Worker | None = None
+
     def _close_worker(self, message: Any) -> bool:
         """Let the writer process finalize its file; False if there is none or it failed. The
         writer's refusal of this run (its DarcError or a write error, now or in an earlier send) is
@@ -678,6 +727,7 @@ class WorkerRecorder:
             worker.close(message)
             return True
         except WorkerError as err:
+            self.lost = worker
             if err.os_error is not None:
                 raise err.os_error from None
             self.failed = str(err)
@@ -691,6 +741,7 @@ class WorkerRecorder:
             self.worker = None
 
     def _lose_worker(self, err: BaseException) -> None:
+        self.lost = self.worker
         self.failed = str(err)
         self.note = f"{err}; the file was rebuilt in this process from the trace"
         self._drop_worker()
@@ -776,6 +827,9 @@ def _worker_main() -> None:
                 arrays[name] = buf[slot, offset : offset + n * size].reshape(n, *shape)
             try:
                 handler.block(arrays, extra)
+                flush = getattr(handler, "flush", None)
+                if flush is not None:  # acknowledged means in the file: the parent may complete it from there
+                    flush()
             except Exception as err:
                 if as_os_error(err, own_file) is not None:
                     os_error(err)
