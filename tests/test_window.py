@@ -160,7 +160,7 @@ def test_a_loop_on_streamed_rows_gives_the_trace_of_whole_rows(kind: str, monkey
             mp.setattr(reference, "_MEMORY", {})
             prep = prepare(overrides)
             held = isinstance(prep.reference, ReferenceStream)
-            tr = run_loop(prep.controller, prep.plant, prep.config.steps(), prep.config.rate, prep.theta_true,
+            tr = run_loop(prep.controller, prep.plant, prep.config.steps(), prep.config.rate, prep.inputs,
                           max_position_error=1.0, max_rotation_error=1.0)
             assert held == bool(patch)
             return tr.arrays()
