@@ -89,6 +89,14 @@ def _status(pid: int) -> tuple[float, float] | None:
         return None
 
 
+def _cmdline(pid: int) -> bytes:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read()
+    except OSError:
+        return b""
+
+
 def _role(pid: int) -> str | None:
     """``rerun`` or ``mcap`` for a writer process once it has loaded its libraries; None until then."""
     try:
@@ -111,6 +119,8 @@ class Sampler:
         self.total = 0.0
         self.hwm: dict[int, float] = {}
         self.roles: dict[int, str] = {pid: "simulation"}
+        self.started: set[int] = {pid}  # children seen after their exec (before it, a fork is the parent's image)
+        self.parent_cmdline = _cmdline(pid)
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
@@ -128,6 +138,11 @@ class Sampler:
             todo.extend(_children(pid))
         total = 0.0
         for pid in tree:
+            if pid not in self.started:  # a child between fork and exec: the parent's pages, counted there
+                cmdline = _cmdline(pid)
+                if not cmdline or cmdline == self.parent_cmdline:
+                    continue
+                self.started.add(pid)
             got = _status(pid)
             if got is None:
                 continue

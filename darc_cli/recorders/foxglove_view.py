@@ -333,10 +333,14 @@ class View:
     def first(self) -> list[tuple[int, str, bytes]]:
         """The t = 0 scene: the robot's visuals and the whole desired EE path."""
         update = SceneUpdate(entities=_link_entities(self.visuals))
-        desired = np.asarray(self.setup["desired_path"], dtype=float).reshape(-1, 3)
+        desired = np.asarray(self.setup.get("desired_path", ()), dtype=float).reshape(-1, 3)
         if desired.size:
             update.entities.append(_path_entity("ee/desired/path", desired, DESIRED_RGBA, 0))
         return [(0, "/scene", update.SerializeToString())]
+
+    def release_desired_path(self) -> None:
+        """For a writer that draws the t = 0 scene once: the desired path is not needed after :meth:`first`."""
+        self.setup = {k: v for k, v in self.setup.items() if k != "desired_path"}  # the caller's dict is left as is
 
     def block(self, rows: dict[str, np.ndarray], log_ns: np.ndarray) -> list[tuple[int, str, bytes]]:
         """``(log time ns, topic, message)`` of this block's samples, in time order."""
@@ -389,5 +393,6 @@ def view_setup(robot: Any, desired_p: np.ndarray, rate: float, decimate: int, vi
     every = max(1, round(rate / (decimate * view_hz)))
     return {"urdf": str(robot.urdf_path), "package_dirs": [str(d) for d in robot.package_dirs], "rate": rate,
             "decimate": decimate, "view_hz": view_hz,
-            "desired_path": np.asarray(desired_p, dtype=float)[:: decimate * every].tolist()}
+            # an array, not nested lists: 24 bytes a point instead of ≈ 150 (an hour at 100 Hz: 9 MB, not 55)
+            "desired_path": np.array(np.asarray(desired_p, dtype=float)[:: decimate * every], dtype=float)}
 

@@ -529,7 +529,9 @@ class _McapFile:
         self.level = level
         self.schemas: list[Schema] = []
         self.channels: list[Channel] = []
-        self.chunk_indexes: list[ChunkIndex] = []
+        # the summary's chunk indexes, as the records they will be: a few hundred bytes per chunk, where
+        # ChunkIndex objects cost ≈ 1 kB each (an hour-long run writes 3600 chunks)
+        self.chunk_index_records = bytearray()
         self.attachment_indexes: list[AttachmentIndex] = []
         self.metadata_indexes: list[MetadataIndex] = []
         self.stats = Statistics(message_count=0, schema_count=0, channel_count=0, attachment_count=0,
@@ -614,7 +616,7 @@ class _McapFile:
             pos += len(part)
             parts.append(part)
         self._write(b"".join(parts))
-        self.chunk_indexes.append(
+        self.chunk_index_records += _record(
             ChunkIndex(message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
                        chunk_length=len(chunk_bytes), message_index_offsets=offsets,
                        message_index_length=pos - index_start, compression="zstd",
@@ -626,16 +628,17 @@ class _McapFile:
         try:
             self.stream.write(_record(DataEnd(data_section_crc=self.data_crc)))
             summary_start = self.stream.tell()
-            groups: list[tuple[int, list[Any]]] = [
-                (0x03, self.schemas), (0x04, self.channels), (0x0B, [self.stats]), (0x08, self.chunk_indexes),
-                (0x0A, self.attachment_indexes), (0x0D, self.metadata_indexes),
+            groups: list[tuple[int, bytes | bytearray]] = [
+                (0x03, b"".join(_record(x) for x in self.schemas)), (0x04, b"".join(_record(x) for x in self.channels)),
+                (0x0B, _record(self.stats)), (0x08, self.chunk_index_records),
+                (0x0A, b"".join(_record(x) for x in self.attachment_indexes)),
+                (0x0D, b"".join(_record(x) for x in self.metadata_indexes)),
             ]
             summary = bytearray()
             offsets = []
-            for opcode, items in groups:
-                if not items:
+            for opcode, group in groups:
+                if not group:
                     continue
-                group = b"".join(_record(x) for x in items)
                 offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + len(summary),
                                              group_length=len(group)))
                 summary += group
@@ -750,6 +753,7 @@ class _McapWriter:
                 self._extras_only([(ns, self.view_channels[topic], self._view_record(self.view_channels[topic], ns,
                                                                                       data))
                                    for ns, topic, data in self.view.first()], level=max(self.file.level, 1))
+                self.view.release_desired_path()  # drawn once: an hour's path at 100 Hz is 9 MB
             extras += [(ns, self.view_channels[topic], self._view_record(self.view_channels[topic], ns, data))
                        for ns, topic, data in self.view.block(rows, log_ns)]
             extras.sort(key=lambda x: x[0])  # stable: events before the 3-D messages of the same time

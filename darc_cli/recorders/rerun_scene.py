@@ -30,6 +30,11 @@ from darc_cli.recorders.rundata import Event, RunData, quaternions, stop_event
 __all__ = ["RrdWorker", "Scene", "robot_chunks", "write_comparison_rrd"]
 
 TIMELINE = "sim_time"
+#: Segments whose signal batches go out together when only a file is written (a live viewer gets every
+#: segment). Rerun's .rrd footer keeps ≈ 2 kB per chunk in memory until the end, and each batch is a chunk
+#: per entity (≈ 40 a segment for darc on a UR5): one batch per 10 segments keeps an hour-long run's footer
+#: at ≈ 50 MB instead of ≈ 300 MB.
+FLUSH_SEGMENTS = 10
 #: Longest wait for Rerun's file sink to take what was logged. A sink whose writer thread died (a full
 #: disk, a file-size limit) sometimes never answers a flush; without a bound the command would hang.
 FLUSH_TIMEOUT_S = 120.0
@@ -206,6 +211,23 @@ class _Batch:
             rr.send_record_batch(pa.RecordBatch.from_arrays(self.arrays, schema=pa.schema(self.fields)),
                                  recording=rec)
 
+    @staticmethod
+    def joined(batches: list[_Batch]) -> list[_Batch]:
+        """Batches of the same columns joined into one each (rows in the order given), in order of first use."""
+        groups: dict[tuple[str, ...], list[_Batch]] = {}
+        for batch in batches:
+            key = tuple(f"{f.name}:{f.type}" for f in batch.fields)
+            groups.setdefault(key, []).append(batch)
+        out = []
+        for group in groups.values():
+            first = group[0]
+            if len(group) > 1:
+                first.n = sum(b.n for b in group)
+                first.arrays = [pa.concat_arrays(list(column)) for column in zip(*(b.arrays for b in group),
+                                                                                  strict=True)]
+            out.append(first)
+        return out
+
 
 def _ns(t: np.ndarray | float) -> np.ndarray:
     """Sim time in integer ns, rounded (Rerun's own float conversion truncates: 2.05 s → 2049999999 ns)."""
@@ -231,12 +253,18 @@ class Scene:
     segments: int = 0
     last: dict[str, Any] = field(default_factory=dict)
     corners: dict[str, tuple[list[str], np.ndarray]] = field(default_factory=dict)
-    V: list[np.ndarray] = field(default_factory=list)
-    sigma: list[np.ndarray] = field(default_factory=list)
+    # for the V_s bound at the end: V_s at the first thinned row, the largest σ_max(M_x), the thinned times
+    V0: float = float("nan")
+    sigma_max: float = float("-inf")
     t_V: list[np.ndarray] = field(default_factory=list)
+    #: segments per send of the signal batches (0: FLUSH_SEGMENTS, or 1 with a live viewer)
+    flush_every: int = 0
+    pending: list[_Batch] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         info = self.info
+        if self.flush_every < 1:
+            self.flush_every = 1 if self.spawn else FLUSH_SEGMENTS
         tree, chunks = robot_chunks(info.robot)  # before any file exists: a mesh error leaves nothing behind
         self.tree_name = tree.name
         self.root = tree.root_link().name
@@ -316,7 +344,7 @@ class Scene:
         fast = _Batch(t)  # every recorded row
         fast.scalars("tracking/position_mm", _with_norm(rows["e"][:, :3] * 1e3))
         fast.scalars("tracking/rotation_mrad", _with_norm(rows["e"][:, 3:] * 1e3))
-        fast.send(self.rec)
+        self.pending.append(fast)
         slow = slow_rows(self.rows_done, n, info.slow_every)
         if slow.size:
             batch = _Batch(t[slow])
@@ -332,9 +360,10 @@ class Scene:
             batch.scalars("tracking/lyapunov/V_s", V)
             for k, name in enumerate(info.parameter_names):
                 batch.scalars(f"adaptation/{_entity(name)}/estimate", rows["theta_hat"][slow, k])
-            batch.send(self.rec)
-            self.V.append(V)
-            self.sigma.append(smax)
+            self.pending.append(batch)
+            if not self.t_V:
+                self.V0 = float(V[0])
+            self.sigma_max = float(np.max([self.sigma_max, np.max(smax)]))  # NaN propagates, as np.max over all
             self.t_V.append(t[slow])
         self.rec.set_time(TIMELINE, duration=np.timedelta64(int(_ns(t[0])), "ns"))  # a strip appears with its segment
         for which, p in (("actual", rows["p"]), ("desired", rows["p_d"])):
@@ -354,6 +383,14 @@ class Scene:
         self.last["t"] = t[-1]
         self.rows_done += n
         self.segments += 1
+        if self.segments % self.flush_every == 0:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Send the pending signal batches: those of the same columns (entities) as one."""
+        pending, self.pending = self.pending, []
+        for batch in _Batch.joined([b for b in pending if len(b.fields) > 1 and b.n]):
+            batch.send(self.rec)
 
     def _corners(self, group: str, entities: list[str], t: np.ndarray, values: np.ndarray, first: bool) -> None:
         """Columns of a piecewise-constant signal at the first row and both sides of each change."""
@@ -366,7 +403,7 @@ class Scene:
             batch = _Batch(t[at])
             for k, entity in enumerate(entities):
                 batch.scalars(entity, values[at, k])
-            batch.send(self.rec)
+            self.pending.append(batch)
         self.corners[group] = (entities, values[-1].copy())
 
     def _limits(self, t: float) -> None:
@@ -390,6 +427,7 @@ class Scene:
         """Final rows of the constant lines, the V_s bound, the stop event; flush and write the footer."""
         try:
             info, rec = self.info, self.rec
+            self._flush()
             if self.rows_done:
                 t_end = float(self.last["t"])
                 self._limits(t_end)
@@ -398,12 +436,14 @@ class Scene:
                     for k, entity in enumerate(entities):
                         end.scalars(entity, values[k : k + 1])
                 end.send(rec)
-                if self.V and info.controller in ("darc", "nonlinear"):
-                    V, t_V = np.concatenate(self.V), np.concatenate(self.t_V)
-                    lam = 2.0 * float(np.min(info.K)) / float(np.max(np.concatenate(self.sigma)))
-                    decay = np.exp(-lam * (t_V - t_V[0]))
-                    bound = decay * V[0] + (info.epsilon / lam) * (1.0 - decay)
-                    rec.send_columns("tracking/lyapunov/bound", _time(t_V), rr.Scalars.columns(scalars=bound))
+                if self.t_V and info.controller in ("darc", "nonlinear"):
+                    lam = 2.0 * float(np.min(info.K)) / self.sigma_max
+                    t0 = self.t_V[0][0]
+                    for i in range(0, len(self.t_V), 100):  # ≤ 100 segments a send: no whole-run temporaries
+                        t_V = np.concatenate(self.t_V[i : i + 100])
+                        decay = np.exp(-lam * (t_V - t0))
+                        bound = decay * self.V0 + (info.epsilon / lam) * (1.0 - decay)
+                        rec.send_columns("tracking/lyapunov/bound", _time(t_V), rr.Scalars.columns(scalars=bound))
             self._events([stop])
         finally:
             try:

@@ -752,6 +752,7 @@ def _worker_main() -> None:
             raise
         os_error(err)
         sys.exit(1)
+    message = setup = None  # what the handler keeps of the setup is its own: the rest (a run's path) is freed
     orphaned = False  # the simulation died: keep reading to EOF, then finalize
     try:
         stdout.write(bytes([_READY]))
