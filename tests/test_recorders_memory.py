@@ -1,0 +1,133 @@
+"""The writers' memory does not grow with the run (issue 15): what they keep per block is a summary's few bytes.
+
+The MCAP writer and the Rerun scene are fed blocks of synthetic rows (the shapes of a
+real ur5 darc run) directly, as the writer processes feed them, and what they retain is
+measured with ``tracemalloc`` (the MCAP writer) or counted in the file they wrote (the
+Rerun chunks, whose metadata Rerun's file sink keeps in memory for the .rrd footer).
+"""
+
+from __future__ import annotations
+
+import gc
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from rerun.chunk import RrdReader
+
+from darc_cli.recorders import RunContext
+from darc_cli.recorders.mcap import McapRecorder
+from darc_cli.recorders.rerun import RerunRecorder
+from darc_cli.recorders.rerun_scene import FLUSH_SEGMENTS, Scene
+from darc_cli.recorders.rundata import row_shapes, stop_event
+from darc_cli.simulation import prepare
+
+ROWS = 1000  # rows per block, as record_run streams them
+
+
+@pytest.fixture(scope="module")
+def prep():
+    return prepare({"robot": "ur5", "controller": {"kind": "darc"}, "duration": 1.0})
+
+
+def context(prep, folder: Path) -> RunContext:
+    return RunContext(folder=folder, run_id="memory", config=prep.config, config_toml="x = 1\n", robot=prep.robot,
+                      desired=prep.desired, controller="darc", parameter_names=prep.parameter_names,
+                      theta_min=prep.controller.theta_min, theta_max=prep.controller.theta_max, versions={})
+
+
+def blocks(shapes: dict[str, tuple[int, ...]], count: int, start: int = 0):
+    """``count`` blocks of plausible rows (small joint angles, unit rotations) from block ``start`` on."""
+    rng = np.random.default_rng(start)
+    for b in range(start, start + count):
+        k = np.arange(b * ROWS, (b + 1) * ROWS)
+        rows = {name: 0.1 * rng.standard_normal((ROWS, *shape)) for name, shape in shapes.items()}
+        rows["t"], rows["saturated"] = k * 1e-3, (k % 700 < 3).astype(float)
+        rows["R"] = rows["R_d"] = np.broadcast_to(np.eye(3), (ROWS, 3, 3))
+        if "seq" in rows:
+            rows["seq"] = k.astype(float)
+        yield rows
+
+
+def test_mcap_writer_keeps_a_few_hundred_bytes_per_chunk(prep, tmp_path):
+    """Over 100 blocks the MCAP writer retains < 400 B per chunk (its summary's chunk index record), the
+    3-D view's desired path is an array dropped once drawn, and the file it then finishes is valid."""
+    recorder = McapRecorder(process=False)
+    recorder.start(context(prep, tmp_path))
+    writer = recorder.writer
+    assert writer is not None
+    assert isinstance(recorder.setup["view"]["desired_path"], np.ndarray)
+    for rows in blocks(recorder.shapes, 20):  # the meshes chunk, the layouts' caches, NumPy's pools
+        writer.block(rows, [])
+    assert "desired_path" not in writer.view.setup and "desired_path" in recorder.setup["view"]
+    gc.collect()
+    tracemalloc.start()
+    try:
+        before = tracemalloc.get_traced_memory()[0]
+        for rows in blocks(recorder.shapes, 100, start=20):
+            writer.block(rows, [])
+        del rows  # the test's own last block
+        gc.collect()
+        kept = (tracemalloc.get_traced_memory()[0] - before) / 100
+    finally:
+        tracemalloc.stop()
+    assert kept < 400, f"{kept:.0f} bytes retained per chunk"
+    writer.close((stop_event(0.12, "completed"), {"status": "complete"}))
+    with open(tmp_path / "run.mcap", "rb") as f:
+        summary = make_reader(f, validate_crcs=True).get_summary()
+    assert summary is not None and summary.statistics.chunk_count == 122  # the meshes, 120 blocks, the stop event
+    assert summary.statistics.channel_message_counts[1] == 120 * ROWS
+
+
+def chunks_by_entity(path: Path) -> dict[str, list]:
+    out: dict[str, list] = {}
+    for chunk in RrdReader(path).stream().to_chunks():
+        out.setdefault(chunk.entity_path, []).append(chunk)
+    return out
+
+
+def test_rerun_file_recording_sends_its_signals_in_one_chunk_per_entity_per_10_segments(prep, tmp_path):
+    """A file-only Scene batches FLUSH_SEGMENTS segments per chunk of each signal entity (Rerun keeps every
+    chunk's metadata in memory for the footer); every row is there, as in a scene that sends each segment."""
+    recorder = RerunRecorder(process=False)
+    recorder.start(context(prep, tmp_path))
+    assert recorder.scene is not None
+    recorder.scene.close(stop_event(0.0, "completed"))
+    shapes = row_shapes(len(prep.parameter_names)) | {"V_s": (), "sigma_max": ()}
+    segments = 2 * FLUSH_SEGMENTS + 3
+    tables = {}
+    for every in (0, 1):  # 0: the default (file only), 1: every segment (a live viewer)
+        path = tmp_path / f"every{every}.rrd"
+        scene = Scene(path, recorder.info, flush_every=every)
+        for rows in blocks(shapes, segments):
+            rows["V_s"], rows["sigma_max"] = np.abs(rows["V_s"]), 1.0 + np.abs(rows["sigma_max"])
+            scene.segment(rows, [])
+        scene.close(stop_event(segments - 1e-3, "completed"))
+        tables[every] = chunks_by_entity(path)
+    batched, each = tables[0], tables[1]
+    joint = prep.robot.model.names[1]
+    for entity in ("/tracking/position_mm", f"/torque/{joint}", f"/robot/joints/{joint}", "/tracking/lyapunov/V_s"):
+        assert len(temporal(batched[entity])) == -(-segments // FLUSH_SEGMENTS), entity
+        assert len(temporal(each[entity])) == segments, entity
+        rows = [sum(c.num_rows for c in temporal(table[entity])) for table in (batched, each)]
+        assert rows[0] == rows[1] == (segments * ROWS if entity == "/tracking/position_mm" else segments * ROWS // 10)
+    assert sorted(batched) == sorted(each)
+    for entity in each:
+        if entity != "/__properties":  # the recording's start time differs, by design
+            assert entity_rows(batched[entity]) == entity_rows(each[entity]), entity
+
+
+def temporal(chunks: list) -> list:
+    return [c for c in chunks if not c.is_static]
+
+
+def entity_rows(chunks: list) -> list[str]:
+    """Every row of an entity's chunks as text, row ids left out, sorted."""
+    out = []
+    for chunk in chunks:
+        batch = chunk.to_record_batch()
+        keep = [name for name in batch.schema.names if name != "rerun.controls.RowId"]
+        out += [repr(sorted(row.items())) for row in batch.select(keep).to_pylist()]
+    return sorted(out)
