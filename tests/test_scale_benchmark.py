@@ -32,13 +32,14 @@ def test_scale_benchmark_quick_prints_a_row_per_duration_the_targets_and_a_figur
     assert [r["duration"] for r in runs] == [2.0, 5.0] and all(r["status"] == "complete" for r in runs)
 
 
-def test_scale_targets_say_met_or_missed_against_1_gb_and_the_60_s_peak():
+def test_scale_targets_say_met_or_missed_against_1_gb_and_the_60_s_peak(monkeypatch):
     """The target lines compare the 3600 s peak with 1 GB and with the 60 s peak (±10 %)."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("scale_benchmark", SCRIPT)
     assert spec is not None and spec.loader is not None
     scale = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "scale_benchmark", scale)  # its dataclass looks itself up there
     spec.loader.exec_module(scale)
     flat = [scale.Sample(60.0, total=600.0), scale.Sample(3600.0, total=640.0)]
     grown = [scale.Sample(60.0, total=600.0), scale.Sample(3600.0, total=1100.0)]
