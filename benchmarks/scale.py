@@ -225,7 +225,7 @@ def targets(samples: list[Sample]) -> list[str]:
         slope = (b.total - a.total) / (b.duration - a.duration)
         out.append(f"memory growth {a.duration:g} s → {b.duration:g} s: {slope:.2f} MB per simulated second "
                    f"({a.total:.0f} → {b.total:.0f} MB); wall time {a.wall:.1f} → {b.wall:.1f} s "
-                   f"(×{b.wall / a.wall:.1f} for ×{b.duration / a.duration:g} the duration)")
+                   f"(×{b.wall / max(a.wall, 1e-9):.1f} for ×{b.duration / a.duration:g} the duration)")
     return out
 
 
