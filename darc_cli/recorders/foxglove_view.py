@@ -243,6 +243,32 @@ def _path_entity(entity_id: str, points: np.ndarray, rgba: tuple[float, ...], t_
     return entity
 
 
+#: One ``foxglove.Point3`` as a repeated field 5 of ``LinePrimitive``: tag, length 27, then x, y, z with their tags.
+_POINT = np.dtype([("tag", "u1", 2), ("x", [("tag", "u1"), ("v", "<f8")], 3)])
+
+
+def _path_entity_bytes(entity_id: str, points: np.ndarray, rgba: tuple[float, ...], t_ns: int) -> bytes:
+    """``_path_entity(...).SerializeToString()``, its points written with NumPy: an hour's desired path at
+    100 Hz as ``Point3`` messages takes ≈ 60 MB of the writer's memory, as bytes 10 MB. Protobuf writes fields
+    in number order (points, 5, between scale_invariant, 4, and color, 6; lines, 11, after id, 3) and leaves
+    a +0.0 out: a path with such a coordinate goes through protobuf."""
+    pts = np.ascontiguousarray(points, dtype="<f8").reshape(-1, 3)
+    if pts.size == 0 or bool(np.any(pts.view(np.uint64) == 0)):
+        return _path_entity(entity_id, pts, rgba, t_ns).SerializeToString()
+    entity = SceneEntity(frame_id=WORLD, id=entity_id)
+    entity.timestamp.FromNanoseconds(t_ns)
+    head = LinePrimitive(type=LinePrimitive.LINE_STRIP, thickness=2.0, scale_invariant=True)
+    head.pose.orientation.w = 1.0
+    tail = LinePrimitive()
+    _set_color(tail.color, rgba)
+    enc = np.empty(pts.shape[0], dtype=_POINT)
+    enc["tag"] = (5 << 3 | 2, 27)
+    enc["x"]["tag"] = (0x09, 0x11, 0x19)
+    enc["x"]["v"] = pts
+    line = head.SerializeToString() + enc.tobytes() + tail.SerializeToString()
+    return entity.SerializeToString() + _field(11, line)
+
+
 # --------------------------------------------------------------------------
 # protobuf by hand for the per-sample messages: Foxglove's field numbers (checked against
 # foxglove-schemas-protobuf in the tests); ≈ 10× faster than building message objects
@@ -332,11 +358,11 @@ class View:
 
     def first(self) -> list[tuple[int, str, bytes]]:
         """The t = 0 scene: the robot's visuals and the whole desired EE path."""
-        update = SceneUpdate(entities=_link_entities(self.visuals))
+        update = SceneUpdate(entities=_link_entities(self.visuals)).SerializeToString()
         desired = np.asarray(self.setup.get("desired_path", ()), dtype=float).reshape(-1, 3)
-        if desired.size:
-            update.entities.append(_path_entity("ee/desired/path", desired, DESIRED_RGBA, 0))
-        return [(0, "/scene", update.SerializeToString())]
+        if desired.size:  # SceneUpdate.entities is field 2: one more entity is one more field
+            update += _field(2, _path_entity_bytes("ee/desired/path", desired, DESIRED_RGBA, 0))
+        return [(0, "/scene", update)]
 
     def release_desired_path(self) -> None:
         """For a writer that draws the t = 0 scene once: the desired path is not needed after :meth:`first`."""
@@ -382,9 +408,9 @@ class View:
             points = np.vstack([self.last_actual, points])
         self.last_actual = points[-1:].copy()
         end_ns = int(log_ns[pick[-1]])
-        entity = _path_entity(f"ee/actual/path/{self.segments:06d}", points, ACTUAL_RGBA, end_ns)
+        entity = _path_entity_bytes(f"ee/actual/path/{self.segments:06d}", points, ACTUAL_RGBA, end_ns)
         self.segments += 1
-        out.append((end_ns, "/scene", SceneUpdate(entities=[entity]).SerializeToString()))
+        out.append((end_ns, "/scene", _field(2, entity)))  # a SceneUpdate of that one entity
         return out
 
 
