@@ -131,3 +131,26 @@ def entity_rows(chunks: list) -> list[str]:
         keep = [name for name in batch.schema.names if name != "rerun.controls.RowId"]
         out += [repr(sorted(row.items())) for row in batch.select(keep).to_pylist()]
     return sorted(out)
+
+
+def test_path_entities_written_with_numpy_are_protobufs_bytes():
+    """The EE path entities the 3-D view writes by hand equal protobuf's serialization, bit for bit, for random
+    paths of 1 to 5000 points, and for coordinates +0.0 (left out by protobuf), -0.0 and extreme magnitudes."""
+    from darc_cli.recorders.foxglove_view import (
+        ACTUAL_RGBA,
+        DESIRED_RGBA,
+        SceneUpdate,
+        _field,
+        _path_entity,
+        _path_entity_bytes,
+    )
+
+    rng = np.random.default_rng(7)
+    paths = [rng.standard_normal((n, 3)) for n in (1, 2, 101, 5000)]
+    paths += [np.array([[0.0, 1.0, 2.0], [3.0, 4.0, 5.0]]), np.array([[-0.0, 1.0, 2.0]]),
+              np.array([[1e-300, -5e300, np.pi]])]
+    for points in paths:
+        for rgba, t_ns in ((DESIRED_RGBA, 0), (ACTUAL_RGBA, 12_345_678_901)):
+            expected = SceneUpdate(entities=[_path_entity("ee/actual/path/000003", points, rgba, t_ns)])
+            assert _field(2, _path_entity_bytes("ee/actual/path/000003", points, rgba, t_ns)) == \
+                expected.SerializeToString()
