@@ -120,7 +120,6 @@ class Sampler:
         self.hwm: dict[int, float] = {}
         self.roles: dict[int, str] = {pid: "simulation"}
         self.started: set[int] = {pid}  # children seen after their exec (before it, a fork is the parent's image)
-        self.parent_cmdline = _cmdline(pid)
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
@@ -131,16 +130,18 @@ class Sampler:
             self._stop.wait(self.interval)
 
     def sample(self) -> None:
-        tree, todo = [], [self.pid]
+        tree, todo = [], [(self.pid, 0)]
         while todo:
-            pid = todo.pop()
-            tree.append(pid)
-            todo.extend(_children(pid))
+            pid, parent = todo.pop()
+            tree.append((pid, parent))
+            todo.extend((child, pid) for child in _children(pid))
         total = 0.0
-        for pid in tree:
-            if pid not in self.started:  # a child between fork and exec: the parent's pages, counted there
+        for pid, parent in tree:
+            # a child between fork and exec runs its parent's image (its pages are counted there): skipped until
+            # its command line is its own (read now: right after Popen the root may not have exec'd yet either)
+            if pid not in self.started:
                 cmdline = _cmdline(pid)
-                if not cmdline or cmdline == self.parent_cmdline:
+                if not cmdline or cmdline == _cmdline(parent):
                     continue
                 self.started.add(pid)
             got = _status(pid)
