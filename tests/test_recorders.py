@@ -30,7 +30,7 @@ from darc_cli.errors import DarcError
 from darc_cli.recorders import RunContext
 from darc_cli.recorders.mcap import McapRecorder, read_mcap
 from darc_cli.recorders.rerun import RerunRecorder, _RobotFiles, _visuals_on_disk, write_rrd
-from darc_cli.recorders.rerun_scene import _joints, robot_chunks, write_comparison_rrd
+from darc_cli.recorders.rerun_scene import PATH_SEGMENTS, _joints, robot_chunks, write_comparison_rrd
 from darc_cli.recorders.rundata import TRACE_FIELDS, Worker, quaternions
 from darc_cli.robot import load_robot
 from darc_cli.runs import record_run
@@ -358,8 +358,8 @@ def test_rrd_verifies_and_holds_entities_rows_and_meshes(run):
     assert temporal_rows(entities["/tracking/lyapunov/V_s"]) == slow
     assert temporal_rows(entities["/tracking/lyapunov/bound"]) == slow
     assert temporal_rows(entities["/adaptation/payload_m/estimate"]) == slow
-    assert {e for e in entities if e.startswith("/ee/actual/path/")} == {"/ee/actual/path/0000", "/ee/actual/path/0001",
-                                                                         "/ee/actual/path/0002"}
+    strips = range(0, -(-n // 1000), PATH_SEGMENTS)  # a strip per PATH_SEGMENTS segments of 1000 rows
+    assert {e for e in entities if e.startswith("/ee/actual/path/")} == {f"/ee/actual/path/{k:04d}" for k in strips}
     assert temporal_rows(entities["/events"]) == len(read_mcap(record.folder / "run.mcap").events)
     meshes = [p for p, chunks in entities.items() if p.startswith("/robot/ur5/visual_geometries/")
               and any("Asset3D:blob" in c.to_record_batch().schema.names for c in chunks)]

@@ -20,7 +20,7 @@ from rerun.chunk import RrdReader
 from darc_cli.recorders import RunContext
 from darc_cli.recorders.mcap import McapRecorder
 from darc_cli.recorders.rerun import RerunRecorder
-from darc_cli.recorders.rerun_scene import FLUSH_SEGMENTS, Scene
+from darc_cli.recorders.rerun_scene import FLUSH_SEGMENTS, PATH_SEGMENTS, Scene
 from darc_cli.recorders.rundata import row_shapes, stop_event
 from darc_cli.simulation import prepare
 
@@ -88,15 +88,16 @@ def chunks_by_entity(path: Path) -> dict[str, list]:
     return out
 
 
-def test_rerun_file_recording_sends_its_signals_in_one_chunk_per_entity_per_10_segments(prep, tmp_path):
-    """A file-only Scene batches FLUSH_SEGMENTS segments per chunk of each signal entity (Rerun keeps every
-    chunk's metadata in memory for the footer); every row is there, as in a scene that sends each segment."""
+def test_rerun_file_recording_batches_segments_into_chunks_and_path_strips(prep, tmp_path):
+    """A file-only Scene sends FLUSH_SEGMENTS segments per chunk of each signal entity and PATH_SEGMENTS per EE
+    path strip (Rerun keeps every chunk's metadata in memory for the footer); every row and every path point
+    is there, as in a scene that sends each segment (a live viewer's)."""
     recorder = RerunRecorder(process=False)
     recorder.start(context(prep, tmp_path))
     assert recorder.scene is not None
     recorder.scene.close(stop_event(0.0, "completed"))
     shapes = row_shapes(len(prep.parameter_names)) | {"V_s": (), "sigma_max": ()}
-    segments = 2 * FLUSH_SEGMENTS + 3
+    segments = FLUSH_SEGMENTS + 3
     tables = {}
     for every in (0, 1):  # 0: the default (file only), 1: every segment (a live viewer)
         path = tmp_path / f"every{every}.rrd"
@@ -113,10 +114,30 @@ def test_rerun_file_recording_sends_its_signals_in_one_chunk_per_entity_per_10_s
         assert len(temporal(each[entity])) == segments, entity
         rows = [sum(c.num_rows for c in temporal(table[entity])) for table in (batched, each)]
         assert rows[0] == rows[1] == (segments * ROWS if entity == "/tracking/position_mm" else segments * ROWS // 10)
-    assert sorted(batched) == sorted(each)
-    for entity in each:
+    paths = {name: sorted(e for e in table if e.startswith("/ee/actual/path/")) for name, table in tables.items()}
+    assert paths[0] == [f"/ee/actual/path/{k:04d}" for k in range(0, segments, PATH_SEGMENTS)]
+    assert paths[1] == [f"/ee/actual/path/{k:04d}" for k in range(segments)]
+    for which in ("actual", "desired"):  # the same path: each strip starts where the one before ended
+        drawn = [path_points([tables[i][f"/ee/{which}/path/{e.rsplit('/', 1)[1]}"] for e in paths[i]])
+                 for i in (0, 1)]
+        assert drawn[0].shape == (segments * ROWS, 3)
+        np.testing.assert_array_equal(drawn[0], drawn[1])
+    signals = {name: sorted(e for e in table if "/path/" not in e) for name, table in tables.items()}
+    assert signals[0] == signals[1]
+    for entity in signals[0]:
         if entity != "/__properties":  # the recording's start time differs, by design
             assert entity_rows(batched[entity]) == entity_rows(each[entity]), entity
+
+
+def path_points(strips: list[list]) -> np.ndarray:
+    """The points of consecutive strips (each entity's chunks), the joint each repeats from the last left out."""
+    out = []
+    for i, chunks in enumerate(strips):
+        batch = next(c for c in chunks if not c.is_static).to_record_batch()
+        name = next(n for n in batch.schema.names if n.endswith("LineStrips3D:strips"))
+        points = np.array(batch.column(name).to_pylist()[0][0], dtype=np.float32)
+        out.append(points if i == 0 else points[1:])
+    return np.vstack(out)
 
 
 def temporal(chunks: list) -> list:

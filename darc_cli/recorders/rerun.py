@@ -11,8 +11,8 @@ Entities, on the ``sim_time`` timeline (seconds)::
     /robot/<name>/visual_geometries/...   URDF meshes or primitives (static)
     /robot/joints/<joint>                 joint transforms (parent → child link frames)
     /ee/actual/pose, /ee/desired/pose     EE frames (axes), frame ``darc_ee_actual`` / ``darc_ee_desired``
-    /ee/actual/path/<seg>                 EE paths as 3-D line strips, one per segment of 1000 rows
-    /ee/desired/path/<seg>
+    /ee/actual/path/<seg>                 EE paths as 3-D line strips, one per 10 segments of 1000 rows
+    /ee/desired/path/<seg>                (one per segment with a live viewer), named by their first segment
     /tracking/position_mm                 e_p x, y, z and ‖e_p‖ (mm)
     /tracking/rotation_mrad               e_R x, y, z and ‖e_R‖ (mrad)
     /tracking/lyapunov/V_s, .../bound     V_s = ½ sᵀ M_x s and the §3-A bound (darc, nonlinear)
@@ -37,7 +37,8 @@ writer process, by ``darc replay`` and ``darc compare --rrd``, or here only when
 recording in-process.
 
 Cost: the scene sends one Arrow record batch per segment and rate (``_Batch``: the
-chunks ``send_columns`` would make, but one call for dozens of entities), ≈ 5 µs per
+chunks ``send_columns`` would make, but one call for dozens of entities; in a file, one per 30
+segments: :data:`~darc_cli.recorders.rerun_scene.FLUSH_SEGMENTS`), ≈ 5 µs per
 step of Python and ≈ 4 µs of Rerun's own encoding threads, ≈ 20 MB per 60 s (4.5 MB
 of them the UR meshes). :class:`RerunRecorder` runs it in a writer process fed
 through shared memory (:class:`~darc_cli.recorders.rundata.Worker`); the loop pays the
@@ -83,7 +84,7 @@ if TYPE_CHECKING:  # the writer process imports this module without the simulati
 
 __all__ = ["RerunRecorder", "write_rrd"]
 
-SEGMENT = 1000  # rows per send_columns batch and per path strip
+SEGMENT = 1000  # rows per segment (in a file, rerun_scene.FLUSH_SEGMENTS per batch, PATH_SEGMENTS per strip)
 
 Rows = dict[str, np.ndarray]
 

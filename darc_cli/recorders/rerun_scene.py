@@ -30,11 +30,15 @@ from darc_cli.recorders.rundata import Event, RunData, quaternions, stop_event
 __all__ = ["RrdWorker", "Scene", "robot_chunks", "write_comparison_rrd"]
 
 TIMELINE = "sim_time"
-#: Segments whose signal batches go out together when only a file is written (a live viewer gets every
-#: segment). Rerun's .rrd footer keeps ≈ 2 kB per chunk in memory until the end, and each batch is a chunk
-#: per entity (≈ 40 a segment for darc on a UR5): one batch per 10 segments keeps an hour-long run's footer
-#: at ≈ 50 MB instead of ≈ 300 MB.
-FLUSH_SEGMENTS = 10
+#: Segments whose signals go out together (FLUSH) and that one EE path strip holds (PATH) when only a file is
+#: written; a live viewer gets every segment. Rerun's file sink keeps metadata of every chunk in memory for the
+#: .rrd footer (≈ 2–4 kB each with darc's ≈ 33 component columns) and builds the footer from it at the end; a
+#: batch is a chunk per entity (≈ 40 a segment for darc on a UR5), a strip an entity of its own. Measured for
+#: an hour of a real ur5 run fed to the writer: peak 640 MB sending every segment, 300 MB batching the signals
+#: by 10, 214 MB the strips too, 200 MB (and flatter: 170 MB after 60 s) batching the signals by 30. A strip
+#: appears with its first segment: in a recording the path is drawn up to 10 s ahead of the robot.
+FLUSH_SEGMENTS = 30
+PATH_SEGMENTS = 10
 #: Longest wait for Rerun's file sink to take what was logged. A sink whose writer thread died (a full
 #: disk, a file-size limit) sometimes never answers a flush; without a bound the command would hang.
 FLUSH_TIMEOUT_S = 120.0
@@ -257,14 +261,18 @@ class Scene:
     V0: float = float("nan")
     sigma_max: float = float("-inf")
     t_V: list[np.ndarray] = field(default_factory=list)
-    #: segments per send of the signal batches (0: FLUSH_SEGMENTS, or 1 with a live viewer)
+    #: segments per send of the signal batches (0: FLUSH_SEGMENTS, or 1 with a live viewer); a path strip holds
+    #: min(this, PATH_SEGMENTS) segments
     flush_every: int = 0
     pending: list[_Batch] = field(default_factory=list)
+    path_rows: dict[str, list[np.ndarray]] = field(default_factory=dict)  # the EE positions of the next strips
+    path_start: tuple[int, float] | None = None  # (segment, t) the next strips start at
 
     def __post_init__(self) -> None:
         info = self.info
         if self.flush_every < 1:
             self.flush_every = 1 if self.spawn else FLUSH_SEGMENTS
+        self.path_every = min(self.flush_every, PATH_SEGMENTS)
         tree, chunks = robot_chunks(info.robot)  # before any file exists: a mesh error leaves nothing behind
         self.tree_name = tree.name
         self.root = tree.root_link().name
@@ -365,14 +373,10 @@ class Scene:
                 self.V0 = float(V[0])
             self.sigma_max = float(np.max([self.sigma_max, np.max(smax)]))  # NaN propagates, as np.max over all
             self.t_V.append(t[slow])
-        self.rec.set_time(TIMELINE, duration=np.timedelta64(int(_ns(t[0])), "ns"))  # a strip appears with its segment
+        if self.path_start is None:  # a strip per flush: it appears with the first segment it holds
+            self.path_start = (self.segments, float(t[0]))
         for which, p in (("actual", rows["p"]), ("desired", rows["p_d"])):
-            strip = p if first else np.vstack([self.last[f"p_{which}"], p])
-            color = DESIRED if which == "desired" else ACTUAL
-            self.rec.log(f"ee/{which}/path/{self.segments:04d}", rr.LineStrips3D([strip.astype(np.float32)],
-                         radii=0.002, colors=[color]), rr.CoordinateFrame(self.root))
-            self.last[f"p_{which}"] = p[-1].copy()  # rows may live in a shared-memory slot that is reused
-        self.rec.reset_time()
+            self.path_rows.setdefault(which, []).append(np.array(p))  # rows may live in a reused shared-memory slot
         # piecewise-constant lines at their corners only: θ (pick/place), saturation
         truth = rows["theta_true"]
         self._corners("true", [f"adaptation/{_entity(n)}/true" for n in info.parameter_names], t, truth, first)
@@ -385,12 +389,31 @@ class Scene:
         self.segments += 1
         if self.segments % self.flush_every == 0:
             self._flush()
+        if self.segments % self.path_every == 0:
+            self._strips()
 
     def _flush(self) -> None:
-        """Send the pending signal batches: those of the same columns (entities) as one."""
+        """Send the pending signal batches, those of the same columns (entities) as one."""
         pending, self.pending = self.pending, []
         for batch in _Batch.joined([b for b in pending if len(b.fields) > 1 and b.n]):
             batch.send(self.rec)
+
+    def _strips(self) -> None:
+        """Log the EE path strips of the segments since the last ones."""
+        if self.path_start is None:
+            return
+        segment, t0 = self.path_start
+        self.path_start = None
+        self.rec.set_time(TIMELINE, duration=np.timedelta64(int(_ns(t0)), "ns"))
+        for which, parts in self.path_rows.items():
+            key = f"p_{which}"
+            strip = np.vstack(([self.last[key]] if key in self.last else []) + parts)  # joined to the last strip
+            color = DESIRED if which == "desired" else ACTUAL
+            self.rec.log(f"ee/{which}/path/{segment:04d}", rr.LineStrips3D([strip.astype(np.float32)],
+                         radii=0.002, colors=[color]), rr.CoordinateFrame(self.root))
+            self.last[key] = strip[-1].copy()
+        self.path_rows = {}
+        self.rec.reset_time()
 
     def _corners(self, group: str, entities: list[str], t: np.ndarray, values: np.ndarray, first: bool) -> None:
         """Columns of a piecewise-constant signal at the first row and both sides of each change."""
@@ -428,6 +451,7 @@ class Scene:
         try:
             info, rec = self.info, self.rec
             self._flush()
+            self._strips()
             if self.rows_done:
                 t_end = float(self.last["t"])
                 self._limits(t_end)
