@@ -272,11 +272,16 @@ def main() -> None:
                         help="where the figure goes (default docs/figures/scale.png)")
     parser.add_argument("--json", type=Path, help="also write the numbers as JSON")
     parser.add_argument("--keep", type=Path, help="keep the run folders in this folder")
+    parser.add_argument("--from-json", type=Path, metavar="PATH",
+                        help="run nothing: the table, targets and figure of numbers an earlier --json wrote")
     parser.add_argument("extra", nargs="*", help="after --: more `darc simulate` options")
     args = parser.parse_args()
     durations = sorted(set(QUICK if args.quick else args.durations))
     if any(not (d > 0) for d in durations):
         parser.error("--durations must be positive seconds")
+    if args.from_json:
+        report([Sample(**s) for s in json.loads(args.from_json.read_text())], args)
+        return
     samples = []
     print(f"darc simulate --robot {args.robot} {' '.join(args.extra)} (both recorders), "
           f"durations {' '.join(f'{d:g}' for d in durations)} s", flush=True)
@@ -288,13 +293,17 @@ def main() -> None:
                 shutil.rmtree(out, ignore_errors=True)
         s = samples[-1]
         print(f"  {d:g} s: {s.wall:.1f} s wall, {s.total:.0f} MB peak over all processes ({s.status})", flush=True)
+    if args.json:
+        args.json.write_text(json.dumps([asdict(s) for s in samples], indent=1) + "\n")
+    report(samples, args)
+
+
+def report(samples: list[Sample], args: argparse.Namespace) -> None:
     print()
     print(table(samples))
     print()
     for line in targets(samples):
         print(line)
-    if args.json:
-        args.json.write_text(json.dumps([asdict(s) for s in samples], indent=1) + "\n")
     figure(samples, args.figure)
     print(f"figure: {args.figure}")
 

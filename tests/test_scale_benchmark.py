@@ -30,6 +30,13 @@ def test_scale_benchmark_quick_prints_a_row_per_duration_the_targets_and_a_figur
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     runs = json.loads(numbers.read_text())
     assert [r["duration"] for r in runs] == [2.0, 5.0] and all(r["status"] == "complete" for r in runs)
+    again = tmp_path / "again.png"  # --from-json: the same table and a figure, nothing run
+    redo = subprocess.run([sys.executable, str(SCRIPT), "--from-json", str(numbers), "--figure", str(again)],
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert redo.returncode == 0, redo.stderr[-2000:]
+    table = [line for line in out.splitlines() if re.match(r"^\s+[25]\s+[25]000\s", line)]
+    assert len(table) == 2 and all(line in redo.stdout for line in table)
+    assert again.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_scale_targets_say_met_or_missed_against_1_gb_and_the_60_s_peak(monkeypatch):
