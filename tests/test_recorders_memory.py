@@ -34,7 +34,7 @@ def prep():
 
 def context(prep, folder: Path) -> RunContext:
     return RunContext(folder=folder, run_id="memory", config=prep.config, config_toml="x = 1\n", robot=prep.robot,
-                      desired=prep.desired, controller="darc", parameter_names=prep.parameter_names,
+                      desired_path=prep.desired_path, controller="darc", parameter_names=prep.parameter_names,
                       theta_min=prep.controller.theta_min, theta_max=prep.controller.theta_max, versions={})
 
 
