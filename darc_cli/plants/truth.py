@@ -73,24 +73,14 @@ def random_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator]
 
 
 def _source_profile(cfg: DisturbanceSource, rate: float, steps: int, rng: np.random.Generator) -> np.ndarray:
+    """The whole run's rows of one source (the windows of :class:`Truth` are tested against it)."""
+    if cfg.kind != "random":
+        return _deterministic(cfg, rate, 0, steps)
     t = np.arange(steps) / rate
     amp = np.array(cfg.wrench, dtype=float)
     active = t >= cfg.start - 1e-12
     if cfg.duration is not None:
         active &= t < cfg.start + cfg.duration - 1e-12
-    if cfg.kind == "none":
-        return np.zeros((steps, 6))
-    if cfg.kind == "constant":
-        return np.tile(amp, (steps, 1))
-    if cfg.kind == "step":
-        return active[:, None] * amp[None, :]
-    if cfg.kind == "impulse":
-        width = cfg.duration if cfg.duration is not None else 1.0 / rate
-        pulse = (t >= cfg.start - 1e-12) & (t < cfg.start + max(width, 1.0 / rate) - 1e-12)
-        return pulse[:, None] * amp[None, :]
-    if cfg.kind == "sine":
-        phase = 2 * np.pi * cfg.frequency * (t - cfg.start)
-        return (active * np.sin(phase))[:, None] * amp[None, :]
     # random: white noise through a 2nd-order Butterworth, rescaled to unit variance
     # so `wrench` is the standard deviation per axis whatever the bandwidth.
     from scipy import signal  # here, not at the top: it costs ≈ 75 MB and 0.5 s, for this one kind
