@@ -62,6 +62,8 @@ class _Table:
     def __init__(self, width: int, directory: str | Path | None) -> None:
         self.width, self.rows = width, 0
         self._file = tempfile.TemporaryFile(prefix="darc-metrics-", dir=directory, buffering=0)
+        # unnamed, so an OSError would name no file: say where it is (a full disk names the run folder)
+        self._where = f"{directory or tempfile.gettempdir()}/(the metrics' unnamed scratch file)"
 
     def append(self, block: np.ndarray) -> None:
         """Rows after the last counted one: written at their offset, so an append cut short (Ctrl-C)
@@ -69,7 +71,10 @@ class _Table:
         data = memoryview(np.ascontiguousarray(block, dtype=np.float64)).cast("B")
         at = 8 * self.width * self.rows
         while data:  # a write may be partial
-            done = os.pwrite(self._file.fileno(), data, at)
+            try:
+                done = os.pwrite(self._file.fileno(), data, at)
+            except OSError as err:
+                raise OSError(err.errno, err.strerror, self._where) from err
             data, at = data[done:], at + done
         self.rows += len(block)
 

@@ -265,19 +265,31 @@ def test_a_full_disk_ends_the_run_incomplete_and_says_which_file(disk: Path, fla
     assert len(lines) == 1 and "no space left on device" in lines[0].lower(), err
     folder = only_run(disk)
     summary = read_summary(folder / "summary.json")
-    errors = summary["recording_errors"]
+    errors = summary.get("recording_errors") or {}
     assert summary["status"] == "incomplete" and "no space left on device" in summary["stop_reason"]
     assert str(folder) in summary["stop_reason"]
+    # the stop names the first write that failed: a recorder's file, or the metrics' scratch file beside them
+    # (then the recorders may still have finished whole files: listed, and readable below)
+    scratch = "metrics' unnamed scratch file" in summary["stop_reason"]
+    assert errors or scratch
     assert all("no space left on device" in text for text in errors.values())
     if failing is not None:
-        assert failing in errors and failing in lines[0] and failing in summary["stop_reason"]
-    assert set(errors) <= {"run.mcap", "run.rrd"} and errors
+        assert failing in lines[0] or scratch
+        if not scratch:
+            assert failing in errors and failing in summary["stop_reason"]
+    assert set(errors) <= {"run.mcap", "run.rrd"}
     assert not set(errors) & set(summary["files"])  # a file cut short is not listed as a file of the run
     assert {"config.toml", "summary.json"} <= set(summary["files"])
     assert not (folder / "summary.tmp").exists() and not (folder / ".summary.reserve").exists()
     if "run.mcap" in errors:  # what was written before the disk filled can still be read
         data = read_mcap(folder / "run.mcap", salvage=True)
         assert not data.complete
+    if "run.mcap" in summary["files"]:  # listed: whole, every step the summary counts
+        assert read_mcap(folder / "run.mcap").steps == summary["steps"]
+    if "run.rrd" in summary["files"]:
+        check = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(folder / "run.rrd")],
+                               capture_output=True, text=True, timeout=120)
+        assert check.returncode == 0, check.stdout + check.stderr
 
 
 def fill_up(filler: Path) -> None:
