@@ -197,9 +197,9 @@ def show(
     if target is not None:
         _not_an_input(target, name, getattr(spec, "file", None))
     _check_rate(rate, spec, {"robot": robot, "urdf": urdf, "ee_frame": ee_frame, "trajectory": name})
-    from darc_cli.reference import _steps
+    from darc_cli.reference import reference_samples
 
-    _steps(traj.duration, rate, 0)  # the samples below are held whole: refused by their GiB before allocating
+    reference_samples(traj.duration, rate, 0)  # the samples below are held whole: refused by their GiB first
     n = max(2, math.ceil(traj.duration * rate) + 1)
     samples = traj.sample(np.linspace(0.0, traj.duration, n))
     unresolved = unresolved_motion(traj, samples)

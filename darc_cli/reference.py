@@ -80,6 +80,7 @@ __all__ = [
     "desired_trajectory",
     "excitation",
     "reference_for",
+    "reference_samples",
     "reference_stream",
     "share_reference",
 ]
@@ -276,7 +277,7 @@ def reference_stream(
     if parameter_set not in PARAMETER_SETS:
         raise DarcError(f"unknown parameter set '{parameter_set}'", f"choose one of: {', '.join(PARAMETER_SETS)}")
     names = tuple(parameter_names(parameter_set, list(robot.model.names[1:])))
-    steps = _steps(duration, rate, len(names), check_memory=False)
+    steps = reference_samples(duration, rate, len(names), check_memory=False)
     key = _key(robot, trajectory, spec, s, rate, steps, parameter_set)
     if use_cache and key in _MEMORY:
         return HeldReference(_MEMORY[key])
@@ -306,7 +307,7 @@ def share_reference(robot: Robot, trajectory: str, rate: float, duration: float,
 _BYTES_PER_SAMPLE, _BYTES_PER_THETA = 8 * 120, 8 * 12
 
 
-def _steps(duration: float, rate: float, n_theta: int, *, check_memory: bool = True) -> int:
+def reference_samples(duration: float, rate: float, n_theta: int, *, check_memory: bool = True) -> int:
     """Samples of a reference of ``duration`` at ``rate``; refused before allocating if they would not fit
     held whole (``check_memory``; a stream holds a few blocks whatever the duration).
 
@@ -778,7 +779,7 @@ class ReferenceStream:
         if self.remember and self.key in _MEMORY:
             self._whole = _MEMORY[self.key]
             return self._whole
-        _steps(self.steps / self.rate, self.rate, len(self.parameter_names))
+        reference_samples(self.steps / self.rate, self.rate, len(self.parameter_names))
         whole = _frozen(_concat([self._block(b).rows for b in range(self.blocks)]))
         if self.remember and self.nbytes <= WHOLE_MAX_BYTES:
             _MEMORY[self.key] = whole
