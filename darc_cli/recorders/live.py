@@ -66,7 +66,7 @@ if TYPE_CHECKING:
     from darc_cli.loop import Trace
     from darc_cli.recorders import RunContext
 
-__all__ = ["FoxgloveLive"]
+__all__ = ["FoxgloveLive", "WallClockBudget"]
 
 _BLOCK_ROWS = 1000
 _STOP_WAIT = 2.0  # s: how long the server's stop may wait on a client that stopped reading (measured: ≈ 50 s)
@@ -153,9 +153,7 @@ class _LiveServer:
         self.ids = {topic: int(channel.id()) for topic, channel in self.channels.items()}
         self.realtime = setup["realtime"]
         self.static = {k: np.asarray(v, dtype=float) for k, v in setup["static"].items()}
-        self.sent = self.dropped = self.thinned = 0
-        self.hz = setup["rate"] / setup["decimate"]  # the stream's samples per simulated second
-        self.credit, self.wall_last = 0.0, -1.0  # unpaced runs: samples allowed now, when the last block came
+        self.sent = self.dropped = 0
         self.first = True
         self.scene_watchers = 0  # /scene subscribers when the robot's meshes were last sent
 
@@ -176,20 +174,6 @@ class _LiveServer:
                 self._log(topic, data, ns)
         self.scene_watchers = watching
 
-    def _thin(self, n: int) -> np.ndarray | None:
-        """An unpaced run goes many times faster than real time, and no viewer shows more than ``hz`` samples a
-        wall-clock second: the rows of this block to send (evenly spread; None: all of them) so that the stream
-        holds at most ``hz`` samples per wall-clock second as well as per simulated one (a token bucket)."""
-        now = time.monotonic()
-        last, self.wall_last = self.wall_last, now
-        self.credit = float(n) if last < 0 else min(float(n), self.credit + (now - last) * self.hz)
-        k = int(self.credit)
-        if k >= n:
-            self.credit -= n
-            return None
-        self.credit -= k
-        return np.unique(np.linspace(0, n - 1, k).round().astype(np.intp)) if k else np.empty(0, np.intp)
-
     def _pace(self, ns: int, wall0: float) -> None:
         if self.realtime:
             wait = wall0 + ns * 1e-9 / self.realtime - time.time()
@@ -208,14 +192,6 @@ class _LiveServer:
             self.dropped += t.size * (len(self.topic_of) + 3) + 1  # + /tf and 2 poses per sample, a path segment
             self.view.last_actual = None  # the next segment starts afresh
             return
-        if self.realtime is None:
-            keep = self._thin(t.size)
-            if keep is not None:
-                self.thinned += t.size - keep.size
-                if not keep.size:
-                    return
-                rows = {key: np.asarray(value)[keep] for key, value in rows.items()}
-                t = rows["t"]
         rows = dict(rows) | self.static
         rows["saturated"] = np.asarray(rows["saturated"]) > 0.5
         log_ns = np.round(t * 1e9).astype(np.uint64)
@@ -238,14 +214,17 @@ class _LiveServer:
 
     def close(self, end: Any) -> None:
         try:
+            left_out: dict[str, Any] = {}
             if end is not None:
-                stop, _ = end
+                stop, left_out = end
                 self._log("/events", self.log_message(stop), round(stop.t * 1e9))
             behind = len(self.behind.clients)
+            thinned, skipped = left_out.get("thinned", 0), left_out.get("skipped", 0)
             sys.stderr.write(f"darc live: {self.sent} messages to subscribed channels, {self.dropped} dropped "
                              "(logged with no client subscribed)"
-                             + (f"; {self.thinned} samples left out to hold {self.hz:g} a wall-clock second"
-                                if self.thinned else "")
+                             + (f"; {thinned} samples left out to hold {left_out['hz']:g} a wall-clock second"
+                                if thinned else "")
+                             + (f"; {skipped} samples skipped while the live server was behind" if skipped else "")
                              + (f"; {behind} client{'s' * (behind > 1)} fell behind and lost messages"
                                 if behind else "") + "\n")
             sys.stderr.flush()
@@ -262,6 +241,29 @@ class _LiveServer:
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(0)  # everything is sent or counted; atexit's SDK shutdown would wait on the same client
+
+
+class WallClockBudget:
+    """Which samples of each block an unpaced stream sends: at most ``hz`` per wall-clock second (a token bucket
+    refilled at ``hz``, holding at most one block's worth), spread evenly over the block.
+
+    An unpaced run goes many times faster than real time and no viewer shows more than ``hz`` samples a
+    wall-clock second, so the simulating process copies only these to the live server."""
+
+    def __init__(self, hz: float) -> None:
+        self.hz = hz
+        self.credit = 0.0
+        self.last: float | None = None  # when the last block came (the first is sent whole)
+
+    def take(self, n: int, now: float) -> np.ndarray | None:
+        """The indices of the ``n`` samples of a block arriving at wall-clock ``now`` to send (None: all)."""
+        last, self.last = self.last, now
+        self.credit = float(n) if last is None else min(float(n), self.credit + (now - last) * self.hz)
+        k = min(n, int(self.credit))
+        self.credit -= k
+        if k == n:
+            return None
+        return ((np.arange(k) + 0.5) * (n / k)).astype(np.intp) if k else np.empty(0, np.intp)
 
 
 class FoxgloveLive(WorkerRecorder):
@@ -312,6 +314,9 @@ class FoxgloveLive(WorkerRecorder):
         if not self._active:
             raise DarcError(f"the Foxglove live server could not start ({self.failed})", "run without --live")
         self.wall0 = time.time()
+        self._budget = WallClockBudget(self.live_hz)
+        self._events: list[Event] = []
+        self.thinned = self.skipped = 0
         sys.stderr.write(f"darc live: Foxglove WebSocket server on ws://{self.host}:{self.port}\n")
         sys.stderr.flush()
 
@@ -319,10 +324,23 @@ class FoxgloveLive(WorkerRecorder):
         if not self._active or self.worker is None or stop <= start:
             return
         events, self._saturated = block_events(self.config, self.dt, trace, start, stop, self._saturated)
+        self._events += events
         first = start + (-start) % self.every
-        rows = block_rows(trace, slice(first, stop, self.every))
-        rows["seq"] = np.arange(first, stop, self.every)
-        self._send_to_worker(rows, (events, self.wall0))  # a lost live server never stops the run
+        seq = np.arange(first, stop, self.every)
+        keep = None if self.realtime else self._budget.take(seq.size, time.monotonic())
+        if keep is None:
+            rows = block_rows(trace, slice(first, stop, self.every))
+        else:  # an unpaced run: only the samples the stream sends are copied
+            self.thinned += seq.size - keep.size
+            seq = seq[keep]
+            rows = {name: value[keep] for name, value in block_rows(trace, slice(first, stop, self.every)).items()}
+        if seq.size or self._events:
+            rows["seq"] = seq
+            # never a wait on the live server: a block that finds it behind is skipped, its events go next time
+            if self._send_to_worker(rows, (self._events, self.wall0), wait=False):
+                self._events = []
+            elif self.worker is not None:
+                self.skipped += seq.size
         if self.realtime:
             wait = self.wall0 + stop * self.dt / self.realtime - time.time()
             if wait > 0:
@@ -338,7 +356,8 @@ class FoxgloveLive(WorkerRecorder):
         n = trace.steps_done
         stop = stop_event((n - 1) * self.dt if n else 0.0, trace.stop_reason)
         worker = self.worker
-        if self._close_worker((stop, {})) and worker is not None:  # its count of messages sent and dropped
+        left_out = {"thinned": self.thinned, "skipped": self.skipped, "hz": self.live_hz}
+        if self._close_worker((stop, left_out)) and worker is not None:  # its count of messages sent and dropped
             worker.stderr.seek(0)
             for line in worker.stderr.read().decode(errors="replace").splitlines():
                 if line.startswith("darc live:"):

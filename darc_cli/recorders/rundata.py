@@ -391,6 +391,11 @@ class Worker:
         fd, self.path = tempfile.mkstemp(prefix="darc-rows-", suffix=".f64", dir=_shm_dir())
         os.close(fd)
         self.buf = np.memmap(self.path, dtype=np.float64, mode="w+", shape=(slots, self.slot_size))
+        # each field of each slot as a plain ndarray: slicing a memmap builds a memmap per slice (≈ 10 µs for
+        # the ~20 fields of a block, more than the copy of a 100-row block itself)
+        plain = self.buf.view(np.ndarray)
+        self.views = [{name: plain[slot, offset : offset + rows * int(np.prod(shape, dtype=int))].reshape(rows, *shape)
+                       for name, (offset, shape) in self.fields.items()} for slot in range(slots)]
         self.free = list(range(slots))
         self._send(("setup", setup, self.path, self.fields, slots, self.slot_size))
 
@@ -534,29 +539,28 @@ class Worker:
         detail = " | ".join(tail) if tail else f"exit code {code}"
         return WorkerError(f"the writer process {what} ({detail})")
 
-    def send(self, arrays: dict[str, np.ndarray], message: Any) -> None:
-        """Copy one block (≤ ``rows`` rows of every field) into a free slot and hand it over."""
+    def send(self, arrays: dict[str, np.ndarray], message: Any, *, wait: bool = True) -> bool:
+        """Copy one block (≤ ``rows`` rows of every field) into a free slot and hand it over. With ``wait``
+        False a block that finds every slot still being written is not sent (False): the child is behind."""
         self._acks(wait=False)
         while not self.free:  # every slot is still being written: the child is behind
+            if not wait:
+                return False
             self._acks(wait=True)  # (what arrives may be the READY byte alone)
         slot = self.free.pop()  # the most recently freed slot: its pages are still mapped
         n = int(arrays["t"].shape[0])
-        for name, (offset, shape) in self.fields.items():
-            size = int(np.prod(shape, dtype=int))
-            self.buf[slot, offset : offset + n * size].reshape(n, *shape)[...] = arrays[name]
+        for name, view in self.views[slot].items():
+            view[:n] = arrays[name]
         self.pending.append((slot, n, message))  # before the send: a child that dies now may not have it
         self.handed += 1
         self._send(("block", slot, n, message))
+        return True
 
     def unacked(self) -> list[tuple[dict[str, np.ndarray], Any]]:
         """Copies of the blocks the child has not acknowledged (written), in order: ``(rows, message)``."""
         out = []
         for slot, n, message in self.pending:
-            rows = {}
-            for name, (offset, shape) in self.fields.items():
-                size = int(np.prod(shape, dtype=int))
-                rows[name] = np.array(self.buf[slot, offset : offset + n * size].reshape(n, *shape))
-            out.append((rows, message))
+            out.append(({name: view[:n].copy() for name, view in self.views[slot].items()}, message))
         return out
 
     def close(self, message: Any) -> None:
@@ -693,22 +697,25 @@ class WorkerRecorder:
             self._lose_worker(err)
             return False
 
-    def _send_to_worker(self, rows: dict[str, np.ndarray], message: Any) -> None:
+    def _send_to_worker(self, rows: dict[str, np.ndarray], message: Any, *, wait: bool = True) -> bool:
+        """Hand a block to the writer process; False: not handed (``wait`` False and no free slot, or the
+        writer was lost)."""
         from darc_cli.errors import DarcError
 
         assert self.worker is not None
         try:
-            self.worker.send(rows, message)
+            return self.worker.send(rows, message, wait=wait)
         except WorkerError as err:
             if err.os_error is None:
                 self._lose_worker(err)  # finish() rebuilds the file from the trace
-                return
+                return False
             self.refusal = err.os_error  # the disk is full: rebuilding would fail the same way; the run stops
             self._drop_worker()
             raise err.os_error from None
         except DarcError as err:  # its setup failed after the run started: the run goes on, the file is lost
             self.refusal = err  # raised by _close_worker; not `failed`: a later run gets a writer process
             self._drop_worker()
+            return False
 
     #: the writer process given up in this run, if any (what it had not written is still in its slots)
     lost: Worker | None = None
