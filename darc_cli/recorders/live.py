@@ -116,12 +116,17 @@ class _LiveServer:
         self.subscribed: dict[int, int] = {}  # channel id → subscribers
         live = self
 
+        self.lock = threading.Lock()  # the blocks and the scene thread both log
+        self.subscriptions = threading.Event()  # some client subscribed or unsubscribed: the scene thread looks
+
         class Listener(foxglove.ServerListener):  # type: ignore[misc]
             def on_subscribe(self, client: Any, channel: Any) -> None:
                 live.subscribed[channel.id] = live.subscribed.get(channel.id, 0) + 1
+                live.subscriptions.set()
 
             def on_unsubscribe(self, client: Any, channel: Any) -> None:
                 live.subscribed[channel.id] = max(0, live.subscribed.get(channel.id, 0) - 1)
+                live.subscriptions.set()
 
         try:
             self.server = foxglove.start_server(name="darc", host=setup["host"], port=setup["port"],
@@ -154,25 +159,38 @@ class _LiveServer:
         self.realtime = setup["realtime"]
         self.static = {k: np.asarray(v, dtype=float) for k, v in setup["static"].items()}
         self.sent = self.dropped = 0
-        self.first = True
         self.scene_watchers = 0  # /scene subscribers when the robot's meshes were last sent
+        self.scene_bytes: list[tuple[int, str, bytes]] | None = None  # built at the first subscription
+        self.latest_ns = 0  # log time of the newest sample: a scene sent between blocks is stamped with it
+        self.closing = False
+        self.scene_thread = threading.Thread(target=self._scene_sender, name="darc-live-scene", daemon=True)
+        self.scene_thread.start()
 
     def _log(self, topic: str, data: bytes | memoryview, ns: int) -> None:
         channel = self.channels[topic]
-        if self.subscribed.get(self.ids[topic], 0):
-            self.sent += 1
-        else:
-            self.dropped += 1
+        with self.lock:
+            if self.subscribed.get(self.ids[topic], 0):
+                self.sent += 1
+            else:
+                self.dropped += 1
         channel.log(bytes(data), log_time=ns)
 
-    def _scene(self, ns: int) -> None:
-        """The robot's meshes and the desired path: first thing, and again whenever a client subscribes."""
-        watching = self.subscribed.get(self.ids["/scene"], 0)
-        if self.first or watching > self.scene_watchers:
-            self.first = False
-            for _ns, topic, data in self.view.first():
-                self._log(topic, data, ns)
-        self.scene_watchers = watching
+    def _scene_sender(self) -> None:
+        """The robot's meshes and the desired path, sent as soon as a client subscribes to ``/scene`` — in a
+        thread of its own, so a client connected before the run has the robot (megabytes of meshes) before the
+        first block, and one subscribing mid-run gets it at once, paced or not."""
+        while True:
+            self.subscriptions.wait()
+            self.subscriptions.clear()
+            if self.closing:
+                return
+            watching = self.subscribed.get(self.ids["/scene"], 0)
+            if watching > self.scene_watchers:
+                if self.scene_bytes is None:
+                    self.scene_bytes = self.view.first()
+                for _ns, topic, data in self.scene_bytes:
+                    self._log(topic, data, self.latest_ns)
+            self.scene_watchers = watching
 
     def _pace(self, ns: int, wall0: float) -> None:
         if self.realtime:
@@ -182,7 +200,6 @@ class _LiveServer:
 
     def block(self, rows: dict[str, np.ndarray], extra: tuple[list[Event], float]) -> None:
         events, wall0 = extra
-        self._scene(round(float(rows["t"][0]) * 1e9) if rows["t"].size else 0)
         for ev in events:
             self._log("/events", self.log_message(ev), round(ev.t * 1e9))
         t = rows["t"]
@@ -204,7 +221,7 @@ class _LiveServer:
         for i in range(t.size):
             ns = int(log_ns[i])
             self._pace(ns, wall0)
-            self._scene(ns)
+            self.latest_ns = ns
             for cid, offsets in channel_offsets.items():
                 start = int(row_offsets[i] + offsets[i])
                 length = int.from_bytes(data[start + 1 : start + 9], "little")
@@ -213,6 +230,9 @@ class _LiveServer:
                 self._log(topic, msg, ns_v)
 
     def close(self, end: Any) -> None:
+        self.closing = True
+        self.subscriptions.set()
+        self.scene_thread.join(_STOP_WAIT)
         try:
             left_out: dict[str, Any] = {}
             if end is not None:

@@ -771,6 +771,10 @@ def _worker_main() -> None:
         os.nice(10)  # the loop keeps its core; the writer uses what is left (it has slots to catch up)
     except OSError:
         pass
+    try:  # nor does the writer's wake-up on each block preempt the loop (Linux; its threads inherit this)
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
 
     def read() -> Any:
