@@ -1,12 +1,12 @@
 """Cost of watching a run live (issue 14: ≤ 10 % extra loop time with a client that keeps up).
 
-    python benchmarks/live.py                   # 30 s darc run on ur5, 3 repeats
-    python benchmarks/live.py --duration 60 --repeats 5
+    python benchmarks/live.py                   # 60 s darc run on ur5, 9 repeats
+    python benchmarks/live.py --duration 30 --repeats 15
     python benchmarks/live.py --quick           # 1 s, 1 repeat: that every variant runs (no timing claims)
 
-Each variant is one ``record_run`` in its own subprocess, interleaved repeat by
-repeat; every variant records ``run.mcap`` (as ``darc simulate`` does), so the
-extra cost is the live stream alone:
+One process prepares the run once and records it again and again with each variant,
+in an order rotated repeat by repeat; every variant records ``run.mcap`` (as ``darc
+simulate`` does), so the extra cost is the live stream alone:
 
 - ``plain``: the MCAP recorder, no ``--live`` (the reference);
 - ``live``: ``--live foxglove`` (:class:`~darc_cli.recorders.live.FoxgloveLive`)
@@ -24,22 +24,27 @@ extra cost is the live stream alone:
   viewer: ``spawn`` finds it listening and opens no window); ``rerun`` is compared
   with ``rrd``.
 
-Reported per variant, medians over the repeats (µs per step): the loop's wall
-time and its ratio to ``plain`` (``rerun``: to ``rrd``); the time the loop spent
-in the live recorder's ``write`` (its copy into shared memory, and any wait for a
-free slot while the live writer process is behind); the extra CPU time of the
-simulating process, of its writer processes (the live server: encoding, the SDK's
-sending) and of the client, over ``plain``'s; the live writer's count of
-messages sent to subscribed channels and dropped; what the client received; and
-whether the recorded messages (topic, log time, bytes of every message of
-``run.mcap``) equal ``plain``'s. The machine may be busy (2 cores, other jobs):
-read ratios, never absolute times; the client process competes for the same cores.
+This machine's speed drifts by tens of per cent over seconds (other jobs on the
+host), so each run's loop time is divided by that of the ``plain`` run of the same
+repeat (its neighbour in time), and the ratios' median is the result. Reported per
+variant: loop time (µs per step, median) and that paired ratio (with its spread);
+the time the loop spent in the live recorder's ``write`` (the copy of the samples it
+streams into shared memory) and in the MCAP recorder's (its copy, and any wait for a
+free slot while the MCAP writer is behind); the CPU each process used while the loop
+ran, as a share of one core (read from /proc at the first and last block: the
+simulation — below 100 % it was preempted or waited —, the MCAP writer, the live
+server, the client); the live writer's count of messages sent to subscribed
+channels and dropped; what the client received; and whether the recorded messages
+(topic, log time, bytes of every message of ``run.mcap``) equal ``plain``'s.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
+import hashlib
+import io
 import json
 import os
 import signal
@@ -51,70 +56,115 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = ("plain", "live", "client", "slow", "vanish")
 RERUN = ("rrd", "rerun")
 RERUN_PORT = 9876  # rerun.GrpcSink()'s default, where --live rerun's recorder sends
-
-CHILD = r"""
-import hashlib, json, os, resource, subprocess, sys, time
-from pathlib import Path
-from mcap.reader import make_reader
-from darc_cli.simulation import prepare
-from darc_cli.runs import record_run
-from darc_cli.recorders.mcap import McapRecorder
-from darc_cli.recorders.live import FoxgloveLive
-from darc_cli.recorders.rerun import RerunRecorder
-
-variant, config, out, script, seconds = sys.argv[1], json.loads(sys.argv[2]), Path(sys.argv[3]), *sys.argv[4:6]
-client = None
-in_write = [0.0]
+_TICK = os.sysconf("SC_CLK_TCK")
 
 
-class Watched(FoxgloveLive):
-    # the client connects and subscribes before the loop starts; the loop's time in write() is summed
-    def start(self, ctx):
-        global client
-        super().start(ctx)
-        if variant in ("client", "slow", "vanish"):
-            client = subprocess.Popen([sys.executable, script, "--client", f"ws://{self.host}:{self.port}", variant,
-                                       seconds], stdout=subprocess.PIPE, text=True)
-            assert client.stdout.readline().strip() == "subscribed"
-            time.sleep(0.5)  # the server has its subscriptions before the first block
-
-    def write(self, trace, start, stop):
-        t0 = time.perf_counter()
-        super().write(trace, start, stop)
-        in_write[0] += time.perf_counter() - t0
-
-
-recorders = [McapRecorder()]
-if variant in ("rrd", "rerun"):
-    recorders.append(RerunRecorder(spawn=variant == "rerun"))
-elif variant != "plain":
-    recorders.append(Watched(port=0))
-prep = prepare(config)
-c0 = resource.getrusage(resource.RUSAGE_SELF)
-record = record_run(prep, recorders, root=out)
-c1 = resource.getrusage(resource.RUSAGE_SELF)
-got = None
-if client is not None:
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU of a process (all its threads) from /proc; NaN once it is gone."""
     try:
-        got = json.loads(client.communicate(timeout=60)[0].strip().splitlines()[-1])
-    except Exception as err:
-        client.kill()
-        got = {"error": str(err)}
-kids = resource.getrusage(resource.RUSAGE_CHILDREN)  # the writer processes and the client, reaped
-digest = hashlib.sha256()
-with open(record.folder / "run.mcap", "rb") as f:
-    for _s, ch, m in make_reader(f).iter_messages(log_time_order=False):
-        digest.update(ch.topic.encode() + m.log_time.to_bytes(8, "little") + m.data)
-print(json.dumps({"loop": record.result.wall_time, "steps": prep.config.steps(), "in_write": in_write[0],
-                  "cpu": c1.ru_utime + c1.ru_stime - c0.ru_utime - c0.ru_stime,
-                  "children": kids.ru_utime + kids.ru_stime,
-                  "client": got, "messages": digest.hexdigest(), "status": record.summary["status"]}))
-"""
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / _TICK
+
+
+def run_variant(variant: str, prep: Any, out: Path, seconds: float) -> dict[str, Any]:
+    """One recorded run of ``variant`` (see the module docstring); its loop time, CPU shares, counts, digest."""
+    from mcap.reader import make_reader
+
+    from darc_cli.recorders.live import FoxgloveLive
+    from darc_cli.recorders.mcap import McapRecorder
+    from darc_cli.recorders.rerun import RerunRecorder
+    from darc_cli.runs import record_run
+
+    marks: dict[str, Any] = {"in_write": 0.0, "in_mcap": 0.0}
+    pids: dict[str, int] = {}
+
+    def mark() -> None:
+        now = time.perf_counter()
+        if not pids:
+            pids.update({"sim": os.getpid(), "mcap": mcap.worker.proc.pid if mcap.worker else -1})
+            if live is not None and live.worker is not None:
+                pids["live"] = live.worker.proc.pid
+            if live is not None and live.client is not None:
+                pids["client"] = live.client.pid
+            marks["t0"], marks["c0"] = now, {k: _cpu_seconds(p) for k, p in pids.items()}
+        marks["t1"], marks["c1"] = now, {k: _cpu_seconds(p) for k, p in pids.items()}
+
+    class Watched(FoxgloveLive):
+        """The client connects and subscribes before the loop starts; the loop's time in write() is summed."""
+
+        client: subprocess.Popen | None = None
+
+        def start(self, ctx: Any) -> None:
+            super().start(ctx)
+            if variant in ("client", "slow", "vanish"):
+                self.client = subprocess.Popen([sys.executable, __file__, "--client", f"ws://{self.host}:{self.port}",
+                                                variant, f"{seconds:.3f}"], stdout=subprocess.PIPE, text=True)
+                assert self.client.stdout is not None
+                assert self.client.stdout.readline().strip() == "subscribed"
+                time.sleep(0.5)  # the server has its subscriptions (and has sent the scene) before the first block
+
+        def write(self, trace: Any, start: int, stop: int) -> None:
+            mark()
+            t0 = time.perf_counter()
+            super().write(trace, start, stop)
+            marks["in_write"] += time.perf_counter() - t0
+
+    class Marked(McapRecorder):
+        """The MCAP recorder: the loop's time in its write() (a wait there: the MCAP writer is behind)."""
+
+        def write(self, trace: Any, start: int, stop: int) -> None:
+            mark()
+            t0 = time.perf_counter()
+            super().write(trace, start, stop)
+            marks["in_mcap"] += time.perf_counter() - t0
+
+    live: Watched | None = None
+    if variant != "plain" and variant not in RERUN:
+        live = Watched(port=0)
+    mcap = Marked()
+    recorders: list[Any] = [mcap]
+    if variant in RERUN:
+        recorders.append(RerunRecorder(spawn=variant == "rerun"))
+    elif live is not None:
+        recorders.append(live)
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        record = record_run(prep, recorders, root=out)
+    got = None
+    if live is not None and live.client is not None:
+        try:
+            got = json.loads(live.client.communicate(timeout=60)[0].strip().splitlines()[-1])
+        except Exception as exc:
+            live.client.kill()
+            got = {"error": str(exc)}
+    digest = hashlib.sha256()
+    with open(record.folder / "run.mcap", "rb") as f:
+        for _s, ch, m in make_reader(f).iter_messages(log_time_order=False):
+            digest.update(ch.topic.encode() + m.log_time.to_bytes(8, "little") + m.data)
+    span = max(marks.get("t1", 0.0) - marks.get("t0", 0.0), 1e-9)
+    res: dict[str, Any] = {
+        "loop": record.result.wall_time, "steps": prep.config.steps(), "in_write": marks["in_write"],
+        "in_mcap": marks["in_mcap"],
+        "cpu": {k: (marks["c1"][k] - marks["c0"][k]) / span for k in pids} if pids else {},
+        "client": got, "messages": digest.hexdigest(), "status": record.summary["status"]}
+    lines = err.getvalue().splitlines()
+    counts = [line for line in lines if " dropped" in line and line.startswith("darc live:")]
+    if counts:  # "darc live: N messages to subscribed channels, M dropped (…)"
+        words = counts[-1].split()
+        res["sent"], res["dropped"] = int(words[2]), int(words[7])
+    res["notes"] = [line for line in lines if line.startswith("darc live:")
+                    and "server on ws://" not in line and (line not in counts or "fell behind" in line
+                                                           or "skipped" in line)]
+    return res
 
 
 async def _client(url: str, mode: str, seconds: float) -> dict[str, int]:
@@ -158,25 +208,10 @@ def client_main(url: str, mode: str, seconds: float) -> None:
     print(json.dumps(got), flush=True)
 
 
-def run_variant(variant: str, config: dict, out: Path, seconds: float, env: dict[str, str]) -> dict:
-    proc = subprocess.run([sys.executable, "-c", CHILD, variant, json.dumps(config), str(out), __file__,
-                           f"{seconds:.3f}"], capture_output=True, text=True, cwd=ROOT, check=False, env=env)
-    if proc.returncode != 0:
-        raise SystemExit(f"{variant} failed:\n{proc.stderr[-3000:]}")
-    res = json.loads(proc.stdout.strip().splitlines()[-1])
-    counts = [line for line in proc.stderr.splitlines() if " dropped" in line and line.startswith("darc live:")]
-    if counts:  # "darc live: N messages to subscribed channels, M dropped (…)"
-        words = counts[-1].split()
-        res["sent"], res["dropped"] = int(words[2]), int(words[7])
-    res["notes"] = [line for line in proc.stderr.splitlines() if line.startswith("darc live:")
-                    and "server on ws://" not in line and (line not in counts or "fell behind" in line)]
-    return res
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--duration", type=float, default=30.0, help="simulated seconds (default 30)")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
+    parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("--rerun", action="store_true", help="also --live rerun (needs the `rerun` binary)")
     parser.add_argument("--quick", action="store_true", help="1 s, 1 repeat: a smoke run, no timing claims")
     parser.add_argument("--variants", nargs="+", choices=VARIANTS + RERUN, help="only these (and plain)")
@@ -192,7 +227,6 @@ def main() -> None:
         variants = tuple(v for v in variants if v == "plain" or v in args.variants) + tuple(
             v for v in RERUN if v in args.variants and not args.rerun)
     args.rerun = args.rerun or "rerun" in variants
-    env = dict(os.environ)
     viewer = None
     if args.rerun:
         try:  # the binary itself: the `rerun` script would leave it running when terminated
@@ -207,20 +241,28 @@ def main() -> None:
         viewer = subprocess.Popen([exe, "--serve-grpc", "--port", str(RERUN_PORT)], stdout=subprocess.DEVNULL,
                                   stderr=subprocess.DEVNULL, start_new_session=True)
         time.sleep(2.0)
-    config = {"robot": "ur5", "controller": {"kind": "darc"}, "scenario": "payload", "trajectory": "lissajous",
-              "duration": args.duration}
-    print(f"config: {json.dumps(config)}")
+    from recorders import trajectory_for  # benchmarks/recorders.py: the lissajous stretched to the duration
+
+    from darc_cli.simulation import prepare
+
     try:
         with tempfile.TemporaryDirectory(prefix="darc-live-") as tmp:
             tmpdir = Path(tmp)
+            config = {"robot": "ur5", "controller": {"kind": "darc"}, "scenario": "payload",
+                      "trajectory": trajectory_for(args.duration, tmpdir), "duration": args.duration}
+            print(f"config: {json.dumps(config)}")
+            prep = prepare(config)
             seconds = 0.0  # --quick: vanish leaves as soon as it has subscribed
-            if not args.quick:  # warm-up: the reference cache, the file cache; vanish reads for half the loop
-                seconds = run_variant("plain", config, tmpdir / "warm", 0.0, env)["loop"] / 2
+            if not args.quick:  # warm-up (the file cache, the writers' imports); vanish reads for half the loop
+                seconds = run_variant("plain", prep, tmpdir / "warm", 0.0)["loop"] / 2
             results: dict[str, list[dict]] = {v: [] for v in variants}
             for i in range(args.repeats):
-                for variant in variants:
-                    results[variant].append(run_variant(variant, config, tmpdir / f"logs-{i}-{variant}", seconds,
-                                                        env))
+                order = variants[i % len(variants):] + variants[: i % len(variants)]
+                for variant in order:
+                    results[variant].append(run_variant(variant, prep, tmpdir / f"logs-{i}-{variant}", seconds))
+                    for folder in (tmpdir / f"logs-{i}-{variant}").iterdir():  # the disk holds only the latest
+                        for file in folder.iterdir():
+                            file.unlink()
     finally:
         if viewer is not None:
             os.killpg(viewer.pid, signal.SIGTERM)
@@ -230,28 +272,36 @@ def main() -> None:
 
 def report(results: dict[str, list[dict]], repeats: int) -> None:
     steps = results["plain"][0]["steps"]
-    med = {v: {k: statistics.median(r[k] for r in rs) for k in ("loop", "in_write", "cpu", "children")}
-           for v, rs in results.items()}
     ref = results["plain"][0]["messages"]
-    print(f"\n{steps} steps, median of {repeats}; loop time relative to the run without --live")
-    print(f"{'variant':8s} {'loop µs/step':>13s} {'ratio':>7s} {'in write':>9s} {'+CPU sim':>9s} {'+CPU rest':>10s} "
-          f"{'client CPU':>11s} {'sent':>9s} {'dropped':>9s} {'client got':>11s}  same messages")
+    print(f"\n{steps} steps, {repeats} repeats; ratio: loop time over that of the same repeat's run without --live "
+          "(rerun: without the viewer), median [min, max]; CPU while the loop ran, % of a core (median)")
+    print(f"{'variant':8s} {'loop µs/step':>13s} {'ratio':>22s} {'in write':>9s} {'in mcap':>8s} {'sim':>5s} "
+          f"{'mcap':>5s} {'live':>5s} {'client':>6s} {'sent':>8s} {'dropped':>8s} {'client got':>11s}  same messages")
+    ratios: dict[str, list[float]] = {}
     for v, rs in results.items():
-        base = med["rrd" if v == "rerun" else "plain"]["loop"]
+        base = results["rrd" if v == "rerun" else "plain"]
+        ratios[v] = [r["loop"] / b["loop"] for r, b in zip(rs, base, strict=True)]
         last = rs[-1]
         got = last.get("client") or {}
-        ref_v = med["rrd" if v == "rerun" else "plain"]
-        client_cpu = statistics.median((r.get("client") or {}).get("cpu", 0.0) for r in rs)
-        print(f"{v:8s} {med[v]['loop'] / steps * 1e6:13.1f} {med[v]['loop'] / base:7.3f} "
-              f"{med[v]['in_write'] / steps * 1e6:9.2f} {(med[v]['cpu'] - ref_v['cpu']) / steps * 1e6:9.1f} "
-              f"{(med[v]['children'] - ref_v['children']) / steps * 1e6 - client_cpu / steps * 1e6:10.1f} "
-              f"{client_cpu / steps * 1e6:11.1f} {last.get('sent', '-'):>9} {last.get('dropped', '-'):>9} "
+
+        def cpu(key: str, rs: list[dict] = rs) -> str:
+            values = [r["cpu"][key] for r in rs if key in r["cpu"]]
+            return f"{100 * statistics.median(values):5.0f}" if values else f"{'-':>5s}"
+
+        spread = f"{statistics.median(ratios[v]):.3f} [{min(ratios[v]):.2f}, {max(ratios[v]):.2f}]"
+        print(f"{v:8s} {statistics.median(r['loop'] for r in rs) / steps * 1e6:13.1f} {spread:>22s} "
+              f"{statistics.median(r['in_write'] for r in rs) / steps * 1e6:9.2f} "
+              f"{statistics.median(r['in_mcap'] for r in rs) / steps * 1e6:8.2f} {cpu('sim')} {cpu('mcap')} "
+              f"{cpu('live')} {cpu('client'):>6s} {last.get('sent', '-'):>8} {last.get('dropped', '-'):>8} "
               f"{got.get('messages', got.get('closed', '-')):>11}  "
               f"{all(r['messages'] == ref for r in rs) and all(r['status'] == 'complete' for r in rs)}")
         for note in sorted({n for r in rs for n in r.get("notes", [])}):
             print(f"         {note}")
-    if "client" in med:
-        extra = med["client"]["loop"] / med["plain"]["loop"] - 1
+    print("\nloop µs/step of each repeat's run:")
+    for v, rs in results.items():
+        print(f"  runs of {v + ':':8s} " + " ".join(f"{r['loop'] / steps * 1e6:5.1f}" for r in rs))
+    if "client" in ratios:
+        extra = statistics.median(ratios["client"]) - 1
         print(f"\ntarget: ≤ 10 % extra loop time with a client that keeps up: "
               f"{'met' if extra <= 0.10 else 'MISSED'} ({100 * extra:+.1f} %)")
 

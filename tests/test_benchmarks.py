@@ -73,7 +73,7 @@ def test_live_benchmark_runs_every_variant() -> None:
     for name, cells in rows.items():
         assert cells[-1] == "True", f"{name}: the recording differs from the run without --live\n{out}"
         assert float(cells[0]) > 0 and math.isfinite(float(cells[1])), out
-    sent, dropped, got = (int(x) for x in rows["client"][6:9])
+    sent, dropped, got = (int(x) for x in rows["client"][10:13])  # after the ratio's "[min, max]", waits, CPUs
     assert sent > 0 and dropped == 0 and got >= sent - 1, out  # (the stop event may leave with the server)
-    assert int(rows["live"][6]) == 0 and int(rows["live"][7]) > 0, out  # no client: everything counted dropped
+    assert int(rows["live"][10]) == 0 and int(rows["live"][11]) > 0, out  # no client: everything counted dropped
     assert re.search(r"^target: ≤ 10 % extra loop time with a client that keeps up: (met|MISSED)", out, re.MULTILINE)

@@ -22,13 +22,16 @@ from typer.testing import CliRunner
 
 from darc_cli.cli import app
 from darc_cli.errors import DarcError
-from darc_cli.recorders.live import FoxgloveLive
-from darc_cli.recorders.mcap import read_mcap
+from darc_cli.recorders.live import FoxgloveLive, WallClockBudget
+from darc_cli.recorders.mcap import McapRecorder, read_mcap
+from darc_cli.runs import record_run
+from darc_cli.simulation import prepare
 
 ARGS = ["simulate", "--duration", "2.0", "-c", "darc", "--no-rrd", "-q"]  # paced: 2 s to connect and watch
 ROOT = Path(__file__).resolve().parents[1]
 COUNTS = re.compile(r"^darc live: (\d+) messages to subscribed channels, (\d+) dropped \(logged with no client "
                     r"subscribed\)(?:; (\d+) samples left out to hold 100 a wall-clock second)?"
+                    r"(?:; \d+ samples skipped while the live server was behind)?"
                     r"(; 1 client fell behind and lost messages)?$", re.MULTILINE)
 
 
@@ -215,3 +218,46 @@ def test_a_client_that_subscribes_mid_run_gets_the_robot(tmp_path):
     assert sum(len(e.models) for e in scene.entities) == 7
     counts = COUNTS.search(rest)
     assert counts and int(counts[1]) >= 200 and int(counts[2]) > 0, rest
+
+
+def test_the_wall_clock_budget_holds_the_rate_and_spreads_the_samples_evenly():
+    """An unpaced stream sends its first block whole, then at most ``hz`` samples a wall-clock second (the bucket
+    holds at most one block's worth), each block's samples in order and evenly spread; a stream slower than
+    ``hz`` is sent whole."""
+    budget = WallClockBudget(100.0)
+    assert budget.take(100, 0.0) is None
+    sent, now = 0, 0.0
+    for _ in range(2000):  # 100 samples every 25 ms: 4000 a second offered
+        now += 0.025
+        keep = budget.take(100, now)
+        assert keep is not None and keep.dtype == np.intp
+        assert np.all(np.diff(keep) > 0) and (keep.size == 0 or (keep[0] >= 0 and keep[-1] < 100))
+        if keep.size > 1:
+            assert np.ptp(np.diff(keep)) <= 1, keep  # even gaps
+        sent += keep.size
+    assert 100 * now - 2 <= sent <= 100 * now
+    after_pause = budget.take(100, now + 60.0)  # a minute with no block: one block's worth, not 6000 samples
+    assert after_pause is None
+    slow = WallClockBudget(100.0)
+    assert all(slow.take(10, 0.2 * k) is None for k in range(20))  # 50 samples a second offered: all sent
+    odd = WallClockBudget(7.0)
+    odd.take(13, 0.0)
+    picks = [odd.take(13, 0.3 * k) for k in range(1, 40)]
+    assert all(p is not None and p.size in (2, 3) for p in picks)  # 2.1 a block on average
+
+
+def test_an_unpaced_stream_is_thinned_in_the_simulation(tmp_path, capfd):
+    """Unpaced, the simulating process hands the live server at most the first block and ``live_hz`` samples a
+    wall-clock second of loop time, and says how many it left out; the recording is the run without --live."""
+    prep = prepare({"robot": "ur5", "controller": {"kind": "darc"}, "scenario": "payload", "duration": 20.0})
+    live = FoxgloveLive(port=0)
+    record = record_run(prep, [McapRecorder(), live], root=tmp_path / "live")
+    err = capfd.readouterr().err
+    counts = COUNTS.search(err)
+    assert counts and counts[3], err
+    offered = 20.0 * prep.config.rate / live.every
+    streamed = offered - int(counts[3])
+    assert streamed == offered - live.thinned
+    assert 0 < streamed <= 100 + 100 * record.result.wall_time + 100, (streamed, record.result.wall_time)
+    plain = record_run(prep, [McapRecorder()], root=tmp_path / "plain")
+    assert_same_recording(record.folder / "run.mcap", plain.folder / "run.mcap")

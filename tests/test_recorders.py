@@ -8,6 +8,7 @@ the schemas stored in the file (not with darc's reader); the .rrd with
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import signal
@@ -260,6 +261,35 @@ def test_a_writer_still_starting_gets_every_block(tmp_path, monkeypatch):
         worker.send({"t": np.arange(10.0) + 10 * i}, None)
     worker.close(None)
     assert out.read_text().split() == [str(i) for i in range(40)]
+
+
+def test_a_send_that_may_not_wait_is_refused_while_every_slot_is_busy(tmp_path, monkeypatch):
+    """``send(wait=False)`` (the live stream's) hands nothing over while the writer holds every slot and says so;
+    the writer gets exactly the blocks that were handed over, partial ones (fewer rows than a slot) whole."""
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).parent))
+    worker = Worker("worker_helpers:SlowCounter")
+    out = tmp_path / "rows.txt"
+    worker.start({"path": str(out), "delay": 0.5}, {"t": ()}, rows=10, slots=1)
+    assert worker.send({"t": np.arange(3.0)}, None, wait=False)
+    assert not worker.send({"t": np.arange(10.0) + 10}, None, wait=False)  # still building: its one slot is taken
+    assert worker.send({"t": np.arange(4.0) + 20}, None)  # waiting, it gets the slot back
+    worker.close(None)
+    assert out.read_text().split() == ["0", "1", "2", "20", "21", "22", "23"]
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getscheduler"), reason="Linux scheduling policies")
+def test_writer_processes_yield_to_the_loop(tmp_path, monkeypatch):
+    """A writer process runs niced and as SCHED_BATCH: its wake-up on each block never preempts the loop."""
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).parent))
+    worker = Worker("worker_helpers:SlowCounter")
+    worker.start({"path": str(tmp_path / "rows.txt"), "delay": 0.5}, {"t": ()}, rows=10, slots=1)
+    deadline = time.monotonic() + 30
+    while os.sched_getscheduler(worker.proc.pid) != os.SCHED_BATCH and time.monotonic() < deadline:
+        time.sleep(0.01)  # the child sets it first thing, before it imports its module
+    assert os.sched_getscheduler(worker.proc.pid) == os.SCHED_BATCH
+    assert os.getpriority(os.PRIO_PROCESS, worker.proc.pid) >= os.getpriority(os.PRIO_PROCESS, 0) + 10 or \
+        os.getpriority(os.PRIO_PROCESS, worker.proc.pid) == 19
+    worker.close(None)
 
 
 def test_a_recorder_can_record_a_second_run(tmp_path):
