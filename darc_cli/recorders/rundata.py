@@ -322,6 +322,15 @@ def writer_timeout() -> float:
     return value if value > 0 and value == value and value != float("inf") else _WRITER_TIMEOUT
 
 
+def _this_cpu() -> int | None:
+    """The CPU the calling thread runs on (Linux: /proc/thread-self/stat); None where that is not known."""
+    try:
+        with open("/proc/thread-self/stat", "rb") as f:
+            return int(f.read().rsplit(b")", 1)[1].split()[36])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def _shm_dir() -> str | None:
     return "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
 
@@ -334,7 +343,9 @@ class Worker:
     :meth:`start` then gives it the run (``setup``, the row fields) and a shared-memory
     buffer. The loop's only cost is the copy of each block (≈ 0.2 µs per step for a
     1000-step block of a darc trace); the child encodes, compresses and writes on the
-    other core. ``target`` is ``"module:Class"``; the class is built as ``Class(setup)``
+    other core — niced, ``SCHED_BATCH`` and kept off the loop's CPU
+    (:meth:`_keep_off_loop_cpu`), so that neither its share nor its wake-ups take the
+    loop's core. ``target`` is ``"module:Class"``; the class is built as ``Class(setup)``
     in the child and gets ``block(arrays, message)`` per block and ``close(message)`` at
     the end (``close(None)`` if this process dies first: the child then finalizes the
     file on its own). The child runs in its own session, so a Ctrl-C at the terminal
@@ -368,6 +379,11 @@ class Worker:
         self.env = env  # the child's environment (where it looks up ROS_PACKAGE_PATH, say)
         self.proc = subprocess.Popen([sys.executable, "-c", boot], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=self.stderr, env=env, start_new_session=True)
+        try:  # the CPUs the child may use (it inherited this process's set), less the loop's: _keep_off_loop_cpu
+            self._cpus: set[int] = set(os.sched_getaffinity(0))
+        except (AttributeError, OSError):
+            self._cpus = set()
+        self._kept_off: tuple[int, int] | None = None  # (the loop's CPU, the child's threads) when last applied
         assert self.proc.stdin is not None
         try:  # room for the setup message (URDF, config) before the child reads it
             import fcntl
@@ -398,6 +414,27 @@ class Worker:
                        for name, (offset, shape) in self.fields.items()} for slot in range(slots)]
         self.free = list(range(slots))
         self._send(("setup", setup, self.path, self.fields, slots, self.slot_size))
+        self._keep_off_loop_cpu()
+
+    def _keep_off_loop_cpu(self) -> None:
+        """Let no thread of the child run on the CPU this thread (the loop) runs on, when there is another.
+
+        Each block ends in a pipe write, a *sync* wake-up: Linux then wakes the reader on the writer's CPU
+        if nothing else runs there — the loop's, while the other cores idle. Measured with a live client: the
+        loop off its core 7 % of its time. Checked each block (≈ 10 µs): the loop may move, and the child
+        starts threads (the Foxglove and Rerun SDKs' runtimes) after its first block."""
+        cpu = _this_cpu()
+        if cpu is None or len(self._cpus - {cpu}) == 0:
+            return
+        try:
+            tasks = os.listdir(f"/proc/{self.proc.pid}/task")
+            if self._kept_off == (cpu, len(tasks)):
+                return
+            for tid in tasks:
+                os.sched_setaffinity(int(tid), self._cpus - {cpu})
+        except (AttributeError, OSError, ValueError):  # the child exited, or this system does not allow it
+            return
+        self._kept_off = (cpu, len(tasks))
 
     def _patience(self) -> float:
         """Seconds of silence tolerated now: longer while the child starts, shorter once a stop was asked for."""
@@ -542,6 +579,7 @@ class Worker:
     def send(self, arrays: dict[str, np.ndarray], message: Any, *, wait: bool = True) -> bool:
         """Copy one block (≤ ``rows`` rows of every field) into a free slot and hand it over. With ``wait``
         False a block that finds every slot still being written is not sent (False): the child is behind."""
+        self._keep_off_loop_cpu()
         self._acks(wait=False)
         while not self.free:  # every slot is still being written: the child is behind
             if not wait:
