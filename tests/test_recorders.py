@@ -292,6 +292,32 @@ def test_writer_processes_yield_to_the_loop(tmp_path, monkeypatch):
     worker.close(None)
 
 
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs CPU affinity and two CPUs")
+def test_writer_processes_keep_off_the_loops_cpu(tmp_path, monkeypatch):
+    """Every thread of a writer process may run on every CPU but the one the loop runs on — also after the loop
+    moved to another CPU, and for threads the writer started after its first block."""
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).parent))
+    cpus = os.sched_getaffinity(0)
+    worker = Worker("worker_helpers:Threads")
+    worker.start({}, {"t": ()}, rows=10, slots=2)
+    try:
+        for cpu in sorted(cpus)[:2]:
+            os.sched_setaffinity(0, {cpu})  # the loop on this CPU
+            time.sleep(0.05)
+            for i in range(3):
+                worker.send({"t": np.arange(10.0) + 10 * i}, None)  # each block starts one more thread
+                time.sleep(0.2)
+            worker.send({"t": np.arange(10.0)}, None)
+            tasks = os.listdir(f"/proc/{worker.proc.pid}/task")
+            assert len(tasks) >= 4
+            for tid in tasks:
+                assert os.sched_getaffinity(int(tid)) == cpus - {cpu}, (cpu, tid)
+    finally:
+        os.sched_setaffinity(0, cpus)
+        worker.close(None)
+
+
 def test_a_recorder_can_record_a_second_run(tmp_path):
     """The same recorder objects used twice: each run gets its own writer processes and valid files."""
     prep = prepare({"robot": "ur5", "scenario": "nominal", "duration": 1.2})

@@ -22,3 +22,23 @@ class SlowCounter:
 
     def close(self, message: Any) -> None:
         self.path.write_text(" ".join(f"{t:g}" for t in self.t))
+
+
+class Threads:
+    """Starts one idle thread per block (as the Foxglove and Rerun SDKs start their runtimes after setup)."""
+
+    def __init__(self, setup: dict[str, Any]) -> None:
+        import threading
+
+        self.stop = threading.Event()
+        self.threads: list[Any] = []
+
+    def block(self, arrays: dict[str, np.ndarray], message: Any) -> None:
+        import threading
+
+        thread = threading.Thread(target=self.stop.wait, daemon=True)
+        thread.start()
+        self.threads.append(thread)
+
+    def close(self, message: Any) -> None:
+        self.stop.set()
