@@ -4,8 +4,9 @@
     python benchmarks/live.py --duration 30 --repeats 15
     python benchmarks/live.py --quick           # 1 s, 1 repeat: that every variant runs (no timing claims)
 
-One process prepares the run once and records it again and again with each variant,
-in an order rotated repeat by repeat; every variant records ``run.mcap`` (as ``darc
+One process prepares the run once and records it again and again: each repeat runs
+every variant once, in an order rotated repeat by repeat, with a ``plain`` run
+before the first and after each; every variant records ``run.mcap`` (as ``darc
 simulate`` does), so the extra cost is the live stream alone:
 
 - ``plain``: the MCAP recorder, no ``--live`` (the reference);
@@ -25,8 +26,9 @@ simulate`` does), so the extra cost is the live stream alone:
   with ``rrd``.
 
 This machine's speed drifts by tens of per cent over seconds (other jobs on the
-host), so each run's loop time is divided by that of the ``plain`` run of the same
-repeat (its neighbour in time), and the ratios' median is the result. Reported per
+host), so each run's loop time is divided by the mean of the two ``plain`` runs just
+before and after it (``rerun``: by the ``rrd`` run of its repeat), and the ratios'
+median is the result; the recordings are compared after all timed runs. Reported per
 variant: loop time (µs per step, median) and that paired ratio (with its spread);
 the time the loop spent in the live recorder's ``write`` (the copy of the samples it
 streams into shared memory) and in the MCAP recorder's (its copy, and any wait for a
@@ -75,10 +77,19 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / _TICK
 
 
-def run_variant(variant: str, prep: Any, out: Path, seconds: float) -> dict[str, Any]:
-    """One recorded run of ``variant`` (see the module docstring); its loop time, CPU shares, counts, digest."""
+def message_digest(path: Path) -> str:
+    """SHA-256 over every message of an MCAP file: topic, log time, bytes (read after the timed runs)."""
     from mcap.reader import make_reader
 
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for _s, ch, m in make_reader(f).iter_messages(log_time_order=False):
+            digest.update(ch.topic.encode() + m.log_time.to_bytes(8, "little") + m.data)
+    return digest.hexdigest()
+
+
+def run_variant(variant: str, prep: Any, out: Path, seconds: float) -> dict[str, Any]:
+    """One recorded run of ``variant`` (see the module docstring); its loop time, CPU shares, counts, its MCAP."""
     from darc_cli.recorders.live import FoxgloveLive
     from darc_cli.recorders.mcap import McapRecorder
     from darc_cli.recorders.rerun import RerunRecorder
@@ -146,16 +157,12 @@ def run_variant(variant: str, prep: Any, out: Path, seconds: float) -> dict[str,
         except Exception as exc:
             live.client.kill()
             got = {"error": str(exc)}
-    digest = hashlib.sha256()
-    with open(record.folder / "run.mcap", "rb") as f:
-        for _s, ch, m in make_reader(f).iter_messages(log_time_order=False):
-            digest.update(ch.topic.encode() + m.log_time.to_bytes(8, "little") + m.data)
     span = max(marks.get("t1", 0.0) - marks.get("t0", 0.0), 1e-9)
     res: dict[str, Any] = {
         "loop": record.result.wall_time, "steps": prep.config.steps(), "in_write": marks["in_write"],
         "in_mcap": marks["in_mcap"],
         "cpu": {k: (marks["c1"][k] - marks["c0"][k]) / span for k in pids} if pids else {},
-        "client": got, "messages": digest.hexdigest(), "status": record.summary["status"]}
+        "client": got, "mcap": record.folder / "run.mcap", "status": record.summary["status"]}
     lines = err.getvalue().splitlines()
     counts = [line for line in lines if " dropped" in line and line.startswith("darc live:")]
     if counts:  # "darc live: N messages to subscribed channels, M dropped (…)"
@@ -256,13 +263,25 @@ def main() -> None:
             if not args.quick:  # warm-up (the file cache, the writers' imports); vanish reads for half the loop
                 seconds = run_variant("plain", prep, tmpdir / "warm", 0.0)["loop"] / 2
             results: dict[str, list[dict]] = {v: [] for v in variants}
+            others = [v for v in variants if v != "plain"]
+            plains: list[dict] = []  # a plain run before the first variant and after each: its neighbours in time
             for i in range(args.repeats):
-                order = variants[i % len(variants):] + variants[: i % len(variants)]
-                for variant in order:
-                    results[variant].append(run_variant(variant, prep, tmpdir / f"logs-{i}-{variant}", seconds))
-                    for folder in (tmpdir / f"logs-{i}-{variant}").iterdir():  # the disk holds only the latest
-                        for file in folder.iterdir():
-                            file.unlink()
+                order = others[i % len(others):] + others[: i % len(others)] if others else []
+                plains.append(run_variant("plain", prep, tmpdir / f"logs-{i}-plain-0", seconds))
+                for j, variant in enumerate(order):
+                    res = run_variant(variant, prep, tmpdir / f"logs-{i}-{variant}", seconds)
+                    plains.append(run_variant("plain", prep, tmpdir / f"logs-{i}-plain-{j + 1}", seconds))
+                    res["base"] = (plains[-2]["loop"] + plains[-1]["loop"]) / 2
+                    results[variant].append(res)
+                plains[-1]["base"] = plains[-1]["loop"]
+            results["plain"] = plains
+            for res, rrd in zip(results.get("rerun", []), results.get("rrd", []), strict=False):
+                res["base"] = rrd["loop"]  # the viewer connection against the Rerun recorder alone
+            for res in plains:
+                res.setdefault("base", res["loop"])
+            for rs in results.values():  # the recordings, after the timed runs
+                for res in rs:
+                    res["messages"] = message_digest(res.pop("mcap"))
     finally:
         if viewer is not None:
             os.killpg(viewer.pid, signal.SIGTERM)
@@ -279,8 +298,7 @@ def report(results: dict[str, list[dict]], repeats: int) -> None:
           f"{'mcap':>5s} {'live':>5s} {'client':>6s} {'sent':>8s} {'dropped':>8s} {'client got':>11s}  same messages")
     ratios: dict[str, list[float]] = {}
     for v, rs in results.items():
-        base = results["rrd" if v == "rerun" else "plain"]
-        ratios[v] = [r["loop"] / b["loop"] for r, b in zip(rs, base, strict=True)]
+        ratios[v] = [r["loop"] / r["base"] for r in rs]
         last = rs[-1]
         got = last.get("client") or {}
 

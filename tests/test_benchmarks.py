@@ -62,7 +62,7 @@ def test_metrics_online_benchmark_reports_both_sensings_and_the_same_bits() -> N
         assert row and float(row[1]) > 0 and float(row[2]) > 0 and row[5] == "True", out
 
 
-@pytest.mark.slow  # six processes that each start a simulation (≈ 80 s on a busy 2-core machine)
+@pytest.mark.slow  # five recorded runs, three of them watched by a WebSocket client in its own process
 def test_live_benchmark_runs_every_variant() -> None:
     """benchmarks/live.py --quick: a row per variant (no live, no client, a client keeping up, a stalled one, one
     that leaves), each run's recorded messages equal to the run without --live, and the client that keeps up

@@ -9,15 +9,22 @@ metadata as ``run.mcap`` — darc's numeric channels, ``/events``, ``/tf``,
 channel), so Foxglove opened on ``ws://127.0.0.1:PORT`` with the shipped layout
 shows what it shows for the file.
 
-It only observes: the loop pays one copy per block, results and recordings are the
-same bits as without ``--live``. ``realtime`` paces the run to wall-clock time
-(``realtime = 2``: twice as fast): the loop waits at the end of each block, the
-writer spreads the block's messages over its span. An unpaced run goes many times
-faster than real time (≈ 20× for darc on ur5), and no viewer shows more than
-``live_hz`` samples a wall-clock second: the server then sends each block's rows
-thinned, evenly, to at most ``live_hz`` samples per wall-clock second (a token
-bucket; events and the scene are always sent) — a client that keeps up receives
-≈ 1 300 messages a second instead of ≈ 24 000.
+It only observes: results and recordings are the same bits as without ``--live``,
+and the loop never waits on the live server. ``realtime`` paces the run to
+wall-clock time (``realtime = 2``: twice as fast): the loop waits at the end of each
+block, the server spreads the block's messages over its span. An unpaced run goes
+many times faster than real time (≈ 40× for darc on ur5) and no viewer shows more
+than ``live_hz`` samples a wall-clock second, so the simulating process picks the
+samples of each block that hold the stream to ``live_hz`` per wall-clock second
+(:class:`WallClockBudget`: a token bucket, the samples spread evenly; events are
+always sent) and copies only those to the server — ≈ 3 of a block's 100. A block
+that finds every slot of the server still taken is not sent (its samples are
+counted, its events go with the next block). The robot's meshes go out on
+``/scene`` from a thread of the server as soon as a client subscribes, so a client
+connected before the run has the robot before the first block, and one that joins
+later gets it at once. The server process, like every writer process, is niced,
+``SCHED_BATCH`` and kept off the loop's CPU
+(:meth:`~darc_cli.recorders.rundata.Worker._keep_off_loop_cpu`).
 
 Slow and vanished clients. ``channel.log`` never blocks: the SDK queues each
 client's messages in a bounded outbox and drops what does not fit; it says so only
@@ -28,8 +35,9 @@ reading also holds the SDK's ``stop`` (its closing handshake waits on a full soc
 then exits without it. When the run ends, stderr gets one line::
 
     darc live: N messages to subscribed channels, M dropped (logged with no client
-    subscribed)[; K samples left out to hold 100 a wall-clock second][; C clients
-    fell behind and lost messages]
+    subscribed)[; K samples left out to hold 100 a wall-clock second][; S samples
+    skipped while the live server was behind][; C clients fell behind and lost
+    messages]
 
 ``N`` counts messages handed to the server while some client was subscribed to
 their channel (what a client that fell behind actually lost inside the SDK is not
