@@ -46,14 +46,15 @@ for them). The SDK (0.30) answers HTTP 400 to a client offering only the older
 subprotocol name ``foxglove.websocket.v1``: a client must offer ``foxglove.sdk.v1``
 (today's Foxglove app does; older Foxglove Studio and Lichtblick releases do not).
 
-Measured (``benchmarks/live.py``, see docs/foxglove.md for the tables): loop time
-with ``--live foxglove`` and no client 1.00× the run without it; with a client that
-keeps up 2.12× before the thinning above (the client and the server's per-message
-work competing with the loop for the 2 cores; the loop itself waited < 5 µs/step
-in ``write``), 0.92× and 1.35× after in two sessions (inside the ±20–30 % spread of
-variants doing the same work on this loaded machine: not decidable here); a stalled
-or a vanishing client never blocked or failed the run and its recording stayed the
-same bits.
+Measured (``benchmarks/live.py``: 60 s darc run on ur5, one process, each variant
+against the plain runs next to it; tables in docs/foxglove.md): with a client that
+keeps up, +5.5 % loop time (median of 15; +2.3 % and +11.0 % in two sessions of 9),
+the loop 0.35–0.39 µs/step in ``write`` and off its core ≤ 2 % of its time; the
+server 9–10 % of a core, the client 5 %. Before the thinning moved here and the
+writer processes left the loop's CPU: +6.4 % in that benchmark, 2.37 µs/step in
+``write``, the loop off its core 10 % of its time (sync pipe wake-ups put the
+writers on it). A stalled or a vanishing client never blocked or failed the run
+and its recording stayed the same bits.
 """
 
 from __future__ import annotations
