@@ -32,7 +32,7 @@ from darc_cli.recorders import RunContext
 from darc_cli.recorders.mcap import McapRecorder, read_mcap
 from darc_cli.recorders.rerun import RerunRecorder, _RobotFiles, _visuals_on_disk, write_rrd
 from darc_cli.recorders.rerun_scene import PATH_SEGMENTS, _joints, robot_chunks, write_comparison_rrd
-from darc_cli.recorders.rundata import TRACE_FIELDS, Worker, quaternions
+from darc_cli.recorders.rundata import TRACE_FIELDS, Worker, _this_cpu, quaternions
 from darc_cli.robot import load_robot
 from darc_cli.runs import record_run
 from darc_cli.simulation import prepare
@@ -313,6 +313,28 @@ def test_writer_processes_keep_off_the_loops_cpu(tmp_path, monkeypatch):
             assert len(tasks) >= 4
             for tid in tasks:
                 assert os.sched_getaffinity(int(tid)) == cpus - {cpu}, (cpu, tid)
+    finally:
+        os.sched_setaffinity(0, cpus)
+        worker.close(None)
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs CPU affinity and two CPUs")
+def test_a_loop_waiting_for_its_writer_lends_it_its_cpu(tmp_path, monkeypatch):
+    """While the loop waits for a free slot the writer may run on every CPU again (the loop's is idle)."""
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).parent))
+    cpus = os.sched_getaffinity(0)
+    worker = Worker("worker_helpers:SlowCounter")
+    worker.start({"path": str(tmp_path / "rows.txt"), "delay": 0.5}, {"t": ()}, rows=10, slots=1)
+    loop = min(cpus)
+    try:
+        os.sched_setaffinity(0, {loop})
+        time.sleep(0.05)
+        assert _this_cpu() == loop
+        worker.send({"t": np.arange(10.0)}, None)  # the only slot, while the writer still builds its handler
+        assert os.sched_getaffinity(worker.proc.pid) == cpus - {loop}
+        worker.send({"t": np.arange(10.0) + 10}, None)  # waits for the slot
+        assert os.sched_getaffinity(worker.proc.pid) == cpus
     finally:
         os.sched_setaffinity(0, cpus)
         worker.close(None)

@@ -10,7 +10,7 @@ channel), so Foxglove opened on ``ws://127.0.0.1:PORT`` with the shipped layout
 shows what it shows for the file.
 
 It only observes: results and recordings are the same bits as without ``--live``,
-and the loop never waits on the live server. ``realtime`` paces the run to
+and the loop never waits for the live server to free a slot. ``realtime`` paces the run to
 wall-clock time (``realtime = 2``: twice as fast): the loop waits at the end of each
 block, the server spreads the block's messages over its span. An unpaced run goes
 many times faster than real time (≈ 40× for darc on ur5) and no viewer shows more
@@ -52,7 +52,7 @@ keeps up, +5.5 % loop time (median of 15; +2.3 % and +11.0 % in two sessions of 
 the loop 0.35–0.39 µs/step in ``write`` and off its core ≤ 2 % of its time; the
 server 9–10 % of a core, the client 5 %. Before the thinning moved here and the
 writer processes left the loop's CPU: +6.4 % in that benchmark, 2.37 µs/step in
-``write``, the loop off its core 10 % of its time (sync pipe wake-ups put the
+``write``, the loop off its core 7–10 % of its time (sync pipe wake-ups put the
 writers on it). A stalled or a vanishing client never blocked or failed the run
 and its recording stayed the same bits.
 """
@@ -125,12 +125,14 @@ class _LiveServer:
         self.subscribed: dict[int, int] = {}  # channel id → subscribers
         live = self
 
-        self.lock = threading.Lock()  # the blocks and the scene thread both log
+        self.lock = threading.Lock()  # guards the counts: the blocks and the scene thread both log
         self.subscriptions = threading.Event()  # some client subscribed or unsubscribed: the scene thread looks
+        self.subscribes: dict[int, int] = {}  # channel id → subscriptions ever made
 
         class Listener(foxglove.ServerListener):  # type: ignore[misc]
             def on_subscribe(self, client: Any, channel: Any) -> None:
                 live.subscribed[channel.id] = live.subscribed.get(channel.id, 0) + 1
+                live.subscribes[channel.id] = live.subscribes.get(channel.id, 0) + 1
                 live.subscriptions.set()
 
             def on_unsubscribe(self, client: Any, channel: Any) -> None:
@@ -168,7 +170,7 @@ class _LiveServer:
         self.realtime = setup["realtime"]
         self.static = {k: np.asarray(v, dtype=float) for k, v in setup["static"].items()}
         self.sent = self.dropped = 0
-        self.scene_watchers = 0  # /scene subscribers when the robot's meshes were last sent
+        self.scene_sent = 0  # /scene subscriptions made when the robot's meshes were last sent
         self.scene_bytes: list[tuple[int, str, bytes]] | None = None  # built at the first subscription
         self.latest_ns = 0  # log time of the newest sample: a scene sent between blocks is stamped with it
         self.closing = False
@@ -188,18 +190,22 @@ class _LiveServer:
         """The robot's meshes and the desired path, sent as soon as a client subscribes to ``/scene`` — in a
         thread of its own, so a client connected before the run has the robot (megabytes of meshes) before the
         first block, and one subscribing mid-run gets it at once, paced or not."""
-        while True:
-            self.subscriptions.wait()
-            self.subscriptions.clear()
-            if self.closing:
-                return
-            watching = self.subscribed.get(self.ids["/scene"], 0)
-            if watching > self.scene_watchers:
-                if self.scene_bytes is None:
-                    self.scene_bytes = self.view.first()
-                for _ns, topic, data in self.scene_bytes:
-                    self._log(topic, data, self.latest_ns)
-            self.scene_watchers = watching
+        try:
+            while True:
+                self.subscriptions.wait()
+                self.subscriptions.clear()
+                if self.closing:
+                    return
+                made = self.subscribes.get(self.ids["/scene"], 0)
+                if made > self.scene_sent:  # a new subscription since the last scene (not a count: one may have left)
+                    self.scene_sent = made
+                    if self.scene_bytes is None:
+                        self.scene_bytes = self.view.first()
+                    for _ns, topic, data in self.scene_bytes:
+                        self._log(topic, data, self.latest_ns)
+        except Exception as err:  # the stream goes on without the robot; the parent shows this line at the end
+            sys.stderr.write(f"darc live: the robot's scene was not sent ({type(err).__name__}: {err})\n")
+            sys.stderr.flush()
 
     def _pace(self, ns: int, wall0: float) -> None:
         if self.realtime:
@@ -215,7 +221,8 @@ class _LiveServer:
         if not t.size:
             return
         if not any(self.subscribed.values()):  # nobody watches: count the block's messages, spend nothing
-            self.dropped += t.size * (len(self.topic_of) + 3) + 1  # + /tf and 2 poses per sample, a path segment
+            with self.lock:  # + /tf and 2 poses per sample, a path segment
+                self.dropped += t.size * (len(self.topic_of) + 3) + 1
             self.view.last_actual = None  # the next segment starts afresh
             return
         rows = dict(rows) | self.static
@@ -246,6 +253,8 @@ class _LiveServer:
             left_out: dict[str, Any] = {}
             if end is not None:
                 stop, left_out = end
+                for ev in left_out.get("events", ()):  # those of skipped blocks that no later block took along
+                    self._log("/events", self.log_message(ev), round(ev.t * 1e9))
                 self._log("/events", self.log_message(stop), round(stop.t * 1e9))
             behind = len(self.behind.clients)
             thinned, skipped = left_out.get("thinned", 0), left_out.get("skipped", 0)
@@ -286,6 +295,8 @@ class WallClockBudget:
 
     def take(self, n: int, now: float) -> np.ndarray | None:
         """The indices of the ``n`` samples of a block arriving at wall-clock ``now`` to send (None: all)."""
+        if n == 0:  # nothing to send: the bucket keeps filling
+            return None
         last, self.last = self.last, now
         self.credit = float(n) if last is None else min(float(n), self.credit + (now - last) * self.hz)
         k = min(n, int(self.credit))
@@ -363,13 +374,16 @@ class FoxgloveLive(WorkerRecorder):
             self.thinned += seq.size - keep.size
             seq = seq[keep]
             rows = {name: value[keep] for name, value in block_rows(trace, slice(first, stop, self.every)).items()}
-        if seq.size or self._events:
-            rows["seq"] = seq
-            # never a wait on the live server: a block that finds it behind is skipped, its events go next time
-            if self._send_to_worker(rows, (self._events, self.wall0), wait=False):
+        rows["seq"] = seq
+        for at in range(0, max(seq.size, 1), _BLOCK_ROWS):  # a slot holds _BLOCK_ROWS samples
+            part = {name: value[at : at + _BLOCK_ROWS] for name, value in rows.items()}
+            if not (part["seq"].size or self._events) or self.worker is None:
+                continue
+            # never a wait for a free slot: a block that finds the server behind is skipped, its events go next
+            if self._send_to_worker(part, (self._events, self.wall0), wait=False):
                 self._events = []
             elif self.worker is not None:
-                self.skipped += seq.size
+                self.skipped += part["seq"].size
         if self.realtime:
             wait = self.wall0 + stop * self.dt / self.realtime - time.time()
             if wait > 0:
@@ -385,7 +399,7 @@ class FoxgloveLive(WorkerRecorder):
         n = trace.steps_done
         stop = stop_event((n - 1) * self.dt if n else 0.0, trace.stop_reason)
         worker = self.worker
-        left_out = {"thinned": self.thinned, "skipped": self.skipped, "hz": self.live_hz}
+        left_out = {"thinned": self.thinned, "skipped": self.skipped, "hz": self.live_hz, "events": self._events}
         if self._close_worker((stop, left_out)) and worker is not None:  # its count of messages sent and dropped
             worker.stderr.seek(0)
             for line in worker.stderr.read().decode(errors="replace").splitlines():

@@ -341,14 +341,15 @@ class Worker:
     ``Worker(target)`` starts the child at once, and it imports ``target``'s module
     (the Rerun SDK, zstandard: ≈ 0.5 s) while this process goes on preparing the run;
     :meth:`start` then gives it the run (``setup``, the row fields) and a shared-memory
-    buffer. The loop's only cost is the copy of each block (≈ 0.2 µs per step for a
-    1000-step block of a darc trace); the child encodes, compresses and writes on the
-    other core — niced, ``SCHED_BATCH`` and kept off the loop's CPU
-    (:meth:`_keep_off_loop_cpu`), so that neither its share nor its wake-ups take the
-    loop's core. ``target`` is ``"module:Class"``; the class is built as ``Class(setup)``
-    in the child and gets ``block(arrays, message)`` per block and ``close(message)`` at
-    the end (``close(None)`` if this process dies first: the child then finalizes the
-    file on its own). The child runs in its own session, so a Ctrl-C at the terminal
+    buffer. The loop's cost is the copy of each block (≈ 0.2 µs per step for a
+    1000-step block of a darc trace) and a look at which CPU it runs on (≈ 12 µs a
+    block); the child encodes, compresses and writes on the other core — niced,
+    ``SCHED_BATCH`` and kept off the loop's CPU (:meth:`_keep_off_loop_cpu`), so that
+    neither its share nor its wake-ups take the loop's core. ``target`` is
+    ``"module:Class"``; the class is built as ``Class(setup)`` in the child and gets
+    ``block(arrays, message)`` per block and ``close(message)`` at the end
+    (``close(None)`` if this process dies first: the child then finalizes the file on
+    its own). The child runs in its own session, so a Ctrl-C at the terminal
     reaches only the simulation, which then finishes the files in order.
 
     No wait on the child is unbounded: a child that frees no slot and does not exit for
@@ -414,15 +415,16 @@ class Worker:
                        for name, (offset, shape) in self.fields.items()} for slot in range(slots)]
         self.free = list(range(slots))
         self._send(("setup", setup, self.path, self.fields, slots, self.slot_size))
-        self._keep_off_loop_cpu()
 
     def _keep_off_loop_cpu(self) -> None:
         """Let no thread of the child run on the CPU this thread (the loop) runs on, when there is another.
 
         Each block ends in a pipe write, a *sync* wake-up: Linux then wakes the reader on the writer's CPU
         if nothing else runs there — the loop's, while the other cores idle. Measured with a live client: the
-        loop off its core 7 % of its time. Checked each block (≈ 10 µs): the loop may move, and the child
-        starts threads (the Foxglove and Rerun SDKs' runtimes) after its first block."""
+        loop off its core 7–10 % of its time. Checked each block (≈ 10 µs): the loop may move, and the child
+        starts threads (the Foxglove and Rerun SDKs' runtimes) after its first block. Only while the loop
+        runs: while it waits for a slot, and while the child starts and finalizes, every CPU is the
+        child's (:meth:`_release_cpus`)."""
         cpu = _this_cpu()
         if cpu is None or len(self._cpus - {cpu}) == 0:
             return
@@ -435,6 +437,17 @@ class Worker:
         except (AttributeError, OSError, ValueError):  # the child exited, or this system does not allow it
             return
         self._kept_off = (cpu, len(tasks))
+
+    def _release_cpus(self) -> None:
+        """Every CPU the child may use is its own again (the loop waits on it, or is done)."""
+        if self._kept_off is None:
+            return
+        self._kept_off = None
+        try:
+            for tid in os.listdir(f"/proc/{self.proc.pid}/task"):
+                os.sched_setaffinity(int(tid), self._cpus)
+        except (AttributeError, OSError, ValueError):
+            pass
 
     def _patience(self) -> float:
         """Seconds of silence tolerated now: longer while the child starts, shorter once a stop was asked for."""
@@ -584,6 +597,7 @@ class Worker:
         while not self.free:  # every slot is still being written: the child is behind
             if not wait:
                 return False
+            self._release_cpus()  # the loop waits: its CPU may serve the child meanwhile
             self._acks(wait=True)  # (what arrives may be the READY byte alone)
         slot = self.free.pop()  # the most recently freed slot: its pages are still mapped
         n = int(arrays["t"].shape[0])
@@ -605,6 +619,7 @@ class Worker:
         """Last message; wait until the child has written everything and exited (each freed slot is progress)."""
         import select
 
+        self._release_cpus()  # finalizing, the child may use every CPU: the loop is done
         try:
             self._send(("close", message))
             assert self.proc.stdin is not None and self.proc.stdout is not None
