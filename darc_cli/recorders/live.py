@@ -23,7 +23,7 @@ counted, its events go with the next block). The robot's meshes go out on
 ``/scene`` from a thread of the server as soon as a client subscribes, so a client
 connected before the run has the robot before the first block, and one that joins
 later gets it at once. The server process, like every writer process, is niced,
-``SCHED_BATCH`` and kept off the loop's CPU
+``SCHED_BATCH`` and, while the loop runs, kept off the loop's CPU
 (:meth:`~darc_cli.recorders.rundata.Worker._keep_off_loop_cpu`).
 
 Slow and vanished clients. ``channel.log`` never blocks: the SDK queues each
