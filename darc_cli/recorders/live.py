@@ -48,7 +48,7 @@ subprotocol name ``foxglove.websocket.v1``: a client must offer ``foxglove.sdk.v
 
 Measured (``benchmarks/live.py``: 60 s darc run on ur5, one process, each variant
 against the plain runs next to it; tables in docs/foxglove.md): with a client that
-keeps up, +5.5 % loop time (median of 15; +2.3 % and +11.0 % in two sessions of 9),
+keeps up, +5.5 % and +9.4 % loop time (medians of 15; +2.3 % and +11.0 % in two of 9),
 the loop 0.35–0.39 µs/step in ``write`` and off its core ≤ 2 % of its time; the
 server 9–10 % of a core, the client 5 %. Before the thinning moved here and the
 writer processes left the loop's CPU: +6.4 % in that benchmark, 2.37 µs/step in
