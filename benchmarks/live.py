@@ -69,12 +69,10 @@ _TICK = os.sysconf("SC_CLK_TCK")
 
 def _cpu_seconds(pid: int) -> float:
     """User + system CPU of a process (all its threads) from /proc; NaN once it is gone."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
-    except OSError:
-        return float("nan")
-    return (int(fields[11]) + int(fields[12])) / _TICK
+    from darc_cli.recorders.rundata import proc_stat
+
+    fields = proc_stat(pid)
+    return (int(fields[11]) + int(fields[12])) / _TICK if fields is not None else float("nan")
 
 
 def message_digest(path: Path) -> str:

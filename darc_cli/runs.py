@@ -43,7 +43,7 @@ from darc_cli.errors import DarcError
 from darc_cli.loop import Trace
 from darc_cli.plants import implementation_note
 from darc_cli.recorders import Recorder, RunContext
-from darc_cli.recorders.rundata import as_os_error, set_hurry
+from darc_cli.recorders.rundata import as_os_error, proc_stat, set_hurry
 from darc_cli.simulation import WINDOW, Prepared, SimulationResult, simulate
 from darc_cli.stops import STOP_SIGNALS, ignored, stop_exception, stopped_how
 
@@ -521,18 +521,9 @@ def _final_summary(result: SimulationResult | None, trace: Trace, wall: float) -
 # --------------------------------------------------------------------------
 
 
-def _proc_stat(pid: int) -> list[str] | None:
-    """Fields 3… of /proc/<pid>/stat (state, ppid, …; field 22, the start time, is index 19), or None."""
-    try:
-        text = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    return text.rpartition(")")[2].split()  # the command name, in parentheses, may hold spaces
-
-
 def _start_time(pid: int) -> str | None:
     """When ``pid`` started: ``<boot id>:<clock ticks since boot>`` (unique across reboots), or None off Linux."""
-    stat = _proc_stat(pid)
+    stat = proc_stat(pid)
     try:
         boot = Path("/proc/sys/kernel/random/boot_id").read_text().strip()
     except OSError:
@@ -556,7 +547,7 @@ def _alive(pid: int, started: str | None) -> bool:
         pass
     except OSError:
         return False
-    stat = _proc_stat(pid)
+    stat = proc_stat(pid)
     if stat is not None and stat[0] in ("Z", "X"):  # killed, not yet reaped by its parent
         return False
     now = _start_time(pid)

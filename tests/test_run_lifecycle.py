@@ -395,11 +395,12 @@ def test_a_killed_run_is_died_not_running(tmp_path: Path, writer_too: bool) -> N
 def test_a_run_still_running_is_refused_until_salvaged(tmp_path: Path) -> None:
     """replay of a run whose process is alive and writing: one line saying it is still running; --salvage
     reads what it wrote so far."""
-    proc = subprocess.Popen([sys.executable, "-c", KILLED, str(tmp_path)], stdout=subprocess.PIPE, text=True,
+    # 600 s (≈ 15 s of loop): still running while the salvage polls and both replays run, however far the
+    # writer (kept off the loop's core) lags behind the loop
+    still = KILLED.replace('"duration": 30.0', '"duration": 600.0')
+    proc = subprocess.Popen([sys.executable, "-c", still, str(tmp_path)], stdout=subprocess.DEVNULL, text=True,
                             env=ENV)
     try:
-        assert proc.stdout is not None
-        proc.stdout.readline()
         wait_for_chunks(tmp_path, steps=1000)
         folder = only_run(tmp_path)
         rrd = str(tmp_path / "replay.rrd")

@@ -10,9 +10,9 @@ channel), so Foxglove opened on ``ws://127.0.0.1:PORT`` with the shipped layout
 shows what it shows for the file.
 
 It only observes: results and recordings are the same bits as without ``--live``,
-and the loop never waits for the live server to free a slot. ``realtime`` paces the run to
-wall-clock time (``realtime = 2``: twice as fast): the loop waits at the end of each
-block, the server spreads the block's messages over its span. An unpaced run goes
+and the loop never waits for the live server to free a slot. ``realtime`` paces the
+run to wall-clock time (``realtime = 2``: twice as fast): the loop waits at the end of
+each block, the server spreads the block's messages over its span. An unpaced run goes
 many times faster than real time (≈ 40× for darc on ur5) and no viewer shows more
 than ``live_hz`` samples a wall-clock second, so the simulating process picks the
 samples of each block that hold the stream to ``live_hz`` per wall-clock second
@@ -367,13 +367,12 @@ class FoxgloveLive(WorkerRecorder):
         self._events += events
         first = start + (-start) % self.every
         seq = np.arange(first, stop, self.every)
+        rows = block_rows(trace, slice(first, stop, self.every))  # views of the trace window
         keep = None if self.realtime else self._budget.take(seq.size, time.monotonic())
-        if keep is None:
-            rows = block_rows(trace, slice(first, stop, self.every))
-        else:  # an unpaced run: only the samples the stream sends are copied
+        if keep is not None:  # an unpaced run: only the samples the stream sends are copied
             self.thinned += seq.size - keep.size
             seq = seq[keep]
-            rows = {name: value[keep] for name, value in block_rows(trace, slice(first, stop, self.every)).items()}
+            rows = {name: value[keep] for name, value in rows.items()}
         rows["seq"] = seq
         for at in range(0, max(seq.size, 1), _BLOCK_ROWS):  # a slot holds _BLOCK_ROWS samples
             part = {name: value[at : at + _BLOCK_ROWS] for name, value in rows.items()}

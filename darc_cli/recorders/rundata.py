@@ -322,13 +322,20 @@ def writer_timeout() -> float:
     return value if value > 0 and value == value and value != float("inf") else _WRITER_TIMEOUT
 
 
-def _this_cpu() -> int | None:
-    """The CPU the calling thread runs on (Linux: /proc/thread-self/stat); None where that is not known."""
+def proc_stat(which: int | str) -> list[str] | None:
+    """Fields 3… of /proc/<which>/stat (a pid, or ``"thread-self"``; state is index 0, the start time 19, the
+    CPU last run on 36), or None off Linux or once it is gone."""
     try:
-        with open("/proc/thread-self/stat", "rb") as f:
-            return int(f.read().rsplit(b")", 1)[1].split()[36])
-    except (OSError, ValueError, IndexError):
+        text = Path(f"/proc/{which}/stat").read_text()
+    except OSError:
         return None
+    return text.rpartition(")")[2].split()  # the command name, in parentheses, may hold spaces
+
+
+def _this_cpu() -> int | None:
+    """The CPU the calling thread runs on; None where that is not known."""
+    stat = proc_stat("thread-self")
+    return int(stat[36]) if stat is not None and len(stat) > 36 else None
 
 
 def _shm_dir() -> str | None:
@@ -429,25 +436,26 @@ class Worker:
         if cpu is None or len(self._cpus - {cpu}) == 0:
             return
         try:
-            tasks = os.listdir(f"/proc/{self.proc.pid}/task")
-            if self._kept_off == (cpu, len(tasks)):
-                return
-            for tid in tasks:
-                os.sched_setaffinity(int(tid), self._cpus - {cpu})
-        except (AttributeError, OSError, ValueError):  # the child exited, or this system does not allow it
+            threads = len(os.listdir(f"/proc/{self.proc.pid}/task"))
+        except OSError:  # the child exited
             return
-        self._kept_off = (cpu, len(tasks))
+        if self._kept_off != (cpu, threads) and self._child_cpus(self._cpus - {cpu}):
+            self._kept_off = (cpu, threads)
 
     def _release_cpus(self) -> None:
         """Every CPU the child may use is its own again (the loop waits on it, or is done)."""
-        if self._kept_off is None:
-            return
-        self._kept_off = None
+        if self._kept_off is not None:
+            self._kept_off = None
+            self._child_cpus(self._cpus)
+
+    def _child_cpus(self, cpus: set[int]) -> bool:
+        """Restrict every thread of the child to ``cpus``; False if that could not be done."""
         try:
             for tid in os.listdir(f"/proc/{self.proc.pid}/task"):
-                os.sched_setaffinity(int(tid), self._cpus)
-        except (AttributeError, OSError, ValueError):
-            pass
+                os.sched_setaffinity(int(tid), cpus)
+        except (AttributeError, OSError, ValueError):  # the child exited, or this system does not allow it
+            return False
+        return True
 
     def _patience(self) -> float:
         """Seconds of silence tolerated now: longer while the child starts, shorter once a stop was asked for."""
