@@ -193,9 +193,16 @@ def last_quarter_start(n: int) -> int:
     return n - max(1, n // 4)
 
 
+#: θ̂ᵢ within this share of its bound width of a bound counts as on it: the projection leaves θ̂ᵢ on a bound
+#: only to within rounding, and a last-bit difference (another CPU's kernels) must not decide the share
+ON_BOUND_BAND = 1e-9
+
+
 def on_bound(theta_hat: np.ndarray, theta_min: np.ndarray, theta_max: np.ndarray) -> np.ndarray:
-    """(n, p) whether θ̂ᵢ sits on a projection bound at each step."""
-    return (theta_hat <= np.asarray(theta_min)[None, :]) | (theta_hat >= np.asarray(theta_max)[None, :])
+    """(n, p) whether θ̂ᵢ sits on a projection bound (to within :data:`ON_BOUND_BAND` of its width) at each step."""
+    lo, hi = np.asarray(theta_min, dtype=float), np.asarray(theta_max, dtype=float)
+    band = ON_BOUND_BAND * (hi - lo)
+    return (theta_hat <= (lo + band)[None, :]) | (theta_hat >= (hi - band)[None, :])
 
 
 def convergence_from(settle: dict[float, dict[str, float | None]], last_quarter: np.ndarray,

@@ -42,3 +42,12 @@ def random_states(
             continue
         out.append((q, rng.uniform(-1.5, 1.5, 6), rng.uniform(-3.0, 3.0, 6)))
     return out
+
+
+@pytest.fixture(scope="session")
+def golden_now(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """Every golden case recomputed once per session by the golden tool, in a process of its own."""
+    from tests.golden_helpers import run_script, skip_unless_golden_libraries
+
+    skip_unless_golden_libraries()
+    return run_script(tmp_path_factory.mktemp("golden") / "recomputed.json")

@@ -293,27 +293,20 @@ runpy.run_path({script!r}, run_name="__main__")
 """
 
 
-def test_golden_runs_streamed_are_the_golden_bit_for_bit(tmp_path: Path) -> None:
+def test_golden_runs_streamed_are_the_whole_runs_bit_for_bit(tmp_path: Path, golden_now: dict) -> None:
     """Every golden case (all scenarios and controllers, summary metrics and run.mcap) with every reference
-    streamed by block and truth windows of 777 steps: the golden fingerprints exactly."""
-    import json
-    import subprocess
-    import sys
+    streamed by block and truth windows of 777 steps: this machine's whole runs exactly, and so the golden."""
+    from tests.golden_helpers import GOLDEN, SCRIPT, difference, golden, run_script
 
-    from test_golden import GOLDEN, SCRIPT, _skip_unless_golden_libraries
-
-    _skip_unless_golden_libraries()
     if not native.available():
         pytest.skip("the golden was made with the compiled plant step")
-    out = tmp_path / "streamed.json"
-    env = {k: v for k, v in os.environ.items() if k != "DARC_NATIVE"} | {reference.CACHE_ENV: "off"}
-    done = subprocess.run([sys.executable, "-c", STREAMED_GOLDEN.format(script=str(SCRIPT)), str(out)], env=env,
-                          capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stderr[-3000:]
-    now = json.loads(out.read_text(encoding="utf-8"))["cases"]
-    assert sorted(now) == sorted(GOLDEN["cases"])
+    now = run_script(tmp_path / "streamed.json", code=STREAMED_GOLDEN.format(script=str(SCRIPT)))
+    assert sorted(now["cases"]) == sorted(GOLDEN["cases"])
+    for case, whole in golden_now["cases"].items():
+        assert difference(whole, now["cases"][case], None) is None, case
+    rtol = golden.rtol_between(GOLDEN, now)
     for case, expected in GOLDEN["cases"].items():
-        assert now[case] == expected, case
+        assert difference(expected, now["cases"][case], rtol) is None, case
 
 
 def test_a_campaign_shares_a_long_reference_block_by_block(
