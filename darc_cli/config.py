@@ -382,13 +382,40 @@ def resolve_config(
     data = _merge(data, flags)
     _validate(data, source)  # catch typos before the scenario hides them
     scenario = data.get("scenario", RunConfig.model_fields["scenario"].default)
-    data = _merge(load_scenario(scenario), data)
+    preset = load_scenario(scenario)
+    from_scenario = "trajectory" in preset and "trajectory" not in data
+    data = _merge(preset, data)
     cfg = _validate(data, source)
     if cfg.urdf is not None:  # a path that still means the same file from another folder
         cfg = cfg.model_copy(update={"urdf": str(Path(cfg.urdf).expanduser().resolve())})
     robot = load_robot(cfg.robot, urdf=cfg.urdf, ee_frame=cfg.ee_frame)
+    if from_scenario:  # the scenario's path follows the robot; one the user named is theirs
+        cfg = cfg.model_copy(update={"trajectory": scenario_trajectory(scenario, cfg.trajectory, robot.name,
+                                                                        cfg.controller.parameters)})
     words = _Words(source, names, flag_keys, file_keys - flag_keys)
     return _with_given(_fill_defaults(cfg, robot, words), given), robot
+
+
+def scenario_trajectory(scenario: str, trajectory: str, robot: str, parameters: str = "payload+friction") -> str:
+    """The path a scenario that names ``trajectory`` runs on ``robot``: that one when it is meant for
+    the robot, else the robot's own variant (``excite-ur5`` on ur10 is ``excite-ur10``); refused in
+    one line, naming how to design the variant, when there is none."""
+    from darc_cli.trajectories import designed_for, load_trajectory_spec, robot_variant, variant_name
+
+    try:
+        followed = robot_variant(trajectory, robot)
+    except DarcError:  # the scenario's trajectory itself is broken: reported where it is loaded
+        return trajectory
+    if followed is not None:
+        return followed
+    spec = load_trajectory_spec(trajectory)
+    own = designed_for(spec)
+    made_for = f", designed for {own}," if own is not None else ", not meant for it,"
+    name = Path(variant_name(trajectory, spec, robot)).stem
+    raise DarcError(
+        f"scenario '{scenario}' runs trajectory '{spec.name}'{made_for} and {robot} has no variant '{name}'",
+        f"design one with `darc trajectories design -r {robot} -p {parameters} -o {name}.toml` "
+        f"and run with -t {name}.toml")
 
 
 class _Words:
@@ -444,6 +471,10 @@ def _rebase(data: dict[str, Any], flags: dict[str, Any], given: set[str],
     try:
         own_trajectory = load_scenario(old["scenario"]).get("trajectory", defaults["trajectory"])
         baseline, _ = resolve_config(None, context | {"trajectory": old["trajectory"]})
+        if "trajectory" in load_scenario(old["scenario"]):  # as it followed the file's robot
+            robot = load_robot(baseline.robot, urdf=baseline.urdf, ee_frame=baseline.ee_frame)
+            own_trajectory = scenario_trajectory(old["scenario"], own_trajectory, robot.name,
+                                                 baseline.controller.parameters)
     except DarcError:  # the file's own robot, scenario or trajectory is gone: nothing to tell apart
         return data, given
     layer = baseline.model_dump(mode="json", exclude_none=True)

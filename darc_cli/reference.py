@@ -64,6 +64,7 @@ from darc_cli.trajectories import (
     check_resolution,
     load_trajectory_spec,
     robot_override,
+    robot_variant,
     unresolved_motion,
 )
 
@@ -184,13 +185,23 @@ def reference_for(
     spec = load_trajectory_spec(trajectory) if spec is None else spec
     override = robot_override(spec, robot.name)
     if override.skip:
+        variant = _variant(trajectory, robot.name)
         raise DarcError(
             f"trajectory '{spec.name}' is not meant for {robot.name}: {override.skip}",
-            "pick another trajectory (see `darc trajectories`)",
+            f"or run {robot.name}'s own variant, -t {variant}" if variant is not None
+            else "pick another trajectory (see `darc trajectories`)",
         )
     s = override.scale if scale is None else scale
     p0, R0 = TaskSpaceModel(robot).pose(robot.q_home)
     return build_trajectory(spec, p0, R0, scale=s), s
+
+
+def _variant(trajectory: str, robot: str) -> str | None:
+    """The robot's own variant of a path not meant for it, if one exists (never an error of its own)."""
+    try:
+        return robot_variant(trajectory, robot)
+    except DarcError:
+        return None
 
 
 def _key(robot: Robot, trajectory: str, spec: TrajectorySpec, scale: float, rate: float, steps: int,

@@ -84,12 +84,16 @@ __all__ = [
     "WaypointsSpec",
     "build_trajectory",
     "check_resolution",
+    "designed_for",
     "load_trajectory_spec",
+    "meant_for",
     "robot_override",
+    "robot_variant",
     "shipped_trajectories",
     "trajectories_dir",
     "unresolved_motion",
     "validate_trajectory_spec",
+    "variant_name",
 ]
 
 MIN_WAYPOINT_SPACING = 1e-3
@@ -1290,6 +1294,46 @@ def build_trajectory(spec: TrajectorySpec, p0: np.ndarray, R0: np.ndarray, scale
 def robot_override(spec: TrajectorySpec, robot: str) -> RobotOverride:
     """The spec's ``[robots.<robot>]`` table, or the default (scale 1, not skipped)."""
     return spec.robots.get(robot, RobotOverride())
+
+
+def designed_for(spec: TrajectorySpec) -> str | None:
+    """The one robot a path was designed for (a ``fourier`` spec's joint path is that robot's), else None."""
+    robot = getattr(spec, "robot", None)
+    return robot if isinstance(robot, str) else None
+
+
+def meant_for(spec: TrajectorySpec, robot: str) -> bool:
+    """Whether the spec may run on ``robot``: not skipped for it, and designed for it if designed for one."""
+    return robot_override(spec, robot).skip is None and designed_for(spec) in (None, robot)
+
+
+def variant_name(name_or_path: str, spec: TrajectorySpec, robot: str) -> str:
+    """The name ``robot``'s own variant of a robot-specific path has by convention: the spec's robot
+    suffix swapped for ``robot`` (``excite-ur5`` → ``excite-ur10``), else ``-<robot>`` appended; a
+    path keeps its folder and suffix."""
+    base = spec.name
+    own = designed_for(spec)
+    if own is not None and base.endswith(f"-{own}"):
+        base = base[: -len(own) - 1]
+    name = f"{base}-{robot}"
+    text = str(name_or_path)
+    if text.endswith((".toml", ".csv")) or "/" in text or "\\" in text:
+        return str(Path(text).with_name(f"{name}.toml"))
+    return name
+
+
+def robot_variant(name_or_path: str, robot: str) -> str | None:
+    """``name_or_path`` when the path is meant for ``robot``; else ``robot``'s own variant
+    (:func:`variant_name`) when it exists and is meant for it; else None."""
+    spec = load_trajectory_spec(name_or_path)
+    if meant_for(spec, robot):
+        return name_or_path
+    candidate = variant_name(name_or_path, spec, robot)
+    try:
+        other = load_trajectory_spec(candidate)
+    except DarcError:  # no such file (or a broken one): no variant
+        return None
+    return candidate if meant_for(other, robot) else None
 
 
 # --------------------------------------------------------------------------
