@@ -277,6 +277,7 @@ def load_scenario(name_or_path: str) -> dict[str, Any]:
                 f"unknown scenario '{name_or_path}'", f"choose one of: {', '.join(shipped_scenarios())}"
             )
     data = read_toml(path, "scenario")
+    check_not_other_kind(data, str(path), "scenario")
     data.pop("description", None)
     if "darc" in data:
         raise DarcError(f"{path}: a scenario has no darc table (darc writes one into the configs it resolves)",
@@ -302,6 +303,70 @@ def _validate(data: dict[str, Any], source: str, fix: str = "fix the value",
         return RunConfig.model_validate(data)
     except ValidationError as err:
         raise DarcError(pydantic_error_line(source, err, flags), fix) from None
+
+
+#: how a run names each other kind of file: the key of a config dict, the flag of `darc simulate`
+_OTHER_KINDS = {"scenario": "--scenario", "robot": "--robot", "trajectory": "--trajectory"}
+
+
+def _kind_of(data: dict[str, Any]) -> str | None:
+    """Which other kind of darc file ``data`` reads as, when its top-level keys are not a config's:
+    a scenario (a config plus its ``description``), a trajectory spec (``kind``), a robot TOML."""
+    from darc_cli.robot import RobotSpec
+
+    unknown = set(data) - set(RunConfig.model_fields)
+    if not unknown:
+        return None
+    if unknown == {"description"}:
+        return "scenario"
+    if "kind" in unknown:
+        return "trajectory"
+    if unknown <= set(RobotSpec.model_fields):
+        return "robot"
+    return None
+
+
+def _call(kind: str, what: str | None = None) -> str:
+    """The call (and the flag) that name the file or name ``what`` (``None``: its path) as a ``kind``."""
+    import json
+    import shlex
+
+    value, arg = ("PATH", "PATH") if what is None else (json.dumps(what), shlex.quote(what))
+    return f'prepare({{"{kind}": {value}}}) (in the CLI: {_OTHER_KINDS[kind]} {arg})'
+
+
+def check_config_file(path: Path) -> None:
+    """A scenario, robot or trajectory file (or a shipped name) given where a run config is expected:
+    one line naming the call that takes it."""
+    text = str(path)
+    if path.suffix == ".csv":
+        raise DarcError(f"{text} is a waypoints CSV (a trajectory), not a run config", f"name it as the trajectory: "
+                        f"{_call('trajectory', text)}")
+    if path.suffix != ".toml" and not path.exists():
+        from darc_cli.robot import shipped_robot_names
+        from darc_cli.trajectories import trajectories_dir
+
+        shipped = {"scenario": shipped_scenarios(), "robot": shipped_robot_names(),
+                   "trajectory": sorted(p.stem for p in trajectories_dir().glob("*.toml"))}
+        for kind, names in shipped.items():
+            if text in names:
+                raise DarcError(f"'{text}' is a shipped {kind} name, not a run config file",
+                                f"name it as the {kind}: {_call(kind, text)}")
+
+
+def check_not_other_kind(data: dict[str, Any], source: str, role: str = "run config") -> None:
+    """``data`` (a file's or a dict's) is not a scenario, robot or trajectory file given as a ``role``."""
+    kind = _kind_of(data)
+    if kind is None or (role == "scenario" and kind == "scenario"):
+        return
+    keys = ", ".join(sorted(set(data) - set(RunConfig.model_fields))[:3])
+    if source == "config":  # a dict handed to prepare / simulate / resolve_config
+        fix = f"a config dict holds run settings; name the {kind} file instead: {_call(kind)}"
+        if kind == "scenario":
+            fix += ", or drop 'description' to use its settings as overrides"
+        raise DarcError(f"the config dict has the keys of a {kind} file ({keys}), not of a {role}", fix)
+    raise DarcError(f"{source} is a {kind} file ({keys}), not a {role}",
+                    f"name it as the {kind}: {_call(kind, source)}")
 
 
 #: keys that name something to load; an empty one is a missing name, not a name
@@ -368,11 +433,15 @@ def resolve_config(
     if file is not None:
         if not str(file).strip():
             raise DarcError("empty config path (--config '')", "give the path of a config TOML")
+        check_config_file(Path(file))
         data = read_toml(Path(file), "config")
         source = str(file)
+        check_not_other_kind(data, source)
         _validate(data, source)
     elif "darc" in flags:  # a resolved config handed back whole (a RunConfig): its provenance holds
         data, flags = flags, {}
+    if not names:  # a dict from Python (the CLI's flags are always config keys)
+        check_not_other_kind(flags, "config")
     _validate(flags, "config", flags=names)  # on their own, so an error names the flag
     darc_wrote = "darc" in data
     file_keys, flag_keys = _leaves(data), _leaves(flags)

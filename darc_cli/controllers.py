@@ -15,6 +15,10 @@ sees the plant. The interface is two calls:
 
 ``reset()`` restores the initial state (``θ̂(0)``).
 
+Every controller has the same θ̂ accessors: ``theta_hat`` (the estimate the next step uses),
+``theta0`` (its start), ``theta_min`` / ``theta_max`` (its bounds), ``theta_names`` (=
+``parameter_names``) and ``adapting``; a controller that estimates nothing has them empty, shape (0,).
+
 All task-space controllers compute ``e``, ``ė``, ``s`` of Eqs. 2–3 from the
 measured state the same way (:meth:`_TaskSpace._errors`).
 """
@@ -134,9 +138,14 @@ class Controller:
         self._k0 = self._n = self._i = 0  # the block held: steps [_k0, _k0 + _n); _i the row of the last step
         self.K = np.array(config.K)
         self.Lambda = np.array(config.Lambda)
-        #: the estimated parameters θ̂ and their bounds (none unless the controller has a θ̂)
+        #: the estimated parameters θ̂, their start, bounds and names: the same on every controller,
+        #: empty (shape (0,)) on one that estimates nothing (PD, computed torque)
         self.parameter_names: tuple[str, ...] = ()
         self.theta_min = self.theta_max = np.zeros(0)
+        self.theta0 = np.zeros(0)
+        self.theta_hat = np.zeros(0)
+        #: whether θ̂ moves during a run (DARC with Γ ≠ 0; ``nonlinear`` holds it at θ0)
+        self.adapting = False
         self._held: tuple[int, np.ndarray] | None = None  # (sample, τ) held by __call__ over its period
         # The same kinematics compiled (FK, J, pose error, J̇q̇ in one call each, darc_cli/native.py);
         # the Python below is the reference it is tested against.
@@ -145,6 +154,11 @@ class Controller:
         self._J = np.zeros((6, self.model.nv))
         self._bound: ControlOutput | None = None  # the outputs the compiled kinematics write into
         self._use(self.reference.block_at(0))
+
+    @property
+    def theta_names(self) -> tuple[str, ...]:
+        """The names of θ̂'s entries (:attr:`parameter_names`), ``()`` when nothing is estimated."""
+        return self.parameter_names
 
     @property
     def desired(self) -> DesiredTrajectory:

@@ -29,6 +29,7 @@ from darc_cli.loop import Trace, run_loop
 from darc_cli.metrics import Metrics, compute_metrics
 from darc_cli.metrics_online import MetricsAccumulator
 from darc_cli.plants import Plant, build_plant, true_parameters
+from darc_cli.plants.host import HostTruth, host_truth
 from darc_cli.plants.truth import Sensing
 from darc_cli.reference import (
     WHOLE_MAX_BYTES,
@@ -126,9 +127,12 @@ class Prepared:
     """Every stage built and checked, ready to run, any number of times: :func:`simulate` starts
     each run with :meth:`reset`, so a second run gives the same bits as the first.
 
-    The truth a run starts from is public: :attr:`q0`, :attr:`v0` (the plant's initial state),
-    :attr:`wrench` (the EE wrench ``d`` per control step), :attr:`sensing` (the sensor model),
-    :attr:`tau_max` and :attr:`saturation` (the actuator limits).
+    The truth a run starts from is public: :attr:`truth` gives every number a host plant needs
+    (payload in stated frames and orders, friction, armature, the EE wrench's sign and point,
+    sensing, actuators and delays), whatever the controller adapts (docs/plants.md, "The truth a
+    host plant needs"); :attr:`q0`, :attr:`v0` (the plant's initial state), :attr:`wrench` (the EE
+    wrench ``d`` per control step), :attr:`sensing` (the sensor model), :attr:`tau_max` and
+    :attr:`saturation` (the actuator limits) are parts of it kept for their users.
 
     Per-step inputs are read by window, :meth:`inputs` (issue 15): a reference of up to
     :data:`~darc_cli.reference.WHOLE_MAX_BYTES` is held whole, a larger one streams block by block
@@ -148,6 +152,14 @@ class Prepared:
     def desired(self) -> DesiredTrajectory:
         """The whole reference, materialized on first access."""
         return self.reference.whole()
+
+    @property
+    def truth(self) -> HostTruth:
+        """Every number of the truth plant, as plain data (:class:`~darc_cli.plants.host.HostTruth`)."""
+        got = self.__dict__.get("_host_truth")
+        if got is None:
+            got = self.__dict__["_host_truth"] = host_truth(self.robot, self.config, self.plant)
+        return got  # type: ignore[no-any-return]
 
     @property
     def theta_true(self) -> np.ndarray:

@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from darc_cli.cli import app
 from darc_cli.plants.truth import true_parameters
 from darc_cli.recorders.mcap import read_mcap
-from darc_cli.simulation import prepare
+from darc_cli.simulation import prepare, simulate
 
 runner = CliRunner()
 
@@ -123,3 +123,61 @@ def test_closed_loop_benchmark_reports_the_mujoco_plant_rows() -> None:
     for name in ("mujoco (frictionloss)", "mujoco (tanh)"):
         row = re.search(rf"^{re.escape(name)}\s+([\d.]+)\s+([\d.]+)$", done.stdout, re.MULTILINE)
         assert row and float(row[1]) > 0 and float(row[2]) > 0, done.stdout
+
+
+def _host_mujoco(robot: object, truth: object) -> tuple[object, object, int]:
+    """A MuJoCo plant of the test's own, built from the robot's URDF and ``prep.truth`` alone."""
+    import mujoco
+
+    from darc_cli.plants.mujoco import mujoco_spec
+
+    spec = mujoco_spec(robot)  # the URDF as MuJoCo reads it: geometry only, no truth
+    for joint in spec.joints:
+        joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+    pay = truth.payload
+    spec.body(pay.ee_frame).add_body(name="host_payload", pos=[0.0, 0.0, 0.0], ipos=list(pay.com),
+                                     mass=pay.mass, fullinertia=list(pay.inertia), explicitinertial=True)
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
+    spec.option.timestep = truth.dt / truth.substeps
+    spec.option.gravity = truth.gravity
+    spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    m = spec.compile()
+    m.dof_armature[:] = truth.armature
+    m.dof_damping[:] = truth.friction.viscous
+    m.dof_frictionloss[:] = truth.friction.coulomb
+    return m, mujoco.MjData(m), m.body(pay.ee_frame).id
+
+
+@pytest.mark.parametrize("kind", ["pd", "darc"])
+def test_a_host_mujoco_plant_built_from_the_public_truth_drives_the_controller_like_darc(kind: str) -> None:
+    """A MuJoCo plant built from prep.truth only (payload, armature, friction, −d at the EE, encoder,
+    noise, limits), stepping prep.controller(t, q, v), tracks darc's own run to 1e-13 rad, PD included."""
+    import mujoco
+
+    prep = prepare({"robot": "ur5", "scenario": "payload+disturbance", "duration": 0.5,
+                    "controller": {"kind": kind}, "plant": {"engine": "mujoco"}})
+    truth, ctrl = prep.truth, prep.controller
+    assert truth.friction.coulomb_law == "frictionloss" and truth.actuators.delay_steps == 0
+    assert not truth.elasticity and np.all(truth.link_scale == 1.0) and truth.sensing.velocity_cutoff == 0
+    assert truth.payload.mass > 0 and truth.payload.pick_time is None
+    m, d, ee = _host_mujoco(prep.robot, truth)
+    res, lim = truth.sensing.encoder_resolution, truth.actuators.tau_max
+    wrench, noise = truth.wrench.rows(0, truth.steps), truth.sensing.noise_rows(0, truth.steps)
+    q, v = truth.q0.copy(), truth.v0.copy()
+    qs = []
+    for k in range(truth.steps):
+        qs.append(q)  # the trace's q[k]: the state step k starts from
+        tau = ctrl(k * truth.dt, np.round(q / res) * res, v + noise[k])
+        if truth.actuators.saturation:
+            tau = np.clip(tau, -lim, lim)
+        d.xfrc_applied[ee] = -wrench[k]  # d is the robot's wrench on the world: the arm feels −d
+        d.qpos[:], d.qvel[:], d.qfrc_applied[:] = q, v, tau
+        for _ in range(truth.substeps):
+            mujoco.mj_step(m, d)
+        q, v = d.qpos.copy(), d.qvel.copy()
+    host_theta = ctrl.theta_hat.copy()
+    darc = simulate(prep)
+    np.testing.assert_allclose(np.array(qs), darc.trace.q, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(host_theta, ctrl.theta_hat, rtol=1e-9, atol=1e-12)  # θ̂ after the last step, both
+    assert host_theta.shape == ((22,) if kind == "darc" else (0,))
+    assert ctrl.theta_hat.shape == ctrl.theta_min.shape == ctrl.theta_max.shape == (len(ctrl.theta_names),)
