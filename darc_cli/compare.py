@@ -23,7 +23,6 @@ N·m·s/rad, N·m). Parameter errors are compared relative to each parameter
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -33,6 +32,7 @@ import numpy as np
 from darc_cli.errors import DarcError
 from darc_cli.export import column_names
 from darc_cli.recorders.rundata import RunData
+from darc_cli.textfiles import parse_toml
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -176,7 +176,7 @@ def config_diff(configs: list[str], recording: list[dict[str, Any]] | None = Non
     ``recording`` adds how each run was recorded (``record.decimate``): not part of the
     simulation's config, but it changes the recorded signals.
     """
-    flats = [_flatten(tomllib.loads(text)) for text in configs]
+    flats = [_flatten(parse_toml(text, "a run's config")) for text in configs]
     for flat, extra in zip(flats, recording or [{}] * len(flats), strict=True):
         flat |= {f"record.{k}": v for k, v in extra.items()}
     keys = sorted(set().union(*flats))

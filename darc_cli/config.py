@@ -18,8 +18,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from darc_cli.errors import DarcError
-from darc_cli.robot import Bool, Int, Num, Robot, Str, load_robot, pydantic_error_line, read_toml
+from darc_cli.robot import Bool, Int, Num, Robot, Str, load_robot, pydantic_error_line
 from darc_cli.taskspace import ParameterSet
+from darc_cli.textfiles import check_depth, read_toml
 
 __all__ = [
     "CONTROLLERS",
@@ -297,6 +298,7 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 def _validate(data: dict[str, Any], source: str, fix: str = "fix the value",
               flags: dict[str, str] | None = None) -> RunConfig:
+    check_depth(data, source)  # a dict handed to the library is walked recursively below
     _check_names(data, source, flags or {})
     try:
         return RunConfig.model_validate(data)

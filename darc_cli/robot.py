@@ -13,7 +13,6 @@ import os
 import re
 import sys
 import tempfile
-import tomllib
 from dataclasses import dataclass
 from functools import cache
 from importlib import metadata
@@ -25,6 +24,7 @@ import pinocchio as pin
 from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, field_validator, model_validator
 
 from darc_cli.errors import DarcError
+from darc_cli.textfiles import read_toml
 
 if TYPE_CHECKING:  # taskspace imports this module
     from darc_cli.taskspace import TaskSpaceModel
@@ -277,27 +277,6 @@ def pydantic_error_line(source: str, err: ValidationError, flags: dict[str, str]
     if named:
         return f"{flags[named[0]]}{where[len(named[0]):]} {what}{more}"  # type: ignore[index]
     return f"{source}: key '{where}' {what}{more}" if where else f"{source}: {what}{more}"
-
-
-def read_toml(path: Path, what: str) -> dict:
-    """Parse a TOML file (UTF-8, a leading BOM allowed) or raise a one-line :class:`DarcError`."""
-    if path.is_dir():
-        raise DarcError(f"{what} file {path} is a directory", "give the path of a .toml file")
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise DarcError(f"{what} file {path} does not exist", "check the path") from None
-    except OSError as err:
-        raise DarcError(f"{what} file {path} cannot be read ({err.strerror or err})", "check the path") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as err:
-        raise DarcError(f"{what} file {path} is not UTF-8 text (byte 0x{raw[err.start]:02x} at offset {err.start})",
-                        "save it as UTF-8") from None
-    try:  # tomllib refuses the byte-order mark some editors write first; it carries nothing in UTF-8
-        return tomllib.loads(text.removeprefix("\ufeff"))
-    except tomllib.TOMLDecodeError as err:
-        raise DarcError(f"{path} is not valid TOML ({err})", "fix the syntax") from None
 
 
 def shipped_robot_names() -> list[str]:

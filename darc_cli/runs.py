@@ -46,6 +46,7 @@ from darc_cli.recorders import Recorder, RunContext
 from darc_cli.recorders.rundata import as_os_error, proc_stat, set_hurry
 from darc_cli.simulation import WINDOW, Prepared, SimulationResult, simulate
 from darc_cli.stops import STOP_SIGNALS, ignored, stop_exception, stopped_how
+from darc_cli.textfiles import parse_json
 
 __all__ = ["RunRecord", "check_disk_space", "estimate_folder_bytes", "find_run", "list_runs", "logs_dir",
            "read_summary", "record_run", "run_state", "summary_problem", "versions"]
@@ -634,10 +635,7 @@ def read_summary(path: Path) -> dict[str, Any]:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as err:
         raise DarcError(f"{path} is not UTF-8 text (byte {err.start})", fix) from None
-    try:
-        data = json.loads(text)
-    except ValueError as err:  # JSONDecodeError: cut short, or not JSON at all
-        raise DarcError(f"{path} is not valid JSON ({err})", fix) from None
+    data = parse_json(text, str(path), fix)
     problem = summary_problem(data)
     if problem is not None:
         raise DarcError(f"{path} is not a darc run summary: {problem}", fix)

@@ -38,7 +38,6 @@ from __future__ import annotations
 import csv
 import itertools
 import math
-import tomllib
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -60,6 +59,7 @@ from pydantic import (
 )
 
 from darc_cli.errors import DarcError
+from darc_cli.textfiles import check_depth, parse_toml
 from darc_cli.trajectories_fourier import FourierSpec, FourierTrajectory, build_fourier
 
 __all__ = [
@@ -1518,6 +1518,7 @@ def _describe(error: Mapping[str, Any], kind: Any) -> str:
 
 def validate_trajectory_spec(data: Mapping[str, Any], source: str = "trajectory spec") -> TrajectorySpec:
     """Validate a spec table; any problem becomes a one-line DarcError naming ``source``."""
+    check_depth(data, source)  # pydantic and the messages below walk it recursively
     try:
         return _SPEC_ADAPTER.validate_python(dict(data))
     except ValidationError as err:
@@ -1577,10 +1578,8 @@ def load_trajectory_spec(name_or_path: str | Path) -> TrajectorySpec:
             "file": str(path.resolve()),
         }
         return validate_trajectory_spec(data, source)
-    try:
-        data = tomllib.loads(_read_text(path, "trajectory spec", "check the path"))
-    except tomllib.TOMLDecodeError as err:
-        raise DarcError(f"{source}: invalid TOML ({err})", "fix the syntax") from None
+    data = parse_toml(_read_text(path, "trajectory spec", "check the path"), source,
+                      invalid="{source}: invalid TOML ({err})")
     data.setdefault("name", path.stem)
     if isinstance(data.get("file"), str) and "\0" in data["file"]:
         raise DarcError(f"{source}: field 'file' contains a NUL character ({data['file']!r})", "fix the spec")

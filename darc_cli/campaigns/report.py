@@ -362,5 +362,5 @@ def _esc(text: Any) -> str:
 def _load_json(path: Path) -> dict[str, Any]:
     try:
         return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+    except (OSError, ValueError, RecursionError):  # unreadable, not JSON, or nested past Python's stack
         return {}

@@ -23,7 +23,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from darc_cli.config import RunConfig
 from darc_cli.errors import DarcError
-from darc_cli.robot import pydantic_error_line, read_toml
+from darc_cli.robot import pydantic_error_line
+from darc_cli.textfiles import check_depth, read_toml
 
 __all__ = ["CampaignSpec", "Distribution", "MonteCarlo", "check_dotted", "load_spec", "parse_spec"]
 
@@ -206,6 +207,7 @@ def _check_nested(data: dict[str, Any], where: str, model: type[BaseModel] = Run
 
 def parse_spec(data: dict[str, Any], source: str = "campaign", root: Path | None = None) -> CampaignSpec:
     """Validate a spec dict (a parsed campaign TOML); ``root`` resolves a relative ``base``."""
+    check_depth(data, source)  # a dict handed to the library is walked recursively below
     data = dict(data)
     config = {k: data.pop(k) for k in list(data) if k not in CAMPAIGN_KEYS}
     _check_nested(config, source)

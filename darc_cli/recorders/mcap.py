@@ -1255,7 +1255,7 @@ def read_mcap(path: str | Path, *, salvage: bool = False) -> RunData:
 def _json(meta: dict[str, str], key: str, default: str, what: str) -> Any:
     try:
         return json.loads(meta.get(key, default))
-    except ValueError:
+    except (ValueError, RecursionError):
         raise DamagedError(f"its {what} {key!r} is not valid JSON") from None
 
 

@@ -18,12 +18,13 @@ import os
 import re
 import struct
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from darc_cli.textfiles import parse_toml
 
 if TYPE_CHECKING:  # the writer processes import this module without the simulation stack
     from darc_cli.loop import Trace
@@ -162,7 +163,7 @@ class RunData:
     @property
     def config(self) -> dict[str, Any]:
         """The resolved config as a dict (``config.toml`` of the run)."""
-        return tomllib.loads(self.config_toml) if self.config_toml else {}
+        return parse_toml(self.config_toml, f"the config of run {self.run_id!r}") if self.config_toml else {}
 
     @property
     def completed(self) -> bool:
