@@ -18,6 +18,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from darc_cli.errors import DarcError
+from darc_cli.limits import check_memory
 from darc_cli.robot import Bool, Int, Num, Robot, Str, load_robot, pydantic_error_line
 from darc_cli.taskspace import ParameterSet
 from darc_cli.textfiles import check_depth, read_toml
@@ -528,7 +529,7 @@ def _fill_defaults(cfg: RunConfig, robot: Robot, words: _Words | None = None) ->
         traj = build_trajectory(load_trajectory_spec(cfg.trajectory), np.zeros(3), np.eye(3))
         duration = float(traj.duration)
     _check_rate(cfg.rate, plant.substeps, duration, said)
-    plant = _check_unmodelled(cfg, plant, spec, said)
+    plant = _check_unmodelled(cfg, plant, spec, said, duration)
     # what a run holds whole is checked where it is held: simulate(keep_trace=True), the reference (issue 15)
     load_trajectory_spec(cfg.trajectory)  # unknown/malformed specs fail here, before anything runs
     out = cfg.model_copy(update={"controller": ctrl, "plant": plant, "duration": duration})
@@ -617,10 +618,22 @@ def _check_rate(rate: float, substeps: int, duration: float, said: _Words) -> No
         raise DarcError(f"{said.value('duration', duration)} s is less than two control periods", "run longer")
 
 
-def _check_unmodelled(cfg: RunConfig, plant: PlantConfig, spec: Any, said: _Words) -> PlantConfig:
+#: bytes the actuator chain holds per control period of actuation delay (one 6-vector in a queue, measured)
+DELAY_BYTES_PER_PERIOD = 176
+
+
+def _check_unmodelled(cfg: RunConfig, plant: PlantConfig, spec: Any, said: _Words, duration: float) -> PlantConfig:
     """The unmodelled-dynamics settings that depend on the rate or the robot (DESIGN.md §9);
     fills the joint elasticity from the robot TOML when the config leaves it unset."""
     periods = plant.actuation_delay * cfg.rate
+    check_memory(periods * DELAY_BYTES_PER_PERIOD,
+                 f"{said.value('plant.actuation_delay', plant.actuation_delay)} s is a queue of {periods:.3g} torque "
+                 f"commands at {cfg.rate:g} Hz, which",
+                 "shorten the delay (an actuation delay is a few control periods, milliseconds)")
+    if plant.actuation_delay >= duration:  # its queue would be as long as the run, and no command would arrive
+        raise DarcError(f"{said.value('plant.actuation_delay', plant.actuation_delay)} s is not shorter than the "
+                        f"{duration:g} s run: no command would reach the plant",
+                        "shorten the delay (an actuation delay is a few control periods, milliseconds)")
     if abs(periods - round(periods)) > 1e-6:
         raise DarcError(f"{said.value('plant.actuation_delay', plant.actuation_delay)} s is {periods:.4g} control "
                         f"periods of {cfg.dt * 1e3:g} ms, not a whole number",

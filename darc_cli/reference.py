@@ -48,6 +48,7 @@ import pinocchio as pin
 from darc_cli import __version__
 from darc_cli.errors import DarcError
 from darc_cli.identification import Identifiability, identifiability
+from darc_cli.limits import machine_memory
 from darc_cli.robot import Robot
 from darc_cli.taskspace import (
     LWA,
@@ -333,10 +334,7 @@ def reference_samples(duration: float, rate: float, n_theta: int, *, check_memor
 
 def _memory() -> int | None:
     """Physical memory in bytes, None where the system does not say."""
-    try:
-        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return None
+    return machine_memory()
 
 
 def _frozen(desired: DesiredTrajectory) -> DesiredTrajectory:

@@ -38,10 +38,11 @@ from __future__ import annotations
 import csv
 import itertools
 import math
+import re
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from functools import partial
+from functools import lru_cache, partial
 from pathlib import Path
 from typing import Annotated, Any, Literal, NamedTuple
 
@@ -116,6 +117,12 @@ MAX_TIME = 1e6
 
 MAX_COUNT = 1e6
 """Most turns or laps a spec may ask for."""
+
+MAX_WAYPOINTS = 1_000_000
+"""Most waypoints a spec or CSV may give (a CSV of that many rows reads in a few seconds)."""
+
+MAX_CSV_BYTES = 128 * 2**20
+"""Largest waypoints CSV read (≈ 128 bytes per waypoint at MAX_WAYPOINTS; refused before reading)."""
 
 MAX_SCALE = 1e3
 """Largest per-robot scale."""
@@ -744,7 +751,7 @@ class WaypointsSpec(_SpecBase):
     kind: Literal["waypoints"] = "waypoints"
     file: str | None = None
     """CSV with columns t,x,y,z,qx,qy,qz,qw (see CSV_COLUMNS)."""
-    points: list[Waypoint] | None = None
+    points: Annotated[list[Waypoint], Field(max_length=MAX_WAYPOINTS)] | None = None
 
     @model_validator(mode="after")
     def _check_table(self) -> WaypointsSpec:
@@ -845,15 +852,23 @@ def _check_waypoints(t: np.ndarray, pos: np.ndarray, quat: np.ndarray, label: Ca
             label(0),
             f"time {t[0]:g} s must be 0 (home) or at least {MIN_WAYPOINT_SPACING * 1e3:g} ms after the start at home",
         )
-    rotvec = _quat_to_rotvec(np.vstack([[0.0, 0.0, 0.0, 1.0], quat]))
-    for i in range(len(t)):
-        angle = _turn_angle(pin.exp3(rotvec[i]), pin.exp3(rotvec[i + 1]))
-        if angle > _MAX_TURN:
-            raise _SpecValueError(
-                label(i),
-                f"turns {math.degrees(angle):.1f} deg from the previous waypoint; "
-                "must be < 179 deg (add a waypoint in between)",
-            )
+    turns = _turn_angles(np.vstack([[0.0, 0.0, 0.0, 1.0], quat]))
+    wide = np.flatnonzero(turns > _MAX_TURN)
+    if wide.size:
+        i = int(wide[0])
+        raise _SpecValueError(
+            label(i),
+            f"turns {math.degrees(turns[i]):.1f} deg from the previous waypoint; "
+            "must be < 179 deg (add a waypoint in between)",
+        )
+
+
+def _turn_angles(quat: np.ndarray) -> np.ndarray:
+    """Angle (rad) of the rotation between each pair of consecutive unit quaternions, all at once
+    (a waypoint table may have a million rows): 2 atan2(‖q_i × q_i+1‖, |q_i · q_i+1|)."""
+    q = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+    dot = np.abs(np.einsum("ij,ij->i", q[:-1], q[1:]))
+    return 2.0 * np.arctan2(np.sqrt(np.maximum(0.0, 1.0 - dot**2)), dot)
 
 
 def _read_text(path: Path, what: str, fix: str) -> str:
@@ -881,8 +896,25 @@ def _read_waypoint_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
 
     A header row names the columns (any order, see CSV_COLUMNS); blank lines and
     lines starting with '#' are skipped; Windows line endings and a UTF-8
-    byte-order mark are accepted.
+    byte-order mark are accepted. A file is read once per version (its size and
+    modification time): a spec's checks and its path share the read.
     """
+    try:
+        stat = path.stat()
+        version: tuple[int, int] | None = (stat.st_size, stat.st_mtime_ns)
+    except OSError:
+        version = None  # _read_text names the problem
+    if version is not None and version[0] > MAX_CSV_BYTES:
+        raise DarcError(f"{_display(path)}: the waypoints file is {version[0] / 2**20:,.0f} MB, more than "
+                        f"{MAX_CSV_BYTES / 2**20:,.0f} MB ({MAX_WAYPOINTS:,} waypoints)",
+                        "thin the waypoints (a spline between fewer of them is as smooth)")
+    t, pos, quat, lines = _read_waypoint_csv_cached(path.resolve(), version)
+    return t.copy(), pos.copy(), quat.copy(), list(lines)
+
+
+@lru_cache(maxsize=4)
+def _read_waypoint_csv_cached(path: Path, version: tuple[int, int] | None
+                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, ...]]:
     fix = "fix the CSV"
     text = _read_text(path, "waypoints file", "fix 'file' (relative paths are relative to the spec's folder)")
     lines = [
@@ -903,31 +935,66 @@ def _read_waypoint_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
         )
     if len(lines) == 1:
         raise DarcError(f"{_display(path)}: has a header but no waypoints", "add one row per waypoint")
-    rows = []
-    for n, line in lines[1:]:
-        cells = next(csv.reader([line]))
-        if len(cells) != len(header):
-            raise DarcError(f"{_display(path)}: line {n} has {len(cells)} values, expected {len(header)}", fix)
-        values = []
-        for column, cell in zip(header, cells, strict=True):
-            try:
-                values.append(float(cell))
-            except ValueError:
-                raise DarcError(
-                    f"{_display(path)}: line {n} has a non-numeric value {cell.strip()!r} in column '{column}'", fix
-                ) from None
-        bad = [h for h, v in zip(header, values, strict=True) if not math.isfinite(v)]
-        if bad:
-            raise DarcError(f"{_display(path)}: line {n} column '{bad[0]}' is not a finite number", fix)
-        rows.append([values[header.index(c)] for c in CSV_COLUMNS])
-    table = np.array(rows, dtype=float).reshape(-1, len(CSV_COLUMNS))
+    if len(lines) - 1 > MAX_WAYPOINTS:
+        raise DarcError(f"{_display(path)}: has {len(lines) - 1:,} waypoints, more than {MAX_WAYPOINTS:,}",
+                        "thin the waypoints (a spline between fewer of them is as smooth)")
+    data = lines[1:]
+    table = _parse_rows(path, header, data)
+    table = table[:, [header.index(c) for c in CSV_COLUMNS]]
     t, pos, quat = table[:, 0], table[:, 1:4], table[:, 4:8]
-    data_lines = [n for n, _ in lines[1:]]
+    data_lines = tuple(n for n, _ in data)
     try:
         _check_waypoints(t, pos, quat, label=lambda i: f"line {data_lines[i]}")
     except _SpecValueError as err:
         raise DarcError(f"{_display(path)}: {err.field} {err}", fix) from None
+    for array in (t, pos, quat):
+        array.flags.writeable = False  # shared by the cache: callers get copies
     return t, pos, quat, data_lines
+
+
+def _parse_rows(path: Path, header: list[str], data: list[tuple[int, str]]) -> np.ndarray:
+    """The numbers of the data rows (in the header's column order), parsed by NumPy in one pass; a row
+    NumPy refuses is parsed again on its own, by :func:`_parse_row`, to name its line and problem."""
+    import io
+
+    try:
+        table = np.loadtxt(io.StringIO("\n".join(line for _, line in data)), delimiter=",", comments=None,
+                           quotechar='"', dtype=float, ndmin=2)
+    except ValueError as err:
+        found = re.search(r"at row (\d+)", str(err))
+        first = int(found.group(1)) if found and int(found.group(1)) < len(data) else 0
+        for n, line in itertools.chain(data[first:first + 1], data):  # the row NumPy names, else every row
+            _parse_row(path, header, n, line)
+        raise DarcError(f"{_display(path)}: is not a table of numbers ({err})", "fix the CSV") from None
+    if table.shape[1] != len(header):
+        raise DarcError(f"{_display(path)}: line {data[0][0]} has {table.shape[1]} values, expected {len(header)}",
+                        "fix the CSV")
+    finite = np.isfinite(table)
+    if not finite.all():
+        i, j = (int(x) for x in np.argwhere(~finite)[0])
+        raise DarcError(f"{_display(path)}: line {data[i][0]} column '{header[j]}' is not a finite number",
+                        "fix the CSV")
+    return table
+
+
+def _parse_row(path: Path, header: list[str], n: int, line: str) -> list[float]:
+    """One data row's numbers, or a DarcError naming its line and the cell that is wrong."""
+    fix = "fix the CSV"
+    cells = next(csv.reader([line]))
+    if len(cells) != len(header):
+        raise DarcError(f"{_display(path)}: line {n} has {len(cells)} values, expected {len(header)}", fix)
+    values = []
+    for column, cell in zip(header, cells, strict=True):
+        try:
+            values.append(float(cell))
+        except ValueError:
+            raise DarcError(
+                f"{_display(path)}: line {n} has a non-numeric value {cell.strip()!r} in column '{column}'", fix
+            ) from None
+    bad = [h for h, v in zip(header, values, strict=True) if not math.isfinite(v)]
+    if bad:
+        raise DarcError(f"{_display(path)}: line {n} column '{bad[0]}' is not a finite number", fix)
+    return values
 
 
 def _waypoint_table(spec: WaypointsSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

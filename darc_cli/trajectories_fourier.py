@@ -37,6 +37,9 @@ __all__ = ["FourierSpec", "FourierTrajectory", "build_fourier", "fourier_joint_p
 #: "starts at rest": |q̇(0)|, |q̈(0)| below this (rad/s, rad/s²)
 REST_TOLERANCE = 1e-9
 
+#: most harmonics per joint a spec may have (`darc trajectories design` writes at most 20)
+MAX_HARMONICS = 1000
+
 Row = Annotated[list[Annotated[float, Field(strict=False)]], Field(min_length=1)]
 
 
@@ -82,9 +85,18 @@ class FourierSpec(BaseModel):
 
     @model_validator(mode="after")
     def _check_series(self) -> FourierSpec:
+        from darc_cli.trajectories import MAX_COUNT, MAX_TIME
+
         harmonics = {len(row) for row in (*self.a, *self.b)}
         if len(harmonics) != 1:
             raise _value_error("a", "and 'b' must have the same number of harmonics in every row")
+        if max(harmonics) > MAX_HARMONICS:  # each sample evaluates every harmonic: (samples × harmonics) arrays
+            raise _value_error("a", f"has {max(harmonics)} harmonics per row; must be at most {MAX_HARMONICS}")
+        if self.periods > MAX_COUNT:
+            raise _value_error("periods", f"must be at most {MAX_COUNT:g} (got {self.periods})")
+        if self.period * self.periods > MAX_TIME:
+            raise _value_error("periods", f"× period: the path lasts {self.period * self.periods:g} s in total; "
+                               f"must be at most {MAX_TIME:g} s (about 11.6 days)")
         a, b = np.array(self.a, dtype=float), np.array(self.b, dtype=float)
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.all(np.isfinite(self.home))):
             raise _value_error("a", "'b' and 'home' must be finite numbers")

@@ -22,6 +22,7 @@ import numpy as np
 from darc_cli.campaigns.spec import CampaignSpec, Distribution
 from darc_cli.config import RunConfig, dump_toml, resolve_config
 from darc_cli.errors import DarcError
+from darc_cli.limits import check_memory
 
 __all__ = ["MAX_RUNS_WITHOUT_YES", "Run", "check_size", "config_key", "expand", "sample_values"]
 
@@ -29,6 +30,8 @@ __all__ = ["MAX_RUNS_WITHOUT_YES", "Run", "check_size", "config_key", "expand", 
 MAX_RUNS_WITHOUT_YES = 5000
 #: how many grid points the support of each distribution is checked against (every sample is checked anyway)
 _SUPPORT_POINTS = 200
+#: bytes the plan holds per run (its resolved config TOML, ≈ 2.4 kB, and its keys; ≈ 3.9 kB measured, doubled)
+RUN_BYTES = 8192
 
 
 @dataclass(frozen=True)
@@ -58,8 +61,11 @@ def config_key(cfg: RunConfig) -> tuple[str, str]:
 
 
 def check_size(spec: CampaignSpec, yes: bool) -> int:
-    """Refuse a campaign above :data:`MAX_RUNS_WITHOUT_YES` runs unless ``yes`` (before resolving any)."""
+    """Refuse a campaign above :data:`MAX_RUNS_WITHOUT_YES` runs unless ``yes``, and one whose plan would
+    not fit in memory even so (before resolving any)."""
     n = spec.run_count_bound()
+    check_memory(n * RUN_BYTES, f"{spec.source}: the campaign has {n:,} runs; planning them (≈ {RUN_BYTES // 1024} KiB "
+                 "each)", "shrink the grid or samples")
     if n > MAX_RUNS_WITHOUT_YES and not yes:
         raise DarcError(f"{spec.source}: the campaign has {n:,} runs (more than {MAX_RUNS_WITHOUT_YES:,})",
                         "shrink the grid or samples, or pass --yes to run them all")
