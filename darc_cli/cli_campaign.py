@@ -29,6 +29,8 @@ campaign_app = typer.Typer(
 )
 
 F = TypeVar("F", bound=Callable[..., Any])
+#: the exit code of a campaign some of whose runs the environment failed (2 is for bad input)
+ENVIRONMENT_EXIT = 1
 
 
 def _consoles() -> tuple[Console, Console]:
@@ -118,20 +120,34 @@ def run_cmd(
     with Progress(*columns, console=err_console, disable=quiet, transient=True) as bar:
         task = bar.add_task(spec.name, total=None, failed="")
 
-        def progress(done: int, total: int, failed: int) -> None:
-            bar.update(task, completed=done, total=total, failed=f"[red]{failed} failed[/]" if failed else "")
+        def progress(done: int, total: int, failed: int, env: int) -> None:
+            parts = ([f"[red]{failed} failed[/]"] if failed else []) + ([f"[red]{env} not run[/]"] if env else [])
+            bar.update(task, completed=done, total=total, failed=" ".join(parts))
 
         try:
             result = run_campaign(spec, workers=n_workers, backend=backend, address=address, resume=resume, out=out,
                                   record=record, yes=yes, command=command, on_progress=progress)
         except KeyboardInterrupt:
-            err_console.print(f"interrupted: the finished runs are kept; `darc campaign run {shlex.quote(file)} "
-                              f"--resume{' --out ' + shlex.quote(out) if out else ''}` runs the rest")
+            err_console.print(f"interrupted: the finished runs are kept; {_resume(file, out)} runs the rest")
             raise
-    colour = "green" if result.failed == 0 else "yellow"
-    console.print(f"[{colour}]{result.runs} runs[/] ({result.ran} run now, {result.failed} failed) → "
+    colour = "green" if result.failed == 0 and result.ok else "yellow"
+    env = f", {result.environment} not run: environment errors" if result.environment else ""
+    console.print(f"[{colour}]{result.runs} runs[/] ({result.ran} run now, {result.failed} failed{env}) → "
                   f"{result.folder / 'runs.parquet'}", highlight=False)
     console.print(f"report: darc campaign report {result.folder}", highlight=False)
+    if not result.ok:  # not a result: the campaign is not done, and a script must not take it for one
+        from rich.markup import escape
+
+        reasons = "; ".join(result.reasons[:3]) + ("; …" if len(result.reasons) > 3 else "")
+        line = (f"{result.environment} runs not run: environment errors ({reasons}); fix that (free disk space, "
+                f"memory…) and {_resume(file, out)} runs them again")
+        err_console.print(f"[bold red]error:[/] {escape(line)}", soft_wrap=True, highlight=False)
+        raise typer.Exit(ENVIRONMENT_EXIT)
+
+
+def _resume(file: str, out: str | None) -> str:
+    """The command that finishes this campaign."""
+    return f"`darc campaign run {shlex.quote(file)} --resume{' --out ' + shlex.quote(out) if out else ''}`"
 
 
 @campaign_app.command("report")

@@ -2,12 +2,13 @@
 
 - :class:`InlineExecutor` runs in this process (the API's default for one worker, and the reference).
 - :class:`ProcessExecutor` keeps ``N`` long-lived spawned worker processes, one task each at a time;
-  a worker that dies (killed, out of memory) costs its task a ``died`` row and is replaced.
+  a worker that dies costs its task a row and is replaced (:func:`death_row`).
 - :class:`RayExecutor` keeps ``N`` Ray actors (a local Ray, or a cluster at ``address``); an actor
   lost with its node is the same as a dead process.
 
 Each yields rows as they finish, in any order; the table sorts them. Ctrl-C reaches the
 parent only (workers ignore SIGINT) and stops every worker; rows already yielded are kept.
+A worker whose parent is gone (the campaign was killed) exits at once and quietly.
 """
 
 from __future__ import annotations
@@ -15,17 +16,43 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import threading
+import time
 from collections import deque
 from collections.abc import Iterator
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
-from darc_cli.campaigns.worker import Task, failed_row, run_task
+from darc_cli.campaigns.worker import Task, environment_reason, failed_row, run_task
 from darc_cli.errors import DarcError
 
-__all__ = ["BACKENDS", "Executor", "InlineExecutor", "ProcessExecutor", "RayExecutor", "make_executor"]
+__all__ = ["BACKENDS", "Executor", "InlineExecutor", "ProcessExecutor", "RayExecutor", "death_row", "make_executor"]
 
 BACKENDS = ("inline", "process", "ray")
+#: signals a process raises on itself when its own code crashes (a fault in a native step, an abort):
+#: the run did it, so it is an ``error``; any other death (SIGKILL from a user or the OOM killer, SIGTERM,
+#: a file-size limit, an exit without a row) came from outside and is ``died``, retried by ``--resume``
+CRASH_SIGNALS = frozenset({signal.SIGSEGV, signal.SIGBUS, signal.SIGFPE, signal.SIGILL, signal.SIGABRT,
+                           signal.SIGSYS, signal.SIGTRAP})
+_PARENT_POLL_S = 0.2
+
+
+def _signal_name(number: int) -> str:
+    try:
+        return signal.Signals(number).name
+    except ValueError:
+        return f"signal {number}"
+
+
+def death_row(task: Task, exitcode: int | None, worker: str) -> dict[str, Any]:
+    """The row of a task whose worker process ended without answering (see :data:`CRASH_SIGNALS`)."""
+    if exitcode is not None and exitcode < 0:
+        how = f"killed by signal {-exitcode}, {_signal_name(-exitcode)}"
+        if -exitcode in CRASH_SIGNALS:
+            return failed_row(task, "error", f"worker process crashed running this run ({how})", worker)
+    else:
+        how = f"exit code {exitcode}"
+    return failed_row(task, "died", f"worker process died ({how})", worker)
 
 
 class Executor:
@@ -43,23 +70,39 @@ class InlineExecutor(Executor):
             yield run_task(task)
 
 
-def _worker_main(conn: Connection) -> None:
-    """A worker process: run tasks from the pipe until told to stop (None)."""
+def _exit_with_parent(parent: int) -> None:
+    """Exit this process, quietly, once ``parent`` is gone (killed: nobody would read its rows).
+
+    A thread, so it also ends a worker in the middle of a long run; ``os._exit`` leaves no traceback and
+    flushes nothing into a terminal the user has moved on from.
+    """
+    while os.getppid() == parent:
+        time.sleep(_PARENT_POLL_S)
+    os._exit(0)
+
+
+def _worker_main(conn: Connection, parent: int) -> None:
+    """A worker process: run tasks from the pipe until told to stop (None) or the parent is gone."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what a Ctrl-C stops
+    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True, name="darc-parent-watch").start()
     while True:
         try:
             task = conn.recv()
-        except EOFError:
+        except (EOFError, OSError):  # the parent closed the pipe or is gone
             return
         if task is None:
             return
-        conn.send(run_task(task))
+        row = run_task(task)
+        try:
+            conn.send(row)
+        except OSError:  # BrokenPipeError: the parent is gone, the row has no reader
+            return
 
 
 class _Proc:
     def __init__(self, ctx: Any) -> None:
         self.conn, child = ctx.Pipe()
-        self.process = ctx.Process(target=_worker_main, args=(child,), daemon=True)
+        self.process = ctx.Process(target=_worker_main, args=(child, os.getpid()), daemon=True)
         self.process.start()
         child.close()
         self.task: Task | None = None
@@ -117,9 +160,7 @@ class ProcessExecutor(Executor):
                     proc.task = None
                     if row is None:  # the process is gone: its task is a failed row, a new worker replaces it
                         proc.process.join()
-                        code = proc.process.exitcode
-                        how = f"killed by signal {-code}" if code is not None and code < 0 else f"exit code {code}"
-                        yield failed_row(task, "died", f"worker process died ({how})", f"pid {proc.process.pid}")
+                        yield death_row(task, proc.process.exitcode, f"pid {proc.process.pid}")
                         proc.stop(force=True)
                         procs.remove(proc)
                         if todo:
@@ -198,8 +239,8 @@ class RayExecutor(Executor):
                     ray.kill(actor)
                     actor = actor_cls.remote(env)
                     actors.append(actor)
-                except ray.exceptions.RayError as err:
-                    row = failed_row(task, "error", f"{type(err).__name__}: {str(err).splitlines()[0]}", "ray")
+                except ray.exceptions.RayError as err:  # Ray lost the task (memory, an object, a worker)
+                    row = _ray_error_row(task, err)
                 yield row
                 if todo:
                     task = todo.popleft()
@@ -212,6 +253,16 @@ class RayExecutor(Executor):
                     pass
             if started:
                 ray.shutdown()
+
+
+def _ray_error_row(task: Task, err: Exception) -> dict[str, Any]:
+    """A task Ray could not run: ``environment`` (Ray's memory monitor, a lost object or worker, an import
+    that fails on the node), or ``error`` if the run's own code raised it (run_task returns rows instead)."""
+    cause = getattr(err, "cause", None)
+    first = (str(err).splitlines() or [""])[0]
+    if isinstance(cause, BaseException) and environment_reason(cause) is None:
+        return failed_row(task, "error", f"{type(cause).__name__}: {cause}", "ray")
+    return failed_row(task, "environment", f"Ray could not run it ({type(err).__name__}: {first})", "ray")
 
 
 def make_executor(backend: str, workers: int, address: str | None = None) -> Executor:

@@ -5,6 +5,8 @@ with bootstrap 95 % intervals and win shares (:mod:`~darc_cli.campaigns.stats`),
 RMS distributions per controller, ratio distributions, the representative runs' error norm
 over time (read from their run.mcap), DARC's θ̂ against θ with its bounds, and RMS against
 torque RMS. The report states the environment and the command that reproduces it.
+Rows the environment failed (a full disk, a lost worker) are not results: they are left out of
+every statistic and listed apart, under "Not run: environment errors", with their reasons.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import numpy as np
 
 from darc_cli.campaigns.stats import cell_stats, controller_order
 from darc_cli.campaigns.table import read_rows
+from darc_cli.campaigns.worker import is_environment
 from darc_cli.errors import DarcError
 
 __all__ = ["write_report"]
@@ -220,6 +223,26 @@ def _headline(cells: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     return head, rows
 
 
+_ENV_HEAD = ("cell", "controller", "runs", "reason")
+_ENV_TITLE = "Not run: environment errors"
+
+
+def _environment_rows(rows: list[dict[str, Any]]) -> list[list[str]]:
+    """The rows the environment failed, one line per cell, controller and reason."""
+    counts: dict[tuple[str, str, str], int] = {}
+    for r in rows:
+        what = (str(r["cell"]), str(r["controller"]), f"{r['status']}: {r.get('stop_reason') or ''}")
+        counts[what] = counts.get(what, 0) + 1
+    return [[cell, ctrl, str(n), reason] for (cell, ctrl, reason), n in sorted(counts.items())]
+
+
+def _environment_note(n: int, env: dict[str, Any]) -> str:
+    command = str(env.get("command") or "darc campaign run <spec>")
+    again = command if "--resume" in command else f"{command} --resume"
+    return (f"{n} runs were not run: the machine failed them (a full or read-only disk, memory, a lost worker), "
+            f"not their controller, so they are in no statistic above. `{again}` runs them.")
+
+
 def _md_table(head: list[str] | tuple[str, ...], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
@@ -277,6 +300,8 @@ def write_report(folder: Path, *, html: str | Path | None = None, markdown: str 
     rows = read_rows(folder)
     if not rows:
         raise DarcError(f"{folder}/runs.parquet has no rows yet", "run the campaign (darc campaign run … --resume)")
+    not_run = [r for r in rows if is_environment(r)]
+    rows = [r for r in rows if not is_environment(r)]  # results only: a full disk is not a controller's failure
     env = _load_json(folder / "environment.json")
     spec = _load_json(folder / "spec.json")
     reps = _load_json(folder / "representatives.json")
@@ -301,12 +326,17 @@ def write_report(folder: Path, *, html: str | Path | None = None, markdown: str 
     head, headline = _headline(cells)
     env_lines = _environment_lines(env, folder)
     n_failed = sum(r["status"] != "complete" for r in rows)
-    intro = (f"{len(rows)} runs ({n_failed} failed) in {len(cells)} cells. Ratios are DARC's position RMS over "
-             "the other controller's on the same sample (same plant and seed), summarized by their geometric mean "
-             "with a bootstrap 95 % interval; a pair counts only if both runs completed.")
+    apart = f"; {len(not_run)} not run: environment errors, listed apart" if not_run else ""
+    intro = (f"{len(rows)} runs ({n_failed} failed{apart}) in {len(cells)} cells. Ratios are DARC's position RMS "
+             "over the other controller's on the same sample (same plant and seed), summarized by their geometric "
+             "mean with a bootstrap 95 % interval; a pair counts only if both runs completed.")
+    env_rows = _environment_rows(not_run)
+    env_note = _environment_note(len(not_run), env) if not_run else ""
     # Markdown
     md = [f"# {title}", "", spec.get("description", "") or "", "", intro, "", "## Headline", "",
           _md_table(head, headline), ""]
+    if not_run:
+        md += [f"## {_ENV_TITLE}", "", env_note, "", _md_table(_ENV_HEAD, env_rows), ""]
     for cell, c in cells.items():
         md += [f"## {cell}", "", _md_table(_HEAD, _controller_rows(c["controllers"])), ""]
         if c["ratios"]:
@@ -323,6 +353,9 @@ def write_report(folder: Path, *, html: str | Path | None = None, markdown: str 
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{_esc(title)}</title><style>{_CSS}</style>"
              f"</head><body><h1>{_esc(title)}</h1><p>{_esc(spec.get('description', ''))}</p><p>{_esc(intro)}</p>",
              "<h2>Headline</h2>", _html_table(head, headline, "headline")]
+    if not_run:
+        parts += [f"<h2>{_esc(_ENV_TITLE)}</h2><p>{_esc(env_note)}</p>",
+                  _html_table(_ENV_HEAD, env_rows, "environment")]
     for cell, c in cells.items():
         parts += [f"<h2>{_esc(cell)}</h2>", _html_table(_HEAD, _controller_rows(c["controllers"]), "controllers")]
         if c["ratios"]:
@@ -352,7 +385,8 @@ def write_report(folder: Path, *, html: str | Path | None = None, markdown: str 
                                      f"tab:{_slug(cell)}-ratios")
             path.write_text(body)
             written.append(path)
-    return {"cells": cells, "written": written, "figures": {c: [n for n, _ in f] for c, f in figures.items()}}
+    return {"cells": cells, "written": written, "figures": {c: [n for n, _ in f] for c, f in figures.items()},
+            "not_run": env_rows}
 
 
 def _esc(text: Any) -> str:

@@ -5,6 +5,10 @@ same spec finds its folder again) holds ``spec.json`` (the validated spec), ``en
 (versions, git commit, machine, the command), ``runs.parquet`` (rewritten atomically every few
 seconds and at the end, so an interrupted campaign keeps its finished rows), ``representatives.json``
 and ``runs/<key>/`` run folders for what ``record`` asks.
+
+A row the environment failed (:data:`~darc_cli.campaigns.worker.ENVIRONMENT_STATUSES`: a full disk, a
+lost worker) is kept in the table with its reason but counted apart from the runs' outcomes, and
+``--resume`` runs it again.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import platform
 import subprocess
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -25,7 +29,7 @@ from darc_cli.campaigns.executors import Executor, make_executor
 from darc_cli.campaigns.expand import Run, check_size, expand
 from darc_cli.campaigns.spec import CampaignSpec
 from darc_cli.campaigns.table import RUNS_FILE, read_rows, run_columns, write_table
-from darc_cli.campaigns.worker import TIMING_COLUMNS, Task
+from darc_cli.campaigns.worker import TIMING_COLUMNS, Task, is_environment
 from darc_cli.errors import DarcError
 
 __all__ = ["RECORD_MODES", "CampaignResult", "campaign_folder", "environment", "estimate_seconds",
@@ -45,7 +49,14 @@ class CampaignResult:
     folder: Path
     runs: int  # in the campaign
     ran: int  # this call
-    failed: int  # rows not complete, in the whole table
+    failed: int  # runs whose outcome is not complete (diverged, infeasible, error), in the whole table
+    environment: int = 0  # rows the environment failed (not run: a full disk, a lost worker); --resume retries
+    reasons: list[str] = field(default_factory=list)  # why, each distinct reason once
+
+    @property
+    def ok(self) -> bool:
+        """Every run was run (its outcome, whatever it is, is a result)."""
+        return self.environment == 0
 
 
 def _digest(runs: list[Run]) -> str:
@@ -160,12 +171,13 @@ def run_campaign(
     record: str = "summary",
     yes: bool = False,
     command: str = "",
-    on_progress: Callable[[int, int, int], None] | None = None,
+    on_progress: Callable[[int, int, int, int], None] | None = None,
 ) -> CampaignResult:
     """Run every missing run of ``spec`` and write the campaign folder; see the module docstring.
 
-    ``on_progress(done, total, failed)`` is called after each row. A Ctrl-C stops the
-    workers, writes the finished rows and re-raises ``KeyboardInterrupt``.
+    ``on_progress(done, total, failed, environment)`` is called after each row. A Ctrl-C stops the
+    workers, writes the finished rows and re-raises ``KeyboardInterrupt``. Rows the environment
+    failed are in the table and in ``CampaignResult.environment``; this does not raise for them.
     """
     if record not in RECORD_MODES:
         raise DarcError(f"unknown --record '{record}'", f"choose one of: {', '.join(RECORD_MODES)}")
@@ -184,7 +196,7 @@ def run_campaign(
         if foreign:
             raise DarcError(f"{folder}/{RUNS_FILE} holds {len(foreign)} runs that are not in this campaign",
                             "resume with the spec that made it, or use another --out")
-        rows = [r for r in old if r["status"] != "died"]  # a lost worker says nothing about the run: try again
+        rows = [r for r in old if not is_environment(r)]  # a full disk, a lost worker say nothing of the run: again
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "spec.json").write_text(json.dumps(spec.model_dump(mode="json"), indent=2) + "\n")
     (folder / "environment.json").write_text(json.dumps(environment(command), indent=2) + "\n")
@@ -200,7 +212,8 @@ def run_campaign(
     if every or record == "summary":
         runs_dir.mkdir(exist_ok=True)
     tasks = [Task(r.index, r.key, r.config_toml, record if every else "none", str(runs_dir)) for r in todo]
-    failed = sum(r["status"] != "complete" for r in rows)
+    failed = sum(r["status"] != "complete" for r in rows)  # rows holds no environment row yet
+    env = 0
     if tasks:
         _share_references(todo)
     last = time.monotonic()
@@ -209,30 +222,41 @@ def run_campaign(
         for row in stream:
             run = by_key[row["key"]]
             rows.append(run_columns(run) | row | {"config": run.config_toml})
-            failed += row["status"] != "complete"
+            env += is_environment(row)
+            failed += row["status"] != "complete" and not is_environment(row)
             if on_progress is not None:
-                on_progress(len(rows), len(runs), failed)
+                on_progress(len(rows), len(runs), failed, env)
             if time.monotonic() - last > _WRITE_EVERY_S:
                 write_table(rows, folder)
                 last = time.monotonic()
     finally:
         stream.close()  # stops the workers now, also on Ctrl-C, before the table is written
         write_table(rows, folder)
-    if record != "none" and len(rows) == len(runs):
-        _record_representatives(executor, rows, by_key, runs_dir, every, folder)
-    return CampaignResult(folder, len(runs), len(tasks), failed)
+    lost = [r for r in rows if is_environment(r)]
+    if record != "none" and len(rows) == len(runs) and not lost:  # representatives of a campaign that is whole
+        lost = _record_representatives(executor, rows, by_key, runs_dir, every, folder)
+    return CampaignResult(folder, len(runs), len(tasks), failed, len(lost), sorted({r["stop_reason"] for r in lost}))
 
 
 def _record_representatives(executor: Executor, rows: list[dict[str, Any]], by_key: dict[str, Run], runs_dir: Path,
-                            recorded: bool, folder: Path) -> None:
-    """Record the representative runs (run.mcap) unless every run was; their rows must come out the same."""
+                            recorded: bool, folder: Path) -> list[dict[str, Any]]:
+    """Record the representative runs (run.mcap) unless every run was; their rows must come out the same.
+
+    Returns the rows of recordings the environment failed (a full disk): their folders are missing
+    and ``--resume`` records them; representatives.json is written only once all are there.
+    """
     reps = representatives(rows)
     keys = sorted({k for by in reps.values() for k in by.values()})
     missing = [k for k in keys if not (runs_dir / k / "run.mcap").exists()] if not recorded else []
     tasks = [Task(by_key[k].index, k, by_key[k].config_toml, "mcap", str(runs_dir)) for k in missing]
     first = {r["key"]: r for r in rows}
+    lost = []
     for row in executor.rows(tasks):
-        if row["status"] != "died" and not _same(row, {k: first[row["key"]].get(k) for k in row}):
+        if is_environment(row):
+            lost.append(row)
+        elif not _same(row, {k: first[row["key"]].get(k) for k in row}):
             raise DarcError(f"run {row['key']} recorded gives other numbers than in the campaign",
                             "a run is not a pure function of its config here: report this as a bug")
-    (folder / REPRESENTATIVES).write_text(json.dumps(reps, indent=2) + "\n")
+    if not lost:
+        (folder / REPRESENTATIVES).write_text(json.dumps(reps, indent=2) + "\n")
+    return lost

@@ -4,6 +4,8 @@ A row is a pure function of the task's config: the metrics of summary.json flatt
 the status and stop reason; only the timing and worker columns (:data:`TIMING_COLUMNS`)
 depend on where and when it ran. Nothing here raises for a run that fails: a diverged,
 infeasible or crashing run is a row with its reason, so a campaign never aborts for one run.
+A failure of the environment rather than of the run (:func:`environment_reason`: a full or
+read-only disk, memory, an import) is an ``environment`` row: not a result, retried by ``--resume``.
 The robot and reference are cached per process (``load_robot``, ``desired_trajectory``),
 so a long-lived worker loads each once.
 """
@@ -21,13 +23,18 @@ from typing import Any
 
 from darc_cli.errors import DarcError
 
-__all__ = ["STATUSES", "TIMING_COLUMNS", "Task", "failed_row", "flatten_metrics", "run_task"]
+__all__ = ["ENVIRONMENT_STATUSES", "RESULT_STATUSES", "STATUSES", "TIMING_COLUMNS", "Task", "environment_reason",
+           "failed_row", "flatten_metrics", "is_environment", "run_task"]
 
 #: columns that depend on the machine and the schedule, not on the config (left out of any equality)
 TIMING_COLUMNS = ("wall_time_s", "loop_time_s", "worker")
-#: complete; diverged (stopped by the loop: error over the threshold, NaN, a joint limit); infeasible
-#: (refused before the first step); error (an exception); died (the worker process was lost)
-STATUSES = ("complete", "diverged", "infeasible", "error", "died")
+#: what the run came to: complete; diverged (stopped by the loop: error over the threshold, NaN, a joint
+#: limit); infeasible (refused before the first step); error (an exception of the run's own code)
+RESULT_STATUSES = ("complete", "diverged", "infeasible", "error")
+#: the run was not done, so says nothing of its controller: environment (the machine failed it: a full or
+#: read-only disk, memory, an import) and died (its worker was lost from outside: killed, out of memory)
+ENVIRONMENT_STATUSES = ("environment", "died")
+STATUSES = RESULT_STATUSES + ENVIRONMENT_STATUSES
 _AXES = ("x", "y", "z")
 
 
@@ -66,6 +73,34 @@ def flatten_metrics(metrics: dict[str, Any], prefix: str = "") -> dict[str, Any]
     return out
 
 
+class EnvironmentFailureError(Exception):
+    """The environment failed a run (its reason is the message): the row is ``environment``, not a result."""
+
+
+def environment_reason(err: BaseException) -> str | None:
+    """Why ``err`` is the environment's failure, not the run's, as one line; None if it is the run's own.
+
+    The machine's resources and files (``OSError``: a full or read-only disk, a folder that vanished, a
+    file-size limit; ``MemoryError``) and the installation (``ImportError``: a plugin or module that does
+    not load in the worker) fail a run whatever its controller; run elsewhere or later, it runs.
+    """
+    if isinstance(err, EnvironmentFailureError):
+        return str(err)
+    if isinstance(err, MemoryError):
+        return "out of memory (MemoryError)"
+    if isinstance(err, ImportError):
+        return f"import failed in the worker ({type(err).__name__}: {err})"
+    if isinstance(err, OSError):
+        text = (err.strerror or str(err) or type(err).__name__).lower()
+        return f"{err.filename}: {text}" if err.filename else text
+    return None
+
+
+def is_environment(row: dict[str, Any]) -> bool:
+    """The row is the environment's failure (not run), not one of the run's outcomes."""
+    return row.get("status") in ENVIRONMENT_STATUSES
+
+
 def worker_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
 
@@ -90,20 +125,41 @@ def _recorders(record: str) -> list[Any]:
 
 def _recorded(task: Task, prep: Any) -> tuple[dict[str, Any], Any]:
     """Run with recorders into ``runs_dir/<key>/`` (a run folder of DESIGN.md §6)."""
-    from darc_cli.runs import record_run
+    from darc_cli.runs import check_disk_space, record_run
 
     runs = Path(task.runs_dir)
     staging = runs / f".{task.key}.{os.getpid()}"
     shutil.rmtree(staging, ignore_errors=True)
+    recorders = _recorders(task.record)
     try:
-        record = record_run(prep, _recorders(task.record), root=staging)
+        check_disk_space(prep.config, recorders, runs)
+    except DarcError as err:  # the disk is too full for this run's files: the disk's failure, not the run's
+        raise EnvironmentFailureError(str(err).split("; ")[0]) from None
+    try:
+        record = record_run(prep, recorders, root=staging)
+        lost = record.summary.get("recording_errors") or {}
+        if lost:  # the run ran but its files were not written whole (a full disk the writer met, say)
+            name, text = next(iter(lost.items()))
+            raise EnvironmentFailureError(f"recording {name} failed: {text}")
         final = runs / task.key
         if final.exists():  # a resumed or re-recorded run: the new folder replaces the old
             shutil.rmtree(final)
         os.replace(record.folder, final)
+    except OSError as err:
+        if err.filename:  # it names its file already
+            raise
+        raise EnvironmentFailureError(f"recording into {runs}: {environment_reason(err)}") from None
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return record.summary, record.result
+
+
+def _exception_row(task: Task, err: Exception, who: str, start: float) -> dict[str, Any]:
+    """An exception's row: ``environment`` with its reason if the environment raised it, else ``error``."""
+    reason = environment_reason(err)
+    if reason is not None:
+        return failed_row(task, "environment", reason, who, time.perf_counter() - start)
+    return failed_row(task, "error", f"{type(err).__name__}: {err}", who, time.perf_counter() - start)
 
 
 def run_task(task: Task) -> dict[str, Any]:
@@ -121,7 +177,7 @@ def run_task(task: Task) -> dict[str, Any]:
     except DarcError as err:
         return failed_row(task, "infeasible", str(err), who, time.perf_counter() - start)
     except Exception as err:
-        return failed_row(task, "error", f"{type(err).__name__}: {err}", who, time.perf_counter() - start)
+        return _exception_row(task, err, who, start)
     try:
         if task.record in ("mcap", "all"):
             summary, result = _recorded(task, prep)
@@ -132,7 +188,7 @@ def run_task(task: Task) -> dict[str, Any]:
             metrics = result.metrics.to_dict()
             loop = result.wall_time
     except Exception as err:
-        return failed_row(task, "error", f"{type(err).__name__}: {err}", who, time.perf_counter() - start)
+        return _exception_row(task, err, who, start)
     if result.stop_reason.startswith("interrupted"):  # a Ctrl-C in this very process (inline): stop the campaign
         raise KeyboardInterrupt
     row: dict[str, Any] = {"key": task.key, "status": "complete" if result.completed else "diverged",
