@@ -386,8 +386,8 @@ def resolve_config(
     cfg = _validate(data, source)
     if cfg.urdf is not None:  # a path that still means the same file from another folder
         cfg = cfg.model_copy(update={"urdf": str(Path(cfg.urdf).expanduser().resolve())})
-    robot = load_robot(cfg.robot, urdf=cfg.urdf, ee_frame=cfg.ee_frame)
     words = _Words(source, names, flag_keys, file_keys - flag_keys)
+    robot = load_robot(cfg.robot, urdf=cfg.urdf, ee_frame=cfg.ee_frame, ee_key=words("ee_frame"))
     return _with_given(_fill_defaults(cfg, robot, words), given), robot
 
 

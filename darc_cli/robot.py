@@ -8,6 +8,7 @@ robot, separate from the simulated plant).
 
 from __future__ import annotations
 
+import difflib
 import math
 import os
 import re
@@ -248,7 +249,6 @@ def pydantic_error_line(source: str, err: ValidationError, flags: dict[str, str]
     where = _key(first["loc"])
     kind = first["type"]
     if kind == "extra_forbidden":
-        import difflib
 
         missing = [str(e["loc"][-1]) for e in errors if e["type"] == "missing" and e["loc"][:-1] == first["loc"][:-1]]
         close = difflib.get_close_matches(str(first["loc"][-1]), missing, n=1)
@@ -307,6 +307,17 @@ def shipped_robot_names() -> list[str]:
 
 def load_robot_spec(name_or_path: str) -> tuple[RobotSpec, Path]:
     """Load and validate a robot TOML by shipped name or path; returns (spec, its folder)."""
+    path = _spec_path(name_or_path)
+    data = read_toml(path, "robot")
+    try:
+        spec = RobotSpec.model_validate(data)
+    except ValidationError as err:
+        raise DarcError(pydantic_error_line(str(path), err), "fix the robot TOML") from None
+    return spec, path.resolve().parent
+
+
+def _spec_path(name_or_path: str) -> Path:
+    """The robot TOML a shipped name or a path names (DarcError if there is none)."""
     if not name_or_path.strip():
         raise DarcError("empty robot name", f"choose one of: {', '.join(shipped_robot_names())}, or pass a robot "
                         "TOML path")
@@ -321,12 +332,7 @@ def load_robot_spec(name_or_path: str) -> tuple[RobotSpec, Path]:
                 f"unknown robot '{name_or_path}'",
                 f"choose one of: {known}, or pass a robot TOML path or --urdf PATH --ee-frame NAME",
             )
-    data = read_toml(path, "robot")
-    try:
-        spec = RobotSpec.model_validate(data)
-    except ValidationError as err:
-        raise DarcError(pydantic_error_line(str(path), err), "fix the robot TOML") from None
-    return spec, path.resolve().parent
+    return path
 
 
 def example_robot_data_share() -> Path:
@@ -527,21 +533,79 @@ def _check_limits(model: pin.Model, urdf_path: Path) -> None:
                                 "move", f"give it a positive <limit {what}>")
 
 
-def _ee_frame_id(model: pin.Model, ee_frame: str, urdf_path: Path) -> int:
-    frames = ", ".join(dict.fromkeys(f.name for f in model.frames if f.name != "universe"))
+@dataclass(frozen=True)
+class _FrameWords:
+    """How the user named the EE frame: ``said`` quotes it (``--ee-frame X`` or the robot TOML's key),
+    ``fix`` is how to name another one."""
+
+    said: str
+    fix: str
+
+
+def _frame_words(ee_frame: str, toml: Path | None, key: str = "--ee-frame") -> _FrameWords:
+    """The user's words for the frame: ``key`` (the flag, or a config file's ``ee_frame``) as typed, or the
+    robot TOML's ``ee_frame`` key when the frame is that file's own."""
+    if toml is not None:
+        return _FrameWords(f"{toml}: ee_frame '{ee_frame}'", f"set ee_frame in {toml.name} to")
+    if key.startswith("-"):
+        return _FrameWords(f"{key} {ee_frame}", f"pass {key} with")
+    file, _, name = key.rpartition(": ")
+    return _FrameWords(f"{key} = '{ee_frame}'", f"set {name} in {Path(file).name} to" if file else f"set {name} to")
+
+
+def _ee_frame_id(model: pin.Model, ee_frame: str, urdf_path: Path, words: _FrameWords) -> int:
+    """The id of the EE frame the user named, refused unless it exists once and all the joints move it
+    in all six directions somewhere (both robot routes: --urdf and a robot TOML)."""
+    names = list(dict.fromkeys(f.name for f in model.frames if f.name != "universe"))
     if not ee_frame.strip():
-        raise DarcError("empty EE frame name", f"use --ee-frame with one of: {frames}")
+        raise DarcError(f"empty EE frame name ({words.said.rstrip()})", f"{words.fix} one of: {', '.join(names)}")
     matches = [i for i, f in enumerate(model.frames) if f.name == ee_frame]
     if not matches:
-        raise DarcError(
-            f"{urdf_path.name} has no frame '{ee_frame}'", f"use --ee-frame with one of: {frames}"
-        )
+        close = difflib.get_close_matches(ee_frame, names, n=1)
+        hint = f" (did you mean '{close[0]}'?)" if close else ""
+        raise DarcError(f"{words.said}: {urdf_path.name} has no frame '{ee_frame}'{hint}",
+                        f"{words.fix} one of: {', '.join(names)}")
     if len(matches) > 1:
         kinds = ", ".join(f"{str(model.frames[i].type).rsplit('.', 1)[-1].lower()} '{ee_frame}' on joint "
                           f"{model.names[model.frames[i].parentJoint]}" for i in matches)
-        raise DarcError(f"{urdf_path.name}: EE frame name '{ee_frame}' matches {len(matches)} frames ({kinds})",
-                        "rename the link or the joint in the URDF so the EE frame is unambiguous")
+        raise DarcError(f"{words.said}: {urdf_path.name}: EE frame name '{ee_frame}' matches {len(matches)} frames "
+                        f"({kinds})", "rename the link or the joint in the URDF so the EE frame is unambiguous")
+    _check_ee_frame(model, matches[0], urdf_path, words)
     return matches[0]
+
+
+def _moving_frames(model: pin.Model) -> list[str]:
+    """Body frames every joint moves: the candidates for an EE frame."""
+    return list(dict.fromkeys(f.name for f in model.frames if f.type == pin.FrameType.BODY
+                              and len(model.supports[f.parentJoint]) - 1 == model.nv))
+
+
+#: an EE Jacobian whose σ_min stays below this at every sampled configuration has lost a direction for good
+RANK_TOL = 1e-9
+
+
+def _check_ee_frame(model: pin.Model, fid: int, urdf_path: Path, words: _FrameWords) -> None:
+    """Task-space control needs J (6×6) invertible: every joint must move the frame, and in six directions."""
+    from darc_cli.taskspace import TaskSpaceModel  # later stage, imported lazily
+
+    frame = model.frames[fid]
+    moved_by = len(model.supports[frame.parentJoint]) - 1  # supports[j]: the joints from the universe to j
+    candidates = ", ".join(_moving_frames(model)) or "none: check the URDF's joints"
+    if moved_by < model.nv:
+        where = ("no joint moves it: it is fixed to the base" if frame.parentJoint == 0
+                 else f"it is attached to joint {model.names[frame.parentJoint]}")
+        raise DarcError(f"{words.said}: the frame moves with {moved_by} of the robot's {model.nv} joints ({where}), "
+                        "so the task-space Jacobian is singular everywhere",
+                        f"{words.fix} a frame after the last joint: {candidates}")
+    ts = TaskSpaceModel(model, fid)
+    lo, hi = np.maximum(model.lowerPositionLimit, -np.pi), np.minimum(model.upperPositionLimit, np.pi)
+    samples = np.random.default_rng(0).uniform(0.0, 1.0, (32, model.nq))
+    best = max(ts.singularity(q).sigma_min for q in [0.5 * (lo + hi), *(lo + (hi - lo) * samples)])
+    if not best > RANK_TOL:
+        raise DarcError(f"{words.said}: the frame's Jacobian in {urdf_path.name} is rank-deficient at every "
+                        f"configuration tried (largest σ_min(J) {best:.2g}): its {model.nv} joints cannot move it "
+                        "in all six directions (two joint axes on one line?)",
+                        f"{words.fix} another frame, or fix the URDF's joint axes")
 
 
 def _check_home(robot: Robot) -> None:
@@ -697,7 +761,7 @@ def _default_home(model: pin.Model, ee_frame: str) -> np.ndarray:
 
 
 @cache
-def _load_cached(name: str, urdf: str | None, ee_frame: str | None) -> Robot:
+def _load_cached(name: str, urdf: str | None, ee_frame: str | None, ee_key: str) -> Robot:
     if urdf is not None:
         if not urdf.strip():
             raise DarcError("empty URDF path (--urdf '')", "give the path of a .urdf file")
@@ -707,20 +771,22 @@ def _load_cached(name: str, urdf: str | None, ee_frame: str | None) -> Robot:
         model = build_model(urdf_path)
         _check_dof(model, urdf_path)
         _check_limits(model, urdf_path)
-        fid = _ee_frame_id(model, ee_frame, urdf_path)
+        fid = _ee_frame_id(model, ee_frame, urdf_path, _frame_words(ee_frame, None, ee_key))
         middle = 0.5 * (np.maximum(model.lowerPositionLimit, -np.pi) + np.minimum(model.upperPositionLimit, np.pi))
         _check_mass_matrix(model, middle, f"URDF {urdf_path.name}")  # before its defaults divide by M
         spec = _user_spec(urdf_path, ee_frame, model)
         package_dirs = _user_package_dirs(urdf_path)
     else:
         spec, spec_dir = load_robot_spec(name)
+        words = _frame_words(spec.ee_frame, _spec_path(name))
         if ee_frame is not None:
+            words = _frame_words(ee_frame, None, ee_key)
             spec = spec.model_copy(update={"ee_frame": ee_frame})
         urdf_path, package_dirs = _resolve_urdf(spec, spec_dir)
         model = build_model(urdf_path)
         _check_dof(model, urdf_path)
         _check_limits(model, urdf_path)
-        fid = _ee_frame_id(model, spec.ee_frame, urdf_path)
+        fid = _ee_frame_id(model, spec.ee_frame, urdf_path, words)
     # Actuators are part of the nominal model: rnea/crba/aba include armature, the
     # inertial-parameter regressor does not (τ = Y_q π + armature ∘ q̈).
     model.armature = np.array(spec.armature, dtype=float)
@@ -737,10 +803,13 @@ def _load_cached(name: str, urdf: str | None, ee_frame: str | None) -> Robot:
     return robot
 
 
-def load_robot(name: str = "ur5", urdf: str | Path | None = None, ee_frame: str | None = None) -> Robot:
+def load_robot(name: str = "ur5", urdf: str | Path | None = None, ee_frame: str | None = None, *,
+               ee_key: str = "--ee-frame") -> Robot:
     """Load a robot by shipped name, robot-TOML path, or a user URDF with its EE frame.
+
+    ``ee_key`` is how the user set ``ee_frame`` (the flag, or ``FILE: ee_frame`` of a config), for errors.
 
     Cached per arguments: the returned model is shared and must not be mutated
     (copy it, as the plant does, to change inertias).
     """
-    return _load_cached(name, None if urdf is None else str(urdf), ee_frame)
+    return _load_cached(name, None if urdf is None else str(urdf), ee_frame, ee_key)
