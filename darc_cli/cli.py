@@ -20,6 +20,7 @@ from darc_cli.cli_campaign import campaign_app
 from darc_cli.cli_identify import identify_command
 from darc_cli.cli_trajectories import EeOpt, UrdfOpt, trajectories_app
 from darc_cli.errors import DarcError
+from darc_cli.flags import positive_number
 from darc_cli.outputs import nonempty, output_file
 
 __all__ = ["app", "main"]
@@ -319,7 +320,8 @@ def simulate(
     mcap: Annotated[bool, typer.Option("--mcap/--no-mcap", help="Write run.mcap (the source of truth).")] = True,
     rrd: Annotated[bool, typer.Option("--rrd/--no-rrd", help="Write run.rrd (Rerun recording).")] = True,
     npz: Annotated[bool, typer.Option("--npz/--no-npz", help="Also write trace.npz (every array, NumPy).")] = False,
-    decimate: Annotated[int, typer.Option(help="Record every n-th control step (MCAP and Rerun).", min=1)] = 1,
+    decimate: Annotated[int, typer.Option(help="Record every n-th control step (MCAP and Rerun).", min=1,
+                                          max=2**31 - 1)] = 1,
     spawn: Annotated[bool, typer.Option("--spawn", help="Open the Rerun viewer live (needs a display).")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
     live: Annotated[str | None, typer.Option(
@@ -363,6 +365,7 @@ def simulate(
         _no_display("--live rerun")
     if realtime is not None and live != "foxglove":
         raise DarcError("--realtime paces the --live foxglove stream", "add --live foxglove, or drop --realtime")
+    positive_number(view_hz, "--view-hz", "100")
     cfg, loaded_robot = resolve_config(config, overrides, flag_names=FLAG_NAMES)
     recorders: list[Any] = []  # before prepare(): their writer processes start up meanwhile
     if mcap:

@@ -375,27 +375,28 @@ def design(
     result is written as a trajectory spec of kind `fourier`, checked first by the same
     feasibility pass as a simulation; nothing is written when no feasible path is found.
     """
-    from darc_cli.excitation import DesignLimits, design_excitation, spec_toml, write_spec
+    from darc_cli.excitation import DesignLimits, check_arguments, design_excitation, spec_toml, versus, write_spec
 
+    limits = DesignLimits(velocity_fraction, max_acceleration, torque_fraction, excursion, manipulability)
+    check_arguments(parameters, duration, period, harmonics=harmonics, samples=100, limits=limits, seed=seed,
+                    maxiter=maxiter)
     if out.suffix != ".toml":
         raise DarcError(f"--out {out}: a trajectory spec must end in .toml", "e.g. --out trajectories/excite.toml")
     if out.is_dir() or not out.parent.is_dir():
         raise DarcError(f"--out {out}: its folder does not exist or it is a folder",
                         "give a file in an existing folder")
     bot = _robot(robot, None, None)
-    limits = DesignLimits(velocity_fraction, max_acceleration, torque_fraction, excursion, manipulability)
     console = _console()
     console.print(f"designing a {duration:g} s excitation of θ = {parameters} on {bot.name} (SLSQP, ≤ {maxiter} "
                   "iterations) …")
-    result = design_excitation(bot, parameters, duration, period, harmonics=harmonics, limits=limits, seed=seed,
-                               maxiter=maxiter)
+    result = design_excitation(bot, parameters, duration, period, harmonics=harmonics, samples=100, limits=limits,
+                               seed=seed, maxiter=maxiter)
     name = out.stem
     text = spec_toml(result, name, result.condition)
     condition, others, gamma = _design_conditions(bot, text, name, parameters)
     write_spec(out, spec_toml(result, name, condition, others, gamma))
     console.print(f"[bold green]wrote[/] {out}: {result.periods} × {result.period:g} s, scaled cond(W) = "
-                  f"{condition:.4g}" + "".join(f"; {k}: {v:.4g} ({v / condition:.3g}× larger)"
-                                               for k, v in others.items()))
+                  f"{condition:.4g}" + "".join(f"; {versus(k, v, condition)}" for k, v in others.items()))
 
 
 def _design_conditions(robot: Robot, text: str, name: str,

@@ -613,6 +613,9 @@ def _check_rate(rate: float, substeps: int, duration: float, said: _Words) -> No
         )
     if duration * rate < 2:
         raise DarcError(f"{said.value('duration', duration)} s is less than two control periods", "run longer")
+    if not duration * 1e9 < 2**63:  # the MCAP log time, and every step count, would overflow
+        raise DarcError(f"{said.value('duration', duration)} s is beyond darc's clock (sim time counts int64 "
+                        f"nanoseconds: at most {2**63 / 1e9:.3g} s)", "run shorter")
 
 
 def _check_unmodelled(cfg: RunConfig, plant: PlantConfig, spec: Any, said: _Words) -> PlantConfig:

@@ -181,6 +181,40 @@ def _default_period(duration: float) -> float:
     return duration / max(1, math.ceil(duration / 10.0 - 1e-9))
 
 
+def check_arguments(parameter_set: str, duration: float, period: float | None, *, harmonics: int, samples: int,
+                    limits: DesignLimits, seed: int, maxiter: int) -> tuple[float, int]:
+    """``(period, periods)`` of a design, or DarcError naming the ``darc trajectories design`` flag at fault.
+
+    Checked before any work, so a bad option is the command's only output.
+    """
+    from darc_cli.flags import whole_number
+    from darc_cli.taskspace import PARAMETER_SETS
+
+    limits.check()
+    if parameter_set not in PARAMETER_SETS:
+        raise DarcError(f"--parameters {parameter_set}: unknown parameter set",
+                        f"pass --parameters with one of: {', '.join(PARAMETER_SETS)}")
+    if not (math.isfinite(duration) and duration > 0):
+        raise DarcError(f"--duration must be a finite number > 0 s (got {duration:g})", "e.g. --duration 30")
+    period = _default_period(duration) if period is None else float(period)
+    if not (math.isfinite(period) and period > 0):
+        raise DarcError(f"--period must be a finite number > 0 s (got {period:g})", "e.g. --period 10")
+    if duration < period * (1 - 1e-9):
+        raise DarcError(f"--duration {duration:g} s is shorter than one period ({period:g} s)",
+                        "give a duration of at least one period, or a shorter --period")
+    periods = round(duration / period)
+    if abs(periods * period - duration) > 1e-6 * duration:
+        raise DarcError(f"--duration {duration:g} s is not a whole number of periods of {period:g} s",
+                        f"use --duration {max(1, periods) * period:g} or a period that divides it")
+    if not 2 <= harmonics <= 20:
+        raise DarcError(f"--harmonics must be between 2 and 20 (got {harmonics})", "pass e.g. --harmonics 5")
+    if samples < 4 * harmonics:
+        raise DarcError(f"samples={samples} is too coarse for {harmonics} harmonics", f"use ≥ {4 * harmonics}")
+    whole_number(seed, "--seed", 0, "0")
+    whole_number(maxiter, "--maxiter", 1, "100")
+    return period, periods
+
+
 def design_excitation(robot: Robot, parameter_set: str, duration: float, period: float | None = None, *,
                       harmonics: int = 5, samples: int = 100, limits: DesignLimits | None = None,
                       seed: int = 0, maxiter: int = 150) -> Design:
@@ -190,28 +224,9 @@ def design_excitation(robot: Robot, parameter_set: str, duration: float, period:
     """
     from scipy.optimize import minimize
 
-    from darc_cli.taskspace import PARAMETER_SETS
-
     limits = limits or DesignLimits()
-    limits.check()
-    if parameter_set not in PARAMETER_SETS:
-        raise DarcError(f"unknown parameter set '{parameter_set}'", f"use one of: {', '.join(PARAMETER_SETS)}")
-    if not (math.isfinite(duration) and duration > 0):
-        raise DarcError(f"--duration must be > 0 s (got {duration:g})", "e.g. --duration 30")
-    period = _default_period(duration) if period is None else float(period)
-    if not (math.isfinite(period) and period > 0):
-        raise DarcError(f"--period must be > 0 s (got {period:g})", "e.g. --period 10")
-    if duration < period * (1 - 1e-9):
-        raise DarcError(f"--duration {duration:g} s is shorter than one period ({period:g} s)",
-                        "give a duration of at least one period, or a shorter --period")
-    periods = round(duration / period)
-    if abs(periods * period - duration) > 1e-6 * duration:
-        raise DarcError(f"--duration {duration:g} s is not a whole number of periods of {period:g} s",
-                        f"use --duration {max(1, periods) * period:g} or a period that divides it")
-    if not 2 <= harmonics <= 20:
-        raise DarcError(f"--harmonics must be between 2 and 20 (got {harmonics})", "e.g. 5")
-    if samples < 4 * harmonics:
-        raise DarcError(f"--samples {samples} is too coarse for {harmonics} harmonics", f"use ≥ {4 * harmonics}")
+    period, periods = check_arguments(parameter_set, duration, period, harmonics=harmonics, samples=samples,
+                                      limits=limits, seed=seed, maxiter=maxiter)
     problem = _Problem(robot, parameter_set, period, harmonics, samples, limits)
     _check_start(problem)
     x0 = _start(problem, seed)
@@ -250,9 +265,10 @@ def design_excitation(robot: Robot, parameter_set: str, duration: float, period:
     x, f = best
     c = problem.evaluate(x)[1]
     if not np.all(np.isfinite(c)) or c.min() < -FEASIBLE_TOL or f >= f0 - 1e-12:
+        more = f"raise --maxiter (SLSQP stopped at its {maxiter} iterations), " if result.status == 9 else ""
         raise DarcError(
             f"the optimizer did not reach a feasible point better than its start after {result.nit} iterations "
-            f"({result.message})", "loosen the limits or change --seed; nothing was written")
+            f"({result.message})", f"{more}loosen the limits or change --seed; nothing was written")
     cond = math.exp(f)
     if not math.isfinite(cond) or cond > MAX_CONDITION:
         raise DarcError(f"the limits are too tight to excite θ = {parameter_set}: the best path found has "
@@ -308,6 +324,18 @@ def suggested_gamma(robot: Robot, desired: Any) -> np.ndarray:
     return g0 * robot_prediction(robot, desired, gamma=g0).time_constants / SUGGESTED_TIME_CONSTANT
 
 
+def versus(other: str, value: float, condition: float) -> str:
+    """``other``'s scaled cond(W) against the design's, said the right way round (lower is better):
+    ``lissajous: 1.2e+05 (this design is 15.5× better)`` or ``… (15.5× worse)``."""
+    if not (math.isfinite(value) and math.isfinite(condition) and value > 0 and condition > 0):
+        return f"{other}: {value:.4g}"
+    if math.isclose(value, condition, rel_tol=1e-3):
+        return f"{other}: {value:.4g} (as good as this design)"
+    better = value > condition
+    factor = value / condition if better else condition / value
+    return f"{other}: {value:.4g} (this design is {factor:.3g}× {'better' if better else 'worse'})"
+
+
 def spec_toml(design: Design, name: str, condition: float, reference: dict[str, float] | None = None,
               gamma: np.ndarray | None = None) -> str:
     """The trajectory spec (kind ``fourier``) of a design, with its numbers in the header."""
@@ -319,7 +347,7 @@ def spec_toml(design: Design, name: str, condition: float, reference: dict[str, 
         "prints).",
     ]
     for other, value in (reference or {}).items():
-        lines.append(f"# For comparison, {other}: {value:.4g} ({value / condition:.3g}× larger).")
+        lines.append(f"# For comparison, {versus(other, value, condition)}.")
     sigma = "3 × the robot's singular threshold" if lim.manipulability is None else f"{lim.manipulability:g}"
     lines += [
         f"# Limits: |q̇| ≤ {lim.velocity_fraction:g} v_max, |q̈| ≤ {lim.max_acceleration:g} rad/s², "

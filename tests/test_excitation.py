@@ -141,14 +141,15 @@ def test_design_writes_a_spec_that_check_accepts(tmp_path: Path) -> None:
 @pytest.mark.parametrize(("args", "needle"), [
     (("--duration", "5", "--period", "10"), "shorter than one period"),
     (("--duration", "25", "--period", "10"), "not a whole number of periods"),
-    (("--duration", "0"), "--duration must be > 0"),
+    (("--duration", "0"), "--duration must be a finite number > 0"),
     (("--velocity-fraction", "0"), "--velocity-fraction must be in (0, 1]"),
     (("--max-acceleration", "-1"), "--max-acceleration must be > 0"),
     (("--torque-fraction", "0.05"), "too tight for any excitation"),
     (("--manipulability", "0.5"), "too close to a singularity"),
     (("--parameters", "inertia"), "unknown parameter set"),
     (("--harmonics", "1"), "--harmonics must be between 2 and 20"),
-    (("--maxiter", "0"), "did not reach a feasible point"),
+    (("--maxiter", "0"), "--maxiter must be a whole number ≥ 1 (got 0)"),
+    (("--seed", "-1"), "--seed must be a whole number ≥ 0 (got -1)"),
 ])
 def test_design_bad_requests_fail_in_one_line_and_write_nothing(tmp_path: Path, args: tuple[str, ...],
                                                                 needle: str) -> None:
