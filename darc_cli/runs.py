@@ -636,7 +636,11 @@ def read_summary(path: Path) -> dict[str, Any]:
         raise DarcError(f"{path} is not UTF-8 text (byte {err.start})", fix) from None
     try:
         data = json.loads(text)
-    except ValueError as err:  # JSONDecodeError: cut short, or not JSON at all
+    except json.JSONDecodeError as err:  # cut short, not JSON at all, or a whole document with more after it
+        if err.msg == "Extra data":
+            at = len(text[: err.pos].encode("utf-8"))
+            raise DarcError(f"{path} has {len(raw) - at} bytes after the end of its JSON (from byte {at}: something "
+                            "was appended to it)", fix) from None
         raise DarcError(f"{path} is not valid JSON ({err})", fix) from None
     problem = summary_problem(data)
     if problem is not None:

@@ -75,7 +75,7 @@ def _controller_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "failure_reasons": sorted({f"{r['status']}: {r.get('stop_reason', '')}" for r in runs
                                    if r["status"] != "complete"}),
         "rms_mean": float(rms.mean()) if rms.size else math.nan,
-        "rms_std": float(rms.std(ddof=1)) if rms.size > 1 else 0.0 if rms.size else math.nan,
+        "rms_std": float(rms.std(ddof=1)) if rms.size > 1 else math.nan,  # one run has no spread: "–", not 0
         "rms_median": float(np.median(rms)) if rms.size else math.nan,
         "rms_p95": float(np.percentile(rms, 95)) if rms.size else math.nan,
         "max_error": max((r["position_max_mm"] for r in ok), default=math.nan),

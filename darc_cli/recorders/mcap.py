@@ -1236,12 +1236,14 @@ def read_mcap(path: str | Path, *, salvage: bool = False) -> RunData:
         # the 3-D channels are not read back: a damaged chunk of theirs alone does not end a salvage
         contents = read_records(buf, salvage=salvage, skippable=frozenset(VIEW_TOPICS))
     except DamagedError as err:
-        state = "truncated" if err.truncated else "damaged"
         fix = "nothing before the damage can be salvaged; re-run the simulation" if salvage else SALVAGE_FIX
-        raise DarcError(f"{path} is {state}: {err}", fix) from None
+        if err.end is not None:
+            fix = (f"pass --salvage to read it up to its end, or cut the appended bytes off "
+                   f"(truncate -s {err.end} {path})")
+        raise DarcError(_damage(path, err.state, str(err)), fix) from None
     if "darc" not in contents.metadata:
         if contents.problem is not None:
-            raise DarcError(f"{path} is {'truncated' if contents.truncated else 'damaged'}: {contents.problem}",
+            raise DarcError(_damage(path, contents.state, contents.problem),
                             "nothing before the damage can be salvaged (its 'darc' metadata record is lost); "
                             "re-run the simulation")
         raise DarcError(f"{path} is not a darc recording (no 'darc' metadata record)", "pass a darc run folder")
@@ -1250,6 +1252,14 @@ def read_mcap(path: str | Path, *, salvage: bool = False) -> RunData:
     except DamagedError as err:
         fix = "its data section cannot be decoded either; re-run the simulation" if salvage else SALVAGE_FIX
         raise DarcError(f"{path} is damaged: {err}", fix) from None
+
+
+def _damage(path: Path, state: str, what: str) -> str:
+    """``PATH is truncated: …`` / ``PATH is damaged: …``; bytes after a whole file are not damage to it:
+    ``PATH has N bytes after its end …``."""
+    if state == "appended":
+        return f"{path} {what.removeprefix('it ')}"
+    return f"{path} is {state}: {what}"
 
 
 def _json(meta: dict[str, str], key: str, default: str, what: str) -> Any:
@@ -1433,10 +1443,10 @@ def _assemble(contents: Contents, salvage: bool) -> RunData:
 
 
 def _problem(contents: Contents, notes: list[str]) -> str | None:
-    """What a salvage found, led by "truncated" or "damaged" (``None``: the file is whole)."""
+    """What a salvage found, led by "truncated", "damaged" or "appended" (``None``: the file is whole)."""
     if contents.problem is None and not notes:
         return None
-    state = "truncated" if contents.truncated else "damaged"
+    state = contents.state if contents.problem is not None else "damaged"
     return f"{state}: " + "; and ".join([p for p in (contents.problem,) if p] + notes)
 
 

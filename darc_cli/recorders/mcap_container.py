@@ -68,11 +68,18 @@ _NAMES = {HEADER: "Header", SCHEMA: "Schema", CHANNEL: "Channel", MESSAGE: "Mess
 
 
 class DamagedError(Exception):
-    """The file's bytes are not what its writer wrote: ``str`` says what and where; ``truncated``: it ends early."""
+    """The file's bytes are not what its writer wrote: ``str`` says what and where; ``truncated``: it ends early;
+    ``end``: it is whole up to this byte, and more bytes follow (something was appended to it)."""
 
-    def __init__(self, what: str, *, truncated: bool = False) -> None:
+    def __init__(self, what: str, *, truncated: bool = False, end: int | None = None) -> None:
         super().__init__(what)
         self.truncated = truncated
+        self.end = end
+
+    @property
+    def state(self) -> str:
+        """``truncated``, ``appended`` or ``damaged``: how to say what happened to the file."""
+        return "truncated" if self.truncated else "appended" if self.end is not None else "damaged"
 
 
 @dataclass
@@ -87,6 +94,7 @@ class Contents:
     attachments: dict[str, Attachment] = field(default_factory=dict)
     problem: str | None = None  # salvage only: the damage that ended the read (None: the file is whole)
     truncated: bool = False
+    state: str = "damaged"  # of the first problem: DamagedError.state
 
 
 class _Cursor:
@@ -189,6 +197,14 @@ def read_records(buf: bytes, *, salvage: bool = False, skippable: frozenset[str]
     summary: _Summary | None = None
     footer_at = -1
     problems: list[DamagedError] = []
+    end = _appended(buf)
+    if end is not None:
+        appended = DamagedError(f"it has {len(buf) - end} bytes after its end (the MCAP file closes at byte {end}; "
+                                "something was appended to it)", end=end)
+        if not salvage:
+            raise appended
+        problems.append(appended)
+        buf = buf[:end]  # what follows the closing magic bytes is not the writer's: read the file they close
     try:
         footer_at = _find_footer(buf)
         summary = _read_summary(buf, footer_at)
@@ -210,8 +226,24 @@ def read_records(buf: bytes, *, salvage: bool = False, skippable: frozenset[str]
         problems += walk.skipped
     if problems:
         out.truncated = problems[0].truncated
+        out.state = problems[0].state
         out.problem = "; and ".join(str(p) for p in problems)
     return out
+
+
+def _appended(buf: bytes) -> int | None:
+    """Where a whole MCAP file inside ``buf`` ends (its Footer and closing magic bytes), when more bytes follow
+    it; ``None`` when ``buf`` ends with its closing magic bytes or holds no earlier end."""
+    if buf[-8:] == MAGIC:
+        return None
+    footer = bytes((FOOTER,)) + (FOOTER_SIZE - 9).to_bytes(8, "little")
+    at = buf.rfind(footer)
+    while at >= 8:
+        end = at + FOOTER_SIZE + 8
+        if buf[at + FOOTER_SIZE : end] == MAGIC:
+            return end
+        at = buf.rfind(footer, 0, at)
+    return None
 
 
 def _find_footer(buf: bytes) -> int:
