@@ -141,6 +141,11 @@ def _reference(robot: Robot, name: str) -> tuple[TrajectorySpec, Trajectory, flo
     return spec, build_trajectory(spec, p0, R0, scale=override.scale), override.scale, override.skip
 
 
+#: the flags of `show` and `check` that set each config key: resolve_config's errors name them as typed
+TRAJECTORY_FLAGS = {"rate": "--rate", "robot": "--robot", "urdf": "--urdf", "ee_frame": "--ee-frame",
+                    "controller.parameters": "--parameters"}
+
+
 def _check_rate(rate: float, spec: TrajectorySpec, flags: dict[str, Any]) -> None:
     """Refuse ``--rate`` exactly as ``darc simulate`` would with the same robot, trajectory and parameters.
 
@@ -157,7 +162,8 @@ def _check_rate(rate: float, spec: TrajectorySpec, flags: dict[str, Any]) -> Non
         raise DarcError(f"--rate {rate:g} Hz has a period of {1.0 / rate:g} s, not a whole number of nanoseconds "
                         "≥ 1 µs", "choose a rate such as 1000, 500, 2000 or 250 Hz")
     check_resolution(spec, rate)
-    resolve_config(None, {key: value for key, value in flags.items() if value is not None} | {"rate": rate})
+    resolve_config(None, {key: value for key, value in flags.items() if value is not None} | {"rate": rate},
+                   flag_names=TRAJECTORY_FLAGS)
 
 
 def _norms(samples: Samples) -> dict[str, np.ndarray]:

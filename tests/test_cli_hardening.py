@@ -305,3 +305,84 @@ def test_a_robot_named_with_markup_shows_and_runs_under_that_name(tmp_path: Path
                               "--out", str(tmp_path / "logs")], terminal_width=300)
     assert ran.exit_code == 0, ran.output
     assert "my[/]ur5 :x: · darc" in ran.output
+
+
+# ---------------------------------------------------------------- 5. messages in the user's words
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--view-hz", "0"], "--view-hz must be a finite number > 0 (got 0); pass e.g. --view-hz 100"),
+    (["--view-hz", "-5"], "--view-hz must be a finite number > 0 (got -5)"),
+    (["--view-hz", "nan"], "--view-hz must be a finite number > 0 (got nan)"),
+    (["--view-hz", "inf"], "--view-hz must be a finite number > 0 (got inf)"),
+    (["--duration", "1e308"], "--duration 1e+308 s is beyond darc's clock"),
+    (["--decimate", "99999999999999999999999"], "'--decimate'"),
+    (["--decimate", "0"], "'--decimate'"),
+])
+def test_simulate_numeric_options_are_refused_naming_the_flag(tmp_path: Path, args: list[str], needle: str) -> None:
+    """Zero, negative, NaN, inf or huge values of simulate's numeric options: one line naming the flag as typed."""
+    one_line_error(runner.invoke(app, ["simulate", "--quiet", "--out", str(tmp_path), "--duration", "0.2", *args]),
+                   needle)
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("command", ["show", "check"])
+@pytest.mark.parametrize(("rate", "needle"), [("3000.7", "--rate 3000.7 Hz has a period"),
+                                              ("1e300", "--rate 1e+300 Hz is outside")])
+def test_trajectory_rates_are_named_as_the_flag_not_the_config_key(command: str, rate: str, needle: str) -> None:
+    """trajectories show/check --rate off the nanosecond grid or out of range: the line says --rate, not rate =."""
+    one_line_error(runner.invoke(app, ["trajectories", command, "circle", "--rate", rate]), needle)
+
+
+def test_bytes_appended_to_a_run_mcap_are_not_called_truncation(run: Path, tmp_path: Path) -> None:
+    """run.mcap with bytes after its end: 'has N bytes after its end' (never truncated), and --salvage reads it all."""
+    folder = tmp_path / "appended"
+    folder.mkdir()
+    for name in RUN_FILES:
+        (folder / name).write_bytes((run / name).read_bytes())
+    size = (folder / "run.mcap").stat().st_size
+    with (folder / "run.mcap").open("ab") as f:
+        f.write(b"garbage123")
+    for command in (["replay", str(folder), "--rrd", str(tmp_path / "x.rrd")], ["compare", str(run), str(folder)],
+                    ["export", str(folder), "--csv", str(tmp_path / "csv")]):
+        result = runner.invoke(app, command)
+        one_line_error(result, "has 10 bytes after its end", f"closes at byte {size}", "--salvage")
+        assert "truncated" not in result.output
+    salvaged = runner.invoke(app, ["replay", str(folder), "--rrd", str(tmp_path / "x.rrd"), "--salvage"])
+    assert salvaged.exit_code == 0, salvaged.output
+    assert "300 of 300 steps" in salvaged.output and "truncated" not in salvaged.output
+
+
+def test_bytes_appended_to_a_summary_are_said_as_such(run: Path, tmp_path: Path) -> None:
+    """summary.json with bytes after its JSON: 'has N bytes after the end of its JSON', naming the file."""
+    folder = tmp_path / "appended"
+    folder.mkdir()
+    for name in RUN_FILES:
+        (folder / name).write_bytes((run / name).read_bytes())
+    with (folder / "summary.json").open("ab") as f:
+        f.write(b"xyz")
+    one_line_error(runner.invoke(app, ["replay", str(folder), "--rrd", str(tmp_path / "x.rrd")]),
+                   f"{folder / 'summary.json'} has 3 bytes after the end of its JSON")
+
+
+def test_design_comparisons_read_the_right_way_round() -> None:
+    """A design 15.5× worse than lissajous is said so, never as lissajous 0.0645× larger; and the other way."""
+    from darc_cli.excitation import versus
+
+    assert versus("lissajous", 3.769e5, 5.848e6) == "lissajous: 3.769e+05 (this design is 15.5× worse)"
+    assert versus("lissajous", 3.769e5, 4.036e4) == "lissajous: 3.769e+05 (this design is 9.34× better)"
+    assert "larger" not in versus("lissajous", 1.0, 2.0)
+
+
+def test_a_campaign_spread_of_one_run_is_a_dash_not_zero() -> None:
+    """The RMS spread of a controller with one completed run is '–' in the report table, not ± 0.000."""
+    from darc_cli.campaigns.report import _controller_rows
+    from darc_cli.campaigns.stats import cell_stats
+
+    row = {"cell": "ur5 · nominal", "pair": "0", "status": "complete", "position_rms_mm": 1.25,
+           "position_max_mm": 2.0, "rotation_rms_mrad": 1.0, "torque_rms": 3.0, "saturation_fraction": 0.0}
+    rows = [row | {"controller": "darc"}, row | {"controller": "pd", "pair": "0"},
+            row | {"controller": "pd", "pair": "1", "position_rms_mm": 1.75}]
+    table = {r[0]: r[3] for r in _controller_rows(cell_stats(rows)["ur5 · nominal"]["controllers"])}
+    assert table["darc"] == "1.250 ± –"
+    assert table["pd"] == "1.500 ± 0.354"

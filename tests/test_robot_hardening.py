@@ -227,3 +227,60 @@ def test_a_urdf_joint_that_cannot_move_is_refused(tmp_path: Path, limit: str, ne
     """Crossed position limits, a zero effort or velocity limit, a NaN limit: one line naming the joint."""
     assert JOINT1_LIMIT in PUMA_URDF
     one_line_error(_show_urdf(_urdf(tmp_path, PUMA_URDF.replace(JOINT1_LIMIT, limit, 1))), needle)
+
+
+# --------------------------------------------------------------------------
+# EE frames that task-space control cannot use: one check for --urdf and a robot TOML
+# --------------------------------------------------------------------------
+
+BAD_FRAMES = [
+    ("base_link", "moves with 0 of the robot's 6 joints"),  # a fixed frame attached to the base
+    ("universe", "moves with 0 of the robot's 6 joints"),  # the world frame
+    ("link2", "moves with 2 of the robot's 6 joints"),  # a link upstream of joints 3–6
+    ("joint5", "moves with 5 of the robot's 6 joints"),
+    ("tool", "no frame 'tool' (did you mean 'tool0'?)"),  # a misspelling
+]
+
+
+@pytest.mark.parametrize(("frame", "needle"), BAD_FRAMES)
+def test_unusable_ee_frames_of_a_user_urdf_are_one_line_naming_the_flag(tmp_path: Path, frame: str,
+                                                                         needle: str) -> None:
+    """--urdf FILE --ee-frame F, F a base, world, upstream or misspelled frame: one line naming --ee-frame F."""
+    urdf = _urdf(tmp_path, PUMA_URDF)
+    for command in (["robots", "show"], ["simulate", "--quiet", "--out", str(tmp_path), "--duration", "0.2"]):
+        one_line_error(runner.invoke(app, [*command, "--urdf", str(urdf), "--ee-frame", frame]),
+                       f"--ee-frame {frame}:", needle)
+    assert [p.name for p in tmp_path.iterdir()] == ["arm.urdf"]  # no run folder
+
+
+@pytest.mark.parametrize(("frame", "needle"), BAD_FRAMES)
+def test_the_same_frames_in_a_robot_toml_get_the_same_check_naming_its_key(tmp_path: Path, frame: str,
+                                                                           needle: str) -> None:
+    """A robot TOML's ee_frame goes through the same check: the line names the file and its ee_frame key."""
+    puma = (ROOT / "robots" / "puma560.toml").read_text()
+    urdf = _urdf(tmp_path, PUMA_URDF)
+    toml = tmp_path / "mine.toml"
+    toml.write_text(re.sub(r'(?m)^urdf = .*$', f'urdf = "{urdf}"', puma).replace('ee_frame = "tool0"',
+                                                                                f'ee_frame = "{frame}"'))
+    one_line_error(runner.invoke(app, ["robots", "show", str(toml)]), f"{toml}: ee_frame '{frame}'", needle,
+                   "set ee_frame in mine.toml")
+    one_line_error(runner.invoke(app, ["robots", "show", "puma560", "--ee-frame", frame]), f"--ee-frame {frame}:",
+                   needle)
+
+
+def test_a_frame_whose_jacobian_is_rank_deficient_everywhere_is_refused(tmp_path: Path) -> None:
+    """Joints 5 and 6 on one axis: J has rank 5 at every configuration; one line, not a singular-matrix error."""
+    old = '<origin xyz="0 0 0" rpy="-1.5707963267948966 0 0"/>\n    <axis xyz="0 0 1"/>\n    <limit lower="-4.64'
+    assert old in PUMA_URDF
+    urdf = _urdf(tmp_path, PUMA_URDF.replace(old, old.replace("-1.5707963267948966", "0")))
+    one_line_error(runner.invoke(app, ["simulate", "--quiet", "--out", str(tmp_path), "--urdf", str(urdf),
+                                       "--ee-frame", "tool0"]), "--ee-frame tool0:", "rank-deficient at every")
+
+
+def test_a_config_files_ee_frame_is_named_as_its_key(tmp_path: Path) -> None:
+    """ee_frame set in a --config file: the line names FILE: ee_frame, not a flag the user never typed."""
+    urdf = _urdf(tmp_path, PUMA_URDF)
+    config = tmp_path / "c.toml"
+    config.write_text(f'urdf = "{urdf}"\nee_frame = "link1"\nduration = 0.2\n')
+    one_line_error(runner.invoke(app, ["simulate", "--quiet", "--out", str(tmp_path), "--config", str(config)]),
+                   f"{config}: ee_frame = 'link1'", "moves with 1 of the robot's 6 joints", "set ee_frame in c.toml")
