@@ -211,7 +211,7 @@ def check_arguments(parameter_set: str, duration: float, period: float | None, *
     if samples < 4 * harmonics:
         raise DarcError(f"samples={samples} is too coarse for {harmonics} harmonics", f"use ≥ {4 * harmonics}")
     whole_number(seed, "--seed", 0, "0")
-    whole_number(maxiter, "--maxiter", 1, "100")
+    whole_number(maxiter, "--maxiter", 1, "100", high=100_000)
     return period, periods
 
 
