@@ -141,6 +141,11 @@ def _reference(robot: Robot, name: str) -> tuple[TrajectorySpec, Trajectory, flo
     return spec, build_trajectory(spec, p0, R0, scale=override.scale), override.scale, override.skip
 
 
+#: the flags of `show` and `check` that set each config key: resolve_config's errors name them as typed
+TRAJECTORY_FLAGS = {"rate": "--rate", "robot": "--robot", "urdf": "--urdf", "ee_frame": "--ee-frame",
+                    "controller.parameters": "--parameters"}
+
+
 def _check_rate(rate: float, spec: TrajectorySpec, flags: dict[str, Any]) -> None:
     """Refuse ``--rate`` exactly as ``darc simulate`` would with the same robot, trajectory and parameters.
 
@@ -157,7 +162,8 @@ def _check_rate(rate: float, spec: TrajectorySpec, flags: dict[str, Any]) -> Non
         raise DarcError(f"--rate {rate:g} Hz has a period of {1.0 / rate:g} s, not a whole number of nanoseconds "
                         "≥ 1 µs", "choose a rate such as 1000, 500, 2000 or 250 Hz")
     check_resolution(spec, rate)
-    resolve_config(None, {key: value for key, value in flags.items() if value is not None} | {"rate": rate})
+    resolve_config(None, {key: value for key, value in flags.items() if value is not None} | {"rate": rate},
+                   flag_names=TRAJECTORY_FLAGS)
 
 
 def _norms(samples: Samples) -> dict[str, np.ndarray]:
@@ -375,27 +381,28 @@ def design(
     result is written as a trajectory spec of kind `fourier`, checked first by the same
     feasibility pass as a simulation; nothing is written when no feasible path is found.
     """
-    from darc_cli.excitation import DesignLimits, design_excitation, spec_toml, write_spec
+    from darc_cli.excitation import DesignLimits, check_arguments, design_excitation, spec_toml, versus, write_spec
 
+    limits = DesignLimits(velocity_fraction, max_acceleration, torque_fraction, excursion, manipulability)
+    check_arguments(parameters, duration, period, harmonics=harmonics, samples=100, limits=limits, seed=seed,
+                    maxiter=maxiter)
     if out.suffix != ".toml":
         raise DarcError(f"--out {out}: a trajectory spec must end in .toml", "e.g. --out trajectories/excite.toml")
     if out.is_dir() or not out.parent.is_dir():
         raise DarcError(f"--out {out}: its folder does not exist or it is a folder",
                         "give a file in an existing folder")
     bot = _robot(robot, None, None)
-    limits = DesignLimits(velocity_fraction, max_acceleration, torque_fraction, excursion, manipulability)
     console = _console()
     console.print(f"designing a {duration:g} s excitation of θ = {parameters} on {bot.name} (SLSQP, ≤ {maxiter} "
                   "iterations) …")
-    result = design_excitation(bot, parameters, duration, period, harmonics=harmonics, limits=limits, seed=seed,
-                               maxiter=maxiter)
+    result = design_excitation(bot, parameters, duration, period, harmonics=harmonics, samples=100, limits=limits,
+                               seed=seed, maxiter=maxiter)
     name = out.stem
     text = spec_toml(result, name, result.condition)
     condition, others, gamma = _design_conditions(bot, text, name, parameters)
     write_spec(out, spec_toml(result, name, condition, others, gamma))
     console.print(f"[bold green]wrote[/] {out}: {result.periods} × {result.period:g} s, scaled cond(W) = "
-                  f"{condition:.4g}" + "".join(f"; {k}: {v:.4g} ({v / condition:.3g}× larger)"
-                                               for k, v in others.items()))
+                  f"{condition:.4g}" + "".join(f"; {versus(k, v, condition)}" for k, v in others.items()))
 
 
 def _design_conditions(robot: Robot, text: str, name: str,

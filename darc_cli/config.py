@@ -460,11 +460,11 @@ def resolve_config(
     cfg = _validate(data, source)
     if cfg.urdf is not None:  # a path that still means the same file from another folder
         cfg = cfg.model_copy(update={"urdf": str(Path(cfg.urdf).expanduser().resolve())})
-    robot = load_robot(cfg.robot, urdf=cfg.urdf, ee_frame=cfg.ee_frame)
+    words = _Words(source, names, flag_keys, file_keys - flag_keys)
+    robot = load_robot(cfg.robot, urdf=cfg.urdf, ee_frame=cfg.ee_frame, ee_key=words("ee_frame"))
     if from_scenario:  # the scenario's path follows the robot; one the user named is theirs
         cfg = cfg.model_copy(update={"trajectory": scenario_trajectory(scenario, cfg.trajectory, robot.name,
                                                                         cfg.controller.parameters)})
-    words = _Words(source, names, flag_keys, file_keys - flag_keys)
     return _with_given(_fill_defaults(cfg, robot, words), given), robot
 
 
@@ -716,6 +716,9 @@ def _check_rate(rate: float, substeps: int, duration: float, said: _Words) -> No
         )
     if duration * rate < 2:
         raise DarcError(f"{said.value('duration', duration)} s is less than two control periods", "run longer")
+    if not duration * 1e9 < 2**63:  # the MCAP log time, and every step count, would overflow
+        raise DarcError(f"{said.value('duration', duration)} s is beyond darc's clock (sim time counts int64 "
+                        f"nanoseconds: at most {2**63 / 1e9:.3g} s)", "run shorter")
 
 
 #: bytes the actuator chain holds per control period of actuation delay (one 6-vector in a queue, measured)

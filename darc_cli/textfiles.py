@@ -70,7 +70,14 @@ def parse_json(text: str | bytes, source: str, fix: str) -> Any:
     ``source`` if it is not valid JSON or nests too deep."""
     try:
         data = json.loads(text)
-    except ValueError as err:  # JSONDecodeError: cut short, or not JSON at all
+    except json.JSONDecodeError as err:  # cut short, not JSON at all, or a whole document with more after it
+        if err.msg == "Extra data":
+            raw = text.encode("utf-8") if isinstance(text, str) else text
+            at = len(err.doc[: err.pos].encode("utf-8")) if isinstance(err.doc, str) else err.pos
+            raise DarcError(f"{source} has {len(raw) - at} bytes after the end of its JSON (from byte {at}: "
+                            "something was appended to it)", fix) from None
+        raise DarcError(f"{source} is not valid JSON ({err})", fix) from None
+    except ValueError as err:  # bytes that are not UTF-8
         raise DarcError(f"{source} is not valid JSON ({err})", fix) from None
     except RecursionError:
         raise DarcError(f"{source} nests arrays or objects too deeply to read (more than {MAX_DEPTH} levels)",
