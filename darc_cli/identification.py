@@ -345,10 +345,15 @@ def settle_times(t: np.ndarray, rel_error: np.ndarray, tol: float, names: tuple[
     return out
 
 
+#: a run that goes on for the window to within this share of it has gone on for it: a tie must not be decided by
+#: the last bit of a clock (a host's accumulated time, another CPU's rounding)
+WINDOW_RTOL = 1e-9
+
+
 def settle_time(start: float | None, end: float, min_window: float) -> float | None:
     """``start`` (the time from which the error stays within tolerance; None: the last step is outside)
-    when the run goes on for at least ``min_window`` after it, else None."""
-    return start if start is not None and end - start >= min_window else None
+    when the run goes on for at least ``min_window`` after it (to within :data:`WINDOW_RTOL`), else None."""
+    return start if start is not None and end - start >= min_window * (1.0 - WINDOW_RTOL) else None
 
 
 # --------------------------------------------------------------------------

@@ -24,20 +24,26 @@ def comparable(folder: Path) -> list[dict[str, Any]]:
     return table.drop([c for c in TIMING_COLUMNS if c in table.column_names]).to_pylist()
 
 
-def same_bits(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> bool:
-    """Equal row for row, column for column; NaN equals NaN (a float's bits, not its IEEE comparison)."""
+def row_difference(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> str | None:
+    """The first row and column at which two tables differ, with both values (None when equal row for row,
+    column for column; NaN equals NaN: a float's bits, not its IEEE comparison)."""
     if len(a) != len(b):
-        return False
-    for x, y in zip(a, b, strict=True):
+        return f"{len(a)} rows against {len(b)}"
+    for i, (x, y) in enumerate(zip(a, b, strict=True)):
         if x.keys() != y.keys():
-            return False
+            return f"row {i}: columns {sorted(set(x) ^ set(y))} in one table only"
         for k in x:
             u, v = x[k], y[k]
             if isinstance(u, float) and isinstance(v, float) and math.isnan(u) and math.isnan(v):
                 continue
             if u != v or type(u) is not type(v):
-                return False
-    return True
+                return f"row {i} ({x.get('key')}), {k}: {u!r} against {v!r}"
+    return None
+
+
+def same_bits(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> bool:
+    """Equal row for row, column for column (:func:`row_difference`)."""
+    return row_difference(a, b) is None
 
 
 @contextmanager

@@ -17,7 +17,7 @@ from darc_cli.campaigns.spec import load_spec, parse_spec
 from darc_cli.campaigns.table import RUNS_FILE
 from darc_cli.campaigns.worker import TIMING_COLUMNS, Task
 from darc_cli.errors import DarcError
-from tests.campaign_helpers import SMALL, comparable, same_bits
+from tests.campaign_helpers import SMALL, comparable, row_difference, same_bits
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +48,7 @@ def test_table_has_a_row_per_run_with_swept_values_and_flat_metrics(inline: Path
 def test_process_pool_gives_the_same_bits(inline: Path, tmp_path: Path, workers: int) -> None:
     """1 and 2 worker processes write the same runs.parquet as the in-process run (timing columns aside)."""
     run_campaign(load_spec(SMALL), workers=workers, backend="process", out=tmp_path, record="none")
-    assert same_bits(comparable(tmp_path), comparable(inline))
+    assert row_difference(comparable(tmp_path), comparable(inline)) is None
     if workers == 2:
         assert len(set(pq.read_table(tmp_path / RUNS_FILE).column("worker").to_pylist())) == 2
 
@@ -59,7 +59,7 @@ def test_ray_backend_gives_the_same_bits_and_a_lost_actor_costs_one_row(inline: 
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         run_campaign(load_spec(SMALL), workers=2, backend="ray", out=tmp_path, record="none")
-        assert same_bits(comparable(tmp_path), comparable(inline))
+        assert row_difference(comparable(tmp_path), comparable(inline)) is None
         runs = expand(load_spec(SMALL))[:5]
         tasks = [Task(r.index, r.key, r.config_toml) for r in runs]
         executor = RayExecutor(2)

@@ -17,8 +17,9 @@ from darc_cli.identification import (
     identifiability,
     identify,
     predict_convergence,
+    settle_times,
 )
-from darc_cli.metrics import convergence_metrics
+from darc_cli.metrics import convergence_metrics, settle_window
 from darc_cli.reference import desired_trajectory, excitation, reference_for
 from darc_cli.robot import load_robot
 from darc_cli.taskspace import friction_regressor
@@ -191,6 +192,22 @@ def test_settle_time_is_when_the_error_stays_within_tolerance_until_the_end() ->
     assert abs(m["parameter_settle_10pct_s"]["p1"] - 2 * math.log(0.3 / 0.1)) < 2e-3  # 10 % of width 1.0
     assert m["parameter_settle_10pct_s"]["p2"] is None  # the final sample alone is no convergence
     assert m["parameter_settle_2pct_s"]["p3"] == pytest.approx(5.0)
+
+
+def test_a_settle_window_tie_does_not_hang_on_the_clocks_last_bit() -> None:
+    """Entering the tolerance exactly one window before the end settles on the run's clock and on a host's
+    drifted clock alike (the tie is decided with a tolerance, not by rounding)."""
+    dt = 1e-3
+    clocks = {f"{name} {n}": t for n in (705, 834, 1000, 20000)
+              for name, t in (("exact", np.arange(n) * dt), ("drifted", np.cumsum(np.full(n, dt / 4)) * 4 - dt))}
+    for name, t in clocks.items():
+        n = t.size
+        window = settle_window(n, t)
+        start = n - 1 - round(window / dt)  # the error is within tolerance from here, exactly a window before the end
+        rel = np.where(np.arange(n) < start, 1.0, 0.0)[:, None]
+        assert settle_times(t, rel, 0.05, ("p",), window)["p"] == pytest.approx(t[start]), name
+        late = np.where(np.arange(n) < start + 1, 1.0, 0.0)[:, None]  # a step later: short of the window
+        assert settle_times(t, late, 0.05, ("p",), window)["p"] is None, name
 
 
 def test_last_quarter_error_and_share_on_a_bound() -> None:
