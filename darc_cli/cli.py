@@ -220,6 +220,30 @@ FLAG_NAMES = {"robot": "--robot", "controller.kind": "--controller", "trajectory
               "controller.gravity_compensation": "--gravity/--no-gravity", "plant.engine": "--plant"}
 
 
+#: ``simulate --live foxglove``'s port and the MCAP's 3-D rate unless a flag says otherwise
+LIVE_PORT = 8765
+VIEW_HZ = 100.0
+
+
+def _simulate_flags_together(*, robot: str | None, urdf: str | None, live: str | None, live_port: int | None,
+                             mcap: bool, rrd: bool, view_hz: float | None, decimate: int | None,
+                             spawn: bool) -> None:
+    """Refuse flags that would be silently ignored: each only means something with another one."""
+    if robot is not None and urdf is not None:
+        raise DarcError(f"--robot {robot} and --urdf {urdf} conflict: --urdf is the robot (named after the file)",
+                        "pass one of them (a robot TOML path as --robot names its own URDF)")
+    if live_port is not None and live != "foxglove":
+        raise DarcError("--live-port is the port of --live foxglove", "add --live foxglove, or drop --live-port")
+    if view_hz is not None and not mcap:
+        raise DarcError("--view-hz is the rate of run.mcap's 3-D channels, which --no-mcap turns off",
+                        "drop --view-hz or --no-mcap")
+    if decimate is not None and not (mcap or rrd):
+        raise DarcError("--decimate thins run.mcap and run.rrd, which --no-mcap --no-rrd turn off",
+                        "drop --decimate, or keep a recording")
+    if spawn and not rrd:
+        raise DarcError("--spawn shows the Rerun recording, which --no-rrd turns off", "drop --spawn or --no-rrd")
+
+
 def _overrides(**flags: Any) -> dict[str, Any]:
     """CLI flags that were given, as a nested config dict (unset flags leave the config alone)."""
     nested = {"controller": "kind", "parameters": "parameters", "gravity": "gravity_compensation"}
@@ -319,15 +343,18 @@ def simulate(
     mcap: Annotated[bool, typer.Option("--mcap/--no-mcap", help="Write run.mcap (the source of truth).")] = True,
     rrd: Annotated[bool, typer.Option("--rrd/--no-rrd", help="Write run.rrd (Rerun recording).")] = True,
     npz: Annotated[bool, typer.Option("--npz/--no-npz", help="Also write trace.npz (every array, NumPy).")] = False,
-    decimate: Annotated[int, typer.Option(help="Record every n-th control step (MCAP and Rerun).", min=1)] = 1,
+    decimate: Annotated[int | None, typer.Option(
+        help="Record every n-th control step (MCAP and Rerun; default 1).", min=1)] = None,
     spawn: Annotated[bool, typer.Option("--spawn", help="Open the Rerun viewer live (needs a display).")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
     live: Annotated[str | None, typer.Option(
         "--live", help="Stream the run while it runs: foxglove (WebSocket server) | rerun (the viewer).")] = None,
-    live_port: Annotated[int, typer.Option(help="--live foxglove: port on 127.0.0.1 (0: any free one).")] = 8765,
+    live_port: Annotated[int | None, typer.Option(
+        help="--live foxglove: port on 127.0.0.1 (0: any free one; default 8765).")] = None,
     realtime: Annotated[float | None, typer.Option(
         help="--live foxglove: pace the run to wall-clock time times FACTOR (1: real time).")] = None,
-    view_hz: Annotated[float, typer.Option(help="Rate of the MCAP's 3-D channels (/tf, /scene, poses), Hz.")] = 100.0,
+    view_hz: Annotated[float | None, typer.Option(
+        help="Rate of the MCAP's 3-D channels (/tf, /scene, poses), Hz (default 100).")] = None,
 ) -> None:
     """Run one closed-loop experiment and write its run folder.
 
@@ -350,6 +377,11 @@ def simulate(
         from darc_cli.outputs import output_folder
 
         output_folder(out, "--out", ())
+    _simulate_flags_together(robot=robot, urdf=urdf, live=live, live_port=live_port, mcap=mcap, rrd=rrd,
+                             view_hz=view_hz, decimate=decimate, spawn=spawn)
+    live_port = LIVE_PORT if live_port is None else live_port
+    view_hz = VIEW_HZ if view_hz is None else view_hz
+    decimate = 1 if decimate is None else decimate
     if spawn:
         _no_display("--spawn")
     overrides = _overrides(robot=robot, controller=controller, trajectory=trajectory, scenario=scenario,
@@ -364,6 +396,14 @@ def simulate(
     if realtime is not None and live != "foxglove":
         raise DarcError("--realtime paces the --live foxglove stream", "add --live foxglove, or drop --realtime")
     cfg, loaded_robot = resolve_config(config, overrides, flag_names=FLAG_NAMES)
+    if gravity is not None and cfg.controller.kind != "pd":
+        flag = "--gravity" if gravity else "--no-gravity"
+        raise DarcError(f"{flag} is the pd controller's gravity compensation; this run's controller is "
+                        f"{cfg.controller.kind}", f"add --controller pd, or drop {flag}")
+    if mcap or rrd or live is not None:  # the 3-D view draws every mesh: a missing one is refused now
+        from darc_cli.robot import check_meshes
+
+        check_meshes(loaded_robot)
     recorders: list[Any] = []  # before prepare(): their writer processes start up meanwhile
     if mcap:
         recorders.append(McapRecorder(decimate=decimate, view_hz=view_hz))
@@ -492,9 +532,11 @@ def compare(
         metric_unit,
         parameter_errors,
         plot_runs,
+        salvage_used,
         signal_diff,
     )
     from darc_cli.outputs import distinct
+    from darc_cli.runs import find_run
 
     if len(runs) < 2:
         raise DarcError("compare needs at least two runs", "name two or more run ids (see `darc runs`)")
@@ -505,10 +547,12 @@ def compare(
     abstol, reltol = abstol or 0.0, reltol or 0.0
     check_tolerances(abstol, reltol, timetol)
     nonempty(root, "--root")
-    plot_path, rrd_path = (output_file(plot, "--plot") if plot is not None else None), (
-        output_file(rrd, "--rrd") if rrd is not None else None)
+    own = tuple(find_run(r, Path(root) if root is not None else None) for r in runs)  # the runs compared
+    plot_path, rrd_path = (output_file(plot, "--plot", own=own) if plot is not None else None), (
+        output_file(rrd, "--rrd", own=own) if rrd is not None else None)
     distinct([(flag, p) for flag, p in (("--plot", plot_path), ("--rrd", rrd_path)) if p is not None])
     loaded = [load_run(r, Path(root) if root is not None else None, salvage=salvage) for r in runs]
+    salvage_used(salvage, loaded)
     for r in loaded:
         if r.data.steps == 0:
             raise DarcError(f"run {r.run_id} has no recorded steps: there is nothing to compare",
@@ -619,6 +663,9 @@ def compare(
 
 #: How long a spawned viewer must stay up to count as started (s).
 SPAWN_GRACE_S = 3.0
+#: ``replay --serve``'s web viewer port unless ``--port`` says otherwise.
+WEB_PORT = 9090
+
 
 
 def _free_port(port: int) -> None:
@@ -662,7 +709,7 @@ def replay(
     rrd: Annotated[str | None, typer.Option("--rrd", help="Output .rrd (default: RUN/replay.rrd).")] = None,
     spawn: Annotated[bool, typer.Option("--spawn", help="Open it in the Rerun viewer (needs a display).")] = False,
     serve: Annotated[bool, typer.Option("--serve", help="Serve it in the web viewer on localhost.")] = False,
-    port: Annotated[int, typer.Option(help="Web viewer port with --serve.")] = 9090,
+    port: Annotated[int | None, typer.Option(help="Web viewer port with --serve (default 9090).")] = None,
     root: Annotated[str | None, typer.Option("--root", help="Folder of run folders (default logs/).")] = None,
     salvage: SalvageOpt = False,
 ) -> None:
@@ -670,10 +717,17 @@ def replay(
     import subprocess
     from pathlib import Path
 
-    from darc_cli.compare import load_run, salvage_note
+    from darc_cli.compare import load_run, salvage_note, salvage_used
+    from darc_cli.runs import find_run
 
     nonempty(root, "--root")
-    out = output_file(rrd, "--rrd") if rrd is not None else None
+    if serve and spawn:
+        raise DarcError("--serve and --spawn are two viewers for one recording", "pass one of them")
+    if port is not None and not serve:
+        raise DarcError("--port is the web viewer's port with --serve", "add --serve, or drop --port")
+    port = WEB_PORT if port is None else port
+    own = (find_run(run, Path(root) if root is not None else None),)  # the run folder replay.rrd may go in
+    out = output_file(rrd, "--rrd", own=own) if rrd is not None else None
     if serve:
         _free_port(port)
     elif spawn:
@@ -682,9 +736,10 @@ def replay(
     from darc_cli.recorders.rerun import write_rrd
 
     loaded = load_run(run, Path(root) if root is not None else None, salvage=salvage)
+    salvage_used(salvage, [loaded])
     if loaded.note:
         err_console.print(f"[yellow]warning:[/] {escape(loaded.note)}", highlight=False, soft_wrap=True)
-    out = out or output_file(str(loaded.folder / "replay.rrd"), "the default --rrd")
+    out = out or output_file(str(loaded.folder / "replay.rrd"), "the default --rrd", own=(loaded.folder,))
     _rerun_write(lambda: write_rrd(loaded.data, out), out)
     note = salvage_note(loaded)
     if note is not None:  # the stored summary and metrics describe the whole run, not what was recovered
@@ -731,18 +786,21 @@ def export(
     """Export a run's signals (from its MCAP) as CSV or Parquet, one column per scalar, for pandas/polars."""
     from pathlib import Path
 
-    from darc_cli.compare import load_run, salvage_note
+    from darc_cli.compare import load_run, salvage_note, salvage_used
     from darc_cli.export import CSV_FILES, export_csv, export_parquet
     from darc_cli.outputs import distinct, output_folder
+    from darc_cli.runs import find_run
 
     if csv is None and parquet is None:
         raise DarcError("export needs a target", "pass --csv DIR and/or --parquet FILE")
     nonempty(root, "--root")
-    csv_dir = output_folder(csv, "--csv", CSV_FILES) if csv is not None else None
-    parquet_path = output_file(parquet, "--parquet") if parquet is not None else None
+    own = (find_run(run, Path(root) if root is not None else None),)  # the one run folder it may write into
+    csv_dir = output_folder(csv, "--csv", CSV_FILES, own=own) if csv is not None else None
+    parquet_path = output_file(parquet, "--parquet", own=own) if parquet is not None else None
     targets = [("--csv", csv_dir / name) for name in CSV_FILES] if csv_dir else []
     distinct(targets + ([("--parquet", parquet_path)] if parquet_path else []))
     loaded = load_run(run, Path(root) if root is not None else None, salvage=salvage)
+    salvage_used(salvage, [loaded])
     note = salvage_note(loaded)
     if note is not None:
         console.print(f"[yellow]{escape(note)}[/]", soft_wrap=True)

@@ -104,7 +104,12 @@ def run_cmd(
     n_workers = workers if workers is not None else (os.cpu_count() or 1)
     if record not in RECORD_MODES:
         raise DarcError(f"unknown --record '{record}'", f"choose one of: {', '.join(RECORD_MODES)}")
+    if workers is not None and backend == "inline":
+        raise DarcError("--workers is for the process and ray backends; --backend inline runs one run at a time "
+                        "in this process", "drop --workers, or use --backend process")
     make_executor(backend, n_workers, address)  # a wrong backend, worker count or address fails before the spec loads
+    if out is not None:
+        _campaign_out(out)
     spec = load_spec(file)
     check_size(spec, yes)
     if dry_run:
@@ -134,6 +139,19 @@ def run_cmd(
     console.print(f"report: darc campaign report {result.folder}", highlight=False)
 
 
+def _campaign_out(out: str) -> None:
+    """``--out``: a folder for the campaign, not inside a run folder or another campaign's folder; an
+    existing campaign folder is its own (``run_campaign`` then wants ``--resume``)."""
+    from pathlib import Path
+
+    from darc_cli.outputs import container_of, nonempty, output_folder, real_path
+
+    nonempty(out, "--out")
+    real = real_path(Path(out).expanduser(), "--out")
+    own = (real,) if container_of(real) == ("campaign folder", real) else ()
+    output_folder(out, "--out", own=own)
+
+
 @campaign_app.command("report")
 @_user_errors
 def report_cmd(
@@ -146,8 +164,17 @@ def report_cmd(
     from pathlib import Path
 
     from darc_cli.campaigns.report import write_report
+    from darc_cli.outputs import distinct, output_file, output_folder
 
     console, _ = _consoles()
-    data = write_report(Path(folder), html=html, markdown=markdown, latex=latex)
+    own = (Path(folder),)  # the report goes into the campaign folder it reads, and nowhere else darc owns
+    html_path = output_file(html, "--html", own=own) if html is not None else None
+    md_path = output_file(markdown, "--markdown", own=own) if markdown is not None else None
+    if md_path is not None:
+        output_folder(str(md_path.parent / "figures"), "--markdown's figures folder", own=own)
+    if latex is not None:
+        output_folder(latex, "--latex", own=own)
+    distinct([(flag, p) for flag, p in (("--html", html_path), ("--markdown", md_path)) if p is not None])
+    data = write_report(Path(folder), html=html_path, markdown=md_path, latex=latex)
     for path in data["written"]:
         console.print(f"wrote {path}", highlight=False)

@@ -23,11 +23,12 @@ __all__ = ["identify_command", "identify_run"]
 
 def identify_run(ref: str, root: Path | None = None, salvage: bool = False) -> dict[str, Any]:
     """Least squares on run ``ref``: names, truth, LS estimate, DARC's final and last-quarter θ̂, fit facts."""
-    from darc_cli.compare import load_run
+    from darc_cli.compare import load_run, salvage_used
     from darc_cli.identification import identify
     from darc_cli.robot import load_robot
 
     run = load_run(ref, root, salvage=salvage)
+    salvage_used(salvage, [run])
     data = run.data
     cfg = data.config
     if not cfg:
@@ -71,7 +72,7 @@ def _error(x: float | None, truth: float | None, width: float) -> str:
 
 def identify_command(
     run: Annotated[str, typer.Argument(help="Run id, unique id prefix, or run folder.")],
-    root: Annotated[Path | None, typer.Option("--root", help="Folder of run folders (default logs/).")] = None,
+    root: Annotated[str | None, typer.Option("--root", help="Folder of run folders (default logs/).")] = None,
     salvage: Annotated[bool, typer.Option("--salvage", help="Read a damaged run.mcap up to the damage.")] = False,
 ) -> None:
     """Batch least squares of the run's parameter set on its recorded (q, q̇, q̈, τ), beside DARC's estimates.
@@ -85,8 +86,11 @@ def identify_command(
     user_errors(_identify)(run, root, salvage, console)
 
 
-def _identify(run: str, root: Path | None, salvage: bool, console: Any) -> None:
-    out = identify_run(run, root, salvage)
+def _identify(run: str, root: str | None, salvage: bool, console: Any) -> None:
+    from darc_cli.outputs import nonempty
+
+    nonempty(root, "--root")
+    out = identify_run(run, Path(root) if root is not None else None, salvage)
     fit = out["fit"]
     names, truth, ls = out["names"], out["truth"], out["least_squares"]
     final, quarter = out["darc_final"], out["darc_last_quarter"]

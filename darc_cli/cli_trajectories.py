@@ -35,7 +35,6 @@ from rich.markup import escape
 from rich.table import Table
 
 from darc_cli.errors import DarcError
-from darc_cli.outputs import RUN_FILES
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -278,24 +277,22 @@ def _save_figure(path: Path, traj: Trajectory, samples: Samples, norms: dict[str
 
 
 def _png_target(text: str) -> Path:
-    """``--png``'s file, checked before any work: a regular file (or none yet) in an existing folder."""
-    if not text.strip():
-        raise DarcError("--png is empty", "give a file name, e.g. --png path.png")
+    """``--png``'s file, checked before any work: a regular file (or none yet) in an existing folder,
+    nowhere darc must not write (:func:`darc_cli.outputs.check_target`)."""
+    from darc_cli.outputs import check_target, nonempty, real_path
+
+    nonempty(text, "--png")
     path = Path(text)
+    real_path(path, "--png")
     if path.is_dir():
         raise DarcError(f"--png {text} is a directory", "give a file name (e.g. inside it)")
-    if path.exists() and not path.is_file():
-        raise DarcError(f"--png {text} is not a regular file", "give a file name")
-    real = path.resolve()
-    if real.name in RUN_FILES and any((real.parent / marker).is_file() for marker in ("summary.json", "run.mcap")):
-        raise DarcError(f"--png {text} is {real.name} of run folder {real.parent}",
-                        "darc never writes over a run's own files; choose another path")
     folder = path.parent
     if not folder.exists():
         raise DarcError(f"cannot save the figure: folder {folder} does not exist",
                         "create it or pick another")
     if not folder.is_dir():
         raise DarcError(f"cannot save the figure: {folder} is not a folder", "pick another path")
+    check_target(path, "--png", own=())
     return path
 
 
@@ -353,7 +350,7 @@ def design(
     period: Annotated[
         float | None, typer.Option("--period", help="s per period (default: ≤ 10 s, dividing the duration).")
     ] = None,
-    out: Annotated[Path, typer.Option("--out", "-o", help="Where to write the trajectory spec (.toml).")] = Path(
+    out: Annotated[str, typer.Option("--out", "-o", help="Where to write the trajectory spec (.toml).")] = (
         "excite.toml"),
     harmonics: Annotated[int, typer.Option("--harmonics", help="Fourier harmonics per joint.")] = 5,
     velocity_fraction: Annotated[float, typer.Option("--velocity-fraction", help="|q̇| ≤ this × v_max.")] = 0.5,
@@ -366,6 +363,8 @@ def design(
     ] = None,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the optimizer's random start.")] = 0,
     maxiter: Annotated[int, typer.Option("--maxiter", help="SLSQP iterations (≈ 0.5–1 s each).")] = 100,
+    force: Annotated[bool, typer.Option(
+        "--force", help="Replace --out even if it is a file darc ships or a spec of another kind.")] = False,
 ) -> None:
     """Design a Fourier excitation path (DESIGN.md §8) that minimizes the scaled cond(∫Y_dᵀY_d dt) of θ.
 
@@ -377,11 +376,7 @@ def design(
     """
     from darc_cli.excitation import DesignLimits, design_excitation, spec_toml, write_spec
 
-    if out.suffix != ".toml":
-        raise DarcError(f"--out {out}: a trajectory spec must end in .toml", "e.g. --out trajectories/excite.toml")
-    if out.is_dir() or not out.parent.is_dir():
-        raise DarcError(f"--out {out}: its folder does not exist or it is a folder",
-                        "give a file in an existing folder")
+    target = _design_target(out, force)
     bot = _robot(robot, None, None)
     limits = DesignLimits(velocity_fraction, max_acceleration, torque_fraction, excursion, manipulability)
     console = _console()
@@ -389,13 +384,43 @@ def design(
                   "iterations) …")
     result = design_excitation(bot, parameters, duration, period, harmonics=harmonics, limits=limits, seed=seed,
                                maxiter=maxiter)
-    name = out.stem
+    name = target.stem
     text = spec_toml(result, name, result.condition)
     condition, others, gamma = _design_conditions(bot, text, name, parameters)
-    write_spec(out, spec_toml(result, name, condition, others, gamma))
-    console.print(f"[bold green]wrote[/] {out}: {result.periods} × {result.period:g} s, scaled cond(W) = "
+    write_spec(target, spec_toml(result, name, condition, others, gamma))
+    console.print(f"[bold green]wrote[/] {escape(str(target))}: {result.periods} × {result.period:g} s, "
+                  "scaled cond(W) = "
                   f"{condition:.4g}" + "".join(f"; {k}: {v:.4g} ({v / condition:.3g}× larger)"
                                                for k, v in others.items()))
+
+
+def _design_target(out: str, force: bool) -> Path:
+    """``--out`` of ``design``, checked before the optimizer runs: a .toml in an existing folder that is
+    not darc's (a shipped spec is replaced only with ``--force``), and never, without ``--force``, a file
+    that is not a ``fourier`` spec already (a waypoint or analytic spec, a config someone wrote)."""
+    import tomllib
+
+    from darc_cli.outputs import nonempty, output_file, real_path
+
+    nonempty(out, "--out")
+    path = Path(out).expanduser()
+    if path.suffix != ".toml":
+        raise DarcError(f"--out {out}: a trajectory spec must end in .toml", "e.g. --out trajectories/excite.toml")
+    real = real_path(path, "--out")
+    if real.is_dir() or not real.parent.is_dir():
+        raise DarcError(f"--out {out}: its folder does not exist or it is a folder",
+                        "give a file in an existing folder")
+    path = output_file(out, "--out", replace_flag="--force", replace=force)
+    if real.is_file() and not force:
+        try:
+            kind = tomllib.loads(real.read_text(encoding="utf-8-sig")).get("kind")
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+            kind = None
+        if kind != "fourier":
+            what = f"a trajectory spec of kind '{kind}'" if isinstance(kind, str) else "not a fourier trajectory spec"
+            raise DarcError(f"--out {out} exists and is {what}",
+                            "pass --force to replace it, or choose another file")
+    return path
 
 
 def _design_conditions(robot: Robot, text: str, name: str,

@@ -52,6 +52,7 @@ __all__ = [
     "parameter_unit",
     "plot_runs",
     "salvage_note",
+    "salvage_used",
     "signal_diff",
     "unit_of",
 ]
@@ -125,6 +126,14 @@ def load_run(ref: str, root: Path | None = None, *, salvage: bool = False) -> Lo
 def _process_of(summary: dict[str, Any] | None) -> dict[str, Any]:
     proc = (summary or {}).get("process")
     return proc if isinstance(proc, dict) else {}
+
+
+def salvage_used(salvage: bool, loaded: list[LoadedRun]) -> None:
+    """``--salvage`` must read at least one run that is not whole: on whole recordings it would do nothing."""
+    if salvage and all(run.data.complete for run in loaded):
+        names = ", ".join(run.run_id for run in loaded)
+        raise DarcError(f"--salvage: the run.mcap of {names} is whole, there is nothing to salvage",
+                        "drop --salvage")
 
 
 def salvage_note(run: LoadedRun) -> str | None:

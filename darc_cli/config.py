@@ -385,7 +385,10 @@ def resolve_config(
     data = _merge(load_scenario(scenario), data)
     cfg = _validate(data, source)
     if cfg.urdf is not None:  # a path that still means the same file from another folder
-        cfg = cfg.model_copy(update={"urdf": str(Path(cfg.urdf).expanduser().resolve())})
+        from darc_cli.outputs import input_file
+
+        urdf = input_file(cfg.urdf, "URDF", "check the path in --urdf or the config's urdf")
+        cfg = cfg.model_copy(update={"urdf": str(urdf.resolve())})
     robot = load_robot(cfg.robot, urdf=cfg.urdf, ee_frame=cfg.ee_frame)
     words = _Words(source, names, flag_keys, file_keys - flag_keys)
     return _with_given(_fill_defaults(cfg, robot, words), given), robot

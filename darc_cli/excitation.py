@@ -357,6 +357,7 @@ def spec_toml(design: Design, name: str, condition: float, reference: dict[str, 
 
 def write_spec(path: Path, text: str) -> None:
     """Write atomically: a failure leaves no half-written spec behind."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
+    from darc_cli.outputs import atomic_write
+
+    with atomic_write(path) as (tmp,):
+        tmp.write_text(text, encoding="utf-8")

@@ -281,8 +281,11 @@ def pydantic_error_line(source: str, err: ValidationError, flags: dict[str, str]
 
 def read_toml(path: Path, what: str) -> dict:
     """Parse a TOML file (UTF-8, a leading BOM allowed) or raise a one-line :class:`DarcError`."""
+    from darc_cli.outputs import input_file
+
     if path.is_dir():
         raise DarcError(f"{what} file {path} is a directory", "give the path of a .toml file")
+    input_file(path, f"{what} file")  # a symlink loop, a device, no permission: one line naming it
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
@@ -404,10 +407,11 @@ def _resolve_urdf(spec: RobotSpec, spec_dir: Path) -> tuple[Path, tuple[Path, ..
 
 def build_model(urdf_path: Path) -> pin.Model:
     """Pinocchio model from a URDF, or a one-line error naming what is wrong."""
+    from darc_cli.outputs import input_file
+
     if urdf_path.is_dir():
         raise DarcError(f"URDF {urdf_path} is a directory", "give the path of a .urdf file")
-    if not urdf_path.is_file():
-        raise DarcError(f"URDF {urdf_path} does not exist", "check the path in --urdf or the robot TOML")
+    input_file(urdf_path, "URDF", "check the path in --urdf or the robot TOML")
     _check_inertials(urdf_path)
     model, failure, printed = _parse_quietly(urdf_path)
     said = _urdfdom_errors(printed)
@@ -678,6 +682,48 @@ def _user_package_dirs(urdf_path: Path) -> tuple[Path, ...]:
     except DarcError:
         pass
     return tuple(dict.fromkeys(dirs))
+
+
+def resolve_mesh(filename: str, urdf: Path, package_dirs: tuple[Path, ...]) -> Path | None:
+    """The file a URDF mesh URI names: ``package://`` in the package folders, ``file://`` or a plain path
+    (relative to the URDF's folder); ``None`` when there is no such file."""
+    if filename.startswith("package://"):
+        rest = filename.removeprefix("package://")
+        hits = [Path(d) / rest for d in package_dirs if (Path(d) / rest).is_file()]
+        return hits[0] if hits else None
+    path = Path(filename.removeprefix("file://"))
+    path = path if path.is_absolute() else urdf.parent / path
+    try:
+        return path if path.is_file() else None
+    except OSError:  # a folder on the way that cannot be searched
+        return None
+
+
+def check_meshes(robot: Robot) -> None:
+    """Every ``<visual>`` mesh of the robot's URDF is a file: the 3-D view draws them all, or the run is refused.
+
+    Raised before anything runs, naming the first missing mesh URI and the URDF; the
+    count says how many more are missing.
+    """
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(robot.urdf_path).getroot()
+    except (ET.ParseError, OSError, UnicodeError, ValueError):
+        return  # build_model has read it; anything else is the recorders' to report
+    missing = [(link.get("name", "?"), mesh.get("filename", ""))
+               for link in root.iter("link") for visual in link.findall("visual")
+               for mesh in visual.iter("mesh")
+               if resolve_mesh(mesh.get("filename", ""), robot.urdf_path, robot.package_dirs) is None]
+    if not missing:
+        return
+    link, uri = missing[0]
+    more = f" (and {len(missing) - 1} more mesh(es))" if len(missing) > 1 else ""
+    where = (f"in the package folders {os.pathsep.join(map(str, robot.package_dirs))}"
+             if uri.startswith("package://") else "on disk")
+    raise DarcError(f"URDF {robot.urdf_path}: the mesh {uri} of link '{link}' is not {where}{more}; "
+                    "the 3-D view would lack it",
+                    "fix the mesh filename in the URDF, or put the mesh file where it points")
 
 
 def _default_home(model: pin.Model, ee_frame: str) -> np.ndarray:

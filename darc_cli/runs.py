@@ -329,6 +329,10 @@ def record_run(
     """
     root = root or logs_dir()
     check_disk_space(prep.config, recorders, root)
+    if any(r.filename in ("run.mcap", "run.rrd", "live:foxglove") for r in recorders):  # they draw the robot
+        from darc_cli.robot import check_meshes
+
+        check_meshes(prep.robot)
     with _CtrlC() as ctrl_c:
         with ctrl_c.hold(raise_after=False):  # a stop now is raised once the folder exists, to finalize it
             run_id, folder, config_toml, summary = _create_folder(prep, root, recorders)

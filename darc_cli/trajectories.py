@@ -38,6 +38,7 @@ from __future__ import annotations
 import csv
 import itertools
 import math
+import os
 import tomllib
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
@@ -1547,6 +1548,10 @@ def _spec_path(name_or_path: str | Path) -> Path:
             )
         if path.is_dir():
             raise DarcError(f"{text}: is a directory, not a trajectory file", "give the .toml or .csv file in it")
+        if not path.exists() and os.path.lexists(path):  # a symlink loop or to nothing: say which
+            from darc_cli.outputs import input_file
+
+            input_file(path, "trajectory file")
         if not path.exists():
             raise DarcError(f"{text}: no such trajectory file", "check the path")
         return path

@@ -56,6 +56,9 @@ def _digest(runs: list[Run]) -> str:
 
 def campaign_folder(spec: CampaignSpec, runs: list[Run], out: str | Path | None = None) -> Path:
     if out is not None:
+        from darc_cli.outputs import nonempty
+
+        nonempty(str(out), "--out")  # an empty --out is not "here": the campaign would fill this folder
         return Path(out)
     from darc_cli.runs import logs_dir
 

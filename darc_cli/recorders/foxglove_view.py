@@ -137,13 +137,9 @@ def urdf_tree(urdf: Path) -> tuple[str, list[tuple[str, str]]]:
 
 
 def _resolve(filename: str, urdf: Path, package_dirs: tuple[Path, ...]) -> Path | None:
-    if filename.startswith("package://"):
-        rest = filename.removeprefix("package://")
-        hits = [Path(d) / rest for d in package_dirs if (Path(d) / rest).is_file()]
-        return hits[0] if hits else None
-    path = Path(filename.removeprefix("file://"))
-    path = path if path.is_absolute() else urdf.parent / path
-    return path if path.is_file() else None
+    from darc_cli.robot import resolve_mesh  # the same resolution the up-front mesh check uses
+
+    return resolve_mesh(filename, urdf, package_dirs)
 
 
 def urdf_visuals(urdf: Path, package_dirs: tuple[Path, ...]) -> tuple[list[Visual], list[str]]:
