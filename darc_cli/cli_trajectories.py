@@ -58,7 +58,8 @@ F = TypeVar("F", bound=Callable[..., Any])
 NameArg = Annotated[
     str, typer.Argument(help="Trajectory name (see `darc trajectories`) or a path to a .toml spec or a .csv file.")
 ]
-RobotOpt = Annotated[str, typer.Option("--robot", "-r", help="Robot name (see `darc robots`) or a robot TOML path.")]
+RobotOpt = Annotated[str | None, typer.Option(
+    "--robot", "-r", help="Robot name (see `darc robots`) or a robot TOML path (default ur5).")]
 UrdfOpt = Annotated[str | None, typer.Option("--urdf", help="Your own URDF instead of a library robot.")]
 EeOpt = Annotated[str | None, typer.Option("--ee-frame", help="End-effector frame name (needed with --urdf).")]
 
@@ -86,10 +87,14 @@ def _user_errors(fn: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
-def _robot(name: str, urdf: str | None, ee_frame: str | None) -> Robot:
+def _robot(name: str | None, urdf: str | None, ee_frame: str | None) -> Robot:
+    """The robot of ``--robot`` or ``--urdf`` (never both: the URDF would silently replace the name)."""
     from darc_cli.robot import load_robot
 
-    return load_robot(name, urdf=urdf, ee_frame=ee_frame)
+    if name is not None and urdf is not None:
+        raise DarcError(f"--robot {name} and --urdf {urdf} conflict: --urdf is the robot (named after the file)",
+                        "pass one of them")
+    return load_robot(name or "ur5", urdf=urdf, ee_frame=ee_frame)
 
 
 def _yes(flag: bool) -> str:
@@ -177,7 +182,7 @@ def _integral(t: np.ndarray, y: np.ndarray) -> float:
 @_user_errors
 def show(
     name: NameArg,
-    robot: RobotOpt = "ur5",
+    robot: RobotOpt = None,
     urdf: UrdfOpt = None,
     ee_frame: EeOpt = None,
     png: Annotated[
@@ -342,7 +347,7 @@ def _write_atomically(path: Path, write: Callable[[Any], None]) -> None:
 @trajectories_app.command("design")
 @_user_errors
 def design(
-    robot: RobotOpt = "ur5",
+    robot: RobotOpt = None,
     parameters: Annotated[
         str, typer.Option("--parameters", "-p", help="Adapted set θ to excite: payload | friction | payload+friction.")
     ] = "payload+friction",
@@ -470,7 +475,7 @@ def _check_options(rate: float, parameters: str) -> None:
 @_user_errors
 def check(
     name: NameArg,
-    robot: RobotOpt = "ur5",
+    robot: RobotOpt = None,
     urdf: UrdfOpt = None,
     ee_frame: EeOpt = None,
     rate: Annotated[float, typer.Option("--rate", help="Control rate, Hz (the simulation's rate).")] = 1000.0,

@@ -230,6 +230,8 @@ def test_a_missing_mesh_matters_only_to_a_recording(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("args", "needles"), [
     (["simulate", "-r", "ur10", "--urdf", "my.urdf", "--ee-frame", "tool0"], ("--robot ur10", "--urdf", "conflict")),
+    (["trajectories", "show", "circle", "-r", "ur10", "--urdf", "my.urdf", "--ee-frame", "tool0"],
+     ("--robot ur10", "--urdf", "conflict")),
     (["simulate", "--live-port", "9000"], ("--live-port", "--live foxglove")),
     (["simulate", "--live", "rerun", "--live-port", "9000"], ("--live-port", "--live foxglove")),
     (["simulate", "--no-mcap", "--view-hz", "10"], ("--view-hz", "--no-mcap")),
