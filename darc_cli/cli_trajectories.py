@@ -35,7 +35,6 @@ from rich.markup import escape
 from rich.table import Table
 
 from darc_cli.errors import DarcError
-from darc_cli.outputs import RUN_FILES
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -59,7 +58,8 @@ F = TypeVar("F", bound=Callable[..., Any])
 NameArg = Annotated[
     str, typer.Argument(help="Trajectory name (see `darc trajectories`) or a path to a .toml spec or a .csv file.")
 ]
-RobotOpt = Annotated[str, typer.Option("--robot", "-r", help="Robot name (see `darc robots`) or a robot TOML path.")]
+RobotOpt = Annotated[str | None, typer.Option(
+    "--robot", "-r", help="Robot name (see `darc robots`) or a robot TOML path (default ur5).")]
 UrdfOpt = Annotated[str | None, typer.Option("--urdf", help="Your own URDF instead of a library robot.")]
 EeOpt = Annotated[str | None, typer.Option("--ee-frame", help="End-effector frame name (needed with --urdf).")]
 
@@ -87,10 +87,14 @@ def _user_errors(fn: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
-def _robot(name: str, urdf: str | None, ee_frame: str | None) -> Robot:
+def _robot(name: str | None, urdf: str | None, ee_frame: str | None) -> Robot:
+    """The robot of ``--robot`` or ``--urdf`` (never both: the URDF would silently replace the name)."""
     from darc_cli.robot import load_robot
 
-    return load_robot(name, urdf=urdf, ee_frame=ee_frame)
+    if name is not None and urdf is not None:
+        raise DarcError(f"--robot {name} and --urdf {urdf} conflict: --urdf is the robot (named after the file)",
+                        "pass one of them")
+    return load_robot(name or "ur5", urdf=urdf, ee_frame=ee_frame)
 
 
 def _yes(flag: bool) -> str:
@@ -184,7 +188,7 @@ def _integral(t: np.ndarray, y: np.ndarray) -> float:
 @_user_errors
 def show(
     name: NameArg,
-    robot: RobotOpt = "ur5",
+    robot: RobotOpt = None,
     urdf: UrdfOpt = None,
     ee_frame: EeOpt = None,
     png: Annotated[
@@ -284,24 +288,22 @@ def _save_figure(path: Path, traj: Trajectory, samples: Samples, norms: dict[str
 
 
 def _png_target(text: str) -> Path:
-    """``--png``'s file, checked before any work: a regular file (or none yet) in an existing folder."""
-    if not text.strip():
-        raise DarcError("--png is empty", "give a file name, e.g. --png path.png")
+    """``--png``'s file, checked before any work: a regular file (or none yet) in an existing folder,
+    nowhere darc must not write (:func:`darc_cli.outputs.check_target`)."""
+    from darc_cli.outputs import check_target, nonempty, real_path
+
+    nonempty(text, "--png")
     path = Path(text)
+    real_path(path, "--png")
     if path.is_dir():
         raise DarcError(f"--png {text} is a directory", "give a file name (e.g. inside it)")
-    if path.exists() and not path.is_file():
-        raise DarcError(f"--png {text} is not a regular file", "give a file name")
-    real = path.resolve()
-    if real.name in RUN_FILES and any((real.parent / marker).is_file() for marker in ("summary.json", "run.mcap")):
-        raise DarcError(f"--png {text} is {real.name} of run folder {real.parent}",
-                        "darc never writes over a run's own files; choose another path")
     folder = path.parent
     if not folder.exists():
         raise DarcError(f"cannot save the figure: folder {folder} does not exist",
                         "create it or pick another")
     if not folder.is_dir():
         raise DarcError(f"cannot save the figure: {folder} is not a folder", "pick another path")
+    check_target(path, "--png", own=())
     return path
 
 
@@ -351,7 +353,7 @@ def _write_atomically(path: Path, write: Callable[[Any], None]) -> None:
 @trajectories_app.command("design")
 @_user_errors
 def design(
-    robot: RobotOpt = "ur5",
+    robot: RobotOpt = None,
     parameters: Annotated[
         str, typer.Option("--parameters", "-p", help="Adapted set θ to excite: payload | friction | payload+friction.")
     ] = "payload+friction",
@@ -359,7 +361,7 @@ def design(
     period: Annotated[
         float | None, typer.Option("--period", help="s per period (default: ≤ 10 s, dividing the duration).")
     ] = None,
-    out: Annotated[Path, typer.Option("--out", "-o", help="Where to write the trajectory spec (.toml).")] = Path(
+    out: Annotated[str, typer.Option("--out", "-o", help="Where to write the trajectory spec (.toml).")] = (
         "excite.toml"),
     harmonics: Annotated[int, typer.Option("--harmonics", help="Fourier harmonics per joint.")] = 5,
     velocity_fraction: Annotated[float, typer.Option("--velocity-fraction", help="|q̇| ≤ this × v_max.")] = 0.5,
@@ -372,6 +374,8 @@ def design(
     ] = None,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the optimizer's random start.")] = 0,
     maxiter: Annotated[int, typer.Option("--maxiter", help="SLSQP iterations (≈ 0.5–1 s each).")] = 100,
+    force: Annotated[bool, typer.Option(
+        "--force", help="Replace --out even if it is a file darc ships or a spec of another kind.")] = False,
 ) -> None:
     """Design a Fourier excitation path (DESIGN.md §8) that minimizes the scaled cond(∫Y_dᵀY_d dt) of θ.
 
@@ -386,23 +390,48 @@ def design(
     limits = DesignLimits(velocity_fraction, max_acceleration, torque_fraction, excursion, manipulability)
     check_arguments(parameters, duration, period, harmonics=harmonics, samples=100, limits=limits, seed=seed,
                     maxiter=maxiter)
-    if out.suffix != ".toml":
-        raise DarcError(f"--out {out}: a trajectory spec must end in .toml", "e.g. --out trajectories/excite.toml")
-    if out.is_dir() or not out.parent.is_dir():
-        raise DarcError(f"--out {out}: its folder does not exist or it is a folder",
-                        "give a file in an existing folder")
+    target = _design_target(out, force)
     bot = _robot(robot, None, None)
     console = _console()
     console.print(f"designing a {duration:g} s excitation of θ = {parameters} on {bot.name} (SLSQP, ≤ {maxiter} "
                   "iterations) …")
     result = design_excitation(bot, parameters, duration, period, harmonics=harmonics, samples=100, limits=limits,
                                seed=seed, maxiter=maxiter)
-    name = out.stem
+    name = target.stem
     text = spec_toml(result, name, result.condition)
     condition, others, gamma = _design_conditions(bot, text, name, parameters)
-    write_spec(out, spec_toml(result, name, condition, others, gamma))
-    console.print(f"[bold green]wrote[/] {out}: {result.periods} × {result.period:g} s, scaled cond(W) = "
-                  f"{condition:.4g}" + "".join(f"; {versus(k, v, condition)}" for k, v in others.items()))
+    write_spec(target, spec_toml(result, name, condition, others, gamma))
+    console.print(f"[bold green]wrote[/] {escape(str(target))}: {result.periods} × {result.period:g} s, "
+                  f"scaled cond(W) = {condition:.4g}"
+                  + "".join(f"; {versus(k, v, condition)}" for k, v in others.items()))
+
+
+def _design_target(out: str, force: bool) -> Path:
+    """``--out`` of ``design``, checked before the optimizer runs: a .toml in an existing folder that is
+    not darc's (a shipped spec is replaced only with ``--force``), and never, without ``--force``, a file
+    that is not a ``fourier`` spec already (a waypoint or analytic spec, a config someone wrote)."""
+    from darc_cli.outputs import nonempty, output_file, real_path
+    from darc_cli.textfiles import parse_toml
+
+    nonempty(out, "--out")
+    path = Path(out).expanduser()
+    if path.suffix != ".toml":
+        raise DarcError(f"--out {out}: a trajectory spec must end in .toml", "e.g. --out trajectories/excite.toml")
+    real = real_path(path, "--out")
+    if real.is_dir() or not real.parent.is_dir():
+        raise DarcError(f"--out {out}: its folder does not exist or it is a folder",
+                        "give a file in an existing folder")
+    path = output_file(out, "--out", replace_flag="--force", replace=force)
+    if real.is_file() and not force:
+        try:
+            kind = parse_toml(real.read_text(encoding="utf-8-sig"), str(real)).get("kind")
+        except (OSError, UnicodeDecodeError, DarcError):
+            kind = None
+        if kind != "fourier":
+            what = f"a trajectory spec of kind '{kind}'" if isinstance(kind, str) else "not a fourier trajectory spec"
+            raise DarcError(f"--out {out} exists and is {what}",
+                            "pass --force to replace it, or choose another file")
+    return path
 
 
 def _design_conditions(robot: Robot, text: str, name: str,
@@ -452,7 +481,7 @@ def _check_options(rate: float, parameters: str) -> None:
 @_user_errors
 def check(
     name: NameArg,
-    robot: RobotOpt = "ur5",
+    robot: RobotOpt = None,
     urdf: UrdfOpt = None,
     ee_frame: EeOpt = None,
     rate: Annotated[float, typer.Option("--rate", help="Control rate, Hz (the simulation's rate).")] = 1000.0,

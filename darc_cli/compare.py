@@ -52,6 +52,7 @@ __all__ = [
     "parameter_unit",
     "plot_runs",
     "salvage_note",
+    "salvage_used",
     "signal_diff",
     "unit_of",
 ]
@@ -125,6 +126,16 @@ def load_run(ref: str, root: Path | None = None, *, salvage: bool = False) -> Lo
 def _process_of(summary: dict[str, Any] | None) -> dict[str, Any]:
     proc = (summary or {}).get("process")
     return proc if isinstance(proc, dict) else {}
+
+
+def salvage_used(salvage: bool, loaded: list[LoadedRun]) -> None:
+    """``--salvage`` on recordings that are all whole does nothing: say so (one warning line) rather than
+    let the flag pass unnoticed; the command goes on, so a script may pass it to every run."""
+    if salvage and all(run.data.complete for run in loaded):
+        import warnings
+
+        names = ", ".join(run.run_id for run in loaded)
+        warnings.warn(f"--salvage: the run.mcap of {names} is whole, there was nothing to salvage", stacklevel=2)
 
 
 def salvage_note(run: LoadedRun) -> str | None:

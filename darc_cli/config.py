@@ -459,7 +459,10 @@ def resolve_config(
     data = _merge(preset, data)
     cfg = _validate(data, source)
     if cfg.urdf is not None:  # a path that still means the same file from another folder
-        cfg = cfg.model_copy(update={"urdf": str(Path(cfg.urdf).expanduser().resolve())})
+        from darc_cli.outputs import input_file
+
+        urdf = input_file(cfg.urdf, "URDF", "check the path in --urdf or the config's urdf")
+        cfg = cfg.model_copy(update={"urdf": str(urdf.resolve())})
     words = _Words(source, names, flag_keys, file_keys - flag_keys)
     robot = load_robot(cfg.robot, urdf=cfg.urdf, ee_frame=cfg.ee_frame, ee_key=words("ee_frame"))
     if from_scenario:  # the scenario's path follows the robot; one the user named is theirs

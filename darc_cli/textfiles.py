@@ -89,8 +89,11 @@ def parse_json(text: str | bytes, source: str, fix: str) -> Any:
 
 def read_toml(path: Path, what: str) -> dict[str, Any]:
     """Parse a TOML file (UTF-8, a leading BOM allowed) or raise a one-line :class:`DarcError`."""
+    from darc_cli.outputs import input_file
+
     if path.is_dir():
         raise DarcError(f"{what} file {path} is a directory", "give the path of a .toml file")
+    input_file(path, f"{what} file")  # a symlink loop, a device, no permission: one line naming it
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
