@@ -148,7 +148,7 @@ def test_design_writes_a_spec_that_check_accepts(tmp_path: Path) -> None:
     (("--manipulability", "0.5"), "too close to a singularity"),
     (("--parameters", "inertia"), "unknown parameter set"),
     (("--harmonics", "1"), "--harmonics must be between 2 and 20"),
-    (("--maxiter", "0"), "--maxiter must be a whole number ≥ 1 (got 0)"),
+    (("--maxiter", "0"), "--maxiter must be a whole number between 1 and 100000 (got 0)"),
     (("--seed", "-1"), "--seed must be a whole number ≥ 0 (got -1)"),
 ])
 def test_design_bad_requests_fail_in_one_line_and_write_nothing(tmp_path: Path, args: tuple[str, ...],

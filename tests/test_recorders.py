@@ -576,6 +576,10 @@ def test_a_writer_that_refuses_the_run_late_keeps_the_run(tmp_path, monkeypatch)
     ur5 = load_robot("ur5")
     urdf = tmp_path / "ur5_broken.urdf"
     urdf.write_text(ur5.urdf_path.read_text().replace("package://example-robot-data", "package://no-such-package"))
+    import darc_cli.robot as robot_module
+
+    # both checks before the run say yes (the up-front mesh check and the Rerun writer's fast path)
+    monkeypatch.setattr(robot_module, "check_meshes", lambda robot: None)
     monkeypatch.setattr(rerun_recorder, "_visuals_on_disk", lambda robot, ros_package_path: True)
     prep = prepare({"robot": "ur5", "urdf": str(urdf), "ee_frame": ur5.ee_frame, "duration": 3.0})
     rrd = RerunRecorder()
@@ -652,16 +656,17 @@ def test_a_run_that_fails_half_way_keeps_the_steps_done(tmp_path):
 
 
 def test_unresolved_meshes_fail_the_run_before_its_first_step(tmp_path):
-    """The writer process draws the robot first: its mesh error reaches `start` as the same one-line DarcError,
-    the other recorder's file is closed and the empty run folder removed."""
+    """Meshes the URDF names but the disk lacks are refused before the first step, in one line naming the first
+    and counting the rest; no run folder is left behind."""
     ur5 = load_robot("ur5")
     urdf = tmp_path / "ur5_broken.urdf"
     urdf.write_text(ur5.urdf_path.read_text().replace("package://example-robot-data", "package://no-such-package"))
     prep = prepare({"robot": "ur5", "urdf": str(urdf), "ee_frame": ur5.ee_frame, "duration": 0.5})
-    with pytest.raises(DarcError, match="meshes of 7 link") as err:
+    with pytest.raises(DarcError, match=r"mesh package://no-such-package/.* is not in the package folders .*"
+                                        r"\(and 6 more mesh\(es\)\)") as err:
         record_run(prep, [McapRecorder(), RerunRecorder()], root=tmp_path / "logs")
     assert "\n" not in str(err.value)
-    assert not any((tmp_path / "logs").iterdir())  # nothing ran: no run folder is left behind
+    assert not (tmp_path / "logs").exists() or not any((tmp_path / "logs").iterdir())  # no run folder left
 
 
 def test_numpy_joint_transforms_equal_rerun_helper():
