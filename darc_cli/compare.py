@@ -100,7 +100,13 @@ def load_run(ref: str, root: Path | None = None, *, salvage: bool = False) -> Lo
                             f"{proc.get('host', '?')})", "wait until it ends, or read what it wrote so far "
                             "with --salvage") from None
     else:
-        data = read_mcap(mcap, salvage=salvage or state == "died")
+        try:
+            data = read_mcap(mcap, salvage=salvage or state == "died")
+        except DarcError as err:
+            if state != "died":
+                raise
+            raise DarcError(f"run {folder.name} died before its run.mcap held a step it can vouch for ({err})",
+                            "nothing of it was recorded; re-run it") from None
     if not data.complete and data.steps == 0:
         if state == "died":
             raise DarcError(f"run {folder.name} died before its run.mcap held a step ({data.problem})",

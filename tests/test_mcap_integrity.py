@@ -394,7 +394,8 @@ def test_damage_at_the_footer_is_damaged_not_truncated(short: Path, tmp_path: Pa
 def test_cuts_at_every_kind_of_place_are_truncated(short: Path, tmp_path: Path) -> None:
     """Cut inside the magic, header, schemas, attachments, chunk, after the data, in the summary, one byte short
     of the end: 'truncated' with the byte where it ends; salvage keeps only whole chunks, and needs the 'darc'
-    metadata record."""
+    metadata record; a darc run cut before its first whole chunk is refused too (no CRC-checked record says
+    which channels and parameters it has: the summary is gone and no message confirms its Channel records)."""
     src, ref = short.read_bytes(), read_mcap(short)
     chunk = _at(src, 0x06)
     for cut in (0, 5, 20, _at(src, 0x03)[0] + 100, _at(src, 0x09)[0] + 50, chunk[0] + 1000, chunk[1],
@@ -403,8 +404,8 @@ def test_cuts_at_every_kind_of_place_are_truncated(short: Path, tmp_path: Path) 
         refused(path, "is truncated", f"byte {cut}", "pass --salvage")
         if cut < _at(src, 0x0C)[1]:
             refused(path, "truncated", "nothing before the damage can be salvaged", salvage=True)
-        elif cut <= chunk[0] + 1000:  # no whole chunk before the cut: no step (the CLI refuses that, see below)
-            assert read_mcap(path, salvage=True).steps == 0
+        elif cut <= chunk[0] + 1000:  # no whole chunk before the cut: nothing checked names the parameters
+            refused(path, "is truncated", "no step comes before the damage", "parameter names", salvage=True)
         else:
             part = read_mcap(path, salvage=True)
             assert part.steps == ref.steps and not part.complete
@@ -671,3 +672,48 @@ def test_cli_on_a_run_with_a_damaged_mesh_chunk(viewed: Path, tmp_path: Path) ->
     assert replay.exit_code == 0, replay.output
     assert "salvaged: 1500 of 1500 steps" in replay.output and "skipped: it holds only /scene" in replay.output
     assert "Traceback" not in replay.output and (tmp_path / "s.rrd").stat().st_size > 0
+
+
+# --------------------------------------------------------------------------
+# salvage: every value from a record some CRC checked
+# --------------------------------------------------------------------------
+
+
+def test_salvage_takes_no_name_from_an_unchecked_channel_record(short: Path, tmp_path: Path) -> None:
+    """Summary damaged, a letter of a parameter name flipped in the data section's /adaptation Channel record and
+    the chunk damaged: no CRC vouches for that record, so the salvage is refused rather than the name returned."""
+    src = short.read_bytes()
+    summary_channel, _ = _at(src, 0x04, 0, summary=True)
+    channels = [(a, b) for op, a, b in records(src) if op == 0x04 and a < summary_start(src)]
+    a, b = next((a, b) for a, b in channels if b"/adaptation" in src[a:b])
+    at = src.index(b"fv.wrist_2_joint", a, b) + 6
+    chunk = _at(src, 0x06)
+    buf = _flip(_flip(_flip(src, summary_channel + 12), at, 1), (chunk[0] + chunk[1]) // 2)
+    assert b"fv.wriqt_2_joint" in buf[a:b]
+    refused(write(tmp_path, buf), "is damaged", "no step comes before the damage", "Channel records", salvage=True)
+
+
+def test_salvage_keeps_only_metadata_a_checked_copy_confirms(short: Path, tmp_path: Path) -> None:
+    """A flip in the 'darc' metadata record (a version) and one in the only data chunk: the summary is whole, the
+    data-section CRC is never reached, so the salvage returns the parameter names (summary's CRC), the config and
+    URDF (attachment CRCs), and of the metadata only what config.toml confirms; no summary, no versions."""
+    src, ref = short.read_bytes(), read_mcap(short)
+    meta, meta_end = _at(src, 0x0C)
+    at = src.index(b"0.1.0", meta, meta_end)  # version.darc
+    chunk = _at(src, 0x06)
+    part = read_mcap(write(tmp_path, _flip(_flip(src, at, 1), (chunk[0] + chunk[1]) // 2)), salvage=True)
+    assert part.steps == 0 and not part.complete and part.parameter_names == ref.parameter_names
+    assert part.config_toml == ref.config_toml and part.urdf == ref.urdf and part.summary == {}
+    assert part.metadata.items() <= ref.metadata.items() and "version.darc" not in part.metadata
+    assert {k: part.metadata[k] for k in ("robot", "controller", "rate_hz")} == \
+        {k: ref.metadata[k] for k in ("robot", "controller", "rate_hz")}
+
+
+def test_fixed_gain_controllers_are_the_ones_without_parameters() -> None:
+    """The controllers a salvage takes to have no /adaptation channel are exactly those that estimate nothing."""
+    from darc_cli.config import CONTROLLERS
+    from darc_cli.recorders.mcap import FIXED_GAIN_CONTROLLERS
+
+    fixed = {k for k in CONTROLLERS if not prepare({"robot": "ur5", "controller": {"kind": k},
+                                                     "duration": 0.01}).parameter_names}
+    assert fixed == set(FIXED_GAIN_CONTROLLERS)

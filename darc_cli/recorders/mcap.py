@@ -1248,8 +1248,8 @@ def read_mcap(path: str | Path, *, salvage: bool = False) -> RunData:
     try:
         return _assemble(contents, salvage)
     except DamagedError as err:
-        fix = "its data section cannot be decoded either; re-run the simulation" if salvage else SALVAGE_FIX
-        raise DarcError(f"{path} is damaged: {err}", fix) from None
+        fix = "nothing before the damage can be salvaged; re-run the simulation" if salvage else SALVAGE_FIX
+        raise DarcError(f"{path} is {'truncated' if contents.truncated else 'damaged'}: {err}", fix) from None
 
 
 def _json(meta: dict[str, str], key: str, default: str, what: str) -> Any:
@@ -1376,6 +1376,11 @@ def _assemble(contents: Contents, salvage: bool) -> RunData:
     adapt_names = by_topic.get("/adaptation", ({}, {}))[1].get("name")
     if adapt_names is not None and tuple(adapt_names) != names:
         raise DamagedError("its /adaptation channel's parameter names differ from its messages'")
+    if not complete and not contents.channels_checked and n == 0 and not _estimates_nothing(contents, ids):
+        # with no summary CRC to vouch for them, only the messages of a checked chunk confirm the Channel records
+        # (which topics, which parameters): a salvage with no step has nothing to confirm them with
+        raise DamagedError("no step comes before the damage, and no CRC that passed covers its Channel records "
+                           "(which channels and parameter names the run has: the summary is lost or fails its CRC)")
     # joint names and limits: metadata checked against their copies in the chunks (older files lack a data CRC)
     js = by_topic.get("/joint_state", ({}, {}))[1]
     try:
@@ -1412,6 +1417,15 @@ def _assemble(contents: Contents, salvage: bool) -> RunData:
     except DamagedError as err:
         doubt(str(err))
         summary = {}
+    if not complete and not contents.metadata_checked:
+        # a salvage whose data-section CRC did not pass: no CRC covers the Metadata records' values, so each
+        # is kept only where a checked copy (the messages, the config.toml attachment) confirms it, or replaced
+        checked = _checked_metadata(meta, contents, arrays["t"], js)
+        meta, decimate = checked.meta, checked.decimate
+        joint_names, tau_max, urdf_name = checked.joint_names, checked.tau_max, checked.urdf_name
+        stop_reason = stop_reason_of(stops[-1]) if stops else \
+            f"unknown: the recording ends at t = {float(arrays['t'][-1]) if n else 0.0:.3f} s without a stop message"
+        summary = {}
     return RunData(
         arrays=arrays,
         parameter_names=names,
@@ -1430,6 +1444,77 @@ def _assemble(contents: Contents, salvage: bool) -> RunData:
         summary=summary,
         decimate=decimate,
     )
+
+
+#: Controllers that estimate nothing (no θ̂, so no /adaptation channel).
+FIXED_GAIN_CONTROLLERS = ("pd", "computed-torque")
+
+
+def _estimates_nothing(contents: Contents, ids: dict[str, int]) -> bool:
+    """No /adaptation channel, and the CRC-checked config.toml names a controller that has none."""
+    import tomllib
+
+    if "/adaptation" in ids or "config.toml" not in contents.attachments:
+        return False
+    try:
+        config = tomllib.loads(_text(contents, "config.toml"))
+    except (tomllib.TOMLDecodeError, DamagedError):
+        return False
+    return (config.get("controller") or {}).get("kind") in FIXED_GAIN_CONTROLLERS
+
+
+@dataclass
+class _Checked:
+    """The 'darc' metadata values of a salvage that CRC-checked copies confirm (or supply)."""
+
+    meta: dict[str, str]
+    decimate: int
+    joint_names: tuple[str, ...]
+    tau_max: np.ndarray
+    urdf_name: str
+
+
+#: 'darc' metadata keys and the config.toml value (a CRC-checked attachment) that confirms each
+_CONFIRMED_BY_CONFIG: dict[str, Callable[[dict[str, Any]], str]] = {
+    "robot": lambda c: str(c.get("robot", "")),
+    "controller": lambda c: str((c.get("controller") or {}).get("kind", "")),
+    "trajectory": lambda c: str(c.get("trajectory", "")),
+    "scenario": lambda c: str(c.get("scenario", "")),
+    "seed": lambda c: str(c.get("seed", "")),
+    "rate_hz": lambda c: f"{float(c['rate']):g}" if isinstance(c.get("rate"), int | float) else "",
+}
+
+
+def _checked_metadata(meta: dict[str, str], contents: Contents, t: np.ndarray,
+                      js: dict[str, Any]) -> _Checked:
+    """What of an unchecked 'darc' metadata record a salvage may return: the keys that config.toml confirms,
+    the joint names and limits of the /joint_state messages, the decimation the time stamps show, the URDF
+    attachment's name; nothing else (run id, versions: no checked copy of them exists)."""
+    import tomllib
+
+    try:
+        config = tomllib.loads(_text(contents, "config.toml")) if "config.toml" in contents.attachments else {}
+    except (tomllib.TOMLDecodeError, DamagedError):
+        config = {}
+    kept = {k: v for k, v in meta.items() if k in _CONFIRMED_BY_CONFIG and config and
+            _CONFIRMED_BY_CONFIG[k](config) == v}
+    joint_names = tuple(js["name"]) if "name" in js else ()
+    tau_max = np.asarray(js["effort_limit"], dtype=float) if "effort_limit" in js else np.zeros(0)
+    if joint_names:
+        kept["joint_names"] = json.dumps(list(joint_names))
+    if tau_max.size:
+        kept["tau_max"] = json.dumps(tau_max.tolist())
+    decimate = 1
+    rate = _CONFIRMED_BY_CONFIG["rate_hz"](config) if config else ""
+    if t.size >= 2 and rate:  # rows are every decimate-th control step: their spacing says how many
+        decimate = max(1, round(float(t[1] - t[0]) * float(rate)))
+        kept["decimate"] = str(decimate)
+    others = [name for name in contents.attachments if name != "config.toml"]
+    urdf_name = meta.get("urdf_name", "") if meta.get("urdf_name") in others else \
+        (others[0] if len(others) == 1 else "")
+    if urdf_name:
+        kept["urdf_name"] = urdf_name
+    return _Checked(kept, decimate, joint_names, tau_max, urdf_name)
 
 
 def _problem(contents: Contents, notes: list[str]) -> str | None:

@@ -30,6 +30,12 @@ the length its record frames), else from the message index records that follow
 it, and — when it still decompresses — from its own message records too: every
 source there is must name only skippable topics, so a chunk holding any step is
 never skipped (the steps stay a prefix, never a gap).
+
+Schema, Channel and Metadata records carry no CRC of their own: the summary's CRC
+covers its copies of the first two, the data section's CRC (in DataEnd) all three.
+:class:`Contents` says which of them a CRC that passed covered (``channels_checked``,
+``metadata_checked``), so a salvage's reader returns no value from an unchecked one
+that no checked copy (a message in a checked chunk, an attachment) confirms.
 """
 
 from __future__ import annotations
@@ -87,6 +93,10 @@ class Contents:
     attachments: dict[str, Attachment] = field(default_factory=dict)
     problem: str | None = None  # salvage only: the damage that ended the read (None: the file is whole)
     truncated: bool = False
+    #: the Schema and Channel records are covered by a CRC that passed (the summary's, or the data section's)
+    channels_checked: bool = False
+    #: the Metadata records are covered by a CRC that passed (only the data section's covers their values)
+    metadata_checked: bool = False
 
 
 class _Cursor:
@@ -169,6 +179,7 @@ class _Summary:
     attachments: dict[int, AttachmentIndex]
     metadata: dict[int, MetadataIndex]
     data_end: int  # where DataEnd starts
+    crc_checked: bool = True  # False: the footer's summary CRC is 0 (nothing vouches for the summary)
 
 
 def looks_like_mcap(buf: bytes) -> bool:
@@ -211,6 +222,9 @@ def read_records(buf: bytes, *, salvage: bool = False, skippable: frozenset[str]
     if problems:
         out.truncated = problems[0].truncated
         out.problem = "; and ".join(str(p) for p in problems)
+    # what no CRC vouches for must not reach a salvage's values (its reader takes checked copies or refuses)
+    out.channels_checked = walk.data_checked or (summary is not None and summary.crc_checked)
+    out.metadata_checked = walk.data_checked
     return out
 
 
@@ -298,7 +312,7 @@ def _read_summary(buf: bytes, footer_at: int) -> _Summary:
     if len(stats) != 1:
         raise DamagedError(f"the summary holds {len(stats)} Statistics records, not one")
     _check_groups(groups, records)
-    return _Summary(schemas, channels, stats[0], chunks, attachments, metadata, data_end)
+    return _Summary(schemas, channels, stats[0], chunks, attachments, metadata, data_end, crc_checked=crc != 0)
 
 
 def _unique(table: dict[int, Schema] | dict[int, Channel], rec: Schema | Channel, pos: int) -> None:
@@ -352,6 +366,7 @@ class _DataWalk:
         self.skipped_chunks = 0  # salvage: damaged chunks of skippable topics stepped over
         self.after_skipped = False  # the records now read are the message indexes of a skipped chunk
         self.skipped: list[DamagedError] = []  # salvage: damaged records stepped over (their framing was whole)
+        self.data_checked = False  # the data section's CRC (in DataEnd) is not zero and passed
         if salvage and summary is not None:
             # the summary passed its CRC: its schemas and channels stand in for damaged copies in the data section
             out.schemas, out.channels = dict(summary.schemas), dict(summary.channels)
@@ -646,6 +661,7 @@ class _DataWalk:
         # after a skipped chunk the damage is named already: the CRC and the counts cannot agree with it
         if crc != 0 and not self.skipped_chunks and zlib.crc32(memoryview(self.buf)[:pos]) != crc:
             raise DamagedError(f"its data section (bytes 0–{pos}) fails its CRC")
+        self.data_checked = crc != 0 and not self.skipped_chunks and not self.skipped
         if self.summary is not None:
             if pos != self.summary.data_end:
                 raise DamagedError(f"its DataEnd record at byte {pos} is not where the summary begins")
