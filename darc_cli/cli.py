@@ -479,7 +479,8 @@ def compare(
 
     A report: exits 0 whatever the differences are, 2 on bad input.
 
-    A check with --check, --exact, --abstol or --reltol: exits 1 when a signal is out of tolerance or unaligned.
+    A check with --check, --exact, --abstol or --reltol: exits 1 when a signal is out of tolerance or unaligned,
+    or when steps of one run have no counterpart in the other (a run cut short or longer).
     """
     import json
     from pathlib import Path
@@ -549,7 +550,7 @@ def compare(
             "signal_diff": [
                 {"baseline": rep.baseline, "other": rep.other, "alignment": rep.alignment, "overlap": rep.overlap,
                  "rows": rep.compared_rows, "within": rep.count("within"), "out": rep.count("out"),
-                 "unaligned": rep.count("unaligned"),
+                 "unaligned": rep.count("unaligned"), "partial": rep.count("partial"), "rows_only": rep.rows_only,
                  "signals": [vars(sig) for sig in rep.signals]}
                 for rep in reports
             ],
@@ -599,20 +600,28 @@ def compare(
     for k, rep in enumerate(reports, 2):
         console.print(f"signals [1] vs [{k}] ({tol}; {rep.alignment} over t ∈ [{rep.overlap[0]:.3f}, "
                       f"{rep.overlap[1]:.3f}] s, {rep.compared_rows} rows): {rep.count('within')} within, "
-                      f"{rep.count('out')} out, {rep.count('unaligned')} unaligned", soft_wrap=True)
+                      f"{rep.count('out')} out, {rep.count('unaligned')} unaligned"
+                      + (f", {rep.count('partial')} partial" if rep.count("partial") else ""), soft_wrap=True)
+        if rep.only_text():
+            console.print(f"  [yellow]steps in one run only[/]: {escape(rep.only_text())} (not compared)",
+                          soft_wrap=True)
         for sig in rep.signals:
-            if sig.status in ("out", "unaligned"):
+            if sig.status in ("out", "unaligned", "partial"):
                 colour = "red" if sig.status == "out" else "yellow"
                 console.print(f"  [{colour}]{sig.status}[/] {escape(sig.name)}: {escape(sig.describe())}",
                               soft_wrap=True)
-        if rep.count("within") == 0 and not rep.count("out"):
+        if rep.count("within") == 0 and not rep.count("out") and not rep.count("partial"):
             console.print("  nothing could be compared", soft_wrap=True)
     if plot_path:
         console.print(f"figure: {escape(str(plot_path))}", soft_wrap=True)
     if rrd_path:
         console.print(f"recording: {escape(str(rrd_path))}", soft_wrap=True)
     if is_check:
-        verdict = "every signal within tolerance" if ok else "some signals are out of tolerance or unaligned"
+        only = "; ".join(f"[1] vs [{k}]: {rep.only_text()}" for k, rep in enumerate(reports, 2) if rep.only_text())
+        verdict = "every signal within tolerance" if ok else \
+            f"steps in one run only ({only})" if only and all(rep.count("out") + rep.count("unaligned") == 0
+                                                               for rep in reports) else \
+            "some signals are out of tolerance, unaligned or compared over part of a run"
         console.print(f"check: {'[green]pass[/]' if ok else '[red]fail[/]'} ({verdict})")
     raise typer.Exit(code)
 

@@ -9,9 +9,12 @@ rows are compared one to one over the common length — the overlap; otherwise
 the other run is linearly interpolated onto the baseline's time stamps inside
 the overlap ``[max t₀, min t_end]``. A signal is *unaligned* when it exists in
 one run only, has another width (e.g. another parameter set), or the runs do
-not overlap in time. As a check (``darc compare --check``) a comparison passes
-only when every signal was compared and is within: an unaligned signal, or
-nothing compared at all, fails it.
+not overlap in time. Recorded steps of one run that the other lacks (a run cut
+short, salvaged, or longer) are a difference too: each signal within tolerance
+over the common steps is then *partial*, and the report counts the steps in each
+run only. As a check (``darc compare --check``) a comparison passes only when
+every signal was compared over every step of both runs and is within: an
+unaligned or partial signal, or nothing compared at all, fails it.
 
 Units of every number come from the signal's name (:func:`unit_of`): joint
 signals in rad, rad/s, N·m; task-space ones in m and rad (x, y, z / rx, ry, rz
@@ -257,7 +260,7 @@ def _with_unit(value: float, unit: str) -> str:
 @dataclass
 class SignalDiff:
     name: str
-    status: str  # "within" | "out" | "unaligned"
+    status: str  # "within" | "out" | "unaligned" | "partial" (within over the common steps; some in one run only)
     max_abs: float = 0.0
     worst_column: str = ""
     worst_time: float = float("nan")
@@ -266,14 +269,16 @@ class SignalDiff:
     samples: int = 0  # samples (row × column) compared
     unit: str = ""  # of max_abs: the worst column's
     columns: int = 0
+    rows_only: int = 0  # recorded steps of this signal in one run only (not compared)
 
     def describe(self) -> str:
         """One line: the largest difference with its unit, where and when, and how many samples were out."""
         if self.status == "unaligned":
             return self.note
-        return (f"max |Δ| {_with_unit(self.max_abs, self.unit)} at {self.worst_column}, t = {self.worst_time:.3f} s; "
+        text = (f"max |Δ| {_with_unit(self.max_abs, self.unit)} at {self.worst_column}, t = {self.worst_time:.3f} s; "
                 f"{self.out_count} of {self.samples} samples out "
                 f"({self.samples // max(self.columns, 1)} rows × {self.columns} columns)")
+        return f"{text}; {self.note}" if self.note else text
 
 
 @dataclass
@@ -284,14 +289,21 @@ class SignalReport:
     overlap: tuple[float, float]
     compared_rows: int
     signals: list[SignalDiff] = field(default_factory=list)
+    #: run name → its recorded steps the other run has no counterpart of (outside the common ones)
+    rows_only: dict[str, int] = field(default_factory=dict)
 
     def count(self, status: str) -> int:
         return sum(s.status == status for s in self.signals)
 
+    def only_text(self) -> str:
+        """``1000 steps in B only``: the recorded steps of one run that were not compared ('' if none)."""
+        return ", ".join(f"{n} recorded steps in {name} only" for name, n in self.rows_only.items() if n)
+
     @property
     def ok(self) -> bool:
-        """Passes a check: something was compared, and every signal was compared and is within."""
-        return self.count("within") > 0 and self.count("out") == 0 and self.count("unaligned") == 0
+        """Passes a check: something was compared, every signal over every step of both runs, and is within."""
+        return (self.count("within") > 0 and self.count("out") == 0 and self.count("unaligned") == 0
+                and self.count("partial") == 0 and not any(self.rows_only.values()))
 
 
 def _aligned(a: RunData, b: RunData, timetol: float) -> tuple[str, np.ndarray, np.ndarray | None, np.ndarray]:
@@ -318,8 +330,10 @@ def signal_diff(
     mode, rows_a, rows_b, t_query = _aligned(a, b, timetol)
     ta = np.asarray(a.arrays["t"])
     overlap = (float(ta[rows_a[0]]), float(ta[rows_a[-1]])) if rows_a.size else (float("nan"), float("nan"))
-    report = SignalReport(names[0], names[1], mode, overlap, int(rows_a.size))
     tb = np.asarray(b.arrays["t"])
+    only = {names[0]: int(ta.size - rows_a.size), names[1]: _rows_only_b(ta, tb, mode, rows_a.size, timetol)}
+    report = SignalReport(names[0], names[1], mode, overlap, int(rows_a.size), rows_only=only)
+    partial = report.only_text()
     for name in sorted(set(a.arrays) | set(b.arrays)):
         if name == "t":
             continue
@@ -351,7 +365,7 @@ def signal_diff(
         report.signals.append(
             SignalDiff(
                 name,
-                "out" if bad.any() else "within",
+                "out" if bad.any() else "partial" if partial else "within",
                 max_abs=float(finite[i, j]),
                 worst_column=columns[j],
                 worst_time=float(ta[rows_a[i]]),
@@ -359,9 +373,21 @@ def signal_diff(
                 samples=int(bad.size),
                 columns=int(bad.shape[1]),
                 unit=unit_of(name, columns[j], a),
+                rows_only=sum(only.values()),
+                note=f"not compared: {partial}" if partial else "",
             )
         )
     return report
+
+
+def _rows_only_b(ta: np.ndarray, tb: np.ndarray, mode: str, common: int, timetol: float) -> int:
+    """Recorded steps of the other run that nothing was compared with: past the common length (paired one to
+    one), or outside the baseline's time span (interpolated)."""
+    if mode == "index":
+        return int(tb.size - common)
+    if common == 0:
+        return int(tb.size)
+    return int(np.count_nonzero((tb < ta[0] - timetol) | (tb > ta[-1] + timetol)))
 
 
 @dataclass(frozen=True)

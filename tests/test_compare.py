@@ -206,3 +206,72 @@ def test_plot_to_an_unwritable_place_fails_before_loading(runs: dict[str, Path],
         result = _compare(runs["darc"], runs["pd"], "--plot", target)
         one_line_error(result, needle)
         assert "figure:" not in result.output
+
+
+# --------------------------------------------------------------------------
+# steps in one run only
+# --------------------------------------------------------------------------
+
+
+def _salvaged_copy(src: Path, dst: Path) -> Path:
+    """``src``'s folder copied, its run.mcap cut inside the last chunk (a salvage keeps the chunks before it)."""
+    import shutil
+
+    from test_mcap_integrity import records
+
+    shutil.copytree(src, dst)
+    data = (dst / "run.mcap").read_bytes()
+    # the steps' chunks are ≈ 1.3 MB per 1000 steps; the 3-D view's are far smaller
+    last_chunk = max(start for opcode, start, end in records(data) if opcode == 0x06 and end - start > 200_000)
+    (dst / "run.mcap").write_bytes(data[: last_chunk + 100])
+    return dst
+
+
+@pytest.fixture(scope="module")
+def long_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A 1.5 s pd run (two chunks: 1000 + 500 steps), the same cut to its first 1000 steps, and a 1.2 s pd run."""
+    root = tmp_path_factory.mktemp("logs")
+    full = _sim(root, "-c", "pd", "--duration", "1.5")
+    short = _sim(root, "-c", "pd", "--duration", "1.2")
+    cut = _salvaged_copy(full, tmp_path_factory.mktemp("cut") / "cut")
+    return {"full": full, "cut": cut, "short": short}
+
+
+@pytest.mark.parametrize("flags", [["--exact"], ["--check"], ["--abstol", "1e9"], ["--reltol", "1e9"]])
+def test_a_check_of_a_salvaged_half_against_the_whole_run_fails(long_runs: dict[str, Path],
+                                                                  flags: list[str]) -> None:
+    """A run salvaged to 1000 of 1500 steps against the whole run, either way round: identical where both have
+    steps, yet a check fails (exit 1) and says how many steps are in one run only."""
+    for pair, only in (((long_runs["full"], long_runs["cut"]), long_runs["full"].name),
+                       ((long_runs["cut"], long_runs["full"]), long_runs["full"].name)):
+        result = _compare(*pair, "--salvage", *flags)
+        assert result.exit_code == 1, result.output
+        assert "check: fail" in result.output and f"500 recorded steps in {only} only" in result.output
+        assert "partial" in result.output and "out q" not in result.output
+
+
+def test_steps_in_one_run_only_are_counted_per_signal_in_json(long_runs: dict[str, Path]) -> None:
+    """A 1.2 s run against a 1.5 s one (same instants, paired one to one): every signal is 'partial', the report
+    counts 300 steps in the longer run only, and the check is not ok."""
+    result = _compare(long_runs["short"], long_runs["full"], "--exact", "--json")
+    out = json.loads(result.output)
+    diff = out["signal_diff"][0]
+    assert result.exit_code == 1 and out["ok"] is False
+    assert diff["rows_only"] == {long_runs["short"].name: 0, long_runs["full"].name: 300}
+    assert diff["within"] == 0 and diff["partial"] == diff["partial"] > 0
+    assert all(s["rows_only"] == 300 for s in diff["signals"] if s["status"] == "partial")
+
+
+def test_interpolated_runs_count_steps_outside_the_overlap() -> None:
+    """Runs sampled at other instants (decimated) are interpolated: the other run's steps past the baseline's
+    last time are in one run only, and so are the baseline's past the other's."""
+    full = read_mcap(next(iter(Path(__file__).parent.glob("data/run_v0_*.mcap"))))
+    arrays = {k: v[::2][:10] for k, v in full.arrays.items()}  # t = 0, 0.002, …, 0.018 s
+    from dataclasses import replace
+
+    half = replace(full, arrays=arrays, decimate=2)
+    report = signal_diff(half, full, names=("A", "B"))
+    assert report.alignment == "interpolated" and report.rows_only["A"] == 0
+    assert report.rows_only["B"] == full.steps - 19 and not report.ok
+    back = signal_diff(full, half, names=("B", "A"))
+    assert back.rows_only["B"] == full.steps - 19 and not back.ok
