@@ -419,7 +419,8 @@ def runs_cmd(
     controller: Annotated[str | None, typer.Option("--controller", "-c", help="Only runs of this controller.")] = None,
     trajectory: Annotated[str | None, typer.Option("--trajectory", "-t", help="Only runs of this trajectory.")] = None,
     scenario: Annotated[str | None, typer.Option("--scenario", "-s", help="Only runs of this scenario.")] = None,
-    status: Annotated[str | None, typer.Option(help="complete | incomplete | running | died | unreadable")] = None,
+    status: Annotated[str | None, typer.Option(
+        help="complete | incomplete | running | died | edited | damaged | unreadable")] = None,
     root: Annotated[str | None, typer.Option("--root", help="Folder of run folders (default logs/).")] = None,
     limit: Annotated[int, typer.Option(help="Show at most this many (newest first).")] = 50,
 ) -> None:
@@ -454,7 +455,8 @@ def runs_cmd(
     console.print(table)
     for r in rows[:limit]:
         if r.get("problem"):
-            err_console.print(f"[yellow]unreadable:[/] {escape(r['problem'])}", highlight=False, soft_wrap=True)
+            err_console.print(f"[yellow]{escape(str(r.get('status')))}:[/] {escape(r['problem'])}", highlight=False,
+                              soft_wrap=True)
 
 
 @app.command()

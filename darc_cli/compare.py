@@ -120,8 +120,7 @@ def load_run(ref: str, root: Path | None = None, *, salvage: bool = False) -> Lo
         from darc_cli.runs import summary_problem
 
         stored = dict(data.summary) if summary_problem(data.summary) is None else {}
-    summary = stored
-    note = None
+    summary, note = _checked(folder, stored, data) if state in ("complete", "incomplete") else (stored, None)
     if state == "died":
         t_end = float(data.arrays["t"][-1]) if data.steps else 0.0
         proc = _process_of(summary)
@@ -129,6 +128,26 @@ def load_run(ref: str, root: Path | None = None, *, salvage: bool = False) -> Lo
         note = (f"run {folder.name} died at t ≈ {t_end:.3f} s (its process {proc.get('pid', '?')} on "
                 f"{proc.get('host', '?')} is gone); read {data.steps} steps from its run.mcap")
     return LoadedRun(folder, data, summary, note)
+
+
+def _checked(folder: Path, stored: dict[str, Any], data: RunData) -> tuple[dict[str, Any], str | None]:
+    """summary.json held against run.mcap's CRC-checked copy of it (a whole read only: a salvage's copy is
+    dropped) and the files it lists: the summary to show (the copy where they differ) and what is wrong."""
+    from darc_cli.runs import missing_files, checked_summary
+
+    notes = missing_files(folder, stored)
+    summary = stored
+    if data.complete and data.summary:
+        if data.summary.get("run_id") != stored.get("run_id"):
+            raise DarcError(f"run {folder.name}: its run.mcap is the recording of run {data.summary.get('run_id')}, "
+                            f"not of {stored.get('run_id')} (summary.json)",
+                            "put the run's own run.mcap back, or read the other run's folder")
+        summary, diffs = checked_summary(stored, data.summary)
+        if diffs:
+            more = f"; and {len(diffs) - 3} more" if len(diffs) > 3 else ""
+            notes.insert(0, f"{folder / 'summary.json'} differs from run.mcap's checked copy "
+                            f"({'; '.join(diffs[:3])}{more}); shown: run.mcap's")
+    return summary, (f"run {folder.name}: " + "; ".join(notes)) if notes else None
 
 
 def _process_of(summary: dict[str, Any] | None) -> dict[str, Any]:

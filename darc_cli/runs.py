@@ -47,13 +47,15 @@ from darc_cli.recorders.rundata import as_os_error, proc_stat, set_hurry
 from darc_cli.simulation import WINDOW, Prepared, SimulationResult, simulate
 from darc_cli.stops import STOP_SIGNALS, ignored, stop_exception, stopped_how
 
-__all__ = ["RunRecord", "check_disk_space", "estimate_folder_bytes", "find_run", "list_runs", "logs_dir",
+__all__ = ["FolderCheck", "RunRecord", "check_disk_space", "check_folder", "checked_summary", "missing_files", "estimate_folder_bytes", "find_run", "list_runs", "logs_dir",
            "read_summary", "record_run", "run_state", "summary_problem", "versions"]
 
 SUMMARY = "summary.json"
 CONFIG = "config.toml"
-#: ``died``: the summary says ``running`` but the process that wrote it is gone (see :func:`run_state`)
-STATUSES = ("complete", "incomplete", "running", "died", "unreadable")
+#: ``died``: the summary says ``running`` but the process that wrote it is gone (see :func:`run_state`);
+#: ``edited``: summary.json disagrees with run.mcap's CRC-checked copy of it; ``damaged``: a file it lists is
+#: missing, or run.mcap is truncated, fails a CRC or is another run's (see :func:`check_folder`)
+STATUSES = ("complete", "incomplete", "running", "died", "edited", "damaged", "unreadable")
 #: Wall seconds between touches of summary.json's mtime while a run runs (its heartbeat), and the age
 #: after which a heartbeat is stale (used only when the writing process cannot be looked up: another host).
 HEARTBEAT_S = 5.0
@@ -644,11 +646,111 @@ def read_summary(path: Path) -> dict[str, Any]:
     return data
 
 
+# --------------------------------------------------------------------------
+# does summary.json say what the recording says? (run.mcap holds a CRC-checked copy of it)
+# --------------------------------------------------------------------------
+
+#: Keys the run's finalization writes after run.mcap took its copy of the summary (which files came out
+#: whole, what a later recorder reported): summary.json may differ from the copy in these alone.
+_FINALIZED = ("files", "recording_errors", "recording_notes")
+
+
+@dataclass
+class FolderCheck:
+    """What a run folder's files support: ``status`` (``edited`` / ``damaged``, or None: as summary.json
+    says), the summary to show (run.mcap's copy where summary.json differs; no metrics where the recording
+    cannot vouch for them) and one note per problem, each naming the file and what is wrong."""
+
+    status: str | None
+    summary: dict[str, Any]
+    notes: list[str]
+
+
+def _flat(d: Any, prefix: str = "") -> dict[str, str]:
+    if not isinstance(d, dict):
+        return {prefix: json.dumps(d, sort_keys=True, default=str)}
+    out: dict[str, str] = {}
+    for key, value in d.items():
+        out |= _flat(value, f"{prefix}.{key}" if prefix else str(key))
+    return out
+
+
+def _differences(stored: dict[str, Any], copy: dict[str, Any]) -> list[str]:
+    """``key: summary.json says A, run.mcap's copy B`` for every value (dotted) that differs, bar :data:`_FINALIZED`
+    and a status lowered to ``incomplete`` because a file could not be written (summary.json's own note)."""
+    mine = {k: v for k, v in stored.items() if k not in _FINALIZED}
+    theirs = {k: v for k, v in copy.items() if k not in _FINALIZED}
+    if str(stored.get("stop_reason", "")).startswith("recording failed") and stored.get("status") == "incomplete":
+        for key in ("status", "stop_reason"):
+            mine.pop(key, None), theirs.pop(key, None)
+    a, b = _flat(mine), _flat(theirs)
+    return [f"{k} {a.get(k, 'absent')} vs {b.get(k, 'absent')}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+
+
+def checked_summary(stored: dict[str, Any], copy: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
+    """The summary to show given summary.json (``stored``) and run.mcap's CRC-checked ``copy``: the copy
+    with summary.json's finalization keys; and the differences (empty: summary.json is what was recorded)."""
+    diffs = _differences(stored, copy)
+    if not diffs:
+        return stored, []
+    return copy | {k: stored[k] for k in _FINALIZED if k in stored}, diffs
+
+
+def missing_files(folder: Path, summary: dict[str, Any]) -> list[str]:
+    files = summary.get("files")
+    names = [f for f in files if isinstance(f, str)] if isinstance(files, list) else []
+    return [f"{f} is missing (summary.json lists it)" for f in names
+            if f != SUMMARY and "/" not in f and not (folder / f).exists()]
+
+
+def check_folder(folder: Path, summary: dict[str, Any]) -> FolderCheck:
+    """Hold a finished run's summary.json against its files: every file it lists is there, and run.mcap is
+    whole (footer, summary and data-section CRCs; no message is decoded) and its ``darc.result`` copy of the
+    summary agrees. A running or died run is not checked (its run.mcap is not finalized yet)."""
+    if summary.get("status") not in ("complete", "incomplete"):
+        return FolderCheck(None, summary, [])
+    notes = missing_files(folder, summary)
+    mcap = folder / "run.mcap"
+    if not mcap.is_file():
+        return FolderCheck("damaged" if notes else None, summary, notes)
+    from darc_cli.recorders.mcap_container import DamagedError, read_metadata_checked
+
+    shown = summary
+    try:
+        copy = json.loads(read_metadata_checked(mcap.read_bytes()).get("darc.result", {})["summary_json"])
+        if not isinstance(copy, dict):
+            raise DamagedError("its 'darc.result' summary is not a JSON object")
+    except OSError as err:
+        notes.append(f"run.mcap cannot be read ({err.strerror or err})")
+        copy = None
+    except (DamagedError, KeyError, ValueError) as err:
+        state = "truncated" if getattr(err, "truncated", False) else "damaged"
+        what = str(err) if isinstance(err, DamagedError) else "it holds no valid 'darc.result' summary"
+        notes.append(f"run.mcap is {state}: {what}; the metrics are not shown")
+        copy = None
+    if copy is None:
+        shown = {k: v for k, v in summary.items() if k != "metrics"}  # nothing whole vouches for them
+    elif copy.get("run_id") != summary.get("run_id"):
+        notes.append(f"run.mcap is the recording of run {copy.get('run_id')}, not of {summary.get('run_id')}; "
+                     "the metrics are not shown")
+        shown = {k: v for k, v in summary.items() if k != "metrics"}
+    else:
+        shown, diffs = checked_summary(summary, copy)
+        if diffs:
+            shown_diffs = "; ".join(diffs[:3]) + (f"; and {len(diffs) - 3} more" if len(diffs) > 3 else "")
+            notes.insert(0, f"summary.json differs from run.mcap's checked copy ({shown_diffs}); "
+                            "shown: run.mcap's")
+            return FolderCheck("damaged" if len(notes) > 1 else "edited", shown, notes)
+    return FolderCheck("damaged" if notes else None, shown, notes)
+
+
 def list_runs(root: Path | None = None) -> list[dict[str, Any]]:
     """Summaries of every run folder under ``root``, newest first (unreadable ones marked, with the problem).
 
     The id is the folder's name (what :func:`find_run` resolves), whatever the summary says; the
-    status is :func:`run_state`'s (``died`` for a folder whose process is gone).
+    status is :func:`run_state`'s (``died`` for a folder whose process is gone), or :func:`check_folder`'s
+    (``edited``, ``damaged``: its ``problem`` says which file and what is wrong; the metrics are then
+    run.mcap's, or none).
     """
     root = root or logs_dir()
     if not root.is_dir():
@@ -659,6 +761,11 @@ def list_runs(root: Path | None = None) -> list[dict[str, Any]]:
         try:
             summary = read_summary(path)
             summary["status"] = run_state(summary, path)
+            check = check_folder(folder, summary)
+            summary = dict(check.summary)
+            if check.status is not None:
+                summary["status"] = check.status
+                summary["problem"] = f"{folder}: " + "; ".join(check.notes)
         except DarcError as err:
             summary = {"status": "unreadable", "problem": str(err)}
         summary["run_id"] = folder.name

@@ -239,3 +239,274 @@ def test_compare_rrd_holds_every_run(runs: dict[str, Path], tmp_path: Path) -> N
     paths = {str(chunk.entity_path) for chunk in RrdReader(out).stream().to_chunks()}
     for key in ("darc", "pd"):
         assert any(p.startswith(f"/runs/{_entity(runs[key].name)}/") for p in paths), paths
+
+
+# --------------------------------------------------------------------------
+# summary.json held against run.mcap's CRC-checked copy and the files it lists
+# --------------------------------------------------------------------------
+
+
+@pytest.fixture
+def trust_runs(tmp_path: Path) -> dict[str, Path]:
+    """Three 0.2 s darc runs with run.rrd (distinct seeds), in their own logs folder."""
+    root = tmp_path / "logs"
+    out = {}
+    for name, seed in (("a", "1"), ("b", "2"), ("c", "3")):
+        before = {p.name for p in root.iterdir()} if root.exists() else set()
+        result = runner.invoke(app, ["simulate", "--quiet", "--out", str(root), "--duration", "0.2", "--seed", seed])
+        assert result.exit_code == 0, result.output
+        (out[name],) = [p for p in root.iterdir() if p.name not in before]
+    return out
+
+
+def _edit(folder: Path, **changes: object) -> dict:
+    path = folder / "summary.json"
+    summary = json.loads(path.read_text())
+    original = json.loads(path.read_text())
+    for key, value in changes.items():
+        if key == "position_rms_mm":
+            summary["metrics"][key] = value
+        else:
+            summary[key] = value
+    path.write_text(json.dumps(summary))
+    return original
+
+
+def _listed(root: Path, *flags: str) -> tuple[dict[str, str], str, str]:
+    """``darc runs --root`` run: id → status, the table, stderr."""
+    result = runner.invoke(app, ["runs", "--root", str(root), *flags], terminal_width=300)
+    assert result.exit_code == 0, result.output
+    statuses = {}
+    for line in result.stdout.splitlines():
+        cells = [c.strip() for c in line.split("│") if c.strip()]
+        if cells and cells[0].startswith("20"):
+            statuses[cells[0]] = cells[-1]
+    return statuses, result.stdout, result.stderr
+
+
+def test_an_edited_metric_is_shown_as_edited_with_the_recorded_value(trust_runs: dict[str, Path]) -> None:
+    """position_rms_mm edited in summary.json: `darc runs` says 'edited', names summary.json and shows run.mcap's
+    value; replay and compare warn and show the recorded metrics, never the edited ones."""
+    a = trust_runs["a"]
+    true = _edit(a, position_rms_mm=123.456)["metrics"]["position_rms_mm"]
+    statuses, table, err = _listed(a.parent)
+    assert statuses[a.name] == "edited" and "123.456" not in table and f"{true:.4f}" in table
+    assert "summary.json differs from run.mcap's checked copy (metrics.position_rms_mm 123.456 vs" in err
+    assert a.name not in _listed(a.parent, "--status", "complete")[0]
+    assert _listed(a.parent, "--status", "edited")[0] == {a.name: "edited"}
+    replay = runner.invoke(app, ["replay", str(a), "--rrd", str(a / "x.rrd")], terminal_width=300)
+    assert replay.exit_code == 0 and "123.456" not in replay.stdout and "differs from run.mcap" in replay.stderr
+    report = json.loads(runner.invoke(app, ["compare", str(a), str(trust_runs["b"]), "--json"]).stdout)
+    assert report["metrics"]["position_rms_mm"][0] == true and "differs from run.mcap" in report["warnings"][0]
+
+
+def test_a_status_edited_to_complete_shows_the_recorded_status(tmp_path: Path) -> None:
+    """A run that stopped early (diverged: status incomplete), its summary.json edited to complete: `darc runs`
+    says 'edited', not 'complete'; replay prints the recorded status and stop reason."""
+    from darc_cli.recorders.mcap import McapRecorder
+    from darc_cli.runs import record_run
+    from darc_cli.simulation import prepare
+
+    config = {"robot": "ur5", "controller": {"kind": "pd"}, "duration": 0.3, "stop": {"max_position_error": 1e-7}}
+    folder = record_run(prepare(config), [McapRecorder(view_hz=None)], root=tmp_path / "logs").folder
+    stopped = _edit(folder, status="complete", stop_reason="completed", steps=300)
+    assert stopped["status"] == "incomplete" and stopped["stop_reason"].startswith("diverged")
+    statuses, _, err = _listed(folder.parent)
+    assert statuses == {folder.name: "edited"} and "status \"complete\" vs \"incomplete\"" in err, err
+    assert _listed(folder.parent, "--status", "complete")[0] == {}
+    replay = runner.invoke(app, ["replay", str(folder), "--rrd", str(tmp_path / "x.rrd")], terminal_width=300)
+    assert replay.exit_code == 0 and "incomplete: diverged" in replay.stdout, replay.output
+
+
+@pytest.mark.parametrize("damage", ["truncate", "corrupt"])
+def test_damaged_mcap_is_one_line(runs: dict[str, Path], tmp_path: Path, damage: str) -> None:
+    """A truncated or corrupted run.mcap: one line naming the file, exit 2."""
+    import shutil
+
+    folder = tmp_path / runs["pd"].name
+    shutil.copytree(runs["pd"], folder)
+    path = folder / "run.mcap"
+    data = bytearray(path.read_bytes())
+    with open(path, "rb") as f:  # inside the chunk of steps 1000…: the first 1000 steps are whole
+        chunk = min((c for c in make_reader(f).get_summary().chunk_indexes if c.message_start_time >= 10**9),
+                    key=lambda c: c.chunk_start_offset)
+    at = chunk.chunk_start_offset + chunk.chunk_length // 2
+    if damage == "truncate":
+        path.write_bytes(bytes(data[:at]))
+    else:
+        data[at : at + 4096] = b"\xff" * 4096
+        path.write_bytes(bytes(data))
+    one_line_error(_compare(str(folder), str(runs["pd"])), "run.mcap", "--salvage")
+    salvaged = runner.invoke(app, ["export", str(folder), "--csv", str(tmp_path / "csv"), "--salvage"])
+    assert salvaged.exit_code == 0, salvaged.output
+    rows = len((tmp_path / "csv" / "trace.csv").read_text().splitlines()) - 1
+    assert 0 < rows == read_mcap(path, salvage=True).steps < read_mcap(runs["pd"] / "run.mcap").steps  # before it
+
+
+def test_export_csv_and_parquet_round_trip(runs: dict[str, Path], tmp_path: Path) -> None:
+    """`darc export` writes CSV and Parquet whose columns equal the MCAP signals."""
+    import pyarrow.parquet as pq
+
+    run = read_mcap(runs["darc"] / "run.mcap")
+    result = runner.invoke(app, ["export", str(runs["darc"]), "--csv", str(tmp_path / "csv"),
+                                 "--parquet", str(tmp_path / "run.parquet")])
+    assert result.exit_code == 0, result.output
+    header = (tmp_path / "csv" / "trace.csv").read_text().splitlines()[0].split(",")
+    data = np.loadtxt(tmp_path / "csv" / "trace.csv", delimiter=",", skiprows=1)
+    col = header.index("q.elbow_joint")
+    assert np.array_equal(data[:, col], run.arrays["q"][:, 2])
+    assert np.array_equal(data[:, header.index("theta_hat.payload.m")], run.arrays["theta_hat"][:, 0])
+    table = pq.read_table(tmp_path / "run.parquet")
+    assert np.array_equal(table.column("e.rz").to_numpy(), run.arrays["e"][:, 5])
+    assert table.num_rows == run.steps
+    events_meta = json.loads(table.schema.metadata[b"darc.events"])
+    assert [ev["text"] for ev in events_meta] == [ev.text for ev in run.events]
+    events = (tmp_path / "csv" / "events.csv").read_text()
+    assert "run completed" in events
+    one_line_error(runner.invoke(app, ["export", str(runs["darc"])]), "needs a target")
+
+
+def _rrd_verify(path: Path) -> None:
+    import subprocess
+    import sys
+
+    check = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(path)],
+                           capture_output=True, text=True, timeout=180)
+    assert check.returncode == 0, check.stdout + check.stderr
+
+
+def test_replay_rebuilds_a_verified_recording_from_the_mcap(runs: dict[str, Path], tmp_path: Path) -> None:
+    """`darc replay RUN --rrd OUT` rebuilds the Rerun recording from run.mcap alone and prints the summary."""
+    out = tmp_path / "replay.rrd"
+    result = runner.invoke(app, ["replay", str(runs["seed1"]), "--rrd", str(out)], terminal_width=200)
+    assert result.exit_code == 0, result.output
+    assert "position error RMS [mm]" in result.output and "complete" in result.output
+    _rrd_verify(out)
+
+
+def test_compare_rrd_holds_every_run(runs: dict[str, Path], tmp_path: Path) -> None:
+    """`compare --rrd FILE` writes one verified recording with each run under its own entity prefix."""
+    from rerun.chunk import RrdReader
+
+    out = tmp_path / "cmp.rrd"
+    _compare(str(runs["darc"]), str(runs["pd"]), "--rrd", str(out))
+    _rrd_verify(out)
+    from darc_cli.recorders.rerun import _entity
+
+    paths = {str(chunk.entity_path) for chunk in RrdReader(out).stream().to_chunks()}
+    for key in ("darc", "pd"):
+        assert any(p.startswith(f"/runs/{_entity(runs[key].name)}/") for p in paths), paths
+
+
+# --------------------------------------------------------------------------
+# summary.json held against run.mcap's CRC-checked copy and the files it lists
+# --------------------------------------------------------------------------
+
+
+@pytest.fixture
+def trust_runs(tmp_path: Path) -> dict[str, Path]:
+    """Three 0.2 s darc runs with run.rrd (distinct seeds), in their own logs folder."""
+    root = tmp_path / "logs"
+    out = {}
+    for name, seed in (("a", "1"), ("b", "2"), ("c", "3")):
+        before = {p.name for p in root.iterdir()} if root.exists() else set()
+        result = runner.invoke(app, ["simulate", "--quiet", "--out", str(root), "--duration", "0.2", "--seed", seed])
+        assert result.exit_code == 0, result.output
+        (out[name],) = [p for p in root.iterdir() if p.name not in before]
+    return out
+
+
+def _edit(folder: Path, **changes: object) -> dict:
+    path = folder / "summary.json"
+    summary = json.loads(path.read_text())
+    original = json.loads(path.read_text())
+    for key, value in changes.items():
+        if key == "position_rms_mm":
+            summary["metrics"][key] = value
+        else:
+            summary[key] = value
+    path.write_text(json.dumps(summary))
+    return original
+
+
+def _listed(root: Path, *flags: str) -> tuple[dict[str, str], str, str]:
+    """``darc runs --root`` run: id → status, the table, stderr."""
+    result = runner.invoke(app, ["runs", "--root", str(root), *flags], terminal_width=300)
+    assert result.exit_code == 0, result.output
+    statuses = {}
+    for line in result.stdout.splitlines():
+        cells = [c.strip() for c in line.split("│") if c.strip()]
+        if cells and cells[0].startswith("20"):
+            statuses[cells[0]] = cells[-1]
+    return statuses, result.stdout, result.stderr
+
+
+def test_an_edited_metric_is_shown_as_edited_with_the_recorded_value(trust_runs: dict[str, Path]) -> None:
+    """position_rms_mm edited in summary.json: `darc runs` says 'edited', names summary.json and shows run.mcap's
+    value; replay and compare warn and show the recorded metrics, never the edited ones."""
+    a = trust_runs["a"]
+    true = _edit(a, position_rms_mm=123.456)["metrics"]["position_rms_mm"]
+    statuses, table, err = _listed(a.parent)
+    assert statuses[a.name] == "edited" and "123.456" not in table and f"{true:.4f}" in table
+    assert "summary.json differs from run.mcap's checked copy (metrics.position_rms_mm 123.456 vs" in err
+    assert a.name not in _listed(a.parent, "--status", "complete")[0]
+    assert _listed(a.parent, "--status", "edited")[0] == {a.name: "edited"}
+    replay = runner.invoke(app, ["replay", str(a), "--rrd", str(a / "x.rrd")], terminal_width=300)
+    assert replay.exit_code == 0 and "123.456" not in replay.stdout and "differs from run.mcap" in replay.stderr
+    report = json.loads(runner.invoke(app, ["compare", str(a), str(trust_runs["b"]), "--json"]).stdout)
+    assert report["metrics"]["position_rms_mm"][0] == true and "differs from run.mcap" in report["warnings"][0]
+
+
+def test_a_status_edited_to_complete_shows_the_recorded_status(trust_runs: dict[str, Path]) -> None:
+    """A run whose recording says it stopped (status, stop reason, steps edited in summary.json to complete):
+    'edited', not 'complete'; replay prints the recorded status."""
+    b = trust_runs["b"]
+    path = b / "summary.json"
+    summary = json.loads(path.read_text())
+    run_mcap = read_mcap(b / "run.mcap")
+    assert run_mcap.summary["status"] == "complete"  # make the recording say 'incomplete', then edit it back
+    summary_in_mcap = dict(summary, status="incomplete", stop_reason="interrupted at t = 0.100 s", steps=100)
+    path.write_text(json.dumps(summary_in_mcap))
+    statuses, _, err = _listed(b.parent)
+    assert statuses[b.name] == "edited" and "status incomplete" in err.replace('"', "")
+    replay = runner.invoke(app, ["replay", str(b), "--rrd", str(b / "x.rrd")], terminal_width=300)
+    assert replay.exit_code == 0 and "complete: completed" in replay.stdout and "interrupted" not in replay.stdout
+
+
+@pytest.mark.parametrize("damage", ["truncated", "flipped", "other run's", "rrd missing", "config missing"])
+def test_damaged_or_missing_files_make_a_run_damaged(trust_runs: dict[str, Path], damage: str) -> None:
+    """run.mcap cut short, with a flipped bit, replaced by another run's; run.rrd or config.toml deleted: 'damaged'
+    (not 'complete', so --status complete leaves it out), one note naming the file and what is wrong."""
+    a, c = trust_runs["a"], trust_runs["c"]
+    mcap = a / "run.mcap"
+    data = mcap.read_bytes()
+    needle = {"truncated": "run.mcap is truncated", "flipped": "fails its CRC", "other run's":
+              f"run.mcap is the recording of run {c.name}", "rrd missing": "run.rrd is missing (summary.json lists it)",
+              "config missing": "config.toml is missing (summary.json lists it)"}[damage]
+    if damage == "truncated":
+        mcap.write_bytes(data[: len(data) // 2])
+    elif damage == "flipped":
+        mcap.write_bytes(data[:1000] + bytes([data[1000] ^ 8]) + data[1001:])
+    elif damage == "other run's":
+        mcap.write_bytes((c / "run.mcap").read_bytes())
+    else:
+        (a / ("run.rrd" if damage == "rrd missing" else "config.toml")).unlink()
+    statuses, table, err = _listed(a.parent)
+    assert statuses == {a.name: "damaged", trust_runs["b"].name: "complete", c.name: "complete"}, err
+    line = next(x for x in err.splitlines() if a.name in x)
+    assert line.startswith("damaged: ") and needle in line, err
+    assert a.name not in _listed(a.parent, "--status", "complete")[0]
+    if damage == "other run's":
+        result = runner.invoke(app, ["replay", str(a), "--rrd", str(a / "x.rrd")], terminal_width=300)
+        one_line_error(result, f"is the recording of run {c.name}")
+
+
+def test_compare_check_of_an_edited_run_uses_the_recorded_metrics(trust_runs: dict[str, Path]) -> None:
+    """An edited run compared with itself: the signals still pass (they come from run.mcap), the metrics shown
+    are the recorded ones, and a warning names the edited summary.json."""
+    a = trust_runs["a"]
+    true = _edit(a, position_rms_mm=0.001)["metrics"]["position_rms_mm"]
+    result = runner.invoke(app, ["compare", str(a), str(a), "--exact"], terminal_width=300)
+    assert result.exit_code == 0 and "check: pass" in result.stdout
+    assert "summary.json differs from run.mcap's checked copy" in result.stderr
+    assert f"{true:.4g}" in result.stdout and "0.001 " not in result.stdout

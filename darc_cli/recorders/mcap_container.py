@@ -58,7 +58,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
-__all__ = ["Contents", "DamagedError", "looks_like_mcap", "read_records"]
+__all__ = ["Contents", "DamagedError", "looks_like_mcap", "read_metadata_checked", "read_records"]
 
 MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
 HEADER, FOOTER, SCHEMA, CHANNEL, MESSAGE, CHUNK, MESSAGE_INDEX = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07
@@ -698,3 +698,34 @@ class _DataWalk:
         for name, want, have in checks:
             if want != have:
                 raise DamagedError(f"the summary says {want} {name}, the data holds {have}")
+
+
+def read_metadata_checked(buf: bytes) -> dict[str, dict[str, str]]:
+    """The Metadata records of a whole MCAP file, by name, read without decoding a message: the footer, the
+    summary (its CRC) and the data section's CRC (in DataEnd, which covers the records' values) must pass, and
+    each record must be where the summary's metadata index says. Anything else is :class:`DamagedError`
+    (``truncated`` for a file that ends early). A data-section CRC of 0 (older writers) leaves the values
+    unchecked: that too is refused, since nothing then vouches for them."""
+    if len(buf) < len(MAGIC) or buf[:8] != MAGIC:
+        raise DamagedError("it does not start with the MCAP magic bytes", truncated=MAGIC.startswith(buf[:8]))
+    summary = _read_summary(buf, _find_footer(buf))
+    if not summary.crc_checked:
+        raise DamagedError("its summary has no CRC")
+    c = _Cursor(buf, summary.data_end + 9, summary.data_end + DATA_END_SIZE, "its DataEnd record")
+    crc = c.u32()
+    if crc == 0:
+        raise DamagedError("its data section has no CRC (a file from an older writer)")
+    if zlib.crc32(memoryview(buf)[: summary.data_end]) != crc:
+        raise DamagedError(f"its data section (bytes 0–{summary.data_end}) fails its CRC")
+    out: dict[str, dict[str, str]] = {}
+    for pos, index in sorted(summary.metadata.items()):
+        opcode, end = _frame(buf, pos, summary.data_end, "the data section", truncatable=False)
+        c = _Cursor(buf, pos + 9, end, f"the Metadata record at byte {pos}")
+        if opcode != METADATA or end - pos != index.length:
+            raise DamagedError(f"the summary's metadata index points at byte {pos}, where no such record is")
+        name, values = c.string(), c.string_map()
+        c.done()
+        if name != index.name or name in out:
+            raise DamagedError(f"the Metadata record at byte {pos} does not match the summary's metadata index")
+        out[name] = values
+    return out
