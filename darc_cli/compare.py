@@ -133,7 +133,7 @@ def load_run(ref: str, root: Path | None = None, *, salvage: bool = False) -> Lo
 def _checked(folder: Path, stored: dict[str, Any], data: RunData) -> tuple[dict[str, Any], str | None]:
     """summary.json held against run.mcap's CRC-checked copy of it (a whole read only: a salvage's copy is
     dropped) and the files it lists: the summary to show (the copy where they differ) and what is wrong."""
-    from darc_cli.runs import missing_files, checked_summary
+    from darc_cli.runs import checked_summary, missing_files
 
     notes = missing_files(folder, stored)
     summary = stored

@@ -47,8 +47,23 @@ from darc_cli.recorders.rundata import as_os_error, proc_stat, set_hurry
 from darc_cli.simulation import WINDOW, Prepared, SimulationResult, simulate
 from darc_cli.stops import STOP_SIGNALS, ignored, stop_exception, stopped_how
 
-__all__ = ["FolderCheck", "RunRecord", "check_disk_space", "check_folder", "checked_summary", "missing_files", "estimate_folder_bytes", "find_run", "list_runs", "logs_dir",
-           "read_summary", "record_run", "run_state", "summary_problem", "versions"]
+__all__ = [
+    "FolderCheck",
+    "RunRecord",
+    "check_disk_space",
+    "check_folder",
+    "checked_summary",
+    "estimate_folder_bytes",
+    "find_run",
+    "list_runs",
+    "logs_dir",
+    "missing_files",
+    "read_summary",
+    "record_run",
+    "run_state",
+    "summary_problem",
+    "versions",
+]
 
 SUMMARY = "summary.json"
 CONFIG = "config.toml"
@@ -684,7 +699,8 @@ def _differences(stored: dict[str, Any], copy: dict[str, Any]) -> list[str]:
         for key in ("status", "stop_reason"):
             mine.pop(key, None), theirs.pop(key, None)
     a, b = _flat(mine), _flat(theirs)
-    return [f"{k} {a.get(k, 'absent')} vs {b.get(k, 'absent')}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+    return [f"{k} {a.get(k, 'absent')} vs {b.get(k, 'absent')}" for k in sorted(set(a) | set(b))
+            if a.get(k) != b.get(k)]
 
 
 def checked_summary(stored: dict[str, Any], copy: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
