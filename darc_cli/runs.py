@@ -727,7 +727,8 @@ def check_folder(folder: Path, summary: dict[str, Any]) -> FolderCheck:
         return FolderCheck(None, summary, [])
     notes = missing_files(folder, summary)
     mcap = folder / "run.mcap"
-    if not mcap.is_file():
+    files = summary.get("files")
+    if not mcap.is_file() or not isinstance(files, list) or mcap.name not in files:  # none, or not whole
         return FolderCheck("damaged" if notes else None, summary, notes)
     from darc_cli.recorders.mcap_container import DamagedError, read_metadata_checked
 
