@@ -21,6 +21,7 @@ against the free space of the folder's file system (:func:`check_disk_space`).
 from __future__ import annotations
 
 import json
+import mmap
 import os
 import shutil
 import signal
@@ -732,9 +733,15 @@ def check_folder(folder: Path, summary: dict[str, Any]) -> FolderCheck:
         return FolderCheck("damaged" if notes else None, summary, notes)
     from darc_cli.recorders.mcap_container import DamagedError, read_metadata_checked
 
-    shown = summary
+    shown, checked = summary, True
     try:
-        copy = json.loads(read_metadata_checked(mcap.read_bytes()).get("darc.result", {})["summary_json"])
+        with open(mcap, "rb") as stream:
+            if os.fstat(stream.fileno()).st_size == 0:  # an mmap cannot map nothing
+                records, checked = read_metadata_checked(b"")
+            else:
+                with mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+                    records, checked = read_metadata_checked(buf)
+        copy = json.loads(records.get("darc.result", {})["summary_json"])
         if not isinstance(copy, dict):
             raise DamagedError("its 'darc.result' summary is not a JSON object")
     except OSError as err:
@@ -755,8 +762,8 @@ def check_folder(folder: Path, summary: dict[str, Any]) -> FolderCheck:
         shown, diffs = checked_summary(summary, copy)
         if diffs:
             shown_diffs = "; ".join(diffs[:3]) + (f"; and {len(diffs) - 3} more" if len(diffs) > 3 else "")
-            notes.insert(0, f"summary.json differs from run.mcap's checked copy ({shown_diffs}); "
-                            "shown: run.mcap's")
+            which = "checked copy" if checked else "copy (which no CRC vouches for: an older writer)"
+            notes.insert(0, f"summary.json differs from run.mcap's {which} ({shown_diffs}); shown: run.mcap's")
             return FolderCheck("damaged" if len(notes) > 1 else "edited", shown, notes)
     return FolderCheck("damaged" if notes else None, shown, notes)
 

@@ -40,6 +40,7 @@ that no checked copy (a message in a checked chunk, an attachment) confirms.
 
 from __future__ import annotations
 
+import mmap
 import struct
 import zlib
 from collections import defaultdict
@@ -700,23 +701,26 @@ class _DataWalk:
                 raise DamagedError(f"the summary says {want} {name}, the data holds {have}")
 
 
-def read_metadata_checked(buf: bytes) -> dict[str, dict[str, str]]:
-    """The Metadata records of a whole MCAP file, by name, read without decoding a message: the footer, the
-    summary (its CRC) and the data section's CRC (in DataEnd, which covers the records' values) must pass, and
-    each record must be where the summary's metadata index says. Anything else is :class:`DamagedError`
-    (``truncated`` for a file that ends early). A data-section CRC of 0 (older writers) leaves the values
-    unchecked: that too is refused, since nothing then vouches for them."""
+def read_metadata_checked(buf: bytes | mmap.mmap) -> tuple[dict[str, dict[str, str]], bool]:
+    """The Metadata records of a whole MCAP file, by name, read without decoding a message, and whether a CRC
+    vouches for them: the footer and the summary must be sound, each record where the summary's metadata
+    index says, and the summary's and the data section's CRCs (in DataEnd, which covers the records' values)
+    must pass. Anything else is :class:`DamagedError` (``truncated`` for a file that ends early). A CRC of 0
+    means "not computed" (older writers): the records come back unchecked (False). ``buf`` may be an mmap,
+    so a large file is never read into memory whole."""
     if len(buf) < len(MAGIC) or buf[:8] != MAGIC:
         raise DamagedError("it does not start with the MCAP magic bytes", truncated=MAGIC.startswith(buf[:8]))
     summary = _read_summary(buf, _find_footer(buf))
-    if not summary.crc_checked:
-        raise DamagedError("its summary has no CRC")
     c = _Cursor(buf, summary.data_end + 9, summary.data_end + DATA_END_SIZE, "its DataEnd record")
     crc = c.u32()
-    if crc == 0:
-        raise DamagedError("its data section has no CRC (a file from an older writer)")
-    if zlib.crc32(memoryview(buf)[: summary.data_end]) != crc:
-        raise DamagedError(f"its data section (bytes 0–{summary.data_end}) fails its CRC")
+    checked = summary.crc_checked and crc != 0
+    if crc != 0:
+        view = memoryview(buf)
+        try:
+            if zlib.crc32(view[: summary.data_end]) != crc:
+                raise DamagedError(f"its data section (bytes 0–{summary.data_end}) fails its CRC")
+        finally:
+            view.release()
     out: dict[str, dict[str, str]] = {}
     for pos, index in sorted(summary.metadata.items()):
         opcode, end = _frame(buf, pos, summary.data_end, "the data section", truncatable=False)
@@ -728,4 +732,4 @@ def read_metadata_checked(buf: bytes) -> dict[str, dict[str, str]]:
         if name != index.name or name in out:
             raise DamagedError(f"the Metadata record at byte {pos} does not match the summary's metadata index")
         out[name] = values
-    return out
+    return out, checked
