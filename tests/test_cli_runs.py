@@ -239,3 +239,119 @@ def test_compare_rrd_holds_every_run(runs: dict[str, Path], tmp_path: Path) -> N
     paths = {str(chunk.entity_path) for chunk in RrdReader(out).stream().to_chunks()}
     for key in ("darc", "pd"):
         assert any(p.startswith(f"/runs/{_entity(runs[key].name)}/") for p in paths), paths
+
+
+# --------------------------------------------------------------------------
+# summary.json held against run.mcap's CRC-checked copy and the files it lists
+# --------------------------------------------------------------------------
+
+
+@pytest.fixture
+def trust_runs(tmp_path: Path) -> dict[str, Path]:
+    """Three 0.2 s darc runs with run.rrd (distinct seeds), in their own logs folder."""
+    root = tmp_path / "logs"
+    out = {}
+    for name, seed in (("a", "1"), ("b", "2"), ("c", "3")):
+        before = {p.name for p in root.iterdir()} if root.exists() else set()
+        result = runner.invoke(app, ["simulate", "--quiet", "--out", str(root), "--duration", "0.2", "--seed", seed])
+        assert result.exit_code == 0, result.output
+        (out[name],) = [p for p in root.iterdir() if p.name not in before]
+    return out
+
+
+def _edit(folder: Path, **changes: object) -> dict:
+    path = folder / "summary.json"
+    summary = json.loads(path.read_text())
+    original = json.loads(path.read_text())
+    for key, value in changes.items():
+        if key == "position_rms_mm":
+            summary["metrics"][key] = value
+        else:
+            summary[key] = value
+    path.write_text(json.dumps(summary))
+    return original
+
+
+def _listed(root: Path, *flags: str) -> tuple[dict[str, str], str, str]:
+    """``darc runs --root`` run: id → status, the table, stderr."""
+    result = runner.invoke(app, ["runs", "--root", str(root), *flags], terminal_width=300)
+    assert result.exit_code == 0, result.output
+    statuses = {}
+    for line in result.stdout.splitlines():
+        cells = [c.strip() for c in line.split("│") if c.strip()]
+        if cells and cells[0].startswith("20"):
+            statuses[cells[0]] = cells[-1]
+    return statuses, result.stdout, result.stderr
+
+
+def test_an_edited_metric_is_shown_as_edited_with_the_recorded_value(trust_runs: dict[str, Path]) -> None:
+    """position_rms_mm edited in summary.json: `darc runs` says 'edited', names summary.json and shows run.mcap's
+    value; replay and compare warn and show the recorded metrics, never the edited ones."""
+    a = trust_runs["a"]
+    true = _edit(a, position_rms_mm=123.456)["metrics"]["position_rms_mm"]
+    statuses, table, err = _listed(a.parent)
+    assert statuses[a.name] == "edited" and "123.456" not in table and f"{true:.4f}" in table
+    assert "summary.json differs from run.mcap's checked copy (metrics.position_rms_mm 123.456 vs" in err
+    assert a.name not in _listed(a.parent, "--status", "complete")[0]
+    assert _listed(a.parent, "--status", "edited")[0] == {a.name: "edited"}
+    replay = runner.invoke(app, ["replay", str(a), "--rrd", str(a / "x.rrd")], terminal_width=300)
+    assert replay.exit_code == 0 and "123.456" not in replay.stdout and "differs from run.mcap" in replay.stderr
+    report = json.loads(runner.invoke(app, ["compare", str(a), str(trust_runs["b"]), "--json"]).stdout)
+    assert report["metrics"]["position_rms_mm"][0] == true and "differs from run.mcap" in report["warnings"][0]
+
+
+def test_a_status_edited_to_complete_shows_the_recorded_status(tmp_path: Path) -> None:
+    """A run that stopped early (diverged: status incomplete), its summary.json edited to complete: `darc runs`
+    says 'edited', not 'complete'; replay prints the recorded status and stop reason."""
+    from darc_cli.recorders.mcap import McapRecorder
+    from darc_cli.runs import record_run
+    from darc_cli.simulation import prepare
+
+    config = {"robot": "ur5", "controller": {"kind": "pd"}, "duration": 0.3, "stop": {"max_position_error": 1e-7}}
+    folder = record_run(prepare(config), [McapRecorder(view_hz=None)], root=tmp_path / "logs").folder
+    stopped = _edit(folder, status="complete", stop_reason="completed", steps=300)
+    assert stopped["status"] == "incomplete" and stopped["stop_reason"].startswith("diverged")
+    statuses, _, err = _listed(folder.parent)
+    assert statuses == {folder.name: "edited"} and "status \"complete\" vs \"incomplete\"" in err, err
+    assert _listed(folder.parent, "--status", "complete")[0] == {}
+    replay = runner.invoke(app, ["replay", str(folder), "--rrd", str(tmp_path / "x.rrd")], terminal_width=300)
+    assert replay.exit_code == 0 and "incomplete: diverged" in replay.stdout, replay.output
+
+
+@pytest.mark.parametrize("damage", ["truncated", "flipped", "other run's", "rrd missing", "config missing"])
+def test_damaged_or_missing_files_make_a_run_damaged(trust_runs: dict[str, Path], damage: str) -> None:
+    """run.mcap cut short, with a flipped bit, replaced by another run's; run.rrd or config.toml deleted: 'damaged'
+    (not 'complete', so --status complete leaves it out), one note naming the file and what is wrong."""
+    a, c = trust_runs["a"], trust_runs["c"]
+    mcap = a / "run.mcap"
+    data = mcap.read_bytes()
+    needle = {"truncated": "run.mcap is truncated", "flipped": "fails its CRC", "other run's":
+              f"run.mcap is the recording of run {c.name}", "rrd missing": "run.rrd is missing (summary.json lists it)",
+              "config missing": "config.toml is missing (summary.json lists it)"}[damage]
+    if damage == "truncated":
+        mcap.write_bytes(data[: len(data) // 2])
+    elif damage == "flipped":
+        mcap.write_bytes(data[:1000] + bytes([data[1000] ^ 8]) + data[1001:])
+    elif damage == "other run's":
+        mcap.write_bytes((c / "run.mcap").read_bytes())
+    else:
+        (a / ("run.rrd" if damage == "rrd missing" else "config.toml")).unlink()
+    statuses, _, err = _listed(a.parent)
+    assert statuses == {a.name: "damaged", trust_runs["b"].name: "complete", c.name: "complete"}, err
+    line = next(x for x in err.splitlines() if a.name in x)
+    assert line.startswith("damaged: ") and needle in line, err
+    assert a.name not in _listed(a.parent, "--status", "complete")[0]
+    if damage == "other run's":
+        result = runner.invoke(app, ["replay", str(a), "--rrd", str(a / "x.rrd")], terminal_width=300)
+        one_line_error(result, f"is the recording of run {c.name}")
+
+
+def test_compare_check_of_an_edited_run_uses_the_recorded_metrics(trust_runs: dict[str, Path]) -> None:
+    """An edited run compared with itself: the signals still pass (they come from run.mcap), the metrics shown
+    are the recorded ones, and a warning names the edited summary.json."""
+    a = trust_runs["a"]
+    true = _edit(a, position_rms_mm=0.001)["metrics"]["position_rms_mm"]
+    result = runner.invoke(app, ["compare", str(a), str(a), "--exact"], terminal_width=300)
+    assert result.exit_code == 0 and "check: pass" in result.stdout
+    assert "summary.json differs from run.mcap's checked copy" in result.stderr
+    assert f"{true:.4g}" in result.stdout and "0.001 " not in result.stdout

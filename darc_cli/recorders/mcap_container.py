@@ -30,10 +30,17 @@ the length its record frames), else from the message index records that follow
 it, and — when it still decompresses — from its own message records too: every
 source there is must name only skippable topics, so a chunk holding any step is
 never skipped (the steps stay a prefix, never a gap).
+
+Schema, Channel and Metadata records carry no CRC of their own: the summary's CRC
+covers its copies of the first two, the data section's CRC (in DataEnd) all three.
+:class:`Contents` says which of them a CRC that passed covered (``channels_checked``,
+``metadata_checked``), so a salvage's reader returns no value from an unchecked one
+that no checked copy (a message in a checked chunk, an attachment) confirms.
 """
 
 from __future__ import annotations
 
+import mmap
 import struct
 import zlib
 from collections import defaultdict
@@ -52,7 +59,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
-__all__ = ["Contents", "DamagedError", "looks_like_mcap", "read_records"]
+__all__ = ["Contents", "DamagedError", "looks_like_mcap", "read_metadata_checked", "read_records"]
 
 MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
 HEADER, FOOTER, SCHEMA, CHANNEL, MESSAGE, CHUNK, MESSAGE_INDEX = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07
@@ -95,6 +102,10 @@ class Contents:
     problem: str | None = None  # salvage only: the damage that ended the read (None: the file is whole)
     truncated: bool = False
     state: str = "damaged"  # of the first problem: DamagedError.state
+    #: the Schema and Channel records are covered by a CRC that passed (the summary's, or the data section's)
+    channels_checked: bool = False
+    #: the Metadata records are covered by a CRC that passed (only the data section's covers their values)
+    metadata_checked: bool = False
 
 
 class _Cursor:
@@ -177,6 +188,7 @@ class _Summary:
     attachments: dict[int, AttachmentIndex]
     metadata: dict[int, MetadataIndex]
     data_end: int  # where DataEnd starts
+    crc_checked: bool = True  # False: the footer's summary CRC is 0 (nothing vouches for the summary)
 
 
 def looks_like_mcap(buf: bytes) -> bool:
@@ -228,6 +240,9 @@ def read_records(buf: bytes, *, salvage: bool = False, skippable: frozenset[str]
         out.truncated = problems[0].truncated
         out.state = problems[0].state
         out.problem = "; and ".join(str(p) for p in problems)
+    # what no CRC vouches for must not reach a salvage's values (its reader takes checked copies or refuses)
+    out.channels_checked = walk.data_checked or (summary is not None and summary.crc_checked)
+    out.metadata_checked = walk.data_checked
     return out
 
 
@@ -330,7 +345,7 @@ def _read_summary(buf: bytes, footer_at: int) -> _Summary:
     if len(stats) != 1:
         raise DamagedError(f"the summary holds {len(stats)} Statistics records, not one")
     _check_groups(groups, records)
-    return _Summary(schemas, channels, stats[0], chunks, attachments, metadata, data_end)
+    return _Summary(schemas, channels, stats[0], chunks, attachments, metadata, data_end, crc_checked=crc != 0)
 
 
 def _unique(table: dict[int, Schema] | dict[int, Channel], rec: Schema | Channel, pos: int) -> None:
@@ -384,6 +399,7 @@ class _DataWalk:
         self.skipped_chunks = 0  # salvage: damaged chunks of skippable topics stepped over
         self.after_skipped = False  # the records now read are the message indexes of a skipped chunk
         self.skipped: list[DamagedError] = []  # salvage: damaged records stepped over (their framing was whole)
+        self.data_checked = False  # the data section's CRC (in DataEnd) is not zero and passed
         if salvage and summary is not None:
             # the summary passed its CRC: its schemas and channels stand in for damaged copies in the data section
             out.schemas, out.channels = dict(summary.schemas), dict(summary.channels)
@@ -678,6 +694,7 @@ class _DataWalk:
         # after a skipped chunk the damage is named already: the CRC and the counts cannot agree with it
         if crc != 0 and not self.skipped_chunks and zlib.crc32(memoryview(self.buf)[:pos]) != crc:
             raise DamagedError(f"its data section (bytes 0–{pos}) fails its CRC")
+        self.data_checked = crc != 0 and not self.skipped_chunks and not self.skipped
         if self.summary is not None:
             if pos != self.summary.data_end:
                 raise DamagedError(f"its DataEnd record at byte {pos} is not where the summary begins")
@@ -714,3 +731,37 @@ class _DataWalk:
         for name, want, have in checks:
             if want != have:
                 raise DamagedError(f"the summary says {want} {name}, the data holds {have}")
+
+
+def read_metadata_checked(buf: bytes | mmap.mmap) -> tuple[dict[str, dict[str, str]], bool]:
+    """The Metadata records of a whole MCAP file, by name, read without decoding a message, and whether a CRC
+    vouches for them: the footer and the summary must be sound, each record where the summary's metadata
+    index says, and the summary's and the data section's CRCs (in DataEnd, which covers the records' values)
+    must pass. Anything else is :class:`DamagedError` (``truncated`` for a file that ends early). A CRC of 0
+    means "not computed" (older writers): the records come back unchecked (False). ``buf`` may be an mmap,
+    so a large file is never read into memory whole."""
+    if len(buf) < len(MAGIC) or buf[:8] != MAGIC:
+        raise DamagedError("it does not start with the MCAP magic bytes", truncated=MAGIC.startswith(buf[:8]))
+    summary = _read_summary(buf, _find_footer(buf))
+    c = _Cursor(buf, summary.data_end + 9, summary.data_end + DATA_END_SIZE, "its DataEnd record")
+    crc = c.u32()
+    checked = summary.crc_checked and crc != 0
+    if crc != 0:
+        view = memoryview(buf)
+        try:
+            if zlib.crc32(view[: summary.data_end]) != crc:
+                raise DamagedError(f"its data section (bytes 0–{summary.data_end}) fails its CRC")
+        finally:
+            view.release()
+    out: dict[str, dict[str, str]] = {}
+    for pos, index in sorted(summary.metadata.items()):
+        opcode, end = _frame(buf, pos, summary.data_end, "the data section", truncatable=False)
+        c = _Cursor(buf, pos + 9, end, f"the Metadata record at byte {pos}")
+        if opcode != METADATA or end - pos != index.length:
+            raise DamagedError(f"the summary's metadata index points at byte {pos}, where no such record is")
+        name, values = c.string(), c.string_map()
+        c.done()
+        if name != index.name or name in out:
+            raise DamagedError(f"the Metadata record at byte {pos} does not match the summary's metadata index")
+        out[name] = values
+    return out, checked
