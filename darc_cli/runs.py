@@ -752,7 +752,8 @@ def check_folder(folder: Path, summary: dict[str, Any]) -> FolderCheck:
     except (DamagedError, KeyError, ValueError) as err:
         state = err.state if isinstance(err, DamagedError) else "damaged"
         what = str(err) if isinstance(err, DamagedError) else "it holds no valid 'darc.result' summary"
-        notes.append(f"run.mcap is {state}: {what}; the metrics are not shown")
+        said = "has bytes after its end" if state == "appended" else f"is {state}"
+        notes.append(f"run.mcap {said}: {what}; the metrics are not shown")
         copy = None
     if copy is None:
         shown = {k: v for k, v in summary.items() if k != "metrics"}  # nothing whole vouches for them
