@@ -1,4 +1,4 @@
-# darc's optional compiled plant step and controller kinematics: darc_cli/_native (issue 13).
+# darc's optional compiled plant step and controller kinematics: darc_cli/_native.
 #
 # Built by `pip install -e .` (scikit-build-core). Every missing prerequisite (no C++ compiler,
 # no Pinocchio/Eigen headers, no nanobind) is a warning, not an error: the package installs

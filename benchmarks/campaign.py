@@ -1,4 +1,4 @@
-"""Campaign throughput and overhead (issue 10, "Performance").
+"""Campaign throughput and overhead ("Performance").
 
     python benchmarks/campaign.py [--runs 40] [--duration 5] [--workers 1,2] [--no-ray]
 

@@ -1,4 +1,4 @@
-"""Closed-loop cost per control step, against the floor of any Python loop (issue 4 §6).
+"""Closed-loop cost per control step, against the floor of any Python loop.
 
     python benchmarks/closed_loop.py [--robot ur5] [--repeats 7] [--duration 5] [--breakdown]
 
@@ -10,13 +10,13 @@ with a floor run right after it and the ratio is the median of the pairs' ratios
 change in the machine's load between repeats cancels. Reference precomputation is
 excluded (it is cached and shared by every run). Target for `darc`: ≤ 2.5× the floor.
 
-Plant engines (DESIGN.md §9): the `darc` loop and the plant's step alone (replaying one
+Plant engines (docs/design.md §9): the `darc` loop and the plant's step alone (replaying one
 recorded run's torques) on the MuJoCo plant, native ``frictionloss`` and the ``tanh``
 cross-check, each paired with the Pinocchio plant right before it; ratios only.
 
-Compiled plant step (issue 13): every controller runs twice, on the compiled plant step and
+Compiled plant step: every controller runs twice, on the compiled plant step and
 kinematics (``darc_cli._native``, what darc runs when it is built) and on the pure-Python
-reference (:func:`darc_cli.native.python_only`, darc before issue 13), each paired with a floor
+reference (:func:`darc_cli.native.python_only`, darc before its compiled step), each paired with a floor
 run; and a plain MuJoCo loop (a user's forty lines: ``mj_forward``, the same task-space PD and
 computed-torque laws in NumPy, ``mj_step`` with RK4 at 1 ms) on the same robot, payload and
 friction. The machine may be shared: compare the ratios, measured in one process.
@@ -130,7 +130,7 @@ def mujoco_loop(config: dict, kind: str) -> tuple[float, int]:
     plant = MujocoPlant(robot, cfg.model_copy(update={"plant": cfg.plant.model_copy(update={"substeps": 1})}),
                         prep.q0)
     m, d, body = plant.model, plant.data, plant.ee_body
-    m.dof_frictionloss[:] = 0.0  # viscous only (as issue 13 timed it): less work than darc's tanh Coulomb
+    m.dof_frictionloss[:] = 0.0  # viscous only (as first timed): less work than darc's tanh Coulomb
     d.qpos[:], d.qvel[:] = prep.q0, 0.0
     steps, nv = cfg.steps(), m.nv
     jacp, jacr, jdp, jdr = (np.zeros((3, nv)) for _ in range(4))
@@ -217,7 +217,7 @@ def main() -> None:
             times.append(t / n)
             floors.append(floor_here)
             ratios.append(t / n / floor_here)
-            if compiled:  # the same loop on the pure-Python plant and controllers (before issue 13)
+            if compiled:  # the same loop on the pure-Python plant and controllers (before the compiled step)
                 t, n = loop_time(config, python=True)
                 py_times.append(t / n)
                 py_ratios.append(t / n / floor_here)

@@ -1,4 +1,4 @@
-"""Largest actuation delay each controller survives (DESIGN.md §9, issue 12).
+"""Largest actuation delay each controller survives (docs/design.md §9).
 
     python benchmarks/delay_sweep.py [--robot ur5] [--scenario payload] [--delays 0 2 4 8 ...]
 

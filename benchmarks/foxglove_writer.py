@@ -1,4 +1,4 @@
-"""Could the Foxglove SDK's MCAP writer (Rust core) replace darc's container code? (issue 14, item 5)
+"""Could the Foxglove SDK's MCAP writer (Rust core) replace darc's container code?
 
     python benchmarks/foxglove_writer.py                # 20 s darc run on ur5, 3 repeats
 

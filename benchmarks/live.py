@@ -1,4 +1,4 @@
-"""Cost of watching a run live (issue 14: ≤ 10 % extra loop time with a client that keeps up).
+"""Cost of watching a run live (≤ 10 % extra loop time with a client that keeps up).
 
     python benchmarks/live.py                   # 60 s darc run on ur5, 9 repeats
     python benchmarks/live.py --duration 30 --repeats 15

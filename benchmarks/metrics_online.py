@@ -1,4 +1,4 @@
-"""Cost of the online metrics (issue 15): MetricsAccumulator fed a run window by window, per step,
+"""Cost of the online metrics: MetricsAccumulator fed a run window by window, per step,
 against the closed loop's own cost per step, for ideal and measured (FK per row) sensing.
 
     python benchmarks/metrics_online.py [--duration 60] [--block 1000]

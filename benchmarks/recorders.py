@@ -1,4 +1,4 @@
-"""Cost of the recorders (MCAP, Rerun) as a share of the closed loop (issue 5, DESIGN.md §6).
+"""Cost of the recorders (MCAP, Rerun) as a share of the closed loop (docs/design.md §6).
 
     python benchmarks/recorders.py                 # 60 s, 1 kHz darc run on ur5, 3 repeats
     python benchmarks/recorders.py --duration 10 --repeats 5

@@ -1,4 +1,4 @@
-"""Reference precompute cost against the closed loop's own cost for the same run (issue 15 §2).
+"""Reference precompute cost against the closed loop's own cost for the same run.
 
     python benchmarks/reference.py [--robot ur5] [--trajectory lissajous] [--duration 120] [--repeats 3]
 

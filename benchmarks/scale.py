@@ -1,4 +1,4 @@
-"""Peak memory and time of ``darc simulate`` against the run's duration (issue 15).
+"""Peak memory and time of ``darc simulate`` against the run's duration.
 
     python benchmarks/scale.py                                   # 10 s … 1 h, figure docs/figures/scale.png
     python benchmarks/scale.py --durations 10 30 60 120
@@ -24,7 +24,7 @@ precompute as the first run of a new duration does; the wall time includes it (t
 loop's µs per step does not). Run folders go to a temporary folder, deleted after
 each run (``--keep DIR`` keeps them there): a 1 h run writes ≈ 6 GB.
 
-Targets (issue 15): the peak of the 3600 s run ≤ 1 GB over all processes, and
+Targets: the peak of the 3600 s run ≤ 1 GB over all processes, and
 within 10 % of the 60 s run's peak (flat memory); time linear in the duration.
 """
 
@@ -243,7 +243,7 @@ def figure(samples: list[Sample], path: Path) -> None:
     for role, style in (("simulation", "s--"), ("mcap", "^--"), ("rerun", "v--")):
         mem.plot(d, [s.peaks.get(role, 0.0) for s in samples], style, label=f"{role} writer"
                  if role != "simulation" else "simulation", alpha=0.8)
-    mem.axhline(GB, color="tab:red", lw=1, ls=":", label="1 GB (issue 15)")
+    mem.axhline(GB, color="tab:red", lw=1, ls=":", label="1 GB")
     mem.set(xscale="log", xlabel="simulated duration (s)", ylabel="peak RSS (MB)", ylim=(0, None),
             title="peak memory")
     mem.legend(fontsize=8)

@@ -1,4 +1,4 @@
-"""Python API of campaigns (DESIGN.md §7): ``load(path)``, ``run(spec, workers=…, backend=…)``, ``report(dir, …)``.
+"""Python API of campaigns (docs/design.md §7): ``load(path)``, ``run(spec, workers=…, backend=…)``, ``report(dir, …)``.
 
     from darc_cli import campaign
     spec = campaign.load("campaigns/paper.toml")

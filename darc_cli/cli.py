@@ -293,7 +293,7 @@ def _print_metrics(summary: dict[str, Any], folder: Any) -> None:
         if m.get("parameter_error"):
             rows += _parameter_rows(m)
         settled = {k: v for k, v in (m.get("parameter_settle_5pct_s") or {}).items() if v is not None}
-        if m.get("parameter_settle_5pct_s"):  # DESIGN.md §8: judged on a window, not the last sample
+        if m.get("parameter_settle_5pct_s"):  # docs/design.md §8: judged on a window, not the last sample
             last = f", the last from {max(settled.values()):.2f} s" if settled else ""
             rows.append(("θ̂ᵢ within 5 % until the end", f"{len(settled)} of {len(m['parameter_settle_5pct_s'])}{last}"))
         for name, value in rows:

@@ -1,4 +1,4 @@
-"""``darc campaign run | report``: thin wiring over :mod:`darc_cli.campaigns` (DESIGN.md §7).
+"""``darc campaign run | report``: thin wiring over :mod:`darc_cli.campaigns` (docs/design.md §7).
 
 ``darc_cli.cli`` imports this module at top level, so its ``user_errors`` and consoles are
 looked up at call time (as in ``cli_trajectories``).

@@ -1,4 +1,4 @@
-"""``darc identify RUN``: the offline reference for DARC's estimates (DESIGN.md §8).
+"""``darc identify RUN``: the offline reference for DARC's estimates (docs/design.md §8).
 
 Batch least squares of the run's parameter set on its recorded plant state and
 applied torques (:func:`darc_cli.identification.identify`): the best any estimator

@@ -1,4 +1,4 @@
-"""``darc trajectories``: list, show and check the reference trajectories (issue 3; DESIGN.md §3).
+"""``darc trajectories``: list, show and check the reference trajectories (docs/design.md §3).
 
 - ``darc trajectories``: the shipped specs in ``trajectories/``.
 - ``darc trajectories show NAME --robot R [--rate HZ] [--png FILE]``: duration, path length,
@@ -7,7 +7,7 @@
 - ``darc trajectories check NAME --robot R --rate HZ``: the feasibility check that runs before
   every simulation (resolution at the rate, IK branch, joint limits, joint speeds,
   singularity, reach), then the identifiability diagnostic of ``∫ Y_dᵀ Y_d dt`` for the
-  adapted parameter set (DESIGN.md §8).
+  adapted parameter set (docs/design.md §8).
 - ``darc trajectories design --robot R --parameters SET --duration T --out FILE.toml``: an
   optimized Fourier excitation path (:mod:`darc_cli.excitation`), written as a ``fourier`` spec.
 
@@ -377,7 +377,7 @@ def design(
     force: Annotated[bool, typer.Option(
         "--force", help="Replace --out even if it is a file darc ships or a spec of another kind.")] = False,
 ) -> None:
-    """Design a Fourier excitation path (DESIGN.md §8) that minimizes the scaled cond(∫Y_dᵀY_d dt) of θ.
+    """Design a Fourier excitation path (docs/design.md §8) that minimizes the scaled cond(∫Y_dᵀY_d dt) of θ.
 
     Swevers et al. (1997): a finite Fourier series per joint around home, at rest at
     home at the start and after every period, optimized with SciPy's SLSQP under joint
@@ -438,7 +438,7 @@ def _design_conditions(robot: Robot, text: str, name: str,
                        parameters: str) -> tuple[float, dict[str, float], np.ndarray]:
     """The designed path's scaled cond(W) through the simulation's own feasibility pass at 100 Hz,
     lissajous's for comparison (DarcError if the design fails the pass: nothing is written then), and
-    the Γ that gives every parameter the same mean time constant on it (DESIGN.md §8)."""
+    the Γ that gives every parameter the same mean time constant on it (docs/design.md §8)."""
     import tempfile
 
     from darc_cli.excitation import suggested_gamma
@@ -529,7 +529,7 @@ def _print_feasibility(console: Console, robot: Robot, desired: DesiredTrajector
 
 
 def _print_excitation(console: Console, robot: Robot, desired: DesiredTrajectory, parameters: str) -> None:
-    """DESIGN.md §8: scaled W, information per parameter once the others are estimated, weak combinations,
+    """docs/design.md §8: scaled W, information per parameter once the others are estimated, weak combinations,
     and the linearized adaptation's time constants with the robot's default Γ and gains."""
     from darc_cli.identification import default_bounds, robot_prediction
     from darc_cli.reference import excitation

@@ -1,4 +1,4 @@
-"""Compare runs (DESIGN.md §5, last stage): metrics side by side, config diff, signal diff.
+"""Compare runs (docs/design.md §5, last stage): metrics side by side, config diff, signal diff.
 
 Like Simulink's Data Inspector, in a terminal. The first run is the baseline.
 
@@ -240,7 +240,7 @@ _OTHER_UNITS = {"p": "m", "p_d": "m", "t": "s", "R": "", "R_d": "", "saturated":
 
 
 def parameter_unit(name: str) -> str:
-    """The unit of a θ entry by its name (DESIGN.md §2: payload inertials, viscous and Coulomb friction)."""
+    """The unit of a θ entry by its name (docs/design.md §2: payload inertials, viscous and Coulomb friction)."""
     leaf = name.rsplit(".", 1)[-1] if name.startswith("payload.") else name.split(".", 1)[0]
     if leaf == "m":
         return "kg"

@@ -1,4 +1,4 @@
-"""Run configuration: one validated object (DESIGN.md §5, first stage).
+"""Run configuration: one validated object (docs/design.md §5, first stage).
 
 Resolution order, later wins: field defaults ← robot TOML (gains, bounds,
 friction) ← scenario preset (``scenarios/<name>.toml``) ← ``--config FILE`` ←
@@ -54,7 +54,7 @@ class _Strict(BaseModel):
 
 
 class ControllerConfig(_Strict):
-    """Controller choice and gains (DESIGN.md §3). Unset gains come from the robot TOML."""
+    """Controller choice and gains (docs/design.md §3). Unset gains come from the robot TOML."""
 
     kind: ControllerKind = "darc"
     parameters: ParameterSet = Field("payload+friction", description="adapted set θ (§2)")
@@ -125,7 +125,7 @@ class PayloadConfig(_Strict):
 
 
 class MujocoConfig(_Strict):
-    """Settings of the MuJoCo plant engine (DESIGN.md §9)."""
+    """Settings of the MuJoCo plant engine (docs/design.md §9)."""
 
     coulomb: Literal["frictionloss", "tanh"] = Field(
         "frictionloss", description="Coulomb friction: MuJoCo's constraint-based dry friction, or the "
@@ -133,7 +133,7 @@ class MujocoConfig(_Strict):
 
 
 class ElasticityConfig(_Strict):
-    """Joint elasticity of the truth (DESIGN.md §9): each joint a motor inertia (the robot's armature)
+    """Joint elasticity of the truth (docs/design.md §9): each joint a motor inertia (the robot's armature)
     and the link, coupled by a spring–damper. Unset stiffness and damping come from the robot TOML."""
 
     enabled: Bool = False
@@ -152,7 +152,7 @@ class ElasticityConfig(_Strict):
 
 
 class PlantConfig(_Strict):
-    """The simulated truth (DESIGN.md §4, §9)."""
+    """The simulated truth (docs/design.md §4, §9)."""
 
     engine: Literal["pinocchio", "mujoco"] = Field("pinocchio", description="physics engine of the truth plant")
     mujoco: MujocoConfig = MujocoConfig()
@@ -167,7 +167,7 @@ class PlantConfig(_Strict):
     coulomb: Vec6 | None = None
     coulomb_v_s: Num | None = Field(
         None, gt=0.0, description="rad/s, the plant's Coulomb smoothing tanh(q̇/v_s) (None: the robot's v_s, "
-        "the regressor's: DESIGN.md §8)")
+        "the regressor's: docs/design.md §8)")
     substeps: Int = Field(1, ge=1, le=100, description="RK4 steps per control period")
     initial_offset: Vec6 = Field((0.0,) * 6, description="q(0) − q_d(0), rad: start off the reference")
     saturation: Bool = True
@@ -633,7 +633,7 @@ def _fill_defaults(cfg: RunConfig, robot: Robot, words: _Words | None = None) ->
         duration = float(traj.duration)
     _check_rate(cfg.rate, plant.substeps, duration, said)
     plant = _check_unmodelled(cfg, plant, spec, said, duration)
-    # what a run holds whole is checked where it is held: simulate(keep_trace=True), the reference (issue 15)
+    # what a run holds whole is checked where it is held: simulate(keep_trace=True), the reference
     load_trajectory_spec(cfg.trajectory)  # unknown/malformed specs fail here, before anything runs
     out = cfg.model_copy(update={"controller": ctrl, "plant": plant, "duration": duration})
     try:  # what resolving computed is held to the rules of what a file may say (nothing is written as inf)
@@ -729,7 +729,7 @@ DELAY_BYTES_PER_PERIOD = 176
 
 
 def _check_unmodelled(cfg: RunConfig, plant: PlantConfig, spec: Any, said: _Words, duration: float) -> PlantConfig:
-    """The unmodelled-dynamics settings that depend on the rate or the robot (DESIGN.md §9);
+    """The unmodelled-dynamics settings that depend on the rate or the robot (docs/design.md §9);
     fills the joint elasticity from the robot TOML when the config leaves it unset."""
     periods = plant.actuation_delay * cfg.rate
     check_memory(periods * DELAY_BYTES_PER_PERIOD,

@@ -1,4 +1,4 @@
-"""Controllers of DESIGN.md §3: ``pd``, ``nonlinear``, ``computed-torque`` and ``darc``.
+"""Controllers of docs/design.md §3: ``pd``, ``nonlinear``, ``computed-torque`` and ``darc``.
 
 Each controller owns its nominal model and a private Pinocchio ``data``; it never
 sees the plant. The interface is two calls:
@@ -109,7 +109,7 @@ def robust_gains(
     (i)  ``sᵀ(−F_s2 − Y_d θ̃ + d) ≤ Σ(−h_i²/(4ε_i) s_i² + h_i |s_i|) ≤ Σ ε_i = ε``
          (each term is a downward parabola in ``|s_i|`` with maximum ε_i).
 
-    This per-axis form of DESIGN.md §3's ``(h²/4ε) s`` keeps a separate ε for the
+    This per-axis form of docs/design.md §3's ``(h²/4ε) s`` keeps a separate ε for the
     translational (N) and rotational (N·m) rows, whose inertias differ by two orders
     of magnitude; the scalar form would force the rotational loop unstable at 1 kHz
     or the translational one weak.
@@ -201,7 +201,7 @@ class Controller:
     CLOCK_TOLERANCE = 1e-3
 
     def sample(self, t: float) -> int:
-        """The reference sample a host simulator's time ``t`` stands for (DESIGN.md §9).
+        """The reference sample a host simulator's time ``t`` stands for (docs/design.md §9).
 
         A host's clock is a float sum of its steps (MuJoCo's ``d.time``): after thousands of
         steps of ``dt/4`` it is off the grid by many ulps, either way, and ``floor(t/dt)`` falls
@@ -255,7 +255,7 @@ class Controller:
 
 
 class DARC(Controller):
-    """Direct adaptive robust control (DESIGN.md §3)::
+    """Direct adaptive robust control (docs/design.md §3)::
 
         F    = F_a + F_s1 + F_s2
         F_a  = F_nom,d + Y_d θ̂                  from the desired trajectory only
@@ -321,7 +321,7 @@ class DARC(Controller):
 
 
 class PD(Controller):
-    """``F = K_p e + K_d ė (+ G_x(q))`` with ``K_p = KΛ``, ``K_d = K`` (DESIGN.md §3).
+    """``F = K_p e + K_d ė (+ G_x(q))`` with ``K_p = KΛ``, ``K_d = K`` (docs/design.md §3).
 
     ``τ = Jᵀ(K_p e + K_d ė) + g(q)``: ``Jᵀ G_x = Jᵀ J⁻ᵀ g = g``, so gravity
     compensation is added in joint space, exactly and without a solve.
@@ -351,7 +351,7 @@ class PD(Controller):
 
 
 class ComputedTorque(Controller):
-    """Feedback linearization on the measured state with the nominal model (DESIGN.md §3)::
+    """Feedback linearization on the measured state with the nominal model (docs/design.md §3)::
 
         τ = M(q) J⁻¹(ẍ_d + K_d ė + K_p e − J̇ q̇) + C(q, q̇) q̇ + g(q)  =  rnea(q, q̇, q̈*)
 

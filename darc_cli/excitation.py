@@ -1,4 +1,4 @@
-"""Excitation trajectory design (DESIGN.md §8): a Fourier joint path that makes θ identifiable.
+"""Excitation trajectory design (docs/design.md §8): a Fourier joint path that makes θ identifiable.
 
 The path is a finite Fourier series per joint around home (Swevers et al. 1997,
 :mod:`darc_cli.trajectories_fourier`). Starting at rest at home is built in by
@@ -342,7 +342,7 @@ def spec_toml(design: Design, name: str, condition: float, reference: dict[str, 
     lim = design.limits
     lines = [
         f"# Excitation path designed by `darc trajectories design` for {design.robot}, parameter set "
-        f"'{design.parameter_set}' (DESIGN.md §8).",
+        f"'{design.parameter_set}' (docs/design.md §8).",
         f"# Scaled cond(∫Y_dᵀY_d dt) = {condition:.4g} (sampled at 100 Hz, the measure `darc trajectories check` "
         "prints).",
     ]

@@ -1,6 +1,6 @@
-"""Identifiability of θ on a path, predicted convergence, and the batch least-squares reference (DESIGN.md §8).
+"""Identifiability of θ on a path, predicted convergence, and the batch least-squares reference (docs/design.md §8).
 
-Three questions about the adapted parameters θ (DESIGN.md §2) and a reference:
+Three questions about the adapted parameters θ (docs/design.md §2) and a reference:
 
 1. **Which parameters can converge?** With ``W = ∫ Y_dᵀ Y_d dt`` in *scaled* units
    (each parameter divided by its bound width ``θ_max − θ_min``, so a kilogram and a
@@ -13,7 +13,7 @@ Three questions about the adapted parameters θ (DESIGN.md §2) and a reference:
 2. **How fast?** DARC's adaptation ``θ̂̇ = Γ Y_dᵀ s`` with the quasi-static sliding
    variable ``s ≈ K_eff⁻¹ Y_d θ̃`` (``M_x ṡ = −(K_eff + C_x) s + Y_d θ̃``, ``θ̃ = θ − θ̂``,
    ``K_eff = K + h²/4ε`` the linear plus robust gain of §3) is the linear law
-   ``θ̃̇ = −Γ Y_dᵀ K_eff⁻¹ Y_d θ̃``: DESIGN.md §8's ``θ̃̇ ≈ −Γ Y_dᵀ Y_d θ̃`` with the
+   ``θ̃̇ = −Γ Y_dᵀ K_eff⁻¹ Y_d θ̃``: docs/design.md §8's ``θ̃̇ ≈ −Γ Y_dᵀ Y_d θ̃`` with the
    feedback gain that turns a force into a sliding velocity made explicit. Averaged over
    the path (``A = W_K / T``) it converges along the eigenvectors of ``Γ^{1/2} A Γ^{1/2}``;
    projected on parameter ``i`` its mean time constant is ``[(Γ^{1/2} A Γ^{1/2})⁻¹]ᵢᵢ =
@@ -76,7 +76,7 @@ class Combination:
 
 @dataclass(frozen=True)
 class Identifiability:
-    """How well a path excites θ (DESIGN.md §8), all in scaled units (θᵢ / bound width wᵢ)."""
+    """How well a path excites θ (docs/design.md §8), all in scaled units (θᵢ / bound width wᵢ)."""
 
     names: tuple[str, ...]
     widths: np.ndarray  # wᵢ = θ_max,i − θ_min,i (the scaling)
@@ -179,7 +179,7 @@ def _joint_information(eig: np.ndarray, vecs: np.ndarray, floor: float) -> np.nd
 
 
 def identifiability(Y: np.ndarray, dt: float, names: tuple[str, ...], widths: np.ndarray) -> Identifiability:
-    """The diagnostic of DESIGN.md §8 for a regressor stack ``Y`` (N, rows, p) sampled every ``dt``."""
+    """The diagnostic of docs/design.md §8 for a regressor stack ``Y`` (N, rows, p) sampled every ``dt``."""
     widths = np.asarray(widths, dtype=float)
     if widths.shape != (len(names),) or np.any(widths <= 0):
         raise DarcError("parameter bound widths must be > 0, one per parameter", "fix theta_min/theta_max")
@@ -382,7 +382,7 @@ def identify(robot: Robot, parameter_set: str, t: np.ndarray, q: np.ndarray, v: 
     the torque ``τₖ`` is held over ``[tₖ, tₖ₊₁)`` (ZOH), so this is the interval's mean
     acceleration under that very torque, second-order accurate. ``τ_nom`` is the nominal
     URDF's inverse dynamics (what the controller compensates without adapting); the
-    regressor is the same ``Y_θ`` the controllers use (DESIGN.md §2), evaluated on the
+    regressor is the same ``Y_θ`` the controllers use (docs/design.md §2), evaluated on the
     *actual* state, so its Coulomb column ``tanh(q̇/v_s)`` is the plant's law exactly.
     """
     from darc_cli.taskspace import TaskSpaceModel, parameter_names

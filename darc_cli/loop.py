@@ -1,9 +1,9 @@
-"""Fixed-rate closed loop: controller ⇄ plant, a preallocated trace window (DESIGN.md §5).
+"""Fixed-rate closed loop: controller ⇄ plant, a preallocated trace window (docs/design.md §5).
 
 The loop does no I/O. It reads the run's per-step inputs window by window
 (:class:`~darc_cli.window.InputWindow`) and writes a :class:`Trace` of the same rows:
 either one window for the whole run (``window=None``: the trace a notebook keeps) or a
-bounded window that is reused, so a run of any length holds the same memory (issue 15).
+bounded window that is reused, so a run of any length holds the same memory.
 Observers (progress bars, recorders: the store of a streamed run) get a callback every
 ``block`` steps and only read the trace; they never steer the loop. Each full window is
 then handed to ``accumulate`` (the online metrics) and reused. A run that diverges, is

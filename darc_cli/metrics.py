@@ -1,4 +1,4 @@
-"""Run metrics of DESIGN.md §6 and the Lyapunov function of §3-A, from a trace.
+"""Run metrics of docs/design.md §6 and the Lyapunov function of §3-A, from a trace.
 
 Errors here are those of the *true* state (the plant's q, q̇), not of what the
 controller measured: the question is how well the arm tracked.
@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from darc_cli.loop import Trace  # a trace of any plant (DESIGN.md §9): only its arrays are read
+from darc_cli.loop import Trace  # a trace of any plant (docs/design.md §9): only its arrays are read
 from darc_cli.reference import DesiredTrajectory
 from darc_cli.robot import Robot
 from darc_cli.taskspace import LWA, TaskSpaceModel, pose_error
@@ -51,7 +51,7 @@ class Metrics:
     # |θ̂ᵢ − θᵢ| / |θᵢ| (or / (θ_max,ᵢ − θ_min,ᵢ) where θᵢ ≈ 0) at the end: unitless, so it has a norm
     parameter_error_relative: dict[str, float] = field(default_factory=dict)
     parameter_error_relative_norm: float = 0.0  # as parameter_error_norm: 0 when nothing is estimated
-    # Convergence of θ̂ (DESIGN.md §8), judged on windows, never on the last sample; see convergence_metrics.
+    # Convergence of θ̂ (docs/design.md §8), judged on windows, never on the last sample; see convergence_metrics.
     parameter_settle_2pct_s: dict[str, float | None] = field(default_factory=dict)
     parameter_settle_5pct_s: dict[str, float | None] = field(default_factory=dict)
     parameter_settle_10pct_s: dict[str, float | None] = field(default_factory=dict)
@@ -259,7 +259,7 @@ def final_parameter_errors(theta_hat: np.ndarray, theta_true: np.ndarray, theta_
 
 
 def compute_metrics(robot: Robot, trace: Trace, desired: DesiredTrajectory) -> Metrics:
-    """The metrics of a run's trace (true state against the reference, DESIGN.md §6)."""
+    """The metrics of a run's trace (true state against the reference, docs/design.md §6)."""
     n = trace.steps_done
     if n == 0:
         return metrics_from_totals(Totals.of(np.zeros((0, 6)), np.zeros((0, 6)), np.zeros(0, dtype=bool)),
@@ -334,7 +334,7 @@ class Totals:
 def metrics_from_totals(totals: Totals, theta_err: np.ndarray, names: tuple[str, ...], duration: float,
                         theta_rel: np.ndarray | None = None,
                         convergence: dict[str, dict[str, float | None]] | None = None) -> Metrics:
-    """:class:`Metrics` from a run's :class:`Totals` and its final parameter errors (DESIGN.md §6)."""
+    """:class:`Metrics` from a run's :class:`Totals` and its final parameter errors (docs/design.md §6)."""
     n = totals.n
     if n == 0:
         nan3 = (float("nan"),) * 3

@@ -1,4 +1,4 @@
-"""Run metrics accumulated window by window (issue 15): the bits of :func:`metrics.compute_metrics`
+"""Run metrics accumulated window by window: the bits of :func:`metrics.compute_metrics`
 on the whole trace, in memory that does not grow with the run.
 
 What is exact, and how (NumPy ≥ 2, float64; each claim has a test in tests/test_metrics_online.py):

@@ -1,4 +1,4 @@
-"""The compiled hot path (issue 13): ``darc_cli._native``, when it was built and is enabled.
+"""The compiled hot path: ``darc_cli._native``, when it was built and is enabled.
 
 ``pip install -e .`` builds it with a C++ compiler (CMakeLists.txt); without one darc installs
 anyway and runs the Python plant and controllers, which stay the readable reference

@@ -1,4 +1,4 @@
-"""The Pinocchio truth plant under its historical name (DESIGN.md §4, §9).
+"""The Pinocchio truth plant under its historical name (docs/design.md §4, §9).
 
 The plant engines live in :mod:`darc_cli.plants`; ``Plant`` here is the
 Pinocchio plant (the reference implementation), kept importable from this module.

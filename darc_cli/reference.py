@@ -1,4 +1,4 @@
-"""Desired joint trajectory and desired regressor, precomputed (DESIGN.md §3).
+"""Desired joint trajectory and desired regressor, precomputed (docs/design.md §3).
 
 From the sampled task-space reference ``(x_d, ẋ_d, ẍ_d)``::
 
@@ -13,7 +13,7 @@ From the sampled task-space reference ``(x_d, ẋ_d, ẍ_d)``::
 
 They depend on the reference alone, never on the measured state: what makes
 DARC "direct". Computed once per (robot, trajectory, rate, duration, parameter
-set), block by block (:class:`ReferenceStream`, :data:`BLOCK` samples aligned to step 0, issue 15:
+set), block by block (:class:`ReferenceStream`, :data:`BLOCK` samples aligned to step 0:
 a run of any length holds a few blocks), and cached under ``logs/.cache/<key>/`` one file per block
 (``DARC_CACHE_DIR`` moves it or, set to ``off``, turns it off; least recently used files beyond
 2 GiB are dropped, a reference larger than that is not cached); a reference up to
@@ -634,7 +634,7 @@ def _model_terms(
 
 
 # --------------------------------------------------------------------------
-# The reference as a stream of blocks (issue 15: a run of any length in bounded memory)
+# The reference as a stream of blocks (a run of any length in bounded memory)
 # --------------------------------------------------------------------------
 
 #: a reference up to this size is held whole (computed up front by ``prepare``, kept in memory for
@@ -738,7 +738,7 @@ class ReferenceStream:
     Blocks are aligned to :data:`BLOCK` from step 0, the blocks :func:`compute_desired` works in, so
     each is bit-identical to those rows of the whole: the IK continuation is carried from the previous
     block (its last three ``q_d``: the predictor and the branch check), and the hold-midpoint model
-    terms of a block's last row take the next block's first rates (one sample of look-ahead, DESIGN.md
+    terms of a block's last row take the next block's first rates (one sample of look-ahead, docs/design.md
     §3). At most :data:`KEEP_BLOCKS` finished blocks (and as many sequential passes) are held; in
     order, each block is computed once. On disk (``folder``) each block is one ``.npz`` in the
     reference's key folder, so a second run loads instead of computing (``computed`` and ``loaded``
@@ -963,12 +963,12 @@ class ReferenceStream:
             pass
 
 
-#: the excitation diagnostic's result (DESIGN.md §8), kept under its old name
+#: the excitation diagnostic's result (docs/design.md §8), kept under its old name
 Excitation = Identifiability
 
 
 def excitation(desired: DesiredTrajectory, widths: np.ndarray | None = None) -> Identifiability:
-    """Excitation diagnostic (DESIGN.md §8): which parameters and combinations can converge on this path?
+    """Excitation diagnostic (docs/design.md §8): which parameters and combinations can converge on this path?
 
     ``W = ∫ Y_dᵀ Y_d dt`` with each parameter scaled by ``widths`` (its bound width
     ``θ_max − θ_min``; unscaled when None). Per parameter it reports the information

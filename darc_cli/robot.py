@@ -1,4 +1,4 @@
-"""Robot library: one TOML per robot in ``robots/``, loaded into Pinocchio (DESIGN.md §5).
+"""Robot library: one TOML per robot in ``robots/``, loaded into Pinocchio (docs/design.md §5).
 
 A :class:`Robot` holds the *nominal* model: the URDF as published, with no
 payload and no friction. The controller keeps this model; the plant builds its
@@ -77,7 +77,7 @@ def _six(v: list[float], positive: bool = False) -> list[float]:
 
 
 class ControllerDefaults(_Strict):
-    """Default gains (DESIGN.md §3). Units: translation rows N·s/m and 1/s, rotation rows N·m·s/rad."""
+    """Default gains (docs/design.md §3). Units: translation rows N·s/m and 1/s, rotation rows N·m·s/rad."""
 
     K: Vector6 = Field(description="feedback gain on s (Eq. 3), also PD's K_d")
     Lambda: Vector6 = Field(description="s = ė + Λe; PD's K_p = KΛ")
@@ -126,7 +126,7 @@ class ParameterBounds(_Strict):
 
 
 class FrictionSpec(_Strict):
-    """Joint friction τ_f = f_v q̇ + f_c tanh(q̇ / v_s) (DESIGN.md §2, §4)."""
+    """Joint friction τ_f = f_v q̇ + f_c tanh(q̇ / v_s) (docs/design.md §2, §4)."""
 
     viscous: Vector6 = Field(description="N·m·s/rad")
     coulomb: Vector6 = Field(description="N·m")
@@ -141,7 +141,7 @@ class FrictionSpec(_Strict):
 
 
 class ElasticitySpec(_Strict):
-    """Joint elasticity of the drive (spring–damper between motor and link, DESIGN.md §9)."""
+    """Joint elasticity of the drive (spring–damper between motor and link, docs/design.md §9)."""
 
     stiffness: Vector6 = Field(description="N·m/rad per joint")
     damping: Vector6 = Field(description="N·m·s/rad per joint")

@@ -1,4 +1,4 @@
-"""Run folders (DESIGN.md §6): create, drive the recorders, find again.
+"""Run folders (docs/design.md §6): create, drive the recorders, find again.
 
 ``logs/<UTC time>-<robot>-<controller>-<trajectory>-<scenario>/`` holds
 ``config.toml`` (the resolved config: ``darc simulate --config`` on it
@@ -12,7 +12,7 @@ touched every few seconds: a ``running`` folder whose process is gone reads as
 ``died`` (:func:`run_state`). Ctrl-C, SIGTERM and SIGHUP stop a run alike
 (:class:`_CtrlC`); a file that could not be written makes the run ``incomplete``.
 
-A recorded run streams (issue 15): the loop reuses a bounded trace window and the
+A recorded run streams: the loop reuses a bounded trace window and the
 recorders are the store, so a run of any length holds the same memory; before the
 folder is made, the recorders' bytes per simulated second times the duration are held
 against the free space of the folder's file system (:func:`check_disk_space`).
@@ -260,7 +260,7 @@ def _create_folder(prep: Prepared, root: Path, recorders: list[Recorder]) -> tup
             # who writes the folder: `darc runs` tells a run that died (SIGKILL, power loss) from one running
             "process": process_identity(),
             "versions": versions(),
-            # which code stepped the plant (issue 13): "native" (compiled), "python" or "mujoco", and why
+            # which code stepped the plant: "native" (compiled), "python" or "mujoco", and why
             "plant_implementation": getattr(prep.plant, "implementation", "python"),
             "plant_implementation_note": implementation_note(prep.plant, cfg),
             "files": [CONFIG, SUMMARY, *(r.filename for r in recorders)],
@@ -308,7 +308,7 @@ def _free_bytes(root: Path) -> tuple[Path, int] | None:
 
 def check_disk_space(config: RunConfig, recorders: list[Recorder], root: Path) -> None:
     """Refuse, before anything is created, a run whose folder would not fit in the free space of ``root``'s
-    file system (issue 15: a run longer than the disk can hold says so before it starts)."""
+    file system (a run longer than the disk can hold says so before it starts)."""
     need = estimate_folder_bytes(config, recorders)
     free = _free_bytes(root)
     if free is None or need <= free[1]:
@@ -635,7 +635,7 @@ def summary_problem(data: Any) -> str | None:
     if missing:
         return f"'metrics' lacks {', '.join(missing[:3])}"
     for name, value in metrics.items():
-        if isinstance(value, dict):  # per parameter; null: a settle time never reached (DESIGN.md §8)
+        if isinstance(value, dict):  # per parameter; null: a settle time never reached (docs/design.md §8)
             values = [v for v in value.values() if v is not None]
         else:
             values = value if isinstance(value, list) else [value]

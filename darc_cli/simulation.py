@@ -1,4 +1,4 @@
-"""``simulate(config) → SimulationResult``: the stages of DESIGN.md §5 wired in order.
+"""``simulate(config) → SimulationResult``: the stages of docs/design.md §5 wired in order.
 
 RunConfig → Robot → Reference (q_d, Y_d, F_nom,d) → Controller ⇄ Plant → Loop → metrics.
 This is the Python API for notebooks; ``darc simulate`` adds the run folder.
@@ -6,7 +6,7 @@ This is the Python API for notebooks; ``darc simulate`` adds the run folder.
 ``simulate(config)`` keeps the whole trace (``keep_trace=True``: what a notebook plots; the
 memory it needs is checked, and named, before the run). ``keep_trace=False`` streams: the
 loop reuses a bounded trace window, the metrics are accumulated online, and a run of any
-length holds the same memory (issue 15); the result then has the metrics, the stop reason
+length holds the same memory; the result then has the metrics, the stop reason
 and the final state, and the recorders of :func:`darc_cli.runs.record_run` are the store.
 """
 
@@ -134,7 +134,7 @@ class Prepared:
     wrench ``d`` per control step), :attr:`sensing` (the sensor model), :attr:`tau_max` and
     :attr:`saturation` (the actuator limits) are parts of it kept for their users.
 
-    Per-step inputs are read by window, :meth:`inputs` (issue 15): a reference of up to
+    Per-step inputs are read by window, :meth:`inputs`: a reference of up to
     :data:`~darc_cli.reference.WHOLE_MAX_BYTES` is held whole, a larger one streams block by block
     (:class:`~darc_cli.reference.ReferenceStream`), and the plant's truth profiles come by window
     (:class:`~darc_cli.plants.truth.Truth`), so a prepared run of any length holds a bounded amount of

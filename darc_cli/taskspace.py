@@ -1,4 +1,4 @@
-"""Task-space model of a 6-DOF arm on Pinocchio (DESIGN.md §2, Eq. 1).
+"""Task-space model of a 6-DOF arm on Pinocchio (docs/design.md §2, Eq. 1).
 
 Pose ``x = (p, R)``, twist ``ẋ = (ṗ, ω) = J(q) q̇`` with the geometric Jacobian
 in ``LOCAL_WORLD_ALIGNED`` (world axes, EE origin). Eq. 1::

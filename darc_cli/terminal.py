@@ -1,4 +1,4 @@
-"""Terminals that cannot show Unicode (issue 9 §4): darc's θ, ·, —, ≤ become ASCII instead of a crash.
+"""Terminals that cannot show Unicode: darc's θ, ·, —, ≤ become ASCII instead of a crash.
 
 darc prints units and symbols (N·m, θ̂, σ_min, ‖e_p‖, ≤). A stdout or stderr whose
 encoding cannot hold them (``PYTHONIOENCODING=ascii``, a Latin-1 pipe) gets the

@@ -1,13 +1,13 @@
 """Reference trajectories: timed end-effector poses with analytic twists.
 
-This is the first half of the *Reference* stage of DESIGN.md §5: pure maths,
+This is the first half of the *Reference* stage of docs/design.md §5: pure maths,
 independent of any robot. A generator turns a validated spec (a TOML file in
 ``trajectories/``) and the robot's home EE pose ``(p0, R0)`` into a
 :class:`Trajectory`, whose :meth:`Trajectory.sample` returns the desired pose
-``x_d`` and its first and second time derivatives ``ẋ_d, ẍ_d`` that DESIGN.md §3
+``x_d`` and its first and second time derivatives ``ẋ_d, ẍ_d`` that docs/design.md §3
 precomputes ``q_d, Y_d, F_nom,d`` from.
 
-Conventions (DESIGN.md §2):
+Conventions (docs/design.md §2):
 
 - World frame, SI units. The twist is ``(ṗ, ω)`` with ``ω`` in world axes, i.e.
   ``Ṙ = [ω]× R`` (Pinocchio's ``LOCAL_WORLD_ALIGNED``), and ``ω̇`` is its plain
@@ -154,7 +154,7 @@ _CLOSED_TOLERANCE = 1e-9  # m and rad: "ends where it starts"
 
 @dataclass(frozen=True, eq=False)
 class Samples:
-    """Desired pose and its derivatives at N times; world frame, SI (DESIGN.md §2).
+    """Desired pose and its derivatives at N times; world frame, SI (docs/design.md §2).
 
     ``t`` holds the query times as given; values at times outside
     ``[0, duration]`` are those of the nearest end, at rest.
@@ -182,7 +182,7 @@ OrientationFn = Callable[[np.ndarray], tuple[_Jet, np.ndarray]]
 
 
 class Trajectory(ABC):
-    """A reference EE trajectory (DESIGN.md §3 "desired trajectory").
+    """A reference EE trajectory (docs/design.md §3 "desired trajectory").
 
     ``duration`` (s) is when it reaches its final pose, at rest; ``closed`` says
     the final pose equals the start pose (periodic paths with whole turns);
@@ -235,7 +235,7 @@ class _ComposedTrajectory(Trajectory):
 
 
 # --------------------------------------------------------------------------
-# SO(3), vectorized (DESIGN.md §2: orientation on SO(3), world-frame ω)
+# SO(3), vectorized (docs/design.md §2: orientation on SO(3), world-frame ω)
 # --------------------------------------------------------------------------
 
 
@@ -1345,7 +1345,7 @@ def build_trajectory(spec: TrajectorySpec, p0: np.ndarray, R0: np.ndarray, scale
     """The trajectory of ``spec`` starting at home pose (p0, R0), positions scaled by ``scale``.
 
     ``scale`` is usually ``robot_override(spec, robot).scale``. See the module
-    docstring for frames and conventions (DESIGN.md §2).
+    docstring for frames and conventions (docs/design.md §2).
     """
     p0 = np.asarray(p0, dtype=float).reshape(3)
     r0 = np.asarray(R0, dtype=float).reshape(3, 3)

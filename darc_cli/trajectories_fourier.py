@@ -1,4 +1,4 @@
-"""``kind = "fourier"``: a periodic joint-space excitation path, as a task-space reference (DESIGN.md §8).
+"""``kind = "fourier"``: a periodic joint-space excitation path, as a task-space reference (docs/design.md §8).
 
 Each joint follows a finite Fourier series (Swevers, Ganseman, Tükel, De Schutter,
 Van Brussel 1997) with fundamental ``ω = 2π / period``::
@@ -12,7 +12,7 @@ with ``qᵢ₀ = homeᵢ + Σₗ bᵢₗ/(ωl)`` so that ``q(0) = home``. The sp
 home at rest again after every whole period, so ``periods`` whole periods end there
 too, and the path is C∞ inside and C² at both ends.
 
-darc's reference pipeline is task-space (DESIGN.md §3: ``q_d = IK(x_d)``), so the joint
+darc's reference pipeline is task-space (docs/design.md §3: ``q_d = IK(x_d)``), so the joint
 path is turned into ``x_d(t)`` by forward kinematics of the robot it was designed for,
 with analytic derivatives: ``(ṗ, ω) = J(q) q̇`` and ``(p̈, ω̇) = J(q) q̈ + J̇ q̇`` (Pinocchio's
 classical frame acceleration, world-aligned). Like every darc spec it is relative to

@@ -1,8 +1,8 @@
-"""A window of a run's per-step inputs: control steps ``[k0, k1)`` (issue 15, streaming runs).
+"""A window of a run's per-step inputs: control steps ``[k0, k1)`` (streaming runs).
 
 The loop, the recorders and the metrics see a run window by window, so a run of any length
 holds a bounded amount of memory. What a window carries is what the run reads per step
-besides the state: the reference rows (DESIGN.md §3: ``q_d, Y_d, F_nom,d`` …), the plant's
+besides the state: the reference rows (docs/design.md §3: ``q_d, Y_d, F_nom,d`` …), the plant's
 value of the adapted parameters and the EE wrench ``d`` of Eq. 1.
 """
 

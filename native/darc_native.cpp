@@ -1,4 +1,4 @@
-// darc's compiled hot path (issue 13): the rigid Pinocchio plant's control step and the
+// darc's compiled hot path: the rigid Pinocchio plant's control step and the
 // controllers' shared kinematics, each one call from Python. The readable reference is
 // darc_cli/plants/pinocchio.py (PinocchioPlant.step) and darc_cli/controllers.py
 // (Controller._errors); tests/test_plants_native.py holds the two to 1e-12.
@@ -62,7 +62,7 @@ static pin::Model load_model(const std::string& text) {
 
 // The rigid plant of PinocchioPlant.step: classic RK4 over `substeps` steps of h per control
 // period, τ and d[k] held, at every stage u = τ − f_v q̇ − f_c tanh(q̇/v_s) − J(q)ᵀ d[k]
-// (DESIGN.md §4), q̈ = ABA(q, q̇, u) on the empty or loaded truth model of step k.
+// (docs/design.md §4), q̈ = ABA(q, q̇, u) on the empty or loaded truth model of step k.
 class RigidStep {
  public:
   RigidStep(const std::string& empty, const std::string& loaded, std::size_t frame,
@@ -251,7 +251,7 @@ class Kinematics {
 };
 
 NB_MODULE(_native, m) {
-  m.doc() = "darc's compiled rigid plant step and controller kinematics (issue 13)";
+  m.doc() = "darc's compiled rigid plant step and controller kinematics";
   m.attr("pinocchio_version") = PINOCCHIO_VERSION;
   m.attr("interface") = 3;  // darc_cli/native.py INTERFACE: what this module offers (a stale build is refused)
   nb::class_<RigidStep>(m, "RigidStep")

@@ -1,4 +1,4 @@
-"""Issue 9 through the real CLI: output paths lose nothing, user text is data, any terminal, clear refusals."""
+"""Through the real CLI: output paths lose nothing, user text is data, any terminal, clear refusals."""
 
 from __future__ import annotations
 

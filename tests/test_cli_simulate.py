@@ -76,7 +76,7 @@ def test_flags_override_the_config_file(tmp_path: Path) -> None:
 
 
 def test_no_gravity_turns_pd_gravity_compensation_off(tmp_path: Path) -> None:
-    """`--no-gravity` (DESIGN.md §3) is written to the config as controller.gravity_compensation = false."""
+    """`--no-gravity` (docs/design.md §3) is written to the config as controller.gravity_compensation = false."""
     result = _simulate(tmp_path, "-c", "pd", "--no-gravity", "--duration", "0.5", "--no-rrd")
     assert result.exit_code in (0, 1), result.output  # the arm may sag past the stop threshold
     assert "gravity_compensation = false" in (_only_run(tmp_path) / "config.toml").read_text()

@@ -1,4 +1,4 @@
-"""`darc trajectories` list / show / check, and one-line errors for bad trajectory input (issue 3).
+"""`darc trajectories` list / show / check, and one-line errors for bad trajectory input.
 
 The sub-app is invoked directly (``darc_cli.cli`` wires it in as ``darc trajectories``).
 """
@@ -104,8 +104,8 @@ def test_check_ok_prints_margins_and_excitation() -> None:
 
 
 def test_check_lissajous_reports_its_unexcited_inertia(private_cache: Path) -> None:
-    """On lissajous payload+friction is only weakly exciting: the inertia combinations are named (DESIGN.md §8,
-    issue 11: the old diagonal test called it persistently exciting); the result is cached for the simulation."""
+    """On lissajous payload+friction is only weakly exciting: the inertia combinations are named (docs/design.md §8,
+    the old diagonal test called it persistently exciting); the result is cached for the simulation."""
     out = ok(invoke("check", "lissajous", "--rate", "200"))
     assert "22 parameters" in out and "poorly excited (" in out and "payload.I_xx" in out
     assert "barely excited: payload.I_zz" in out and "weakly exciting" in out and "persistently exciting" not in out

@@ -1,4 +1,4 @@
-"""`darc compare` as a report and as a check (issue 9 §2, §7): exit codes, tolerances, units, θ errors, plot."""
+"""`darc compare` as a report and as a check (§7): exit codes, tolerances, units, θ errors, plot."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Config resolution (DESIGN.md §5): defaults ← robot ← scenario ← --config ← flags, and rebasing a saved config."""
+"""Config resolution (docs/design.md §5): defaults ← robot ← scenario ← --config ← flags; rebasing a saved config."""
 
 from __future__ import annotations
 

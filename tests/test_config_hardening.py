@@ -1,4 +1,4 @@
-"""Config resolution under bad or tricky input (issue 9): the rebasing rule, strict types, non-finite and
+"""Config resolution under bad or tricky input: the rebasing rule, strict types, non-finite and
 overflowing values, unreadable files, empty names and flag errors in the user's words."""
 
 from __future__ import annotations

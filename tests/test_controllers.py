@@ -1,4 +1,4 @@
-"""Controllers of DESIGN.md §3: structure, projection, robust-term conditions, standalone use."""
+"""Controllers of docs/design.md §3: structure, projection, robust-term conditions, standalone use."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from darc_cli.plant import Plant
 from darc_cli.reference import desired_trajectory
 from darc_cli.simulation import prepare
 
-ROBOTS = ["ur5", "ur10"]  # the paper-claim tests run on both (issue 4)
+ROBOTS = ["ur5", "ur10"]  # the paper-claim tests run on both
 SCENARIOS = ["nominal", "payload", "disturbance", "payload+disturbance", "payload-change", "convergence"]
 
 

@@ -1,4 +1,4 @@
-"""Fourier excitation paths (darc_cli/trajectories_fourier.py) and their design (darc_cli/excitation.py, DESIGN.md §8).
+"""Fourier excitation paths (trajectories_fourier.py) and their design (excitation.py, docs/design.md §8).
 
 `darc trajectories design` is invoked through the real sub-app; its output spec is read back by the
 real spec loader, `check` and `simulate`.

@@ -1,4 +1,4 @@
-"""run.mcap in Foxglove (issue 14): the 3-D channels decode with third-party tools and match Pinocchio.
+"""run.mcap in Foxglove: the 3-D channels decode with third-party tools and match Pinocchio.
 
 A real darc run is recorded once; its file is read with the ``mcap`` library and
 ``mcap-protobuf-support`` (the schemas come from the file itself), and compared

@@ -1,4 +1,4 @@
-"""Identifiability diagnostic, predicted convergence, convergence metrics, batch least squares (DESIGN.md §8).
+"""Identifiability diagnostic, predicted convergence, convergence metrics, batch least squares (docs/design.md §8).
 
 Module under test: darc_cli/identification.py (and the convergence metrics of
 darc_cli/metrics.py, the plant's friction law of darc_cli/plant.py, `darc identify`).
@@ -233,7 +233,7 @@ def test_never_settled_flattens_to_nan_for_compare_and_campaign_tables() -> None
 
 
 # --------------------------------------------------------------------------
-# The plant's friction law and the regressor's span (DESIGN.md §8)
+# The plant's friction law and the regressor's span (docs/design.md §8)
 # --------------------------------------------------------------------------
 
 
@@ -386,7 +386,7 @@ def test_predicted_convergence_times_match_the_measured_ones(robot: str) -> None
     Holds for the mass and every first moment on both robots and every friction coefficient on ur10.
     On ur5 two Coulomb coefficients settle at 10 % 2.6× later than predicted (measured): the plant's
     tanh(q̇/v_s) flips at the actual velocity reversal, the regressor's at the desired one, and each
-    reversal kicks f̂_c (DESIGN.md §8); their bound here is 3×, stated, not hidden.
+    reversal kicks f̂_c (docs/design.md §8); their bound here is 3×, stated, not hidden.
     """
     from darc_cli.identification import robot_prediction
 

@@ -1,4 +1,4 @@
-"""``darc simulate --live foxglove`` (issue 14): a real WebSocket client watches a run that stays the same bits."""
+"""``darc simulate --live foxglove``: a real WebSocket client watches a run that stays the same bits."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""run.mcap integrity (issue 9): a damaged or truncated file is never a silently wrong read.
+"""run.mcap integrity: a damaged or truncated file is never a silently wrong read.
 
 Real runs are recorded once per module and then damaged on purpose: flipped bits
 anywhere (header, schemas, channels, attachments, chunks, message indexes,
@@ -187,7 +187,7 @@ def write(tmp_path: Path, data: bytes, name: str = "run.mcap") -> Path:
 
 
 # --------------------------------------------------------------------------
-# fuzz (issue 9 "Done when")
+# fuzz
 # --------------------------------------------------------------------------
 
 
@@ -268,7 +268,7 @@ def _at(src: bytes, opcode: int, k: int = 0, *, summary: bool = False) -> tuple[
 
 
 def test_a_flipped_summary_channel_is_damaged_not_an_empty_run(short: Path, tmp_path: Path) -> None:
-    """Issue 9's example: one bit of a Channel record in the summary (its id, its topic) is 'damaged', and
+    """The example: one bit of a Channel record in the summary (its id, its topic) is 'damaged', and
     salvage still reads every step from the data section."""
     src, ref = short.read_bytes(), read_mcap(short)
     a, _ = _at(src, 0x04, 0, summary=True)
@@ -566,7 +566,7 @@ def test_zstd_errors_never_escape(short: Path, tmp_path: Path) -> None:
 
 
 # --------------------------------------------------------------------------
-# salvage past a damaged chunk of the 3-D view channels (issue 14)
+# salvage past a damaged chunk of the 3-D view channels
 # --------------------------------------------------------------------------
 
 

@@ -1,4 +1,4 @@
-"""MetricsAccumulator (issue 15): window by window, the bits of compute_metrics on the whole trace."""
+"""MetricsAccumulator: window by window, the bits of compute_metrics on the whole trace."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The paper's claims (DESIGN.md §3), checked on UR5 and UR10 with default gains at 1 kHz.
+"""The paper's claims (docs/design.md §3), checked on UR5 and UR10 with default gains at 1 kHz.
 
 * DARC tracks better than PD and the nonlinear controller under large parametric
   uncertainty and disturbances;

@@ -1,4 +1,4 @@
-"""The simulated plant (DESIGN.md §4): integrator, payload events, friction, disturbances, sensing, stops."""
+"""The simulated plant (docs/design.md §4): integrator, payload events, friction, disturbances, sensing, stops."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Bad plant settings (DESIGN.md §9): one line, exit 2, before a run folder is made."""
+"""Bad plant settings (docs/design.md §9): one line, exit 2, before a run folder is made."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""MuJoCo as a second plant engine (DESIGN.md §9): the same URDF and truth, cross-checked against Pinocchio."""
+"""MuJoCo as a second plant engine (docs/design.md §9): the same URDF and truth, cross-checked against Pinocchio."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The plant protocol (DESIGN.md §9): a controller any loop can drive, repeatable prepared runs,
+"""The plant protocol (docs/design.md §9): a controller any loop can drive, repeatable prepared runs,
 metrics from plain arrays."""
 
 from __future__ import annotations
@@ -174,6 +174,6 @@ def test_metrics_from_plain_arrays_equal_the_runs() -> None:
 def test_build_plant_follows_the_engine() -> None:
     """plant.engine picks the engine; the Pinocchio plant is the default."""
     prep = prepare({"robot": "ur5", "duration": 0.5})
-    assert isinstance(prep.plant, PinocchioPlant)  # the Python plant or its compiled step (issue 13)
+    assert isinstance(prep.plant, PinocchioPlant)  # the Python plant or its compiled step
     cfg = prep.config.model_copy(update={"plant": prep.config.plant.model_copy(update={"engine": "mujoco"})})
     assert type(build_plant(prep.robot, cfg, prep.q0)).__name__ == "MujocoPlant"

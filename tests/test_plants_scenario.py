@@ -1,4 +1,4 @@
-"""The shipped `unmodelled` scenario (DESIGN.md §9): what of the paper's ranking holds under dynamics
+"""The shipped `unmodelled` scenario (docs/design.md §9): what of the paper's ranking holds under dynamics
 the controllers do not model. Measured numbers are in the README (plants section)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Unmodelled dynamics in the truth plant (DESIGN.md §9), each against its own analytic case."""
+"""Unmodelled dynamics in the truth plant (docs/design.md §9), each against its own analytic case."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Recordings (DESIGN.md §6): run.mcap and run.rrd from a real run, checked with independent readers.
+"""Recordings (docs/design.md §6): run.mcap and run.rrd from a real run, checked with independent readers.
 
 The MCAP is decoded here with the ``mcap`` library and Google's protobuf runtime from
 the schemas stored in the file (not with darc's reader); the .rrd with
@@ -130,7 +130,7 @@ def test_mcap_arrays_equal_trace_with_protobuf_and_mcap_library(run):
     np.testing.assert_allclose(np.hstack([xyz(ee, "linear_velocity"), xyz(ee, "angular_velocity")]),
                                d.xd_dot[:n] - tr.e_dot[:n], atol=1e-12)
     np.testing.assert_allclose([m.position_error_norm_mm for m in te], np.linalg.norm(tr.e[:n, :3], axis=1) * 1e3)
-    for k in (0, 1, 999, 1000, 2000):  # constant fields: in every message (issue 14: each message self-describing)
+    for k in (0, 1, 999, 1000, 2000):  # constant fields: in every message (each message self-describing)
         assert list(ad[k].name) == list(prep.parameter_names) and ee[k].frame_id == "world"
         assert list(js[k].name) == list(prep.robot.model.names[1:])
         np.testing.assert_array_equal(ad[k].theta_min, prep.controller.theta_min)
@@ -219,7 +219,7 @@ def test_truncated_mcap_is_one_line_error_and_salvageable(run, tmp_path):
     """A run.mcap cut in half raises a one-line DarcError; salvage=True keeps the steps before the cut."""
     _, record = run
     data = (record.folder / "run.mcap").read_bytes()
-    with open(record.folder / "run.mcap", "rb") as f:  # issue 14: the first chunk holds the meshes; cut after it
+    with open(record.folder / "run.mcap", "rb") as f:  # the first chunk holds the meshes; cut after it
         first = min(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
     after_meshes = first.chunk_start_offset + first.chunk_length + first.message_index_length
     cut = tmp_path / "cut.mcap"

@@ -1,4 +1,4 @@
-"""The writers' memory does not grow with the run (issue 15): what they keep per block is a summary's few bytes.
+"""The writers' memory does not grow with the run: what they keep per block is a summary's few bytes.
 
 The MCAP writer and the Rerun scene are fed blocks of synthetic rows (the shapes of a
 real ur5 darc run) directly, as the writer processes feed them, and what they retain is

@@ -1,6 +1,6 @@
 """Desired joint trajectory, feasibility check, desired regressor, excitation and cache (darc_cli/reference.py).
 
-Specification in tests (issue 3, DESIGN.md §3), on the real Pinocchio models:
+Specification in tests (docs/design.md §3), on the real Pinocchio models:
 every shipped path is feasible on every shipped robot (unless its spec skips
 it); references that leave the workspace, cross a singularity or outrun a joint
 are refused with the right reason at the first bad sample; ``q_d, q̇_d, q̈_d``

@@ -1,4 +1,4 @@
-"""The reference is sampled at the control rate: what that rate cannot resolve is refused (issue 9).
+"""The reference is sampled at the control rate: what that rate cannot resolve is refused.
 
 A 3 cm step in 10 µs used to pass the feasibility check and become a step in the
 reference. Every timed feature of a spec (move, dwell, blend, ramp, waypoint step,

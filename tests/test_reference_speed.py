@@ -1,4 +1,4 @@
-"""The batched reference precompute is the reference, only cheaper (issue 15 §2, darc_cli/reference.py).
+"""The batched reference precompute is the reference, only cheaper (darc_cli/reference.py).
 
 Only the IK continuation is sequential; everything independent across samples given
 ``q_d`` is batched. Checked by invariants on every shipped path on ur5 and ur10 at

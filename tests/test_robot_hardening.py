@@ -1,4 +1,4 @@
-"""Robot TOMLs and URDFs under bad input (issue 9): strict types, non-finite and unphysical values, unreadable
+"""Robot TOMLs and URDFs under bad input: strict types, non-finite and unphysical values, unreadable
 files, ambiguous EE frames, wrong joint counts, and urdfdom's own stderr kept out of darc's one line."""
 
 from __future__ import annotations

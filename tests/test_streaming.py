@@ -1,4 +1,4 @@
-"""Streamed runs (issue 15): a bounded trace window, the recorders as the store, metrics online.
+"""Streamed runs: a bounded trace window, the recorders as the store, metrics online.
 
 A streamed run (``simulate(keep_trace=False)``, ``record_run``) must give the same bits as the
 run that keeps its whole trace: metrics, stop reason, final state, MCAP messages; its trace

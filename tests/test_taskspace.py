@@ -1,4 +1,4 @@
-"""Task-space model (DESIGN.md §2) checked against Pinocchio's joint-space dynamics."""
+"""Task-space model (docs/design.md §2) checked against Pinocchio's joint-space dynamics."""
 
 from __future__ import annotations
 

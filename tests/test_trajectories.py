@@ -1,4 +1,4 @@
-"""Reference trajectories (darc_cli/trajectories.py; DESIGN.md §2, §3).
+"""Reference trajectories (darc_cli/trajectories.py; docs/design.md §2, §3).
 
 Specification in tests: every shipped path starts at home at rest, is C² with
 analytic derivatives that agree with finite differences (world-frame ω on
@@ -54,7 +54,7 @@ SHIPPED_IDS = [spec.name for spec in SHIPPED]
 # Round-off adds about eps·|p|/h ≈ 2e-16·1/1e-6 ≈ 2e-10, hence the 1e-8 floor.
 H = 1e-6
 JERK = 10.0  # m/s³ and rad/s³
-#: designed Fourier excitation paths (kind fourier, DESIGN.md §8): bounded in joint space by their design
+#: designed Fourier excitation paths (kind fourier, docs/design.md §8): bounded in joint space by their design
 #: (tests/test_excitation.py), fast in task space on purpose, jerk ≠ 0 at the ends (C², not C³)
 EXCITATION = {"excite-ur5", "excite-ur10"}
 TOL_D1 = 1e-8 + JERK * H**2 / 6
@@ -426,7 +426,7 @@ def test_waypoint_orientations_are_unwrapped_so_a_long_turn_takes_the_short_way_
 
 
 def test_lissajous_excites_all_six_twist_directions():
-    """The twist (v, ω) Gram matrix over the run is well conditioned: persistently exciting (DESIGN.md §3 B)."""
+    """The twist (v, ω) Gram matrix over the run is well conditioned: persistently exciting (docs/design.md §3 B)."""
     traj = _built("lissajous")
     s = traj.sample(np.arange(0, traj.duration, 1e-2))
     twist = np.hstack([s.v / np.abs(s.v).max(), s.w / np.abs(s.w).max()])

@@ -1,4 +1,4 @@
-"""Hostile trajectory input: one line and exit code 2, never a traceback or a silent wrong path (issue 9).
+"""Hostile trajectory input: one line and exit code 2, never a traceback or a silent wrong path.
 
 Families tried through the real `darc trajectories show/check` commands: non-finite
 and absurd numbers in a spec, non-UTF-8 bytes, byte-order marks and Windows line

@@ -1,4 +1,4 @@
-"""Streamed per-step inputs (issue 15): the reference by block, the truth profiles by window, the
+"""Streamed per-step inputs: the reference by block, the truth profiles by window, the
 controllers' and plants' own row fetches and ``Prepared.inputs`` give the bits of the whole arrays."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Executors: map :func:`~darc_cli.campaigns.worker.run_task` over tasks (DESIGN.md §7, a thin seam).
+"""Executors: map :func:`~darc_cli.campaigns.worker.run_task` over tasks (docs/design.md §7, a thin seam).
 
 - :class:`InlineExecutor` runs in this process (the API's default for one worker, and the reference).
 - :class:`ProcessExecutor` keeps ``N`` long-lived spawned worker processes, one task each at a time;

@@ -1,4 +1,4 @@
-"""Grid × Monte Carlo → fully resolved runs with stable keys (DESIGN.md §7).
+"""Grid × Monte Carlo → fully resolved runs with stable keys (docs/design.md §7).
 
 Every run is resolved by darc's own :func:`~darc_cli.config.resolve_config` here, before
 anything runs, so a sample outside the physical range (a mass above the rated payload,

@@ -1,4 +1,4 @@
-"""Run a campaign: expand, share the references, fan out, gather ``runs.parquet`` (DESIGN.md §7).
+"""Run a campaign: expand, share the references, fan out, gather ``runs.parquet`` (docs/design.md §7).
 
 The campaign folder ``logs/campaigns/<name>-<hash>/`` (the hash is of the run keys, so the
 same spec finds its folder again) holds ``spec.json`` (the validated spec), ``environment.json``

@@ -1,4 +1,4 @@
-"""Campaign spec (DESIGN.md §7): ``campaigns/*.toml`` read into a validated :class:`CampaignSpec`.
+"""Campaign spec (docs/design.md §7): ``campaigns/*.toml`` read into a validated :class:`CampaignSpec`.
 
 A spec is a ``name``, a base config (the spec's own top-level keys, exactly those of a
 config.toml, and/or ``base = "path/to/config.toml"``), a ``[grid]`` of dotted RunConfig

@@ -1,4 +1,4 @@
-"""Campaign statistics (DESIGN.md §7): per-controller summaries and paired ratios with bootstrap intervals.
+"""Campaign statistics (docs/design.md §7): per-controller summaries and paired ratios with bootstrap intervals.
 
 The unit of evidence is the per-sample ratio ``RMS_darc / RMS_ref`` of two runs that share
 their plant and seed (a *pair*). Ratios are summarized by their geometric mean (ratios

@@ -1,4 +1,4 @@
-"""Rows → ``runs.parquet`` (one row per run, DESIGN.md §7), written atomically.
+"""Rows → ``runs.parquet`` (one row per run, docs/design.md §7), written atomically.
 
 Columns, in order: what identifies the run (``index``, ``key``, ``cell``, ``pair``,
 ``sample``, ``robot``, ``controller``, ``scenario``, ``trajectory``, ``seed``,

@@ -1,4 +1,4 @@
-"""One campaign run: ``run_task(task) → row`` (the function every executor maps; DESIGN.md §7).
+"""One campaign run: ``run_task(task) → row`` (the function every executor maps; docs/design.md §7).
 
 A row is a pure function of the task's config: the metrics of summary.json flattened,
 the status and stop reason; only the timing and worker columns (:data:`TIMING_COLUMNS`)
@@ -124,7 +124,7 @@ def _recorders(record: str) -> list[Any]:
 
 
 def _recorded(task: Task, prep: Any) -> tuple[dict[str, Any], Any]:
-    """Run with recorders into ``runs_dir/<key>/`` (a run folder of DESIGN.md §6)."""
+    """Run with recorders into ``runs_dir/<key>/`` (a run folder of docs/design.md §6)."""
     from darc_cli.runs import check_disk_space, record_run
 
     runs = Path(task.runs_dir)

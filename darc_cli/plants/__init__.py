@@ -1,4 +1,4 @@
-"""Plant engines behind one protocol (DESIGN.md §9): ``plant.engine = "pinocchio" | "mujoco"``.
+"""Plant engines behind one protocol (docs/design.md §9): ``plant.engine = "pinocchio" | "mujoco"``.
 
 :class:`~darc_cli.plants.protocol.Plant` is what the loop, the metrics and the recorders
 need; :func:`build_plant` makes the engine a config names.

@@ -1,4 +1,4 @@
-"""MuJoCo as a second, independent plant engine (DESIGN.md §9).
+"""MuJoCo as a second, independent plant engine (docs/design.md §9).
 
 MuJoCo loads the robot's own URDF (visual and collision geometry dropped: the
 plant has no contacts), with the truth of the config applied to its model:
@@ -108,7 +108,7 @@ class MujocoPlant(TruthRows):
         self.tanh = cfg.plant.mujoco.coulomb == "tanh"
         self.viscous = np.array(cfg.plant.viscous, dtype=float)
         self.coulomb = np.array(cfg.plant.coulomb, dtype=float)
-        # The regressor's Coulomb column is tanh(q̇_d/v_s) with the robot's v_s (DESIGN.md §8): the same law
+        # The regressor's Coulomb column is tanh(q̇_d/v_s) with the robot's v_s (docs/design.md §8): the same law
         # here keeps the truth in its span; another plant.coulomb_v_s puts it outside.
         self.v_s = cfg.plant.coulomb_v_s or robot.spec.friction.v_s
         self.inv_vs = 1.0 / self.v_s
@@ -227,7 +227,7 @@ class MujocoPlant(TruthRows):
 
     def payload_parameters(self) -> np.ndarray:
         """The payload body's 10 inertial parameters as MuJoCo holds them, in the last joint's frame
-        (Pinocchio's ordering: the ``payload`` θ of DESIGN.md §2), at the current attachment."""
+        (Pinocchio's ordering: the ``payload`` θ of docs/design.md §2), at the current attachment."""
         if not self.has_payload:
             return np.zeros(10)
         m, d = self.model, mujoco.MjData(self.model)

@@ -1,4 +1,4 @@
-"""The Pinocchio truth plant with its rigid step compiled (issue 13, DESIGN.md §4, §9).
+"""The Pinocchio truth plant with its rigid step compiled (docs/design.md §4, §9).
 
 Everything but :meth:`NativePinocchioPlant.step` and the plain saturation is
 :class:`~darc_cli.plants.pinocchio.PinocchioPlant`'s own code: the same truth models

@@ -1,4 +1,4 @@
-"""The Pinocchio truth plant: the reference engine (DESIGN.md §4, §9).
+"""The Pinocchio truth plant: the reference engine (docs/design.md §4, §9).
 
 The plant builds its *own* model from a copy of the nominal one — link
 inertial parameters scaled, payload attached — and never sees the controller.
@@ -11,7 +11,7 @@ control period, the torque held (zero-order hold). darc's robots have nq = nv,
 where the configuration manifold is a vector space (``pin.integrate`` is addition).
 The disturbance is sampled at the control rate and held over the period too.
 
-Unmodelled dynamics (DESIGN.md §9, each off by default): the actuator chain of
+Unmodelled dynamics (docs/design.md §9, each off by default): the actuator chain of
 :class:`~darc_cli.plants.truth.Actuators` (delay, lag), the velocity estimator of
 :class:`~darc_cli.plants.truth.Sensing`, and joint elasticity (:meth:`PinocchioPlant._step_elastic`).
 With all of them off the step is the rigid one above, unchanged.
@@ -78,7 +78,7 @@ class PinocchioPlant(TruthRows):
         self.fid = robot.ee_frame_id
         self.viscous = np.array(cfg.plant.viscous, dtype=float)
         self.coulomb = np.array(cfg.plant.coulomb, dtype=float)
-        # The regressor's Coulomb column is tanh(q̇_d/v_s) with the robot's v_s (DESIGN.md §8): the same law
+        # The regressor's Coulomb column is tanh(q̇_d/v_s) with the robot's v_s (docs/design.md §8): the same law
         # here keeps the truth in its span; another plant.coulomb_v_s puts it outside.
         self.v_s = cfg.plant.coulomb_v_s or robot.spec.friction.v_s
         self.inv_vs = 1.0 / self.v_s
@@ -180,7 +180,7 @@ class PinocchioPlant(TruthRows):
 
     def _joint_force(self, model: pin.Model, data: pin.Data, i: int, tau: np.ndarray, q: np.ndarray,
                      v: np.ndarray, v_over_vs: np.ndarray) -> np.ndarray:
-        """``τ − τ_f(q̇) − J(q)ᵀ d[k]``: what ABA integrates at each stage (DESIGN.md §4), with only
+        """``τ − τ_f(q̇) − J(q)ᵀ d[k]``: what ABA integrates at each stage (docs/design.md §4), with only
         the terms this plant has at step ``k`` (row ``i`` of the window held)."""
         u = tau
         if self.has_friction:
@@ -190,7 +190,7 @@ class PinocchioPlant(TruthRows):
         return u
 
 
-    # --- joint elasticity (DESIGN.md §9) -------------------------------------------------------
+    # --- joint elasticity (docs/design.md §9) -------------------------------------------------------
     def _setup_elastic(self, robot: Robot, stiffness: tuple[float, ...], damping: tuple[float, ...]) -> None:
         """Each joint a motor of inertia ``B`` (the robot's armature, taken out of the link model) and
         the link, coupled by a spring ``K`` and damper ``D``; friction acts on the motor::

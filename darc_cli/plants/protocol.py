@@ -1,9 +1,9 @@
-"""The plant protocol: what :func:`darc_cli.loop.run_loop` asks of a simulated robot (DESIGN.md §9).
+"""The plant protocol: what :func:`darc_cli.loop.run_loop` asks of a simulated robot (docs/design.md §9).
 
 Any object with these members can be driven by the loop, scored by
 :func:`darc_cli.metrics.compute_metrics` and recorded: the Pinocchio plant (the
 reference: exact rigid-body RK4 and every truth feature), the MuJoCo plant, or a
-user's own. The controller never sees it (DESIGN.md §5).
+user's own. The controller never sees it (docs/design.md §5).
 """
 
 from __future__ import annotations

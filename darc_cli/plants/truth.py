@@ -1,5 +1,5 @@
 """What every plant engine shares: the true payload and θ_true, the EE wrench profile, the sensors
-and the actuator chain (DESIGN.md §4, §9). Engine-independent, so two engines given one config see
+and the actuator chain (docs/design.md §4, §9). Engine-independent, so two engines given one config see
 the same disturbance draw, the same noise and the same actuators.
 """
 
@@ -230,7 +230,7 @@ class Actuators:
 
 
 # --------------------------------------------------------------------------
-# The truth profiles by window (issue 15: a run of any length in bounded memory)
+# The truth profiles by window (a run of any length in bounded memory)
 # --------------------------------------------------------------------------
 
 #: steps per truth window (aligned to step 0): a plant refetches its rows this often (the compiled

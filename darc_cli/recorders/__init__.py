@@ -1,4 +1,4 @@
-"""Recorders: observers of the loop that turn a run into files (DESIGN.md §5–§6).
+"""Recorders: observers of the loop that turn a run into files (docs/design.md §5–§6).
 
 Every recorder implements the same three calls; the run driver
 (:mod:`darc_cli.runs`) streams blocks of the loop's trace window to each one and

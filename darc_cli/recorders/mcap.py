@@ -1,4 +1,4 @@
-"""``run.mcap``: the run's source of truth (DESIGN.md §6), and :func:`read_mcap` to read it back.
+"""``run.mcap``: the run's source of truth (docs/design.md §6), and :func:`read_mcap` to read it back.
 
 Channels (protobuf, one message per channel per recorded step, sim time as log
 time in ns; every field plots in Foxglove / Lichtblick, e.g. ``/joint_state.position[2]``,
@@ -26,7 +26,7 @@ topic              schema                  fields (SI, world frame; 6-vectors ar
                    PoseInFrame             :mod:`~darc_cli.recorders.foxglove_view`)
 =================  ======================  ==================================================
 
-**Every message describes itself** (issue 14). Names, frame ids, limits and bounds
+**Every message describes itself**. Names, frame ids, limits and bounds
 (``CONSTANT``: ``name``, ``frame_id``, ``effort_limit``, ``theta_min``, ``theta_max``)
 are in every message — a ``/joint_state`` message read alone names its joints; an
 ``/adaptation`` one its parameters and their bounds. What a field cannot carry
@@ -712,7 +712,7 @@ class _McapWriter:
                 self.event_channel = cid
             else:
                 layouts[cid] = (topic, by_topic[topic])
-        lean = layouts  # every message carries its names, frame ids, bounds and limits (issue 14)
+        lean = layouts  # every message carries its names, frame ids, bounds and limits
         self.encoder = _BlockEncoder(layouts, lean, max_rows=_BLOCK_ROWS)
         self.view: Any = None  # the 3-D channels (foxglove_view), when the setup asks for them
         self.view_channels: dict[str, int] = {}

@@ -1,4 +1,4 @@
-"""An MCAP file's records, read with every check the format offers (DESIGN.md §6).
+"""An MCAP file's records, read with every check the format offers (docs/design.md §6).
 
 :func:`read_records` parses the whole file and verifies, before anything is
 decoded: the magic bytes; the footer; the summary CRC (it covers the Schema,

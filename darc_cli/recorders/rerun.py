@@ -1,4 +1,4 @@
-"""``run.rrd``: the run as a Rerun recording (DESIGN.md §6), live or rebuilt from ``run.mcap``.
+"""``run.rrd``: the run as a Rerun recording (docs/design.md §6), live or rebuilt from ``run.mcap``.
 
 One code path draws both: :class:`RerunRecorder` feeds a live trace to
 :class:`~darc_cli.recorders.rerun_scene.Scene` segment by segment while the loop runs, :func:`write_rrd` feeds
