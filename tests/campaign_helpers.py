@@ -3,15 +3,10 @@
 from __future__ import annotations
 
 import math
-import os
-import subprocess
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import pyarrow.parquet as pq
-import pytest
 
 from darc_cli.campaigns.worker import TIMING_COLUMNS
 
@@ -44,21 +39,3 @@ def row_difference(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> str | No
 def same_bits(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> bool:
     """Equal row for row, column for column (:func:`row_difference`)."""
     return row_difference(a, b) is None
-
-
-@contextmanager
-def tmpfs(where: Path, size: str) -> Iterator[Path]:
-    """A real small file system: a tmpfs of ``size`` at ``where`` (skipped without root); unmounted afterwards."""
-    where.mkdir()
-    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
-                                           capture_output=True).returncode != 0:
-        pytest.skip("needs root to mount a small tmpfs")
-    try:
-        yield where
-    finally:
-        subprocess.run(["umount", "-l", str(where)], check=False)
-
-
-def remount(where: Path, options: str) -> None:
-    """Change a mounted tmpfs (``size=64M``, ``ro``) in place, its files kept."""
-    subprocess.run(["mount", "-o", f"remount,{options}", str(where)], check=True, capture_output=True)

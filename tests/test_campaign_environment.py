@@ -23,7 +23,8 @@ from darc_cli.campaigns.expand import expand
 from darc_cli.campaigns.spec import parse_spec
 from darc_cli.campaigns.worker import Task, environment_reason, run_task
 from darc_cli.cli import app
-from tests.campaign_helpers import SMALL, remount, tmpfs
+from tests.campaign_helpers import SMALL
+from tests.fs_helpers import remount, tmpfs
 
 runner = CliRunner()
 ENV = os.environ | {"PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[1]),

@@ -13,8 +13,6 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -30,6 +28,7 @@ from darc_cli.recorders.rerun import RerunRecorder
 from darc_cli.runs import read_summary, record_run, run_state
 from darc_cli.simulation import prepare
 from darc_cli.stops import Stopped
+from tests.fs_helpers import tmpfs
 
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[1]
@@ -215,30 +214,17 @@ def test_the_console_script_guards_its_imports() -> None:
 # --------------------------------------------------------------------------
 
 
-@contextmanager
-def _tmpfs(where: Path, size: str) -> Iterator[Path]:
-    """A tmpfs of ``size`` mounted at ``where`` (skipped where mount is not allowed); unmounted afterwards."""
-    where.mkdir()
-    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
-                                           capture_output=True).returncode != 0:
-        pytest.skip("needs root to mount a small tmpfs")
-    try:
-        yield where
-    finally:
-        subprocess.run(["umount", "-l", str(where)], check=False)
-
-
 @pytest.fixture
 def small_disk(tmp_path: Path):  # type: ignore[no-untyped-def]
     """A 2 MB tmpfs mounted under tmp_path."""
-    with _tmpfs(tmp_path / "disk", "2M") as disk:
+    with tmpfs(tmp_path / "disk", "2M") as disk:
         yield disk
 
 
 @pytest.fixture
 def disk(tmp_path: Path):  # type: ignore[no-untyped-def]
     """A 128 MB tmpfs mounted under tmp_path: room for a 60 s run, until something else fills it."""
-    with _tmpfs(tmp_path / "disk", "128M") as disk:
+    with tmpfs(tmp_path / "disk", "128M") as disk:
         yield disk
 
 

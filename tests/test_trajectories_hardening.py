@@ -9,7 +9,6 @@ that cannot be written (nothing but the target is ever replaced, and only on suc
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -27,6 +26,7 @@ from darc_cli.trajectories import (
     load_trajectory_spec,
     validate_trajectory_spec,
 )
+from tests.fs_helpers import tmpfs
 
 runner = CliRunner()
 pytestmark = pytest.mark.usefixtures("private_cache")
@@ -391,20 +391,9 @@ def test_png_replaces_only_its_target_and_leaves_no_temporary_file(tmp_path: Pat
     assert sorted(p.name for p in tmp_path.iterdir()) == ["figure.png", "notes.txt"]
 
 
-def _mount_tmpfs(where: Path, size: str) -> bool:
-    where.mkdir()
-    if shutil.which("mount") is None or os.geteuid() != 0:
-        return False
-    return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
-                          capture_output=True).returncode == 0
-
-
 def test_png_on_a_full_disk_keeps_the_old_target_and_cleans_up(tmp_path: Path) -> None:
     """A real full file system (a 64 kB tmpfs): one line, the old target's bytes survive, no temporary file left."""
-    disk = tmp_path / "disk"
-    if not _mount_tmpfs(disk, "64k"):
-        pytest.skip("needs root and tmpfs to make a full disk")
-    try:
+    with tmpfs(tmp_path / "disk", "64k") as disk:
         old = os.urandom(8192)
         write(disk / "figure.png", old)
         filler = disk / "filler"
@@ -420,8 +409,6 @@ def test_png_on_a_full_disk_keeps_the_old_target_and_cleans_up(tmp_path: Path) -
         assert (disk / "figure.png").read_bytes() == old
         assert filler.stat().st_size == filler_size
         assert sorted(p.name for p in disk.iterdir()) == ["figure.png", "filler"]
-    finally:
-        subprocess.run(["umount", str(disk)], check=False)
 
 
 def test_show_refusal_in_a_real_process_is_one_stderr_line(tmp_path: Path) -> None:
