@@ -442,8 +442,8 @@ def _design_conditions(robot: Robot, text: str, name: str,
     import tempfile
 
     from darc_cli.excitation import suggested_gamma
-    from darc_cli.identification import default_bounds
-    from darc_cli.reference import desired_trajectory, excitation
+    from darc_cli.identification import default_bounds, excitation
+    from darc_cli.reference import desired_trajectory
 
     lo, hi, _, _ = default_bounds(robot, parameters)
     with tempfile.TemporaryDirectory() as folder:
@@ -531,8 +531,7 @@ def _print_feasibility(console: Console, robot: Robot, desired: DesiredTrajector
 def _print_excitation(console: Console, robot: Robot, desired: DesiredTrajectory, parameters: str) -> None:
     """docs/design.md §8: scaled W, information per parameter once the others are estimated, weak combinations,
     and the linearized adaptation's time constants with the robot's default Γ and gains."""
-    from darc_cli.identification import default_bounds, robot_prediction
-    from darc_cli.reference import excitation
+    from darc_cli.identification import default_bounds, excitation, robot_prediction
 
     lo, hi, _, _ = default_bounds(robot, parameters)
     ex = excitation(desired, hi - lo)

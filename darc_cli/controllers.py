@@ -32,6 +32,7 @@ from darc_cli import native
 from darc_cli.config import ControllerConfig
 from darc_cli.reference import DesiredTrajectory, HeldReference, ReferenceBlock, ReferenceStream
 from darc_cli.robot import Robot
+from darc_cli.robust import robust_gains
 from darc_cli.taskspace import LWA, pose_error
 
 __all__ = [
@@ -44,7 +45,6 @@ __all__ = [
     "build_controller",
     "control_views",
     "control_width",
-    "robust_gains",
 ]
 
 
@@ -94,28 +94,6 @@ class ControlOutput:
         self.buffer = np.zeros(control_width(n_theta))
         for name, view in control_views(self.buffer, n_theta).items():
             setattr(self, name, view)
-
-
-def robust_gains(
-    Y_d: np.ndarray, theta_min: np.ndarray, theta_max: np.ndarray, delta_d: np.ndarray, epsilon: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per-axis robust gain ``h_i² / (4 ε_i)`` and the bound ``h`` for every reference sample.
-
-    ``h_i = |Y_d,i| (θ_max − θ_min) + δ_d,i`` bounds ``|(−Y_d θ̃ + d)_i|`` exactly over the
-    box ``θ ∈ [θ_min, θ_max]`` and ``|d_i| ≤ δ_d,i`` (it is the box's support function).
-    With ``F_s2,i = h_i²/(4ε_i) s_i``:
-
-    (ii) ``sᵀ F_s2 = Σ h_i²/(4ε_i) s_i² ≥ 0``;
-    (i)  ``sᵀ(−F_s2 − Y_d θ̃ + d) ≤ Σ(−h_i²/(4ε_i) s_i² + h_i |s_i|) ≤ Σ ε_i = ε``
-         (each term is a downward parabola in ``|s_i|`` with maximum ε_i).
-
-    This per-axis form of docs/design.md §3's ``(h²/4ε) s`` keeps a separate ε for the
-    translational (N) and rotational (N·m) rows, whose inertias differ by two orders
-    of magnitude; the scalar form would force the rotational loop unstable at 1 kHz
-    or the translational one weak.
-    """
-    h = np.abs(Y_d) @ (theta_max - theta_min) + delta_d
-    return h * h / (4.0 * epsilon), h
 
 
 class Controller:

@@ -27,15 +27,13 @@ Three questions about the adapted parameters θ (docs/design.md §2) and a refer
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from darc_cli.errors import DarcError
-
-if TYPE_CHECKING:  # reference.py imports this module
-    from darc_cli.reference import DesiredTrajectory
-    from darc_cli.robot import Robot
+from darc_cli.reference import DesiredTrajectory
+from darc_cli.robot import Robot
+from darc_cli.robust import robust_gains
 
 __all__ = [
     "Combination",
@@ -44,6 +42,7 @@ __all__ = [
     "Prediction",
     "default_bounds",
     "describe_combination",
+    "excitation",
     "identifiability",
     "identify",
     "information_matrix",
@@ -212,6 +211,21 @@ def identifiability(Y: np.ndarray, dt: float, names: tuple[str, ...], widths: np
     )
 
 
+def excitation(desired: DesiredTrajectory, widths: np.ndarray | None = None) -> Identifiability:
+    """Excitation diagnostic (docs/design.md §8): which parameters and combinations can converge on this path?
+
+    ``W = ∫ Y_dᵀ Y_d dt`` with each parameter scaled by ``widths`` (its bound width
+    ``θ_max − θ_min``; unscaled when None). Per parameter it reports the information
+    left once the others are estimated too (``1/[W⁻¹]ᵢᵢ``), not the diagonal entry, which
+    cannot see a parameter that is a combination of better-excited ones; the barely
+    excited combinations are named from the weakest eigenvectors
+    (:func:`identifiability`).
+    """
+    dt = float(desired.t[1] - desired.t[0]) if desired.steps > 1 else 1.0
+    scale = np.ones(len(desired.parameter_names)) if widths is None else np.asarray(widths, dtype=float)
+    return identifiability(desired.Y_d, dt, desired.parameter_names, scale)
+
+
 # --------------------------------------------------------------------------
 # Predicted convergence (the linearized gradient law)
 # --------------------------------------------------------------------------
@@ -306,11 +320,9 @@ def robot_prediction(robot: Robot, desired: DesiredTrajectory, theta_error0: np.
                      tolerances: tuple[float, ...] = (0.02, 0.05, 0.10)) -> Prediction:
     """:func:`predict_convergence` with DARC's gains: the robot TOML's defaults for what is not given.
 
-    ``K_eff = K + h²/4ε`` per row and sample, from the same :func:`~darc_cli.controllers.robust_gains`
+    ``K_eff = K + h²/4ε`` per row and sample, from the same :func:`~darc_cli.robust.robust_gains`
     the controller uses; with the truth ``theta`` the prediction keeps θ̂ inside the bounds (projection).
     """
-    from darc_cli.controllers import robust_gains
-
     lo, hi, _, g = default_bounds(robot, desired.parameter_set)
     c = robot.spec.controller
     lo = lo if theta_min is None else np.asarray(theta_min, dtype=float)

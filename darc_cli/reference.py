@@ -47,7 +47,6 @@ import pinocchio as pin
 
 from darc_cli import __version__
 from darc_cli.errors import DarcError
-from darc_cli.identification import Identifiability, identifiability
 from darc_cli.limits import machine_memory
 from darc_cli.robot import Robot
 from darc_cli.taskspace import (
@@ -72,7 +71,6 @@ from darc_cli.trajectories import (
 __all__ = [
     "WHOLE_MAX_BYTES",
     "DesiredTrajectory",
-    "Excitation",
     "HeldReference",
     "Infeasible",
     "ReferenceBlock",
@@ -80,7 +78,6 @@ __all__ = [
     "ReferenceStream",
     "cache_dir",
     "desired_trajectory",
-    "excitation",
     "reference_for",
     "reference_samples",
     "reference_stream",
@@ -961,22 +958,3 @@ class ReferenceStream:
             _prune(path.parent.parent, keep=path.parent)
         except OSError:  # a read-only or full disk costs the next run a recomputation, nothing else
             pass
-
-
-#: the excitation diagnostic's result (docs/design.md §8), kept under its old name
-Excitation = Identifiability
-
-
-def excitation(desired: DesiredTrajectory, widths: np.ndarray | None = None) -> Identifiability:
-    """Excitation diagnostic (docs/design.md §8): which parameters and combinations can converge on this path?
-
-    ``W = ∫ Y_dᵀ Y_d dt`` with each parameter scaled by ``widths`` (its bound width
-    ``θ_max − θ_min``; unscaled when None). Per parameter it reports the information
-    left once the others are estimated too (``1/[W⁻¹]ᵢᵢ``), not the diagonal entry, which
-    cannot see a parameter that is a combination of better-excited ones; the barely
-    excited combinations are named from the weakest eigenvectors
-    (:func:`darc_cli.identification.identifiability`).
-    """
-    dt = float(desired.t[1] - desired.t[0]) if desired.steps > 1 else 1.0
-    scale = np.ones(len(desired.parameter_names)) if widths is None else np.asarray(widths, dtype=float)
-    return identifiability(desired.Y_d, dt, desired.parameter_names, scale)

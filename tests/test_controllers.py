@@ -8,9 +8,10 @@ import pytest
 from sims import run
 
 from darc_cli.config import resolve_config
-from darc_cli.controllers import build_controller, robust_gains
-from darc_cli.plant import Plant
+from darc_cli.controllers import build_controller
+from darc_cli.plants import PinocchioPlant
 from darc_cli.reference import desired_trajectory
+from darc_cli.robust import robust_gains
 from darc_cli.simulation import prepare
 
 ROBOTS = ["ur5", "ur10"]  # the paper-claim tests run on both
@@ -161,6 +162,6 @@ def test_computed_torque_is_inverse_dynamics_of_the_commanded_acceleration() -> 
 def test_plant_is_separate_from_the_controller() -> None:
     """The plant holds its own models; the controller's update never reads plant state."""
     prep = prepare({"robot": "ur5", "scenario": "payload", "duration": 1.0})
-    assert isinstance(prep.plant, Plant)
+    assert isinstance(prep.plant, PinocchioPlant)
     assert prep.plant.model_loaded is not prep.controller.model
     assert not any(value is prep.plant for value in vars(prep.controller).values())

@@ -1,7 +1,7 @@
 """Identifiability diagnostic, predicted convergence, convergence metrics, batch least squares (docs/design.md §8).
 
 Module under test: darc_cli/identification.py (and the convergence metrics of
-darc_cli/metrics.py, the plant's friction law of darc_cli/plant.py, `darc identify`).
+darc_cli/metrics.py, the plant's friction law of darc_cli/plants/, `darc identify`).
 """
 
 from __future__ import annotations
@@ -14,13 +14,14 @@ import pytest
 from darc_cli.identification import (
     default_bounds,
     describe_combination,
+    excitation,
     identifiability,
     identify,
     predict_convergence,
     settle_times,
 )
 from darc_cli.metrics import convergence_metrics, settle_window
-from darc_cli.reference import desired_trajectory, excitation, reference_for
+from darc_cli.reference import desired_trajectory, reference_for
 from darc_cli.robot import load_robot
 from darc_cli.taskspace import friction_regressor
 
@@ -240,21 +241,21 @@ def test_never_settled_flattens_to_nan_for_compare_and_campaign_tables() -> None
 def test_the_plant_coulomb_law_is_the_regressor_column_of_the_actual_velocity() -> None:
     """Plant friction torque = friction_regressor(q̇, v_s) · (f_v, f_c) exactly; another coulomb_v_s leaves the span."""
     from darc_cli.config import resolve_config
-    from darc_cli.plant import Plant
+    from darc_cli.plants import PinocchioPlant
 
     cfg, robot = resolve_config(None, {"scenario": "payload", "duration": 0.01})
     q, zero, v_s = robot.q_home, np.zeros(6), robot.spec.friction.v_s
     velocities = np.random.default_rng(0).uniform(-0.1, 0.1, (40, 6))  # many samples near the reversals
     theta_f = np.concatenate([cfg.plant.viscous, cfg.plant.coulomb])
 
-    def plant_friction(plant: Plant) -> np.ndarray:
+    def plant_friction(plant: PinocchioPlant) -> np.ndarray:
         return np.array([-plant._joint_force(plant.model_empty, plant.data_empty, 0, zero, q, v, v / plant.v_s)
                          for v in velocities])
 
     columns = np.array([friction_regressor(v, v_s) for v in velocities])  # (40, 6, 12)
-    assert np.array_equal(plant_friction(Plant(robot, cfg, q)), columns @ theta_f)
+    assert np.array_equal(plant_friction(PinocchioPlant(robot, cfg, q)), columns @ theta_f)
     other_cfg = cfg.model_copy(update={"plant": cfg.plant.model_copy(update={"coulomb_v_s": 5 * v_s})})
-    off = plant_friction(Plant(robot, other_cfg, q))
+    off = plant_friction(PinocchioPlant(robot, other_cfg, q))
     fit, *_ = np.linalg.lstsq(columns.reshape(-1, 12), off.ravel(), rcond=None)
     assert np.abs(columns.reshape(-1, 12) @ fit - off.ravel()).max() > 0.3  # best fit misses: not in the span
 

@@ -13,7 +13,7 @@ import pytest
 from sims import run
 
 from darc_cli.metrics import lyapunov, true_errors
-from darc_cli.plant import Plant
+from darc_cli.plants import PinocchioPlant
 
 ROBOTS = ["ur5", "ur10"]
 
@@ -61,7 +61,7 @@ def test_lyapunov_function_stays_under_the_transient_bound(robot: str) -> None:
     offset = [0.01, -0.01, 0.01, 0.02, -0.02, 0.02]
     result = run(robot=robot, scenario="payload", duration=3.0, plant={"initial_offset": offset})
     c = result.config.controller
-    true_model = Plant(result.robot, result.config, q0=result.desired.q_d[0]).model_loaded
+    true_model = PinocchioPlant(result.robot, result.config, q0=result.desired.q_d[0]).model_loaded
     V, bound, lam = lyapunov(
         result.robot, result.trace, result.desired, np.array(c.K), np.array(c.Lambda), sum(c.epsilon), true_model
     )

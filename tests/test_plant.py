@@ -8,12 +8,12 @@ import pytest
 from sims import run
 
 from darc_cli.config import DisturbanceConfig, resolve_config
-from darc_cli.plant import Plant, disturbance_profile, true_parameters
+from darc_cli.plants.pinocchio import PinocchioPlant, disturbance_profile, true_parameters
 
 
 def _plant(**overrides):  # type: ignore[no-untyped-def]
     cfg, robot = resolve_config(None, {"robot": "ur5", "duration": 2.0, **overrides})
-    return Plant(robot, cfg, q0=robot.q_home), cfg, robot
+    return PinocchioPlant(robot, cfg, q0=robot.q_home), cfg, robot
 
 
 def _energy(model: pin.Model, q: np.ndarray, v: np.ndarray) -> float:
@@ -31,7 +31,7 @@ def test_rk4_conserves_energy_of_the_free_arm() -> None:
     assert abs(_energy(plant.model_empty, plant.q, plant.v) - e0) < 1e-6 * max(1.0, abs(e0))
 
 
-def _textbook_rk4(plant: Plant, model: pin.Model, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
+def _textbook_rk4(plant: PinocchioPlant, model: pin.Model, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
                   wrench: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
     """One RK4 step of (q̇, q̈) = (v, aba(τ − τ_f − Jᵀd)) written the usual way, through pin.integrate."""
     data = model.createData()

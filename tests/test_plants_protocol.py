@@ -13,8 +13,6 @@ from sims import run
 from darc_cli.controllers import Controller
 from darc_cli.loop import run_loop
 from darc_cli.metrics import compute_metrics, metrics_from_arrays
-from darc_cli.plant import Plant as LegacyPlant
-from darc_cli.plant import true_parameters
 from darc_cli.plants import PinocchioPlant, Plant, build_plant
 from darc_cli.simulation import Prepared, prepare, simulate
 
@@ -62,12 +60,10 @@ def test_controller_call_holds_tau_over_its_period() -> None:
 
 
 def test_both_engines_implement_the_protocol() -> None:
-    """The Pinocchio and MuJoCo plants are `Plant`s; darc_cli.plant.Plant is still the Pinocchio plant."""
+    """The Pinocchio and MuJoCo plants are `Plant`s."""
     for engine in ("pinocchio", "mujoco"):
         prep = prepare({"robot": "ur5", "scenario": "payload", "duration": 0.5, "plant": {"engine": engine}})
         assert isinstance(prep.plant, Plant)
-    assert LegacyPlant is PinocchioPlant
-    assert true_parameters is not None
 
 
 class _LoggingPlant:

@@ -1,4 +1,5 @@
-"""Desired joint trajectory, feasibility check, desired regressor, excitation and cache (darc_cli/reference.py).
+"""Desired joint trajectory, feasibility check, desired regressor and cache (darc_cli/reference.py); the
+excitation of its regressor (darc_cli/identification.py).
 
 Specification in tests (docs/design.md §3), on the real Pinocchio models:
 every shipped path is feasible on every shipped robot (unless its spec skips
@@ -26,13 +27,13 @@ from scipy.optimize import brentq
 
 import darc_cli.reference as reference
 from darc_cli.errors import DarcError
+from darc_cli.identification import excitation
 from darc_cli.reference import (
     BRANCH_JUMP,
     DesiredTrajectory,
     Infeasible,
     compute_desired,
     desired_trajectory,
-    excitation,
     reference_for,
 )
 from darc_cli.robot import Robot, load_robot
