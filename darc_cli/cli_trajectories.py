@@ -411,7 +411,7 @@ def _design_target(out: str, force: bool) -> Path:
     not darc's (a shipped spec is replaced only with ``--force``), and never, without ``--force``, a file
     that is not a ``fourier`` spec already (a waypoint or analytic spec, a config someone wrote)."""
     from darc_cli.outputs import nonempty, output_file, real_path
-    from darc_cli.textfiles import parse_toml
+    from darc_cli.schema import parse_toml
 
     nonempty(out, "--out")
     path = Path(out).expanduser()

@@ -35,7 +35,7 @@ import numpy as np
 from darc_cli.errors import DarcError
 from darc_cli.export import column_names
 from darc_cli.recorders.rundata import RunData
-from darc_cli.textfiles import parse_toml
+from darc_cli.schema import parse_toml
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

@@ -15,13 +15,14 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from darc_cli.errors import DarcError
+from darc_cli.gains import GAIN_NAMES, Gains
 from darc_cli.limits import check_memory
-from darc_cli.robot import Bool, Int, Num, Robot, Str, load_robot, pydantic_error_line
+from darc_cli.robot import Robot, load_robot
+from darc_cli.schema import Bool, Int, Num, Str, StrictModel, Vec3, Vec6, check_depth, pydantic_error_line, read_toml
 from darc_cli.taskspace import ParameterSet
-from darc_cli.textfiles import check_depth, read_toml
 
 __all__ = [
     "CONTROLLERS",
@@ -45,45 +46,25 @@ __all__ = [
 
 CONTROLLERS = ("pd", "nonlinear", "computed-torque", "darc")
 ControllerKind = Literal["pd", "nonlinear", "computed-torque", "darc"]
-Vec3 = tuple[Num, Num, Num]
-Vec6 = tuple[Num, Num, Num, Num, Num, Num]
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-class ControllerConfig(_Strict):
-    """Controller choice and gains (docs/design.md §3). Unset gains come from the robot TOML."""
+class _Choice(StrictModel):
+    """Which controller and which θ it adapts: the first keys of ``[controller]``."""
 
     kind: ControllerKind = "darc"
     parameters: ParameterSet = Field("payload+friction", description="adapted set θ (§2)")
-    K: Vec6 | None = None
-    Lambda: Vec6 | None = None
-    k_e: Num | None = Field(None, ge=0.0)
-    epsilon: Vec6 | None = None
-    delta_d: Vec6 | None = None
-    ct_Kp: Vec6 | None = None
-    ct_Kd: Vec6 | None = None
+
+
+# _Choice after Gains in the bases puts its keys first in a config.toml (pydantic orders the fields of
+# the bases last-to-first); the text, and so a campaign's run keys, stay as they always were.
+class ControllerConfig(Gains, _Choice):
+    """Controller choice and gains (docs/design.md §3). Unset gains come from the robot TOML."""
+
     gamma: tuple[Num, ...] | None = Field(None, description="Γ diagonal, one per θ")
     theta_min: tuple[Num, ...] | None = None
     theta_max: tuple[Num, ...] | None = None
     theta_nominal: tuple[Num, ...] | None = Field(None, description="θ̂(0), inside the bounds")
     gravity_compensation: Bool = Field(True, description="PD adds nominal G_x (industrial practice)")
-
-    @field_validator("K", "Lambda", "epsilon", "ct_Kp", "ct_Kd")
-    @classmethod
-    def _positive_definite(cls, v: Vec6 | None, info: Any) -> Vec6 | None:
-        if v is not None and min(v) <= 0:
-            raise ValueError(f"must be positive definite: every diagonal entry > 0 (got {list(v)})")
-        return v
-
-    @field_validator("delta_d")
-    @classmethod
-    def _nonnegative(cls, v: Vec6 | None) -> Vec6 | None:
-        if v is not None and min(v) < 0:
-            raise ValueError(f"must be ≥ 0 (got {list(v)})")
-        return v
 
     @field_validator("gamma")
     @classmethod
@@ -93,7 +74,7 @@ class ControllerConfig(_Strict):
         return v
 
 
-class PayloadConfig(_Strict):
+class PayloadConfig(StrictModel):
     """The true load on the EE (controller does not know it): EE frame, SI."""
 
     mass: Num | None = Field(None, ge=0.0, description="kg")
@@ -124,7 +105,7 @@ class PayloadConfig(_Strict):
         return v
 
 
-class MujocoConfig(_Strict):
+class MujocoConfig(StrictModel):
     """Settings of the MuJoCo plant engine (docs/design.md §9)."""
 
     coulomb: Literal["frictionloss", "tanh"] = Field(
@@ -132,7 +113,7 @@ class MujocoConfig(_Strict):
         "Pinocchio plant's f_c tanh(q̇/v_s) at every RK4 stage (for cross-checking)")
 
 
-class ElasticityConfig(_Strict):
+class ElasticityConfig(StrictModel):
     """Joint elasticity of the truth (docs/design.md §9): each joint a motor inertia (the robot's armature)
     and the link, coupled by a spring–damper. Unset stiffness and damping come from the robot TOML."""
 
@@ -151,7 +132,7 @@ class ElasticityConfig(_Strict):
         return v
 
 
-class PlantConfig(_Strict):
+class PlantConfig(StrictModel):
     """The simulated truth (docs/design.md §4, §9)."""
 
     engine: Literal["pinocchio", "mujoco"] = Field("pinocchio", description="physics engine of the truth plant")
@@ -194,7 +175,7 @@ class PlantConfig(_Strict):
         return v
 
 
-class DisturbanceSource(_Strict):
+class DisturbanceSource(StrictModel):
     """One EE wrench source of Eq. 1's d(t), world frame (N, N·m), sampled at the control rate."""
 
     kind: Literal["none", "constant", "step", "sine", "impulse", "random"] = "none"
@@ -211,7 +192,7 @@ class DisturbanceConfig(DisturbanceSource):
     sources: tuple[DisturbanceSource, ...] = Field((), description="more wrench sources, added to kind's")
 
 
-class SensingConfig(_Strict):
+class SensingConfig(StrictModel):
     encoder_resolution: Num = Field(0.0, ge=0.0, description="rad per count (0: ideal)")
     velocity_noise: Num = Field(0.0, ge=0.0, description="white noise std, rad/s")
     velocity_cutoff: Num = Field(
@@ -219,12 +200,12 @@ class SensingConfig(_Strict):
         "quantized encoder (below Nyquist), instead of the true q̇ plus noise")
 
 
-class StopConfig(_Strict):
+class StopConfig(StrictModel):
     max_position_error: Num = Field(0.25, gt=0.0, description="m")
     max_rotation_error: Num = Field(1.0, gt=0.0, description="rad")
 
 
-class Provenance(_Strict):
+class Provenance(StrictModel):
     """The ``[darc]`` table of a config darc resolved: it says darc wrote it, and which keys the user gave."""
 
     written_by: Str = "darc"
@@ -232,7 +213,7 @@ class Provenance(_Strict):
                                    "other key was resolved from the defaults, the robot or the scenario")
 
 
-class RunConfig(_Strict):
+class RunConfig(StrictModel):
     """Everything a run depends on. Same config and seed → same bits."""
 
     robot: Str = "ur5"
@@ -582,8 +563,7 @@ def _robot_layer(spec: Any, parameters: str, friction_scale: float) -> dict[str,
     """What the robot TOML contributes to a config: gains, parameter bounds, plant friction."""
     gains = spec.controller
     bounds = _parameter_bounds(spec, parameters)
-    names = ("K", "Lambda", "epsilon", "delta_d", "ct_Kp", "ct_Kd")
-    controller: dict[str, Any] = {name: _tuple(getattr(gains, name)) for name in names}
+    controller: dict[str, Any] = {name: _tuple(getattr(gains, name)) for name in GAIN_NAMES}
     controller |= {"k_e": float(gains.k_e), "gamma": bounds["gamma"], "theta_min": bounds["min"],
                    "theta_max": bounds["max"], "theta_nominal": bounds["nominal"]}
     with np.errstate(over="ignore"):  # an overflow is refused by the caller, in one line

@@ -18,20 +18,20 @@ from dataclasses import dataclass
 from functools import cache
 from importlib import metadata
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import pinocchio as pin
-from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from darc_cli.errors import DarcError
-from darc_cli.textfiles import read_toml
+from darc_cli.gains import RobotGains
+from darc_cli.schema import Num, Str, StrictModel, pydantic_error_line, read_toml
 
 if TYPE_CHECKING:  # taskspace imports this module
     from darc_cli.taskspace import TaskSpaceModel
 
 __all__ = [
-    "ControllerDefaults",
     "ElasticitySpec",
     "FrictionSpec",
     "ParameterBounds",
@@ -41,7 +41,6 @@ __all__ = [
     "example_robot_data_share",
     "load_robot",
     "load_robot_spec",
-    "pydantic_error_line",
     "robots_dir",
     "shipped_robot_names",
 ]
@@ -49,22 +48,12 @@ __all__ = [
 DOF = 6
 SIX = 6
 
-# File input is typed strictly: a number is a number (an int for a float is fine), a bool is a
-# bool, a string a string; TOML's `true` is never 1.0 and "1000" is never 1000.
-Num = Annotated[float, Strict()]
-Int = Annotated[int, Strict()]
-Bool = Annotated[bool, Strict()]
-Str = Annotated[str, Strict()]
 Vector6 = list[Num]
 
 
 def robots_dir() -> Path:
     """The project's ``robots/`` folder (next to the ``darc_cli`` package)."""
     return Path(__file__).resolve().parents[1] / "robots"
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 def _six(v: list[float], positive: bool = False) -> list[float]:
@@ -76,32 +65,7 @@ def _six(v: list[float], positive: bool = False) -> list[float]:
     return v
 
 
-class ControllerDefaults(_Strict):
-    """Default gains (docs/design.md §3). Units: translation rows N·s/m and 1/s, rotation rows N·m·s/rad."""
-
-    K: Vector6 = Field(description="feedback gain on s (Eq. 3), also PD's K_d")
-    Lambda: Vector6 = Field(description="s = ė + Λe; PD's K_p = KΛ")
-    k_e: Num = Field(0.0, ge=0.0, description="nonlinear feedback k_e‖e‖²s")
-    epsilon: Vector6 = Field(description="robust-term accuracy ε per axis (sum = ε of §3)")
-    delta_d: Vector6 = Field(description="disturbance bound δ_d per axis (N, N·m)")
-    ct_Kp: Vector6 = Field(description="computed-torque stiffness (1/s²)")
-    ct_Kd: Vector6 = Field(description="computed-torque damping (1/s)")
-
-    @field_validator("K", "Lambda", "epsilon", "ct_Kp", "ct_Kd")
-    @classmethod
-    def _positive(cls, v: list[float]) -> list[float]:
-        return _six(v, positive=True)
-
-    @field_validator("delta_d")
-    @classmethod
-    def _nonneg(cls, v: list[float]) -> list[float]:
-        _six(v)
-        if min(v) < 0:
-            raise ValueError(f"must be ≥ 0 (got {v})")
-        return v
-
-
-class ParameterBounds(_Strict):
+class ParameterBounds(StrictModel):
     """Nominal value, bounds and adaptation gain of one adapted parameter set (§2, §3)."""
 
     nominal: list[Num]
@@ -125,7 +89,7 @@ class ParameterBounds(_Strict):
         return self
 
 
-class FrictionSpec(_Strict):
+class FrictionSpec(StrictModel):
     """Joint friction τ_f = f_v q̇ + f_c tanh(q̇ / v_s) (docs/design.md §2, §4)."""
 
     viscous: Vector6 = Field(description="N·m·s/rad")
@@ -140,7 +104,7 @@ class FrictionSpec(_Strict):
         return v
 
 
-class ElasticitySpec(_Strict):
+class ElasticitySpec(StrictModel):
     """Joint elasticity of the drive (spring–damper between motor and link, docs/design.md §9)."""
 
     stiffness: Vector6 = Field(description="N·m/rad per joint")
@@ -156,7 +120,7 @@ class ElasticitySpec(_Strict):
         return v
 
 
-class RobotSpec(_Strict):
+class RobotSpec(StrictModel):
     """Schema of ``robots/<name>.toml``."""
 
     name: Str = Field(min_length=1)
@@ -174,7 +138,7 @@ class RobotSpec(_Strict):
     )
     singular_threshold: Num = Field(1e-2, gt=0.0, description="σ_min(J) below this is singular")
     limit_margin: Num = Field(0.05, ge=0.0, description="joint-limit margin, rad")
-    controller: ControllerDefaults
+    controller: RobotGains
     payload: ParameterBounds
     friction_parameters: ParameterBounds
     friction: FrictionSpec = Field(description="default plant friction (the truth)")
@@ -200,83 +164,6 @@ class RobotSpec(_Strict):
             if len(bounds.nominal) != size:
                 raise ValueError(f"{name} needs {size} values per row (got {len(bounds.nominal)})")
         return self
-
-
-#: pydantic's phrases, said the way a config file's reader thinks of them
-_PHRASES = (
-    ("Input should be a valid number, unable to parse string as a number", "must be a number"),
-    ("Input should be a valid integer, got a number with a fractional part", "must be a whole number"),
-    ("Input should be a valid number", "must be a number"),
-    ("Input should be a valid integer", "must be a whole number"),
-    ("Input should be a valid boolean", "must be true or false"),
-    ("Input should be a valid string", "must be a string (in quotes)"),
-    ("Input should be a valid list", "must be a list [...]"),
-    ("Input should be a valid tuple", "must be a list [...]"),
-    ("String should have at least 1 character", "must not be empty"),
-    ("Input should be", "must be"),
-    ("greater than or equal to", "≥"),
-    ("less than or equal to", "≤"),
-    ("greater than", ">"),
-    ("less than", "<"),
-)
-
-
-def _plain(value: object) -> str:
-    """A value as the user wrote it: TOML's true/false, numbers without a trailing .0."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        return f"{value:g}"
-    return repr(value)
-
-
-def _key(loc: tuple[int | str, ...]) -> str:
-    """``('controller', 'K', 2)`` → ``controller.K[2]``."""
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out
-
-
-def pydantic_error_line(source: str, err: ValidationError, flags: dict[str, str] | None = None) -> str:
-    """One line from a pydantic error: ``source: key 'a.b' <message>``, or ``--flag <message>``.
-
-    ``flags`` maps a dotted key to the command-line flag that set it, so a flag's error is
-    said in the user's words (``--duration must be > 0 (got -1)``).
-    """
-    errors = sorted(err.errors(), key=lambda e: e["type"] != "extra_forbidden")  # a typo explains the rest
-    first = errors[0]
-    where = _key(first["loc"])
-    kind = first["type"]
-    if kind == "extra_forbidden":
-
-        missing = [str(e["loc"][-1]) for e in errors if e["type"] == "missing" and e["loc"][:-1] == first["loc"][:-1]]
-        close = difflib.get_close_matches(str(first["loc"][-1]), missing, n=1)
-        what = f"is not a known field (did you mean '{close[0]}'?)" if close else "is not a known field (remove it)"
-    elif kind == "missing" and first["loc"] and isinstance(first["loc"][-1], int):  # a list too short
-        short = [e for e in errors if e["type"] == "missing" and e["loc"][:-1] == first["loc"][:-1]]
-        where = _key(first["loc"][:-1])
-        what = f"needs {int(first['loc'][-1]) + len(short)} values (got {first['loc'][-1]})"
-        errors = [e for e in errors if e not in short] or short[:1]
-    elif kind == "missing":
-        what = "is required but missing"
-    elif kind in ("dict_type", "model_type", "model_attributes_type"):
-        what = "must be a table, not a value"
-    else:
-        what = first["msg"].removeprefix("Value error, ")
-        for phrase, said in _PHRASES:
-            what = what.replace(phrase, said)
-        what = re.sub(r"(?:Tuple|List) should have at most (\d+) items? after validation, not (\d+)",
-                      r"needs \1 values (got \2)", what)
-        what = re.sub(r"(?:Tuple|List) should have at least (\d+) items? after validation, not (\d+)",
-                      r"needs at least \1 values (got \2)", what)
-        if "input" in first and not isinstance(first["input"], dict | list):
-            what += f" (got {_plain(first['input'])})"
-    more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
-    named = [k for k in (flags or {}) if where == k or where.startswith(f"{k}[")]
-    if named:
-        return f"{flags[named[0]]}{where[len(named[0]):]} {what}{more}"  # type: ignore[index]
-    return f"{source}: key '{where}' {what}{more}" if where else f"{source}: {what}{more}"
 
 
 def shipped_robot_names() -> list[str]:
@@ -666,8 +553,8 @@ def _user_spec(urdf_path: Path, ee_frame: str, model: pin.Model) -> RobotSpec:
         K[block] *= min(1.0, margin)
     joint_ratio = np.diag(mine.mass_matrix(home)) / np.diag(ref.mass_matrix(ur5.q_home))
     scale = K / K_ur5  # the robust gain h²/4ε follows K through ε (the bounds, hence h, are ur5's)
-    scaled = gains.model_copy(update={"K": K.tolist(), "k_e": gains.k_e * float(scale[:3].mean()),
-                                      "epsilon": (np.array(gains.epsilon) / scale).tolist()})
+    scaled = gains.model_copy(update={"K": tuple(K.tolist()), "k_e": gains.k_e * float(scale[:3].mean()),
+                                      "epsilon": tuple((np.array(gains.epsilon) / scale).tolist())})
     return template.model_copy(
         update={
             "name": urdf_path.stem,

@@ -45,9 +45,9 @@ from darc_cli.loop import Trace
 from darc_cli.plants import implementation_note
 from darc_cli.recorders import Recorder, RunContext
 from darc_cli.recorders.rundata import as_os_error, proc_stat, set_hurry
+from darc_cli.schema import parse_json
 from darc_cli.simulation import WINDOW, Prepared, SimulationResult, simulate
 from darc_cli.stops import STOP_SIGNALS, ignored, stop_exception, stopped_how
-from darc_cli.textfiles import parse_json
 
 __all__ = [
     "FolderCheck",

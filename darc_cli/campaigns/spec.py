@@ -19,12 +19,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
 from darc_cli.config import RunConfig
 from darc_cli.errors import DarcError
-from darc_cli.robot import pydantic_error_line
-from darc_cli.textfiles import check_depth, read_toml
+from darc_cli.schema import StrictModel, check_depth, pydantic_error_line, read_toml
 
 __all__ = ["CampaignSpec", "Distribution", "MonteCarlo", "check_dotted", "load_spec", "parse_spec"]
 
@@ -32,11 +31,7 @@ __all__ = ["CampaignSpec", "Distribution", "MonteCarlo", "check_dotted", "load_s
 CAMPAIGN_KEYS = ("name", "description", "base", "grid", "monte_carlo", "exclude")
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-class Distribution(_Strict):
+class Distribution(StrictModel):
     """One sampled key: exactly one of ``uniform``, ``normal`` (with optional ``min``/``max``
     truncation), ``loguniform``, ``choice``."""
 
@@ -93,14 +88,14 @@ class Distribution(_Strict):
                 self.max if self.max is not None else mu + 6 * sigma]
 
 
-class MonteCarlo(_Strict):
+class MonteCarlo(StrictModel):
     samples: int = Field(..., ge=1, description="samples, each run under every grid point (paired)")
     seed: int = Field(0, ge=0, lt=2**63, description="seed of the sampler (and of each sample's run seed)")
     vary_seed: bool = Field(True, description="give each sample its own run seed (unless seed is a grid axis)")
     distributions: dict[str, Distribution] = Field(default_factory=dict)
 
 
-class CampaignSpec(_Strict):
+class CampaignSpec(StrictModel):
     """A validated campaign: base config, grid axes, Monte Carlo distributions, exclusions."""
 
     name: str = Field(..., min_length=1, pattern=r"^[A-Za-z0-9][A-Za-z0-9_+.-]*$")

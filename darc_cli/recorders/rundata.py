@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from darc_cli.textfiles import parse_toml
+from darc_cli.schema import parse_toml
 
 if TYPE_CHECKING:  # the writer processes import this module without the simulation stack
     from darc_cli.loop import Trace
