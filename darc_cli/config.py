@@ -20,7 +20,8 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 from darc_cli.errors import DarcError
 from darc_cli.gains import GAIN_NAMES, Gains
 from darc_cli.limits import check_memory
-from darc_cli.robot import Robot, load_robot
+from darc_cli.outputs import input_file
+from darc_cli.robot import Robot, RobotSpec, load_robot, shipped_robot_names
 from darc_cli.schema import Bool, Int, Num, Str, StrictModel, Vec3, Vec6, check_depth, pydantic_error_line, read_toml
 from darc_cli.taskspace import ParameterSet
 
@@ -296,8 +297,6 @@ _OTHER_KINDS = {"scenario": "--scenario", "robot": "--robot", "trajectory": "--t
 def _kind_of(data: dict[str, Any]) -> str | None:
     """Which other kind of darc file ``data`` reads as, when its top-level keys are not a config's:
     a scenario (a config plus its ``description``), a trajectory spec (``kind``), a robot TOML."""
-    from darc_cli.robot import RobotSpec
-
     unknown = set(data) - set(RunConfig.model_fields)
     if not unknown:
         return None
@@ -327,7 +326,6 @@ def check_config_file(path: Path) -> None:
         raise DarcError(f"{text} is a waypoints CSV (a trajectory), not a run config", f"name it as the trajectory: "
                         f"{_call('trajectory', text)}")
     if path.suffix != ".toml" and not path.exists():
-        from darc_cli.robot import shipped_robot_names
         from darc_cli.trajectories import trajectories_dir
 
         shipped = {"scenario": shipped_scenarios(), "robot": shipped_robot_names(),
@@ -440,8 +438,6 @@ def resolve_config(
     data = _merge(preset, data)
     cfg = _validate(data, source)
     if cfg.urdf is not None:  # a path that still means the same file from another folder
-        from darc_cli.outputs import input_file
-
         urdf = input_file(cfg.urdf, "URDF", "check the path in --urdf or the config's urdf")
         cfg = cfg.model_copy(update={"urdf": str(urdf.resolve())})
     words = _Words(source, names, flag_keys, file_keys - flag_keys)

@@ -34,6 +34,7 @@ from darc_cli.errors import DarcError
 from darc_cli.reference import DesiredTrajectory
 from darc_cli.robot import Robot
 from darc_cli.robust import robust_gains
+from darc_cli.taskspace import TaskSpaceModel, parameter_names
 
 __all__ = [
     "Combination",
@@ -397,8 +398,6 @@ def identify(robot: Robot, parameter_set: str, t: np.ndarray, q: np.ndarray, v: 
     regressor is the same ``Y_θ`` the controllers use (docs/design.md §2), evaluated on the
     *actual* state, so its Coulomb column ``tanh(q̇/v_s)`` is the plant's law exactly.
     """
-    from darc_cli.taskspace import TaskSpaceModel, parameter_names
-
     names = tuple(parameter_names(parameter_set, list(robot.model.names[1:])))
     t, q, v, tau = (np.asarray(x, dtype=float) for x in (t, q, v, tau))
     if t.size < 3:

@@ -26,6 +26,7 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 
 from darc_cli.errors import DarcError
 from darc_cli.gains import RobotGains
+from darc_cli.outputs import input_file
 from darc_cli.schema import Num, Str, StrictModel, pydantic_error_line, read_toml
 
 if TYPE_CHECKING:  # taskspace imports this module
@@ -276,8 +277,6 @@ def _resolve_urdf(spec: RobotSpec, spec_dir: Path) -> tuple[Path, tuple[Path, ..
 
 def build_model(urdf_path: Path) -> pin.Model:
     """Pinocchio model from a URDF, or a one-line error naming what is wrong."""
-    from darc_cli.outputs import input_file
-
     if urdf_path.is_dir():
         raise DarcError(f"URDF {urdf_path} is a directory", "give the path of a .urdf file")
     input_file(urdf_path, "URDF", "check the path in --urdf or the robot TOML")
