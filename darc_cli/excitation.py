@@ -1,7 +1,7 @@
 """Excitation trajectory design (docs/design.md §8): a Fourier joint path that makes θ identifiable.
 
 The path is a finite Fourier series per joint around home (Swevers et al. 1997,
-:mod:`darc_cli.trajectories_fourier`). Starting at rest at home is built in by
+:mod:`darc_cli.trajectories.fourier`). Starting at rest at home is built in by
 constraint elimination: with free coefficients ``aᵢₗ, bᵢₗ`` for harmonics ``l ≥ 2``,
 ``aᵢ₁ = −Σₗ₌₂ aᵢₗ`` gives ``q̇(0) = 0`` and ``bᵢ₁ = −Σₗ₌₂ l·bᵢₗ`` gives ``q̈(0) = 0``;
 ``q(0) = home`` is the series' offset. Periodic, it is home at rest after each period.
@@ -34,7 +34,7 @@ import pinocchio as pin
 
 from darc_cli.errors import DarcError
 from darc_cli.identification import default_bounds, information_matrix
-from darc_cli.trajectories_fourier import series
+from darc_cli.trajectories.fourier import series
 
 if TYPE_CHECKING:
     from darc_cli.robot import Robot

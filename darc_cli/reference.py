@@ -148,11 +148,17 @@ def cache_dir() -> Path | None:
 
 @cache
 def _code_hash() -> str:
-    """The source of every module a reference depends on: a code change invalidates the cache."""
+    """The source of every module a reference depends on: a code change invalidates the cache.
+
+    Every file of the trajectories package counts (sorted, each with its name), so a new
+    module there is covered without listing it.
+    """
     here = Path(__file__).resolve().parent
     digest = hashlib.sha256()
-    for name in ("reference.py", "trajectories.py", "trajectories_fourier.py", "taskspace.py", "robot.py"):
-        digest.update((here / name).read_bytes())
+    package = sorted((here / "trajectories").glob("*.py"))
+    for path in [here / "reference.py", *package, here / "taskspace.py", here / "robot.py"]:
+        digest.update(path.relative_to(here).as_posix().encode())
+        digest.update(path.read_bytes())
     return digest.hexdigest()
 
 

@@ -1,4 +1,4 @@
-"""Fourier excitation paths (trajectories_fourier.py) and their design (excitation.py, docs/design.md §8).
+"""Fourier excitation paths (darc_cli/trajectories/fourier.py) and their design (excitation.py, docs/design.md §8).
 
 `darc trajectories design` is invoked through the real sub-app; its output spec is read back by the
 real spec loader, `check` and `simulate`.
@@ -19,7 +19,7 @@ from darc_cli.errors import DarcError
 from darc_cli.reference import desired_trajectory, reference_for
 from darc_cli.robot import load_robot
 from darc_cli.trajectories import load_trajectory_spec, validate_trajectory_spec
-from darc_cli.trajectories_fourier import fourier_joint_path
+from darc_cli.trajectories.fourier import fourier_joint_path
 
 runner = CliRunner()
 pytestmark = pytest.mark.usefixtures("private_cache")

@@ -422,7 +422,7 @@ def test_cache_keeps_the_most_recent_entries_within_its_size(
 
 
 def test_cache_key_follows_the_code_that_computes_references() -> None:
-    """The key hashes reference.py, trajectories.py, taskspace.py and robot.py: a code change is a new entry."""
+    """The key hashes reference.py, every trajectories/*.py, taskspace.py and robot.py: a code change is a new entry."""
     import unittest.mock
 
     assert len(reference._code_hash()) == 64

@@ -1,4 +1,4 @@
-"""Reference trajectories (darc_cli/trajectories.py; docs/design.md §2, §3).
+"""Reference trajectories (the darc_cli.trajectories package; docs/design.md §2, §3).
 
 Specification in tests: every shipped path starts at home at rest, is C² with
 analytic derivatives that agree with finite differences (world-frame ω on
@@ -25,9 +25,6 @@ from darc_cli.trajectories import (
     SquareSpec,
     Trajectory,
     WaypointsSpec,
-    _Jet,
-    _so3_coefficients,
-    _so3_jet,
     build_trajectory,
     load_trajectory_spec,
     robot_override,
@@ -35,6 +32,8 @@ from darc_cli.trajectories import (
     trajectories_dir,
     validate_trajectory_spec,
 )
+from darc_cli.trajectories.jets import Jet
+from darc_cli.trajectories.so3 import so3_coefficients, so3_jet
 
 # A UR5-like home position and a deliberately non-trivial home rotation (tool
 # pointing roughly down, turned about every axis), so that world-frame versus
@@ -280,7 +279,7 @@ def test_so3_map_matches_pinocchio_exp3_and_left_jacobian():
     angles = np.concatenate([[0.0, 1e-9, 1e-4, 0.05, 0.0999999, 0.1, 0.1000001, 0.5], rng.uniform(0, 3.1, 32)])
     phi = directions * angles[:, None]
     dphi, ddphi = rng.normal(size=(40, 3)), rng.normal(size=(40, 3))
-    rot, w, _ = _so3_jet(_Jet(phi, dphi, ddphi), R0)
+    rot, w, _ = so3_jet(Jet(phi, dphi, ddphi), R0)
     for i in range(40):
         np.testing.assert_allclose(rot[i], pin.exp3(phi[i]) @ R0, atol=1e-14)
         np.testing.assert_allclose(w[i], pin.Jexp3(phi[i]).T @ dphi[i], atol=1e-13)
@@ -288,7 +287,7 @@ def test_so3_map_matches_pinocchio_exp3_and_left_jacobian():
 
 def test_so3_series_and_closed_forms_agree_where_they_switch():
     """The Taylor branch (θ < 0.1) and the closed forms meet continuously at θ = 0.1."""
-    below, above = _so3_coefficients(np.array([0.1 - 1e-12])), _so3_coefficients(np.array([0.1]))
+    below, above = so3_coefficients(np.array([0.1 - 1e-12])), so3_coefficients(np.array([0.1]))
     for name, lo, hi in zip(("a", "b", "c", "db", "dc"), below, above, strict=True):
         assert lo[0] == pytest.approx(hi[0], rel=1e-11), name
 
@@ -297,17 +296,17 @@ def test_so3_angular_acceleration_matches_finite_differences_through_the_series_
     """ω̇ of exp(φ(t)) is right along a curve through θ = 0, across θ = 0.1 and up to ~3 rad."""
     t = np.linspace(-1.0, 1.0, 4001)
 
-    def curve(t: np.ndarray) -> _Jet:
+    def curve(t: np.ndarray) -> Jet:
         c = np.array([1.2, -0.7, 0.9])
         x = np.stack([t * c[0] + 0.3 * t**2, t * c[1] - t**3, t * c[2] + 0.5 * np.sin(3 * t)], 1) * 1.6
         d1 = np.stack([c[0] + 0.6 * t, c[1] - 3 * t**2, c[2] + 1.5 * np.cos(3 * t)], 1) * 1.6
         d2 = np.stack([0.6 + 0 * t, -6 * t, -4.5 * np.sin(3 * t)], 1) * 1.6
-        return _Jet(x, d1, d2)
+        return Jet(x, d1, d2)
 
     h = 1e-6
-    _, w, dw = _so3_jet(curve(t), R0)
-    rp, wp, _ = _so3_jet(curve(t + h), R0)
-    rm, wm, _ = _so3_jet(curve(t - h), R0)
+    _, w, dw = so3_jet(curve(t), R0)
+    rp, wp, _ = so3_jet(curve(t + h), R0)
+    rm, wm, _ = so3_jet(curve(t - h), R0)
     assert np.linalg.norm(curve(t).x, axis=1).max() > 3.0
     w_fd = np.array([pin.log3(a @ b.T) for a, b in zip(rp, rm, strict=True)]) / (2 * h)
     np.testing.assert_allclose(w_fd, w, atol=1e-8)

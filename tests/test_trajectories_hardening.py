@@ -20,13 +20,9 @@ from typer.testing import CliRunner
 
 from darc_cli.cli_trajectories import trajectories_app
 from darc_cli.errors import DarcError
-from darc_cli.trajectories import (
-    _ramp_integral,
-    _square_position,
-    build_trajectory,
-    load_trajectory_spec,
-    validate_trajectory_spec,
-)
+from darc_cli.trajectories import build_trajectory, load_trajectory_spec, validate_trajectory_spec
+from darc_cli.trajectories.generators import square_position
+from darc_cli.trajectories.jets import ramp_integral
 
 runner = CliRunner()
 pytestmark = pytest.mark.usefixtures("private_cache")
@@ -215,9 +211,9 @@ def test_the_square_path_is_linear_in_memory_and_equals_the_sum_of_its_blends() 
     keywords = traj.position.keywords  # type: ignore[attr-defined]
     corners, velocities, half = keywords["corners"], keywords["velocities"], keywords["half"]
     t = np.linspace(0.0, traj.duration, 4001)
-    dense = _ramp_integral(t[:, None] - corners[None, :], half)
+    dense = ramp_integral(t[:, None] - corners[None, :], half)
     kinks = np.diff(velocities, axis=0)
-    fast = _square_position(t, p0=P0, corners=corners, velocities=velocities, half=half)
+    fast = square_position(t, p0=P0, corners=corners, velocities=velocities, half=half)
     np.testing.assert_allclose(fast.x, P0 + dense.x @ kinks, atol=1e-14)
     np.testing.assert_allclose(fast.d1, dense.d1 @ kinks, atol=1e-14)
     np.testing.assert_allclose(fast.d2, dense.d2 @ kinks, atol=1e-12)

@@ -7,6 +7,7 @@ Van Brussel 1997) with fundamental ``ω = 2π / period``::
     q̇ᵢ(t) = Σₗ [ aᵢₗ cos(ωlt) + bᵢₗ sin(ωlt) ]
     q̈ᵢ(t) = Σₗ ωl [ −aᵢₗ sin(ωlt) + bᵢₗ cos(ωlt) ]
 
+
 with ``qᵢ₀ = homeᵢ + Σₗ bᵢₗ/(ωl)`` so that ``q(0) = home``. The spec must start at rest:
 ``Σₗ aᵢₗ = 0`` (``q̇(0) = 0``) and ``Σₗ l·bᵢₗ = 0`` (``q̈(0) = 0``); being periodic, it is
 home at rest again after every whole period, so ``periods`` whole periods end there
@@ -16,7 +17,7 @@ darc's reference pipeline is task-space (docs/design.md §3: ``q_d = IK(x_d)``),
 path is turned into ``x_d(t)`` by forward kinematics of the robot it was designed for,
 with analytic derivatives: ``(ṗ, ω) = J(q) q̇`` and ``(p̈, ω̇) = J(q) q̈ + J̇ q̇`` (Pinocchio's
 classical frame acceleration, world-aligned). Like every darc spec it is relative to
-home (trajectories.py's conventions): ``p = p0 + scale·(p_fk(q) − p_fk(home))``,
+home (the package's conventions, :mod:`darc_cli.trajectories`): ``p = p0 + scale·(p_fk(q) − p_fk(home))``,
 ``R = R_fk(q) R_fk(home)ᵀ R0``; on the robot it was designed for, at its home pose and
 scale 1, that is the forward kinematics itself, and the IK of the reference (seeded
 from home, continued sample to sample) recovers the same joint path.
@@ -26,13 +27,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cache
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import pinocchio as pin
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, model_validator
 
-__all__ = ["FourierSpec", "FourierTrajectory", "build_fourier", "fourier_joint_path"]
+from darc_cli.robot import load_robot
+from darc_cli.trajectories.base import Samples, Trajectory
+from darc_cli.trajectories.fields import MAX_COUNT, MAX_TIME, SpecBase, SpecValueError
+
+__all__ = ["MAX_HARMONICS", "REST_TOLERANCE", "FourierSpec", "FourierTrajectory", "build_fourier",
+           "fourier_joint_path", "series"]
 
 #: "starts at rest": |q̇(0)|, |q̈(0)| below this (rad/s, rad/s²)
 REST_TOLERANCE = 1e-9
@@ -43,25 +49,9 @@ MAX_HARMONICS = 1000
 Row = Annotated[list[Annotated[float, Field(strict=False)]], Field(min_length=1)]
 
 
-def _value_error(field_name: str, text: str) -> ValueError:
-    from darc_cli.trajectories import _SpecValueError  # trajectories.py imports this module: no cycle at import
+class FourierSpec(SpecBase):
+    """``kind = "fourier"``: per-joint finite Fourier series around ``home`` (see the module docstring)."""
 
-    return _SpecValueError(field_name, text)
-
-
-class FourierSpec(BaseModel):
-    """``kind = "fourier"``: per-joint finite Fourier series around ``home`` (see the module docstring).
-
-    The common fields (``name``, ``description``, ``robots``) are those of every spec in
-    trajectories.py; this model repeats them rather than inheriting, because trajectories.py
-    imports this module to register the kind (an import cycle otherwise).
-    """
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    name: Annotated[str, Field(min_length=1)]
-    description: str = ""
-    robots: dict[str, Any] = Field(default_factory=dict)
     kind: Literal["fourier"] = "fourier"
     robot: Annotated[str, Field(min_length=1)]
     """The robot whose forward kinematics turns the joint path into the EE reference."""
@@ -76,35 +66,26 @@ class FourierSpec(BaseModel):
     b: Annotated[list[Row], Field(min_length=6, max_length=6)]
     """rad/s, the sine coefficients of q̇."""
 
-    @field_validator("robots")
-    @classmethod
-    def _overrides(cls, value: dict[str, Any]) -> dict[str, Any]:
-        from darc_cli.trajectories import RobotOverride
-
-        return {k: v if isinstance(v, RobotOverride) else RobotOverride.model_validate(v) for k, v in value.items()}
-
     @model_validator(mode="after")
     def _check_series(self) -> FourierSpec:
-        from darc_cli.trajectories import MAX_COUNT, MAX_TIME
-
         harmonics = {len(row) for row in (*self.a, *self.b)}
         if len(harmonics) != 1:
-            raise _value_error("a", "and 'b' must have the same number of harmonics in every row")
+            raise SpecValueError("a", "and 'b' must have the same number of harmonics in every row")
         if max(harmonics) > MAX_HARMONICS:  # each sample evaluates every harmonic: (samples × harmonics) arrays
-            raise _value_error("a", f"has {max(harmonics)} harmonics per row; must be at most {MAX_HARMONICS}")
+            raise SpecValueError("a", f"has {max(harmonics)} harmonics per row; must be at most {MAX_HARMONICS}")
         if self.periods > MAX_COUNT:
-            raise _value_error("periods", f"must be at most {MAX_COUNT:g} (got {self.periods})")
+            raise SpecValueError("periods", f"must be at most {MAX_COUNT:g} (got {self.periods})")
         if self.period * self.periods > MAX_TIME:
-            raise _value_error("periods", f"× period: the path lasts {self.period * self.periods:g} s in total; "
+            raise SpecValueError("periods", f"× period: the path lasts {self.period * self.periods:g} s in total; "
                                f"must be at most {MAX_TIME:g} s (about 11.6 days)")
         a, b = np.array(self.a, dtype=float), np.array(self.b, dtype=float)
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.all(np.isfinite(self.home))):
-            raise _value_error("a", "'b' and 'home' must be finite numbers")
+            raise SpecValueError("a", "'b' and 'home' must be finite numbers")
         l = np.arange(1, a.shape[1] + 1)  # noqa: E741 - the harmonic index of the literature
         v0, acc0 = np.abs(a.sum(axis=1)), np.abs((2 * np.pi / self.period) * (b * l).sum(axis=1))
         if v0.max() > REST_TOLERANCE or acc0.max() > REST_TOLERANCE:
             j = int(np.argmax(np.maximum(v0, acc0)))
-            raise _value_error(
+            raise SpecValueError(
                 "a", f"and 'b' must start at rest: joint {j + 1} has q̇(0) = {a[j].sum():.3g} rad/s, "
                 f"q̈(0) = {(2 * np.pi / self.period) * (b[j] * l).sum():.3g} rad/s² (need Σa = 0 and Σ l·b = 0)")
         return self
@@ -131,18 +112,13 @@ def series(home: np.ndarray, a: np.ndarray, b: np.ndarray, omega: float,
 
 @cache
 def _kinematics(robot: str) -> tuple[pin.Model, int]:
-    from darc_cli.robot import load_robot  # a later stage: only this kind needs a robot model
-
     bot = load_robot(robot)
     return bot.model, bot.ee_frame_id
 
 
 @dataclass(frozen=True, eq=False)
-class FourierTrajectory:
-    """The EE reference of a joint-space Fourier path (forward kinematics with analytic derivatives).
-
-    A :class:`darc_cli.trajectories.Trajectory` (registered as one there: see the class docstring
-    of :class:`FourierSpec` for why it does not inherit)."""
+class FourierTrajectory(Trajectory):
+    """The EE reference of a joint-space Fourier path (forward kinematics with analytic derivatives)."""
 
     spec: FourierSpec
     p0: np.ndarray
@@ -156,7 +132,7 @@ class FourierTrajectory:
     def joint_path(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return fourier_joint_path(self.spec, t)
 
-    def sample(self, t: np.ndarray) -> Any:
+    def sample(self, t: np.ndarray) -> Samples:
         """Pose, twist and twist derivative at times ``t`` (clipped to [0, duration], at rest outside)."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
         if t.ndim != 1:
@@ -182,8 +158,6 @@ class FourierTrajectory:
             a = pin.getFrameClassicalAcceleration(model, data, fid, lwa)
             v[k], w[k] = self.scale * twist.linear, twist.angular
             acc[k], dw[k] = self.scale * a.linear, a.angular
-        from darc_cli.trajectories import Samples
-
         return Samples(t=t, p=p, R=R, v=v, w=w, a=acc, dw=dw)
 
 
