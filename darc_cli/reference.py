@@ -66,6 +66,7 @@ from darc_cli.trajectories import (
     load_trajectory_spec,
     robot_override,
     robot_variant,
+    trajectories_dir,
     unresolved_motion,
 )
 
@@ -231,8 +232,6 @@ def _key(robot: Robot, trajectory: str, spec: TrajectorySpec, scale: float, rate
 
 def _spec_file_hash(trajectory: str, waypoint_file: str | None = None) -> str:
     """Hash the files a spec reads (a CSV it points at may change without the spec changing)."""
-    from darc_cli.trajectories import trajectories_dir
-
     digest = hashlib.sha256()
 
     def add(path: Path) -> None:
