@@ -27,7 +27,7 @@ from pathlib import Path
 
 from darc_cli.campaigns.executors import ProcessExecutor, RayExecutor
 from darc_cli.campaigns.expand import expand
-from darc_cli.campaigns.run import _share_references
+from darc_cli.campaigns.run import share_references
 from darc_cli.campaigns.spec import parse_spec
 from darc_cli.campaigns.worker import Task, run_task
 
@@ -66,7 +66,7 @@ def main() -> None:
     args = parser.parse_args()
     runs = expand(_spec(args.runs, args.duration))  # type: ignore[arg-type]
     tasks = [Task(r.index, r.key, r.config_toml) for r in runs]
-    _share_references(runs)
+    share_references(runs)
     simulated = sum(r.duration for r in runs)
     print(f"{len(runs)} runs of {args.duration:g} s (UR5, darc, payload+disturbance); the machine may be shared: "
           "compare ratios, not absolute times")
@@ -101,7 +101,7 @@ def main() -> None:
                   f"{1e3 * extra:+.1f} ms")
     one = expand(parse_spec({"name": "one", "duration": args.overhead_duration, "robot": "ur5",
                              "scenario": "payload+disturbance", "controller": {"kind": "darc"}}, "benchmark"))[0]
-    _share_references([one])
+    share_references([one])
     run_task(Task(0, one.key, one.config_toml))  # this process's robot and reference caches, as a worker's
     row = run_task(Task(0, one.key, one.config_toml))
     cli = _cli_loop_time(one.config_toml)

@@ -50,13 +50,13 @@ from darc_cli.metrics import (
 from darc_cli.robot import Robot
 from darc_cli.window import InputWindow, desired_rows
 
-__all__ = ["LEAF_BYTES", "MetricsAccumulator", "pairwise_sum"]
+__all__ = ["LEAF_BYTES", "MetricsAccumulator", "ScratchTable", "pairwise_sum"]
 
 #: a pairwise subtree at most this large (bytes) is read back whole and summed by NumPy itself
 LEAF_BYTES = 1 << 22
 
 
-class _Table:
+class ScratchTable:
     """An append-only (rows, width) float64 table in an unlinked temporary file."""
 
     def __init__(self, width: int, directory: str | Path | None) -> None:
@@ -98,7 +98,7 @@ class _Table:
         self._file.close()
 
 
-def pairwise_sum(table: _Table, lo: int, hi: int) -> np.ndarray:
+def pairwise_sum(table: ScratchTable, lo: int, hi: int) -> np.ndarray:
     """(width,) ``np.add.reduce(x[lo:hi, j])`` of each column ``j``, bit for bit, read back by
     NumPy's own pairwise tree (subtrees up to :data:`LEAF_BYTES` summed by NumPy on a copy)."""
     n = hi - lo
@@ -109,7 +109,7 @@ def pairwise_sum(table: _Table, lo: int, hi: int) -> np.ndarray:
     return pairwise_sum(table, lo, lo + half) + pairwise_sum(table, lo + half, hi)
 
 
-def _rowwise_sum(table: _Table, lo: int, hi: int) -> np.ndarray:
+def _rowwise_sum(table: ScratchTable, lo: int, hi: int) -> np.ndarray:
     """(width,) ``np.add.reduce(x[lo:hi], axis=0)`` for width ≥ 2: row by row, as NumPy does."""
     chunk = max(1, LEAF_BYTES // (8 * table.width))
     total = np.add.reduce(table.read(lo, min(hi, lo + chunk)), axis=0)
@@ -118,7 +118,7 @@ def _rowwise_sum(table: _Table, lo: int, hi: int) -> np.ndarray:
     return total
 
 
-def _column_sum(table: _Table, lo: int, hi: int) -> np.ndarray:
+def _column_sum(table: ScratchTable, lo: int, hi: int) -> np.ndarray:
     """NumPy's axis-0 sum of rows ``[lo, hi)``: an (n, 1) array is reduced as 1-D (pairwise)."""
     return pairwise_sum(table, lo, hi) if table.width == 1 else _rowwise_sum(table, lo, hi)
 
@@ -127,7 +127,7 @@ class _ErrorStream:
     """The pose-error terms of one source of ``e`` (the controller's, or FK of the true q)."""
 
     def __init__(self, directory: str | Path | None) -> None:
-        self.table = _Table(2, directory)  # |e_p|², |e_r|² per step
+        self.table = ScratchTable(2, directory)  # |e_p|², |e_r|² per step
         self.pos2_sum: np.ndarray | None = None
         self.norm_max = self.rot_max = -np.inf
         self.abs_pos_max = np.full(3, -np.inf)
@@ -173,18 +173,18 @@ class MetricsAccumulator:
         self.n = 0
         self._t: list[float] = []  # the first two times
         self._t_end = 0.0
-        self._tables: list[_Table] = []
+        self._tables: list[ScratchTable] = []
         self._streams: dict[str, _ErrorStream] = {}
         self._measured_true = True
         self._data: pin.Data | None = None
-        self._torque: _Table | None = None
+        self._torque: ScratchTable | None = None
         self._tau2_sum: np.ndarray | None = None
         self._saturated = 0
         p = len(self.names)
         self._hat0: np.ndarray | None = None
         self._constant = True
         self._hat_last, self._true_last = np.zeros(p), np.zeros(p)
-        self._rel: _Table | None = None
+        self._rel: ScratchTable | None = None
         self._on = np.zeros(p, dtype=np.int64)
         self._tols = np.array(CONVERGENCE_TOLERANCES)
         self._last_out = np.full((len(self._tols), p), -1, dtype=np.int64)  # last step outside, per tolerance
@@ -238,8 +238,8 @@ class MetricsAccumulator:
             self._add_parameters(trace.t[a:b], trace.theta_hat[a:b], trace.theta_true[a:b])
         self.n += b - a
 
-    def _table(self, width: int) -> _Table:
-        table = _Table(width, self._dir)
+    def _table(self, width: int) -> ScratchTable:
+        table = ScratchTable(width, self._dir)
         self._tables.append(table)
         return table
 

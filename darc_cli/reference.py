@@ -70,6 +70,8 @@ from darc_cli.trajectories import (
 )
 
 __all__ = [
+    "BYTES_PER_SAMPLE",
+    "BYTES_PER_THETA",
     "WHOLE_MAX_BYTES",
     "DesiredTrajectory",
     "HeldReference",
@@ -318,7 +320,7 @@ def share_reference(robot: Robot, trajectory: str, rate: float, duration: float,
 
 
 #: bytes held per reference sample: the samples, q_d and its rates, F_nom,d, and Y_d (per θ) with temporaries
-_BYTES_PER_SAMPLE, _BYTES_PER_THETA = 8 * 120, 8 * 12
+BYTES_PER_SAMPLE, BYTES_PER_THETA = 8 * 120, 8 * 12
 
 
 def reference_samples(duration: float, rate: float, n_theta: int, *, check_memory: bool = True) -> int:
@@ -333,7 +335,7 @@ def reference_samples(duration: float, rate: float, n_theta: int, *, check_memor
     if not (isinstance(duration, int | float) and math.isfinite(duration) and duration >= 0):
         raise DarcError(f"duration {duration!r} s must be a finite number >= 0", "give the run's length in seconds")
     samples = duration * rate
-    need = samples * (_BYTES_PER_SAMPLE + _BYTES_PER_THETA * n_theta)
+    need = samples * (BYTES_PER_SAMPLE + BYTES_PER_THETA * n_theta)
     have = _memory() if check_memory else None
     if not math.isfinite(samples) or (have is not None and need > 0.5 * have):
         have_text = f"this machine's {have / 2**30:.0f} GiB" if have is not None else "any machine's memory"

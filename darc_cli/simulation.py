@@ -254,14 +254,14 @@ def prepare(config: RunConfig | dict[str, Any] | str | Path | None = None, robot
 
 def kept_trace_bytes(cfg: RunConfig) -> int:
     """Bytes a kept run holds whole (``keep_trace=True``): its trace and, with it, its reference."""
-    from darc_cli.reference import _BYTES_PER_SAMPLE, _BYTES_PER_THETA
+    from darc_cli.reference import BYTES_PER_SAMPLE, BYTES_PER_THETA
 
     n_theta = len(cfg.controller.theta_min or ())
     probe = Trace.allocate(1, n_theta)
     per_step = sum(getattr(probe, f).nbytes for f in ("t", "p", "R", "saturated", "theta_true", "q", "v", "q_meas",
                                                       "v_meas", "tau", "d"))
     per_step += 0 if probe.control is None else probe.control.nbytes
-    return int(cfg.steps() * (per_step + _BYTES_PER_SAMPLE + _BYTES_PER_THETA * n_theta))
+    return int(cfg.steps() * (per_step + BYTES_PER_SAMPLE + BYTES_PER_THETA * n_theta))
 
 
 def _check_kept_memory(cfg: RunConfig) -> None:

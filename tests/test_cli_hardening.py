@@ -376,13 +376,13 @@ def test_design_comparisons_read_the_right_way_round() -> None:
 
 def test_a_campaign_spread_of_one_run_is_a_dash_not_zero() -> None:
     """The RMS spread of a controller with one completed run is '–' in the report table, not ± 0.000."""
-    from darc_cli.campaigns.report import _controller_rows
+    from darc_cli.campaigns.report import controller_rows
     from darc_cli.campaigns.stats import cell_stats
 
     row = {"cell": "ur5 · nominal", "pair": "0", "status": "complete", "position_rms_mm": 1.25,
            "position_max_mm": 2.0, "rotation_rms_mrad": 1.0, "torque_rms": 3.0, "saturation_fraction": 0.0}
     rows = [row | {"controller": "darc"}, row | {"controller": "pd", "pair": "0"},
             row | {"controller": "pd", "pair": "1", "position_rms_mm": 1.75}]
-    table = {r[0]: r[3] for r in _controller_rows(cell_stats(rows)["ur5 · nominal"]["controllers"])}
+    table = {r[0]: r[3] for r in controller_rows(cell_stats(rows)["ur5 · nominal"]["controllers"])}
     assert table["darc"] == "1.250 ± –"
     assert table["pd"] == "1.500 ± 0.354"

@@ -16,7 +16,7 @@ from darc_cli import metrics_online
 from darc_cli.config import shipped_scenarios
 from darc_cli.loop import Trace
 from darc_cli.metrics import compute_metrics
-from darc_cli.metrics_online import MetricsAccumulator, _Table, pairwise_sum
+from darc_cli.metrics_online import MetricsAccumulator, ScratchTable, pairwise_sum
 from darc_cli.reference import DesiredTrajectory
 from darc_cli.robot import Robot
 from darc_cli.simulation import SimulationResult
@@ -244,7 +244,7 @@ def test_pairwise_sum_replays_numpy_from_the_scratch_table(tmp_path: Path,
     """pairwise_sum over a scratch table's rows equals np.add.reduce of each column, any range, any leaf size."""
     rng = np.random.default_rng(5)
     data = rng.random((50021, 3)) * 10.0 ** rng.integers(-8, 8, (50021, 3))
-    table = _Table(3, tmp_path)
+    table = ScratchTable(3, tmp_path)
     for a in range(0, len(data), 4099):
         table.append(data[a:a + 4099])
     for leaf in (8 * 1, 8 * 100, 8 * 4096, 1 << 22):

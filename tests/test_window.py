@@ -20,10 +20,10 @@ from darc_cli.config import resolve_config
 from darc_cli.errors import DarcError
 from darc_cli.loop import run_loop
 from darc_cli.plants.truth import (
+    Draws,
     Truth,
-    _column_std,
-    _Draws,
     attached_steps,
+    column_std,
     disturbance_profile,
     random_streams,
     sensing,
@@ -80,8 +80,8 @@ def test_column_std_from_windows_is_numpy_std_to_the_last_bit(monkeypatch: pytes
     b, a = signal.butter(2, 0.004)
     for n in (1, 2, 999, 1000, 1001, 2048, 7919):
         whole = signal.lfilter(b, a, np.random.default_rng(n).standard_normal((n, 6)), axis=0)
-        draws = _Draws(np.random.default_rng(n), n, (b, a))
-        assert np.array_equal(_column_std(draws, n), whole.std(axis=0)), n
+        draws = Draws(np.random.default_rng(n), n, (b, a))
+        assert np.array_equal(column_std(draws, n), whole.std(axis=0)), n
         assert np.array_equal(draws.rows(0, n), whole)
         assert np.array_equal(draws.rows(n // 3, n - n // 5), whole[n // 3 : n - n // 5])  # a backward seek
 

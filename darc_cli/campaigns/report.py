@@ -27,7 +27,7 @@ from darc_cli.campaigns.table import read_rows
 from darc_cli.campaigns.worker import is_environment
 from darc_cli.errors import DarcError
 
-__all__ = ["write_report"]
+__all__ = ["controller_rows", "write_report"]
 
 _COLOURS = {"pd": "#1f77b4", "nonlinear": "#ff7f0e", "computed-torque": "#2ca02c", "darc": "#d62728"}
 
@@ -186,7 +186,7 @@ _HEAD = ("controller", "runs", "failed", "RMS mean ± std [mm]", "median [mm]", 
          "orient. RMS [mrad]", "torque RMS [N·m]", "saturated [%]")
 
 
-def _controller_rows(stats: dict[str, Any]) -> list[list[str]]:
+def controller_rows(stats: dict[str, Any]) -> list[list[str]]:
     rows = []
     for c, s in stats.items():
         rows.append([c, str(s["runs"]), str(s["failures"]), f"{_fmt(s['rms_mean'])} ± {_fmt(s['rms_std'])}",
@@ -338,7 +338,7 @@ def write_report(folder: Path, *, html: str | Path | None = None, markdown: str 
     if not_run:
         md += [f"## {_ENV_TITLE}", "", env_note, "", _md_table(_ENV_HEAD, env_rows), ""]
     for cell, c in cells.items():
-        md += [f"## {cell}", "", _md_table(_HEAD, _controller_rows(c["controllers"])), ""]
+        md += [f"## {cell}", "", _md_table(_HEAD, controller_rows(c["controllers"])), ""]
         if c["ratios"]:
             md += [_md_table(_RATIO_HEAD, _ratio_rows(c["ratios"])), ""]
         for name, _ in figures[cell]:
@@ -357,7 +357,7 @@ def write_report(folder: Path, *, html: str | Path | None = None, markdown: str 
         parts += [f"<h2>{_esc(_ENV_TITLE)}</h2><p>{_esc(env_note)}</p>",
                   _html_table(_ENV_HEAD, env_rows, "environment")]
     for cell, c in cells.items():
-        parts += [f"<h2>{_esc(cell)}</h2>", _html_table(_HEAD, _controller_rows(c["controllers"]), "controllers")]
+        parts += [f"<h2>{_esc(cell)}</h2>", _html_table(_HEAD, controller_rows(c["controllers"]), "controllers")]
         if c["ratios"]:
             parts.append(_html_table(_RATIO_HEAD, _ratio_rows(c["ratios"]), "ratios"))
         reasons = sorted({x for s in c["controllers"].values() for x in s["failure_reasons"]})
@@ -379,7 +379,7 @@ def write_report(folder: Path, *, html: str | Path | None = None, markdown: str 
         written.append(path)
         for cell, c in cells.items():
             path = tex_dir / f"{_slug(cell)}.tex"
-            body = _latex_table(_HEAD, _controller_rows(c["controllers"]), cell, f"tab:{_slug(cell)}")
+            body = _latex_table(_HEAD, controller_rows(c["controllers"]), cell, f"tab:{_slug(cell)}")
             if c["ratios"]:
                 body += _latex_table(_RATIO_HEAD, _ratio_rows(c["ratios"]), f"{cell}: paired ratios",
                                      f"tab:{_slug(cell)}-ratios")

@@ -32,8 +32,16 @@ from darc_cli.campaigns.table import RUNS_FILE, read_rows, run_columns, write_ta
 from darc_cli.campaigns.worker import TIMING_COLUMNS, Task, is_environment
 from darc_cli.errors import DarcError
 
-__all__ = ["RECORD_MODES", "CampaignResult", "campaign_folder", "environment", "estimate_seconds",
-           "representatives", "run_campaign"]
+__all__ = [
+    "RECORD_MODES",
+    "CampaignResult",
+    "campaign_folder",
+    "environment",
+    "estimate_seconds",
+    "representatives",
+    "run_campaign",
+    "share_references",
+]
 
 #: none: runs.parquet only; summary (default): + one recorded run per cell and controller (the median
 #: sample); mcap: every run's folder with run.mcap; all: + run.rrd
@@ -112,7 +120,7 @@ def environment(command: str) -> dict[str, Any]:
             "command": command}
 
 
-def _share_references(runs: list[Run]) -> None:
+def share_references(runs: list[Run]) -> None:
     """Compute each distinct reference once, here, before the fan-out: the disk cache hands it to the workers
     (a long one block by block, in bounded memory: :func:`~darc_cli.reference.share_reference`)."""
     import tomllib
@@ -218,7 +226,7 @@ def run_campaign(
     failed = sum(r["status"] != "complete" for r in rows)  # rows holds no environment row yet
     env = 0
     if tasks:
-        _share_references(todo)
+        share_references(todo)
     last = time.monotonic()
     stream = executor.rows(tasks)
     try:

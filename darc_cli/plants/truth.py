@@ -18,10 +18,12 @@ from darc_cli.taskspace import Payload, payload_parameters
 __all__ = [
     "TRUTH_WINDOW",
     "Actuators",
+    "Draws",
     "Sensing",
     "Truth",
     "TruthWindow",
     "attached_steps",
+    "column_std",
     "disturbance_profile",
     "payload_of",
     "random_streams",
@@ -263,7 +265,7 @@ def _deterministic(cfg: DisturbanceSource, rate: float, k0: int, k1: int) -> np.
     return (active * np.sin(phase))[:, None] * amp[None, :]
 
 
-class _Draws:
+class Draws:
     """A generator's ``standard_normal((steps, 6))``, optionally through a filter, row blocks on demand.
 
     The same generator consumed in the same order gives the same numbers in chunks, and ``lfilter``
@@ -307,7 +309,7 @@ class _Draws:
         return out[0] if len(out) == 1 else np.concatenate(out) if out else np.zeros((0, 6))
 
 
-def _column_std(draws: _Draws, steps: int) -> np.ndarray:
+def column_std(draws: Draws, steps: int) -> np.ndarray:
     """``x.std(axis=0)`` of the whole ``(steps, 6)`` draw, to the last bit, from two passes of windows.
 
     NumPy's ``std`` along axis 0 of a C-ordered array: the mean is a row-by-row sum (each column's
@@ -336,13 +338,13 @@ class _Source:
 
     def __init__(self, cfg: DisturbanceSource, rate: float, steps: int, rng: np.random.Generator) -> None:
         self.cfg, self.rate = cfg, rate
-        self.draws: _Draws | None = None
+        self.draws: Draws | None = None
         if cfg.kind == "random":
             from scipy import signal
 
             ba = signal.butter(2, min(cfg.bandwidth / (0.5 * rate), 0.99))
-            self.draws = _Draws(rng, steps, (np.asarray(ba[0]), np.asarray(ba[1])))
-            std = _column_std(self.draws, steps)
+            self.draws = Draws(rng, steps, (np.asarray(ba[0]), np.asarray(ba[1])))
+            std = column_std(self.draws, steps)
             std[std == 0] = 1.0
             self.std = std
             self.amp = np.array(cfg.wrench, dtype=float)
@@ -374,7 +376,7 @@ class Truth:
     :func:`sensing`, :func:`true_parameters`) by window, bit-identical to the whole arrays those give.
 
     ``random`` disturbances are normalized by the whole run's sample std: computed here, exactly, by
-    two passes over the regenerated draws (:func:`_column_std`). Windows of :data:`TRUTH_WINDOW` steps
+    two passes over the regenerated draws (:func:`column_std`). Windows of :data:`TRUTH_WINDOW` steps
     aligned to step 0; the last two are kept.
     """
 
@@ -390,7 +392,7 @@ class Truth:
             self._sources += [_Source(src, self.rate, self.steps, np.random.default_rng(seed))
                               for src, seed in zip(dist.sources, seeds, strict=True)]
         self.noise_std = float(cfg.sensing.velocity_noise)
-        self._noise = _Draws(rng_s, self.steps) if self.noise_std > 0 else None
+        self._noise = Draws(rng_s, self.steps) if self.noise_std > 0 else None
         self._windows: dict[int, TruthWindow] = {}
         self._payload: np.ndarray | None = None
 
