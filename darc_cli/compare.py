@@ -41,14 +41,19 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 __all__ = [
+    "Comparison",
     "LoadedRun",
     "ParameterError",
     "SignalDiff",
     "SignalReport",
     "check_tolerances",
+    "check_verdict",
+    "compare_runs",
+    "comparison_json",
     "config_diff",
     "flat_metrics",
     "load_run",
+    "metric_rows",
     "metric_unit",
     "overlay_figure",
     "parameter_errors",
@@ -56,6 +61,7 @@ __all__ = [
     "plot_runs",
     "salvage_note",
     "salvage_used",
+    "settings",
     "signal_diff",
     "unit_of",
 ]
@@ -505,3 +511,118 @@ def overlay_figure(runs: list[LoadedRun]) -> Figure:
         ax.legend(fontsize=6, loc="upper right", ncol=3)
     axes[-1].set_xlabel("sim time [s]")
     return fig
+
+
+def settings(check: bool, exact: bool, abstol: float | None, reltol: float | None,
+             timetol: float) -> tuple[bool, float, float]:
+    """``(is_check, abstol, reltol)`` from the flags: any tolerance or ``--exact`` makes a comparison a check."""
+    is_check = check or exact or abstol is not None or reltol is not None
+    if exact and ((abstol or 0.0) != 0.0 or (reltol or 0.0) != 0.0):
+        raise DarcError("--exact means zero tolerance", "drop --abstol/--reltol, or drop --exact")
+    abstol, reltol = abstol or 0.0, reltol or 0.0
+    check_tolerances(abstol, reltol, timetol)
+    return is_check, abstol, reltol
+
+
+@dataclass
+class Comparison:
+    """Runs compared to the first one: their flat metrics, config diff and one signal report per other run."""
+
+    runs: list[LoadedRun]
+    warnings: list[str]
+    metrics: list[dict[str, float]]
+    names: list[str]  # every metric name of any run, in first-seen order
+    config_diff: dict[str, list[Any]]
+    reports: list[SignalReport]
+
+    @property
+    def ok(self) -> bool:
+        """Every signal report passes a check."""
+        return all(rep.ok for rep in self.reports)
+
+
+def compare_runs(loaded: list[LoadedRun], *, abstol: float, reltol: float, timetol: float) -> Comparison:
+    """Compare loaded runs with the first: refuses a run without recorded steps (nothing to compare)."""
+    for r in loaded:
+        if r.data.steps == 0:
+            raise DarcError(f"run {r.run_id} has no recorded steps: there is nothing to compare",
+                            "compare runs that recorded at least one step (see `darc runs`)")
+    base = loaded[0]
+    warnings = [r.note for r in loaded if r.note]
+    robots = {r.summary.get("robot") for r in loaded}
+    if len(robots) > 1:
+        warnings.append(f"runs of different robots ({', '.join(sorted(map(str, robots)))}): joint signals are "
+                        "not comparable; task-space errors and metrics are")
+    metrics = [flat_metrics(r.summary) for r in loaded]
+    for m, r in zip(metrics, loaded, strict=True):  # summaries from before relative errors: from the MCAP
+        if not any(k.startswith("parameter_error_relative") for k in m):
+            errors = parameter_errors(r.data)
+            m |= {f"parameter_error_relative[{pe.name}]": pe.relative for pe in errors}
+            if errors:
+                m["parameter_error_relative_norm"] = float(np.linalg.norm([pe.relative for pe in errors]))
+    names = list(dict.fromkeys(k for m in metrics for k in m))
+    cdiff = config_diff([r.data.config_toml for r in loaded], [{"decimate": r.data.decimate} for r in loaded])
+    reports = [signal_diff(base.data, r.data, abstol=abstol, reltol=reltol, timetol=timetol,
+                           names=(base.run_id, r.run_id)) for r in loaded[1:]]
+    return Comparison(loaded, warnings, metrics, names, cdiff, reports)
+
+
+def comparison_json(comp: Comparison, *, check: bool, abstol: float, reltol: float) -> dict[str, Any]:
+    """``darc compare --json``: the comparison as plain data."""
+    return {
+        "runs": [r.run_id for r in comp.runs],
+        "warnings": comp.warnings,
+        "metrics": {n: [m.get(n) for m in comp.metrics] for n in comp.names},
+        "units": {n: metric_unit(n) for n in comp.names},
+        "config_diff": comp.config_diff,
+        "signal_diff": [
+            {"baseline": rep.baseline, "other": rep.other, "alignment": rep.alignment, "overlap": rep.overlap,
+             "rows": rep.compared_rows, "within": rep.count("within"), "out": rep.count("out"),
+             "unaligned": rep.count("unaligned"), "partial": rep.count("partial"), "rows_only": rep.rows_only,
+             "signals": [vars(sig) for sig in rep.signals]}
+            for rep in comp.reports
+        ],
+        "check": check,
+        "abstol": abstol,
+        "reltol": reltol,
+        "ok": comp.ok,
+    }
+
+
+def _number(v: float, spec: str = ".4g") -> str:
+    """A metric for a table: counts as integers (14000, not 1.4e+04), the rest to ``spec``."""
+    if float(v).is_integer() and abs(v) < 1e15:
+        return f"{int(v):{spec[0] if spec[0] in '+-' else ''}d}"
+    return f"{v:{spec}}"
+
+
+def metric_rows(comp: Comparison) -> list[tuple[str, str, list[str]]]:
+    """The metrics table: ``(name, unit, cells)``, each run's value with its delta and ratio to the first's."""
+    rows = []
+    for n in comp.names:
+        if n == "parameter_error_norm":  # a norm across kg, kg·m, kg·m², N·m: the relative norm replaces it
+            continue
+        cells = []
+        b = comp.metrics[0].get(n)
+        for i, m in enumerate(comp.metrics):
+            v = m.get(n)
+            if v is None:
+                cells.append("—")
+            elif i == 0 or b is None:
+                cells.append(_number(v))
+            else:
+                ratio = f" ×{v / b:.3g}" if b not in (0, 0.0) else ""
+                cells.append(f"{_number(v)} ({_number(v - b, '+.3g')}{ratio})")
+        rows.append((n, metric_unit(n), cells))
+    return rows
+
+
+def check_verdict(comp: Comparison) -> str:
+    """Why a check passed or failed, in a few words."""
+    reports = comp.reports
+    if comp.ok:
+        return "every signal within tolerance"
+    only = "; ".join(f"[1] vs [{k}]: {rep.only_text()}" for k, rep in enumerate(reports, 2) if rep.only_text())
+    if only and all(rep.count("out") + rep.count("unaligned") == 0 for rep in reports):
+        return f"steps in one run only ({only})"
+    return "some signals are out of tolerance, unaligned or compared over part of a run"

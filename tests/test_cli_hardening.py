@@ -278,9 +278,9 @@ def test_serve_with_a_bad_port_exits_2_before_serving(run: Path, port: str) -> N
 def test_spawn_whose_viewer_cannot_open_a_window_says_so(run: Path, tmp_path: Path,
                                                           monkeypatch: pytest.MonkeyPatch) -> None:
     """A DISPLAY with no X server behind it: the real viewer exits at once, and replay says no viewer could start."""
-    import darc_cli.cli as cli
+    import darc_cli.cli.runs as cli_runs
 
-    monkeypatch.setattr(cli, "SPAWN_GRACE_S", 60.0)  # however slow the machine, the viewer's failure is seen
+    monkeypatch.setattr(cli_runs, "SPAWN_GRACE_S", 60.0)  # however slow the machine, the viewer's failure is seen
     monkeypatch.setenv("DISPLAY", ":97")
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     out = tmp_path / "spawn.rrd"

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from darc_cli.cli_trajectories import trajectories_app
+from darc_cli.cli.trajectories import trajectories_app
 from darc_cli.robot import load_robot
 from darc_cli.trajectories import trajectories_dir
 

@@ -14,7 +14,7 @@ import pinocchio as pin
 import pytest
 from typer.testing import CliRunner
 
-from darc_cli.cli_trajectories import trajectories_app
+from darc_cli.cli.trajectories import trajectories_app
 from darc_cli.errors import DarcError
 from darc_cli.reference import desired_trajectory, reference_for
 from darc_cli.robot import load_robot

@@ -286,7 +286,7 @@ def test_darc_identify_prints_least_squares_beside_darc_and_the_truth(tmp_path) 
     from typer.testing import CliRunner
 
     from darc_cli.cli import app
-    from darc_cli.cli_identify import identify_run
+    from darc_cli.cli.identify import identify_run
 
     runner = CliRunner()
     sim = runner.invoke(app, ["simulate", "--quiet", "--no-rrd", "--out", str(tmp_path), "-s", "identification",

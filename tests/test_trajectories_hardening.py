@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from darc_cli.cli_trajectories import trajectories_app
+from darc_cli.cli.trajectories import trajectories_app
 from darc_cli.errors import DarcError
 from darc_cli.trajectories import (
     _ramp_integral,

@@ -1,22 +1,24 @@
 """``darc campaign run | report``: thin wiring over :mod:`darc_cli.campaigns` (docs/design.md §7).
 
-``darc_cli.cli`` imports this module at top level, so its ``user_errors`` and consoles are
-looked up at call time (as in ``cli_trajectories``).
+The campaign machinery (executors, Ray, Parquet) is imported when a command runs, not when
+``darc --help`` starts.
 """
 
 from __future__ import annotations
 
-import functools
 import os
 import shlex
 import sys
-from collections.abc import Callable
-from typing import TYPE_CHECKING, Annotated, Any, TypeVar
+from pathlib import Path
+from typing import Annotated, Any
 
 import typer
+from rich.markup import escape
+from rich.table import Table
 
-if TYPE_CHECKING:
-    from rich.console import Console
+from darc_cli.cli.common import console, err_console, user_errors
+from darc_cli.errors import DarcError
+from darc_cli.outputs import container_of, distinct, nonempty, output_file, output_folder, real_path
 
 __all__ = ["campaign_app"]
 
@@ -28,25 +30,8 @@ campaign_app = typer.Typer(
     add_completion=False,
 )
 
-F = TypeVar("F", bound=Callable[..., Any])
 #: the exit code of a campaign some of whose runs the environment failed (2 is for bad input)
 ENVIRONMENT_EXIT = 1
-
-
-def _consoles() -> tuple[Console, Console]:
-    from darc_cli.cli import console, err_console
-
-    return console, err_console
-
-
-def _user_errors(fn: F) -> F:
-    @functools.wraps(fn)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        from darc_cli.cli import user_errors
-
-        return user_errors(fn)(*args, **kwargs)
-
-    return wrapper  # type: ignore[return-value]
 
 
 def _minutes(seconds: float) -> str:
@@ -54,12 +39,8 @@ def _minutes(seconds: float) -> str:
 
 
 def _dry_run(runs: list[Any], workers: int, folder: Any, show: int = 12) -> None:
-    from rich.markup import escape
-    from rich.table import Table
-
     from darc_cli.campaigns.run import estimate_seconds
 
-    console, _ = _consoles()
     fixed = ("controller.kind", "robot", "scenario", "trajectory", "seed")
     axes = [k for k in dict.fromkeys(k for r in runs for k in r.swept) if k not in fixed]
     table = Table(title=f"first {min(show, len(runs))} of {len(runs)} runs")
@@ -78,7 +59,7 @@ def _dry_run(runs: list[Any], workers: int, folder: Any, show: int = 12) -> None
 
 
 @campaign_app.command("run")
-@_user_errors
+@user_errors
 def run_cmd(
     file: Annotated[str, typer.Argument(help="Campaign spec (campaigns/*.toml).")],
     workers: Annotated[int | None, typer.Option("--workers", "-w", help="Runs at once (default: CPU count).")] = None,
@@ -100,9 +81,7 @@ def run_cmd(
     from darc_cli.campaigns.expand import check_size, expand
     from darc_cli.campaigns.run import RECORD_MODES, campaign_folder, run_campaign
     from darc_cli.campaigns.spec import load_spec
-    from darc_cli.errors import DarcError
 
-    console, err_console = _consoles()
     n_workers = workers if workers is not None else (os.cpu_count() or 1)
     if record not in RECORD_MODES:
         raise DarcError(f"unknown --record '{record}'", f"choose one of: {', '.join(RECORD_MODES)}")
@@ -141,8 +120,6 @@ def run_cmd(
                   f"{result.folder / 'runs.parquet'}", highlight=False)
     console.print(f"report: darc campaign report {result.folder}", highlight=False)
     if not result.ok:  # not a result: the campaign is not done, and a script must not take it for one
-        from rich.markup import escape
-
         reasons = "; ".join(result.reasons[:3]) + ("; …" if len(result.reasons) > 3 else "")
         line = (f"{result.environment} runs not run: environment errors ({reasons}); fix that (free disk space, "
                 f"memory…) and {_resume(file, out)} runs them again")
@@ -158,9 +135,6 @@ def _resume(file: str, out: str | None) -> str:
 def _campaign_out(out: str) -> None:
     """``--out``: a folder for the campaign, not inside a run folder or another campaign's folder; an
     existing campaign folder is its own (``run_campaign`` then wants ``--resume``)."""
-    from pathlib import Path
-
-    from darc_cli.outputs import container_of, nonempty, output_folder, real_path
 
     nonempty(out, "--out")
     real = real_path(Path(out).expanduser(), "--out")
@@ -169,7 +143,7 @@ def _campaign_out(out: str) -> None:
 
 
 @campaign_app.command("report")
-@_user_errors
+@user_errors
 def report_cmd(
     folder: Annotated[str, typer.Argument(help="Campaign folder (logs/campaigns/<id>).")],
     html: Annotated[str | None, typer.Option(help="HTML file (default <folder>/report.html).")] = None,
@@ -177,12 +151,8 @@ def report_cmd(
     latex: Annotated[str | None, typer.Option(help="Folder for booktabs LaTeX tables.")] = None,
 ) -> None:
     """A self-contained HTML page and Markdown: per robot × scenario, controllers, paired ratios, figures."""
-    from pathlib import Path
-
     from darc_cli.campaigns.report import write_report
-    from darc_cli.outputs import distinct, output_file, output_folder
 
-    console, _ = _consoles()
     own = (Path(folder),)  # the report goes into the campaign folder it reads, and nowhere else darc owns
     html_path = output_file(html, "--html", own=own) if html is not None else None
     md_path = output_file(markdown, "--markdown", own=own) if markdown is not None else None

@@ -16,25 +16,25 @@ go through the same :func:`darc_cli.config.resolve_config`.
 
 ``NAME`` is a shipped name or a path to a ``.toml`` spec or a ``.csv`` of waypoints.
 
-``darc_cli.cli`` imports this module at top level, so nothing here imports
-``darc_cli.cli`` at import time: its ``user_errors`` and consoles are looked up
-when a command runs.
 """
 
 from __future__ import annotations
 
-import functools
 import math
+import os
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 import typer
 from rich.markup import escape
 from rich.table import Table
 
+from darc_cli.cli.common import EeOpt, UrdfOpt, console, user_errors
 from darc_cli.errors import DarcError
+from darc_cli.outputs import check_target, nonempty, output_file, real_path
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -53,38 +53,16 @@ trajectories_app = typer.Typer(
     add_completion=False,
 )
 
-F = TypeVar("F", bound=Callable[..., Any])
-
 NameArg = Annotated[
     str, typer.Argument(help="Trajectory name (see `darc trajectories`) or a path to a .toml spec or a .csv file.")
 ]
 RobotOpt = Annotated[str | None, typer.Option(
     "--robot", "-r", help="Robot name (see `darc robots`) or a robot TOML path (default ur5).")]
-UrdfOpt = Annotated[str | None, typer.Option("--urdf", help="Your own URDF instead of a library robot.")]
-EeOpt = Annotated[str | None, typer.Option("--ee-frame", help="End-effector frame name (needed with --urdf).")]
 
 #: Default control rate at which `show` samples the reference for its statistics and figure (Hz).
 SHOW_RATE = 1000.0
 #: Singular values of ∫Y_dᵀY_d dt below this fraction of the largest are "not excited at all".
 UNEXCITED = 1e-9
-
-
-def _console() -> Console:
-    from darc_cli.cli import console
-
-    return console
-
-
-def _user_errors(fn: F) -> F:
-    """``darc_cli.cli.user_errors`` (DarcError → one line on stderr, exit 2), resolved at call time."""
-
-    @functools.wraps(fn)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        from darc_cli.cli import user_errors
-
-        return user_errors(fn)(*args, **kwargs)
-
-    return wrapper  # type: ignore[return-value]
 
 
 def _robot(name: str | None, urdf: str | None, ee_frame: str | None) -> Robot:
@@ -107,7 +85,7 @@ def _yes(flag: bool) -> str:
 
 
 @trajectories_app.callback()
-@_user_errors
+@user_errors
 def trajectories(ctx: typer.Context) -> None:
     """List the shipped trajectories: name, kind, duration, closed, per-robot scale, description."""
     if ctx.invoked_subcommand is not None:
@@ -125,8 +103,8 @@ def trajectories(ctx: typer.Context) -> None:
         )
         table.add_row(escape(path.stem), spec.kind, f"{traj.duration:.2f}", _yes(traj.closed), escape(per_robot),
                       escape(spec.description))
-    _console().print(table)
-    _console().print("NAME may also be a path to your own .toml spec or .csv of waypoints (t,x,y,z,qx,qy,qz,qw).")
+    console.print(table)
+    console.print("NAME may also be a path to your own .toml spec or .csv of waypoints (t,x,y,z,qx,qy,qz,qw).")
 
 
 # --------------------------------------------------------------------------
@@ -185,7 +163,7 @@ def _integral(t: np.ndarray, y: np.ndarray) -> float:
 
 
 @trajectories_app.command("show")
-@_user_errors
+@user_errors
 def show(
     name: NameArg,
     robot: RobotOpt = None,
@@ -219,7 +197,6 @@ def show(
     norms = _norms(samples)
     if target is not None:  # first, so that a failure to save is the only output
         _save_figure(target, traj, samples, norms, bot.name)
-    console = _console()
     console.print(f"[bold]{escape(traj.name)}[/] on {escape(bot.name)} (positions scaled ×{scale:g}), "
                   f"starting at the home EE pose p = {np.array2string(samples.p[0], precision=4)} m")
     if skip:
@@ -290,8 +267,6 @@ def _save_figure(path: Path, traj: Trajectory, samples: Samples, norms: dict[str
 def _png_target(text: str) -> Path:
     """``--png``'s file, checked before any work: a regular file (or none yet) in an existing folder,
     nowhere darc must not write (:func:`darc_cli.outputs.check_target`)."""
-    from darc_cli.outputs import check_target, nonempty, real_path
-
     nonempty(text, "--png")
     path = Path(text)
     real_path(path, "--png")
@@ -321,9 +296,6 @@ def _write_atomically(path: Path, write: Callable[[Any], None]) -> None:
     Nothing but ``path`` itself is ever replaced, and a failed or interrupted write
     leaves whatever was at ``path`` untouched (the temporary file is removed).
     """
-    import os
-    import tempfile
-
     try:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     except OSError as err:
@@ -351,7 +323,7 @@ def _write_atomically(path: Path, write: Callable[[Any], None]) -> None:
 
 
 @trajectories_app.command("design")
-@_user_errors
+@user_errors
 def design(
     robot: RobotOpt = None,
     parameters: Annotated[
@@ -392,7 +364,6 @@ def design(
                     maxiter=maxiter)
     target = _design_target(out, force)
     bot = _robot(robot, None, None)
-    console = _console()
     console.print(f"designing a {duration:g} s excitation of θ = {parameters} on {bot.name} (SLSQP, ≤ {maxiter} "
                   "iterations) …")
     result = design_excitation(bot, parameters, duration, period, harmonics=harmonics, samples=100, limits=limits,
@@ -410,7 +381,6 @@ def _design_target(out: str, force: bool) -> Path:
     """``--out`` of ``design``, checked before the optimizer runs: a .toml in an existing folder that is
     not darc's (a shipped spec is replaced only with ``--force``), and never, without ``--force``, a file
     that is not a ``fourier`` spec already (a waypoint or analytic spec, a config someone wrote)."""
-    from darc_cli.outputs import nonempty, output_file, real_path
     from darc_cli.textfiles import parse_toml
 
     nonempty(out, "--out")
@@ -439,8 +409,6 @@ def _design_conditions(robot: Robot, text: str, name: str,
     """The designed path's scaled cond(W) through the simulation's own feasibility pass at 100 Hz,
     lissajous's for comparison (DarcError if the design fails the pass: nothing is written then), and
     the Γ that gives every parameter the same mean time constant on it (docs/design.md §8)."""
-    import tempfile
-
     from darc_cli.excitation import suggested_gamma
     from darc_cli.identification import default_bounds
     from darc_cli.reference import desired_trajectory, excitation
@@ -478,7 +446,7 @@ def _check_options(rate: float, parameters: str) -> None:
 
 
 @trajectories_app.command("check")
-@_user_errors
+@user_errors
 def check(
     name: NameArg,
     robot: RobotOpt = None,
@@ -502,7 +470,6 @@ def check(
     _check_rate(rate, spec, {"robot": robot, "urdf": urdf, "ee_frame": ee_frame, "trajectory": name,
                              "controller": {"parameters": parameters}})
     desired = desired_trajectory(bot, name, rate, traj.duration, parameters)
-    console = _console()
     console.print(f"[bold green]OK[/]: '{escape(traj.name)}' is feasible on {escape(bot.name)} at {rate:g} Hz "
                   f"({desired.steps} samples over {traj.duration:.3f} s, positions scaled ×{scale:g})")
     _print_feasibility(console, bot, desired)

@@ -3,8 +3,7 @@
 Batch least squares of the run's parameter set on its recorded plant state and
 applied torques (:func:`darc_cli.identification.identify`): the best any estimator
 could do on that data, printed beside the truth and DARC's final and last-quarter
-estimates. Like ``cli_trajectories``, nothing here imports ``darc_cli.cli`` at import
-time (``cli.py`` registers this command).
+estimates.
 """
 
 from __future__ import annotations
@@ -16,7 +15,9 @@ import numpy as np
 import typer
 from rich.table import Table
 
+from darc_cli.cli.common import console, user_errors
 from darc_cli.errors import DarcError
+from darc_cli.outputs import nonempty
 
 __all__ = ["identify_command", "identify_run"]
 
@@ -70,6 +71,7 @@ def _error(x: float | None, truth: float | None, width: float) -> str:
     return f"{100 * abs(x - truth) / ref:.3g}"
 
 
+@user_errors
 def identify_command(
     run: Annotated[str, typer.Argument(help="Run id, unique id prefix, or run folder.")],
     root: Annotated[str | None, typer.Option("--root", help="Folder of run folders (default logs/).")] = None,
@@ -81,14 +83,6 @@ def identify_command(
     (the interval the applied torque was held), paired with the interval's midpoint state.
     Errors are relative to |θ| (to the bound width where θ ≈ 0), in %.
     """
-    from darc_cli.cli import console, user_errors
-
-    user_errors(_identify)(run, root, salvage, console)
-
-
-def _identify(run: str, root: str | None, salvage: bool, console: Any) -> None:
-    from darc_cli.outputs import nonempty
-
     nonempty(root, "--root")
     out = identify_run(run, Path(root) if root is not None else None, salvage)
     fit = out["fit"]
