@@ -1,8 +1,4 @@
-"""``darc campaign run | report``: thin wiring over :mod:`darc_cli.campaigns` (docs/design.md §7).
-
-The campaign machinery (executors, Ray, Parquet) is imported when a command runs, not when
-``darc --help`` starts.
-"""
+"""``darc campaign run | report``: thin wiring over :mod:`darc_cli.campaigns` (docs/design.md §7)."""
 
 from __future__ import annotations
 
@@ -19,6 +15,9 @@ from rich.table import Table
 from darc_cli.cli.common import console, err_console, user_errors
 from darc_cli.errors import DarcError
 from darc_cli.outputs import container_of, distinct, nonempty, output_file, output_folder, real_path
+
+# darc's library modules (Pinocchio, the readers and recorders of run folders: 0.3–2 s each to import)
+# are imported inside the commands, so `darc --help` starts without them.
 
 __all__ = ["campaign_app"]
 

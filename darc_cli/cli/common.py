@@ -163,7 +163,7 @@ def print_metrics(summary: dict[str, Any], folder: Any) -> None:
 
 def _parameter_rows(m: dict[str, Any]) -> list[tuple[str, str]]:
     """θ̂ errors at the end: relative ones (unitless, so they have a norm), and the worst ones in their units."""
-    from darc_cli.compare import parameter_unit
+    from darc_cli.compare import parameter_unit  # here: darc_cli.compare takes ~1 s to import, `--help` none
 
     absolute: dict[str, float] = m["parameter_error"]
     relative: dict[str, float] = m.get("parameter_error_relative") or {}

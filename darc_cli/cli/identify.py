@@ -19,6 +19,9 @@ from darc_cli.cli.common import console, user_errors
 from darc_cli.errors import DarcError
 from darc_cli.outputs import nonempty
 
+# darc's library modules (Pinocchio, the readers and recorders of run folders: 0.3–2 s each to import)
+# are imported inside the commands, so `darc --help` starts without them.
+
 __all__ = ["identify_command", "identify_run"]
 
 

@@ -1,7 +1,4 @@
-"""``darc robots`` and ``darc robots show``: the robot library (``robots/*.toml``) and one robot's model.
-
-Pinocchio and the robot loader are imported when a command runs, not when ``darc --help`` starts.
-"""
+"""``darc robots`` and ``darc robots show``: the robot library (``robots/*.toml``) and one robot's model."""
 
 from __future__ import annotations
 
@@ -13,6 +10,9 @@ from rich.markup import escape
 from rich.table import Table
 
 from darc_cli.cli.common import EeOpt, UrdfOpt, console, user_errors
+
+# darc's library modules (Pinocchio, the readers and recorders of run folders: 0.3–2 s each to import)
+# are imported inside the commands, so `darc --help` starts without them.
 
 __all__ = ["robots_app"]
 

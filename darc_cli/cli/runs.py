@@ -32,6 +32,9 @@ from darc_cli.outputs import distinct, nonempty, output_file, output_folder
 if TYPE_CHECKING:
     from darc_cli.compare import Comparison
 
+# darc's library modules (Pinocchio, the readers and recorders of run folders: 0.3–2 s each to import)
+# are imported inside the commands, so `darc --help` starts without them.
+
 __all__ = ["SPAWN_GRACE_S", "WEB_PORT", "compare", "export", "replay", "runs_cmd"]
 
 #: How long a spawned viewer must stay up to count as started (s).

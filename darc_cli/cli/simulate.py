@@ -12,10 +12,14 @@ from typing import Annotated, Any
 import typer
 from rich.markup import escape
 
+from darc_cli import native
 from darc_cli.cli.common import ControllerOpt, EeOpt, UrdfOpt, err_console, no_display, print_metrics, user_errors
 from darc_cli.errors import DarcError
 from darc_cli.flags import positive_number
 from darc_cli.outputs import output_folder
+
+# darc's library modules (Pinocchio, the readers and recorders of run folders: 0.3–2 s each to import)
+# are imported inside the commands, so `darc --help` starts without them.
 
 __all__ = ["FLAG_NAMES", "LIVE_PORT", "VIEW_HZ", "simulate"]
 
@@ -163,9 +167,7 @@ def simulate(
     check_disk_space(cfg, recorders, Path(out) if out is not None else logs_dir())  # before the reference is built
     prep = prepare(cfg, loaded_robot)  # an infeasible reference ends the command here: idle writers exit with it
     if getattr(prep.plant, "implementation", "") == "python":
-        from darc_cli.native import notice
-
-        if line := notice():
+        if line := native.notice():
             err_console.print(line, highlight=False, soft_wrap=True)
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[sim]}"),
                   TimeRemainingColumn(), console=err_console, disable=quiet, transient=True) as bar:

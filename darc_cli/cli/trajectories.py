@@ -43,6 +43,9 @@ if TYPE_CHECKING:
     from darc_cli.robot import Robot
     from darc_cli.trajectories import Samples, Trajectory, TrajectorySpec
 
+# darc's library modules (Pinocchio, the readers and recorders of run folders: 0.3–2 s each to import)
+# are imported inside the commands, so `darc --help` starts without them.
+
 __all__ = ["trajectories_app"]
 
 trajectories_app = typer.Typer(
