@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from darc_cli.cli_trajectories import trajectories_app
+from darc_cli.cli.trajectories import trajectories_app
 from darc_cli.errors import DarcError
 from darc_cli.trajectories import build_trajectory, load_trajectory_spec, validate_trajectory_spec
 from darc_cli.trajectories.generators import square_position
