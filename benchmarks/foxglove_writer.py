@@ -32,7 +32,7 @@ import numpy as np
 from mcap.reader import make_reader
 
 from darc_cli.recorders.mcap import _BLOCK_ROWS, McapRecorder, _McapWriter
-from darc_cli.recorders.rundata import block_rows
+from darc_cli.recorders.rows import block_rows
 from darc_cli.runs import record_run
 from darc_cli.simulation import prepare, simulate
 

@@ -69,7 +69,7 @@ _TICK = os.sysconf("SC_CLK_TCK")
 
 def _cpu_seconds(pid: int) -> float:
     """User + system CPU of a process (all its threads) from /proc; NaN once it is gone."""
-    from darc_cli.recorders.rundata import proc_stat
+    from darc_cli.recorders.procfs import proc_stat
 
     fields = proc_stat(pid)
     return (int(fields[11]) + int(fields[12])) / _TICK if fields is not None else float("nan")

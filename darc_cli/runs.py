@@ -44,7 +44,9 @@ from darc_cli.errors import DarcError
 from darc_cli.loop import Trace
 from darc_cli.plants import implementation_note
 from darc_cli.recorders import Recorder, RunContext
-from darc_cli.recorders.rundata import as_os_error, proc_stat, set_hurry
+from darc_cli.recorders.procfs import proc_stat
+from darc_cli.recorders.rows import BLOCK_ROWS
+from darc_cli.recorders.worker import as_os_error, set_hurry
 from darc_cli.simulation import WINDOW, Prepared, SimulationResult, simulate
 from darc_cli.stops import STOP_SIGNALS, ignored, stop_exception, stopped_how
 from darc_cli.textfiles import parse_json
@@ -330,7 +332,7 @@ def record_run(
     *,
     root: Path | None = None,
     progress: Callable[[int, int], None] | None = None,
-    block: int = 1000,
+    block: int = BLOCK_ROWS,
     keep_trace: bool = False,
 ) -> RunRecord:
     """Run ``prep`` and stream it to ``recorders`` in a new run folder; always finalizes the folder.

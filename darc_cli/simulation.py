@@ -106,7 +106,7 @@ class SimulationResult:
             if run.decimate != 1:
                 raise DarcError(f"{self.source} holds every {run.decimate}th step only, not the whole trace",
                                 "record with decimate=1, or run with simulate(config, keep_trace=True)")
-            from darc_cli.recorders.rundata import TRACE_FIELDS
+            from darc_cli.recorders.rows import TRACE_FIELDS
 
             return {name: run.arrays[name] for name in TRACE_FIELDS}
         raise DarcError("this run was streamed (keep_trace=False) and has no run.mcap to read its arrays from",

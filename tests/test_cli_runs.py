@@ -234,11 +234,11 @@ def test_compare_rrd_holds_every_run(runs: dict[str, Path], tmp_path: Path) -> N
     out = tmp_path / "cmp.rrd"
     _compare(str(runs["darc"]), str(runs["pd"]), "--rrd", str(out))
     _rrd_verify(out)
-    from darc_cli.recorders.rerun import _entity
+    from darc_cli.recorders.rerun_setup import entity_part
 
     paths = {str(chunk.entity_path) for chunk in RrdReader(out).stream().to_chunks()}
     for key in ("darc", "pd"):
-        assert any(p.startswith(f"/runs/{_entity(runs[key].name)}/") for p in paths), paths
+        assert any(p.startswith(f"/runs/{entity_part(runs[key].name)}/") for p in paths), paths
 
 
 # --------------------------------------------------------------------------

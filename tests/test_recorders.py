@@ -30,9 +30,13 @@ from rerun.chunk import RrdReader
 from darc_cli.errors import DarcError
 from darc_cli.recorders import RunContext
 from darc_cli.recorders.mcap import McapRecorder, read_mcap
-from darc_cli.recorders.rerun import RerunRecorder, _RobotFiles, _visuals_on_disk, write_rrd
-from darc_cli.recorders.rerun_scene import PATH_SEGMENTS, _joints, robot_chunks, write_comparison_rrd
-from darc_cli.recorders.rundata import TRACE_FIELDS, Worker, _this_cpu, quaternions
+from darc_cli.recorders.procfs import this_cpu
+from darc_cli.recorders.rerun import RerunRecorder, visuals_on_disk, write_rrd
+from darc_cli.recorders.rerun_scene import PATH_SEGMENTS, robot_chunks, urdf_joints, write_comparison_rrd
+from darc_cli.recorders.rerun_setup import RobotFiles
+from darc_cli.recorders.rows import TRACE_FIELDS
+from darc_cli.recorders.rundata import quaternions
+from darc_cli.recorders.worker import Worker
 from darc_cli.robot import load_robot
 from darc_cli.runs import record_run
 from darc_cli.simulation import prepare
@@ -330,7 +334,7 @@ def test_a_loop_waiting_for_its_writer_lends_it_its_cpu(tmp_path, monkeypatch):
     try:
         os.sched_setaffinity(0, {loop})
         time.sleep(0.05)
-        assert _this_cpu() == loop
+        assert this_cpu() == loop
         worker.send({"t": np.arange(10.0)}, None)  # the only slot, while the writer still builds its handler
         assert os.sched_getaffinity(worker.proc.pid) == cpus - {loop}
         worker.send({"t": np.arange(10.0) + 10}, None)  # waits for the slot
@@ -516,10 +520,10 @@ def test_a_dead_rerun_writer_is_rebuilt_in_process(run, tmp_path):
 def test_puma560_primitive_visuals_are_logged():
     """The puma560 URDF's primitive visuals (cylinders, boxes) become Rerun geometry for every link."""
     robot = load_robot("puma560")
-    tree, chunks = robot_chunks(_RobotFiles.of(robot))
+    tree, chunks = robot_chunks(RobotFiles.of(robot))
     kinds = {name.split(":")[0] for c in chunks for name in c.to_record_batch().schema.names}
     assert {"Cylinders3D", "Boxes3D"} <= kinds
-    assert len(_joints(tree, tuple(robot.model.names[1:]))) == 6
+    assert len(urdf_joints(tree, tuple(robot.model.names[1:]))) == 6
 
 
 def test_unresolved_meshes_are_an_error(tmp_path):
@@ -528,7 +532,7 @@ def test_unresolved_meshes_are_an_error(tmp_path):
     urdf = tmp_path / "ur5_broken.urdf"
     urdf.write_text(robot.urdf_path.read_text().replace("package://example-robot-data", "package://no-such-package"))
     with pytest.raises(DarcError, match="meshes of 7 link"):
-        robot_chunks(_RobotFiles("ur5", urdf, (tmp_path,)))
+        robot_chunks(RobotFiles("ur5", urdf, (tmp_path,)))
 
 
 @pytest.mark.parametrize("name", ["ur5", "ur10", "puma560"])
@@ -536,17 +540,17 @@ def test_shipped_robots_need_no_wait_for_the_writer(name: str, tmp_path: Path) -
     """Every mesh of the shipped robots is on disk (puma560: primitives only), so a recorded run starts at once;
     a URDF with a missing mesh, or without visuals, waits for the writer's verdict."""
     robot = load_robot(name)
-    files = _RobotFiles.of(robot)
-    assert _visuals_on_disk(files)
+    files = RobotFiles.of(robot)
+    assert visuals_on_disk(files)
     text = robot.urdf_path.read_text()
     if name != "puma560":
         missing = tmp_path / "missing.urdf"
         missing.write_text(text.replace("/visual/wrist2.dae", "/visual/no-such-mesh.dae"))
-        assert not _visuals_on_disk(_RobotFiles(name, missing, files.package_dirs))
+        assert not visuals_on_disk(RobotFiles(name, missing, files.package_dirs))
     bare = tmp_path / "bare.urdf"
     bare.write_text(re.sub(r"<visual>.*?</visual>", "", text, flags=re.DOTALL))
     assert "<visual>" not in bare.read_text()
-    assert not _visuals_on_disk(_RobotFiles(name, bare, files.package_dirs))
+    assert not visuals_on_disk(RobotFiles(name, bare, files.package_dirs))
 
 
 def test_the_mesh_check_searches_package_folders_as_rerun_does(tmp_path: Path) -> None:
@@ -562,9 +566,9 @@ def test_the_mesh_check_searches_package_folders_as_rerun_does(tmp_path: Path) -
         (package / mesh).parent.mkdir(parents=True, exist_ok=True)
         (package / mesh).write_bytes(b"")
     robot = load_robot("ur5", urdf=urdf, ee_frame=ur5.ee_frame)
-    assert _visuals_on_disk(_RobotFiles.of(robot))  # src/ is the first folder with a pkg/ subfolder
+    assert visuals_on_disk(RobotFiles.of(robot))  # src/ is the first folder with a pkg/ subfolder
     (package / "pkg").mkdir()  # the Python module of an ament_python package
-    assert not _visuals_on_disk(_RobotFiles.of(robot))  # now pkg/ itself is searched first: pkg/pkg/meshes
+    assert not visuals_on_disk(RobotFiles.of(robot))  # now pkg/ itself is searched first: pkg/pkg/meshes
 
 
 def test_a_writer_that_refuses_the_run_late_keeps_the_run(tmp_path, monkeypatch):
@@ -580,7 +584,7 @@ def test_a_writer_that_refuses_the_run_late_keeps_the_run(tmp_path, monkeypatch)
 
     # both checks before the run say yes (the up-front mesh check and the Rerun writer's fast path)
     monkeypatch.setattr(robot_module, "check_meshes", lambda robot: None)
-    monkeypatch.setattr(rerun_recorder, "_visuals_on_disk", lambda robot, ros_package_path: True)
+    monkeypatch.setattr(rerun_recorder, "visuals_on_disk", lambda robot, ros_package_path: True)
     prep = prepare({"robot": "ur5", "urdf": str(urdf), "ee_frame": ur5.ee_frame, "duration": 3.0})
     rrd = RerunRecorder()
     with pytest.raises(DarcError, match="meshes of 7 link"):
@@ -672,9 +676,9 @@ def test_unresolved_meshes_fail_the_run_before_its_first_step(tmp_path):
 def test_numpy_joint_transforms_equal_rerun_helper():
     """darc's NumPy joint transforms equal Rerun's own UrdfJoint.compute_transform_columns (float32)."""
     robot = load_robot("ur5")
-    tree, _ = robot_chunks(_RobotFiles.of(robot))
+    tree, _ = robot_chunks(RobotFiles.of(robot))
     values = np.linspace(-2.0, 2.0, 7)
-    for joint in _joints(tree, tuple(robot.model.names[1:])):
+    for joint in urdf_joints(tree, tuple(robot.model.names[1:])):
         xyz_, quat = joint.transforms(values)
         ref = tree.get_joint_by_name(joint.name)._inner.compute_transform_columns(list(values), clamp=False)
         np.testing.assert_allclose(xyz_, np.array(ref["translations"]), atol=1e-6)

@@ -21,10 +21,9 @@ from darc_cli.recorders import RunContext
 from darc_cli.recorders.mcap import McapRecorder
 from darc_cli.recorders.rerun import RerunRecorder
 from darc_cli.recorders.rerun_scene import FLUSH_SEGMENTS, PATH_SEGMENTS, Scene
-from darc_cli.recorders.rundata import row_shapes, stop_event
+from darc_cli.recorders.rows import BLOCK_ROWS, row_shapes
+from darc_cli.recorders.rundata import stop_event
 from darc_cli.simulation import prepare
-
-ROWS = 1000  # rows per block, as record_run streams them
 
 
 @pytest.fixture(scope="module")
@@ -42,10 +41,10 @@ def blocks(shapes: dict[str, tuple[int, ...]], count: int, start: int = 0):
     """``count`` blocks of plausible rows (small joint angles, unit rotations) from block ``start`` on."""
     rng = np.random.default_rng(start)
     for b in range(start, start + count):
-        k = np.arange(b * ROWS, (b + 1) * ROWS)
-        rows = {name: 0.1 * rng.standard_normal((ROWS, *shape)) for name, shape in shapes.items()}
+        k = np.arange(b * BLOCK_ROWS, (b + 1) * BLOCK_ROWS)
+        rows = {name: 0.1 * rng.standard_normal((BLOCK_ROWS, *shape)) for name, shape in shapes.items()}
         rows["t"], rows["saturated"] = k * 1e-3, (k % 700 < 3).astype(float)
-        rows["R"] = rows["R_d"] = np.broadcast_to(np.eye(3), (ROWS, 3, 3))
+        rows["R"] = rows["R_d"] = np.broadcast_to(np.eye(3), (BLOCK_ROWS, 3, 3))
         if "seq" in rows:
             rows["seq"] = k.astype(float)
         yield rows
@@ -78,7 +77,7 @@ def test_mcap_writer_keeps_a_few_hundred_bytes_per_chunk(prep, tmp_path):
     with open(tmp_path / "run.mcap", "rb") as f:
         summary = make_reader(f, validate_crcs=True).get_summary()
     assert summary is not None and summary.statistics.chunk_count == 122  # the meshes, 120 blocks, the stop event
-    assert summary.statistics.channel_message_counts[1] == 120 * ROWS
+    assert summary.statistics.channel_message_counts[1] == 120 * BLOCK_ROWS
 
 
 def chunks_by_entity(path: Path) -> dict[str, list]:
@@ -113,14 +112,15 @@ def test_rerun_file_recording_batches_segments_into_chunks_and_path_strips(prep,
         assert len(temporal(batched[entity])) == -(-segments // FLUSH_SEGMENTS), entity
         assert len(temporal(each[entity])) == segments, entity
         rows = [sum(c.num_rows for c in temporal(table[entity])) for table in (batched, each)]
-        assert rows[0] == rows[1] == (segments * ROWS if entity == "/tracking/position_mm" else segments * ROWS // 10)
+        per_segment = BLOCK_ROWS if entity == "/tracking/position_mm" else BLOCK_ROWS // 10
+    assert rows[0] == rows[1] == segments * per_segment
     paths = {name: sorted(e for e in table if e.startswith("/ee/actual/path/")) for name, table in tables.items()}
     assert paths[0] == [f"/ee/actual/path/{k:04d}" for k in range(0, segments, PATH_SEGMENTS)]
     assert paths[1] == [f"/ee/actual/path/{k:04d}" for k in range(segments)]
     for which in ("actual", "desired"):  # the same path: each strip starts where the one before ended
         drawn = [path_points([tables[i][f"/ee/{which}/path/{e.rsplit('/', 1)[1]}"] for e in paths[i]])
                  for i in (0, 1)]
-        assert drawn[0].shape == (segments * ROWS, 3)
+        assert drawn[0].shape == (segments * BLOCK_ROWS, 3)
         np.testing.assert_array_equal(drawn[0], drawn[1])
     signals = {name: sorted(e for e in table if "/path/" not in e) for name, table in tables.items()}
     assert signals[0] == signals[1]

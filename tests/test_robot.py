@@ -46,13 +46,13 @@ def test_user_urdf_with_ee_frame(tmp_path: Path) -> None:
 
 def test_a_copied_ur_urdf_finds_its_package_meshes(tmp_path: Path) -> None:
     """A user URDF with `package://example-robot-data/...` meshes resolves them from the installed package."""
-    from darc_cli.recorders.rerun import _RobotFiles
     from darc_cli.recorders.rerun_scene import robot_chunks
+    from darc_cli.recorders.rerun_setup import RobotFiles
 
     copy = tmp_path / "my_ur5.urdf"
     copy.write_text(load_robot("ur5").urdf_path.read_text())
     robot = load_robot("my_ur5", urdf=copy, ee_frame="tool0")
-    robot_chunks(_RobotFiles.of(robot))  # raises if a mesh does not load
+    robot_chunks(RobotFiles.of(robot))  # raises if a mesh does not load
 
 
 def test_user_urdf_defaults_follow_its_inertia() -> None:

@@ -1,7 +1,7 @@
 """``darc simulate --live foxglove``: the run streamed to Foxglove while it runs.
 
 :class:`FoxgloveLive` is a recorder that writes no file: a writer process
-(:class:`~darc_cli.recorders.rundata.Worker`, fed through shared memory like the MCAP
+(:class:`~darc_cli.recorders.worker.Worker`, fed through shared memory like the MCAP
 writer) runs the Foxglove SDK's WebSocket server (``foxglove-sdk``; 127.0.0.1 only
 unless told otherwise) and publishes the same channels, schemas and channel
 metadata as ``run.mcap`` — darc's numeric channels, ``/events``, ``/tf``,
@@ -24,7 +24,7 @@ counted, its events go with the next block). The robot's meshes go out on
 connected before the run has the robot before the first block, and one that joins
 later gets it at once. The server process, like every writer process, is niced,
 ``SCHED_BATCH`` and, while the loop runs, kept off the loop's CPU
-(:meth:`~darc_cli.recorders.rundata.Worker._keep_off_loop_cpu`).
+(:meth:`~darc_cli.recorders.worker.Worker._keep_off_loop_cpu`).
 
 Slow and vanished clients. ``channel.log`` never blocks: the SDK queues each
 client's messages in a bounded outbox and drops what does not fit; it says so only
@@ -69,7 +69,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from darc_cli.errors import DarcError
-from darc_cli.recorders.rundata import Event, WorkerRecorder, block_events, block_rows, row_shapes
+from darc_cli.recorders.rows import BLOCK_ROWS, block_events, block_rows, row_shapes
+from darc_cli.recorders.rundata import Event
+from darc_cli.recorders.worker import WorkerRecorder
 
 if TYPE_CHECKING:
     from darc_cli.loop import Trace
@@ -77,7 +79,6 @@ if TYPE_CHECKING:
 
 __all__ = ["FoxgloveLive", "WallClockBudget"]
 
-_BLOCK_ROWS = 1000
 _STOP_WAIT = 2.0  # s: how long the server's stop may wait on a client that stopped reading (measured: ≈ 50 s)
 
 
@@ -159,7 +160,7 @@ class _LiveServer:
                 metadata=channel_metadata(topic, joints, names, meta_setup))
         ids = {i + 1: (topic, lay) for i, (topic, lay) in enumerate(layouts.items())}
         self.topic_of = {cid: topic for cid, (topic, _) in ids.items()}
-        self.encoder = _BlockEncoder(ids, ids, max_rows=_BLOCK_ROWS)
+        self.encoder = _BlockEncoder(ids, ids, max_rows=BLOCK_ROWS)
         self.view = View(setup["view"])
         for topic, schema in VIEW_TOPICS.items():
             self.channels[topic] = foxglove.Channel(
@@ -348,7 +349,7 @@ class FoxgloveLive(WorkerRecorder):
                            "theta_max": np.asarray(ctx.theta_max, float).tolist()}
         self.shapes = {"seq": ()} | row_shapes(len(ctx.parameter_names))
         # ready=True: a port already in use ends the command here, before the run
-        self._active = self._start_worker(setup, self.shapes, rows=_BLOCK_ROWS, slots=4, ready=True)
+        self._active = self._start_worker(setup, self.shapes, rows=BLOCK_ROWS, slots=4, ready=True)
         if self.refusal is not None:
             raise self.refusal
         if not self._active:
@@ -374,8 +375,8 @@ class FoxgloveLive(WorkerRecorder):
             seq = seq[keep]
             rows = {name: value[keep] for name, value in rows.items()}
         rows["seq"] = seq
-        for at in range(0, max(seq.size, 1), _BLOCK_ROWS):  # a slot holds _BLOCK_ROWS samples
-            part = {name: value[at : at + _BLOCK_ROWS] for name, value in rows.items()}
+        for at in range(0, max(seq.size, 1), BLOCK_ROWS):  # a slot holds BLOCK_ROWS samples
+            part = {name: value[at : at + BLOCK_ROWS] for name, value in rows.items()}
             if not (part["seq"].size or self._events) or self.worker is None:
                 continue
             # never a wait for a free slot: a block that finds the server behind is skipped, its events go next

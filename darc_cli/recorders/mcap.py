@@ -58,7 +58,7 @@ step for all 7 channels). Chunks (one per block, zstd level 1: ≈ 3 µs per ste
 message indexes, chunk indexes, statistics and
 summary are written here with the ``mcap`` library's record classes, except the
 per-message records and message indexes, which are NumPy arrays too. In all ≈ 5 µs
-per step of CPU. That work runs in a writer process (:class:`~darc_cli.recorders.rundata.Worker`)
+per step of CPU. That work runs in a writer process (:class:`~darc_cli.recorders.worker.Worker`)
 fed through shared memory — python-zstandard holds the GIL while it compresses, so a
 thread would not overlap — and the loop pays one copy per block (≈ 0.3 µs per step).
 The same fixed layout makes :func:`read_mcap` a NumPy reshape per channel after
@@ -119,19 +119,17 @@ from mcap.records import (
 
 from darc_cli.errors import DarcError
 from darc_cli.recorders.mcap_container import Contents, DamagedError, looks_like_mcap, read_records
-from darc_cli.recorders.rundata import (
-    Event,
-    RunData,
-    WorkerRecorder,
+from darc_cli.recorders.rows import (
+    BLOCK_ROWS,
+    Rows,
     block_events,
     block_rows,
     context_metadata,
     measured_bytes,
-    quaternions,
     row_shapes,
-    stop_event,
-    stop_reason_of,
 )
+from darc_cli.recorders.rundata import Event, RunData, quaternions, stop_event, stop_reason_of
+from darc_cli.recorders.worker import WorkerRecorder
 
 if TYPE_CHECKING:  # the writer process imports this module without the simulation stack
     from darc_cli.config import RunConfig
@@ -361,7 +359,6 @@ def _group_vectors(lay: _Layout) -> dict[str, np.ndarray]:
 # --------------------------------------------------------------------------
 
 
-Rows = dict[str, np.ndarray]
 _Fill = Callable[[Rows], dict[str, np.ndarray]]
 
 
@@ -713,7 +710,7 @@ class _McapWriter:
             else:
                 layouts[cid] = (topic, by_topic[topic])
         lean = layouts  # every message carries its names, frame ids, bounds and limits
-        self.encoder = _BlockEncoder(layouts, lean, max_rows=_BLOCK_ROWS)
+        self.encoder = _BlockEncoder(layouts, lean, max_rows=BLOCK_ROWS)
         self.view: Any = None  # the 3-D channels (foxglove_view), when the setup asks for them
         self.view_channels: dict[str, int] = {}
         self.view_seq: dict[int, int] = defaultdict(int)
@@ -878,7 +875,7 @@ class McapRecorder(WorkerRecorder):
 
     def estimate_bytes(self, config: RunConfig) -> float:
         """Bytes run.mcap will take: :data:`BYTES_PER_SECOND` at the run's recorded-row rate times its
-        duration, 8 MB of meshes and attachments, 15 % to spare (:func:`~darc_cli.recorders.rundata.measured_bytes`)."""
+        duration, 8 MB of meshes and attachments, 15 % to spare (:func:`~darc_cli.recorders.rows.measured_bytes`)."""
         return measured_bytes(BYTES_PER_SECOND, config.rate / self.decimate, config.duration or 0.0, 8e6)
 
     def start(self, ctx: RunContext) -> None:
@@ -912,7 +909,7 @@ class McapRecorder(WorkerRecorder):
         self._active = True
         self.spans: list[tuple[int, int, list[Event]]] = []  # every block handed over: steps [a, b), events
         self.staged: Path | None = None  # where a file completed here after its writer process was lost goes
-        if not self._start_worker(self.setup, self.shapes, rows=_BLOCK_ROWS, slots=16):
+        if not self._start_worker(self.setup, self.shapes, rows=BLOCK_ROWS, slots=16):
             self.writer = _McapWriter(self.setup)
 
     def write(self, trace: Trace, start: int, stop: int) -> None:
@@ -922,8 +919,8 @@ class McapRecorder(WorkerRecorder):
             return  # the writer process failed: finish() rewrites the file from the trace
         events, self._saturated = block_events(self.config, self.dt, trace, start, stop, self._saturated)
         first = start + (-start) % self.decimate
-        for a in range(first, stop, _BLOCK_ROWS * self.decimate):  # a block never exceeds a slot
-            b = min(stop, a + _BLOCK_ROWS * self.decimate)
+        for a in range(first, stop, BLOCK_ROWS * self.decimate):  # a block never exceeds a slot
+            b = min(stop, a + BLOCK_ROWS * self.decimate)
             rows = block_rows(trace, slice(a, b, self.decimate))
             rows["seq"] = np.arange(a, b, self.decimate)
             here = [ev for ev in events if (a == first or ev.t >= a * self.dt) and (b == stop or ev.t < b * self.dt)]
@@ -1021,14 +1018,13 @@ class McapRecorder(WorkerRecorder):
         self.writer, self._active, self._saturated = writer, True, False
         try:
             n = trace.steps_done
-            for a in range(0, n, _BLOCK_ROWS * self.decimate):
-                self.write(trace, a, min(n, a + _BLOCK_ROWS * self.decimate))
+            for a in range(0, n, BLOCK_ROWS * self.decimate):
+                self.write(trace, a, min(n, a + BLOCK_ROWS * self.decimate))
         finally:
             self.writer, self._active = None, False
             writer.close((stop, result))
 
 
-_BLOCK_ROWS = 1000  # rows per chunk (record_run streams blocks of 1000 steps)
 #: run.mcap's growth in bytes per simulated second against recorded rows per second, measured with the
 #: 3-D channels at 100 Hz (ur5, darc, payload, circle; 10 and 30 s runs at 100, 250, 500 and 1000 Hz;
 #: decimate 2 and 10 at 1 kHz gave less than these: 351 KB/s at 500 rows/s, 93 KB/s at 100)

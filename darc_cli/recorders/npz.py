@@ -14,7 +14,7 @@ import numpy as np
 from darc_cli.config import RunConfig
 from darc_cli.loop import Trace
 from darc_cli.recorders import RunContext
-from darc_cli.recorders.rundata import REFERENCE_FIELDS, TRACE_FIELDS, block_rows, row_shapes
+from darc_cli.recorders.rows import REFERENCE_FIELDS, TRACE_FIELDS, block_rows, row_shapes
 
 __all__ = ["NpzRecorder"]
 

@@ -41,7 +41,7 @@ chunks ``send_columns`` would make, but one call for dozens of entities; in a fi
 segments: :data:`~darc_cli.recorders.rerun_scene.FLUSH_SEGMENTS`), ≈ 5 µs per
 step of Python and ≈ 4 µs of Rerun's own encoding threads, ≈ 20 MB per 60 s (4.5 MB
 of them the UR meshes). :class:`RerunRecorder` runs it in a writer process fed
-through shared memory (:class:`~darc_cli.recorders.rundata.Worker`); the loop pays the
+through shared memory (:class:`~darc_cli.recorders.worker.Worker`); the loop pays the
 copy and ``V_s`` (≈ 1.5 µs per step).
 
 Meshes: ``package://`` URIs are resolved through ``ROS_PACKAGE_PATH``, set
@@ -56,8 +56,6 @@ from __future__ import annotations
 
 import os
 import warnings
-from dataclasses import dataclass
-from functools import cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -65,18 +63,18 @@ import numpy as np
 
 from darc_cli.errors import DarcError
 from darc_cli.outputs import atomic_write
-from darc_cli.recorders.rundata import (
-    Event,
-    RunData,
-    WorkerError,
-    WorkerRecorder,
+from darc_cli.recorders.rerun_setup import RobotFiles, SceneInfo, entity_part, slow_rows
+from darc_cli.recorders.rows import (
+    BLOCK_ROWS,
+    Rows,
     block_events,
     block_rows,
     context_metadata,
     measured_bytes,
     row_shapes,
-    stop_event,
 )
+from darc_cli.recorders.rundata import Event, RunData, stop_event
+from darc_cli.recorders.worker import WorkerError, WorkerRecorder
 
 if TYPE_CHECKING:  # the writer process imports this module without the simulation stack (no pinocchio)
     from darc_cli.config import RunConfig
@@ -85,34 +83,18 @@ if TYPE_CHECKING:  # the writer process imports this module without the simulati
     from darc_cli.recorders.rerun_scene import Scene
     from darc_cli.robot import Robot
 
-__all__ = ["RerunRecorder", "write_rrd"]
+__all__ = ["BYTES_PER_SECOND", "RerunRecorder", "visuals_on_disk", "with_lyapunov", "write_rrd"]
 
-SEGMENT = 1000  # rows per segment (in a file, rerun_scene.FLUSH_SEGMENTS per batch, PATH_SEGMENTS per strip)
 #: run.rrd's growth in bytes per simulated second against recorded rows per second (ur5, darc, payload,
 #: circle, slow_every 10; 10 and 30 s runs at 100, 250, 500 and 1000 Hz; decimate 2 and 10 at 1 kHz
 #: gave 94 KB/s at 500 rows/s and 19 KB/s at 100)
 BYTES_PER_SECOND = {100.0: 21.4e3, 250.0: 59.8e3, 500.0: 116.2e3, 1000.0: 188.4e3}
 
-Rows = dict[str, np.ndarray]
 
-
-@dataclass(frozen=True)
-class _RobotFiles:
-    """What Rerun needs of a robot: its name, URDF and package folders (plain data, picklable)."""
-
-    name: str
-    urdf_path: Path
-    package_dirs: tuple[Path, ...]
-
-    @classmethod
-    def of(cls, robot: Robot) -> _RobotFiles:
-        return cls(robot.name, Path(robot.urdf_path), tuple(Path(p) for p in robot.package_dirs))
-
-
-def _visuals_on_disk(robot: _RobotFiles, ros_package_path: str = "") -> bool:
+def visuals_on_disk(robot: RobotFiles, ros_package_path: str = "") -> bool:
     """True if the URDF has visuals and every mesh file they name is where the Rerun writer will
     look: ``package://pkg/rest`` in the *first* folder of the search path (the robot's package
-    folders, then ``ROS_PACKAGE_PATH``, as :func:`rerun_scene._use_package_dirs` orders them)
+    folders, then ``ROS_PACKAGE_PATH``, as :func:`rerun_scene.use_package_dirs` orders them)
     that has a ``pkg`` entry — Rerun tries no other — and other paths beside the URDF. The
     writer process will then draw the robot, and :meth:`RerunRecorder.start` need not wait for
     it. False is doubt, not an error: the run then waits for the writer's own verdict."""
@@ -139,39 +121,9 @@ def _visuals_on_disk(robot: _RobotFiles, ros_package_path: str = "") -> bool:
     return True
 
 
-@dataclass
-class _Info:
-    """What the scene needs besides the rows; built from a RunContext or from a RunData (plain data)."""
-
-    robot: _RobotFiles
-    run_id: str
-    controller: str
-    joint_names: tuple[str, ...]
-    tau_max: np.ndarray
-    parameter_names: tuple[str, ...]
-    theta_min: np.ndarray
-    theta_max: np.ndarray
-    K: np.ndarray
-    epsilon: float
-    properties: dict[str, str]
-    config_toml: str
-    slow_every: int = 10
-
-
-@cache
-def _entity(name: str) -> str:
-    """A parameter or joint name as one entity-path part."""
-    return "".join(c if c.isalnum() or c in "_-" else "_" for c in name)
-
-
 # --------------------------------------------------------------------------
 # V_s = ½ sᵀ M_x s (§3-A)
 # --------------------------------------------------------------------------
-
-
-def slow_rows(rows_done: int, n: int, slow_every: int) -> np.ndarray:
-    """Which of the next ``n`` rows (after ``rows_done``) carry the thinned signals."""
-    return np.flatnonzero((rows_done + np.arange(n)) % slow_every == 0)
 
 
 def with_lyapunov(rows: Rows, robot: Robot, rows_done: int, slow_every: int) -> Rows:
@@ -189,11 +141,12 @@ def with_lyapunov(rows: Rows, robot: Robot, rows_done: int, slow_every: int) -> 
 def _properties(meta: dict[str, str]) -> dict[str, str]:
     keys = ("run_id", "robot", "controller", "trajectory", "scenario", "seed", "rate_hz")
     out = {k: meta[k] for k in keys if k in meta}
-    out |= {"version_" + _entity(k.removeprefix("version.")): v for k, v in meta.items() if k.startswith("version.")}
+    out |= {"version_" + entity_part(k.removeprefix("version.")): v for k, v in meta.items()
+            if k.startswith("version.")}
     return out
 
 
-def _scene(path: Path, info: _Info, *, spawn: bool, memory: bool = False) -> Scene:
+def _scene(path: Path, info: SceneInfo, *, spawn: bool, memory: bool = False) -> Scene:
     from darc_cli.recorders.rerun_scene import Scene
 
     return Scene(path, info, spawn=spawn, memory=memory)
@@ -207,7 +160,7 @@ class RerunRecorder(WorkerRecorder):
     (default) runs the Rerun SDK in a child process fed through shared memory, so the
     loop pays one copy per segment plus ``V_s``; if that process fails, the recording
     is rebuilt here from the trace at the end. A mesh that is not on disk fails the run
-    in :meth:`start`, before its first step, either way (:func:`_visuals_on_disk`).
+    in :meth:`start`, before its first step, either way (:func:`visuals_on_disk`).
     """
 
     filename = "run.rrd"
@@ -225,15 +178,15 @@ class RerunRecorder(WorkerRecorder):
 
     def estimate_bytes(self, config: RunConfig) -> float:
         """Bytes run.rrd will take: :data:`BYTES_PER_SECOND` at the run's recorded-row rate times its
-        duration, 8 MB of meshes, 15 % to spare (:func:`~darc_cli.recorders.rundata.measured_bytes`)."""
+        duration, 8 MB of meshes, 15 % to spare (:func:`~darc_cli.recorders.rows.measured_bytes`)."""
         return measured_bytes(BYTES_PER_SECOND, config.rate / self.decimate, config.duration or 0.0, 8e6)
 
     def start(self, ctx: RunContext) -> None:
         self.ctx = ctx
         cfg = ctx.config
         robot = ctx.robot
-        self.info = _Info(
-            robot=_RobotFiles.of(robot), run_id=ctx.run_id, controller=ctx.controller,
+        self.info = SceneInfo(
+            robot=RobotFiles.of(robot), run_id=ctx.run_id, controller=ctx.controller,
             joint_names=tuple(robot.model.names[i] for i in range(1, robot.model.njoints)),
             tau_max=robot.tau_max.astype(float), parameter_names=tuple(ctx.parameter_names),
             theta_min=np.asarray(ctx.theta_min, float), theta_max=np.asarray(ctx.theta_max, float),
@@ -250,8 +203,8 @@ class RerunRecorder(WorkerRecorder):
         # started, the Rerun SDK's import), so that the run fails before its first step with the child's
         # DarcError. Otherwise the child draws while the loop runs.
         env = self.worker.env if self.worker is not None else os.environ  # what the writer process searches
-        ready = not _visuals_on_disk(self.info.robot, env.get("ROS_PACKAGE_PATH", ""))
-        if not self._start_worker(setup, shapes, rows=SEGMENT, slots=8, ready=ready):
+        ready = not visuals_on_disk(self.info.robot, env.get("ROS_PACKAGE_PATH", ""))
+        if not self._start_worker(setup, shapes, rows=BLOCK_ROWS, slots=8, ready=ready):
             self.scene = _scene(self.path, self.info, spawn=self.spawn)
         self._active = True
 
@@ -264,7 +217,7 @@ class RerunRecorder(WorkerRecorder):
         self.gathered_events: list[Event] = []
 
     def write(self, trace: Trace, start: int, stop: int) -> None:
-        span = SEGMENT * self.decimate
+        span = BLOCK_ROWS * self.decimate
         while self._active and self.taken < stop:
             end = self.next_k + span
             self._gather(trace, self.taken, min(stop, end))
@@ -392,8 +345,8 @@ def write_rrd(run: RunData, path: str | Path, *, robot: Robot | None = None, dec
         warnings.warn(f"{robot.urdf_path} changed since the run was recorded; drawing the current one",
                       stacklevel=2)
     ctrl = cfg.get("controller", {})
-    info = _Info(
-        robot=_RobotFiles.of(robot), run_id=run.run_id, controller=run.metadata.get("controller", ctrl.get("kind", "")),
+    info = SceneInfo(
+        robot=RobotFiles.of(robot), run_id=run.run_id, controller=run.metadata.get("controller", ctrl.get("kind", "")),
         joint_names=run.joint_names, tau_max=run.tau_max, parameter_names=run.parameter_names,
         theta_min=run.theta_min, theta_max=run.theta_max, K=np.asarray(ctrl.get("K", [1.0] * 6), float),
         epsilon=float(np.sum(ctrl.get("epsilon", [0.0]))), properties=_properties(run.metadata),
@@ -407,7 +360,7 @@ def write_rrd(run: RunData, path: str | Path, *, robot: Robot | None = None, dec
         n = run.steps
         t_all = run.arrays["t"]
         pending = [ev for ev in run.events if ev.kind != "stop"]
-        span = SEGMENT * decimate
+        span = BLOCK_ROWS * decimate
         try:
             for a in range(0, n, span):
                 b = min(n, a + span)

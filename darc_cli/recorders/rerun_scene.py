@@ -24,10 +24,11 @@ import rerun.blueprint as rrb
 
 from darc_cli.errors import DarcError
 from darc_cli.outputs import atomic_write
-from darc_cli.recorders.rerun import SEGMENT, Rows, _entity, _Info, _RobotFiles, slow_rows
+from darc_cli.recorders.rerun_setup import RobotFiles, SceneInfo, entity_part, slow_rows
+from darc_cli.recorders.rows import BLOCK_ROWS, Rows
 from darc_cli.recorders.rundata import Event, RunData, quaternions, stop_event
 
-__all__ = ["RrdWorker", "Scene", "robot_chunks", "write_comparison_rrd"]
+__all__ = ["RrdWorker", "Scene", "UrdfJoint", "robot_chunks", "urdf_joints", "use_package_dirs", "write_comparison_rrd"]
 
 TIMELINE = "sim_time"
 #: Segments whose signals go out together (FLUSH) and that one EE path strip holds (PATH) when only a file is
@@ -53,7 +54,7 @@ LEVELS = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN, "error"
 # --------------------------------------------------------------------------
 
 
-def _use_package_dirs(dirs: tuple[Path, ...]) -> None:
+def use_package_dirs(dirs: tuple[Path, ...]) -> None:
     """Prepend the robot's package folders to ``ROS_PACKAGE_PATH`` (where Rerun resolves ``package://``)."""
     current = [p for p in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if p]
     wanted = [str(p) for p in dirs]
@@ -78,7 +79,7 @@ def _rpy_quat(rpy: tuple[float, float, float]) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class _Joint:
+class UrdfJoint:
     """One actuated URDF joint: ``parent → child = origin · motion(value)``."""
 
     name: str
@@ -103,21 +104,21 @@ class _Joint:
         return np.broadcast_to(self.xyz, (n, 3)), _quat_mul(self.quat, motion)
 
 
-def _joints(tree: rr.urdf.UrdfTree, names: tuple[str, ...]) -> list[_Joint]:
+def urdf_joints(tree: rr.urdf.UrdfTree, names: tuple[str, ...]) -> list[UrdfJoint]:
     out = []
     for name in names:
         joint = tree.get_joint_by_name(name)
         if joint is None:
             raise DarcError(f"the URDF has no joint '{name}' that the model has", "the URDF and the model disagree")
         axis = np.array(joint.axis, dtype=float)
-        out.append(_Joint(name, joint.joint_type, joint.parent_link, joint.child_link, np.array(joint.origin_xyz),
+        out.append(UrdfJoint(name, joint.joint_type, joint.parent_link, joint.child_link, np.array(joint.origin_xyz),
                           _rpy_quat(joint.origin_rpy), axis / np.linalg.norm(axis)))
     return out
 
 
-def robot_chunks(robot: _RobotFiles) -> tuple[rr.urdf.UrdfTree, list[Any]]:
+def robot_chunks(robot: RobotFiles) -> tuple[rr.urdf.UrdfTree, list[Any]]:
     """The URDF's visual geometry and static transforms as Rerun chunks; raises if a visual did not load."""
-    _use_package_dirs(robot.package_dirs)
+    use_package_dirs(robot.package_dirs)
     try:
         tree = rr.urdf.UrdfTree.from_file_path(robot.urdf_path, entity_path_prefix="robot")
     except Exception as err:  # Rerun raises plain exceptions on URDF errors
@@ -244,10 +245,10 @@ def _time(t: np.ndarray) -> list[rr.TimeColumn]:
 
 @dataclass
 class Scene:
-    """A Rerun recording being written; :meth:`segment` for every ≤ SEGMENT rows, then :meth:`close`."""
+    """A Rerun recording being written; :meth:`segment` for every ≤ BLOCK_ROWS rows, then :meth:`close`."""
 
     path: Path
-    info: _Info
+    info: SceneInfo
     spawn: bool = False
     # in memory instead of a file sink (``data`` after close): see write_comparison_rrd for why
     memory: bool = False
@@ -276,7 +277,7 @@ class Scene:
         tree, chunks = robot_chunks(info.robot)  # before any file exists: a mesh error leaves nothing behind
         self.tree_name = tree.name
         self.root = tree.root_link().name
-        self.joints = _joints(tree, info.joint_names)
+        self.joints = urdf_joints(tree, info.joint_names)
         self.rec = rr.RecordingStream("darc", recording_id=info.run_id or None)
         self.rec.set_log_time_enabled(False)  # sim_time only: no wall-clock timelines, so a replay is identical
         self.rec.set_log_tick_enabled(False)
@@ -310,13 +311,13 @@ class Scene:
             ("ee/desired/pose", rr.TransformAxes3D(0.05)),
         ]
         for name in info.parameter_names:
-            e = f"adaptation/{_entity(name)}"
+            e = f"adaptation/{entity_part(name)}"
             static += [(f"{e}/estimate", rr.SeriesLines(names=[f"{name} estimate"])),
                        (f"{e}/true", rr.SeriesLines(names=[f"{name} true"], colors=[(40, 170, 60)])),
                        (f"{e}/bounds", rr.SeriesLines(names=["min", "max"], colors=[(150, 150, 150)] * 2))]
         for j in info.joint_names:
-            static += [(f"torque/{_entity(j)}", rr.SeriesLines(names=["applied", "commanded"])),
-                       (f"torque/{_entity(j)}/limits", rr.SeriesLines(names=["+max", "−max"],
+            static += [(f"torque/{entity_part(j)}", rr.SeriesLines(names=["applied", "commanded"])),
+                       (f"torque/{entity_part(j)}/limits", rr.SeriesLines(names=["+max", "−max"],
                                                                       colors=[(200, 40, 40)] * 2))]
         for entity, archetype in static:
             rec.log(entity, archetype, static=True)
@@ -332,9 +333,9 @@ class Scene:
         )
         tabs: list[Any] = [errors]
         if info.parameter_names:
-            views = [rrb.TimeSeriesView(name=n, origin=f"/adaptation/{_entity(n)}") for n in info.parameter_names]
+            views = [rrb.TimeSeriesView(name=n, origin=f"/adaptation/{entity_part(n)}") for n in info.parameter_names]
             tabs.append(rrb.Grid(*views, name="parameters"))
-        torques = [rrb.TimeSeriesView(name=j, origin=f"/torque/{_entity(j)}") for j in info.joint_names]
+        torques = [rrb.TimeSeriesView(name=j, origin=f"/torque/{entity_part(j)}") for j in info.joint_names]
         tabs.append(rrb.Grid(*torques, rrb.TimeSeriesView(name="saturated", origin="/control/saturated"),
                              name="torques"))
         return rrb.Blueprint(rrb.Horizontal(spatial, rrb.Tabs(*tabs), column_shares=[2, 3]), collapse_panels=False)
@@ -359,15 +360,16 @@ class Scene:
             q = rows["q"][slow]
             for i, joint in enumerate(self.joints):
                 xyz, quat = joint.transforms(q[:, i])
-                batch.transforms(f"robot/joints/{_entity(joint.name)}", xyz, quat, joint.parent, joint.child)
+                batch.transforms(f"robot/joints/{entity_part(joint.name)}", xyz, quat, joint.parent, joint.child)
             for which, p, R in (("actual", rows["p"], rows["R"]), ("desired", rows["p_d"], rows["R_d"])):
                 batch.transforms(f"ee/{which}/pose", p[slow], quaternions(R[slow]), self.root, f"darc_ee_{which}")
             for i, j in enumerate(info.joint_names):
-                batch.scalars(f"torque/{_entity(j)}", np.column_stack([rows["tau"][slow, i], rows["tau_cmd"][slow, i]]))
+                batch.scalars(f"torque/{entity_part(j)}",
+                              np.column_stack([rows["tau"][slow, i], rows["tau_cmd"][slow, i]]))
             V, smax = rows["V_s"][slow], rows["sigma_max"][slow]
             batch.scalars("tracking/lyapunov/V_s", V)
             for k, name in enumerate(info.parameter_names):
-                batch.scalars(f"adaptation/{_entity(name)}/estimate", rows["theta_hat"][slow, k])
+                batch.scalars(f"adaptation/{entity_part(name)}/estimate", rows["theta_hat"][slow, k])
             self.pending.append(batch)
             if not self.t_V:
                 self.V0 = float(V[0])
@@ -379,7 +381,7 @@ class Scene:
             self.path_rows.setdefault(which, []).append(np.array(p))  # rows may live in a reused shared-memory slot
         # piecewise-constant lines at their corners only: θ (pick/place), saturation
         truth = rows["theta_true"]
-        self._corners("true", [f"adaptation/{_entity(n)}/true" for n in info.parameter_names], t, truth, first)
+        self._corners("true", [f"adaptation/{entity_part(n)}/true" for n in info.parameter_names], t, truth, first)
         self._corners("saturated", ["control/saturated"], t, rows["saturated"].astype(float)[:, None], first)
         if first:
             self._limits(t[0])
@@ -434,9 +436,9 @@ class Scene:
         info = self.info
         batch = _Batch(np.array([t]))
         for k, name in enumerate(info.parameter_names):
-            batch.scalars(f"adaptation/{_entity(name)}/bounds", np.array([[info.theta_min[k], info.theta_max[k]]]))
+            batch.scalars(f"adaptation/{entity_part(name)}/bounds", np.array([[info.theta_min[k], info.theta_max[k]]]))
         for i, j in enumerate(info.joint_names):
-            batch.scalars(f"torque/{_entity(j)}/limits", np.array([[info.tau_max[i], -info.tau_max[i]]]))
+            batch.scalars(f"torque/{entity_part(j)}/limits", np.array([[info.tau_max[i], -info.tau_max[i]]]))
         batch.send(self.rec)
 
     def _events(self, events: list[Event]) -> None:
@@ -509,7 +511,7 @@ def write_comparison_rrd(runs: list[tuple[str, RunData]], path: str | Path, *, e
     rec = rr.RecordingStream("darc-compare")
     rec.set_log_time_enabled(False)
     rec.set_log_tick_enabled(False)
-    prefixes = [f"runs/{_entity(run_id)}" for run_id, _ in runs]
+    prefixes = [f"runs/{entity_part(run_id)}" for run_id, _ in runs]
     params = list(dict.fromkeys(n for _, run in runs for n in run.parameter_names))
     joints = list(dict.fromkeys(j for _, run in runs for j in run.joint_names))
 
@@ -520,8 +522,8 @@ def write_comparison_rrd(runs: list[tuple[str, RunData]], path: str | Path, *, e
                                     overlay("orientation error (mrad)", "tracking/rotation_norm_mrad"),
                                     overlay("saturated", "control/saturated"), name="errors")]
     if params:
-        tabs.append(rrb.Grid(*(overlay(n, f"adaptation/{_entity(n)}") for n in params), name="parameters"))
-    tabs.append(rrb.Grid(*(overlay(j, f"torque/{_entity(j)}") for j in joints), name="torques"))
+        tabs.append(rrb.Grid(*(overlay(n, f"adaptation/{entity_part(n)}") for n in params), name="parameters"))
+    tabs.append(rrb.Grid(*(overlay(j, f"torque/{entity_part(j)}") for j in joints), name="torques"))
     # Into memory, then one plain write: Rerun's file sink, whose writer thread dies on a full disk,
     # sometimes never answers flush or disconnect again (measured: ~1 in 4 under a file-size limit).
     memory = rec.memory_recording()
@@ -531,21 +533,21 @@ def write_comparison_rrd(runs: list[tuple[str, RunData]], path: str | Path, *, e
             for name, suffix in (("position_norm_mm", "‖e_p‖"), ("rotation_norm_mrad", "‖e_R‖")):
                 rec.log(f"{prefix}/tracking/{name}", rr.SeriesLines(names=[f"{run_id} {suffix}"]), static=True)
             for n in run.parameter_names:
-                rec.log(f"{prefix}/adaptation/{_entity(n)}", rr.SeriesLines(names=[f"{run_id}"]), static=True)
+                rec.log(f"{prefix}/adaptation/{entity_part(n)}", rr.SeriesLines(names=[f"{run_id}"]), static=True)
             for j in run.joint_names:
-                rec.log(f"{prefix}/torque/{_entity(j)}", rr.SeriesLines(names=[f"{run_id}"]), static=True)
+                rec.log(f"{prefix}/torque/{entity_part(j)}", rr.SeriesLines(names=[f"{run_id}"]), static=True)
             n_rows = run.steps
-            for a in range(0, n_rows, SEGMENT * every):
-                sl = slice(a, min(n_rows, a + SEGMENT * every), every)
+            for a in range(0, n_rows, BLOCK_ROWS * every):
+                sl = slice(a, min(n_rows, a + BLOCK_ROWS * every), every)
                 e = run.arrays["e"][sl]
                 batch = _Batch(run.arrays["t"][sl])
                 batch.scalars(f"{prefix}/tracking/position_norm_mm", np.linalg.norm(e[:, :3], axis=1) * 1e3)
                 batch.scalars(f"{prefix}/tracking/rotation_norm_mrad", np.linalg.norm(e[:, 3:], axis=1) * 1e3)
                 batch.scalars(f"{prefix}/control/saturated", run.arrays["saturated"][sl].astype(float))
                 for k, n in enumerate(run.parameter_names):
-                    batch.scalars(f"{prefix}/adaptation/{_entity(n)}", run.arrays["theta_hat"][sl, k])
+                    batch.scalars(f"{prefix}/adaptation/{entity_part(n)}", run.arrays["theta_hat"][sl, k])
                 for i, j in enumerate(run.joint_names):
-                    batch.scalars(f"{prefix}/torque/{_entity(j)}", run.arrays["tau"][sl, i])
+                    batch.scalars(f"{prefix}/torque/{entity_part(j)}", run.arrays["tau"][sl, i])
                 batch.send(rec)
     finally:
         rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
