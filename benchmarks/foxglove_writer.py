@@ -31,8 +31,9 @@ import foxglove
 import numpy as np
 from mcap.reader import make_reader
 
-from darc_cli.recorders.mcap import _BLOCK_ROWS, McapRecorder, _McapWriter
-from darc_cli.recorders.rows import block_rows
+from darc_cli.recorders.mcap import McapRecorder
+from darc_cli.recorders.mcap_writer import McapWriter
+from darc_cli.recorders.rows import BLOCK_ROWS, block_rows
 from darc_cli.runs import record_run
 from darc_cli.simulation import prepare, simulate
 
@@ -69,12 +70,12 @@ def main() -> None:
         times["darc"].append(darc_cpu - (time.process_time() - t0))
         del out
         # encode only
-        writer = _McapWriter(rec.setup | {"path": str(tmp / f"enc{r}.mcap")})
+        writer = McapWriter(rec.setup | {"path": str(tmp / f"enc{r}.mcap")})
         t0 = time.process_time()
-        for a in range(0, n, _BLOCK_ROWS):
-            rows = block_rows(trace, slice(a, min(n, a + _BLOCK_ROWS)))
+        for a in range(0, n, BLOCK_ROWS):
+            rows = block_rows(trace, slice(a, min(n, a + BLOCK_ROWS)))
             rows = dict(rows) | writer.static
-            rows["seq"] = np.arange(a, min(n, a + _BLOCK_ROWS))
+            rows["seq"] = np.arange(a, min(n, a + BLOCK_ROWS))
             writer.encoder.encode(rows, rows["seq"].astype(np.uint32), np.round(rows["t"] * 1e9).astype(np.uint64))
         times["encode"].append(time.process_time() - t0)
         writer.file.close()

@@ -82,7 +82,7 @@ def load_run(ref: str, root: Path | None = None, *, salvage: bool = False) -> Lo
     its summary then says ``died`` and ``note`` how far it got. A summary.json that is not a darc
     summary is a :class:`DarcError` naming it; a missing one is replaced by the MCAP's copy.
     """
-    from darc_cli.recorders.mcap import read_mcap
+    from darc_cli.recorders.mcap_reader import read_mcap
     from darc_cli.runs import SUMMARY, find_run, read_summary, run_state
 
     folder = find_run(ref, root)

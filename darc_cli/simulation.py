@@ -100,7 +100,7 @@ class SimulationResult:
         if self.kept_trace is not None:
             return self.kept_trace.arrays()
         if self.source is not None and self.source.is_file():
-            from darc_cli.recorders.mcap import read_mcap
+            from darc_cli.recorders.mcap_reader import read_mcap
 
             run = read_mcap(self.source, salvage=True)
             if run.decimate != 1:

@@ -12,7 +12,7 @@ from test_cli_robots import one_line_error
 from typer.testing import CliRunner
 
 from darc_cli.cli import app
-from darc_cli.recorders.mcap import read_mcap
+from darc_cli.recorders.mcap_reader import read_mcap
 
 runner = CliRunner()
 

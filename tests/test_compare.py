@@ -14,7 +14,7 @@ from darc_cli.cli import app
 from darc_cli.compare import parameter_errors, parameter_unit, signal_diff, unit_of
 from darc_cli.errors import DarcError
 from darc_cli.metrics import relative_parameter_errors
-from darc_cli.recorders.mcap import read_mcap
+from darc_cli.recorders.mcap_reader import read_mcap
 
 runner = CliRunner()
 

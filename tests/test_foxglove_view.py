@@ -23,7 +23,8 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from darc_cli.errors import DarcError
 from darc_cli.recorders.foxglove_view import VIEW_TOPICS, urdf_visuals
-from darc_cli.recorders.mcap import McapRecorder, read_mcap
+from darc_cli.recorders.mcap import McapRecorder
+from darc_cli.recorders.mcap_reader import read_mcap
 from darc_cli.runs import record_run
 from darc_cli.simulation import prepare
 
@@ -244,12 +245,12 @@ def test_hand_written_pose_bytes_decode_to_the_same_doubles():
     zeros and negative zeros included (every double is written)."""
     from foxglove_schemas_protobuf.Pose_pb2 import Pose
 
-    from darc_cli.recorders.foxglove_view import _vec_quats
+    from darc_cli.recorders.foxglove_view import vec_quats
 
     rng = np.random.default_rng(3)
     xyz = np.vstack([rng.normal(size=(4, 3)), [[0.0, -0.0, 1e-300]]])
     quat = np.vstack([rng.normal(size=(4, 4)), [[0.0, 0.0, -0.0, 1.0]]])
-    for row, (p, q) in zip(_vec_quats(xyz, quat, 1, 2), zip(xyz, quat, strict=True), strict=True):
+    for row, (p, q) in zip(vec_quats(xyz, quat, 1, 2), zip(xyz, quat, strict=True), strict=True):
         pose = Pose.FromString(row.tobytes())
         got = [pose.position.x, pose.position.y, pose.position.z]
         rot = [pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w]

@@ -23,7 +23,8 @@ from typer.testing import CliRunner
 from darc_cli.cli import app
 from darc_cli.errors import DarcError
 from darc_cli.recorders.live import FoxgloveLive, WallClockBudget
-from darc_cli.recorders.mcap import McapRecorder, read_mcap
+from darc_cli.recorders.mcap import McapRecorder
+from darc_cli.recorders.mcap_reader import read_mcap
 from darc_cli.runs import record_run
 from darc_cli.simulation import prepare
 

@@ -30,7 +30,9 @@ from typer.testing import CliRunner
 
 from darc_cli.cli import app
 from darc_cli.errors import DarcError
-from darc_cli.recorders.mcap import McapRecorder, _McapFile, _record, read_mcap
+from darc_cli.recorders.mcap import McapRecorder
+from darc_cli.recorders.mcap_reader import read_mcap
+from darc_cli.recorders.mcap_writer import McapFile, record_bytes
 from darc_cli.recorders.rundata import RunData
 from darc_cli.runs import record_run
 from darc_cli.simulation import prepare
@@ -128,7 +130,7 @@ def without_data_crc(buf: bytes) -> bytes:
 def rebuild(src: Path, dst: Path, edit: Callable[[str, int, Message], Message | None]) -> Path:
     """``src`` written again by darc's own file writer with ``edit(topic, k, message)`` applied to each message
     (k: its index in its channel; None drops it): all CRCs, indexes and statistics valid."""
-    out = _McapFile(dst, level=3, library="test rebuild")
+    out = McapFile(dst, level=3, library="test rebuild")
     topics: dict[int, str] = {}
     seen: dict[int, int] = {}
     with open(src, "rb") as f:
@@ -154,7 +156,7 @@ def rebuild(src: Path, dst: Path, edit: Callable[[str, int, Message], Message | 
                     times, offsets = index.setdefault(new.channel_id, ([], []))
                     times.append(new.log_time)
                     offsets.append(pos)
-                    data = _record(new)
+                    data = record_bytes(new)
                     parts.append(data)
                     pos += len(data)
                 out.add_chunk(b"".join(parts), {cid: (np.array(t, dtype=np.uint64), np.array(o, dtype=np.uint64))
@@ -712,7 +714,7 @@ def test_salvage_keeps_only_metadata_a_checked_copy_confirms(short: Path, tmp_pa
 def test_fixed_gain_controllers_are_the_ones_without_parameters() -> None:
     """The controllers a salvage takes to have no /adaptation channel are exactly those that estimate nothing."""
     from darc_cli.config import CONTROLLERS
-    from darc_cli.recorders.mcap import FIXED_GAIN_CONTROLLERS
+    from darc_cli.recorders.mcap_reader import FIXED_GAIN_CONTROLLERS
 
     fixed = {k for k in CONTROLLERS if not prepare({"robot": "ur5", "controller": {"kind": k},
                                                      "duration": 0.01}).parameter_names}

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from darc_cli.cli import app
 from darc_cli.plants.truth import true_parameters
-from darc_cli.recorders.mcap import read_mcap
+from darc_cli.recorders.mcap_reader import read_mcap
 from darc_cli.simulation import prepare, simulate
 
 runner = CliRunner()

@@ -29,7 +29,8 @@ from rerun.chunk import RrdReader
 
 from darc_cli.errors import DarcError
 from darc_cli.recorders import RunContext
-from darc_cli.recorders.mcap import McapRecorder, read_mcap
+from darc_cli.recorders.mcap import McapRecorder
+from darc_cli.recorders.mcap_reader import read_mcap
 from darc_cli.recorders.procfs import this_cpu
 from darc_cli.recorders.rerun import RerunRecorder, visuals_on_disk, write_rrd
 from darc_cli.recorders.rerun_scene import PATH_SEGMENTS, robot_chunks, urdf_joints, write_comparison_rrd

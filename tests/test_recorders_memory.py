@@ -157,14 +157,8 @@ def entity_rows(chunks: list) -> list[str]:
 def test_path_entities_written_with_numpy_are_protobufs_bytes():
     """The EE path entities the 3-D view writes by hand equal protobuf's serialization, bit for bit, for random
     paths of 1 to 5000 points, and for coordinates +0.0 (left out by protobuf), -0.0 and extreme magnitudes."""
-    from darc_cli.recorders.foxglove_view import (
-        ACTUAL_RGBA,
-        DESIRED_RGBA,
-        SceneUpdate,
-        _field,
-        _path_entity,
-        _path_entity_bytes,
-    )
+    from darc_cli.recorders.foxglove_view import ACTUAL_RGBA, DESIRED_RGBA, SceneUpdate, path_entity, path_entity_bytes
+    from darc_cli.recorders.protowire import length_delimited
 
     rng = np.random.default_rng(7)
     paths = [rng.standard_normal((n, 3)) for n in (1, 2, 101, 5000)]
@@ -172,6 +166,6 @@ def test_path_entities_written_with_numpy_are_protobufs_bytes():
               np.array([[1e-300, -5e300, np.pi]])]
     for points in paths:
         for rgba, t_ns in ((DESIRED_RGBA, 0), (ACTUAL_RGBA, 12_345_678_901)):
-            expected = SceneUpdate(entities=[_path_entity("ee/actual/path/000003", points, rgba, t_ns)])
-            assert _field(2, _path_entity_bytes("ee/actual/path/000003", points, rgba, t_ns)) == \
+            expected = SceneUpdate(entities=[path_entity("ee/actual/path/000003", points, rgba, t_ns)])
+            assert length_delimited(2, path_entity_bytes("ee/actual/path/000003", points, rgba, t_ns)) == \
                 expected.SerializeToString()

@@ -25,7 +25,8 @@ from typer.testing import CliRunner
 from darc_cli import runs
 from darc_cli.cli import app
 from darc_cli.errors import DarcError
-from darc_cli.recorders.mcap import McapRecorder, read_mcap
+from darc_cli.recorders.mcap import McapRecorder
+from darc_cli.recorders.mcap_reader import read_mcap
 from darc_cli.recorders.rerun import RerunRecorder
 from darc_cli.runs import read_summary, record_run, run_state
 from darc_cli.simulation import prepare

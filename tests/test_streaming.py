@@ -28,7 +28,8 @@ import darc_cli.reference
 from darc_cli.cli import app
 from darc_cli.errors import DarcError
 from darc_cli.loop import Trace, run_loop
-from darc_cli.recorders.mcap import McapRecorder, read_mcap
+from darc_cli.recorders.mcap import McapRecorder
+from darc_cli.recorders.mcap_reader import read_mcap
 from darc_cli.recorders.rerun import RerunRecorder
 from darc_cli.runs import check_disk_space, estimate_folder_bytes, record_run
 from darc_cli.simulation import Prepared, kept_trace_bytes, prepare, simulate

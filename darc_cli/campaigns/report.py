@@ -118,7 +118,7 @@ def _fig_effort(runs: list[dict[str, Any]], controllers: list[str]) -> bytes | N
 
 
 def _read(folder: Path, key: str) -> Any:
-    from darc_cli.recorders.mcap import read_mcap
+    from darc_cli.recorders.mcap_reader import read_mcap
 
     path = folder / "runs" / key / "run.mcap"
     if not path.exists():

@@ -28,7 +28,7 @@ are fields of these schemas). The encoding runs in the MCAP writer process (and 
 ``--live`` one), so the loop never pays for forward kinematics or protobuf. There,
 Pinocchio's ``framesForwardKinematics`` runs per sample, the relative transforms and
 quaternions are NumPy over the block, and ``/tf`` and the poses are written as
-protobuf bytes by hand with Foxglove's field numbers (``_vec_quats``; the tests decode
+protobuf bytes by hand with Foxglove's field numbers (``vec_quats``; the tests decode
 them with ``foxglove-schemas-protobuf``): ≈ 50 µs per sample on this busy 2-core
 machine, against ≈ 160 µs building the message objects — ≈ 5 µs per control step at
 100 Hz, ≈ 0.3 s of the writer's CPU for a 60 s run. The meshes (6.6 MB of COLLADA for
@@ -55,10 +55,21 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf import descriptor_pb2
 from google.protobuf.descriptor import FileDescriptor
 
-from darc_cli.recorders.mcap import _varint  # the protobuf wire format's varint, written once
+from darc_cli.recorders.protowire import length_delimited, varint
 from darc_cli.recorders.rundata import quaternions
 
-__all__ = ["VIEW_TOPICS", "View", "Visual", "schema_data", "urdf_tree", "urdf_visuals", "view_setup"]
+__all__ = [
+    "VIEW_TOPICS",
+    "View",
+    "Visual",
+    "path_entity",
+    "path_entity_bytes",
+    "schema_data",
+    "urdf_tree",
+    "urdf_visuals",
+    "vec_quats",
+    "view_setup",
+]
 
 #: topic → Foxglove schema name, in channel order (after darc's own channels)
 VIEW_TOPICS = {
@@ -228,7 +239,7 @@ def _link_entities(visuals: list[Visual]) -> list[SceneEntity]:
     return list(by_link.values())
 
 
-def _path_entity(entity_id: str, points: np.ndarray, rgba: tuple[float, ...], t_ns: int) -> SceneEntity:
+def path_entity(entity_id: str, points: np.ndarray, rgba: tuple[float, ...], t_ns: int) -> SceneEntity:
     entity = SceneEntity(frame_id=WORLD, id=entity_id)
     entity.timestamp.FromNanoseconds(t_ns)
     line = entity.lines.add(type=LinePrimitive.LINE_STRIP, thickness=2.0, scale_invariant=True)
@@ -244,14 +255,14 @@ def _path_entity(entity_id: str, points: np.ndarray, rgba: tuple[float, ...], t_
 _POINT = np.dtype([("tag", "u1", 2), ("x", [("tag", "u1"), ("v", "<f8")], 3)])
 
 
-def _path_entity_bytes(entity_id: str, points: np.ndarray, rgba: tuple[float, ...], t_ns: int) -> bytes:
-    """``_path_entity(...).SerializeToString()``, its points written with NumPy: an hour's desired path at
+def path_entity_bytes(entity_id: str, points: np.ndarray, rgba: tuple[float, ...], t_ns: int) -> bytes:
+    """``path_entity(...).SerializeToString()``, its points written with NumPy: an hour's desired path at
     100 Hz as ``Point3`` messages takes ≈ 60 MB of the writer's memory, as bytes 10 MB. Protobuf writes fields
     in number order (points, 5, between scale_invariant, 4, and color, 6; lines, 11, after id, 3) and leaves
     a +0.0 out: a path with such a coordinate goes through protobuf."""
     pts = np.ascontiguousarray(points, dtype="<f8").reshape(-1, 3)
     if pts.size == 0 or bool(np.any(pts.view(np.uint64) == 0)):
-        return _path_entity(entity_id, pts, rgba, t_ns).SerializeToString()
+        return path_entity(entity_id, pts, rgba, t_ns).SerializeToString()
     entity = SceneEntity(frame_id=WORLD, id=entity_id)
     entity.timestamp.FromNanoseconds(t_ns)
     head = LinePrimitive(type=LinePrimitive.LINE_STRIP, thickness=2.0, scale_invariant=True)
@@ -263,7 +274,7 @@ def _path_entity_bytes(entity_id: str, points: np.ndarray, rgba: tuple[float, ..
     enc["x"]["tag"] = (0x09, 0x11, 0x19)
     enc["x"]["v"] = pts
     line = head.SerializeToString() + enc.tobytes() + tail.SerializeToString()
-    return entity.SerializeToString() + _field(11, line)
+    return entity.SerializeToString() + length_delimited(11, line)
 
 
 # --------------------------------------------------------------------------
@@ -274,15 +285,10 @@ def _path_entity_bytes(entity_id: str, points: np.ndarray, rgba: tuple[float, ..
 
 
 
-def _field(number: int, data: bytes) -> bytes:
-    """A length-delimited field (message or string)."""
-    return _varint(number << 3 | 2) + _varint(len(data)) + data
-
-
 def _timestamp(ns: int) -> bytes:
     """``google.protobuf.Timestamp``: seconds (1), nanos (2); zeros left out as protobuf does."""
     sec, nanos = divmod(ns, 1_000_000_000)
-    return (b"\x08" + _varint(sec) if sec else b"") + (b"\x10" + _varint(nanos) if nanos else b"")
+    return (b"\x08" + varint(sec) if sec else b"") + (b"\x10" + varint(nanos) if nanos else b"")
 
 
 #: ``Vector3`` then ``Quaternion`` as two length-delimited fields, every double written (zeros too: valid
@@ -291,7 +297,7 @@ _VQ = np.dtype([("vtag", "u1", 2), ("x", [("tag", "u1"), ("v", "<f8")], 3),
                 ("qtag", "u1", 2), ("q", [("tag", "u1"), ("v", "<f8")], 4)])
 
 
-def _vec_quats(xyz: np.ndarray, quat: np.ndarray, vec_field: int, quat_field: int) -> np.ndarray:
+def vec_quats(xyz: np.ndarray, quat: np.ndarray, vec_field: int, quat_field: int) -> np.ndarray:
     """(n, 65) bytes: ``xyz`` (n, 3) as a ``foxglove.Vector3`` field and ``quat`` (n, 4, xyzw) as a
     ``foxglove.Quaternion`` field (FrameTransform: fields 4, 5; Pose: 1, 2)."""
     out = np.empty(xyz.shape[0], dtype=_VQ)
@@ -333,8 +339,8 @@ class View:
         self.frame_ids = {name: frames.get(name, 0) for pair in self.pairs for name in pair}
         self.every = max(1, round(s["rate"] / (s["decimate"] * s["view_hz"])))
         # FrameTransform fields 2, 3 (parent, child) and PoseInFrame field 2 (frame_id): the same bytes every sample
-        self.heads = [_field(2, p.encode()) + _field(3, c.encode()) for p, c in self.pairs]
-        self.world = _field(2, WORLD.encode())
+        self.heads = [length_delimited(2, p.encode()) + length_delimited(3, c.encode()) for p, c in self.pairs]
+        self.world = length_delimited(2, WORLD.encode())
         self.visuals, self.missing = urdf_visuals(urdf, tuple(Path(d) for d in s["package_dirs"]))
         if self.missing:
             warnings.warn(f"/scene lacks {len(self.missing)} mesh(es) that could not be found: "
@@ -358,7 +364,7 @@ class View:
         update = SceneUpdate(entities=_link_entities(self.visuals)).SerializeToString()
         desired = np.asarray(self.setup.get("desired_path", ()), dtype=float).reshape(-1, 3)
         if desired.size:  # SceneUpdate.entities is field 2: one more entity is one more field
-            update += _field(2, _path_entity_bytes("ee/desired/path", desired, DESIRED_RGBA, 0))
+            update += length_delimited(2, path_entity_bytes("ee/desired/path", desired, DESIRED_RGBA, 0))
         return [(0, "/scene", update)]
 
     def release_desired_path(self) -> None:
@@ -390,24 +396,24 @@ class View:
         quat = quaternions(R.reshape(-1, 3, 3)).reshape(n, m, 4)
         poses = {"/ee/actual/pose": (np.asarray(rows["p"])[pick], quaternions(np.asarray(rows["R"])[pick])),
                  "/ee/desired/pose": (np.asarray(rows["p_d"])[pick], quaternions(np.asarray(rows["R_d"])[pick]))}
-        vq = _vec_quats(p.reshape(-1, 3), quat.reshape(-1, 4), 4, 5).reshape(n, m, -1)
-        pose_bytes = {topic: _vec_quats(pos, q, 1, 2) for topic, (pos, q) in poses.items()}
+        vq = vec_quats(p.reshape(-1, 3), quat.reshape(-1, 4), 4, 5).reshape(n, m, -1)
+        pose_bytes = {topic: vec_quats(pos, q, 1, 2) for topic, (pos, q) in poses.items()}
         out: list[tuple[int, str, bytes]] = []
         for j, i in enumerate(pick):
             t_ns = int(log_ns[i])
-            stamp = _field(1, _timestamp(t_ns))
+            stamp = length_delimited(1, _timestamp(t_ns))
             out.append((t_ns, "/tf", b"".join(
-                _field(1, stamp + head + vq[j, k].tobytes()) for k, head in enumerate(self.heads))))
+                length_delimited(1, stamp + head + vq[j, k].tobytes()) for k, head in enumerate(self.heads))))
             for topic, body in pose_bytes.items():
-                out.append((t_ns, topic, stamp + self.world + _field(3, body[j].tobytes())))
+                out.append((t_ns, topic, stamp + self.world + length_delimited(3, body[j].tobytes())))
         points = np.asarray(rows["p"], dtype=float)[pick]
         if self.last_actual is not None:
             points = np.vstack([self.last_actual, points])
         self.last_actual = points[-1:].copy()
         end_ns = int(log_ns[pick[-1]])
-        entity = _path_entity_bytes(f"ee/actual/path/{self.segments:06d}", points, ACTUAL_RGBA, end_ns)
+        entity = path_entity_bytes(f"ee/actual/path/{self.segments:06d}", points, ACTUAL_RGBA, end_ns)
         self.segments += 1
-        out.append((end_ns, "/scene", _field(2, entity)))  # a SceneUpdate of that one entity
+        out.append((end_ns, "/scene", length_delimited(2, entity)))  # a SceneUpdate of that one entity
         return out
 
 

@@ -69,8 +69,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from darc_cli.errors import DarcError
+from darc_cli.recorders.foxglove_view import VIEW_TOPICS, View, schema_data, view_setup
+from darc_cli.recorders.mcap_encoder import BlockEncoder, channel_metadata, log_message, topic_layouts
+from darc_cli.recorders.mcap_schema import LOG, TOPICS, file_descriptor_set
 from darc_cli.recorders.rows import BLOCK_ROWS, block_events, block_rows, row_shapes
-from darc_cli.recorders.rundata import Event
+from darc_cli.recorders.rundata import Event, stop_event
 from darc_cli.recorders.worker import WorkerRecorder
 
 if TYPE_CHECKING:
@@ -101,18 +104,7 @@ class _LiveServer:
     def __init__(self, setup: dict[str, Any]) -> None:
         import foxglove
 
-        from darc_cli.recorders.foxglove_view import VIEW_TOPICS, View, schema_data
-        from darc_cli.recorders.mcap import (
-            LOG,
-            TOPICS,
-            _BlockEncoder,
-            _file_descriptor_set,
-            _log_message,
-            channel_metadata,
-            topic_layouts,
-        )
-
-        self.log_message = _log_message
+        self.log_message = log_message
         # the SDK's only word on a client that cannot keep up is an INFO log line: counted, never printed
         self.behind = _Behind()
         sdk_log = logging.getLogger("foxglove")
@@ -146,7 +138,7 @@ class _LiveServer:
         except Exception as err:  # the SDK raises plain exceptions (address in use, bad host)
             raise DarcError(f"cannot start the Foxglove live server on {setup['host']}:{setup['port']} ({err})",
                             "pass another --live-port, or stop what listens there") from None
-        descriptor = _file_descriptor_set().SerializeToString()
+        descriptor = file_descriptor_set().SerializeToString()
         layouts = topic_layouts(joints, names)
         self.channels: dict[str, Any] = {}
         meta_setup = {"decimate": setup["decimate"], "rate": setup["rate"]}
@@ -160,7 +152,7 @@ class _LiveServer:
                 metadata=channel_metadata(topic, joints, names, meta_setup))
         ids = {i + 1: (topic, lay) for i, (topic, lay) in enumerate(layouts.items())}
         self.topic_of = {cid: topic for cid, (topic, _) in ids.items()}
-        self.encoder = _BlockEncoder(ids, ids, max_rows=BLOCK_ROWS)
+        self.encoder = BlockEncoder(ids, ids, max_rows=BLOCK_ROWS)
         self.view = View(setup["view"])
         for topic, schema in VIEW_TOPICS.items():
             self.channels[topic] = foxglove.Channel(
@@ -329,8 +321,6 @@ class FoxgloveLive(WorkerRecorder):
         self._init_worker(True)
 
     def start(self, ctx: RunContext) -> None:
-        from darc_cli.recorders.foxglove_view import view_setup
-
         cfg = ctx.config
         self.ctx, self.config, self.dt = ctx, cfg.model_dump(mode="json"), cfg.dt
         self.every = max(1, round(cfg.rate / self.live_hz))
@@ -390,8 +380,6 @@ class FoxgloveLive(WorkerRecorder):
                 time.sleep(wait)
 
     def finish(self, trace: Trace, summary: dict[str, Any]) -> None:
-        from darc_cli.recorders.rundata import stop_event
-
         if not self._active:
             self._cancel_worker()
             return

@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import zstandard
+from mcap.opcode import Opcode
 from mcap.records import (
     Attachment,
     AttachmentIndex,
@@ -58,20 +59,14 @@ from mcap.records import (
     Statistics,
     SummaryOffset,
 )
+from mcap.writer import MCAP0_MAGIC
 
 __all__ = ["Contents", "DamagedError", "looks_like_mcap", "read_metadata_checked", "read_records"]
 
-MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
-HEADER, FOOTER, SCHEMA, CHANNEL, MESSAGE, CHUNK, MESSAGE_INDEX = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07
-CHUNK_INDEX, ATTACHMENT, ATTACHMENT_INDEX, STATISTICS, METADATA = 0x08, 0x09, 0x0A, 0x0B, 0x0C
-METADATA_INDEX, SUMMARY_OFFSET, DATA_END = 0x0D, 0x0E, 0x0F
 FOOTER_SIZE = 1 + 8 + 8 + 8 + 4
 DATA_END_SIZE = 1 + 8 + 4
 MAX_CHUNK = 1 << 30  # a darc chunk is ≈ 1.3 MB; a larger claim is a damaged size field, not a buffer to allocate
-_NAMES = {HEADER: "Header", SCHEMA: "Schema", CHANNEL: "Channel", MESSAGE: "Message", CHUNK: "Chunk",
-          MESSAGE_INDEX: "MessageIndex", CHUNK_INDEX: "ChunkIndex", ATTACHMENT: "Attachment",
-          ATTACHMENT_INDEX: "AttachmentIndex", STATISTICS: "Statistics", METADATA: "Metadata",
-          METADATA_INDEX: "MetadataIndex", SUMMARY_OFFSET: "SummaryOffset", DATA_END: "DataEnd", FOOTER: "Footer"}
+_NAMES = {op: op.name.title().replace("_", "") for op in Opcode}  # MESSAGE_INDEX → MessageIndex
 
 
 class DamagedError(Exception):
@@ -193,15 +188,15 @@ class _Summary:
 
 def looks_like_mcap(buf: bytes) -> bool:
     """Starts with the MCAP magic bytes, or with something a few flipped bits away from them."""
-    return _hamming(buf[:8], MAGIC[: len(buf[:8])]) <= 4
+    return _hamming(buf[:8], MCAP0_MAGIC[: len(buf[:8])]) <= 4
 
 
 def read_records(buf: bytes, *, salvage: bool = False, skippable: frozenset[str] = frozenset()) -> Contents:
     """Every record of an MCAP file held in ``buf``, verified (see the module docstring); ``skippable``: the
     topics of chunks a salvage may step over when damaged."""
-    if len(buf) < len(MAGIC) and MAGIC.startswith(buf):
+    if len(buf) < len(MCAP0_MAGIC) and MCAP0_MAGIC.startswith(buf):
         raise DamagedError(f"it ends at byte {len(buf)}, before its first record", truncated=True)
-    if len(buf) < len(MAGIC) or buf[:8] != MAGIC:
+    if len(buf) < len(MCAP0_MAGIC) or buf[:8] != MCAP0_MAGIC:
         if looks_like_mcap(buf):
             raise DamagedError("its opening magic bytes are damaged")
         raise DamagedError("it does not start with the MCAP magic bytes, so it is not an MCAP file")
@@ -249,13 +244,13 @@ def read_records(buf: bytes, *, salvage: bool = False, skippable: frozenset[str]
 def _appended(buf: bytes) -> int | None:
     """Where a whole MCAP file inside ``buf`` ends (its Footer and closing magic bytes), when more bytes follow
     it; ``None`` when ``buf`` ends with its closing magic bytes or holds no earlier end."""
-    if buf[-8:] == MAGIC:
+    if buf[-8:] == MCAP0_MAGIC:
         return None
-    footer = bytes((FOOTER,)) + (FOOTER_SIZE - 9).to_bytes(8, "little")
+    footer = bytes((Opcode.FOOTER,)) + (FOOTER_SIZE - 9).to_bytes(8, "little")
     at = buf.rfind(footer)
     while at >= 8:
         end = at + FOOTER_SIZE + 8
-        if buf[at + FOOTER_SIZE : end] == MAGIC:
+        if buf[at + FOOTER_SIZE : end] == MCAP0_MAGIC:
             return end
         at = buf.rfind(footer, 0, at)
     return None
@@ -264,13 +259,13 @@ def _appended(buf: bytes) -> int | None:
 def _find_footer(buf: bytes) -> int:
     """Offset of the Footer record; a file that ends before one is :class:`DamagedError` ``truncated``."""
     at = len(buf) - 8 - FOOTER_SIZE
-    tail_ok = buf[-8:] == MAGIC
-    head_ok = at >= 8 and buf[at : at + 9] == bytes((FOOTER,)) + (FOOTER_SIZE - 9).to_bytes(8, "little")
+    tail_ok = buf[-8:] == MCAP0_MAGIC
+    head_ok = at >= 8 and buf[at : at + 9] == bytes((Opcode.FOOTER,)) + (FOOTER_SIZE - 9).to_bytes(8, "little")
     if tail_ok and head_ok:
         return at
     if tail_ok:
         raise DamagedError(f"its footer record at byte {max(at, 0)} is damaged (the closing magic bytes are there)")
-    if head_ok or (len(buf) >= 16 and _hamming(buf[-8:], MAGIC) <= 4):
+    if head_ok or (len(buf) >= 16 and _hamming(buf[-8:], MCAP0_MAGIC) <= 4):
         raise DamagedError("its closing magic bytes are damaged")
     raise DamagedError(f"it ends at byte {len(buf)} before its footer", truncated=True)
 
@@ -301,7 +296,7 @@ def _read_summary(buf: bytes, footer_at: int) -> _Summary:
     if crc != 0 and zlib.crc32(memoryview(buf)[start : footer_at + 9 + 16]) != crc:
         raise DamagedError(f"its summary section (bytes {start}–{footer_at + FOOTER_SIZE}) fails its CRC")
     data_end = start - DATA_END_SIZE
-    if data_end < 8 or buf[data_end : data_end + 9] != bytes((DATA_END,)) + (4).to_bytes(8, "little"):
+    if data_end < 8 or buf[data_end : data_end + 9] != bytes((Opcode.DATA_END,)) + (4).to_bytes(8, "little"):
         raise DamagedError(f"the summary at byte {start} does not follow a DataEnd record")
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
@@ -315,26 +310,26 @@ def _read_summary(buf: bytes, footer_at: int) -> _Summary:
     while pos < footer_at:
         opcode, end = _frame(buf, pos, footer_at, "the summary", truncatable=False)
         c = _Cursor(buf, pos + 9, end, f"the summary's {_NAMES.get(opcode, 'record')} at byte {pos}")
-        if (opcode == SUMMARY_OFFSET) != (offsets_start != 0 and pos >= offsets_start):
+        if (opcode == Opcode.SUMMARY_OFFSET) != (offsets_start != 0 and pos >= offsets_start):
             raise DamagedError(f"the summary's {_NAMES.get(opcode, 'record')} at byte {pos} is not where the footer "
                                f"says summary offsets begin (byte {offsets_start})")
-        if opcode == SCHEMA:
+        if opcode == Opcode.SCHEMA:
             _unique(schemas, _schema(c), pos)
-        elif opcode == CHANNEL:
+        elif opcode == Opcode.CHANNEL:
             _unique(channels, _channel(c), pos)
-        elif opcode == STATISTICS:
+        elif opcode == Opcode.STATISTICS:
             stats.append(_statistics(c))
-        elif opcode == CHUNK_INDEX:
+        elif opcode == Opcode.CHUNK_INDEX:
             index = _chunk_index(c)
             chunks[index.chunk_start_offset] = index
-        elif opcode == ATTACHMENT_INDEX:
+        elif opcode == Opcode.ATTACHMENT_INDEX:
             att = AttachmentIndex(offset=c.u64(), length=c.u64(), log_time=c.u64(), create_time=c.u64(),
                                   data_size=c.u64(), name=c.string(), media_type=c.string())
             attachments[att.offset] = att
-        elif opcode == METADATA_INDEX:
+        elif opcode == Opcode.METADATA_INDEX:
             meta = MetadataIndex(offset=c.u64(), length=c.u64(), name=c.string())
             metadata[meta.offset] = meta
-        elif opcode == SUMMARY_OFFSET:
+        elif opcode == Opcode.SUMMARY_OFFSET:
             groups.append(SummaryOffset(group_opcode=c.u8(), group_start=c.u64(), group_length=c.u64()))
         else:
             raise DamagedError(f"the summary holds an unexpected {_NAMES.get(opcode, f'opcode {opcode:#x}')} record "
@@ -364,7 +359,7 @@ def _check_groups(groups: list[SummaryOffset], records: list[tuple[int, int, int
             raise DamagedError(f"the summary offset for {_NAMES.get(g.group_opcode, f'opcode {g.group_opcode:#x}')} "
                                f"records (byte {g.group_start}, {g.group_length} bytes) does not match them")
     covered = {g.group_opcode for g in groups}
-    if len(covered) != len(groups) or covered != {op for *_, op in records if op != SUMMARY_OFFSET}:
+    if len(covered) != len(groups) or covered != {op for *_, op in records if op != Opcode.SUMMARY_OFFSET}:
         raise DamagedError("the summary offsets do not list each group of summary records once")
 
 
@@ -413,7 +408,7 @@ class _DataWalk:
     def run(self) -> None:
         buf, pos = self.buf, 8
         opcode, end = _frame(buf, pos, self.limit, "the data section", self.truncatable)
-        if opcode != HEADER:
+        if opcode != Opcode.HEADER:
             raise DamagedError(f"its first record (byte {pos}) is not a Header")
         header = _Cursor(buf, pos + 9, end, "the Header record")
         header.string(), header.string()  # profile and library: read (so their framing is checked), not used
@@ -424,11 +419,11 @@ class _DataWalk:
                 raise DamagedError(f"it ends at byte {pos}, after a whole record but before its DataEnd record",
                              truncated=True)
             opcode, end = _frame(buf, pos, self.limit, "the data section", self.truncatable)
-            if self.after_skipped and opcode == MESSAGE_INDEX:
+            if self.after_skipped and opcode == Opcode.MESSAGE_INDEX:
                 pos = end  # the index of a chunk already reported skipped: nothing to check it against
                 continue
             self.after_skipped = False
-            if opcode != MESSAGE_INDEX:
+            if opcode != Opcode.MESSAGE_INDEX:
                 try:
                     self._close_chunk(pos)
                 except DamagedError as err:  # the index records, not the chunk: salvage keeps its steps
@@ -437,7 +432,7 @@ class _DataWalk:
                     self.skipped.append(err)
             what = f"the {_NAMES.get(opcode, 'record')} record at byte {pos}"
             c = _Cursor(buf, pos + 9, end, what)
-            if opcode == DATA_END:
+            if opcode == Opcode.DATA_END:
                 self._data_end(c, pos)
                 return
             try:
@@ -446,7 +441,7 @@ class _DataWalk:
                 # salvage steps over a damaged record that holds no steps (the next one's framing is checked
                 # in turn); a chunk that fails ends it, so what it returns is a prefix of the steps, unless it
                 # holds only skippable topics (the 3-D view's)
-                topics = self._skippable_chunk(pos, end) if self.salvage and opcode == CHUNK else None
+                topics = self._skippable_chunk(pos, end) if self.salvage and opcode == Opcode.CHUNK else None
                 if topics is not None:
                     self.skipped.append(DamagedError(f"{err} (skipped: it holds only {', '.join(topics)})",
                                                      truncated=err.truncated))
@@ -454,7 +449,8 @@ class _DataWalk:
                     self.last_chunk, self.after_skipped = None, True
                     pos = end
                     continue
-                if not self.salvage or opcode not in (SCHEMA, CHANNEL, ATTACHMENT, METADATA, MESSAGE_INDEX):
+                if not self.salvage or opcode not in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.ATTACHMENT, Opcode.METADATA,
+                                                      Opcode.MESSAGE_INDEX):
                     raise
                 self.skipped.append(err)
             pos = end
@@ -472,7 +468,7 @@ class _DataWalk:
             sources.append(set(index.message_index_offsets))
         following: set[int] = set()
         at = end
-        while at + 15 <= self.limit and self.buf[at] == MESSAGE_INDEX:  # opcode, length, channel id
+        while at + 15 <= self.limit and self.buf[at] == Opcode.MESSAGE_INDEX:  # opcode, length, channel id
             following.add(int.from_bytes(self.buf[at + 9 : at + 11], "little"))
             at += 9 + int.from_bytes(self.buf[at + 1 : at + 9], "little")
         if following or s is None:
@@ -509,17 +505,17 @@ class _DataWalk:
         return ids
 
     def _record(self, opcode: int, c: _Cursor, pos: int, end: int) -> None:
-        if opcode == SCHEMA:
+        if opcode == Opcode.SCHEMA:
             self._schema(_schema(c), c, pos)
-        elif opcode == CHANNEL:
+        elif opcode == Opcode.CHANNEL:
             self._channel(_channel(c), c, pos)
-        elif opcode == CHUNK:
+        elif opcode == Opcode.CHUNK:
             self._chunk(c, pos, end)
-        elif opcode == MESSAGE_INDEX:
+        elif opcode == Opcode.MESSAGE_INDEX:
             self._message_index(c, pos, end)
-        elif opcode == METADATA:
+        elif opcode == Opcode.METADATA:
             self._metadata(c, pos, end)
-        elif opcode == ATTACHMENT:
+        elif opcode == Opcode.ATTACHMENT:
             self._attachment(c, pos, end)
         else:  # a Message outside a chunk too: the format allows it, but darc writes none and it has no CRC
             raise DamagedError(f"the data section holds an unexpected {_NAMES.get(opcode, f'opcode {opcode:#x}')} "
@@ -631,12 +627,13 @@ class _DataWalk:
         entries: dict[int, tuple[list[int], list[int]]] = {}
         data: dict[int, list[bytes]] = defaultdict(list)  # committed only when the whole chunk has passed
         unpack = struct.unpack_from
+        message = Opcode.MESSAGE  # looked up once: this loop runs per message
         while pos < stop:
             if stop - pos < 31:
                 raise DamagedError(f"the chunk at byte {at} holds a record cut short at its end")
             opcode, length, cid, _seq, log_time = unpack("<BQHIQ", records, pos)
             end = pos + 9 + length
-            if opcode != MESSAGE or length < 22 or end > stop:
+            if opcode != message or length < 22 or end > stop:
                 raise DamagedError(f"the chunk at byte {at} holds a malformed record at offset {pos}")
             if cid not in channels:
                 raise DamagedError(f"the chunk at byte {at} holds a message of channel {cid}, which no Channel record "
@@ -740,8 +737,9 @@ def read_metadata_checked(buf: bytes | mmap.mmap) -> tuple[dict[str, dict[str, s
     must pass. Anything else is :class:`DamagedError` (``truncated`` for a file that ends early). A CRC of 0
     means "not computed" (older writers): the records come back unchecked (False). ``buf`` may be an mmap,
     so a large file is never read into memory whole."""
-    if len(buf) < len(MAGIC) or buf[:8] != MAGIC:
-        raise DamagedError("it does not start with the MCAP magic bytes", truncated=MAGIC.startswith(buf[:8]))
+    if len(buf) < len(MCAP0_MAGIC) or buf[:8] != MCAP0_MAGIC:
+        raise DamagedError("it does not start with the MCAP magic bytes",
+                           truncated=MCAP0_MAGIC.startswith(buf[:8]))
     summary = _read_summary(buf, _find_footer(buf))
     c = _Cursor(buf, summary.data_end + 9, summary.data_end + DATA_END_SIZE, "its DataEnd record")
     crc = c.u32()
@@ -757,7 +755,7 @@ def read_metadata_checked(buf: bytes | mmap.mmap) -> tuple[dict[str, dict[str, s
     for pos, index in sorted(summary.metadata.items()):
         opcode, end = _frame(buf, pos, summary.data_end, "the data section", truncatable=False)
         c = _Cursor(buf, pos + 9, end, f"the Metadata record at byte {pos}")
-        if opcode != METADATA or end - pos != index.length:
+        if opcode != Opcode.METADATA or end - pos != index.length:
             raise DamagedError(f"the summary's metadata index points at byte {pos}, where no such record is")
         name, values = c.string(), c.string_map()
         c.done()

@@ -34,15 +34,13 @@ Modules: this one is what the simulating process imports (the recorder, ``V_s``,
 the replay entry point); the drawing itself, which needs the Rerun SDK and
 pyarrow (≈ 70 MB), is :mod:`darc_cli.recorders.rerun_scene`, imported by the
 writer process, by ``darc replay`` and ``darc compare --rrd``, or here only when
-recording in-process.
+recording in-process; what both sides share (:class:`~darc_cli.recorders.rerun_setup.SceneInfo`)
+is :mod:`darc_cli.recorders.rerun_setup`.
 
-Cost: the scene sends one Arrow record batch per segment and rate (``_Batch``: the
-chunks ``send_columns`` would make, but one call for dozens of entities; in a file, one per 30
-segments: :data:`~darc_cli.recorders.rerun_scene.FLUSH_SEGMENTS`), ≈ 5 µs per
-step of Python and ≈ 4 µs of Rerun's own encoding threads, ≈ 20 MB per 60 s (4.5 MB
-of them the UR meshes). :class:`RerunRecorder` runs it in a writer process fed
-through shared memory (:class:`~darc_cli.recorders.worker.Worker`); the loop pays the
-copy and ``V_s`` (≈ 1.5 µs per step).
+The scene sends one Arrow record batch per segment and rate (in a file, one per
+:data:`~darc_cli.recorders.rerun_scene.FLUSH_SEGMENTS` segments); :class:`RerunRecorder` runs it in
+a writer process fed through shared memory (:class:`~darc_cli.recorders.worker.Worker`), and the
+loop pays the copy and ``V_s``. What it costs: docs/recording.md.
 
 Meshes: ``package://`` URIs are resolved through ``ROS_PACKAGE_PATH``, set
 in-process from the robot's package folders; a visual whose geometry did not
@@ -63,6 +61,7 @@ import numpy as np
 
 from darc_cli.errors import DarcError
 from darc_cli.outputs import atomic_write
+from darc_cli.recorders.mcap_reader import read_mcap
 from darc_cli.recorders.rerun_setup import RobotFiles, SceneInfo, entity_part, slow_rows
 from darc_cli.recorders.rows import (
     BLOCK_ROWS,
@@ -305,8 +304,6 @@ class RerunRecorder(WorkerRecorder):
 
     def _rebuild_from_mcap(self, stop: Event) -> None:
         """A streamed run's trace is gone: the recording is drawn from run.mcap (``darc replay``'s way)."""
-        from darc_cli.recorders.mcap import read_mcap
-
         source = self.ctx.folder / "run.mcap"
         if not source.is_file():
             raise WorkerError(f"{self.failed}; the run was streamed and has no run.mcap to rebuild {self.filename} "

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from darc_cli.errors import DarcError
 from darc_cli.recorders.procfs import this_cpu, thread_ids
 
 __all__ = [
@@ -34,7 +35,7 @@ __all__ = [
 
 #: Started as ``python -c _BOOT``: imports the recorder modules without the package
 #: ``__init__`` (which pulls in the whole simulation stack: pinocchio, pydantic), so a
-#: writer process costs ≈ 40 MB instead of ≈ 170 MB.
+#: writer process holds a fraction of the simulation's memory (docs/recording.md).
 _BOOT = """
 import sys, types
 import darc_cli
@@ -99,13 +100,12 @@ class Worker:
     """A child process that consumes blocks of rows: :meth:`send` copies them into a shared-memory slot.
 
     ``Worker(target)`` starts the child at once, and it imports ``target``'s module
-    (the Rerun SDK, zstandard: ≈ 0.5 s) while this process goes on preparing the run;
+    (the Rerun SDK, zstandard) while this process goes on preparing the run;
     :meth:`start` then gives it the run (``setup``, the row fields) and a shared-memory
-    buffer. The loop's cost is the copy of each block (≈ 0.2 µs per step for a
-    1000-step block of a darc trace) and a look at which CPU it runs on (≈ 12 µs a
-    block); the child encodes, compresses and writes on the other core — niced,
+    buffer. The loop's cost is the copy of each block and a look at which CPU it runs
+    on; the child encodes, compresses and writes on the other core — niced,
     ``SCHED_BATCH`` and kept off the loop's CPU (:meth:`_keep_off_loop_cpu`), so that
-    neither its share nor its wake-ups take the loop's core. ``target`` is
+    neither its share nor its wake-ups take the loop's core (docs/recording.md). ``target`` is
     ``"module:Class"``; the class is built as ``Class(setup)`` in the child and gets
     ``block(arrays, message)`` per block and ``close(message)`` at the end
     (``close(None)`` if this process dies first: the child then finalizes the file on
@@ -286,8 +286,6 @@ class Worker:
 
     def _user_error(self) -> None:
         """Raise the child's setup DarcError, if that is why it ended."""
-        from darc_cli.errors import DarcError
-
         self._reap()
         for line in self._stderr_text().splitlines():
             if line.startswith(_USER_ERROR):
@@ -514,8 +512,6 @@ class WorkerRecorder:
     def _send_to_worker(self, rows: dict[str, np.ndarray], message: Any, *, wait: bool = True) -> bool:
         """Hand a block to the writer process; False: not handed (``wait`` False and no free slot, or the
         writer was lost)."""
-        from darc_cli.errors import DarcError
-
         assert self.worker is not None
         try:
             return self.worker.send(rows, message, wait=wait)
@@ -608,7 +604,6 @@ def worker_main() -> None:
     if message is None:  # the run never started
         return
     _, setup, path, fields, slots, slot_size = message
-    from darc_cli.errors import DarcError
 
     own_file = setup.get("path", "") if isinstance(setup, dict) else ""
 
