@@ -93,7 +93,7 @@ class SimulationResult:
 
     def _fix(self) -> str:
         return ("run it with simulate(config, keep_trace=True), or record it with record_run and read "
-                "its run.mcap (darc_cli.recorders.mcap.read_mcap)")
+                "its run.mcap (darc_cli.recorders.mcap_reader.read_mcap)")
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Trace arrays (trimmed to the steps run) for pandas/NumPy use; a streamed run's from its run.mcap."""

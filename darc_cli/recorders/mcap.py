@@ -1,4 +1,4 @@
-"""``run.mcap``: the run's source of truth (docs/design.md §6), and :func:`read_mcap` to read it back.
+"""``run.mcap``: the run's source of truth (docs/design.md §6), streamed by :class:`McapRecorder`.
 
 Channels (protobuf, one message per channel per recorded step, sim time as log
 time in ns; every field plots in Foxglove / Lichtblick, e.g. ``/joint_state.position[2]``,

@@ -53,6 +53,7 @@ def walk(data: bytes, pos: int, end: int) -> list[tuple[int, int, int, int]]:
 
 
 def read_varint(data: bytes, pos: int, end: int) -> tuple[int, int]:
+    """The varint at ``data[pos]`` (not past ``end``) and where the next field starts."""
     shift = result = 0
     while True:
         if pos >= end:
