@@ -93,20 +93,20 @@ class SimulationResult:
 
     def _fix(self) -> str:
         return ("run it with simulate(config, keep_trace=True), or record it with record_run and read "
-                "its run.mcap (darc_cli.recorders.mcap.read_mcap)")
+                "its run.mcap (darc_cli.recorders.mcap_reader.read_mcap)")
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Trace arrays (trimmed to the steps run) for pandas/NumPy use; a streamed run's from its run.mcap."""
         if self.kept_trace is not None:
             return self.kept_trace.arrays()
         if self.source is not None and self.source.is_file():
-            from darc_cli.recorders.mcap import read_mcap
+            from darc_cli.recorders.mcap_reader import read_mcap
 
             run = read_mcap(self.source, salvage=True)
             if run.decimate != 1:
                 raise DarcError(f"{self.source} holds every {run.decimate}th step only, not the whole trace",
                                 "record with decimate=1, or run with simulate(config, keep_trace=True)")
-            from darc_cli.recorders.rundata import TRACE_FIELDS
+            from darc_cli.recorders.rows import TRACE_FIELDS
 
             return {name: run.arrays[name] for name in TRACE_FIELDS}
         raise DarcError("this run was streamed (keep_trace=False) and has no run.mcap to read its arrays from",

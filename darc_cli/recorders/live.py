@@ -1,7 +1,7 @@
 """``darc simulate --live foxglove``: the run streamed to Foxglove while it runs.
 
 :class:`FoxgloveLive` is a recorder that writes no file: a writer process
-(:class:`~darc_cli.recorders.rundata.Worker`, fed through shared memory like the MCAP
+(:class:`~darc_cli.recorders.worker.Worker`, fed through shared memory like the MCAP
 writer) runs the Foxglove SDK's WebSocket server (``foxglove-sdk``; 127.0.0.1 only
 unless told otherwise) and publishes the same channels, schemas and channel
 metadata as ``run.mcap`` — darc's numeric channels, ``/events``, ``/tf``,
@@ -24,7 +24,7 @@ counted, its events go with the next block). The robot's meshes go out on
 connected before the run has the robot before the first block, and one that joins
 later gets it at once. The server process, like every writer process, is niced,
 ``SCHED_BATCH`` and, while the loop runs, kept off the loop's CPU
-(:meth:`~darc_cli.recorders.rundata.Worker._keep_off_loop_cpu`).
+(:meth:`~darc_cli.recorders.worker.Worker._keep_off_loop_cpu`).
 
 Slow and vanished clients. ``channel.log`` never blocks: the SDK queues each
 client's messages in a bounded outbox and drops what does not fit; it says so only
@@ -69,7 +69,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from darc_cli.errors import DarcError
-from darc_cli.recorders.rundata import Event, WorkerRecorder, block_events, block_rows, row_shapes
+from darc_cli.recorders.foxglove_view import VIEW_TOPICS, View, schema_data, view_setup
+from darc_cli.recorders.mcap_encoder import BlockEncoder, channel_metadata, log_message, topic_layouts
+from darc_cli.recorders.mcap_schema import LOG, TOPICS, file_descriptor_set
+from darc_cli.recorders.rows import BLOCK_ROWS, block_events, block_rows, row_shapes
+from darc_cli.recorders.rundata import Event, stop_event
+from darc_cli.recorders.worker import WorkerRecorder
 
 if TYPE_CHECKING:
     from darc_cli.loop import Trace
@@ -77,7 +82,6 @@ if TYPE_CHECKING:
 
 __all__ = ["FoxgloveLive", "WallClockBudget"]
 
-_BLOCK_ROWS = 1000
 _STOP_WAIT = 2.0  # s: how long the server's stop may wait on a client that stopped reading (measured: ≈ 50 s)
 
 
@@ -100,18 +104,7 @@ class _LiveServer:
     def __init__(self, setup: dict[str, Any]) -> None:
         import foxglove
 
-        from darc_cli.recorders.foxglove_view import VIEW_TOPICS, View, schema_data
-        from darc_cli.recorders.mcap import (
-            LOG,
-            TOPICS,
-            _BlockEncoder,
-            _file_descriptor_set,
-            _log_message,
-            channel_metadata,
-            topic_layouts,
-        )
-
-        self.log_message = _log_message
+        self.log_message = log_message
         # the SDK's only word on a client that cannot keep up is an INFO log line: counted, never printed
         self.behind = _Behind()
         sdk_log = logging.getLogger("foxglove")
@@ -145,7 +138,7 @@ class _LiveServer:
         except Exception as err:  # the SDK raises plain exceptions (address in use, bad host)
             raise DarcError(f"cannot start the Foxglove live server on {setup['host']}:{setup['port']} ({err})",
                             "pass another --live-port, or stop what listens there") from None
-        descriptor = _file_descriptor_set().SerializeToString()
+        descriptor = file_descriptor_set().SerializeToString()
         layouts = topic_layouts(joints, names)
         self.channels: dict[str, Any] = {}
         meta_setup = {"decimate": setup["decimate"], "rate": setup["rate"]}
@@ -159,7 +152,7 @@ class _LiveServer:
                 metadata=channel_metadata(topic, joints, names, meta_setup))
         ids = {i + 1: (topic, lay) for i, (topic, lay) in enumerate(layouts.items())}
         self.topic_of = {cid: topic for cid, (topic, _) in ids.items()}
-        self.encoder = _BlockEncoder(ids, ids, max_rows=_BLOCK_ROWS)
+        self.encoder = BlockEncoder(ids, ids, max_rows=BLOCK_ROWS)
         self.view = View(setup["view"])
         for topic, schema in VIEW_TOPICS.items():
             self.channels[topic] = foxglove.Channel(
@@ -328,8 +321,6 @@ class FoxgloveLive(WorkerRecorder):
         self._init_worker(True)
 
     def start(self, ctx: RunContext) -> None:
-        from darc_cli.recorders.foxglove_view import view_setup
-
         cfg = ctx.config
         self.ctx, self.config, self.dt = ctx, cfg.model_dump(mode="json"), cfg.dt
         self.every = max(1, round(cfg.rate / self.live_hz))
@@ -348,7 +339,7 @@ class FoxgloveLive(WorkerRecorder):
                            "theta_max": np.asarray(ctx.theta_max, float).tolist()}
         self.shapes = {"seq": ()} | row_shapes(len(ctx.parameter_names))
         # ready=True: a port already in use ends the command here, before the run
-        self._active = self._start_worker(setup, self.shapes, rows=_BLOCK_ROWS, slots=4, ready=True)
+        self._active = self._start_worker(setup, self.shapes, rows=BLOCK_ROWS, slots=4, ready=True)
         if self.refusal is not None:
             raise self.refusal
         if not self._active:
@@ -374,8 +365,8 @@ class FoxgloveLive(WorkerRecorder):
             seq = seq[keep]
             rows = {name: value[keep] for name, value in rows.items()}
         rows["seq"] = seq
-        for at in range(0, max(seq.size, 1), _BLOCK_ROWS):  # a slot holds _BLOCK_ROWS samples
-            part = {name: value[at : at + _BLOCK_ROWS] for name, value in rows.items()}
+        for at in range(0, max(seq.size, 1), BLOCK_ROWS):  # a slot holds BLOCK_ROWS samples
+            part = {name: value[at : at + BLOCK_ROWS] for name, value in rows.items()}
             if not (part["seq"].size or self._events) or self.worker is None:
                 continue
             # never a wait for a free slot: a block that finds the server behind is skipped, its events go next
@@ -389,8 +380,6 @@ class FoxgloveLive(WorkerRecorder):
                 time.sleep(wait)
 
     def finish(self, trace: Trace, summary: dict[str, Any]) -> None:
-        from darc_cli.recorders.rundata import stop_event
-
         if not self._active:
             self._cancel_worker()
             return
