@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from darc_cli import reference
+from darc_cli import reference, reference_cache
 from darc_cli.loop import run_loop
 from darc_cli.robust import robust_gains
 from darc_cli.simulation import prepare
@@ -109,7 +109,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--no-breakdown", action="store_true", help="skip the part-by-part timing")
     args = parser.parse_args()
-    os.environ[reference.CACHE_ENV] = "off"  # every repeat computes a new reference, as a first run does
+    os.environ[reference_cache.CACHE_ENV] = "off"  # every repeat computes a new reference, as a first run does
     config = {"robot": args.robot, "scenario": args.scenario, "trajectory": args.trajectory,
               "duration": args.duration, "controller": {"kind": "darc", "parameters": PARAMETERS}}
     pair({**config, "duration": min(args.duration, 0.2)})  # warm-up: imports, first Pinocchio calls

@@ -31,8 +31,6 @@ memory (refused before anything is allocated).
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import os
 import uuid
@@ -45,9 +43,9 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from darc_cli import __version__
 from darc_cli.errors import DarcError
 from darc_cli.limits import machine_memory
+from darc_cli.reference_cache import CACHE_MAX_BYTES, cache_dir, cache_key, prune
 from darc_cli.robot import Robot
 from darc_cli.taskspace import (
     LWA,
@@ -65,7 +63,6 @@ from darc_cli.trajectories import (
     load_trajectory_spec,
     robot_override,
     robot_variant,
-    trajectories_dir,
     unresolved_motion,
 )
 
@@ -132,55 +129,6 @@ class Infeasible:
         )
 
 
-#: ``DARC_CACHE_DIR=PATH`` moves the disk cache, ``DARC_CACHE_DIR=off`` turns it off
-CACHE_ENV = "DARC_CACHE_DIR"
-#: the disk cache keeps the most recently used entries up to this size
-CACHE_MAX_BYTES = 2 * 2**30
-
-
-def cache_dir() -> Path | None:
-    """Where references are cached on disk (``logs/.cache`` unless ``DARC_CACHE_DIR`` says), None when off."""
-    where = os.environ.get(CACHE_ENV)
-    if where is not None and where.strip().lower() in ("off", "0", "none", ""):
-        return None
-    return Path(where).expanduser() if where else Path(__file__).resolve().parents[1] / "logs" / ".cache"
-
-
-@cache
-def _code_hash() -> str:
-    """The source of every module a reference depends on: a code change invalidates the cache.
-
-    Every file of the trajectories package counts (sorted, each with its name), so a new
-    module there is covered without listing it.
-    """
-    here = Path(__file__).resolve().parent
-    digest = hashlib.sha256()
-    package = sorted((here / "trajectories").glob("*.py"))
-    for path in [here / "reference.py", *package, here / "taskspace.py", here / "robot.py"]:
-        digest.update(path.relative_to(here).as_posix().encode())
-        digest.update(path.read_bytes())
-    return digest.hexdigest()
-
-
-def _prune(folder: Path, keep: Path) -> None:
-    """Drop the least recently used entries beyond :data:`CACHE_MAX_BYTES` (never ``keep``, a file or a
-    reference's folder of blocks)."""
-    entries = []
-    for path in folder.rglob("*.npz"):
-        try:
-            st = path.stat()
-        except OSError:
-            continue
-        entries.append((st.st_mtime, st.st_size, path))
-    total = sum(size for _, size, _ in entries)
-    for _, size, path in sorted(entries):
-        if total <= CACHE_MAX_BYTES:
-            break
-        if path != keep and keep not in path.parents:
-            path.unlink(missing_ok=True)
-            total -= size
-
-
 _MEMORY: dict[str, DesiredTrajectory] = {}
 
 
@@ -209,47 +157,6 @@ def _variant(trajectory: str, robot: str) -> str | None:
         return robot_variant(trajectory, robot)
     except DarcError:
         return None
-
-
-def _key(robot: Robot, trajectory: str, spec: TrajectorySpec, scale: float, rate: float, steps: int,
-         parameter_set: str) -> str:
-    payload = {
-        "darc": __version__,
-        "code": _code_hash(),
-        "pinocchio": pin.__version__,
-        "urdf": hashlib.sha256(robot.urdf_path.read_bytes()).hexdigest(),
-        "robot": robot.spec.model_dump(mode="json"),
-        "trajectory": spec.model_dump(mode="json"),
-        "trajectory_files": _spec_file_hash(trajectory, getattr(spec, "file", None)),
-        "scale": scale,
-        "rate": rate,
-        "steps": steps,
-        "parameters": parameter_set,
-    }
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:24]
-
-
-def _spec_file_hash(trajectory: str, waypoint_file: str | None = None) -> str:
-    """Hash the files a spec reads (a CSV it points at may change without the spec changing)."""
-    digest = hashlib.sha256()
-
-    def add(path: Path) -> None:
-        # only regular files: a folder or a FIFO named *.csv beside the spec is not data (and could block)
-        if path.is_file():
-            try:
-                digest.update(path.read_bytes())
-            except OSError:  # unreadable: not what this spec reads (the spec's own reads would have failed)
-                digest.update(b"unreadable:" + str(path).encode())
-
-    if waypoint_file is not None:  # may live outside the spec's folder
-        add(Path(waypoint_file))
-    for candidate in (Path(trajectory), trajectories_dir() / f"{trajectory}.toml"):
-        if candidate.is_file():
-            add(candidate)
-            for csv in sorted(candidate.parent.glob("*.csv")):
-                add(csv)
-            break
-    return digest.hexdigest()
 
 
 def desired_trajectory(
@@ -294,7 +201,7 @@ def reference_stream(
         raise DarcError(f"unknown parameter set '{parameter_set}'", f"choose one of: {', '.join(PARAMETER_SETS)}")
     names = tuple(parameter_names(parameter_set, list(robot.model.names[1:])))
     steps = reference_samples(duration, rate, len(names), check_memory=False)
-    key = _key(robot, trajectory, spec, s, rate, steps, parameter_set)
+    key = cache_key(robot, trajectory, spec, s, rate, steps, parameter_set)
     if use_cache and key in _MEMORY:
         return HeldReference(_MEMORY[key])
     folder = cache_dir() if use_cache else None
@@ -962,6 +869,6 @@ class ReferenceStream:
             arrays["parameter_names"] = np.array(desired.parameter_names)
             np.savez(tmp, xd_ddot_next=block.xd_ddot_next, **arrays)
             tmp.replace(path)  # atomic: a concurrent reader never sees half a file
-            _prune(path.parent.parent, keep=path.parent)
+            prune(path.parent.parent, keep=path.parent)
         except OSError:  # a read-only or full disk costs the next run a recomputation, nothing else
             pass

@@ -38,7 +38,6 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from darc_cli import __version__
 from darc_cli.config import RunConfig, dump_toml
 from darc_cli.errors import DarcError
 from darc_cli.loop import Trace
@@ -50,6 +49,7 @@ from darc_cli.recorders.worker import as_os_error, set_hurry
 from darc_cli.schema import parse_json
 from darc_cli.simulation import WINDOW, Prepared, SimulationResult, simulate
 from darc_cli.stops import STOP_SIGNALS, ignored, stop_exception, stopped_how
+from darc_cli.version import __version__
 
 __all__ = [
     "FolderCheck",

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from darc_cli import reference
+from darc_cli import reference, reference_cache
 from darc_cli.robot import Robot, load_robot, shipped_robot_names
 from darc_cli.taskspace import TaskSpaceModel
 
@@ -18,7 +18,7 @@ ROBOTS = shipped_robot_names()
 def private_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """An empty memory cache and a disk cache under tmp_path (never logs/) for reference computations."""
     folder = tmp_path / "cache"
-    monkeypatch.setenv(reference.CACHE_ENV, str(folder))
+    monkeypatch.setenv(reference_cache.CACHE_ENV, str(folder))
     monkeypatch.setattr(reference, "_MEMORY", {})
     return folder
 

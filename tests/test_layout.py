@@ -11,6 +11,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "darc_cli"
 #: the longest a module may grow before it holds more than one job
 MAX_LINES = 900
+#: compiled modules of the package (CMakeLists.txt builds them, where a compiler is): leaves, importing no darc module
+EXTENSIONS = {"darc_cli._native"}
 
 
 def _modules() -> dict[str, Path]:
@@ -45,7 +47,10 @@ def _edges(modules: dict[str, Path]) -> dict[str, set[str]]:
             if isinstance(node, ast.ImportFrom):
                 if node.level or not node.module or not node.module.startswith("darc_cli"):
                     continue
-                submodules = [f"{node.module}.{a.name}" for a in node.names if f"{node.module}.{a.name}" in modules]
+                named = [f"{node.module}.{a.name}" for a in node.names]
+                if all(n in EXTENSIONS for n in named):
+                    continue
+                submodules = [n for n in named if n in modules]
                 targets = submodules or [node.module]
             else:
                 targets = [a.name for a in node.names if a.name.startswith("darc_cli")]

@@ -26,6 +26,7 @@ import pytest
 from scipy.optimize import brentq
 
 import darc_cli.reference as reference
+import darc_cli.reference_cache as reference_cache
 from darc_cli.errors import DarcError
 from darc_cli.identification import excitation
 from darc_cli.reference import (
@@ -392,12 +393,12 @@ def test_cache_env_moves_or_disables_the_disk_cache(
 ) -> None:
     """DARC_CACHE_DIR=PATH puts entries there; DARC_CACHE_DIR=off writes none and recomputes in a fresh process."""
     robot = load_robot("ur5")
-    monkeypatch.setenv(reference.CACHE_ENV, str(tmp_path / "elsewhere"))
+    monkeypatch.setenv(reference_cache.CACHE_ENV, str(tmp_path / "elsewhere"))
     desired_trajectory(robot, "circle", 50.0, 14.0, "payload")
     assert len(list((tmp_path / "elsewhere").glob("*/*.npz"))) == 1
-    monkeypatch.setenv(reference.CACHE_ENV, "off")
+    monkeypatch.setenv(reference_cache.CACHE_ENV, "off")
     monkeypatch.setattr(reference, "_MEMORY", {})
-    assert reference.cache_dir() is None
+    assert reference_cache.cache_dir() is None
     desired_trajectory(robot, "circle", 50.0, 14.0, "payload")
     assert counted == [1, 1]
 
@@ -410,15 +411,15 @@ def test_cache_keeps_the_most_recent_entries_within_its_size(
     for i in range(5):
         (private_cache / f"old{i}.npz").write_bytes(bytes(1000))
         os.utime(private_cache / f"old{i}.npz", (i, i))
-    monkeypatch.setattr(reference, "CACHE_MAX_BYTES", 2500)
-    reference._prune(private_cache, keep=private_cache / "old0.npz")
+    monkeypatch.setattr(reference_cache, "CACHE_MAX_BYTES", 2500)
+    reference_cache.prune(private_cache, keep=private_cache / "old0.npz")
     assert sorted(p.name for p in private_cache.glob("*.npz")) == ["old0.npz", "old4.npz"]
     # a reference's folder of blocks is one entry to keep: its files stay, older ones elsewhere go
     for i in range(3):
         (private_cache / "key" / f"b{i:06d}.npz").parent.mkdir(exist_ok=True)
         (private_cache / "key" / f"b{i:06d}.npz").write_bytes(bytes(1000))
         os.utime(private_cache / "key" / f"b{i:06d}.npz", (0, 0))
-    reference._prune(private_cache, keep=private_cache / "key")
+    reference_cache.prune(private_cache, keep=private_cache / "key")
     assert len(list((private_cache / "key").glob("*.npz"))) == 3 and not list(private_cache.glob("*.npz"))
 
 
@@ -426,11 +427,11 @@ def test_cache_key_follows_the_code_that_computes_references() -> None:
     """The key hashes reference.py, every trajectories/*.py, taskspace.py and robot.py: a code change is a new entry."""
     import unittest.mock
 
-    assert len(reference._code_hash()) == 64
+    assert len(reference_cache.code_hash()) == 64
     spec = load_trajectory_spec("circle")
-    key = reference._key(load_robot("ur5"), "circle", spec, 1.0, 100.0, 10, "payload")
-    with unittest.mock.patch.object(reference, "_code_hash", lambda: "0" * 64):
-        assert reference._key(load_robot("ur5"), "circle", spec, 1.0, 100.0, 10, "payload") != key
+    key = reference_cache.cache_key(load_robot("ur5"), "circle", spec, 1.0, 100.0, 10, "payload")
+    with unittest.mock.patch.object(reference_cache, "code_hash", lambda: "0" * 64):
+        assert reference_cache.cache_key(load_robot("ur5"), "circle", spec, 1.0, 100.0, 10, "payload") != key
 
 
 @pytest.mark.parametrize("damage", ["garbage", "empty", "truncated", "bit-flip", "wrong-shape"])

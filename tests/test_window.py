@@ -14,6 +14,7 @@ import pytest
 
 import darc_cli.plants.truth as truth
 import darc_cli.reference as reference
+import darc_cli.reference_cache as reference_cache
 import darc_cli.simulation as simulation
 from darc_cli import native
 from darc_cli.config import resolve_config
@@ -53,7 +54,7 @@ def streamed(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(simulation, "WHOLE_MAX_BYTES", 0)
     monkeypatch.setattr(truth, "TRUTH_WINDOW", 1000)
     monkeypatch.setattr(truth, "CHECKPOINT", 3000)
-    monkeypatch.setenv(reference.CACHE_ENV, "off")
+    monkeypatch.setenv(reference_cache.CACHE_ENV, "off")
     monkeypatch.setattr(reference, "_MEMORY", {})
 
 
@@ -149,7 +150,7 @@ def test_random_disturbance_sources_by_window_are_the_whole_profile(streamed: No
 def test_a_loop_on_streamed_rows_gives_the_trace_of_whole_rows(kind: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """The same run with the reference and truth held whole and streamed (compiled and Python steps): same trace."""
     overrides = {"scenario": "disturbance", "duration": 4.5, "controller": {"kind": kind}}
-    monkeypatch.setenv(reference.CACHE_ENV, "off")
+    monkeypatch.setenv(reference_cache.CACHE_ENV, "off")
 
     def trace(**patch: int) -> dict[str, np.ndarray]:
         with pytest.MonkeyPatch.context() as mp:
@@ -221,7 +222,7 @@ def _held_bytes(prep: simulation.Prepared) -> int:
 
 def test_a_long_prepared_run_holds_the_memory_of_a_short_one(monkeypatch: pytest.MonkeyPatch) -> None:
     """600 s and 3600 s prepared (random wrench, noise): a few blocks computed, the same bytes held, bounded."""
-    monkeypatch.setenv(reference.CACHE_ENV, "off")
+    monkeypatch.setenv(reference_cache.CACHE_ENV, "off")
     held, peaks = {}, {}
     for duration in (600.0, 3600.0):
         tracemalloc.start()
@@ -244,7 +245,7 @@ def test_an_infeasible_sample_late_in_a_streamed_run_raises_reference_infeasible
 ) -> None:
     """A path that leaves the workspace after 4 s: held whole it is refused up front; streamed, prepare
     succeeds and the block before the bad sample raises ReferenceInfeasible with the same message."""
-    monkeypatch.setenv(reference.CACHE_ENV, "off")
+    monkeypatch.setenv(reference_cache.CACHE_ENV, "off")
     spec = tmp_path / "away.toml"
     spec.write_text('kind = "point-to-point"\nname = "away"\n'
                     '[[moves]]\noffset = [0.02, 0.0, 0.0]\nrotvec = [0.0, 0.0, 0.0]\nduration = 5.0\n'
@@ -268,7 +269,7 @@ def test_an_infeasible_sample_late_in_a_streamed_run_raises_reference_infeasible
 def test_the_disk_cache_by_block_is_reused_by_a_second_run(private_cache: Path, streamed: None,
                                                             monkeypatch: pytest.MonkeyPatch) -> None:
     """A streamed reference writes one file per block; a second stream (a fresh process) loads every block."""
-    monkeypatch.setenv(reference.CACHE_ENV, str(private_cache))
+    monkeypatch.setenv(reference_cache.CACHE_ENV, str(private_cache))
     robot = load_robot("ur5")
     first = reference_stream(robot, "circle", 1000.0, 5.0, "payload")
     assert isinstance(first, ReferenceStream)
@@ -280,7 +281,7 @@ def test_the_disk_cache_by_block_is_reused_by_a_second_run(private_cache: Path, 
     assert same(second.rows(0, 5000), a) and second.computed == 0 and second.loaded == 3
     monkeypatch.setattr(reference, "WHOLE_MAX_BYTES", 2**30)
     assert same(desired_trajectory(robot, "circle", 1000.0, 5.0, "payload"), a)  # the whole from the same files
-    assert os.environ[reference.CACHE_ENV] == str(private_cache)
+    assert os.environ[reference_cache.CACHE_ENV] == str(private_cache)
 
 
 STREAMED_GOLDEN = """

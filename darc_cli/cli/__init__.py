@@ -15,13 +15,14 @@ from typing import Annotated
 
 import typer
 
-from darc_cli import __version__, stops
+from darc_cli import stops
 from darc_cli.cli import runs, simulate
 from darc_cli.cli.campaign import campaign_app
 from darc_cli.cli.common import DarcGroup, console, err_console
 from darc_cli.cli.identify import identify_command
 from darc_cli.cli.robots import robots_app
 from darc_cli.cli.trajectories import trajectories_app
+from darc_cli.version import __version__
 
 __all__ = ["app", "main"]
 

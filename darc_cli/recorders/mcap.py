@@ -64,7 +64,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from darc_cli import __version__
 from darc_cli.errors import DarcError
 from darc_cli.recorders.foxglove_view import view_setup
 from darc_cli.recorders.mcap_reader import read_mcap
@@ -80,6 +79,7 @@ from darc_cli.recorders.rows import (
 )
 from darc_cli.recorders.rundata import Event, stop_event
 from darc_cli.recorders.worker import WorkerRecorder
+from darc_cli.version import __version__
 
 if TYPE_CHECKING:  # the writer process imports this module without the simulation stack
     from darc_cli.config import RunConfig

@@ -252,37 +252,10 @@ def environment() -> dict[str, str]:
 
 
 def platform_bits() -> dict[str, Any]:
-    """What a run's last bits depend on beyond the code and the library versions: the CPU architecture,
-    the SIMD targets NumPy dispatches to here, and the kernels of every OpenBLAS loaded (NumPy's, SciPy's)."""
-    import platform
+    """What a run's last bits depend on beyond the code and the library versions (darc_cli.bits)."""
+    from darc_cli.bits import platform_bits as record
 
-    import numpy as np
-    import scipy.linalg  # noqa: F401  (loads SciPy's OpenBLAS, which the runs use too)
-    from numpy._core import _multiarray_umath as umath
-
-    found = [t for t in umath.__cpu_dispatch__ if umath.__cpu_features__.get(t)]
-    np.dot(np.ones((2, 2)), np.ones((2, 2)))  # BLAS is loaded lazily by some builds
-    return {"machine": platform.machine(), "numpy_simd": {"baseline": list(umath.__cpu_baseline__), "found": found},
-            "blas": _blas_cores()}
-
-
-def _blas_cores() -> list[str]:
-    """The core name of every OpenBLAS mapped into this process (its kernels are chosen per CPU)."""
-    import ctypes
-
-    cores = []
-    with open("/proc/self/maps", encoding="utf-8") as maps:
-        libraries = sorted({line.split()[-1] for line in maps if "openblas" in line.lower() and "/" in line})
-    for library in libraries:
-        lib = ctypes.CDLL(library)
-        for symbol in ("scipy_openblas_get_corename64_", "scipy_openblas_get_corename", "openblas_get_corename64_",
-                       "openblas_get_corename"):
-            function = getattr(lib, symbol, None)
-            if function is not None:
-                function.restype = ctypes.c_char_p
-                cores.append(f"{Path(library).name.split('-')[0]}: {function().decode()}")
-                break
-    return cores
+    return record()
 
 
 def compute(names: Iterable[str] | None = None) -> dict[str, Any]:

@@ -1,0 +1,52 @@
+"""What a run's last bits depend on beyond darc's code and the library versions (docs/design.md §10).
+
+NumPy dispatches its math and reduction kernels on the CPU's SIMD features and OpenBLAS picks its
+kernels per CPU core, so the same code and libraries give other last bits on another CPU. The
+reference cache keys its entries with this record, and the golden fingerprints store it.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import platform
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+__all__ = ["blas_cores", "platform_bits"]
+
+#: the symbol that names an OpenBLAS build's kernel set, by build (SciPy's and NumPy's wheels rename it)
+_CORENAME_SYMBOLS = ("scipy_openblas_get_corename64_", "scipy_openblas_get_corename", "openblas_get_corename64_",
+                     "openblas_get_corename")
+
+
+@cache
+def platform_bits() -> dict[str, Any]:
+    """The CPU architecture, the SIMD targets NumPy dispatches to here, and every loaded OpenBLAS's kernels."""
+    import numpy as np
+    import scipy.linalg  # noqa: F401  (loads SciPy's OpenBLAS, which the reference uses too)
+    from numpy._core import _multiarray_umath as umath
+
+    np.dot(np.ones((2, 2)), np.ones((2, 2)))  # some builds load BLAS on first use
+    found = [t for t in umath.__cpu_dispatch__ if umath.__cpu_features__.get(t)]
+    return {"machine": platform.machine(), "numpy_simd": {"baseline": list(umath.__cpu_baseline__), "found": found},
+            "blas": blas_cores()}
+
+
+def blas_cores() -> list[str]:
+    """``library: core`` for every OpenBLAS mapped into this process (empty where /proc is not there)."""
+    try:
+        with open("/proc/self/maps", encoding="utf-8") as maps:
+            libraries = sorted({line.split()[-1] for line in maps if "openblas" in line.lower() and "/" in line})
+    except OSError:
+        return []
+    cores = []
+    for library in libraries:
+        lib = ctypes.CDLL(library)
+        for symbol in _CORENAME_SYMBOLS:
+            function = getattr(lib, symbol, None)
+            if function is not None:
+                function.restype = ctypes.c_char_p
+                cores.append(f"{Path(library).name.split('-')[0]}: {function().decode()}")
+                break
+    return cores
