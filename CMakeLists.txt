@@ -68,11 +68,37 @@ include("${_pin_targets}")
 # One translation unit, header-only Pinocchio (no link to libpinocchio_*): the templates compile
 # slowly (≈ 2 min) but the module depends only on Boost.Serialization, which `import pinocchio`
 # has already loaded (so no rpath into a build environment that pip deletes afterwards).
+# The README's two installs build one module: an editable install whose module is already in the checkout,
+# built from this very source, this file, the same Pinocchio and nanobind, Python ABI and compiler (the
+# stamp darc_cli/_native.stamp says so, written only after a build succeeded), keeps it instead of compiling
+# the same translation unit again. Any change to one of those rebuilds it.
+if(SKBUILD_STATE STREQUAL "editable")
+  file(SHA256 "${CMAKE_CURRENT_SOURCE_DIR}/native/darc_native.cpp" _darc_source)
+  file(SHA256 "${CMAKE_CURRENT_LIST_FILE}" _darc_cmake)
+  execute_process(
+    COMMAND "${Python_EXECUTABLE}" -c
+            "import importlib.metadata as m; print(m.version('pin'), m.version('nanobind'))"
+    OUTPUT_VARIABLE _darc_versions OUTPUT_STRIP_TRAILING_WHITESPACE)
+  set(_darc_stamp_text "${_darc_source} ${_darc_cmake} ${_darc_versions} ${Python_SOABI} ${CMAKE_CXX_COMPILER_ID} ${CMAKE_CXX_COMPILER_VERSION}")
+  set(_darc_stamp "${CMAKE_CURRENT_SOURCE_DIR}/darc_cli/_native.stamp")
+  set(_darc_module "${CMAKE_CURRENT_SOURCE_DIR}/darc_cli/_native.${Python_SOABI}${CMAKE_SHARED_MODULE_SUFFIX}")
+  if(EXISTS "${_darc_stamp}" AND EXISTS "${_darc_module}")
+    file(READ "${_darc_stamp}" _darc_built_from)
+    if(_darc_built_from STREQUAL _darc_stamp_text)
+      message(STATUS "darc: darc_cli/_native is up to date (built from this source with this toolchain): kept")
+      return()
+    endif()
+  endif()
+  file(WRITE "${CMAKE_CURRENT_BINARY_DIR}/_native.stamp.pending" "${_darc_stamp_text}")
+endif()
+
 nanobind_add_module(_native NB_STATIC NOMINSIZE native/darc_native.cpp)  # NOMINSIZE: -O3, not -Os
 target_link_libraries(_native PRIVATE pinocchio::pinocchio_headers)
 set_target_properties(_native PROPERTIES SKIP_BUILD_RPATH TRUE INSTALL_RPATH "")
 if(SKBUILD_STATE STREQUAL "editable")
   # editable.mode = "inplace": the module sits next to the sources it belongs to
   set_target_properties(_native PROPERTIES LIBRARY_OUTPUT_DIRECTORY "${CMAKE_CURRENT_SOURCE_DIR}/darc_cli")
+  add_custom_command(TARGET _native POST_BUILD
+    COMMAND "${CMAKE_COMMAND}" -E copy "${CMAKE_CURRENT_BINARY_DIR}/_native.stamp.pending" "${_darc_stamp}")
 endif()
 install(TARGETS _native LIBRARY DESTINATION darc_cli)
