@@ -23,7 +23,7 @@ from darc_cli.campaigns.expand import expand
 from darc_cli.campaigns.spec import parse_spec
 from darc_cli.campaigns.worker import Task, environment_reason, run_task
 from darc_cli.cli import app
-from tests.campaign_helpers import SMALL
+from tests.campaign_helpers import SMALL, row_difference
 from tests.fs_helpers import remount, tmpfs
 
 runner = CliRunner()
@@ -66,7 +66,8 @@ def test_a_full_disk_exits_1_is_reported_apart_and_resume_reruns_exactly_those_r
         assert f"12 runs ({len(lost)} run now, 0 failed)" in " ".join(again.output.split())
         final = _rows(out)
         assert all(r["status"] == "complete" for r in final.values())
-        assert all(final[k] == rows[k] for k in rows if k not in lost)  # not run again: even their timing
+        kept = [k for k in rows if k not in lost]  # not run again: even their timing is the first run's
+        assert row_difference([final[k] for k in kept], [rows[k] for k in kept]) is None
         assert (out / "representatives.json").exists()
 
 
