@@ -29,10 +29,8 @@ are fields of these schemas). The encoding runs in the MCAP writer process (and 
 Pinocchio's ``framesForwardKinematics`` runs per sample, the relative transforms and
 quaternions are NumPy over the block, and ``/tf`` and the poses are written as
 protobuf bytes by hand with Foxglove's field numbers (``vec_quats``; the tests decode
-them with ``foxglove-schemas-protobuf``): ≈ 50 µs per sample on this busy 2-core
-machine, against ≈ 160 µs building the message objects — ≈ 5 µs per control step at
-100 Hz, ≈ 0.3 s of the writer's CPU for a 60 s run. The meshes (6.6 MB of COLLADA for
-the UR5) are read and sent once, in a chunk of their own.
+them with ``foxglove-schemas-protobuf``), a fraction of what building the message objects costs
+(docs/recording.md). The meshes are read and sent once, in a chunk of their own.
 """
 
 from __future__ import annotations

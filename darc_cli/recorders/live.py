@@ -30,8 +30,8 @@ Slow and vanished clients. ``channel.log`` never blocks: the SDK queues each
 client's messages in a bounded outbox and drops what does not fit; it says so only
 in one INFO log line per client ("outbox for client … full"), which the server
 counts. A client that closes its socket is unsubscribed. A client that stopped
-reading also holds the SDK's ``stop`` (its closing handshake waits on a full socket:
-≈ 50 s measured), so the server's stop is given ``_STOP_WAIT`` (2 s) and the process
+reading also holds the SDK's ``stop`` (its closing handshake waits on a full socket for
+tens of seconds), so the server's stop is given ``_STOP_WAIT`` (2 s) and the process
 then exits without it. When the run ends, stderr gets one line::
 
     darc live: N messages to subscribed channels, M dropped (logged with no client
@@ -46,15 +46,7 @@ for them). The SDK (0.30) answers HTTP 400 to a client offering only the older
 subprotocol name ``foxglove.websocket.v1``: a client must offer ``foxglove.sdk.v1``
 (today's Foxglove app does; older Foxglove Studio and Lichtblick releases do not).
 
-Measured (``benchmarks/live.py``: 60 s darc run on ur5, one process, each variant
-against the plain runs next to it; tables in docs/foxglove.md): with a client that
-keeps up, +5.5 % and +9.4 % loop time (medians of 15; +2.3 % and +11.0 % in two of 9),
-the loop 0.35–0.39 µs/step in ``write`` and off its core ≤ 2 % of its time; the
-server 9–10 % of a core, the client 5 %. Before the thinning moved here and the
-writer processes left the loop's CPU: +6.4 % in that benchmark, 2.37 µs/step in
-``write``, the loop off its core 7–10 % of its time (sync pipe wake-ups put the
-writers on it). A stalled or a vanishing client never blocked or failed the run
-and its recording stayed the same bits.
+What watching costs (``benchmarks/live.py``) and how it was brought down: docs/foxglove.md.
 """
 
 from __future__ import annotations
@@ -82,7 +74,7 @@ if TYPE_CHECKING:
 
 __all__ = ["FoxgloveLive", "WallClockBudget"]
 
-_STOP_WAIT = 2.0  # s: how long the server's stop may wait on a client that stopped reading (measured: ≈ 50 s)
+_STOP_WAIT = 2.0  # s: how long the server's stop may wait on a client that stopped reading (it would wait ≈ a minute)
 
 
 class _Behind(logging.Handler):

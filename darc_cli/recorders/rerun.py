@@ -32,7 +32,7 @@ the bound uses ``λ = 2 σ_min(K) / max σ_max(M_x)`` over the logged samples an
 
 Modules: this one is what the simulating process imports (the recorder, ``V_s``,
 the replay entry point); the drawing itself, which needs the Rerun SDK and
-pyarrow (≈ 70 MB), is :mod:`darc_cli.recorders.rerun_scene`, imported by the
+pyarrow (tens of MB of imports), is :mod:`darc_cli.recorders.rerun_scene`, imported by the
 writer process, by ``darc replay`` and ``darc compare --rrd``, or here only when
 recording in-process; what both sides share (:class:`~darc_cli.recorders.rerun_setup.SceneInfo`)
 is :mod:`darc_cli.recorders.rerun_setup`.
@@ -46,8 +46,8 @@ Meshes: ``package://`` URIs are resolved through ``ROS_PACKAGE_PATH``, set
 in-process from the robot's package folders; a visual whose geometry did not
 load is a :class:`DarcError`, not Rerun's warning; collision geometry is left out.
 Joint transforms are computed
-with NumPy from the URDF joint origins and axes (Rerun's per-joint helper costs
-≈ 2 µs per joint per step; this is 50× less).
+with NumPy from the URDF joint origins and axes, a block at a time (Rerun's per-joint helper
+works a sample at a time).
 """
 
 from __future__ import annotations
