@@ -37,7 +37,7 @@ PARAMETERS = "payload+friction"
 
 def pair(config: dict) -> tuple[float, float, int]:
     """(reference seconds, loop seconds, steps) of one new run."""
-    reference._MEMORY.clear()
+    reference.HELD.clear()
     small = prepare({**config, "duration": 0.01})  # resolves the robot and the rate, cheaply
     start = time.perf_counter()
     desired = reference.desired_trajectory(small.robot, config["trajectory"], small.config.rate, config["duration"],
@@ -88,10 +88,10 @@ def breakdown(config: dict) -> tuple[dict[str, float], int, int]:
     c = prep.config.controller
     parts = {
         "sampling + resolution check": _best(lambda: unresolved_motion(traj, traj.sample(np.arange(steps) / rate))),
-        "IK continuation (sequential)": _best(lambda: reference._ik_block(ts, samples, robot.q_home, 0, steps, q), 1),
-        "J, FK at q_d (Pinocchio loop)": _best(lambda: reference._kinematics(ts, desired.q_d)),
-        "J̇q̇ (Pinocchio loop)": _best(lambda: reference._jdot_qdot(ts, desired.q_d, desired.qd_dot)),
-        "Y_d, F_nom,d (Pinocchio loop + 1 solve)": _best(lambda: reference._model_terms(
+        "IK continuation (sequential)": _best(lambda: reference.ik_block(ts, samples, robot.q_home, 0, steps, q), 1),
+        "J, FK at q_d (Pinocchio loop)": _best(lambda: reference.kinematics(ts, desired.q_d)),
+        "J̇q̇ (Pinocchio loop)": _best(lambda: reference.jdot_qdot(ts, desired.q_d, desired.qd_dot)),
+        "Y_d, F_nom,d (Pinocchio loop + 1 solve)": _best(lambda: reference.model_terms(
             robot, desired.q_d, desired.qd_dot, desired.qd_ddot, 1.0 / rate, PARAMETERS, Y, F)),
     }
     parts["rest: NumPy batches, checks, Python"] = total - sum(v for k, v in parts.items() if not k.startswith("sampl"))

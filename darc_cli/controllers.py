@@ -353,7 +353,7 @@ class ComputedTorque(Controller):
     def _use(self, block: ReferenceBlock) -> None:
         super()._use(block)
         # The torque is held over [t_k, t_k+dt): feed the interval's mean reference acceleration
-        # (as Y_d and F_nom,d are taken at the hold midpoint, see reference._model_terms); the block's
+        # (as Y_d and F_nom,d are taken at the hold midpoint, see reference.model_terms); the block's
         # last row takes the next block's first (the row itself at the run's end).
         a = block.rows.xd_ddot
         self._mid = 0.5 * (a + np.vstack((a[1:], block.xd_ddot_next[None])))
@@ -367,7 +367,7 @@ class ComputedTorque(Controller):
     def update(self, k: int, t: float, q: np.ndarray, v: np.ndarray) -> ControlOutput:
         out = self.out
         J = self._errors(k, q, v)
-        jdqd = self._jdot_qdot(q, v)
+        jdqd = self.jdot_qdot(q, v)
         x_ddot = self._mid[self._i] + self.Kd * out.e_dot + self.Kp * out.e - jdqd
         a = self._solve(J, x_ddot, self._a)
         out.tau[:] = pin.rnea(self.model, self.data, q, v, a)
@@ -376,7 +376,7 @@ class ComputedTorque(Controller):
         return out
 
 
-    def _jdot_qdot(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def jdot_qdot(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``J̇ q̇``: the EE classical acceleration at zero joint acceleration."""
         if self._kin is not None:
             self._kin.jdot_qdot(q, v, self._jdqd)

@@ -9,7 +9,7 @@ From the sampled task-space reference ``(x_d, ẋ_d, ẍ_d)``::
     F_nom,d = J(q_d)⁻ᵀ τ_nom(q_d, q̇_d, q̈_d)     nominal model term
 
 (``Y_d`` and ``F_nom,d`` are taken at the middle of each hold interval: see
-:func:`_model_terms`.)
+:func:`model_terms`.)
 
 They depend on the reference alone, never on the measured state: what makes
 DARC "direct". Computed once per (robot, trajectory, rate, duration, parameter
@@ -69,6 +69,7 @@ from darc_cli.trajectories import (
 __all__ = [
     "BYTES_PER_SAMPLE",
     "BYTES_PER_THETA",
+    "HELD",
     "WHOLE_MAX_BYTES",
     "DesiredTrajectory",
     "HeldReference",
@@ -78,6 +79,10 @@ __all__ = [
     "ReferenceStream",
     "cache_dir",
     "desired_trajectory",
+    "ik_block",
+    "jdot_qdot",
+    "kinematics",
+    "model_terms",
     "reference_for",
     "reference_samples",
     "reference_stream",
@@ -129,7 +134,7 @@ class Infeasible:
         )
 
 
-_MEMORY: dict[str, DesiredTrajectory] = {}
+HELD: dict[str, DesiredTrajectory] = {}
 
 
 def reference_for(
@@ -202,8 +207,8 @@ def reference_stream(
     names = tuple(parameter_names(parameter_set, list(robot.model.names[1:])))
     steps = reference_samples(duration, rate, len(names), check_memory=False)
     key = cache_key(robot, trajectory, spec, s, rate, steps, parameter_set)
-    if use_cache and key in _MEMORY:
-        return HeldReference(_MEMORY[key])
+    if use_cache and key in HELD:
+        return HeldReference(HELD[key])
     folder = cache_dir() if use_cache else None
     stream = ReferenceStream(robot, traj, spec.name, rate, steps, parameter_set, names,
                              key=key, folder=None if folder is None else folder / key, remember=use_cache)
@@ -273,7 +278,7 @@ def compute_desired(
 ) -> tuple[DesiredTrajectory, Infeasible | None]:
     """IK, joint rates, regressor; the first infeasibility found, if any.
 
-    Only the IK continuation is sequential (:func:`_ik_block`); everything that is
+    Only the IK continuation is sequential (:func:`ik_block`); everything that is
     independent across samples once ``q_d`` is known (the round-trip check, Jacobians,
     ``σ_min``, the joint rates, ``J̇ q̇``, the feasibility checks, ``Y_d``, ``F_nom,d``)
     is batched, block by block, so an infeasible path stops within one block of its
@@ -302,7 +307,7 @@ def compute_desired(
         if bad is not None:
             break
     if bad is None:
-        _model_terms(robot, q_d, qd_dot, qd_ddot, dt, parameter_set, Y_d, F_nom)
+        model_terms(robot, q_d, qd_dot, qd_ddot, dt, parameter_set, Y_d, F_nom)
     desired = DesiredTrajectory(
         t=samples.t.copy(),
         p_d=samples.p.copy(),
@@ -340,13 +345,13 @@ def _predict(q_d: np.ndarray, k: int, q_home: np.ndarray) -> np.ndarray:
     return q_d[0].copy() if k == 1 else q_home.copy()
 
 
-def _ik_block(ts: TaskSpaceModel, samples: Samples, q_home: np.ndarray, start: int, stop: int,
+def ik_block(ts: TaskSpaceModel, samples: Samples, q_home: np.ndarray, start: int, stop: int,
               q_d: np.ndarray) -> tuple[int, IKResult | None]:
     """The sequential part: ``q_d[start:stop]`` by IK continuation; (samples done, the failed IK if one failed).
 
     From the predictor a single undamped Newton step ``Δq = J⁻¹ e`` (Eq. 2's error) lands
     within ≈ |e|² of the solution; it is checked afterwards with the batched round trip
-    (:func:`_kinematics`). A step longer than :data:`NEWTON_TRUST` (the start, a kink in the
+    (:func:`kinematics`). A step longer than :data:`NEWTON_TRUST` (the start, a kink in the
     path, a near-singularity) goes through :meth:`TaskSpaceModel.ik` as before.
     """
     model, data, fid = ts.model, ts.data, ts.fid
@@ -380,7 +385,7 @@ def _dgesv() -> Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
     return lapack.dgesv
 
 
-def _kinematics(ts: TaskSpaceModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def kinematics(ts: TaskSpaceModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``J(q_k)``, EE positions and rotations for the rows of ``q``: one Pinocchio pass each, preallocated."""
     n = q.shape[0]
     J, p, R = np.empty((n, 6, 6)), np.empty((n, 3)), np.empty((n, 3, 3))
@@ -394,7 +399,7 @@ def _kinematics(ts: TaskSpaceModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return J, p, R
 
 
-def _jdot_qdot(ts: TaskSpaceModel, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+def jdot_qdot(ts: TaskSpaceModel, q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``J̇(q_k, q̇_k) q̇_k`` for the rows of ``q, v`` (:meth:`TaskSpaceModel.jdot_qdot`, preallocated)."""
     out = np.empty((q.shape[0], 6))
     model, data, fid, zero = ts.model, ts.data, ts.fid, np.zeros(ts.n)
@@ -417,9 +422,9 @@ def _reference_block(
     start: int, stop: int, q_d: np.ndarray, qd_dot: np.ndarray, qd_ddot: np.ndarray, sig: np.ndarray,
 ) -> Infeasible | None:
     """``q_d, q̇_d, q̈_d, σ_min`` on samples ``[start, stop)`` with every feasibility check; the first bad sample."""
-    done, failed = _ik_block(ts, samples, robot.q_home, start, stop, q_d)
+    done, failed = ik_block(ts, samples, robot.q_home, start, stop, q_d)
     s = slice(start, done)
-    J, p, R = _kinematics(ts, q_d[s])
+    J, p, R = kinematics(ts, q_d[s])
     # the round trip: a Newton step that did not land within IK_TOL is finished by the full IK
     pos_err = np.linalg.norm(samples.p[s] - p, axis=1)
     rot_err = _rotation_residual(samples.R[s], R)
@@ -451,7 +456,7 @@ def _reference_block(
     i = min(first)  # rows [0, i) are good; the failed IK, if any, is at row n
     qd_dot[start : start + i] = v[:i]
     if i:
-        jdq = _jdot_qdot(ts, q[:i], v[:i])
+        jdq = jdot_qdot(ts, q[:i], v[:i])
         qd_ddot[start : start + i] = np.linalg.solve(J[:i], (xd_ddot[start : start + i] - jdq)[..., None])[..., 0]
     k = start + i
     if i == n and failed is None:
@@ -484,7 +489,7 @@ def _fail(samples: Samples, k: int, reason: str) -> Infeasible:
     return Infeasible(float(samples.t[k]), samples.p[k].copy(), pin.rpy.matrixToRpy(samples.R[k]), reason)
 
 
-def _model_terms(
+def model_terms(
     robot: Robot,
     q_d: np.ndarray,
     qd_dot: np.ndarray,
@@ -696,13 +701,13 @@ class ReferenceStream:
         ``prep.desired`` materializes on first access. Refused if it would not fit in memory."""
         if self._whole is not None:
             return self._whole
-        if self.remember and self.key in _MEMORY:
-            self._whole = _MEMORY[self.key]
+        if self.remember and self.key in HELD:
+            self._whole = HELD[self.key]
             return self._whole
         reference_samples(self.steps / self.rate, self.rate, len(self.parameter_names))
         whole = _frozen(_concat([self._block(b).rows for b in range(self.blocks)]))
         if self.remember and self.nbytes <= WHOLE_MAX_BYTES:
-            _MEMORY[self.key] = whole
+            HELD[self.key] = whole
         self._whole = whole
         return whole
 
@@ -750,7 +755,7 @@ class ReferenceStream:
             xd_ddot_next = s1.xd_ddot[-1].copy()
         m = rows[0].shape[0]
         Y_d, F_nom = np.zeros((m, 6, len(self.parameter_names))), np.zeros((m, 6))
-        _model_terms(self.robot, *rows, self._dt, self.parameter_set, Y_d, F_nom)
+        model_terms(self.robot, *rows, self._dt, self.parameter_set, Y_d, F_nom)
         smp = s1.samples
         desired = _frozen(DesiredTrajectory(
             t=smp.t, p_d=smp.p, R_d=smp.R, xd_dot=s1.xd_dot, xd_ddot=s1.xd_ddot, q_d=s1.q_d, qd_dot=s1.qd_dot,

@@ -59,6 +59,7 @@ __all__ = [
     "checked_summary",
     "estimate_folder_bytes",
     "find_run",
+    "keep_reserve",
     "list_runs",
     "logs_dir",
     "missing_files",
@@ -67,6 +68,7 @@ __all__ = [
     "run_state",
     "summary_problem",
     "versions",
+    "write_json",
 ]
 
 SUMMARY = "summary.json"
@@ -125,7 +127,7 @@ def new_run_folder(prep: Prepared, root: Path) -> tuple[str, Path]:
     raise DarcError(f"too many runs named {base} in {root}", "use another --out folder")
 
 
-def _write_json(path: Path, data: dict[str, Any]) -> None:
+def write_json(path: Path, data: dict[str, Any]) -> None:
     """Write to a temporary file beside ``path`` and rename it over: ``path`` is always whole, old or new.
 
     On a full disk the spare room kept beside it (:data:`_RESERVE`) is freed and the write tried again.
@@ -146,7 +148,7 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
             reserve.unlink()
 
 
-def _keep_reserve(folder: Path) -> None:
+def keep_reserve(folder: Path) -> None:
     """Set room aside for the final summary.json (a full disk must not leave the folder saying ``running``)."""
     try:
         (folder / _RESERVE).write_bytes(bytes(_RESERVE_BYTES))
@@ -269,8 +271,8 @@ def _create_folder(prep: Prepared, root: Path, recorders: list[Recorder]) -> tup
             # how each file was recorded: an output choice, not part of the simulation's config
             "recording": {r.filename: {"decimate": int(getattr(r, "decimate", 1))} for r in recorders},
         }
-        _keep_reserve(folder)
-        _write_json(folder / SUMMARY, summary)
+        keep_reserve(folder)
+        write_json(folder / SUMMARY, summary)
     except BaseException as err:  # nothing ran: a folder without its summary would be neither a run nor gone
         shutil.rmtree(folder, ignore_errors=True)
         if isinstance(err, OSError) and err.errno is not None and not err.filename:  # name where (a write's error)
@@ -450,7 +452,7 @@ def _close_summary(folder: Path, summary: dict[str, Any], write_failed: list[str
         summary["status"] = "incomplete"
         summary["stop_reason"] = f"recording failed: {lost[0]}"
     try:
-        _write_json(folder / SUMMARY, summary)
+        write_json(folder / SUMMARY, summary)
     finally:
         (folder / _RESERVE).unlink(missing_ok=True)
 

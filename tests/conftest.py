@@ -19,7 +19,7 @@ def private_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """An empty memory cache and a disk cache under tmp_path (never logs/) for reference computations."""
     folder = tmp_path / "cache"
     monkeypatch.setenv(reference_cache.CACHE_ENV, str(folder))
-    monkeypatch.setattr(reference, "_MEMORY", {})
+    monkeypatch.setattr(reference, "HELD", {})
     return folder
 
 

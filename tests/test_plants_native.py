@@ -139,7 +139,7 @@ def test_compiled_kinematics_equal_the_python_kinematics() -> None:
         assert np.max(np.abs(J_fast - J_slow)) <= 1e-12
         for a, b in ((e_fast, slow.out.e), (ed_fast, slow.out.e_dot), (s_fast, slow.out.s)):
             assert np.max(np.abs(a - b)) <= 1e-12
-        assert np.max(np.abs(fast._jdot_qdot(q, v) - slow._jdot_qdot(q, v))) <= 1e-12  # type: ignore[attr-defined]
+        assert np.max(np.abs(fast.jdot_qdot(q, v) - slow.jdot_qdot(q, v))) <= 1e-12  # type: ignore[attr-defined]
 
 
 @needs_native

@@ -394,7 +394,7 @@ def test_second_call_comes_from_memory_then_from_disk(
     assert desired_trajectory(robot, "circle", 100.0, 14.0, "payload") is first
     files = list(private_cache.glob("*/*.npz"))
     assert len(files) == 1 and not list(private_cache.glob("*/*.tmp*"))
-    monkeypatch.setattr(reference, "_MEMORY", {})  # a fresh process
+    monkeypatch.setattr(reference, "HELD", {})  # a fresh process
     again = desired_trajectory(robot, "circle", 100.0, 14.0, "payload")
     assert counted == [1], "loaded from disk, not recomputed"
     assert again is not first
@@ -411,7 +411,7 @@ def test_cache_env_moves_or_disables_the_disk_cache(
     desired_trajectory(robot, "circle", 50.0, 14.0, "payload")
     assert len(list((tmp_path / "elsewhere").glob("*/*.npz"))) == 1
     monkeypatch.setenv(reference_cache.CACHE_ENV, "off")
-    monkeypatch.setattr(reference, "_MEMORY", {})
+    monkeypatch.setattr(reference, "HELD", {})
     assert reference_cache.cache_dir() is None
     desired_trajectory(robot, "circle", 50.0, 14.0, "payload")
     assert counted == [1, 1]
@@ -472,7 +472,7 @@ def test_a_damaged_cache_entry_is_recomputed_not_trusted(
             arrays = {key: z[key] for key in z.files}
         arrays["q_d"] = arrays["q_d"][:-5]
         np.savez(path.with_suffix(""), **arrays)
-    monkeypatch.setattr(reference, "_MEMORY", {})
+    monkeypatch.setattr(reference, "HELD", {})
     again = desired_trajectory(robot, "circle", 50.0, 14.0, "payload")
     assert counted == [1, 1], "recomputed"
     assert_same_arrays(again, good)

@@ -299,17 +299,17 @@ def test_a_summary_that_does_not_fit_leaves_the_old_one_whole(small_disk: Path) 
     folder = small_disk / "run"
     folder.mkdir()
     path = folder / "summary.json"
-    runs._write_json(path, {"status": "running", "note": "old"})
+    runs.write_json(path, {"status": "running", "note": "old"})
     before = path.read_bytes()
     filler = small_disk / "filler"
     fill_up(filler)
     with pytest.raises(OSError):
-        runs._write_json(path, {"status": "complete", "text": "x" * 100_000})
+        runs.write_json(path, {"status": "complete", "text": "x" * 100_000})
     assert path.read_bytes() == before and sorted(p.name for p in folder.iterdir()) == ["summary.json"]
     filler.unlink()
-    runs._keep_reserve(folder)
+    runs.keep_reserve(folder)
     fill_up(filler)  # full again, the reserve kept
-    runs._write_json(path, {"status": "complete", "text": "y" * 20_000})
+    runs.write_json(path, {"status": "complete", "text": "y" * 20_000})
     assert json.loads(path.read_text())["status"] == "complete"
     assert sorted(p.name for p in folder.iterdir()) == ["summary.json"]
 

@@ -55,7 +55,7 @@ def streamed(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(truth, "TRUTH_WINDOW", 1000)
     monkeypatch.setattr(truth, "CHECKPOINT", 3000)
     monkeypatch.setenv(reference_cache.CACHE_ENV, "off")
-    monkeypatch.setattr(reference, "_MEMORY", {})
+    monkeypatch.setattr(reference, "HELD", {})
 
 
 def partitions(n: int, rng: np.random.Generator) -> list[tuple[int, int]]:
@@ -158,7 +158,7 @@ def test_a_loop_on_streamed_rows_gives_the_trace_of_whole_rows(kind: str, monkey
                 for module in (reference, simulation, truth):
                     if hasattr(module, name):
                         mp.setattr(module, name, value)
-            mp.setattr(reference, "_MEMORY", {})
+            mp.setattr(reference, "HELD", {})
             prep = prepare(overrides)
             held = isinstance(prep.reference, ReferenceStream)
             tr = run_loop(prep.controller, prep.plant, prep.config.steps(), prep.config.rate, prep.inputs,
@@ -318,7 +318,7 @@ def test_a_campaign_shares_a_long_reference_block_by_block(
     monkeypatch.setattr(reference, "WHOLE_MAX_BYTES", 0)
     robot = load_robot("ur5")
     reference.share_reference(robot, "circle", 1000.0, 5.0, "payload")
-    assert not reference._MEMORY
+    assert not reference.HELD
     stream = reference_stream(robot, "circle", 1000.0, 5.0, "payload")
     assert isinstance(stream, ReferenceStream)
     assert len(list(private_cache.glob(f"{stream.key}/b*.npz"))) == stream.blocks == 3
