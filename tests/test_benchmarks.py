@@ -10,6 +10,9 @@ from pathlib import Path
 
 import pytest
 
+#: every test here starts processes (writers, workers, subprocesses) or waits on signals
+pytestmark = pytest.mark.process
+
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 

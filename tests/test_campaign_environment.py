@@ -26,6 +26,9 @@ from darc_cli.cli import app
 from tests.campaign_helpers import SMALL, row_difference
 from tests.fs_helpers import remount, tmpfs
 
+#: every test here starts processes (writers, workers, subprocesses) or waits on signals
+pytestmark = pytest.mark.process
+
 runner = CliRunner()
 ENV = os.environ | {"PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[1]),
                                                    os.environ.get("PYTHONPATH", "")])}

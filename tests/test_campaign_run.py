@@ -19,6 +19,9 @@ from darc_cli.campaigns.worker import TIMING_COLUMNS, Task
 from darc_cli.errors import DarcError
 from tests.campaign_helpers import SMALL, comparable, row_difference, same_bits
 
+#: every test here starts processes (writers, workers, subprocesses) or waits on signals
+pytestmark = pytest.mark.process
+
 
 @pytest.fixture(scope="module")
 def inline(tmp_path_factory: pytest.TempPathFactory) -> Path:

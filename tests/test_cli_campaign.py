@@ -16,6 +16,9 @@ from typer.testing import CliRunner
 from darc_cli.cli import app
 from tests.campaign_helpers import SMALL
 
+#: every test here starts processes (writers, workers, subprocesses) or waits on signals
+pytestmark = pytest.mark.process
+
 runner = CliRunner()
 
 

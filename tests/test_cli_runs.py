@@ -14,6 +14,9 @@ from typer.testing import CliRunner
 from darc_cli.cli import app
 from darc_cli.recorders.mcap_reader import read_mcap
 
+#: every test here starts processes (writers, workers, subprocesses) or waits on signals
+pytestmark = pytest.mark.process
+
 runner = CliRunner()
 
 

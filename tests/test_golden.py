@@ -54,6 +54,7 @@ def test_golden_records_what_its_bits_depend_on() -> None:
     assert set(golden.platform_bits()) == set(platform)
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("case", CASES)
 def test_run_matches_golden(case: str, golden_now: dict[str, Any]) -> None:
     """A case's summary (status, steps, stop reason, every metric) and run.mcap match the golden: bit for bit
@@ -68,6 +69,7 @@ def test_run_matches_golden(case: str, golden_now: dict[str, Any]) -> None:
     assert first is None, f"{case}: {first}"
 
 
+@pytest.mark.process
 def test_a_second_process_gives_the_same_bits(tmp_path: Path, golden_now: dict[str, Any]) -> None:
     """Two fresh processes on this machine write bit-identical fingerprints (same config, same bits)."""
     again = run_script(tmp_path / "again.json", cases=IN_PROCESS)
@@ -75,6 +77,7 @@ def test_a_second_process_gives_the_same_bits(tmp_path: Path, golden_now: dict[s
         assert difference(golden_now["cases"][case], again["cases"][case], None) is None, case
 
 
+@pytest.mark.process
 def test_this_process_after_other_tests_gives_the_same_bits(
     tmp_path: Path, golden_now: dict[str, Any], monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -94,6 +97,7 @@ def _found_simd() -> list[str]:
     return [t for t in umath.__cpu_dispatch__ if umath.__cpu_features__.get(t)]
 
 
+@pytest.mark.process
 def test_other_kernels_stay_within_the_tolerance(tmp_path: Path, golden_now: dict[str, Any]) -> None:
     """With NumPy's dispatched SIMD kernels switched off (another CPU, as far as NumPy can tell) the platform
     differs, and every case still matches this machine's fingerprints at the cross-machine tolerance."""
@@ -108,6 +112,7 @@ def test_other_kernels_stay_within_the_tolerance(tmp_path: Path, golden_now: dic
         assert difference(golden_now["cases"][case], other["cases"][case], rtol) is None, case
 
 
+@pytest.mark.process
 def test_the_tolerance_still_catches_a_real_change(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A payload 1 ppm heavier is a different run at the cross-machine tolerance, in its metrics and run.mcap."""
     monkeypatch.setenv("DARC_CACHE_DIR", "off")
@@ -164,6 +169,7 @@ def test_the_tolerant_comparison_forgives_last_bits_only() -> None:
                                    rtol=rtol) is not None
 
 
+@pytest.mark.process
 def test_darc_simulate_writes_the_golden_run(tmp_path: Path, golden_now: dict[str, Any]) -> None:
     """``darc simulate`` itself (the console command, --no-rrd) writes one golden case's run: the golden tool's
     bits on this machine, and the golden's within the comparison its platform allows."""

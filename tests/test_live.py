@@ -28,6 +28,9 @@ from darc_cli.recorders.mcap_reader import read_mcap
 from darc_cli.runs import record_run
 from darc_cli.simulation import prepare
 
+#: every test here starts processes (writers, workers, subprocesses) or waits on signals
+pytestmark = pytest.mark.process
+
 ARGS = ["simulate", "--duration", "2.0", "-c", "darc", "--no-rrd", "-q"]  # paced: 2 s to connect and watch
 ROOT = Path(__file__).resolve().parents[1]
 COUNTS = re.compile(r"^darc live: (\d+) messages to subscribed channels, (\d+) dropped \(logged with no client "

@@ -42,6 +42,9 @@ from darc_cli.robot import load_robot
 from darc_cli.runs import record_run
 from darc_cli.simulation import prepare
 
+#: every test here starts processes (writers, workers, subprocesses) or waits on signals
+pytestmark = pytest.mark.process
+
 DURATION = 2.5
 CONFIG = {
     "robot": "ur5",

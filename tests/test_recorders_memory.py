@@ -25,6 +25,9 @@ from darc_cli.recorders.rows import BLOCK_ROWS, row_shapes
 from darc_cli.recorders.rundata import stop_event
 from darc_cli.simulation import prepare
 
+#: every test here starts processes (writers, workers, subprocesses) or waits on signals
+pytestmark = pytest.mark.process
+
 
 @pytest.fixture(scope="module")
 def prep():

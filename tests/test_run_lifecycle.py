@@ -31,6 +31,9 @@ from darc_cli.simulation import prepare
 from darc_cli.stops import Stopped
 from tests.fs_helpers import tmpfs
 
+#: every test here starts processes (writers, workers, subprocesses) or waits on signals
+pytestmark = pytest.mark.process
+
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}

@@ -35,6 +35,9 @@ from darc_cli.runs import check_disk_space, estimate_folder_bytes, record_run
 from darc_cli.simulation import Prepared, kept_trace_bytes, prepare, simulate
 from darc_cli.window import InputWindow
 
+#: every test here starts processes (writers, workers, subprocesses) or waits on signals
+pytestmark = pytest.mark.process
+
 ROOT = Path(__file__).resolve().parents[1]
 #: scenarios whose runs differ in what the loop fills in bulk: ideal sensing or not, delay/lag, payload
 #: pick and place, disturbance, unmodelled plant terms, identification's noisy sensing

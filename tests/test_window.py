@@ -294,6 +294,7 @@ runpy.run_path({script!r}, run_name="__main__")
 """
 
 
+@pytest.mark.process
 def test_golden_runs_streamed_are_the_whole_runs_bit_for_bit(tmp_path: Path, golden_now: dict) -> None:
     """Every golden case (all scenarios and controllers, summary metrics and run.mcap) with every reference
     streamed by block and truth windows of 777 steps: this machine's whole runs exactly, and so the golden."""
