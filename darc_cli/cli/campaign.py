@@ -12,7 +12,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from darc_cli.cli.common import console, err_console, user_errors
+from darc_cli.cli.common import command_group, console, err_console, user_errors
 from darc_cli.errors import DarcError
 from darc_cli.outputs import container_of, distinct, nonempty, output_file, output_folder, real_path
 
@@ -21,13 +21,9 @@ from darc_cli.outputs import container_of, distinct, nonempty, output_file, outp
 
 __all__ = ["campaign_app"]
 
-campaign_app = typer.Typer(
-    help="Campaigns: grids and Monte Carlo over runs, in parallel or on Ray, with a paper-style report.",
-    no_args_is_help=True,
-    rich_markup_mode="rich",
-    pretty_exceptions_enable=False,
-    add_completion=False,
-)
+campaign_app = command_group(
+    "Campaigns: grids and Monte Carlo over runs, in parallel or on Ray, with a paper-style report.",
+    no_args_is_help=True)
 
 #: the exit code of a campaign some of whose runs the environment failed (2 is for bad input)
 ENVIRONMENT_EXIT = 1

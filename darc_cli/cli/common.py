@@ -30,6 +30,7 @@ __all__ = [
     "EeOpt",
     "SalvageOpt",
     "UrdfOpt",
+    "command_group",
     "console",
     "err_console",
     "no_display",
@@ -196,3 +197,9 @@ def quiet_rerun() -> None:
     """Rerun's file-sink errors come back as one DarcError line: keep its own log lines off stderr."""
     os.environ.setdefault("RUST_LOG", "warn,re_log_encoding=off,re_sdk::recording_stream=off")
 
+
+def command_group(help: str, **options: Any) -> typer.Typer:
+    """A Typer app with darc's settings: rich help text, no pretty tracebacks (errors are one line), no
+    shell-completion options."""
+    return typer.Typer(help=help, rich_markup_mode="rich", pretty_exceptions_enable=False, add_completion=False,
+                       **options)

@@ -32,7 +32,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from darc_cli.cli.common import EeOpt, UrdfOpt, console, user_errors
+from darc_cli.cli.common import EeOpt, UrdfOpt, command_group, console, user_errors
 from darc_cli.errors import DarcError
 from darc_cli.outputs import check_target, nonempty, output_file, real_path
 
@@ -48,13 +48,9 @@ if TYPE_CHECKING:
 
 __all__ = ["trajectories_app"]
 
-trajectories_app = typer.Typer(
-    help="Reference trajectories (trajectories/*.toml): list, show, check feasibility and excitation.",
-    invoke_without_command=True,
-    rich_markup_mode="rich",
-    pretty_exceptions_enable=False,
-    add_completion=False,
-)
+trajectories_app = command_group(
+    "Reference trajectories (trajectories/*.toml): list, show, check feasibility and excitation.",
+    invoke_without_command=True)
 
 NameArg = Annotated[
     str, typer.Argument(help="Trajectory name (see `darc trajectories`) or a path to a .toml spec or a .csv file.")
