@@ -13,11 +13,20 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-__all__ = ["blas_cores", "platform_bits"]
+__all__ = ["blas_cores", "platform_bits", "simd_targets"]
 
 #: the symbol that names an OpenBLAS build's kernel set, by build (SciPy's and NumPy's wheels rename it)
 _CORENAME_SYMBOLS = ("scipy_openblas_get_corename64_", "scipy_openblas_get_corename", "openblas_get_corename64_",
                      "openblas_get_corename")
+
+
+def simd_targets() -> dict[str, list[str]]:
+    """NumPy's SIMD targets: the ``baseline`` it was built for and those its dispatch ``found`` on this CPU
+    (what ``NPY_DISABLE_CPU_FEATURES`` switched off is not found)."""
+    import numpy as np
+
+    simd = np.show_config(mode="dicts").get("SIMD Extensions", {})
+    return {"baseline": list(simd.get("baseline", [])), "found": list(simd.get("found", []))}
 
 
 @cache
@@ -25,12 +34,9 @@ def platform_bits() -> dict[str, Any]:
     """The CPU architecture, the SIMD targets NumPy dispatches to here, and every loaded OpenBLAS's kernels."""
     import numpy as np
     import scipy.linalg  # noqa: F401  (loads SciPy's OpenBLAS, which the reference uses too)
-    from numpy._core import _multiarray_umath as umath
 
     np.dot(np.ones((2, 2)), np.ones((2, 2)))  # some builds load BLAS on first use
-    found = [t for t in umath.__cpu_dispatch__ if umath.__cpu_features__.get(t)]
-    return {"machine": platform.machine(), "numpy_simd": {"baseline": list(umath.__cpu_baseline__), "found": found},
-            "blas": blas_cores()}
+    return {"machine": platform.machine(), "numpy_simd": simd_targets(), "blas": blas_cores()}
 
 
 def blas_cores() -> list[str]:

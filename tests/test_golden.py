@@ -20,6 +20,7 @@ from typing import Any
 
 import pytest
 
+from darc_cli.bits import simd_targets
 from tests.golden_helpers import (
     GOLDEN,
     difference,
@@ -91,17 +92,11 @@ def test_this_process_after_other_tests_gives_the_same_bits(
         assert difference(golden_now["cases"][case], now, None) is None, case
 
 
-def _found_simd() -> list[str]:
-    from numpy._core import _multiarray_umath as umath
-
-    return [t for t in umath.__cpu_dispatch__ if umath.__cpu_features__.get(t)]
-
-
 @pytest.mark.process
 def test_other_kernels_stay_within_the_tolerance(tmp_path: Path, golden_now: dict[str, Any]) -> None:
     """With NumPy's dispatched SIMD kernels switched off (another CPU, as far as NumPy can tell) the platform
     differs, and every case still matches this machine's fingerprints at the cross-machine tolerance."""
-    found = _found_simd()
+    found = simd_targets()["found"]
     if not found:
         pytest.skip("NumPy dispatches no SIMD target on this CPU: there are no kernels to switch off")
     other = run_script(tmp_path / "other.json", env={"NPY_DISABLE_CPU_FEATURES": " ".join(found)})
