@@ -17,6 +17,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field, ValidationError, field_validator, model_validator
 
+from darc_cli.control.registry import BUILTINS, lookup, plain_params, resolve_params
 from darc_cli.errors import DarcError
 from darc_cli.gains import GAIN_NAMES, Gains
 from darc_cli.limits import check_memory
@@ -34,6 +35,7 @@ __all__ = [
     "MujocoConfig",
     "PayloadConfig",
     "PlantConfig",
+    "PluginRecord",
     "Provenance",
     "RunConfig",
     "SensingConfig",
@@ -45,14 +47,23 @@ __all__ = [
     "shipped_scenarios",
 ]
 
-CONTROLLERS = ("pd", "nonlinear", "computed-torque", "darc")
-ControllerKind = Literal["pd", "nonlinear", "computed-torque", "darc"]
+#: darc's built-in controllers (docs/design.md §3, docs/controllers.md); plugins add theirs
+CONTROLLERS: tuple[str, ...] = tuple(BUILTINS)
+
+
+class PluginRecord(StrictModel):
+    """What ran when ``controller.kind`` is a plugin: written by darc into config.toml and summary.json."""
+
+    name: Str
+    origin: Str
+    version: Str
+    source_sha256: Str
 
 
 class _Choice(StrictModel):
     """Which controller and which θ it adapts: the first keys of ``[controller]``."""
 
-    kind: ControllerKind = "darc"
+    kind: Str = Field("darc", description="a built-in, an installed plugin, module:Class or path/law.py:Class")
     parameters: ParameterSet = Field("payload+friction", description="adapted set θ (§2)")
 
 
@@ -66,6 +77,10 @@ class ControllerConfig(Gains, _Choice):
     theta_max: tuple[Num, ...] | None = None
     theta_nominal: tuple[Num, ...] | None = Field(None, description="θ̂(0), inside the bounds")
     gravity_compensation: Bool = Field(True, description="PD adds nominal G_x (industrial practice)")
+    params: dict[Str, Any] = Field(default_factory=dict, description="a plugin's own parameters "
+                                   "([controller.params], checked against its Params model)")
+    plugin: PluginRecord | None = Field(None, description="set by darc: the plugin that ran (name, origin, "
+                                        "version, source hash)")
 
     @field_validator("gamma")
     @classmethod
@@ -568,6 +583,20 @@ def _robot_layer(spec: Any, parameters: str, friction_scale: float) -> dict[str,
     return {"controller": controller, "plant": plant}
 
 
+def _resolve_law(ctrl: ControllerConfig, robot: Robot, said: _Words) -> ControllerConfig:
+    """The law ``controller.kind`` names, loaded now (a plugin that cannot be is refused before the run),
+    its parameters filled from its per-robot defaults, a plugin's record kept (docs/controllers.md)."""
+    kind = ctrl.kind.strip()
+    where, colon, attr = kind.rpartition(":")
+    if colon and (where.endswith(".py") or "/" in where):  # a file: the same file from any folder or worker
+        kind = f"{Path(where).expanduser().resolve()}:{attr}"
+    info = lookup(kind)
+    params = resolve_params(info, robot, dict(ctrl.params), said.source)
+    update: dict[str, Any] = {"kind": kind, "params": plain_params(params)}
+    update["plugin"] = None if info.builtin else PluginRecord(**info.record())
+    return ctrl.model_copy(update=update)
+
+
 def _fill_defaults(cfg: RunConfig, robot: Robot, words: _Words | None = None) -> RunConfig:
     from darc_cli.trajectories import load_trajectory_spec  # stage after config
 
@@ -582,6 +611,7 @@ def _fill_defaults(cfg: RunConfig, robot: Robot, words: _Words | None = None) ->
     ctrl = c.model_copy(update={k: v if getattr(c, k) is None else getattr(c, k)
                                 for k, v in layer["controller"].items()})
     _check_bounds(ctrl, len(layer["controller"]["theta_min"]), said)
+    ctrl = _resolve_law(ctrl, robot, said)
     payload = cfg.plant.payload
     mass = payload.mass
     if mass is None:

@@ -30,10 +30,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from darc_cli.control.robust import robust_gains
 from darc_cli.errors import DarcError
 from darc_cli.reference import DesiredTrajectory
 from darc_cli.robot import Robot
-from darc_cli.robust import robust_gains
 from darc_cli.taskspace import TaskSpaceModel, parameter_names
 
 __all__ = [
@@ -321,7 +321,7 @@ def robot_prediction(robot: Robot, desired: DesiredTrajectory, theta_error0: np.
                      tolerances: tuple[float, ...] = (0.02, 0.05, 0.10)) -> Prediction:
     """:func:`predict_convergence` with DARC's gains: the robot TOML's defaults for what is not given.
 
-    ``K_eff = K + h²/4ε`` per row and sample, from the same :func:`~darc_cli.robust.robust_gains`
+    ``K_eff = K + h²/4ε`` per row and sample, from the same :func:`~darc_cli.control.robust.robust_gains`
     the controller uses; with the truth ``theta`` the prediction keeps θ̂ inside the bounds (projection).
     """
     lo, hi, _, g = default_bounds(robot, desired.parameter_set)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from darc_cli.controllers import Controller, control_views, control_width
+from darc_cli.control import Controller, control_views, control_width
 from darc_cli.errors import DarcError
 from darc_cli.plants.protocol import Plant
 from darc_cli.taskspace import exp3_batch

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from darc_cli.config import RunConfig, resolve_config
-from darc_cli.controllers import Controller, build_controller
+from darc_cli.control import Controller, build_controller
 from darc_cli.errors import DarcError
 from darc_cli.loop import Trace, run_loop
 from darc_cli.metrics import Metrics, compute_metrics

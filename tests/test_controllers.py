@@ -8,10 +8,10 @@ import pytest
 from sims import run
 
 from darc_cli.config import resolve_config
-from darc_cli.controllers import build_controller
+from darc_cli.control import build_controller
+from darc_cli.control.robust import robust_gains
 from darc_cli.plants import PinocchioPlant
 from darc_cli.reference import desired_trajectory
-from darc_cli.robust import robust_gains
 from darc_cli.simulation import prepare
 
 ROBOTS = ["ur5", "ur10"]  # the paper-claim tests run on both
@@ -150,7 +150,9 @@ def test_computed_torque_is_inverse_dynamics_of_the_commanded_acceleration() -> 
         J = pin.computeFrameJacobian(model, data, q, robot.ee_frame_id, pin.LOCAL_WORLD_ALIGNED)
         pin.forwardKinematics(model, data, q, v, np.zeros(6))
         jdqd = pin.getFrameClassicalAcceleration(model, data, robot.ee_frame_id, pin.LOCAL_WORLD_ALIGNED).vector
-        xdd = ctrl.xd_ddot_mid[k] + np.array(cfg.controller.ct_Kd) * out.e_dot + np.array(cfg.controller.ct_Kp) * out.e
+        a = desired.xd_ddot
+        mid = 0.5 * (a + np.vstack((a[1:], a[-1:])))  # the hold-interval mean ẍ_d
+        xdd = mid[k] + np.array(cfg.controller.ct_Kd) * out.e_dot + np.array(cfg.controller.ct_Kp) * out.e
         a = np.linalg.solve(J, xdd - jdqd)
         M = pin.crba(model, data, q)
         M = np.triu(M) + np.triu(M, 1).T

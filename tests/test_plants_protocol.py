@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from sims import run
 
-from darc_cli.controllers import Controller
+from darc_cli.control import Controller
 from darc_cli.loop import run_loop
 from darc_cli.metrics import compute_metrics, metrics_from_arrays
 from darc_cli.plants import PinocchioPlant, Plant, build_plant

@@ -28,7 +28,7 @@ step of everything). Constant or piecewise-constant lines (bounds, limits, ``θ`
 saturation) are logged at their corners only. ``V_s`` uses ``s`` as the controller computed it and ``M_x`` of the
 nominal model (the controller's; the plant's truth adds the unknown payload);
 the bound uses ``λ = 2 σ_min(K) / max σ_max(M_x)`` over the logged samples and
-``ε = Σ ε_i`` (:func:`darc_cli.robust.robust_gains`).
+``ε = Σ ε_i`` (:func:`darc_cli.control.robust.robust_gains`).
 
 Modules: this one is what the simulating process imports (the recorder, ``V_s``,
 the replay entry point); the drawing itself, which needs the Rerun SDK and

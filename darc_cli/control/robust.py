@@ -1,6 +1,6 @@
 """DARC's per-axis robust gain (docs/design.md §3, Eq. 7): what ``h²/4ε`` is on each reference sample.
 
-The controller (:class:`darc_cli.controllers.DARC`) feeds it back and the convergence prediction
+The controller (:class:`darc_cli.control.builtin.DARC`) feeds it back and the convergence prediction
 (:func:`darc_cli.identification.robot_prediction`) folds it into the effective gain ``K_eff``: one
 function below both, so the two can never disagree about the gain.
 """
