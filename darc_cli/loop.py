@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from darc_cli.control import Controller, control_views, control_width
+from darc_cli.control import Controller, ControllerError, control_views, control_width
 from darc_cli.errors import DarcError
 from darc_cli.plants.protocol import Plant
 from darc_cli.taskspace import exp3_batch
@@ -193,7 +193,8 @@ def run_loop(
     reused; the last one, however far it got, too. ``guard()`` wraps each ``accumulate`` call
     (the run driver holds stop signals there, so a window is never added twice).
     A :class:`~darc_cli.errors.DarcError` from the inputs (a reference found infeasible part-way)
-    stops the run: ``stop_reason = "reference infeasible: …"``, every step before it kept."""
+    stops the run: ``stop_reason = "reference infeasible: …"``, every step before it kept; so does a
+    :class:`~darc_cli.control.ControllerError` (``"controller failed: …"``)."""
     n_theta = len(controller.parameter_names)
     size = steps if window is None else max(1, min(steps, int(window)))
     if observer is not None and size < steps:  # observers see whole blocks of one window
@@ -279,6 +280,8 @@ def run_loop(
             k0 = k1
     except KeyboardInterrupt:
         trace.stop_reason = f"interrupted at t = {trace.steps_done * dt:.3f} s"
+    except ControllerError as err:  # a plugin raised or returned a bad τ: its steps so far are kept
+        trace.stop_reason = f"controller failed: {err}"
     except DarcError as err:  # the streamed reference (or another input) is infeasible from here on
         if observing:  # an observer's own error is not the run's: it fails the run as before
             raise

@@ -29,7 +29,8 @@ __all__ = ["ENVIRONMENT_STATUSES", "RESULT_STATUSES", "STATUSES", "TIMING_COLUMN
 #: columns that depend on the machine and the schedule, not on the config (left out of any equality)
 TIMING_COLUMNS = ("wall_time_s", "loop_time_s", "worker")
 #: what the run came to: complete; diverged (stopped by the loop: error over the threshold, NaN, a joint
-#: limit); infeasible (refused before the first step); error (an exception of the run's own code)
+#: limit); infeasible (refused before the first step); error (an exception of the run's own code, a
+#: controller plugin that failed or that this worker cannot import)
 RESULT_STATUSES = ("complete", "diverged", "infeasible", "error")
 #: the run was not done, so says nothing of its controller: environment (the machine failed it: a full or
 #: read-only disk, memory, an import) and died (its worker was lost from outside: killed, out of memory)
@@ -165,6 +166,7 @@ def _exception_row(task: Task, err: Exception, who: str, start: float) -> dict[s
 def run_task(task: Task) -> dict[str, Any]:
     """Simulate (and record, if asked) one run; always returns its row."""
     from darc_cli.config import RunConfig
+    from darc_cli.control.registry import PluginError
     from darc_cli.robot import load_robot
     from darc_cli.simulation import prepare, simulate
 
@@ -174,6 +176,8 @@ def run_task(task: Task) -> dict[str, Any]:
         cfg = RunConfig.model_validate(tomllib.loads(task.config_toml))
         robot = load_robot(cfg.robot, urdf=cfg.urdf, ee_frame=cfg.ee_frame)
         prep = prepare(cfg, robot)
+    except PluginError as err:  # this worker cannot import the run's controller: the run fails, not the campaign
+        return failed_row(task, "error", str(err), who, time.perf_counter() - start)
     except DarcError as err:
         return failed_row(task, "infeasible", str(err), who, time.perf_counter() - start)
     except Exception as err:
@@ -191,7 +195,9 @@ def run_task(task: Task) -> dict[str, Any]:
         return _exception_row(task, err, who, start)
     if result.stop_reason.startswith("interrupted"):  # a Ctrl-C in this very process (inline): stop the campaign
         raise KeyboardInterrupt
-    row: dict[str, Any] = {"key": task.key, "status": "complete" if result.completed else "diverged",
+    status = "complete" if result.completed else "error" if result.stop_reason.startswith("controller failed") \
+        else "diverged"
+    row: dict[str, Any] = {"key": task.key, "status": status,
                            "stop_reason": result.stop_reason, "steps": int(result.steps_done)}
     row |= flatten_metrics(metrics)
     row |= {"wall_time_s": time.perf_counter() - start, "loop_time_s": loop, "worker": who}

@@ -35,14 +35,18 @@ from darc_cli.errors import DarcError
 from darc_cli.schema import pydantic_error_line
 from darc_cli.version import __version__
 
-__all__ = ["BUILTINS", "ENTRY_POINT_GROUP", "LawInfo", "available", "check_plugin_names", "lookup", "plain_params",
-           "resolve_params"]
+__all__ = ["BUILTINS", "ENTRY_POINT_GROUP", "LawInfo", "PluginError", "available", "check_plugin_names", "lookup",
+           "plain_params", "resolve_params"]
 
 ENTRY_POINT_GROUP = "darc.controllers"
 
 #: darc's own laws, in the order tables list them
 BUILTINS: dict[str, type[ControlLaw]] = {law.name: law for law in (PD, Nonlinear, ComputedTorque, DARC, SlotineLi,
                                                                    DCAL, ARC)}
+
+
+class PluginError(DarcError):
+    """A plugin that cannot be had: not importable, not a law, or named like a built-in."""
 
 
 @dataclass(frozen=True)
@@ -88,19 +92,28 @@ def _entry_points() -> tuple[importlib.metadata.EntryPoint, ...]:
 
 def _check_law(obj: Any, kind: str) -> type[ControlLaw]:
     if not (inspect.isclass(obj) and issubclass(obj, ControlLaw)):
-        raise DarcError(f"controller '{kind}' is {type(obj).__name__} {obj!r}, not a darc_cli.control.ControlLaw "
+        raise PluginError(f"controller '{kind}' is {type(obj).__name__} {obj!r}, not a darc_cli.control.ControlLaw "
                         "subclass", "derive the class from darc_cli.control.ControlLaw and define compute(step, out)")
     if obj.compute is ControlLaw.compute:
-        raise DarcError(f"controller '{kind}' ({obj.__name__}) does not define compute(step, out)",
+        raise PluginError(f"controller '{kind}' ({obj.__name__}) does not define compute(step, out)",
                         "define compute(self, step, out) returning τ or writing out.tau (docs/controllers.md)")
     if not (inspect.isclass(obj.Params) and issubclass(obj.Params, BaseModel)):
-        raise DarcError(f"controller '{kind}' has Params = {obj.Params!r}, not a pydantic model",
+        raise PluginError(f"controller '{kind}' has Params = {obj.Params!r}, not a pydantic model",
                         "declare its parameters as a pydantic BaseModel subclass (or leave Params out)")
+    own = vars(obj).get("name") or ""
+    if own in BUILTINS and obj is not BUILTINS[own]:
+        raise PluginError(f"controller '{kind}' ({obj.__name__}) is named '{own}', a built-in's name",
+                          "give the class another name = '...'")
     return obj
 
 
+def display_name(law: type[ControlLaw]) -> str:
+    """What tables call a plugin loaded by module or file: its own ``name``, else its class name."""
+    return str(vars(law).get("name") or law.__name__)
+
+
 def _import_error(kind: str, err: BaseException) -> DarcError:
-    return DarcError(f"controller '{kind}' cannot be imported: {type(err).__name__}: {err}",
+    return PluginError(f"controller '{kind}' cannot be imported: {type(err).__name__}: {err}",
                      "check that its package is installed in this environment (pip install -e PATH) or the "
                      "path and class name are right")
 
@@ -108,7 +121,7 @@ def _import_error(kind: str, err: BaseException) -> DarcError:
 def _from_file(kind: str, path_text: str, attr: str) -> LawInfo:
     path = Path(path_text).expanduser()
     if not path.is_file():
-        raise DarcError(f"controller '{kind}': no file {path}",
+        raise PluginError(f"controller '{kind}': no file {path}",
                         "give the path of a .py file and a class: path/law.py:Class")
     path = path.resolve()
     module_name = "darc_plugin_" + hashlib.sha256(str(path).encode()).hexdigest()[:12]
@@ -122,10 +135,11 @@ def _from_file(kind: str, path_text: str, attr: str) -> LawInfo:
         sys.modules.pop(module_name, None)
         raise _import_error(kind, err) from None
     if not hasattr(module, attr):
-        raise DarcError(f"controller '{kind}': {path.name} defines no '{attr}'",
+        raise PluginError(f"controller '{kind}': {path.name} defines no '{attr}'",
                         f"name one of its classes: {', '.join(_law_names(module)) or '(it has no ControlLaw class)'}")
     law = _check_law(getattr(module, attr), kind)
-    return LawInfo(kind, law, "file", str(getattr(module, "__version__", "")) or "file", _source_hash(law))
+    return LawInfo(display_name(law), law, "file", str(getattr(module, "__version__", "")) or "unversioned",
+                   _source_hash(law))
 
 
 def _law_names(module: Any) -> list[str]:
@@ -140,7 +154,7 @@ def _from_module(kind: str, module_name: str, attr: str) -> LawInfo:
     except Exception as err:  # ImportError, AttributeError, or the plugin's own error at import
         raise _import_error(kind, err) from None
     law = _check_law(obj, kind)
-    return LawInfo(kind, law, "module", _distribution_version(module_name), _source_hash(law))
+    return LawInfo(display_name(law), law, "module", _distribution_version(module_name), _source_hash(law))
 
 
 def _distribution_version(module_name: str) -> str:
@@ -200,7 +214,7 @@ def check_plugin_names() -> None:
     for ep in _entry_points():
         if ep.name in BUILTINS:
             dist = ep.dist.name if ep.dist is not None else "a plugin"
-            raise DarcError(f"the installed plugin {dist} names a controller '{ep.name}', which is a built-in",
+            raise PluginError(f"the installed plugin {dist} names a controller '{ep.name}', which is a built-in",
                             f"rename its entry point in the '{ENTRY_POINT_GROUP}' group")
 
 
