@@ -131,7 +131,8 @@ def test_arc_keeps_the_estimate_inside_its_bounds_and_slotine_li_need_not() -> N
     narrow = {"theta_min": lo.tolist(), "theta_max": np.minimum(hi, lo + 0.1 * (hi - lo)).tolist(),
               "theta_nominal": lo.tolist()}
     arc = simulate(over | {"controller": {"kind": "arc", **narrow}}).trace
-    assert np.all(arc.theta_hat >= np.array(narrow["theta_min"])) and np.all(arc.theta_hat <= np.array(narrow["theta_max"]))
+    assert np.all(arc.theta_hat >= np.array(narrow["theta_min"]))
+    assert np.all(arc.theta_hat <= np.array(narrow["theta_max"]))
     sl = simulate(over | {"controller": {"kind": "slotine-li", **narrow}}).trace
     assert np.any(sl.theta_hat > np.array(narrow["theta_max"]) + 1e-9)
 
