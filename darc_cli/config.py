@@ -82,6 +82,11 @@ class ControllerConfig(Gains, _Choice):
     plugin: PluginRecord | None = Field(None, description="set by darc: the plugin that ran (name, origin, "
                                         "version, source hash)")
 
+    @property
+    def name(self) -> str:
+        """What tables call the controller: a built-in's or entry point's name, a plugin class's own name."""
+        return self.plugin.name if self.plugin is not None else self.kind
+
     @field_validator("gamma")
     @classmethod
     def _gamma(cls, v: tuple[float, ...] | None) -> tuple[float, ...] | None:

@@ -203,6 +203,6 @@ def expand(spec: CampaignSpec) -> list[Run]:
                                *(f"{k}={_label(point[k])}" for k in cell_axes if k in point)])
             runs.append(Run(index=len(runs), key=key, config_toml=toml, swept=values, sample=s, cell=cell,
                             pair=f"{cell} | seed {cfg.seed} | sample {s}", robot=cfg.robot,
-                            controller=cfg.controller.kind, scenario=cfg.scenario, trajectory=cfg.trajectory,
+                            controller=cfg.controller.name, scenario=cfg.scenario, trajectory=cfg.trajectory,
                             seed=cfg.seed, duration=float(cfg.duration or 0.0), steps=cfg.steps()))
     return runs

@@ -29,7 +29,8 @@ from darc_cli.errors import DarcError
 
 __all__ = ["controller_rows", "write_report"]
 
-_COLOURS = {"pd": "#1f77b4", "nonlinear": "#ff7f0e", "computed-torque": "#2ca02c", "darc": "#d62728"}
+_COLOURS = {"pd": "#1f77b4", "nonlinear": "#ff7f0e", "computed-torque": "#2ca02c", "darc": "#d62728",
+            "slotine-li": "#9467bd", "dcal": "#8c564b", "arc": "#e377c2"}
 
 
 def _slug(text: str) -> str:

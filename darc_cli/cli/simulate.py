@@ -171,7 +171,7 @@ def simulate(
             err_console.print(line, highlight=False, soft_wrap=True)
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[sim]}"),
                   TimeRemainingColumn(), console=err_console, disable=quiet, transient=True) as bar:
-        task = bar.add_task(escape(f"{prep.robot.name} · {cfg.controller.kind}"), total=cfg.steps(), sim="")
+        task = bar.add_task(escape(f"{prep.robot.name} · {prep.controller.name}"), total=cfg.steps(), sim="")
 
         def progress(done: int, total: int) -> None:
             bar.update(task, completed=done, sim=f"t = {done * cfg.dt:6.2f} / {cfg.duration:g} s")
