@@ -26,8 +26,8 @@ import time
 import numpy as np
 
 from darc_cli import reference, reference_cache
-from darc_cli.loop import run_loop
 from darc_cli.control.robust import robust_gains
+from darc_cli.loop import run_loop
 from darc_cli.simulation import prepare
 from darc_cli.taskspace import TaskSpaceModel
 from darc_cli.trajectories import unresolved_motion
