@@ -55,6 +55,7 @@ def _one_stderr_line(proc: subprocess.CompletedProcess[str], *needles: str, code
 # ---------------------------------------------------------------- 1. data loss
 
 
+@pytest.mark.process
 def test_no_command_writes_over_a_run_folders_own_files(run: Path) -> None:
     """replay --rrd, export --parquet, compare --plot/--rrd onto run.mcap, summary.json, config.toml, run.rrd,
     trace.npz: refused with one line; every byte of the run folder survives."""
@@ -101,6 +102,7 @@ def test_outputs_that_are_not_regular_files_are_refused_and_kept(run: Path, tmp_
     assert Path("/dev/null").is_char_device()
 
 
+@pytest.mark.process
 def test_a_failed_export_leaves_the_previous_file_byte_for_byte(run: Path, tmp_path: Path) -> None:
     """A Parquet write that fails half-way (file-size limit) keeps the old file and leaves no temporary file."""
     target = tmp_path / "old.parquet"
@@ -116,6 +118,7 @@ def test_a_failed_export_leaves_the_previous_file_byte_for_byte(run: Path, tmp_p
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old.parquet"]
 
 
+@pytest.mark.process
 def test_a_failed_rerun_write_is_one_line_and_keeps_the_old_file(run: Path, tmp_path: Path) -> None:
     """replay --rrd and compare --rrd hitting a full place (file-size limit): one line, exit 2, old bytes kept."""
     def limit() -> None:
@@ -206,6 +209,7 @@ def test_usage_errors_are_one_line_with_the_text_as_typed() -> None:
     one_line_error(runner.invoke(app, ["runs", "--limit", ":x:"]), "--limit")
 
 
+@pytest.mark.process
 def test_paths_with_markup_print_after_a_completed_run(run: Path, tmp_path: Path) -> None:
     """An --out path with [/] and :x: prints as it is after the run; export, replay and compare echo it too."""
     out = tmp_path / "a[/]b :x: [red]"
@@ -235,6 +239,7 @@ def test_trajectory_and_robot_names_from_files_are_data(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("env", [{"PYTHONIOENCODING": "ascii"}, {"PYTHONIOENCODING": "latin-1"},
                                  {"LANG": "C", "LC_ALL": "C"}])
+@pytest.mark.process
 def test_terminals_without_unicode_get_ascii_not_a_crash(run: Path, tmp_path: Path, env: dict[str, str]) -> None:
     """simulate, compare, robots show and an error under ASCII/Latin-1 stdout: exit as usual, no traceback."""
     full = {**ENV, **env}
@@ -253,6 +258,7 @@ def test_terminals_without_unicode_get_ascii_not_a_crash(run: Path, tmp_path: Pa
 # ---------------------------------------------------------------- 6. messages
 
 
+@pytest.mark.process
 def test_spawn_without_a_display_says_no_viewer_could_start(run: Path) -> None:
     """replay --spawn and simulate --spawn with no DISPLAY/WAYLAND_DISPLAY: one line, exit 2, before any work."""
     env = {k: v for k, v in ENV.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
@@ -275,6 +281,7 @@ def test_serve_with_a_bad_port_exits_2_before_serving(run: Path, port: str) -> N
         assert "serving" not in result.output
 
 
+@pytest.mark.process
 def test_spawn_whose_viewer_cannot_open_a_window_says_so(run: Path, tmp_path: Path,
                                                           monkeypatch: pytest.MonkeyPatch) -> None:
     """A DISPLAY with no X server behind it: the real viewer exits at once, and replay says no viewer could start."""
@@ -290,6 +297,7 @@ def test_spawn_whose_viewer_cannot_open_a_window_says_so(run: Path, tmp_path: Pa
     assert len(error) == 1 and "no viewer could start" in error[0] and out.stat().st_size > 0
 
 
+@pytest.mark.process
 def test_a_robot_named_with_markup_shows_and_runs_under_that_name(tmp_path: Path) -> None:
     """A robot TOML whose name and description hold [/], [red] and :x: prints them verbatim in
     `robots show` and after a completed `simulate` (the table title and the folder)."""

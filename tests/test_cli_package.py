@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import darc_cli.cli
 
 CLI = Path(darc_cli.cli.__file__).parent
@@ -33,6 +35,7 @@ def test_command_modules_import_only_common() -> None:
         assert _cli_imports(path) <= allowed, (path.name, _cli_imports(path) - allowed)
 
 
+@pytest.mark.process
 def test_importing_the_cli_loads_no_library_module() -> None:
     """``import darc_cli.cli`` (what ``darc --help`` pays) loads neither Pinocchio nor a run reader nor a recorder."""
     heavy = ("pinocchio", "darc_cli.compare", "darc_cli.runs", "darc_cli.config", "darc_cli.robot",
@@ -42,6 +45,7 @@ def test_importing_the_cli_loads_no_library_module() -> None:
     assert out.stdout.strip() == "[]", out.stdout
 
 
+@pytest.mark.process
 def test_darc_help_lists_every_command_group() -> None:
     """``python -m darc_cli --help`` exits 0 and lists every command and command group."""
     out = subprocess.run([sys.executable, "-m", "darc_cli", "--help"], capture_output=True, text=True, check=False)

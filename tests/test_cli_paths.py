@@ -69,6 +69,7 @@ def _digests(folder: Path) -> dict[str, str]:
 # ---------------------------------------------------------------- outputs
 
 
+@pytest.mark.process
 def test_export_never_writes_into_another_runs_folder(runs: tuple[Path, Path]) -> None:
     """`export A --csv B` and `export A --parquet B/x.parquet` are refused; run B keeps every byte."""
     a, b = runs
@@ -262,6 +263,7 @@ def test_replay_flags_that_would_be_ignored_are_refused_and_salvage_on_whole_run
         assert result.exit_code == 0, (args, result.output)
 
 
+@pytest.mark.process
 def test_refusals_are_one_line_in_a_real_process(tmp_path: Path) -> None:
     """`python -m darc_cli export A --csv B` in a subprocess: exit 2, one stderr line, no traceback."""
     a = _run_folder(tmp_path / "a")

@@ -114,6 +114,7 @@ def test_bad_robot_toml(tmp_path: Path, old: str, new: str, needle: str) -> None
     one_line_error(runner.invoke(app, ["robots", "show", str(spec)]), needle)
 
 
+@pytest.mark.process
 def test_installed_entry_point_runs() -> None:
     """The installed `darc` console script lists robots and fails cleanly on a bad name."""
     exe = shutil.which("darc")

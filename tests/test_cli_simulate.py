@@ -32,6 +32,7 @@ def _only_run(out: Path) -> Path:
     return runs[0]
 
 
+@pytest.mark.process
 def test_simulate_darc_alone_writes_a_run_folder(tmp_path: Path) -> None:
     """`darc simulate --controller darc` with defaults: metrics table and a complete run folder (§6)."""
     result = _simulate(tmp_path, "--controller", "darc")
@@ -48,6 +49,7 @@ def test_simulate_darc_alone_writes_a_run_folder(tmp_path: Path) -> None:
     assert read_mcap(folder / "run.mcap").arrays["q"].shape == (summary["steps"], 6)
 
 
+@pytest.mark.process
 def test_config_toml_reproduces_the_run_bit_for_bit(tmp_path: Path) -> None:
     """`darc simulate --config RUN/config.toml` gives the same trace, bit for bit, in a new folder."""
     first = _simulate(tmp_path / "a", "-r", "ur10", "-c", "darc", "-s", "payload+disturbance", "--duration", "1",
@@ -64,6 +66,7 @@ def test_config_toml_reproduces_the_run_bit_for_bit(tmp_path: Path) -> None:
             assert np.array_equal(za[key], zb[key]), key
 
 
+@pytest.mark.process
 def test_flags_override_the_config_file(tmp_path: Path) -> None:
     """CLI flags win over --config, which wins over the scenario preset."""
     cfg = tmp_path / "my.toml"
@@ -75,6 +78,7 @@ def test_flags_override_the_config_file(tmp_path: Path) -> None:
     assert 'kind = "nonlinear"' in text and "mass = 3.0" in text and "duration = 1.0" in text
 
 
+@pytest.mark.process
 def test_no_gravity_turns_pd_gravity_compensation_off(tmp_path: Path) -> None:
     """`--no-gravity` (docs/design.md §3) is written to the config as controller.gravity_compensation = false."""
     result = _simulate(tmp_path, "-c", "pd", "--no-gravity", "--duration", "0.5", "--no-rrd")
@@ -82,6 +86,7 @@ def test_no_gravity_turns_pd_gravity_compensation_off(tmp_path: Path) -> None:
     assert "gravity_compensation = false" in (_only_run(tmp_path) / "config.toml").read_text()
 
 
+@pytest.mark.process
 def test_run_folders_are_never_overwritten(tmp_path: Path) -> None:
     """Two identical runs in the same second get two folders."""
     for _ in range(2):
@@ -100,7 +105,7 @@ BAD = [
     (["--trajectory", "nope"], "nope"),
     (["--seed", "-1"], "--seed must be ≥ 0 (got -1)"),
     (["--duration", "inf"], "--duration must be a finite number (got inf)"),
-    (["--duration", "1e7"], "for its files (run.mcap, run.rrd)"),
+    pytest.param(["--duration", "1e7"], "for its files (run.mcap, run.rrd)", marks=pytest.mark.process),
 ]
 
 
@@ -145,6 +150,7 @@ def test_bad_config_fails_before_anything_runs(tmp_path: Path, text: str, needle
     assert not out.exists() or not any(out.iterdir())
 
 
+@pytest.mark.process
 def test_infeasible_reference_is_refused_with_time_and_reason(tmp_path: Path) -> None:
     """A path out of reach is refused before the run: first bad time, EE pose and reason."""
     spec = tmp_path / "far.toml"
@@ -156,6 +162,7 @@ def test_infeasible_reference_is_refused_with_time_and_reason(tmp_path: Path) ->
     assert not out.exists() or not any(out.iterdir())
 
 
+@pytest.mark.process
 def test_ctrl_c_keeps_a_valid_folder_marked_incomplete(tmp_path: Path) -> None:
     """A real `darc simulate` sent SIGINT mid-run exits non-zero and leaves a readable, incomplete folder."""
     exe = shutil.which("darc")

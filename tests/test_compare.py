@@ -42,6 +42,7 @@ def _compare(*args: str):  # type: ignore[no-untyped-def]
     return runner.invoke(app, ["compare", *map(str, args)], terminal_width=250)
 
 
+@pytest.mark.process
 def test_plain_compare_is_a_report_and_exits_0(runs: dict[str, Path]) -> None:
     """darc vs pd differ everywhere, yet a plain compare (table or JSON) is a report: exit 0."""
     table = _compare(runs["darc"], runs["pd"])
@@ -154,6 +155,7 @@ def test_relative_parameter_errors_use_the_bound_width_at_zero() -> None:
     assert rel[:3] == pytest.approx([0.1, 0.1, 0.0]) and rel[3] == np.inf
 
 
+@pytest.mark.process
 def test_parameter_errors_are_relative_in_compare_and_simulate(runs: dict[str, Path]) -> None:
     """No norm across kg and N·m: compare shows relative errors and their norm; the summary has them too."""
     summary = json.loads((runs["darc"] / "summary.json").read_text())["metrics"]
@@ -238,6 +240,7 @@ def long_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 @pytest.mark.parametrize("flags", [["--exact"], ["--check"], ["--abstol", "1e9"], ["--reltol", "1e9"]])
+@pytest.mark.process
 def test_a_check_of_a_salvaged_half_against_the_whole_run_fails(long_runs: dict[str, Path],
                                                                   flags: list[str]) -> None:
     """A run salvaged to 1000 of 1500 steps against the whole run, either way round: identical where both have
@@ -250,6 +253,7 @@ def test_a_check_of_a_salvaged_half_against_the_whole_run_fails(long_runs: dict[
         assert "partial" in result.output and "out q" not in result.output
 
 
+@pytest.mark.process
 def test_steps_in_one_run_only_are_counted_per_signal_in_json(long_runs: dict[str, Path]) -> None:
     """A 1.2 s run against a 1.5 s one (same instants, paired one to one): every signal is 'partial', the report
     counts 300 steps in the longer run only, and the check is not ok."""

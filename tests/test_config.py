@@ -142,6 +142,7 @@ def test_a_hand_made_files_keys_always_win(tmp_path: Path, text: str, flags: dic
     assert got == value
 
 
+@pytest.mark.process
 def test_the_issue_example_runs_with_the_users_coulomb(tmp_path: Path) -> None:
     """`simulate --scenario payload --config C.toml` with `[plant] coulomb = 0` runs (and writes) zero Coulomb."""
     c = _write(tmp_path / "C.toml", "duration = 0.05\n[plant]\ncoulomb = [0, 0, 0, 0, 0, 0]\n")
@@ -212,6 +213,7 @@ def test_a_resolved_config_handed_back_keeps_its_provenance() -> None:
     assert cfg.darc.given == ("duration", "scenario", "seed")
 
 
+@pytest.mark.process
 def test_saved_run_config_rebased_by_the_cli(tmp_path: Path) -> None:
     """`--config RUN/config.toml -s nominal` / `-r ur10` / `-p payload` (README): inherited values follow the
     new scenario, robot or set; the seed and duration the user gave stay."""
@@ -302,6 +304,7 @@ def test_a_control_rate_flag_that_cannot_be_run_is_one_line(tmp_path: Path, rate
 
 
 @pytest.mark.parametrize("offset", ["[0, 0, 0, 0, 0, 7.0]", "[-9, 0, 0, 0, 0, 0]", "[0, 0, 1e300, 0, 0, 0]"])
+@pytest.mark.process
 def test_a_start_outside_the_joint_limits_is_refused_before_a_folder(tmp_path: Path, offset: str) -> None:
     """plant.initial_offset that puts q(0) past a joint limit: one line, exit 2, no run folder."""
     bad = _write(tmp_path / "C.toml", f"[plant]\ninitial_offset = {offset}\n")

@@ -36,7 +36,7 @@ OLD = Path(__file__).parent / "data" / "run_v0_mcap-integrity.mcap"
 def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple:
     """A 1.5 s darc run on ur5 (two blocks) recorded with the 3-D channels at 100 Hz: (prep, run.mcap)."""
     prep = prepare(CONFIG)
-    record = record_run(prep, [McapRecorder()], root=tmp_path_factory.mktemp("logs"))
+    record = record_run(prep, [McapRecorder(process=False)], root=tmp_path_factory.mktemp("logs"))
     assert record.summary["status"] == "complete"
     return prep, record.folder / "run.mcap"
 

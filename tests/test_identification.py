@@ -282,6 +282,7 @@ def test_least_squares_recovers_the_truth_from_the_plant_state(private_cache) ->
     assert fit.residual_rms < 1e-2
 
 
+@pytest.mark.process
 def test_darc_identify_prints_least_squares_beside_darc_and_the_truth(tmp_path) -> None:
     """`darc simulate` (real MCAP) then `darc identify RUN`: a table of truth / LS / darc; the LS mass is right."""
     from typer.testing import CliRunner

@@ -67,6 +67,7 @@ def test_an_actuation_delay_as_long_as_the_run_is_refused(tmp_path: Path) -> Non
                       needles=("C.toml: plant.actuation_delay = 50 s", "not shorter than the 0.2 s run"))
 
 
+@pytest.mark.process
 def test_a_small_actuation_delay_still_runs(tmp_path: Path) -> None:
     """A delay of a few control periods passes the memory check and runs."""
     config = _write(tmp_path / "C.toml", "[plant]\nactuation_delay = 0.003\n")

@@ -45,7 +45,8 @@ LONG = {"robot": "ur5", "controller": {"kind": "pd"}, "duration": 1.5}  # two ch
 
 
 def _record_run(config: dict, root: Path) -> Path:
-    record = record_run(prepare(config), [McapRecorder(view_hz=None)], root=root)
+    # in this process: a writer process makes the same file (test_recorders)
+    record = record_run(prepare(config), [McapRecorder(view_hz=None, process=False)], root=root)
     assert record.summary["status"] == "complete"
     return record.folder
 
@@ -520,6 +521,7 @@ def _one_line(result: subprocess.CompletedProcess, *needles: str) -> None:
         assert needle in lines[0], lines[0]
 
 
+@pytest.mark.process
 def test_cli_refuses_damaged_runs_and_reports_what_salvage_recovered(long_run: Path, tmp_path: Path) -> None:
     """replay, export --csv and compare of a damaged run: exit 2, one stderr line; replay/export --salvage of a
     run cut in its second chunk print 'salvaged: 1000 of 1500 steps, up to t = 0.999 s', not the stored
@@ -575,7 +577,7 @@ def test_zstd_errors_never_escape(short: Path, tmp_path: Path) -> None:
 @pytest.fixture(scope="module")
 def viewed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 1.5 s pd run folder with the 3-D channels: the mesh chunk (/scene alone), two data chunks, /events."""
-    record = record_run(prepare(LONG), [McapRecorder()], root=tmp_path_factory.mktemp("logs"))
+    record = record_run(prepare(LONG), [McapRecorder(process=False)], root=tmp_path_factory.mktemp("logs"))
     return record.folder
 
 

@@ -71,6 +71,7 @@ def test_elasticity_needs_the_robots_springs(tmp_path: Path) -> None:
     one_line_error(_simulate(tmp_path / "runs", "-r", "puma560", "--config", str(cfg)), "gives no joint stiffness")
 
 
+@pytest.mark.process
 def test_mujoco_refuses_puma560s_massless_link_in_one_line(tmp_path: Path) -> None:
     """puma560's link 1 (mass 0, inertia diag(0, 0.35, 0): no rigid body) loads in Pinocchio, not MuJoCo."""
     out = tmp_path / "runs"

@@ -74,6 +74,7 @@ def test_ee_pose_is_mujocos_kinematics_of_the_state() -> None:
         np.testing.assert_allclose(result.trace.R[k], data.oMf[fid].rotation, atol=1e-12)
 
 
+@pytest.mark.process
 def test_simulate_plant_mujoco_records_and_compares(tmp_path: Path) -> None:
     """`darc simulate --plant mujoco`: engine in config and run id, MCAP readable, compare works unchanged."""
     args = ["simulate", "--quiet", "--out", str(tmp_path), "-s", "payload", "--duration", "0.5", "--no-rrd"]
@@ -95,6 +96,7 @@ def test_simulate_plant_mujoco_records_and_compares(tmp_path: Path) -> None:
     assert again.exit_code == 0, again.output
 
 
+@pytest.mark.process
 def test_a_urdf_mujoco_cannot_load_is_one_line(tmp_path: Path) -> None:
     """A URDF Pinocchio accepts but MuJoCo rejects (an inertia no rigid body has): MuJoCo's reason, exit 2."""
     robot = prepare({"robot": "ur5", "duration": 0.5}).robot
@@ -110,6 +112,7 @@ def test_a_urdf_mujoco_cannot_load_is_one_line(tmp_path: Path) -> None:
     assert not out.exists() or not any(out.iterdir())
 
 
+@pytest.mark.process
 def test_closed_loop_benchmark_reports_the_mujoco_plant_rows() -> None:
     """benchmarks/closed_loop.py prints the MuJoCo plant's loop and step cost as ratios to the Pinocchio plant's."""
     import re

@@ -154,6 +154,7 @@ def test_summary_says_which_plant_implementation_ran(tmp_path: Any) -> None:
     assert "elastic" in summaries[1]["plant_implementation_note"]
 
 
+@pytest.mark.process
 def test_version_says_whether_the_native_step_runs() -> None:
     """``darc --version`` prints the native step's status; ``DARC_NATIVE=0`` reports it disabled."""
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
@@ -166,6 +167,7 @@ def test_version_says_whether_the_native_step_runs() -> None:
     assert "native plant step: disabled (DARC_NATIVE=0)" in off
 
 
+@pytest.mark.process
 def test_without_the_extension_darc_runs_the_python_plant_with_a_one_line_notice(tmp_path: Path) -> None:
     """Where the extension cannot be imported, darc simulates on the Python plant, says so once, records "python"."""
     # an installed checkout's module cannot be hidden by PYTHONPATH (scikit-build-core's in-place editable

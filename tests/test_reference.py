@@ -578,6 +578,7 @@ def test_a_3cm_step_in_10us_is_refused_with_the_duration_and_rate_that_would_res
     assert invoke("trajectories", "check", slow, "--rate", "1000").exit_code == 0
 
 
+@pytest.mark.process
 def test_simulate_refuses_the_step_in_a_real_process_without_making_a_run_folder(tmp_path: Path) -> None:
     """`python -m darc_cli simulate -t step.toml`: exit 2, one stderr line naming the move, no run folder."""
     spec = write(tmp_path / "step.toml", STEP.format(d="1e-5", dwell="1.0"))

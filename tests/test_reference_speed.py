@@ -174,6 +174,7 @@ def test_the_predictor_makes_the_full_ik_the_rare_case(monkeypatch: pytest.Monke
     assert bad is None and calls["n"] <= 0.01 * samples.t.size
 
 
+@pytest.mark.process
 def test_reference_benchmark_prints_both_costs_the_ratio_and_the_breakdown() -> None:
     """benchmarks/reference.py runs and reports reference and loop µs/step, their ratio and every part."""
     done = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "reference.py"), "--duration", "0.3",

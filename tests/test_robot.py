@@ -275,6 +275,7 @@ def test_a_urdf_whose_last_joint_moves_nothing_is_refused(tmp_path: Path) -> Non
     (PUMA_URDF.replace('lower="-2.792526803190927"', 'lower="abc"', 1), "lower value (abc) is not a valid float"),
     (PUMA_URDF.replace('<mass value="0"/>', '<mass value="nan"/>', 1), "has mass nan kg"),
 ])
+@pytest.mark.process
 def test_urdfdoms_own_stderr_does_not_precede_darcs_line(tmp_path: Path, text: str, needle: str) -> None:
     """In a real process, stderr holds exactly darc's one line; urdfdom's words are folded into it."""
     urdf = _urdf(tmp_path, text)

@@ -89,6 +89,7 @@ def _darc(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
                           timeout=300)
 
 
+@pytest.mark.process
 def test_cli_identification_runs_on_ur10_and_is_refused_in_one_line_on_puma560(tmp_path: Path) -> None:
     """`darc simulate -r ur10 -s identification` runs excite-ur10; on puma560 exit 2, one line, no folder."""
     assert (trajectories_dir() / "excite-ur10.toml").is_file()

@@ -407,6 +407,7 @@ def test_png_on_a_full_disk_keeps_the_old_target_and_cleans_up(tmp_path: Path) -
         assert sorted(p.name for p in disk.iterdir()) == ["figure.png", "filler"]
 
 
+@pytest.mark.process
 def test_show_refusal_in_a_real_process_is_one_stderr_line(tmp_path: Path) -> None:
     """`python -m darc_cli trajectories show` with a NaN radius: exit 2, one stderr line, empty stdout."""
     spec = write(tmp_path / "circle.toml", circle(radius="nan"))
