@@ -46,6 +46,7 @@ def test_pd_without_gravity_compensation_sags() -> None:
     assert without.metrics.position_rms_mm > 5 * with_g.metrics.position_rms_mm
 
 
+@pytest.mark.slow  # every scenario at full length; the projection is also checked on a short run below
 @pytest.mark.parametrize("scenario", SCENARIOS)
 @pytest.mark.parametrize("robot", ROBOTS)
 def test_estimates_never_leave_the_bounds(scenario: str, robot: str) -> None:

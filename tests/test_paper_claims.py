@@ -18,6 +18,7 @@ from darc_cli.plants import PinocchioPlant
 ROBOTS = ["ur5", "ur10"]
 
 
+@pytest.mark.slow  # 12 runs of the paper's full paths
 @pytest.mark.parametrize("robot", ROBOTS)
 @pytest.mark.parametrize("scenario", ["payload", "payload+disturbance"])
 def test_darc_halves_the_error_of_pd_and_nonlinear(robot: str, scenario: str) -> None:

@@ -73,6 +73,7 @@ def _assert_same_run(py: SimulationResult, nat: SimulationResult) -> None:
 
 
 @needs_native
+@pytest.mark.slow  # 24 runs of 10 s; the 3 s runs below keep the native step in the inner loop
 @pytest.mark.parametrize("robot", ["ur5", "ur10"])
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_native_run_equals_the_python_run_on_every_shipped_rigid_scenario(robot: str, scenario: str) -> None:
