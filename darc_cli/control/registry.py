@@ -20,6 +20,7 @@ import importlib.metadata
 import importlib.util
 import inspect
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -92,8 +93,9 @@ def _entry_points() -> tuple[importlib.metadata.EntryPoint, ...]:
 
 def _check_law(obj: Any, kind: str) -> type[ControlLaw]:
     if not (inspect.isclass(obj) and issubclass(obj, ControlLaw)):
-        raise PluginError(f"controller '{kind}' is {type(obj).__name__} {obj!r}, not a darc_cli.control.ControlLaw "
-                        "subclass", "derive the class from darc_cli.control.ControlLaw and define compute(step, out)")
+        what = f"the class {obj.__name__}" if inspect.isclass(obj) else f"a {type(obj).__name__}"
+        raise PluginError(f"controller '{kind}' is {what}, not a darc_cli.control.ControlLaw subclass",
+                          "derive the class from darc_cli.control.ControlLaw and define compute(step, out)")
     if obj.compute is ControlLaw.compute:
         raise PluginError(f"controller '{kind}' ({obj.__name__}) does not define compute(step, out)",
                         "define compute(self, step, out) returning τ or writing out.tau (docs/controllers.md)")
@@ -229,19 +231,25 @@ def resolve_params(info: LawInfo, robot: Any, given: dict[str, Any], source: str
             known = ", ".join(fields) or "none"
             raise DarcError(f"{source}: key 'controller.params.{key}' is not a parameter of controller "
                             f"'{info.name}'{hint}", f"its parameters: {known} (`darc controllers show {info.name}`)")
+    robot_name = getattr(robot, "name", "this robot")
     try:
         defaults = law.defaults(robot)
     except Exception as err:  # the plugin's own code
-        raise DarcError(f"controller '{info.name}': defaults() raised {type(err).__name__}: {err}",
-                        "fix the plugin's defaults(robot)") from None
+        raise PluginError(f"controller '{info.name}': defaults() raised {type(err).__name__}: {err}",
+                          "fix the plugin's defaults(robot)") from None
+    if not isinstance(defaults, Mapping):
+        raise PluginError(f"controller '{info.name}': defaults() returned {type(defaults).__name__} for "
+                          f"{robot_name}, not a dict of its parameters", "return a dict from defaults(robot)")
     try:
         return law.Params.model_validate({**defaults, **given})
     except ValidationError as err:
-        line = pydantic_error_line(source, err)
-        fix = (f"fix the plugin's defaults() for {getattr(robot, 'name', 'this robot')}"
-               if not set(given) & {str(e['loc'][0]) for e in err.errors() if e['loc']} else
-               f"see `darc controllers show {info.name}` for its parameters")
-        raise DarcError(line.replace("key '", "key 'controller.params.", 1), fix) from None
+        line = pydantic_error_line(source, err).replace("key '", "key 'controller.params.", 1)
+        if set(given) & {str(e["loc"][0]) for e in err.errors() if e["loc"]}:  # what the user gave
+            raise DarcError(f"{line} (controller '{info.name}')",
+                            f"see `darc controllers show {info.name}` for its parameters") from None
+        what = line.removeprefix(f"{source}: ")
+        raise PluginError(f"controller '{info.name}': its defaults() for {robot_name} are refused by its Params: "
+                          f"{what}", "fix the plugin's defaults(robot) or its Params") from None
 
 
 def plain_params(params: BaseModel) -> dict[str, Any]:

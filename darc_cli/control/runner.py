@@ -15,11 +15,14 @@ built; the Python below is the reference it is tested against) and hands them to
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pinocchio as pin
 
 from darc_cli import native
 from darc_cli.control.interface import ControlLaw, ControllerError, ControlOutput, LawContext, Step
+from darc_cli.errors import DarcError
 from darc_cli.reference import DesiredTrajectory, HeldReference, ReferenceBlock, ReferenceStream
 from darc_cli.robot import Robot
 from darc_cli.taskspace import LWA, pose_error
@@ -54,13 +57,23 @@ class Controller:
                                   parameter_set=self.reference.parameter_set,
                                   parameter_names=tuple(self.reference.parameter_names), config=config,
                                   kinematics=self._kin)
-        self.law = law = law_class(self.context, params)  # type: ignore[arg-type]
         self.name = name or law_class.name
-        self.out = ControlOutput(len(law.theta_names))
-        self.step = Step(self.context, self.out, self._J)
         self._checked = law_class.checked
-        self._use(self.reference.block_at(0))
-        self.reset()
+        try:
+            self.law = law = law_class(self.context, params)  # type: ignore[arg-type]
+            self.out = ControlOutput(len(law.theta_names))
+            self.step = Step(self.context, self.out, self._J)
+            self._use(self.reference.block_at(0))
+            self.reset()
+        except Exception as err:
+            if not self._checked or isinstance(err, DarcError):
+                raise
+            # a plugin's own code failing before the first step: refused like a plugin that cannot be loaded
+            from darc_cli.control.registry import PluginError
+
+            cause = err.__cause__ if isinstance(err, ControllerError) and err.__cause__ is not None else err
+            raise PluginError(f"controller '{self.name}' failed to start: {type(cause).__name__}: {cause}",
+                              "fix the plugin's __init__, reset() or use_block()") from None
 
     # the law's θ̂, under the names every consumer reads
     @property
@@ -112,13 +125,23 @@ class Controller:
         self._p_d, self._R_d, self._xd_dot = rows.p_d, rows.R_d, rows.xd_dot
         self._bound = None  # rebind the compiled kinematics to these rows
         self.step.block, self.step.rows = block, rows
-        self.law.use_block(block)
+        self._plugin_call("use_block", self.law.use_block, block)
 
     def reset(self) -> None:
         """Back to the initial state (the law's ``θ̂(0)``)."""
         self._held = None
-        self.law.reset()
+        self._plugin_call("reset", self.law.reset)
         self.out.theta_hat[:] = self.law.theta_hat
+
+    def _plugin_call(self, what: str, method: Any, *args: Any) -> None:
+        """A law's ``method`` (not ``compute``); a plugin's exception becomes :class:`ControllerError`."""
+        if not self._checked:
+            method(*args)
+            return
+        try:
+            method(*args)
+        except Exception as err:
+            raise ControllerError(f"controller '{self.name}' raised {type(err).__name__} in {what}(): {err}") from err
 
     def update(self, k: int, t: float, q: np.ndarray, v: np.ndarray) -> ControlOutput:
         out, step, law = self.out, self.step, self.law
@@ -138,7 +161,11 @@ class Controller:
             if np.shape(tau) != (6,):
                 raise ControllerError(f"controller '{self.name}' returned τ of shape {np.shape(tau)} at "
                                        f"t = {t:.3f} s, not (6,): one torque per joint")
-            out.tau[:] = tau
+            try:
+                out.tau[:] = tau
+            except (TypeError, ValueError) as err:  # six strings, six objects
+                raise ControllerError(f"controller '{self.name}' returned a τ that is not numbers at "
+                                      f"t = {t:.3f} s ({err})") from None
         if not np.isfinite(out.tau).all():
             raise ControllerError(f"controller '{self.name}' returned a non-finite τ at t = {t:.3f} s "
                                    f"({np.array2string(out.tau, precision=3)})")
