@@ -73,8 +73,8 @@ class ControllerConfig(Gains, _Choice):
     """Controller choice and gains (docs/design.md §3). Unset gains come from the robot TOML."""
 
     gamma: tuple[Num, ...] | None = Field(None, description="Γ diagonal, one per θ")
-    theta_min: tuple[Num, ...] | None = None
-    theta_max: tuple[Num, ...] | None = None
+    theta_min: tuple[Num, ...] | None = Field(None, description="θ lower bounds, one per θ (projection box)")
+    theta_max: tuple[Num, ...] | None = Field(None, description="θ upper bounds, one per θ (projection box)")
     theta_nominal: tuple[Num, ...] | None = Field(None, description="θ̂(0), inside the bounds")
     gravity_compensation: Bool = Field(True, description="PD adds nominal G_x (industrial practice)")
     params: dict[Str, Any] = Field(default_factory=dict, description="a plugin's own parameters "

@@ -2,7 +2,8 @@
 
 Commands are thin: parse, call the library, print. Each group lives in its own module
 (:mod:`~darc_cli.cli.simulate`, :mod:`~darc_cli.cli.runs`, :mod:`~darc_cli.cli.robots`,
-:mod:`~darc_cli.cli.trajectories`, :mod:`~darc_cli.cli.identify`, :mod:`~darc_cli.cli.campaign`)
+:mod:`~darc_cli.cli.controllers`, :mod:`~darc_cli.cli.trajectories`, :mod:`~darc_cli.cli.identify`,
+:mod:`~darc_cli.cli.campaign`)
 on top of :mod:`~darc_cli.cli.common`; only this module imports them all.
 """
 
@@ -19,6 +20,7 @@ from darc_cli import stops
 from darc_cli.cli import runs, simulate
 from darc_cli.cli.campaign import campaign_app
 from darc_cli.cli.common import DarcGroup, console, err_console
+from darc_cli.cli.controllers import controllers_app
 from darc_cli.cli.identify import identify_command
 from darc_cli.cli.robots import robots_app
 from darc_cli.cli.trajectories import trajectories_app
@@ -43,6 +45,7 @@ app.command("compare")(runs.compare)
 app.command("replay")(runs.replay)
 app.command("export")(runs.export)
 app.add_typer(robots_app, name="robots")
+app.add_typer(controllers_app, name="controllers")
 app.add_typer(trajectories_app, name="trajectories")
 app.add_typer(campaign_app, name="campaign")
 

@@ -124,7 +124,8 @@ SalvageOpt = Annotated[
     bool, typer.Option("--salvage", help="Read a damaged run.mcap up to the damage instead of refusing it.")
 ]
 ControllerOpt = Annotated[
-    str | None, typer.Option("--controller", "-c", help="pd | nonlinear | computed-torque | darc (default darc).")
+    str | None, typer.Option("--controller", "-c", help="A controller of `darc controllers` (default darc), "
+                                                        "'module:Class' or 'path/law.py:Class'.")
 ]
 
 
