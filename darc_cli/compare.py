@@ -534,6 +534,8 @@ class Comparison:
     names: list[str]  # every metric name of any run, in first-seen order
     config_diff: dict[str, list[Any]]
     reports: list[SignalReport]
+    #: plugin controllers of one name whose source differs between runs (:func:`plugin_code_differences`)
+    plugin_code: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -564,7 +566,26 @@ def compare_runs(loaded: list[LoadedRun], *, abstol: float, reltol: float, timet
     cdiff = config_diff([r.data.config_toml for r in loaded], [{"decimate": r.data.decimate} for r in loaded])
     reports = [signal_diff(base.data, r.data, abstol=abstol, reltol=reltol, timetol=timetol,
                            names=(base.run_id, r.run_id)) for r in loaded[1:]]
-    return Comparison(loaded, warnings, metrics, names, cdiff, reports)
+    plugins = [(parse_toml(r.data.config_toml, "a run's config").get("controller") or {}).get("plugin")
+               for r in loaded]
+    return Comparison(loaded, warnings, metrics, names, cdiff, reports, plugin_code_differences(plugins))
+
+
+def plugin_code_differences(plugins: list[dict[str, Any] | None]) -> list[dict[str, Any]]:
+    """A plugin controller named alike in several runs whose source hash differs: the runs ran different code.
+
+    ``plugins``: each run's ``controller.plugin`` record (None for a built-in). One entry per such
+    controller: its name, each run's hash (None where another controller ran) and the line to print.
+    """
+    out = []
+    for name in dict.fromkeys(p["name"] for p in plugins if p):
+        hashes = [p.get("source_sha256") if p and p["name"] == name else None for p in plugins]
+        seen = list(dict.fromkeys(h for h in hashes if h is not None))
+        if len(seen) > 1:
+            out.append({"controller": name, "source_sha256": hashes,
+                        "message": f"runs used different code of controller '{name}' (source "
+                                   f"{' vs '.join(h[:8] + '…' for h in seen)})"})
+    return out
 
 
 def comparison_json(comp: Comparison, *, check: bool, abstol: float, reltol: float) -> dict[str, Any]:
@@ -575,6 +596,7 @@ def comparison_json(comp: Comparison, *, check: bool, abstol: float, reltol: flo
         "metrics": {n: [m.get(n) for m in comp.metrics] for n in comp.names},
         "units": {n: metric_unit(n) for n in comp.names},
         "config_diff": comp.config_diff,
+        "plugin_code": comp.plugin_code,
         "signal_diff": [
             {"baseline": rep.baseline, "other": rep.other, "alignment": rep.alignment, "overlap": rep.overlap,
              "rows": rep.compared_rows, "within": rep.count("within"), "out": rep.count("out"),

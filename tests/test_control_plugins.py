@@ -200,3 +200,41 @@ def test_a_campaign_whose_workers_cannot_import_a_plugin_fails_only_those_rows(t
     (bad,) = [r for r in rows if r["status"] == "error"]
     assert f"controller '{path}:Law' cannot be imported" in bad["stop_reason"]
     assert "absent in worker processes" in bad["stop_reason"] and "\n" not in bad["stop_reason"]
+
+
+# ------------------------------------------------------------------ compare
+
+
+DAMP = "class Law(ControlLaw):\n    name = 'damp'\n    def compute(self, step, out):\n        return -{kd} * step.v\n"
+
+
+def _compare(logs: Path, *extra: str) -> object:
+    return runner.invoke(app, ["compare", *sorted(p.name for p in logs.iterdir()), "--root", str(logs), *extra],
+                         terminal_width=250)
+
+
+def test_compare_says_when_two_runs_used_different_code_of_a_plugin(tmp_path: Path) -> None:
+    """A file plugin edited between two runs: the second runs the new code, and `compare` says in one line
+    (and in --json's plugin_code) that the runs used different code of 'damp', with both source hashes."""
+    path = _write(tmp_path, DAMP.format(kd="2.0"))
+    _, logs = _simulate(tmp_path, f"{path}:Law")
+    _write(tmp_path, DAMP.format(kd="20.0"))  # edited in the same process: not the cached law
+    _simulate(tmp_path, f"{path}:Law")
+    first, second = (json.loads((f / "summary.json").read_text()) for f in sorted(logs.iterdir()))
+    sha = [s["controller_plugin"]["source_sha256"] for s in (first, second)]
+    assert sha[0] != sha[1] and first["metrics"]["torque_rms"] != second["metrics"]["torque_rms"]
+    result = _compare(logs)
+    assert result.exit_code == 0, result.output
+    (line,) = [x for x in result.output.splitlines() if "different code" in x]
+    assert f"runs used different code of controller 'damp' (source {sha[0][:8]}… vs {sha[1][:8]}…)" in line
+    data = json.loads(_compare(logs, "--json").output)
+    assert data["plugin_code"] == [{"controller": "damp", "source_sha256": sha, "message": line.removeprefix("note: ")}]
+
+
+def test_compare_of_two_runs_of_the_same_plugin_code_says_nothing_about_code(tmp_path: Path) -> None:
+    """Two runs of an unchanged plugin file: no 'different code' line, plugin_code empty."""
+    path = _write(tmp_path, DAMP.format(kd="2.0"))
+    _, logs = _simulate(tmp_path, f"{path}:Law")
+    _simulate(tmp_path, f"{path}:Law", "--seed", "3")
+    assert "different code" not in _compare(logs).output
+    assert json.loads(_compare(logs, "--json").output)["plugin_code"] == []

@@ -178,6 +178,8 @@ def _print_comparison(comp: Comparison, *, exact: bool, abstol: float, reltol: f
         err_console.print(f"[yellow]warning:[/] {escape(w)}", soft_wrap=True)
     for i, r in enumerate(comp.runs, 1):
         console.print(f"[{i}] {escape(r.run_id)}  ({escape(str(r.folder))})", soft_wrap=True)
+    for diff in comp.plugin_code:  # the config diff has the hashes; this says what they mean
+        console.print(f"[yellow]note:[/] {escape(diff['message'])}", soft_wrap=True)
     table = Table(title="metrics (delta and ratio to run [1])")
     table.add_column("metric")
     table.add_column("unit")

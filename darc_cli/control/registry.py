@@ -169,8 +169,24 @@ def _distribution_version(module_name: str) -> str:
     return "unknown"
 
 
+def _file_part(kind: str) -> str | None:
+    """The file of a ``path/law.py:Class`` kind (None for any other kind)."""
+    where, colon, _ = kind.rpartition(":")
+    return where if colon and where and (where.endswith(".py") or "/" in where or "\\" in where) else None
+
+
+def _stamp(kind: str) -> tuple[int, int] | None:
+    """A file plugin's modification time and size: an edited file is loaded again, not served from the cache."""
+    path = _file_part(kind)
+    try:
+        st = Path(path).expanduser().stat() if path else None
+    except OSError:
+        return None
+    return (st.st_mtime_ns, st.st_size) if st else None
+
+
 @cache
-def _lookup(kind: str) -> LawInfo:
+def _lookup(kind: str, stamp: tuple[int, int] | None = None) -> LawInfo:
     if kind in BUILTINS:
         law = BUILTINS[kind]
         return LawInfo(kind, law, "built-in", __version__, _source_hash(law))
@@ -178,7 +194,7 @@ def _lookup(kind: str) -> LawInfo:
         where, _, attr = kind.rpartition(":")
         if not where or not attr.isidentifier():
             raise DarcError(f"controller '{kind}' is not 'module:Class' or 'path/law.py:Class'", _plugin_fix())
-        if where.endswith(".py") or "/" in where or "\\" in where:
+        if _file_part(kind):
             return _from_file(kind, where, attr)
         return _from_module(kind, where, attr)
     for ep in _entry_points():
@@ -197,8 +213,9 @@ def _lookup(kind: str) -> LawInfo:
 
 
 def lookup(kind: str) -> LawInfo:
-    """The law ``kind`` names (cached per process); a :class:`DarcError` says why it cannot be had."""
-    return _lookup(kind)
+    """The law ``kind`` names (cached per process, a file per version of it); a :class:`DarcError` says why
+    it cannot be had."""
+    return _lookup(kind, _stamp(kind))
 
 
 def available() -> list[LawInfo]:
