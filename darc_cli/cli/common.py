@@ -124,8 +124,8 @@ SalvageOpt = Annotated[
     bool, typer.Option("--salvage", help="Read a damaged run.mcap up to the damage instead of refusing it.")
 ]
 ControllerOpt = Annotated[
-    str | None, typer.Option("--controller", "-c", help="A built-in (`darc controllers`; default darc), an installed "
-                             "plugin, module:Class or law.py:Class.")
+    str | None, typer.Option("--controller", "-c", help="A controller of `darc controllers` (default darc), "
+                                                        "'module:Class' or 'path/law.py:Class'.")
 ]
 
 
