@@ -17,7 +17,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field, ValidationError, field_validator, model_validator
 
-from darc_cli.control.registry import BUILTINS, lookup, plain_params, resolve_params
+from darc_cli.control.registry import BUILTINS, PluginError, lookup, plain_params, resolve_params
 from darc_cli.errors import DarcError
 from darc_cli.gains import GAIN_NAMES, Gains
 from darc_cli.limits import check_memory
@@ -595,7 +595,12 @@ def _resolve_law(ctrl: ControllerConfig, robot: Robot, said: _Words) -> Controll
     where, colon, attr = kind.rpartition(":")
     if colon and (where.endswith(".py") or "/" in where):  # a file: the same file from any folder or worker
         kind = f"{Path(where).expanduser().resolve()}:{attr}"
-    info = lookup(kind)
+    try:
+        info = lookup(kind)
+    except PluginError:
+        raise
+    except DarcError as err:  # a name that is no controller: say where the user wrote it
+        raise DarcError(f"{said('controller.kind')}: {err}") from None
     params = resolve_params(info, robot, dict(ctrl.params), said.source)
     update: dict[str, Any] = {"kind": kind, "params": plain_params(params)}
     update["plugin"] = None if info.builtin else PluginRecord(**info.record())

@@ -50,7 +50,9 @@ def test_runs_refuses_a_missing_root_and_unknown_filters(runs: dict[str, Path], 
     root = str(runs["darc"].parent)
     one_line_error(runner.invoke(app, ["runs", "--root", str(tmp_path / "nope")]), "does not exist")
     one_line_error(runner.invoke(app, ["runs", "--root", root, "--status", "bogus"]), "unknown status 'bogus'")
-    one_line_error(runner.invoke(app, ["runs", "--root", root, "--controller", "lqr"]), "unknown controller 'lqr'")
+    one_line_error(runner.invoke(app, ["runs", "--root", root, "--controller", " "]), "empty controller name")
+    none = runner.invoke(app, ["runs", "--root", root, "--controller", "lqr"])  # a plugin's name is a name like any
+    assert none.exit_code == 0 and "darc" not in none.stdout.split("controller")[-1]
     one_line_error(runner.invoke(app, ["runs", "--root", root, "--limit", "0"]), "--limit must be ≥ 1")
 
 

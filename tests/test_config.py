@@ -373,7 +373,7 @@ def test_an_empty_name_is_called_empty(tmp_path: Path, args: list[str], needle: 
     (["--rate", "0"], "error: --rate must be > 0 (got 0)"),
     (["--rate", "3000"], "error: --rate 3000 Hz has a period of"),
     (["--seed", "-4"], "error: --seed must be ≥ 0 (got -4)"),
-    (["--controller", "lqr"], "error: --controller must be 'pd', 'nonlinear', 'computed-torque' or 'darc'"),
+    (["--controller", "lqr"], "error: --controller: unknown controller 'lqr'"),
     (["--duration", "0.001"], "error: --duration 0.001 s is less than two control periods"),
 ])
 def test_a_flags_error_names_the_flag(tmp_path: Path, args: list[str], needle: str) -> None:

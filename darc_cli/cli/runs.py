@@ -69,11 +69,10 @@ def runs_cmd(
     limit: Annotated[int, typer.Option(help="Show at most this many (newest first).")] = 50,
 ) -> None:
     """List run folders: id, date, robot, controller, trajectory, scenario, position RMS, status."""
-    from darc_cli.config import CONTROLLERS
     from darc_cli.runs import STATUSES, list_runs
 
-    if controller is not None and controller not in CONTROLLERS:
-        raise DarcError(f"unknown controller '{controller}'", f"choose one of: {', '.join(CONTROLLERS)}")
+    if controller is not None and not controller.strip():  # any name: a plugin's runs are listed by its name
+        raise DarcError("empty controller name (--controller '')", "give a controller's name, e.g. darc or pid")
     if status is not None and status not in STATUSES:
         raise DarcError(f"unknown status '{status}'", f"choose one of: {', '.join(STATUSES)}")
     if limit < 1:

@@ -154,7 +154,7 @@ class Controller:
             return out
         try:
             tau = law.compute(step, out)
-        except Exception as err:  # a plugin's own failure: the run stops here, the steps before kept
+        except (Exception, SystemExit) as err:  # a plugin's own failure (even sys.exit): the run stops here
             raise ControllerError(f"controller '{self.name}' raised {type(err).__name__} at t = {t:.3f} s: "
                                    f"{err}") from err
         if tau is not None:
