@@ -111,7 +111,7 @@ def new_run_folder(prep: Prepared, root: Path) -> tuple[str, Path]:
     cfg = prep.config
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     base = "-".join(
-        (stamp, _slug(prep.robot.name), cfg.controller.kind, _slug(cfg.trajectory), _slug(cfg.scenario))
+        (stamp, _slug(prep.robot.name), _slug(prep.controller.name), _slug(cfg.trajectory), _slug(cfg.scenario))
     )
     if cfg.plant.engine != "pinocchio":  # the reference engine keeps §6's name; another one says so
         base += f"-{cfg.plant.engine}"

@@ -20,16 +20,18 @@ import pytest
 
 pytestmark = pytest.mark.process
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "darc-pid"
-SPEC = """\
-name = "pid-vs-darc"
-robot = "ur5"
-scenario = "payload"
-duration = 0.3
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "darc-pid"
 
-[grid]
-"controller.kind" = ["darc", "pid"]
-"""
+
+def _readme_block(lang: str) -> str:
+    """The first ``lang`` code block of the README's "Your own controller" section (what a user copies)."""
+    section = (ROOT / "README.md").read_text().split("## Your own controller", 1)[1].split("\n## ", 1)[0]
+    return section.split(f"```{lang}\n", 1)[1].split("```", 1)[0]
+
+
+#: the README's campaign, made short
+SPEC = "duration = 0.3\n" + _readme_block("toml")
 
 
 @dataclass(frozen=True)
@@ -133,11 +135,11 @@ def test_config_toml_reproduces_the_run(installed: Installed, recorded: Path, tm
 
 @pytest.fixture(scope="module")
 def one_worker(installed: Installed, tmp_path_factory: pytest.TempPathFactory) -> dict[str, float]:
-    """pid against darc, 2 runs of 0.3 s, one worker process: position RMS per controller."""
+    """pid against darc, 2 runs of 0.3 s, one after the other in the campaign's process: RMS per controller."""
     root = tmp_path_factory.mktemp("campaign")
     (root / "spec.toml").write_text(SPEC)
-    _darc(installed, "campaign", "run", root / "spec.toml", "--workers", 1, "--out", root / "out", "--record",
-          "none", "-q")
+    _darc(installed, "campaign", "run", root / "spec.toml", "--backend", "inline", "--out",
+          root / "out", "--record", "none", "-q")
     return _rms(root / "out")
 
 
@@ -160,6 +162,21 @@ def test_campaign_on_ray_gives_the_same_rows(installed: Installed, one_worker: d
     _darc(installed, "campaign", "run", tmp_path / "spec.toml", "--workers", 2, "--backend", "ray", "--out",
           tmp_path / "out", "--record", "none", "-q", timeout=180)
     assert _rms(tmp_path / "out") == one_worker
+
+
+def test_the_readmes_law_file_runs(tmp_path: Path) -> None:
+    """The README's law.py runs with `--controller law.py:MyLaw`: a complete run folder named and recorded by it."""
+    (tmp_path / "law.py").write_text(_readme_block("python"))
+    done = subprocess.run([sys.executable, "-m", "darc_cli", "simulate", "--controller", "law.py:MyLaw", "-s",
+                           "payload", "--duration", "0.3", "--out", "runs", "--no-mcap", "--no-rrd", "-q"],
+                          capture_output=True, text=True, cwd=tmp_path, timeout=120, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    folder = _one_run(tmp_path / "runs")
+    assert "-ur5-MyLaw-circle-payload" in folder.name
+    summary = json.loads((folder / "summary.json").read_text())
+    assert (summary["status"], summary["controller"], summary["controller_plugin"]["origin"]) == (
+        "complete", "MyLaw", "file")
+    assert summary["metrics"]["position_rms_mm"] < 10.0
 
 
 def test_the_examples_own_tests_pass(installed: Installed) -> None:
