@@ -424,10 +424,16 @@ class _Checked:
     urdf_name: str
 
 
+def _controller_name(controller: dict[str, Any]) -> str:
+    """The name a run's files call its controller: a plugin's recorded name, else ``kind``."""
+    plugin = controller.get("plugin")
+    return str(plugin.get("name", "")) if isinstance(plugin, dict) else str(controller.get("kind", ""))
+
+
 #: 'darc' metadata keys and the config.toml value (a CRC-checked attachment) that confirms each
 _CONFIRMED_BY_CONFIG: dict[str, Callable[[dict[str, Any]], str]] = {
     "robot": lambda c: str(c.get("robot", "")),
-    "controller": lambda c: str((c.get("controller") or {}).get("kind", "")),
+    "controller": lambda c: _controller_name(c.get("controller") or {}),
     "trajectory": lambda c: str(c.get("trajectory", "")),
     "scenario": lambda c: str(c.get("scenario", "")),
     "seed": lambda c: str(c.get("seed", "")),

@@ -3,15 +3,18 @@
 :data:`MESSAGES` drives the descriptors written as each channel's MCAP Schema
 (:func:`file_descriptor_set`, built at run time: no protoc), the block encoder's byte
 templates and the reader's decoding. ``foxglove.Pose`` / ``Vector3`` / ``Quaternion`` /
-``Log`` carry the field numbers of Foxglove's own schemas, so the ``/events`` channel shows
-in Foxglove's Log panel.
+``Log`` are Foxglove's own schemas (their descriptors from foxglove-schemas-protobuf; the
+table repeats their field numbers for the encoder), so the ``/events`` channel shows in
+Foxglove's Log panel.
 """
 
 from __future__ import annotations
 
 from functools import cache
 
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory, timestamp_pb2
+from foxglove_schemas_protobuf import Log_pb2, Pose_pb2, Vector3_pb2
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.descriptor import FileDescriptor
 
 __all__ = [
     "CONSTANT",
@@ -114,36 +117,33 @@ def _message_proto(full_name: str) -> descriptor_pb2.DescriptorProto:
     return msg
 
 
-def _log_proto() -> descriptor_pb2.DescriptorProto:
-    """``foxglove.Log`` with Foxglove's field numbers (so its Log panel shows ``/events``)."""
-    msg = descriptor_pb2.DescriptorProto(name="Log")
-    level = msg.enum_type.add(name="Level")
-    for name, number in (("UNKNOWN", 0), ("DEBUG", 1), ("INFO", 2), ("WARNING", 3), ("ERROR", 4), ("FATAL", 5)):
-        level.value.add(name=name, number=number)
-    opt = _FD.LABEL_OPTIONAL
-    msg.field.add(name="timestamp", number=1, label=opt, type=_FD.TYPE_MESSAGE, type_name=".google.protobuf.Timestamp")
-    msg.field.add(name="level", number=2, label=opt, type=_FD.TYPE_ENUM, type_name=".foxglove.Log.Level")
-    msg.field.add(name="message", number=3, label=opt, type=_FD.TYPE_STRING)
-    msg.field.add(name="name", number=4, label=opt, type=_FD.TYPE_STRING)
-    msg.field.add(name="file", number=5, label=opt, type=_FD.TYPE_STRING)
-    msg.field.add(name="line", number=6, label=opt, type=_FD.TYPE_FIXED32)
-    return msg
+def _with_dependencies(files: list[FileDescriptor]) -> list[descriptor_pb2.FileDescriptorProto]:
+    """``files`` and everything they import, dependencies first, each once."""
+    out: dict[str, descriptor_pb2.FileDescriptorProto] = {}
+
+    def add(f: FileDescriptor) -> None:
+        for dep in f.dependencies:
+            add(dep)
+        if f.name not in out:
+            out[f.name] = descriptor_pb2.FileDescriptorProto()
+            f.CopyToProto(out[f.name])
+
+    for f in files:
+        add(f)
+    return list(out.values())
 
 
 @cache
 def file_descriptor_set() -> descriptor_pb2.FileDescriptorSet:
-    """Every schema of the recording, built at run time (no protoc)."""
-    ts = descriptor_pb2.FileDescriptorProto()
-    timestamp_pb2.DESCRIPTOR.CopyToProto(ts)
-    fox = descriptor_pb2.FileDescriptorProto(
-        name="foxglove/darc_subset.proto", package="foxglove", syntax="proto3", dependency=[ts.name]
-    )
-    fox.message_type.extend([_message_proto(VEC3), _message_proto(QUAT), _message_proto(POSE), _log_proto()])
+    """Every schema of the recording: Foxglove's own ``Pose`` and ``Log`` (from foxglove-schemas-protobuf,
+    with their imports) and darc's messages, built at run time (no protoc)."""
+    fox = _with_dependencies([Pose_pb2.DESCRIPTOR, Log_pb2.DESCRIPTOR])
     darc = descriptor_pb2.FileDescriptorProto(
-        name="darc/recording.proto", package="darc", syntax="proto3", dependency=[fox.name]
+        name="darc/recording.proto", package="darc", syntax="proto3",
+        dependency=[Pose_pb2.DESCRIPTOR.name, Vector3_pb2.DESCRIPTOR.name],
     )
     darc.message_type.extend(_message_proto(m) for m in MESSAGES if m.startswith("darc."))
-    return descriptor_pb2.FileDescriptorSet(file=[ts, fox, darc])
+    return descriptor_pb2.FileDescriptorSet(file=[*fox, darc])
 
 
 @cache
