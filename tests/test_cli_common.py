@@ -194,7 +194,7 @@ def test_empty_paths_are_refused_not_defaulted(run: Path, args: list[str], flag:
 @pytest.mark.parametrize("text", ["circle[/]", "[red]ur5", "[bold]x[/bold]", ":x:", "a[/]b :thumbs_up:"])
 def test_user_text_in_errors_is_printed_verbatim(text: str) -> None:
     """Robot names, trajectories, run ids, controllers in errors: printed as typed, no markup, no emoji."""
-    for args in (["simulate", "-r", text], ["simulate", "-t", text], ["runs", "--controller", text],
+    for args in (["simulate", "-r", text], ["simulate", "-t", text], ["simulate", "-c", text],
                  ["runs", "--status", text], ["compare", text, text], ["replay", text], ["export", text, "--csv", "x"],
                  ["robots", "show", text], ["trajectories", "show", text]):
         result = runner.invoke(app, args, terminal_width=400)

@@ -95,7 +95,7 @@ def test_run_folders_are_never_overwritten(tmp_path: Path) -> None:
 
 
 BAD = [
-    (["--controller", "lqr"], "--controller must be 'pd'"),
+    (["--controller", "lqr"], "--controller: unknown controller 'lqr'"),
     (["--scenario", "storm"], "unknown scenario 'storm'"),
     (["--parameters", "mass"], "--parameters must be 'payload'"),
     (["--robot", "kuka"], "unknown robot 'kuka'"),

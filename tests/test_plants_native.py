@@ -140,7 +140,8 @@ def test_compiled_kinematics_equal_the_python_kinematics() -> None:
         assert np.max(np.abs(J_fast - J_slow)) <= 1e-12
         for a, b in ((e_fast, slow.out.e), (ed_fast, slow.out.e_dot), (s_fast, slow.out.s)):
             assert np.max(np.abs(a - b)) <= 1e-12
-        assert np.max(np.abs(fast.jdot_qdot(q, v) - slow.jdot_qdot(q, v))) <= 1e-12  # type: ignore[attr-defined]
+        fast.step.q, fast.step.v, slow.step.q, slow.step.v = q, v, q, v
+        assert np.max(np.abs(fast.step.jdot_qdot() - slow.step.jdot_qdot())) <= 1e-12
 
 
 @needs_native

@@ -68,8 +68,8 @@ def test_every_controller_has_the_same_theta_accessors(kind: str) -> None:
     assert c.theta_names == c.parameter_names
     for name in ("theta_hat", "theta0", "theta_min", "theta_max"):
         assert getattr(c, name).shape == (n,), name
-    assert n == (22 if kind in ("darc", "nonlinear") else 0)
-    assert c.adapting is (kind == "darc")
+    assert n == (0 if kind in ("pd", "computed-torque") else 22)
+    assert c.adapting is (kind not in ("pd", "computed-torque", "nonlinear"))
 
 
 @pytest.mark.parametrize(("path", "kind"), [
