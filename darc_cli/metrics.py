@@ -20,8 +20,8 @@ from darc_cli.taskspace import LWA, TaskSpaceModel, pose_error
 __all__ = ["CONVERGENCE_TOLERANCES", "ErrorRows", "Metrics", "Totals", "adapts", "compute_metrics", "convergence_from",
            "convergence_metrics", "error_rows", "final_parameter_errors", "fk_errors", "last_quarter_start",
            "lyapunov", "metrics_from_arrays", "metrics_from_totals", "on_bound", "pose_errors",
-           "relative_parameter_errors", "run_duration", "sensing_is_ideal", "settle_window", "torque_rows",
-           "true_errors"]
+           "relative_parameter_errors", "run_duration", "sensing_is_ideal", "settle_window", "torque_rate_rms",
+           "torque_rows", "torque_step_rows", "true_errors"]
 
 #: |θᵢ| below this fraction of the bound width counts as zero: the error is then relative to the width.
 NEAR_ZERO = 0.01
@@ -57,6 +57,9 @@ class Metrics:
     parameter_settle_10pct_s: dict[str, float | None] = field(default_factory=dict)
     parameter_error_last_quarter: dict[str, float] = field(default_factory=dict)  # relative, time-averaged
     parameter_on_bound_share: dict[str, float] = field(default_factory=dict)
+    # N·m/s: RMS over steps of |τ_k+1 − τ_k| / dt (the joint norm, as torque_rms): what sensor noise through
+    # high gains costs an actuator; NaN for fewer than two steps
+    torque_rate_rms: float = float("nan")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -177,7 +180,7 @@ def metrics_from_arrays(
     tau_arr = np.full((n, 6), np.nan) if tau is None else np.asarray(tau, dtype=float)
     sat = np.zeros(n, dtype=bool) if saturated is None else np.asarray(saturated, dtype=bool)
     duration = float(t[-1] - t[0] + dt) if n > 1 else 0.0
-    return metrics_from_totals(Totals.of(e, tau_arr, sat), theta_err, parameter_names, duration, theta_rel,
+    return metrics_from_totals(Totals.of(e, tau_arr, sat, dt), theta_err, parameter_names, duration, theta_rel,
                                convergence)
 
 
@@ -267,7 +270,8 @@ def compute_metrics(robot: Robot, trace: Trace, desired: DesiredTrajectory) -> M
     e, _ = true_errors(robot, trace, desired)
     theta_err, theta_rel = final_parameter_errors(trace.theta_hat[n - 1], trace.theta_true[n - 1], trace.theta_min,
                                                   trace.theta_max)
-    return metrics_from_totals(Totals.of(e, trace.tau[:n], trace.saturated[:n]), theta_err, trace.parameter_names,
+    dt = float(trace.t[1] - trace.t[0]) if n > 1 else float("nan")
+    return metrics_from_totals(Totals.of(e, trace.tau[:n], trace.saturated[:n], dt), theta_err, trace.parameter_names,
                                run_duration(n, trace.t), theta_rel, _adaptive_convergence(trace, n))
 
 
@@ -298,6 +302,11 @@ def torque_rows(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.sum(tau2, axis=1), tau2
 
 
+def torque_step_rows(tau: np.ndarray) -> np.ndarray:
+    """``|τ_k+1 − τ_k|²`` of consecutive rows of ``tau`` (m, 6): the torque-rate RMS's 1-D terms (m − 1,)."""
+    return np.sum(np.diff(tau, axis=0) ** 2, axis=1)
+
+
 @dataclass(frozen=True)
 class Totals:
     """The reduced values the run metrics are made of (sums as NumPy's ``np.mean`` computes them:
@@ -315,10 +324,12 @@ class Totals:
     norm_final: float
     abs_pos_final: np.ndarray  # (3,)
     saturated: int  # steps
+    dtau2_sum: float = float("nan")  # Σ |τ_k+1 − τ_k|² over the n − 1 steps (NaN below two steps)
+    dt: float = float("nan")  # the control period the torque rate is per
 
     @classmethod
-    def of(cls, e: np.ndarray, tau: np.ndarray, saturated: np.ndarray) -> Totals:
-        """The totals of whole arrays ``e`` (n, 6), ``tau`` (n, 6), ``saturated`` (n,)."""
+    def of(cls, e: np.ndarray, tau: np.ndarray, saturated: np.ndarray, dt: float = float("nan")) -> Totals:
+        """The totals of whole arrays ``e`` (n, 6), ``tau`` (n, 6), ``saturated`` (n,); ``dt`` the control period."""
         n = len(e)
         if n == 0:
             return cls(0, np.nan, np.nan, np.nan, np.full(3, np.nan), np.full(6, np.nan), np.nan, np.nan,
@@ -328,7 +339,8 @@ class Totals:
         return cls(n, np.add.reduce(rows.p2), np.add.reduce(rows.r2), np.add.reduce(t2),
                    np.add.reduce(rows.pos2, axis=0), np.add.reduce(tau2, axis=0), rows.norm.max(),
                    rows.rot_norm.max(), rows.abs_pos.max(axis=0), rows.norm[-1], rows.abs_pos[-1],
-                   int(np.count_nonzero(saturated)))
+                   int(np.count_nonzero(saturated)),
+                   np.add.reduce(torque_step_rows(tau)) if n > 1 else float("nan"), dt)
 
 
 def metrics_from_totals(totals: Totals, theta_err: np.ndarray, names: tuple[str, ...], duration: float,
@@ -360,7 +372,15 @@ def metrics_from_totals(totals: Totals, theta_err: np.ndarray, names: tuple[str,
         parameter_error_relative={name: float(x) for name, x in zip(names, theta_rel, strict=True)},
         parameter_error_relative_norm=float(np.linalg.norm(theta_rel)),
         **(convergence or {}),  # type: ignore[arg-type]
+        torque_rate_rms=torque_rate_rms(totals),
     )
+
+
+def torque_rate_rms(totals: Totals) -> float:
+    """N·m/s: ``sqrt(Σ|Δτ|² / (n − 1)) / dt`` (NaN below two steps)."""
+    if totals.n < 2:
+        return float("nan")
+    return float(np.sqrt(totals.dtau2_sum / (totals.n - 1)) / totals.dt)
 
 
 def adapts(theta_hat: np.ndarray) -> bool:

@@ -8,12 +8,13 @@ What is exact, and how (NumPy ≥ 2, float64; each claim has a test in tests/tes
 - means along axis 0 of a C-ordered (n, k ≥ 2) array (RMS per axis and per joint, the last
   quarter's mean relative error): NumPy adds row by row, so the running sum is continued row by
   row (the carried sum stacked on top of the next window's rows);
-- 1-D means (|e_p|², |e_r|², |τ|², and the last quarter of a single parameter, whose (n, 1)
+- 1-D means (|e_p|², |e_r|², |τ|², |τ_k+1 − τ_k|² (the previous window's last τ row carried),
+  and the last quarter of a single parameter, whose (n, 1)
   array NumPy reduces as 1-D): NumPy sums pairwise, ``0 + pairwise(x, n)`` with blocks of 8
   lanes up to 128 and splits at ``n/2`` rounded down to a multiple of 8, a tree that depends on the
   final n, unknown until the run stops. These per-step series (and, while θ̂ adapts, the relative
   parameter errors of every step, for the last quarter) go to an unlinked scratch file, read back
-  at :meth:`MetricsAccumulator.result` by the same tree in bounded chunks; 8·(3 + p) bytes per step
+  at :meth:`MetricsAccumulator.result` by the same tree in bounded chunks; 8·(4 + p) bytes per step
   (p parameters, 0 when θ̂ does not adapt). The file has no name (it vanishes with the process,
   even a killed one); :meth:`~MetricsAccumulator.close` releases it.
 """
@@ -46,6 +47,7 @@ from darc_cli.metrics import (
     sensing_is_ideal,
     settle_window,
     torque_rows,
+    torque_step_rows,
 )
 from darc_cli.robot import Robot
 from darc_cli.window import InputWindow, desired_rows
@@ -179,6 +181,8 @@ class MetricsAccumulator:
         self._data: pin.Data | None = None
         self._torque: ScratchTable | None = None
         self._tau2_sum: np.ndarray | None = None
+        self._steps: ScratchTable | None = None  # |τ_k+1 − τ_k|², one row fewer than the steps
+        self._tau_last: np.ndarray | None = None  # the last τ row added: the next window's first step starts there
         self._saturated = 0
         p = len(self.names)
         self._hat0: np.ndarray | None = None
@@ -233,10 +237,20 @@ class MetricsAccumulator:
         t2, tau2 = torque_rows(trace.tau[a:b])
         self._torque.append(t2[:, None])
         self._tau2_sum = _continue_sum(self._tau2_sum, tau2)
+        self._add_torque_steps(trace.tau[a:b])
         self._saturated += int(np.count_nonzero(trace.saturated[a:b]))
         if self.names:
             self._add_parameters(trace.t[a:b], trace.theta_hat[a:b], trace.theta_true[a:b])
         self.n += b - a
+
+    def _add_torque_steps(self, tau: np.ndarray) -> None:
+        """The torque-rate terms of these rows, the step from the previous window's last row included."""
+        if self._steps is None:
+            self._steps = self._table(1)
+        rows = tau if self._tau_last is None else np.vstack([self._tau_last[None, :], tau])
+        if len(rows) > 1:
+            self._steps.append(torque_step_rows(rows)[:, None])
+        self._tau_last = tau[-1].copy()
 
     def _table(self, width: int) -> ScratchTable:
         table = ScratchTable(width, self._dir)
@@ -307,7 +321,9 @@ class MetricsAccumulator:
         p2, r2 = pairwise_sum(stream.table, 0, n)
         totals = Totals(n, p2, r2, pairwise_sum(self._torque, 0, n)[0], stream.pos2_sum, self._tau2_sum,
                         stream.norm_max, stream.rot_max, stream.abs_pos_max, stream.norm_final,
-                        stream.abs_pos_final, self._saturated)
+                        stream.abs_pos_final, self._saturated,
+                        pairwise_sum(self._steps, 0, n - 1)[0] if n > 1 and self._steps is not None else float("nan"),
+                        self._t[1] - self._t[0] if n > 1 else float("nan"))
         theta_err, theta_rel = final_parameter_errors(self._hat_last, self._true_last, self.theta_min,
                                                       self.theta_max)
         return metrics_from_totals(totals, theta_err, self.names, run_duration(n, np.array(self._t)), theta_rel,
@@ -339,11 +355,11 @@ class MetricsAccumulator:
 
     @property
     def scratch_bytes_per_step(self) -> int:
-        """What the scratch file grows by per step (for a disk-space check before the run): |e_p|², |e_r|²
-        and |τ|², the relative θ errors unless ``adapting=False`` (with measured sensing, 16 more while
+        """What the scratch file grows by per step (for a disk-space check before the run): |e_p|², |e_r|²,
+        |τ|² and |Δτ|², the relative θ errors unless ``adapting=False`` (with measured sensing, 16 more while
         every measured row has equalled the true one: the controller's e is kept too, normally for
         the first window only)."""
-        return 8 * (3 + (0 if self._promised_constant else len(self.names)))
+        return 8 * (4 + (0 if self._promised_constant else len(self.names)))
 
     def close(self) -> None:
         """Release the scratch file (idempotent)."""

@@ -291,8 +291,8 @@ def estimate_folder_bytes(config: RunConfig, recorders: list[Recorder]) -> int:
     second, measured, times the run's length; ``estimate_bytes``), the folder's small files and the
     online metrics' scratch file (:class:`~darc_cli.metrics_online.MetricsAccumulator`, kept there)."""
     need = float(_FOLDER_BYTES)
-    # the online metrics' scratch file (unlinked, in the folder while the run runs): 8·(3 + p) B/step at most
-    need += 8.0 * (3 + len(config.controller.theta_min or ())) * config.steps()
+    # the online metrics' scratch file (unlinked, in the folder while the run runs): 8·(4 + p) B/step at most
+    need += 8.0 * (4 + len(config.controller.theta_min or ())) * config.steps()
     for rec in recorders:
         estimate = getattr(rec, "estimate_bytes", None)
         if estimate is not None:

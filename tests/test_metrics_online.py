@@ -269,7 +269,7 @@ def _open_in(directory: Path) -> list[str]:
 
 
 def test_memory_is_flat_and_the_scratch_file_grows_then_goes(tmp_path: Path) -> None:
-    """Over a long feed RAM stays flat while the scratch file grows by 8·(3 + p) B per step; close() removes it."""
+    """Over a long feed RAM stays flat while the scratch file grows by 8·(4 + p) B per step; close() removes it."""
     rng = np.random.default_rng(6)
     p, block, windows = 4, 1000, 300
     source = synthetic_trace(block, p, rng)
@@ -291,8 +291,8 @@ def test_memory_is_flat_and_the_scratch_file_grows_then_goes(tmp_path: Path) -> 
     tracemalloc.stop()
     assert peaks[1] - peaks[0] < 64 * 1024, peaks  # 280 windows later: no growth beyond noise
     assert peak < 16 * 2**20  # the read-back's leaves are bounded too (LEAF_BYTES)
-    assert acc.scratch_bytes == 8 * (3 + p) * block * windows
-    assert os.listdir(tmp_path) == [] and len(_open_in(tmp_path)) == 3  # unlinked from the start: e, τ, θ
+    assert acc.scratch_bytes == 8 * (4 + p) * block * windows - 8  # one torque step fewer than steps
+    assert os.listdir(tmp_path) == [] and len(_open_in(tmp_path)) == 4  # unlinked from the start: e, τ, Δτ, θ
     acc.close()
     assert _open_in(tmp_path) == []
 
@@ -366,14 +366,14 @@ def test_windows_must_be_contiguous_and_inside_the_run() -> None:
 
 
 def test_promised_constant_theta_stores_no_relative_errors() -> None:
-    """adapting=False (no θ̂ or Γ = 0): 24 B per step of scratch and compute_metrics' bits."""
+    """adapting=False (no θ̂ or Γ = 0): 32 B per step of scratch and compute_metrics' bits."""
     rng = np.random.default_rng(9)
     tr = synthetic_trace(500, 3, rng, adapting=False)
     empty = synthetic_desired()
     with MetricsAccumulator(ur5(), tr.parameter_names, tr.theta_min, tr.theta_max,
                             rate=1000.0, steps=500, ideal_sensing=True, adapting=False) as acc:
         acc.add(trace_window(tr, 0, 500), InputWindow(0, empty, tr.theta_true, tr.d), 500)
-        assert acc.scratch_bytes == 24 * 500
+        assert acc.scratch_bytes == 32 * 500 - 8
         got = acc.result().to_dict()
     reference = compute_metrics(ur5(), tr, empty).to_dict()
     assert [key for key in reference if not same(got[key], reference[key])] == []
