@@ -3,7 +3,7 @@
 Commands are thin: parse, call the library, print. Each group lives in its own module
 (:mod:`~darc_cli.cli.simulate`, :mod:`~darc_cli.cli.runs`, :mod:`~darc_cli.cli.robots`,
 :mod:`~darc_cli.cli.controllers`, :mod:`~darc_cli.cli.trajectories`, :mod:`~darc_cli.cli.identify`,
-:mod:`~darc_cli.cli.campaign`)
+:mod:`~darc_cli.cli.campaign`, :mod:`~darc_cli.cli.tune`)
 on top of :mod:`~darc_cli.cli.common`; only this module imports them all.
 """
 
@@ -24,6 +24,7 @@ from darc_cli.cli.controllers import controllers_app
 from darc_cli.cli.identify import identify_command
 from darc_cli.cli.robots import robots_app
 from darc_cli.cli.trajectories import trajectories_app
+from darc_cli.cli.tune import tune_app
 from darc_cli.version import __version__
 
 __all__ = ["app", "main"]
@@ -48,6 +49,7 @@ app.add_typer(robots_app, name="robots")
 app.add_typer(controllers_app, name="controllers")
 app.add_typer(trajectories_app, name="trajectories")
 app.add_typer(campaign_app, name="campaign")
+app.add_typer(tune_app, name="tune")
 
 
 def _print_version(value: bool) -> None:

@@ -1,0 +1,104 @@
+"""``darc tune run | report``: thin wiring over :mod:`darc_cli.tuning` (docs/tuning.md)."""
+
+from __future__ import annotations
+
+import os
+import shlex
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from darc_cli.cli.common import command_group, console, err_console, user_errors
+from darc_cli.errors import DarcError
+
+__all__ = ["tune_app"]
+
+tune_app = command_group(
+    "Tuning: every controller's gains tuned under one budget (Optuna), then evaluated on held-out cells.",
+    no_args_is_help=True)
+
+
+def _best(best: dict[str, float]) -> str:
+    return ", ".join(f"{name} {value:.3g}" for name, value in best.items()) or "–"
+
+
+@tune_app.command("run")
+@user_errors
+def run_cmd(
+    file: Annotated[str, typer.Argument(help="Tuning spec (tuning/*.toml).")],
+    workers: Annotated[int | None, typer.Option("--workers", "-w", help="Runs at once (default: CPU count).")] = None,
+    backend: Annotated[str, typer.Option(help="process | ray | inline (this process).")] = "process",
+    address: Annotated[str | None, typer.Option(help="Ray cluster address (ray start --head prints it).")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue the studies in the tune folder.")] = False,
+    out: Annotated[str | None, typer.Option("--out", help="Tune folder (default logs/tuning/<name>-<hash>).")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Tune every controller × robot of the spec, then write trials.parquet, the gain fragments and the report."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from darc_cli.tuning.pool import TrialPool
+    from darc_cli.tuning.spec import load_tune_spec
+    from darc_cli.tuning.study import run_tuning, tune_folder
+
+    if workers is not None and backend == "inline":
+        raise DarcError("--workers is for the process and ray backends; --backend inline runs one run at a time "
+                        "in this process", "drop --workers, or use --backend process")
+    n_workers = workers if workers is not None else (1 if backend == "inline" else os.cpu_count() or 1)
+    pool = TrialPool(backend, n_workers, address)  # a wrong backend, worker count or address fails first
+    spec = load_tune_spec(file)
+    folder = tune_folder(spec, out)
+    if (folder / "study.db").exists() and not resume:
+        raise DarcError(f"{folder} holds a study already", "pass --resume to continue it, or --out another folder")
+    columns = (TextColumn(f"[bold]{spec.name}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("best {task.fields[best]}"), TimeRemainingColumn())
+    with Progress(*columns, console=err_console, disable=quiet, transient=True) as bar:
+        task = bar.add_task(spec.name, total=None, best="–")
+
+        def progress(p: Any) -> None:
+            bar.update(task, completed=p.done, total=p.total, best=_best(p.best))
+
+        try:
+            with pool:
+                result = run_tuning(spec, folder, pool, resume=resume, on_progress=progress)
+                written = finish(folder, spec, pool)
+        except KeyboardInterrupt:
+            if folder.exists():
+                err_console.print(f"interrupted: the finished trials are kept in {folder / 'study.db'}; "
+                                  f"`darc tune run {shlex.quote(file)} --resume"
+                                  f"{' --out ' + shlex.quote(out) if out else ''}` continues", highlight=False)
+            raise
+    console.print(f"{result.trials} trials told in {result.seconds:.0f} s → {folder / 'trials.parquet'}",
+                  highlight=False)
+    for path in written:
+        console.print(f"wrote {path}", highlight=False)
+
+
+def finish(folder: Path, spec: Any, pool: Any) -> list[Path]:
+    """trials.parquet, the fragments, the holdout evaluation and the report of a tuned folder."""
+    from darc_cli.tuning.holdout import run_holdout
+    from darc_cli.tuning.outputs import trial_rows, write_fragments, write_trials
+    from darc_cli.tuning.report import write_report
+    from darc_cli.tuning.study import _storage
+
+    rows = trial_rows(_storage(folder))
+    write_trials(rows, folder / "trials.parquet")
+    written = write_fragments(rows, folder, spec.name)
+    if spec.holdout:
+        run_holdout(spec, rows, folder, pool)
+    return [*written, *write_report(folder)]
+
+
+@tune_app.command("report")
+@user_errors
+def report_cmd(
+    folder: Annotated[str, typer.Argument(help="Tune folder (logs/tuning/<name>-<hash>).")],
+) -> None:
+    """Write report.md and report.html of a tune folder again (history, best gains, binding term, holdout)."""
+    from darc_cli.tuning.report import write_report
+
+    path = Path(folder)
+    if not (path / "trials.parquet").is_file():
+        raise DarcError(f"{folder} is not a tune folder (no trials.parquet)", "give the folder darc tune run wrote")
+    for written in write_report(path):
+        console.print(f"wrote {written}", highlight=False)

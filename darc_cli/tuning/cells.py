@@ -1,0 +1,88 @@
+"""Training and holdout cells, and a trial's gains on a cell as a run task (docs/tuning.md §2).
+
+A ``[[train]]`` or ``[[holdout]]`` block is a campaign grid: its list values are axes (robots ×
+scenarios × trajectories × seeds …), its other values fixed config keys (``duration = 3.0``).
+Each expanded run is a cell. A trial runs every training cell as it is (*nominal*) and, when the
+budget asks for it, in its robustness variant (the budget's actuation delay and estimated velocity).
+Every config is resolved by darc's own resolver here, in the parent, so a cell or gain that does
+not resolve is refused before any run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from darc_cli.campaigns.expand import _resolve, config_key, expand
+from darc_cli.campaigns.spec import CampaignSpec, parse_spec
+from darc_cli.campaigns.worker import Task
+from darc_cli.errors import DarcError
+from darc_cli.tuning.spec import Budget
+
+__all__ = ["Cell", "cell_task", "expand_cells"]
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One training or holdout run, before a controller is chosen."""
+
+    label: str  # robot · scenario · trajectory · seed: the unit the budget is met in
+    group: str  # robot · scenario · trajectory: the report's cell (seeds are its pairs)
+    robot: str
+    values: dict[str, Any]  # the block's swept values
+    spec: CampaignSpec  # the block as a campaign (its fixed keys are the base config)
+
+
+def _nest(flat: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in flat.items():
+        *parents, leaf = key.split(".")
+        node = out
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return out
+
+
+def _block_spec(block: dict[str, Any], where: str) -> CampaignSpec:
+    axes = {k: v for k, v in block.items() if isinstance(v, list) and k not in ("plant.initial_offset",)}
+    fixed = _nest({k: v for k, v in block.items() if k not in axes})
+    return parse_spec({"name": "cells", **fixed, "grid": axes or [{}]}, where)
+
+
+def expand_cells(blocks: list[dict[str, Any]], source: str, kind: str) -> list[Cell]:
+    """Every cell of ``blocks`` (``kind``: train or holdout), in block then grid order, each once."""
+    cells: list[Cell] = []
+    seen: set[str] = set()
+    for i, block in enumerate(blocks):
+        where = f"{source} [{kind}][{i}]"
+        spec = _block_spec(block, where)
+        for run in expand(spec):
+            label = f"{run.robot} · {run.scenario} · {run.trajectory} · seed {run.seed}"
+            if run.duration:
+                label += f" · {run.duration:g} s"
+            if label in seen:
+                continue
+            seen.add(label)
+            cells.append(Cell(label, f"{run.robot} · {run.scenario} · {run.trajectory}", run.robot, dict(run.swept),
+                              spec))
+    if not cells:
+        raise DarcError(f"{source}: [{kind}] has no cell", "give robots, scenarios, trajectories and seeds")
+    return cells
+
+
+def cell_task(cell: Cell, controller: str, gains: dict[str, Any], budget: Budget | None = None,
+              index: int = 0) -> Task:
+    """The task of ``controller`` with ``gains`` (``{}``: the robot's defaults) on ``cell``; with ``budget``,
+    its robustness variant."""
+    values = dict(cell.values) | {"controller.kind": controller}
+    values |= {f"controller.{g}": v for g, v in gains.items()}
+    what = f"{cell.label}, {controller}"
+    if budget is not None:
+        values["plant.actuation_delay"] = budget.robust_delay
+        if budget.robust_velocity_cutoff > 0:
+            values["sensing.velocity_cutoff"] = budget.robust_velocity_cutoff
+        what += " (robustness variant)"
+    cfg = _resolve(cell.spec, values, what)
+    key, toml = config_key(cfg)
+    return Task(index=index, key=key, config_toml=toml)

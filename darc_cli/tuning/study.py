@@ -1,0 +1,255 @@
+"""The tuning loop (docs/tuning.md §4): one Optuna study per controller × robot, driven ask-and-tell.
+
+First the default gains of every controller and the default-gain PD reference are run on every
+training cell (a budget no controller's defaults meet is refused here, before any trial); each new
+study's trial 0 is its defaults (``enqueue_trial``). Then, batch after batch, each study is asked
+``batch`` trials, all their runs go to the workers at once, and the trials are told in ask order:
+what a study samples depends on the spec and seed only, never on the workers or the schedule. The
+studies live in ``study.db`` (SQLite): a Ctrl-C keeps every trial told, ``--resume`` continues.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from darc_cli.errors import DarcError
+from darc_cli.tuning.budget import TERMS, Evaluation, check_defaults, evaluate
+from darc_cli.tuning.cells import Cell, cell_task, expand_cells
+from darc_cli.tuning.pool import TrialPool
+from darc_cli.tuning.space import default_params, distributions, gains_of
+from darc_cli.tuning.spec import GainSearch, TuneSpec, spec_difference, spec_hash, study_defining
+
+__all__ = ["Plan", "Progress", "TuneResult", "plans", "run_tuning", "tune_folder"]
+
+DB = "study.db"
+
+
+@dataclass
+class Plan:
+    """One study: a controller on one robot's training cells."""
+
+    controller: str
+    robot: str
+    gains: dict[str, GainSearch]
+    cells: list[Cell]
+    defaults: dict[str, Any]  # the robot's default value of each searched gain
+
+    @property
+    def name(self) -> str:
+        return f"{self.controller}@{self.robot}"
+
+
+@dataclass
+class Progress:
+    done: int
+    total: int
+    best: dict[str, float] = field(default_factory=dict)  # study → best feasible objective so far
+
+
+@dataclass
+class TuneResult:
+    folder: Path
+    trials: int  # told in this call
+    seconds: float
+    defaults: dict[str, Evaluation]
+    reference: dict[str, float]
+
+
+def tune_folder(spec: TuneSpec, out: str | Path | None = None) -> Path:
+    return Path(out) if out is not None else Path("logs") / "tuning" / f"{spec.name}-{spec_hash(spec)}"
+
+
+def _robot_defaults(robot: str) -> dict[str, Any]:
+    from darc_cli.robot import load_robot
+
+    gains = load_robot(robot).spec.controller
+    return {name: getattr(gains, name) if name == "k_e" else [float(x) for x in getattr(gains, name)]
+            for name in ("K", "Lambda", "k_e", "epsilon", "delta_d", "ct_Kp", "ct_Kd")}
+
+
+def plans(spec: TuneSpec) -> tuple[list[Cell], list[Plan]]:
+    """The training cells and the studies, in the spec's controller order then robot order."""
+    cells = expand_cells(spec.train, spec.source, "train")
+    robots = list(dict.fromkeys(c.robot for c in cells))
+    out = []
+    for controller, gains in spec.controllers.items():
+        for robot in robots:
+            defaults = _robot_defaults(robot)
+            out.append(Plan(controller, robot, dict(gains), [c for c in cells if c.robot == robot],
+                            {g: defaults[g] for g in gains}))
+    return cells, out
+
+
+def _tasks(spec: TuneSpec, plan: Plan, gains: dict[str, Any]) -> tuple[list[Any], list[Any]]:
+    nominal = [cell_task(c, plan.controller, gains) for c in plan.cells]
+    robust = [cell_task(c, plan.controller, gains, spec.budget) for c in plan.cells] if spec.budget.robust else []
+    return nominal, robust
+
+
+def _evaluate(spec: TuneSpec, plan: Plan, rows: list[dict[str, Any]], reference: dict[str, float]) -> Evaluation:
+    n = len(plan.cells)
+    return evaluate(spec, plan.cells, rows[:n], rows[n:] if spec.budget.robust else None, reference)
+
+
+def _reference(spec: TuneSpec, cells: list[Cell], pool: TrialPool) -> dict[str, float]:
+    """The default-gain PD's torque-rate RMS per training cell (the noise budget's unit)."""
+    tasks = []
+    for cell in cells:
+        d = _robot_defaults(cell.robot)
+        tasks.append(cell_task(cell, "pd", {"K": d["K"], "Lambda": d["Lambda"]}))
+    out = {}
+    for cell, row in zip(cells, pool.run(tasks), strict=True):
+        rate = row.get("torque_rate_rms")
+        if row.get("status") != "complete" or rate is None or not math.isfinite(rate) or rate <= 0:
+            raise DarcError(f"{spec.source}: the default-gain PD, the noise budget's reference, does not complete "
+                            f"training cell {cell.label} ({row.get('status')}: {row.get('stop_reason')})",
+                            "change the cell (a shorter duration, another scenario)")
+        out[cell.label] = float(rate)
+    return out
+
+
+def _sampler(spec: TuneSpec, name: str) -> Any:
+    import optuna
+
+    seed = (spec.seed + int.from_bytes(hashlib.sha256(name.encode()).digest()[:4], "little")) % 2**32
+
+    def constraints(trial: Any) -> list[float]:
+        return list(trial.user_attrs.get("constraints", [1.0] * len(TERMS)))
+
+    if spec.sampler == "cmaes":  # no constraints in CMA-ES: an infeasible trial is told a penalized value
+        return optuna.samplers.CmaEsSampler(seed=seed, warn_independent_sampling=False)
+    return optuna.samplers.TPESampler(seed=seed, multivariate=spec.sampler == "multivariate-tpe",
+                                      constraints_func=constraints, n_startup_trials=min(10, max(2, spec.trials // 4)))
+
+
+def _open_study(spec: TuneSpec, plan: Plan, storage: Any, resume: bool) -> Any:
+    import optuna
+    from optuna.trial import TrialState
+
+    names = optuna.get_all_study_names(storage)
+    if plan.name in names and not resume:
+        raise DarcError(f"{storage.url}: study {plan.name} exists already", "pass --resume to continue it")
+    study = optuna.create_study(storage=storage, study_name=plan.name, direction="minimize",
+                                sampler=_sampler(spec, plan.name), load_if_exists=True)
+    stored = study.user_attrs.get("spec")
+    now = study_defining(spec)
+    if stored is None:
+        study.set_user_attr("spec", now)
+        study.set_user_attr("spec_hash", spec_hash(spec))
+        params, exact = default_params(plan.defaults, plan.gains)
+        study.enqueue_trial(params, user_attrs={"defaults": "exact" if exact else "nearest in the space"})
+    else:
+        diff = spec_difference(stored, json.loads(json.dumps(now)))
+        if diff:
+            raise DarcError(f"{storage.url}: study {plan.name} comes from another spec ({diff})",
+                            "give the spec it was made with, or --out another folder")
+    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):  # cut short by a Ctrl-C
+        study.tell(trial.number, state=TrialState.FAIL)
+    return study
+
+
+def _storage(folder: Path) -> Any:
+    import optuna
+
+    try:
+        return optuna.storages.RDBStorage(f"sqlite:///{(folder / DB).resolve()}",
+                                          engine_kwargs={"connect_args": {"timeout": 5}})
+    except Exception as err:  # a locked, corrupted or unreadable file: sqlalchemy's and optuna's own errors
+        first = (str(err).splitlines() or [type(err).__name__])[0]
+        raise DarcError(f"{folder / DB} cannot be opened as a study database ({first})",
+                        "move it away or --out another folder") from None
+
+
+def _record(trial: Any, plan: Plan, gains: dict[str, Any], ev: Evaluation) -> None:
+    trial.set_user_attr("constraints", [c if math.isfinite(c) else 1.0 for c in ev.constraints])
+    trial.set_user_attr("gains", gains)
+    trial.set_user_attr("objective", ev.objective if math.isfinite(ev.objective) else None)
+    trial.set_user_attr("terms", {k: (v if math.isfinite(v) else None) for k, v in ev.terms.items()})
+    trial.set_user_attr("position_rms_mm", ev.position if math.isfinite(ev.position) else None)
+    trial.set_user_attr("rotation_rms_mrad", ev.rotation if math.isfinite(ev.rotation) else None)
+    trial.set_user_attr("feasible", ev.feasible)
+    trial.set_user_attr("reason", ev.reason)
+
+
+def run_tuning(spec: TuneSpec, folder: Path, pool: TrialPool, *, resume: bool = False,
+               on_progress: Callable[[Progress], None] | None = None) -> TuneResult:
+    """Measure the defaults, then tune every study to ``spec.trials`` trials (see the module docstring)."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    start = time.perf_counter()
+    cells, studies = plans(spec)
+    reference = _reference(spec, cells, pool)
+    defaults: dict[str, Evaluation] = {}
+    default_tasks = {p.name: _tasks(spec, p, p.defaults) for p in studies}
+    rows = pool.run([t for p in studies for part in default_tasks[p.name] for t in part])
+    at = 0
+    for p in studies:
+        n = sum(len(part) for part in default_tasks[p.name])
+        defaults[p.name] = _evaluate(spec, p, rows[at:at + n], reference)
+        at += n
+    check_defaults(spec, cells, {(p.controller, p.robot): defaults[p.name] for p in studies})
+    folder.mkdir(parents=True, exist_ok=True)
+    storage = _storage(folder)
+    opened = {p.name: _open_study(spec, p, storage, resume) for p in studies}
+    (folder / "spec.json").write_text(json.dumps(spec.model_dump(mode="json"), indent=1) + "\n", encoding="utf-8")
+    (folder / "defaults.json").write_text(json.dumps(
+        {"reference_torque_rate_rms": reference,
+         "defaults": {n: {"objective": e.objective, "terms": e.terms, "reason": e.reason, "per_cell": e.per_cell}
+                      for n, e in defaults.items()}}, indent=1, default=str) + "\n", encoding="utf-8")
+    told = 0
+    progress = Progress(0, spec.trials * len(studies))
+
+    def finished(study: Any) -> int:
+        from optuna.trial import TrialState
+
+        return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
+
+    def report() -> None:
+        progress.done = sum(finished(s) for s in opened.values())
+        for name, study in opened.items():
+            ok = [t.user_attrs["objective"] for t in study.get_trials(deepcopy=False)
+                  if t.user_attrs.get("feasible") and t.user_attrs.get("objective") is not None]
+            if ok:
+                progress.best[name] = min(ok)
+        if on_progress:
+            on_progress(progress)
+
+    report()
+    while True:
+        asked: list[tuple[Plan, Any, Any, dict[str, Any], tuple[list[Any], list[Any]]]] = []
+        for p in studies:
+            study = opened[p.name]
+            for _ in range(min(spec.batch, spec.trials - finished(study))):
+                trial = study.ask(distributions(p.gains))
+                gains = gains_of(trial.params, p.gains)
+                asked.append((p, study, trial, gains, _tasks(spec, p, gains)))
+        if not asked:
+            break
+        try:
+            rows = pool.run([t for *_, parts in asked for part in parts for t in part])
+        except BaseException:
+            from optuna.trial import TrialState
+
+            for _, study, trial, _, _ in asked:  # not run: not a result; --resume asks again
+                study.tell(trial, state=TrialState.FAIL)
+            raise
+        at = 0
+        for p, study, trial, gains, parts in asked:  # in ask order, whatever order the runs finished in
+            n = sum(len(part) for part in parts)
+            ev = _evaluate(spec, p, rows[at:at + n], reference)
+            at += n
+            _record(trial, p, gains, ev)
+            study.tell(trial, ev.told())
+            told += 1
+        report()
+    return TuneResult(folder, told, time.perf_counter() - start, defaults, reference)
