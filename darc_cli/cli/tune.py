@@ -41,6 +41,10 @@ def run_cmd(
     from darc_cli.tuning.spec import load_tune_spec
     from darc_cli.tuning.study import run_tuning, tune_folder
 
+    try:
+        import optuna  # noqa: F401
+    except ImportError:
+        raise DarcError("darc tune needs Optuna", 'pip install -e ".[tune]" (or pip install "optuna>=4,<5")') from None
     if workers is not None and backend == "inline":
         raise DarcError("--workers is for the process and ray backends; --backend inline runs one run at a time "
                         "in this process", "drop --workers, or use --backend process")

@@ -53,6 +53,8 @@ class Evaluation:
 def _geomean(values: list[float]) -> float:
     if not values or any(not (v > 0) or not math.isfinite(v) for v in values):
         return math.nan
+    if len(values) == 1:  # one cell: its RMS itself, not exp(log(·))'s rounding of it
+        return values[0]
     return math.exp(sum(math.log(v) for v in values) / len(values))
 
 

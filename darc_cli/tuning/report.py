@@ -45,7 +45,8 @@ def _history(rows: list[dict[str, Any]], study: str) -> bytes:
     ax.set_xlabel("trial")
     ax.set_ylabel("objective (mm)")
     ax.set_title(study)
-    ax.legend(fontsize=7)
+    if ok or bad:
+        ax.legend(fontsize=7)
     return _png(fig)
 
 

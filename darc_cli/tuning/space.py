@@ -53,6 +53,8 @@ def gains_of(params: dict[str, float], gains: dict[str, GainSearch]) -> dict[str
 
 
 def _mean(values: list[float], log: bool) -> float:
+    if all(v == values[0] for v in values):  # exactly the default, not its rounded mean
+        return values[0]
     if log and min(values) > 0:
         return math.exp(sum(math.log(v) for v in values) / len(values))
     return sum(values) / len(values)

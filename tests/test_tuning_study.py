@@ -1,0 +1,134 @@
+"""`darc tune run`: a tiny study end to end, the same trials on any worker count, resume, budgets, fragments."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from darc_cli.cli import app
+from tests.tuning_helpers import HOLDOUT, TINY, write_spec
+
+runner = CliRunner()
+
+_KEYS = ("number", "param.K.pos", "param.K.rot", "param.Lambda", "objective", "budget.noise", "budget.robust")
+
+
+def _tune(spec: Path, out: Path, *args: str) -> tuple[int, str]:
+    result = runner.invoke(app, ["tune", "run", str(spec), "--out", str(out), "-q", *args])
+    return result.exit_code, result.output
+
+
+def _trials(out: Path) -> list[dict]:
+    return sorted(pq.read_table(out / "trials.parquet").to_pylist(), key=lambda r: r["number"])
+
+
+@pytest.fixture(scope="module")
+def inline_study(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    tmp = tmp_path_factory.mktemp("tune")
+    out = tmp / "out"
+    code, output = _tune(write_spec(tmp, TINY + HOLDOUT), out, "--backend", "inline")
+    assert code == 0, output
+    return out
+
+
+def test_tiny_study_writes_trials_fragment_report_and_holdout(inline_study: Path) -> None:
+    """4 trials (trial 0 the exact defaults), every budget term per trial, a fragment, report.md/html, holdout."""
+    rows = _trials(inline_study)
+    assert [r["number"] for r in rows] == [0, 1, 2, 3] and all(r["state"] == "COMPLETE" for r in rows)
+    assert rows[0]["defaults"] == "exact" and json.loads(rows[0]["gains"])["K"] == [400.0] * 3 + [20.0] * 3
+    for r in rows:
+        assert r["budget.noise"] > 0 and r["budget.robust"] > 0 and r["budget.saturation"] is not None
+        assert r["status"] in ("feasible", "infeasible")
+    assert (inline_study / "pd@ur5.toml").is_file()
+    report = (inline_study / "report.md").read_text()
+    assert "## Best gains" in report and "binds" in report and "## Held-out cells" in report
+    assert "ur5 · payload · circle" in report and (inline_study / "report.html").stat().st_size > 1000
+    stats = json.loads((inline_study / "holdout.json").read_text())
+    assert stats["cells"]["ur5 · payload · circle"]["tuned_vs_default"]["pd"]["n"] == 2
+
+
+def test_fragment_reproduces_the_best_trial_through_darc_simulate(inline_study: Path, tmp_path: Path) -> None:
+    """`darc simulate --config <controller>@<robot>.toml` on the training cell gives the best trial's position RMS."""
+    best = min((r for r in _trials(inline_study) if r["feasible"]), key=lambda r: r["objective"])
+    result = runner.invoke(app, ["simulate", "--config", str(inline_study / "pd@ur5.toml"), "-s", "payload",
+                                 "--seed", "1", "--duration", "0.3", "--out", str(tmp_path), "--no-rrd", "-q"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(next(tmp_path.glob("*/summary.json")).read_text())
+    assert summary["controller"] == "pd"
+    assert summary["metrics"]["position_rms_mm"] == best["objective"]
+
+
+def test_report_command_rewrites_the_report(inline_study: Path) -> None:
+    """`darc tune report FOLDER` writes report.md and report.html again; a folder that is none is one line."""
+    (inline_study / "report.md").unlink()
+    result = runner.invoke(app, ["tune", "report", str(inline_study)])
+    assert result.exit_code == 0 and (inline_study / "report.md").is_file(), result.output
+    bad = runner.invoke(app, ["tune", "report", str(inline_study / "figures")])
+    assert bad.exit_code == 2 and "not a tune folder" in bad.output
+
+
+@pytest.mark.process
+def test_two_process_workers_give_the_same_trials(inline_study: Path, tmp_path: Path) -> None:
+    """Same spec and seed on 2 process workers: trial for trial the same parameters, objectives and terms."""
+    out = tmp_path / "out"
+    code, output = _tune(write_spec(tmp_path), out, "--workers", "2", "--backend", "process")
+    assert code == 0, output
+    assert [[r[k] for k in _KEYS] for r in _trials(out)] == [[r[k] for k in _KEYS] for r in _trials(inline_study)]
+
+
+def test_resume_continues_the_same_study_and_refuses_another_spec(tmp_path: Path) -> None:
+    """A second run needs --resume; with more trials it keeps the first ones and adds; another seed is refused."""
+    out = tmp_path / "out"
+    spec = write_spec(tmp_path, TINY.replace("trials = 4", "trials = 2"))
+    assert _tune(spec, out, "--backend", "inline")[0] == 0
+    first = _trials(out)
+    code, output = _tune(spec, out, "--backend", "inline")
+    assert code == 2 and "--resume" in output and len(output.strip().splitlines()) == 1
+    more = write_spec(tmp_path, TINY, "more.toml")
+    code, output = _tune(more, out, "--backend", "inline", "--resume")
+    assert code == 0, output
+    rows = _trials(out)
+    assert len(rows) == 4 and [[r[k] for k in _KEYS] for r in rows[:2]] == [[r[k] for k in _KEYS] for r in first]
+    other = write_spec(tmp_path, TINY.replace("seed = 7", "seed = 8"), "other.toml")
+    code, output = _tune(other, out, "--backend", "inline", "--resume")
+    assert code == 2 and "another spec (seed: 7 in the study, 8 now)" in output, output
+
+
+def test_a_budget_breach_is_an_infeasible_trial_never_the_best(tmp_path: Path) -> None:
+    """Gains above the defaults under a tight noise budget: over-budget trials are infeasible with the reason."""
+    text = TINY.replace("noise_multiple = 3.0", "noise_multiple = 1.05").replace(
+        "K = { low = [200.0, 10.0], high = [1600.0, 80.0] }", "K = { low = [400.0, 20.0], high = [6400.0, 320.0] }")
+    out = tmp_path / "out"
+    code, output = _tune(write_spec(tmp_path, text), out, "--backend", "inline")
+    assert code == 0, output
+    rows = _trials(out)
+    bad = [r for r in rows if not r["feasible"]]
+    assert bad and all("noise" in r["reason"] and r["constraint.noise"] > 0 for r in bad)
+    assert all(r["budget.noise"] <= 1.05 for r in rows if r["feasible"])
+
+
+def test_a_budget_no_default_meets_is_refused_before_any_trial(tmp_path: Path) -> None:
+    """Torque rate ≤ 0.5× the default PD's: no default meets it in the cell; one line naming cell and term."""
+    out = tmp_path / "out"
+    code, output = _tune(write_spec(tmp_path, TINY.replace("noise_multiple = 3.0", "noise_multiple = 0.5")), out,
+                         "--backend", "inline")
+    assert code == 2, output
+    assert "ur5 · payload · circle · seed 1" in output and "noise budget" in output
+    assert len(output.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_a_diverging_run_is_an_infeasible_trial_with_its_reason(tmp_path: Path) -> None:
+    """Gains that blow the run up: the trial is infeasible with the run's stop reason, the study goes on."""
+    text = TINY.replace("K = { low = [200.0, 10.0], high = [1600.0, 80.0] }",
+                        "K = { low = [1.0e7, 1.0e6], high = [1.0e8, 1.0e7] }").replace(
+        "duration = 0.3", 'duration = 0.3\n"plant.saturation" = false', 1)
+    out = tmp_path / "out"
+    code, output = _tune(write_spec(tmp_path, text), out, "--backend", "inline")
+    assert code == 0, output
+    rows = _trials(out)
+    assert len(rows) == 4 and all(not r["feasible"] and r["constraint.failed"] == 1.0 for r in rows[1:])
+    assert all("diverged" in r["reason"] or "not finite" in r["reason"] for r in rows[1:]), rows[1]["reason"]
