@@ -26,7 +26,8 @@ from typing import Any
 from darc_cli.campaigns.worker import Task, environment_reason, failed_row, run_task
 from darc_cli.errors import DarcError
 
-__all__ = ["BACKENDS", "Executor", "InlineExecutor", "ProcessExecutor", "RayExecutor", "death_row", "make_executor"]
+__all__ = ["BACKENDS", "Executor", "InlineExecutor", "ProcessExecutor", "RayExecutor", "WorkerProcess", "death_row",
+           "make_executor"]
 
 BACKENDS = ("inline", "process", "ray")
 #: signals a process raises on itself when its own code crashes (a fault in a native step, an abort):
@@ -99,7 +100,7 @@ def _worker_main(conn: Connection, parent: int) -> None:
             return
 
 
-class _Proc:
+class WorkerProcess:
     def __init__(self, ctx: Any) -> None:
         self.conn, child = ctx.Pipe()
         self.process = ctx.Process(target=_worker_main, args=(child, os.getpid()), daemon=True)
@@ -132,7 +133,7 @@ class ProcessExecutor(Executor):
     def __init__(self, workers: int) -> None:
         self.workers = workers
         self.ctx = mp.get_context("spawn")
-        self.procs: list[_Proc] = []  # the live workers (and the task each runs), for observers
+        self.procs: list[WorkerProcess] = []  # the live workers (and the task each runs), for observers
 
     def rows(self, tasks: list[Task]) -> Iterator[dict[str, Any]]:
         todo = deque(tasks)
@@ -140,7 +141,7 @@ class ProcessExecutor(Executor):
         clean = False
         try:
             for _ in range(min(self.workers, len(todo))):
-                proc = _Proc(self.ctx)
+                proc = WorkerProcess(self.ctx)
                 procs.append(proc)
                 proc.give(todo.popleft())  # queued while it imports: no idle start-up
             while any(p.task is not None for p in procs):
@@ -164,7 +165,7 @@ class ProcessExecutor(Executor):
                         proc.stop(force=True)
                         procs.remove(proc)
                         if todo:
-                            proc = _Proc(self.ctx)
+                            proc = WorkerProcess(self.ctx)
                             procs.append(proc)
                             proc.give(todo.popleft())
                         continue

@@ -24,7 +24,7 @@ from darc_cli.config import RunConfig, dump_toml, resolve_config
 from darc_cli.errors import DarcError
 from darc_cli.limits import check_memory
 
-__all__ = ["MAX_RUNS_WITHOUT_YES", "Run", "check_size", "config_key", "expand", "sample_values"]
+__all__ = ["MAX_RUNS_WITHOUT_YES", "Run", "check_size", "config_key", "expand", "resolve_point", "sample_values"]
 
 #: a campaign larger than this needs an explicit ``--yes`` (a typo in an axis can mean a day of CPU)
 MAX_RUNS_WITHOUT_YES = 5000
@@ -150,7 +150,7 @@ def _grid_points(spec: CampaignSpec) -> list[dict[str, Any]]:
     return [p for p in points if not excluded(p)]
 
 
-def _resolve(spec: CampaignSpec, values: dict[str, Any], what: str) -> RunConfig:
+def resolve_point(spec: CampaignSpec, values: dict[str, Any], what: str) -> RunConfig:
     overrides = dict(spec.config)
     layer: dict[str, Any] = {}
     for key, value in values.items():
@@ -175,7 +175,7 @@ def _check_support(spec: CampaignSpec, points: list[dict[str, Any]]) -> None:
         for point in points[:_SUPPORT_POINTS]:
             for value in dist.support():
                 where = ", ".join(f"{k} = {_label(v)}" for k, v in point.items())
-                _resolve(spec, point | {key: value},
+                resolve_point(spec, point | {key: value},
                          f"monte_carlo '{key}' reaches {value!r} ({dist.kind}){' at ' + where if where else ''}")
 
 
@@ -193,7 +193,7 @@ def expand(spec: CampaignSpec) -> list[Run]:
         for s, drawn in enumerate(samples):
             values = point | drawn
             where = ", ".join(f"{k} = {_label(v)}" for k, v in values.items()) or "the base config"
-            cfg = _resolve(spec, values, f"run {len(runs)} ({where})")
+            cfg = resolve_point(spec, values, f"run {len(runs)} ({where})")
             key, toml = config_key(cfg)
             if key in seen:
                 raise DarcError(f"{spec.source}: run {len(runs)} ({where}) is the same config as run {seen[key]}",

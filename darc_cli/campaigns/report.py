@@ -27,26 +27,26 @@ from darc_cli.campaigns.table import read_rows
 from darc_cli.campaigns.worker import is_environment
 from darc_cli.errors import DarcError
 
-__all__ = ["controller_rows", "write_report"]
+__all__ = ["controller_rows", "fmt", "html_table", "md_table", "png_bytes", "slug", "write_report"]
 
 _COLOURS = {"pd": "#1f77b4", "nonlinear": "#ff7f0e", "computed-torque": "#2ca02c", "darc": "#d62728",
             "slotine-li": "#9467bd", "dcal": "#8c564b", "arc": "#e377c2"}
 
 
-def _slug(text: str) -> str:
+def slug(text: str) -> str:
     import re
 
     return re.sub(r"_+", "_", "".join(c if c.isalnum() or c in "+-" else "_" for c in text)).strip("_")
 
 
-def _fmt(x: float, spec: str = ".3f") -> str:
+def fmt(x: float, spec: str = ".3f") -> str:
     return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
 
 # ---------------------------------------------------------------- figures
 
 
-def _png(fig: Any) -> bytes:
+def png_bytes(fig: Any) -> bytes:
     import matplotlib.pyplot as plt
 
     buf = io.BytesIO()
@@ -79,7 +79,7 @@ def _fig_distributions(runs: list[dict[str, Any]], controllers: list[str]) -> by
     ax.set_ylabel("position error RMS [mm]")
     ax.set_title("distribution per controller")
     ax.grid(alpha=0.3)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def _fig_ratios(ratios: dict[str, dict[str, Any]]) -> bytes | None:
@@ -96,7 +96,7 @@ def _fig_ratios(ratios: dict[str, dict[str, Any]]) -> bytes | None:
     ax.set_ylabel("paired RMS ratio (< 1: DARC better)")
     ax.set_title("per-sample ratios")
     ax.grid(alpha=0.3, which="both")
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def _fig_effort(runs: list[dict[str, Any]], controllers: list[str]) -> bytes | None:
@@ -115,7 +115,7 @@ def _fig_effort(runs: list[dict[str, Any]], controllers: list[str]) -> bytes | N
     ax.set_title("accuracy against effort")
     ax.legend()
     ax.grid(alpha=0.3)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def _read(folder: Path, key: str) -> Any:
@@ -149,7 +149,7 @@ def _fig_time(folder: Path, reps: dict[str, str], controllers: list[str]) -> byt
     ax.set_title("representative runs (median sample)")
     ax.legend()
     ax.grid(alpha=0.3, which="both")
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def _fig_theta(folder: Path, reps: dict[str, str]) -> bytes | None:
@@ -177,7 +177,7 @@ def _fig_theta(folder: Path, reps: dict[str, str]) -> bytes | None:
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     fig.suptitle("DARC estimates against the truth (representative run)")
-    return _png(fig)
+    return png_bytes(fig)
 
 
 # ---------------------------------------------------------------- tables
@@ -190,9 +190,9 @@ _HEAD = ("controller", "runs", "failed", "RMS mean ± std [mm]", "median [mm]", 
 def controller_rows(stats: dict[str, Any]) -> list[list[str]]:
     rows = []
     for c, s in stats.items():
-        rows.append([c, str(s["runs"]), str(s["failures"]), f"{_fmt(s['rms_mean'])} ± {_fmt(s['rms_std'])}",
-                     _fmt(s["rms_median"]), _fmt(s["rms_p95"]), _fmt(s["max_error"]), _fmt(s["rotation_rms"]),
-                     _fmt(s["torque_rms"], ".2f"), _fmt(100 * s["saturation"], ".2f")])
+        rows.append([c, str(s["runs"]), str(s["failures"]), f"{fmt(s['rms_mean'])} ± {fmt(s['rms_std'])}",
+                     fmt(s["rms_median"]), fmt(s["rms_p95"]), fmt(s["max_error"]), fmt(s["rotation_rms"]),
+                     fmt(s["torque_rms"], ".2f"), fmt(100 * s["saturation"], ".2f")])
     return rows
 
 
@@ -200,9 +200,9 @@ _RATIO_HEAD = ("comparison", "pairs", "ratio (geo. mean)", "95 % CI", "median", 
 
 
 def _ratio_rows(ratios: dict[str, Any]) -> list[list[str]]:
-    return [[f"darc / {ref}", str(r["n"]), _fmt(r["geomean"]),
-             "–" if r["n"] < 2 else f"[{_fmt(r['low'])}, {_fmt(r['high'])}]",
-             _fmt(r["median"]), "–" if r["n"] == 0 else f"{100 * r['wins']:.0f} %"] for ref, r in ratios.items()]
+    return [[f"darc / {ref}", str(r["n"]), fmt(r["geomean"]),
+             "–" if r["n"] < 2 else f"[{fmt(r['low'])}, {fmt(r['high'])}]",
+             fmt(r["median"]), "–" if r["n"] == 0 else f"{100 * r['wins']:.0f} %"] for ref, r in ratios.items()]
 
 
 def _headline(cells: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
@@ -244,13 +244,13 @@ def _environment_note(n: int, env: dict[str, Any]) -> str:
             f"not their controller, so they are in no statistic above. `{again}` runs them.")
 
 
-def _md_table(head: list[str] | tuple[str, ...], rows: list[list[str]]) -> str:
+def md_table(head: list[str] | tuple[str, ...], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     return "\n".join(lines)
 
 
-def _html_table(head: list[str] | tuple[str, ...], rows: list[list[str]], cls: str) -> str:
+def html_table(head: list[str] | tuple[str, ...], rows: list[list[str]], cls: str) -> str:
     h = "".join(f"<th>{html.escape(x)}</th>" for x in head)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(x)}</td>" for x in r) + "</tr>" for r in rows)
     return f'<table class="{cls}"><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>'
@@ -322,7 +322,7 @@ def write_report(folder: Path, *, html: str | Path | None = None, markdown: str 
     figures_dir.mkdir(parents=True, exist_ok=True)
     for cell, figs in figures.items():
         for name, png in figs:
-            (figures_dir / f"{_slug(cell)}-{name}.png").write_bytes(png)
+            (figures_dir / f"{slug(cell)}-{name}.png").write_bytes(png)
     title = f"Campaign {spec.get('name', folder.name)}"
     head, headline = _headline(cells)
     env_lines = _environment_lines(env, folder)
@@ -335,15 +335,15 @@ def write_report(folder: Path, *, html: str | Path | None = None, markdown: str 
     env_note = _environment_note(len(not_run), env) if not_run else ""
     # Markdown
     md = [f"# {title}", "", spec.get("description", "") or "", "", intro, "", "## Headline", "",
-          _md_table(head, headline), ""]
+          md_table(head, headline), ""]
     if not_run:
-        md += [f"## {_ENV_TITLE}", "", env_note, "", _md_table(_ENV_HEAD, env_rows), ""]
+        md += [f"## {_ENV_TITLE}", "", env_note, "", md_table(_ENV_HEAD, env_rows), ""]
     for cell, c in cells.items():
-        md += [f"## {cell}", "", _md_table(_HEAD, controller_rows(c["controllers"])), ""]
+        md += [f"## {cell}", "", md_table(_HEAD, controller_rows(c["controllers"])), ""]
         if c["ratios"]:
-            md += [_md_table(_RATIO_HEAD, _ratio_rows(c["ratios"])), ""]
+            md += [md_table(_RATIO_HEAD, _ratio_rows(c["ratios"])), ""]
         for name, _ in figures[cell]:
-            rel = os.path.relpath(figures_dir / f"{_slug(cell)}-{name}.png", md_path.parent)
+            rel = os.path.relpath(figures_dir / f"{slug(cell)}-{name}.png", md_path.parent)
             md.append(f"![{cell} {name}]({rel})")
         md.append("")
     md += ["## Environment", ""] + [f"- **{k}**: `{v}`" for k, v in env_lines] + [""]
@@ -353,14 +353,14 @@ def write_report(folder: Path, *, html: str | Path | None = None, markdown: str 
     # HTML
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{_esc(title)}</title><style>{_CSS}</style>"
              f"</head><body><h1>{_esc(title)}</h1><p>{_esc(spec.get('description', ''))}</p><p>{_esc(intro)}</p>",
-             "<h2>Headline</h2>", _html_table(head, headline, "headline")]
+             "<h2>Headline</h2>", html_table(head, headline, "headline")]
     if not_run:
         parts += [f"<h2>{_esc(_ENV_TITLE)}</h2><p>{_esc(env_note)}</p>",
-                  _html_table(_ENV_HEAD, env_rows, "environment")]
+                  html_table(_ENV_HEAD, env_rows, "environment")]
     for cell, c in cells.items():
-        parts += [f"<h2>{_esc(cell)}</h2>", _html_table(_HEAD, controller_rows(c["controllers"]), "controllers")]
+        parts += [f"<h2>{_esc(cell)}</h2>", html_table(_HEAD, controller_rows(c["controllers"]), "controllers")]
         if c["ratios"]:
-            parts.append(_html_table(_RATIO_HEAD, _ratio_rows(c["ratios"]), "ratios"))
+            parts.append(html_table(_RATIO_HEAD, _ratio_rows(c["ratios"]), "ratios"))
         reasons = sorted({x for s in c["controllers"].values() for x in s["failure_reasons"]})
         if reasons:
             parts.append("<p>Failures: " + "; ".join(_esc(x) for x in reasons) + "</p>")
@@ -379,11 +379,11 @@ def write_report(folder: Path, *, html: str | Path | None = None, markdown: str 
         path.write_text(_latex_table(head, headline, f"{title}: paired RMS ratios", "tab:campaign-headline"))
         written.append(path)
         for cell, c in cells.items():
-            path = tex_dir / f"{_slug(cell)}.tex"
-            body = _latex_table(_HEAD, controller_rows(c["controllers"]), cell, f"tab:{_slug(cell)}")
+            path = tex_dir / f"{slug(cell)}.tex"
+            body = _latex_table(_HEAD, controller_rows(c["controllers"]), cell, f"tab:{slug(cell)}")
             if c["ratios"]:
                 body += _latex_table(_RATIO_HEAD, _ratio_rows(c["ratios"]), f"{cell}: paired ratios",
-                                     f"tab:{_slug(cell)}-ratios")
+                                     f"tab:{slug(cell)}-ratios")
             path.write_text(body)
             written.append(path)
     return {"cells": cells, "written": written, "figures": {c: [n for n, _ in f] for c, f in figures.items()},

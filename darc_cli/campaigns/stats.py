@@ -17,7 +17,7 @@ import numpy as np
 
 from darc_cli.config import CONTROLLERS
 
-__all__ = ["BOOTSTRAP", "cell_stats", "controller_order", "paired_ratios", "ratio_summary"]
+__all__ = ["BOOTSTRAP", "cell_stats", "controller_order", "pair_seed", "paired_ratios", "ratio_summary"]
 
 BOOTSTRAP = 4000
 METRIC = "position_rms_mm"
@@ -28,7 +28,7 @@ def controller_order(names: set[str]) -> list[str]:
     return [c for c in CONTROLLERS if c in names] + sorted(names - set(CONTROLLERS))
 
 
-def _seed(*parts: str) -> int:
+def pair_seed(*parts: str) -> int:
     return int.from_bytes(hashlib.sha256("|".join(parts).encode()).digest()[:8], "little")
 
 
@@ -95,6 +95,6 @@ def cell_stats(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
         if "darc" in controllers:
             for ref in (c for c in controllers if c != "darc"):
                 values = paired_ratios(rows, cell, "darc", ref)
-                ratios[ref] = ratio_summary(values, _seed(cell, ref)) | {"values": values.tolist()}
+                ratios[ref] = ratio_summary(values, pair_seed(cell, ref)) | {"values": values.tolist()}
         out[cell] = {"controllers": stats, "ratios": ratios}
     return out

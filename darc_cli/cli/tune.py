@@ -83,9 +83,9 @@ def finish(folder: Path, spec: Any, pool: Any) -> list[Path]:
     from darc_cli.tuning.holdout import run_holdout
     from darc_cli.tuning.outputs import trial_rows, write_fragments, write_trials
     from darc_cli.tuning.report import write_report
-    from darc_cli.tuning.study import _storage
+    from darc_cli.tuning.study import open_storage
 
-    rows = trial_rows(_storage(folder))
+    rows = trial_rows(open_storage(folder))
     write_trials(rows, folder / "trials.parquet")
     written = write_fragments(rows, folder, spec.name)
     if spec.holdout:

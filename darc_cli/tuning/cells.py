@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from darc_cli.campaigns.expand import _resolve, config_key, expand
+from darc_cli.campaigns.expand import config_key, expand, resolve_point
 from darc_cli.campaigns.spec import CampaignSpec, parse_spec
 from darc_cli.campaigns.worker import Task
 from darc_cli.errors import DarcError
@@ -83,6 +83,6 @@ def cell_task(cell: Cell, controller: str, gains: dict[str, Any], budget: Budget
         if budget.robust_velocity_cutoff > 0:
             values["sensing.velocity_cutoff"] = budget.robust_velocity_cutoff
         what += " (robustness variant)"
-    cfg = _resolve(cell.spec, values, what)
+    cfg = resolve_point(cell.spec, values, what)
     key, toml = config_key(cfg)
     return Task(index=index, key=key, config_toml=toml)

@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from darc_cli.campaigns.stats import _seed, paired_ratios, ratio_summary
+from darc_cli.campaigns.stats import pair_seed, paired_ratios, ratio_summary
 from darc_cli.tuning.cells import cell_task, expand_cells
 from darc_cli.tuning.outputs import best_trial, write_trials
 from darc_cli.tuning.spec import TuneSpec
@@ -26,7 +26,7 @@ _KEEP = ("status", "stop_reason", "position_rms_mm", "rotation_rms_mrad", "torqu
 
 def run_holdout(spec: TuneSpec, trials: list[dict[str, Any]], folder: Path, pool: Any) -> dict[str, Any]:
     """Run the holdout cells, write holdout.parquet and holdout.json; returns the statistics."""
-    from darc_cli.tuning.study import _robot_defaults
+    from darc_cli.tuning.study import robot_defaults
 
     cells = expand_cells(spec.holdout, spec.source, "holdout")
     jobs: list[tuple[str, str, Any, Any]] = []  # (controller, variant, cell, task)
@@ -34,7 +34,7 @@ def run_holdout(spec: TuneSpec, trials: list[dict[str, Any]], folder: Path, pool
     for study in dict.fromkeys(r["study"] for r in trials):
         controller, _, robot = study.partition("@")
         searched = spec.controllers.get(controller, {})
-        d = _robot_defaults(robot)
+        d = robot_defaults(robot)
         default = {g: d[g] for g in searched}
         best = best_trial(trials, study)
         tuned = json.loads(best["gains"]) if best else default
@@ -63,10 +63,10 @@ def holdout_stats(rows: list[dict[str, Any]]) -> dict[str, Any]:
         entry: dict[str, Any] = {"reference": ref, "tuned_vs_default": {}, "vs_reference": {}}
         for law in laws:
             r = paired_ratios(rows, cell, f"{law} tuned", f"{law} default")
-            entry["tuned_vs_default"][law] = ratio_summary(r, _seed(cell, law, "tuned"))
+            entry["tuned_vs_default"][law] = ratio_summary(r, pair_seed(cell, law, "tuned"))
             if law != ref:
                 entry["vs_reference"][law] = {
-                    v: ratio_summary(paired_ratios(rows, cell, f"{ref} {v}", f"{law} {v}"), _seed(cell, law, v))
+                    v: ratio_summary(paired_ratios(rows, cell, f"{ref} {v}", f"{law} {v}"), pair_seed(cell, law, v))
                     for v in ("tuned", "default")}
         out[cell] = entry
     return {"cells": out}

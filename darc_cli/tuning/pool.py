@@ -14,7 +14,7 @@ from multiprocessing.connection import wait
 from types import TracebackType
 from typing import Any
 
-from darc_cli.campaigns.executors import _Proc, death_row, make_executor
+from darc_cli.campaigns.executors import WorkerProcess, death_row, make_executor
 from darc_cli.campaigns.worker import Task, is_environment, run_task
 
 __all__ = ["TrialPool"]
@@ -27,7 +27,7 @@ class TrialPool:
         self.executor = make_executor(backend, workers, address)  # refuses a bad backend, count or address
         self.backend, self.workers = backend, workers
         self.cache: dict[str, dict[str, Any]] = {}
-        self._procs: list[_Proc] = []
+        self._procs: list[WorkerProcess] = []
         self._ray_started = False
 
     def __enter__(self) -> TrialPool:
@@ -60,7 +60,7 @@ class TrialPool:
         ctx = mp.get_context("spawn")
         todo = deque(tasks)
         while len(self._procs) < min(self.workers, len(todo)):
-            self._procs.append(_Proc(ctx))
+            self._procs.append(WorkerProcess(ctx))
         rows: list[dict[str, Any]] = []
         for proc in self._procs:
             if todo:
@@ -82,7 +82,7 @@ class TrialPool:
                     rows.append(death_row(task, proc.process.exitcode, f"pid {proc.process.pid}"))
                     proc.stop(force=True)
                     self._procs.remove(proc)
-                    proc = _Proc(ctx)
+                    proc = WorkerProcess(ctx)
                     self._procs.append(proc)
                 else:
                     rows.append(row)

@@ -13,7 +13,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from darc_cli.campaigns.report import _fmt, _html_table, _md_table, _png, _slug
+from darc_cli.campaigns.report import fmt, html_table, md_table, png_bytes, slug
 from darc_cli.tuning.budget import Evaluation, binding
 from darc_cli.tuning.outputs import best_trial, read_trials
 from darc_cli.tuning.spec import TuneSpec
@@ -47,12 +47,12 @@ def _history(rows: list[dict[str, Any]], study: str) -> bytes:
     ax.set_title(study)
     if ok or bad:
         ax.legend(fontsize=7)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def _terms(terms: dict[str, Any]) -> list[str]:
-    return [_fmt(terms.get("noise"), ".2f"), _fmt(100 * (terms.get("saturation") or 0.0), ".2f"),
-            _fmt(terms.get("robust"), ".2f")]
+    return [fmt(terms.get("noise"), ".2f"), fmt(100 * (terms.get("saturation") or 0.0), ".2f"),
+            fmt(terms.get("robust"), ".2f")]
 
 
 def _best_rows(spec: TuneSpec, rows: list[dict[str, Any]], defaults: dict[str, Any]) -> list[list[str]]:
@@ -63,13 +63,13 @@ def _best_rows(spec: TuneSpec, rows: list[dict[str, Any]], defaults: dict[str, A
         n = sum(1 for r in rows if r["study"] == study and r["state"] == "COMPLETE")
         feasible = sum(1 for r in rows if r["study"] == study and r["feasible"])
         if best is None:
-            out.append([study, f"{feasible}/{n}", _fmt(d.get("objective")), "–", "–", "–", "–", "no feasible trial"])
+            out.append([study, f"{feasible}/{n}", fmt(d.get("objective")), "–", "–", "–", "–", "no feasible trial"])
             continue
         terms = {k.removeprefix("budget."): v for k, v in best.items() if k.startswith("budget.")}
         ev = Evaluation(best["objective"], math.nan, math.nan,
                         {k: (v if v is not None else math.nan) for k, v in terms.items()}, [])
         gains = ", ".join(f"{g} = {_vec(v)}" for g, v in json.loads(best["gains"]).items())
-        out.append([study, f"{feasible}/{n}", _fmt(d.get("objective")), _fmt(best["objective"]),
+        out.append([study, f"{feasible}/{n}", fmt(d.get("objective")), fmt(best["objective"]),
                     *_terms(terms), f"{binding(spec, ev)}; trial {best['number']}: {gains}"])
     return out
 
@@ -84,8 +84,8 @@ def _ci(s: dict[str, Any]) -> str:
     if not s or s.get("n", 0) == 0:
         return "–"
     low, high = s.get("low"), s.get("high")
-    ci = f" [{_fmt(low)}, {_fmt(high)}]" if low is not None and not math.isnan(low) else ""
-    return f"{_fmt(s['geomean'])}{ci} (n={s['n']})"
+    ci = f" [{fmt(low)}, {fmt(high)}]" if low is not None and not math.isnan(low) else ""
+    return f"{fmt(s['geomean'])}{ci} (n={s['n']})"
 
 
 def _holdout_tables(stats: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]]:
@@ -122,13 +122,13 @@ def write_report(folder: Path) -> list[Path]:
     md = [f"# Tuning {spec.name}", "", f"Sampler {spec.sampler}, seed {spec.seed}, {spec.trials} trials per study "
           f"(batch {spec.batch}); objective: geometric mean of position RMS over the training cells"
           f"{f' + {spec.objective.orientation_weight:g} × rotation RMS' if spec.objective.orientation_weight else ''}.",
-          "", f"Budget: {budget}.", "", "## Best gains", "", _md_table(head, best), ""]
+          "", f"Budget: {budget}.", "", "## Best gains", "", md_table(head, best), ""]
     page = [f"<h1>Tuning {html.escape(spec.name)}</h1><p>Budget: {html.escape(budget)}.</p><h2>Best gains</h2>",
-            _html_table(head, best, "best")]
+            html_table(head, best, "best")]
     md += ["## Optimization history", ""]
     page.append("<h2>Optimization history</h2>")
     for study, png in figures.items():
-        name = f"history_{_slug(study)}.png"
+        name = f"history_{slug(study)}.png"
         (folder / "figures" / name).write_bytes(png)
         md += [f"![{study}](figures/{name})", ""]
         page.append(f'<img alt="{html.escape(study)}" src="data:image/png;base64,{base64.b64encode(png).decode()}">')
@@ -137,8 +137,8 @@ def write_report(folder: Path) -> list[Path]:
                "< 1: the first is better.", ""]
         page.append("<h2>Held-out cells</h2>")
         for cell, h, r in _holdout_tables(stats):
-            md += [f"### {cell}", "", _md_table(h, r), ""]
-            page += [f"<h3>{html.escape(cell)}</h3>", _html_table(h, r, "holdout")]
+            md += [f"### {cell}", "", md_table(h, r), ""]
+            page += [f"<h3>{html.escape(cell)}</h3>", html_table(h, r, "holdout")]
     md_path, html_path = folder / "report.md", folder / "report.html"
     md_path.write_text("\n".join(md) + "\n", encoding="utf-8")
     html_path.write_text("<!doctype html><meta charset='utf-8'><title>darc tune</title>"

@@ -27,7 +27,8 @@ from darc_cli.tuning.pool import TrialPool
 from darc_cli.tuning.space import default_params, distributions, gains_of
 from darc_cli.tuning.spec import GainSearch, TuneSpec, spec_difference, spec_hash, study_defining
 
-__all__ = ["Plan", "Progress", "TuneResult", "plans", "run_tuning", "tune_folder"]
+__all__ = ["Plan", "Progress", "TuneResult", "open_storage", "plans", "robot_defaults", "run_tuning",
+           "tune_folder"]
 
 DB = "study.db"
 
@@ -67,7 +68,7 @@ def tune_folder(spec: TuneSpec, out: str | Path | None = None) -> Path:
     return Path(out) if out is not None else Path("logs") / "tuning" / f"{spec.name}-{spec_hash(spec)}"
 
 
-def _robot_defaults(robot: str) -> dict[str, Any]:
+def robot_defaults(robot: str) -> dict[str, Any]:
     from darc_cli.robot import load_robot
 
     gains = load_robot(robot).spec.controller
@@ -82,7 +83,7 @@ def plans(spec: TuneSpec) -> tuple[list[Cell], list[Plan]]:
     out = []
     for controller, gains in spec.controllers.items():
         for robot in robots:
-            defaults = _robot_defaults(robot)
+            defaults = robot_defaults(robot)
             out.append(Plan(controller, robot, dict(gains), [c for c in cells if c.robot == robot],
                             {g: defaults[g] for g in gains}))
     return cells, out
@@ -103,7 +104,7 @@ def _reference(spec: TuneSpec, cells: list[Cell], pool: TrialPool) -> dict[str, 
     """The default-gain PD's torque-rate RMS per training cell (the noise budget's unit)."""
     tasks = []
     for cell in cells:
-        d = _robot_defaults(cell.robot)
+        d = robot_defaults(cell.robot)
         tasks.append(cell_task(cell, "pd", {"K": d["K"], "Lambda": d["Lambda"]}))
     out = {}
     for cell, row in zip(cells, pool.run(tasks), strict=True):
@@ -156,7 +157,7 @@ def _open_study(spec: TuneSpec, plan: Plan, storage: Any, resume: bool) -> Any:
     return study
 
 
-def _storage(folder: Path) -> Any:
+def open_storage(folder: Path) -> Any:
     import optuna
 
     try:
@@ -199,7 +200,7 @@ def run_tuning(spec: TuneSpec, folder: Path, pool: TrialPool, *, resume: bool = 
         at += n
     check_defaults(spec, cells, {(p.controller, p.robot): defaults[p.name] for p in studies})
     folder.mkdir(parents=True, exist_ok=True)
-    storage = _storage(folder)
+    storage = open_storage(folder)
     opened = {p.name: _open_study(spec, p, storage, resume) for p in studies}
     (folder / "spec.json").write_text(json.dumps(spec.model_dump(mode="json"), indent=1) + "\n", encoding="utf-8")
     (folder / "defaults.json").write_text(json.dumps(
