@@ -238,3 +238,33 @@ def test_compare_of_two_runs_of_the_same_plugin_code_says_nothing_about_code(tmp
     _simulate(tmp_path, f"{path}:Law", "--seed", "3")
     assert "different code" not in _compare(logs).output
     assert json.loads(_compare(logs, "--json").output)["plugin_code"] == []
+
+
+# ------------------------------------------------------------------ everywhere a built-in runs
+
+DAMPED = """
+import pinocchio as pin
+
+class Damped(ControlLaw):
+    name = "damped"
+    Params = P
+
+    def compute(self, step, out):
+        out.F_s1[:] = 2000.0 * step.e + 100.0 * self.params.kd * step.e_dot
+        g = pin.computeGeneralizedGravity(self.ctx.model, self.ctx.data, step.q)
+        return step.J.T @ out.F_s1 + g
+"""
+
+
+@pytest.mark.parametrize("engine", ["pinocchio", "mujoco"])
+def test_a_file_plugin_runs_on_either_plant_engine(tmp_path: Path, engine: str) -> None:
+    """A file plugin on the Pinocchio and the MuJoCo plant: completes, tracks, names itself and its source."""
+    pytest.importorskip("mujoco") if engine == "mujoco" else None
+    from darc_cli.simulation import simulate
+
+    path = _write(tmp_path, DAMPED)
+    result = simulate({"robot": "ur5", "scenario": "nominal", "duration": 0.3, "plant": {"engine": engine},
+                       "controller": {"kind": f"{path}:Damped", "params": {"kd": 2.0}}}, keep_trace=False)
+    assert result.completed and result.metrics.position_rms_mm < 5.0
+    plugin = result.config.controller.plugin
+    assert plugin is not None and plugin.name == "damped" and plugin.origin == "file" and len(plugin.source_sha256) == 16
