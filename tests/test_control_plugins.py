@@ -259,7 +259,8 @@ class Damped(ControlLaw):
 @pytest.mark.parametrize("engine", ["pinocchio", "mujoco"])
 def test_a_file_plugin_runs_on_either_plant_engine(tmp_path: Path, engine: str) -> None:
     """A file plugin on the Pinocchio and the MuJoCo plant: completes, tracks, names itself and its source."""
-    pytest.importorskip("mujoco") if engine == "mujoco" else None
+    if engine == "mujoco":
+        pytest.importorskip("mujoco")
     from darc_cli.simulation import simulate
 
     path = _write(tmp_path, DAMPED)
@@ -267,4 +268,5 @@ def test_a_file_plugin_runs_on_either_plant_engine(tmp_path: Path, engine: str) 
                        "controller": {"kind": f"{path}:Damped", "params": {"kd": 2.0}}}, keep_trace=False)
     assert result.completed and result.metrics.position_rms_mm < 5.0
     plugin = result.config.controller.plugin
-    assert plugin is not None and plugin.name == "damped" and plugin.origin == "file" and len(plugin.source_sha256) == 16
+    assert plugin is not None and (plugin.name, plugin.origin) == ("damped", "file")
+    assert len(plugin.source_sha256) == 16
