@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -128,3 +131,27 @@ def test_help_lists_controllers_without_importing_the_registry() -> None:
     code = "import sys, darc_cli.cli; print('darc_cli.control.registry' in sys.modules, 'pinocchio' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.split() == ["False", "False"]
+
+
+@pytest.mark.process
+def test_an_installed_plugin_named_like_a_builtin_is_refused(tmp_path: Path) -> None:
+    """A distribution on the path whose `darc.controllers` entry point is named `pd`: `darc controllers` refuses it
+    in one line naming the distribution, and `--controller pd` still runs darc's own PD."""
+    site = tmp_path / "site"
+    info = site / "shadow_pd-0.1.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: shadow-pd\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[darc.controllers]\npd = shadow_law:Law\n")
+    (site / "shadow_law.py").write_text("from darc_cli.control import ControlLaw\n\nclass Law(ControlLaw):\n"
+                                        "    def compute(self, step, out):\n        return None\n")
+    env = {**os.environ, "PYTHONPATH": f"{site}:{os.environ.get('PYTHONPATH', '')}"}
+    listed = subprocess.run([sys.executable, "-m", "darc_cli", "controllers"], capture_output=True, text=True, env=env)
+    assert listed.returncode == 2 and "Traceback" not in listed.stderr
+    lines = [line for line in (listed.stdout + listed.stderr).splitlines() if line.strip()]
+    assert len(lines) == 1 and "shadow-pd" in lines[0] and "'pd', which is a built-in" in lines[0], lines
+    run = subprocess.run([sys.executable, "-m", "darc_cli", "simulate", "-c", "pd", "--duration", "0.05", "--quiet",
+                          "--no-mcap", "--no-rrd", "--out", str(tmp_path / "logs")], capture_output=True, text=True,
+                         env=env)
+    assert run.returncode == 0, run.stdout + run.stderr
+    summary = next((tmp_path / "logs").glob("*/summary.json")).read_text()
+    assert '"controller": "pd"' in summary and "controller_plugin" not in summary
