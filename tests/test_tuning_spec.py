@@ -34,6 +34,7 @@ _K = 'K = { low = [200.0, 10.0], high = [1600.0, 80.0] }'
     ("trials = 4", "trials = 0", "key 'trials'"),
     ("noise_multiple = 3.0", "noise_multiple = -1.0", "key 'budget.noise_multiple'"),
     ('scenario = ["payload"]', 'scenario = ["payload"]\n"controller.kind" = ["pd"]', "the controller is what is tuned"),
+    ('scenario = ["payload"]', 'scenario = ["payload"]\n"plant.actuation_delay" = 0.003', "below training cell"),
 ])
 def test_bad_spec_is_one_line_exit_2_and_no_folder(tmp_path: Path, old: str, new: str, expected: str) -> None:
     """Empty, inverted or non-positive ranges, unknown scale/structure/gain/controller: one line, exit 2."""
@@ -85,3 +86,36 @@ def test_spec_difference_names_the_key() -> None:
     assert spec_difference(study_defining(a), study_defining(b)) == "seed: 7 in the study, 8 now"
     c = parse_tune_spec(parse_toml(TINY.replace("trials = 4", "trials = 9"), "t"), "t")
     assert spec_difference(study_defining(a), study_defining(c)) is None
+
+
+def test_robust_delay_replaces_the_cells_own_and_zero_keeps_it() -> None:
+    """The variant's delay is the budget's (not added to the cell's); robust_delay = 0 keeps the cell's own."""
+    import tomllib
+
+    from darc_cli.config import RunConfig
+    from darc_cli.tuning.cells import cell_task, expand_cells
+
+    spec = parse_tune_spec(parse_toml(TINY.replace('scenario = ["payload"]', 'scenario = ["unmodelled"]'), "t"), "t")
+    cell = expand_cells(spec.train, "t", "train")[0]
+    for delay, expected in ((0.004, 0.004), (0.0, 0.002)):
+        budget = spec.budget.model_copy(update={"robust_delay": delay, "robust_velocity_cutoff": 50.0})
+        cfg = RunConfig.model_validate(tomllib.loads(cell_task(cell, "pd", {}, budget).config_toml))
+        assert cfg.plant.actuation_delay == expected and cfg.sensing.velocity_cutoff == 50.0
+
+
+def test_shipped_unmodelled_spec_parses_with_ranges_below_the_defaults() -> None:
+    """tuning/unmodelled.toml: 7 controllers on ur5, the unmodelled scenario, every range reaching ≤ ¼ the default."""
+    from darc_cli.tuning.spec import load_tune_spec
+    from darc_cli.tuning.study import plans
+
+    spec = load_tune_spec(Path(__file__).parent.parent / "tuning" / "unmodelled.toml")
+    cells, studies = plans(spec)
+    assert [c.label for c in cells] == ["ur5 · unmodelled · circle · seed 1 · 3 s"]
+    assert len(studies) == 7 and {s.robot for s in studies} == {"ur5"}
+    for plan in studies:
+        for gain, search in plan.gains.items():
+            default = plan.defaults[gain]
+            rows = [default] if gain == "k_e" else [default[0], default[3]]
+            for (low, high), value in zip(search.bounds(), rows, strict=True):
+                assert low <= value / 4 and value <= high, (plan.name, gain)
+

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import shlex
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -23,6 +25,39 @@ def _best(best: dict[str, float]) -> str:
     return ", ".join(f"{name} {value:.3g}" for name, value in best.items()) or "–"
 
 
+def _need_optuna() -> None:
+    try:
+        import optuna  # noqa: F401
+    except ImportError:
+        raise DarcError("darc tune needs Optuna", 'pip install -e ".[tune]" (or pip install "optuna>=4,<5")') from None
+
+
+def _pool(backend: str, workers: int | None, address: str | None) -> Any:
+    from darc_cli.tuning.pool import TrialPool
+
+    if workers is not None and backend == "inline":
+        raise DarcError("--workers is for the process and ray backends; --backend inline runs one run at a time "
+                        "in this process", "drop --workers, or use --backend process")
+    n_workers = workers if workers is not None else (1 if backend == "inline" else os.cpu_count() or 1)
+    return TrialPool(backend, n_workers, address)
+
+
+@contextmanager
+def _bar(title: str, quiet: bool) -> Iterator[Callable[[Any], None]]:
+    """A progress bar (trials done, best so far, time left); yields the callback that updates it."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    columns = (TextColumn(f"[bold]{title}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("best {task.fields[best]}"), TimeRemainingColumn())
+    with Progress(*columns, console=err_console, disable=quiet, transient=True) as bar:
+        task = bar.add_task(title, total=None, best="–")
+
+        def progress(p: Any) -> None:
+            bar.update(task, completed=p.done, total=p.total, best=_best(p.best))
+
+        yield progress
+
+
 @tune_app.command("run")
 @user_errors
 def run_cmd(
@@ -35,33 +70,16 @@ def run_cmd(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Tune every controller × robot of the spec, then write trials.parquet, the gain fragments and the report."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-    from darc_cli.tuning.pool import TrialPool
     from darc_cli.tuning.spec import load_tune_spec
     from darc_cli.tuning.study import run_tuning, tune_folder
 
-    try:
-        import optuna  # noqa: F401
-    except ImportError:
-        raise DarcError("darc tune needs Optuna", 'pip install -e ".[tune]" (or pip install "optuna>=4,<5")') from None
-    if workers is not None and backend == "inline":
-        raise DarcError("--workers is for the process and ray backends; --backend inline runs one run at a time "
-                        "in this process", "drop --workers, or use --backend process")
-    n_workers = workers if workers is not None else (1 if backend == "inline" else os.cpu_count() or 1)
-    pool = TrialPool(backend, n_workers, address)  # a wrong backend, worker count or address fails first
+    _need_optuna()
+    pool = _pool(backend, workers, address)  # a wrong backend, worker count or address fails first
     spec = load_tune_spec(file)
     folder = tune_folder(spec, out)
     if (folder / "study.db").exists() and not resume:
         raise DarcError(f"{folder} holds a study already", "pass --resume to continue it, or --out another folder")
-    columns = (TextColumn(f"[bold]{spec.name}"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("best {task.fields[best]}"), TimeRemainingColumn())
-    with Progress(*columns, console=err_console, disable=quiet, transient=True) as bar:
-        task = bar.add_task(spec.name, total=None, best="–")
-
-        def progress(p: Any) -> None:
-            bar.update(task, completed=p.done, total=p.total, best=_best(p.best))
-
+    with _bar(spec.name, quiet) as progress:
         try:
             with pool:
                 result = run_tuning(spec, folder, pool, resume=resume, on_progress=progress)
@@ -91,6 +109,57 @@ def finish(folder: Path, spec: Any, pool: Any) -> list[Path]:
     if spec.holdout:
         run_holdout(spec, rows, folder, pool)
     return [*written, *write_report(folder)]
+
+
+@tune_app.command("check")
+@user_errors
+def check_cmd(
+    folder: Annotated[str, typer.Argument(help="Tune folder darc tune run wrote (logs/tuning/<name>-<hash>).")],
+    factor: Annotated[int, typer.Option("--factor", min=1, max=100,
+                                        help="Random trials per study: this × the study's trials.")] = 4,
+    workers: Annotated[int | None, typer.Option("--workers", "-w", help="Runs at once (default: CPU count).")] = None,
+    backend: Annotated[str, typer.Option(help="process | ray | inline (this process).")] = "process",
+    address: Annotated[str | None, typer.Option(help="Ray cluster address (ray start --head prints it).")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Random-search every study (FACTOR × its trials, same space and budget) and say whether the tuned value holds.
+
+    Exit 1 when a random search beats a tuned value by more than 5 %; the report gets a "Search check" section.
+    """
+    from darc_cli.tuning.check import TOLERANCE, read_folder, run_check
+    from darc_cli.tuning.report import write_report
+
+    _need_optuna()
+    path = Path(folder)
+    read_folder(path)  # a folder that is none fails before any worker starts
+    pool = _pool(backend, workers, address)
+    with _bar(f"{path.name} random", quiet) as progress:
+        try:
+            with pool:
+                result = run_check(path, pool, factor=factor, on_progress=progress)
+        except KeyboardInterrupt:
+            err_console.print(f"interrupted: the finished random trials are kept in {path / 'study.db'}; "
+                              f"`darc tune check {shlex.quote(folder)}` continues", highlight=False)
+            raise
+    beaten = []
+    for study, r in result["studies"].items():
+        ratio = f"{r['ratio']:.3f}" if r["ratio"] is not None else "–"
+        console.print(f"{study}: tuned {_num(r['tuned_best'])} ({r['tuned_trials']} trials), random "
+                      f"{_num(r['random_best'])} ({r['random_trials']} trials), random / tuned {ratio}: "
+                      f"{'ok' if r['within'] else 'BEATEN'}", highlight=False)
+        if not r["within"]:
+            beaten.append(study)
+    if (path / "trials.parquet").is_file():
+        for written in write_report(path):
+            console.print(f"wrote {written}", highlight=False)
+    if beaten:
+        err_console.print(f"darc: random search beats the tuned value by more than {TOLERANCE:.0%} in "
+                          f"{', '.join(beaten)}", highlight=False)
+        raise typer.Exit(1)
+
+
+def _num(value: float | None) -> str:
+    return f"{value:.4g} mm" if value is not None else "no feasible trial"
 
 
 @tune_app.command("report")

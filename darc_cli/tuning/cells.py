@@ -19,7 +19,7 @@ from darc_cli.campaigns.worker import Task
 from darc_cli.errors import DarcError
 from darc_cli.tuning.spec import Budget
 
-__all__ = ["Cell", "cell_task", "expand_cells"]
+__all__ = ["Cell", "cell_task", "check_variant", "expand_cells"]
 
 
 @dataclass(frozen=True)
@@ -79,10 +79,26 @@ def cell_task(cell: Cell, controller: str, gains: dict[str, Any], budget: Budget
     values |= {f"controller.{g}": v for g, v in gains.items()}
     what = f"{cell.label}, {controller}"
     if budget is not None:
-        values["plant.actuation_delay"] = budget.robust_delay
+        if budget.robust_delay > 0:  # the variant's delay replaces the cell's own (not added to it); 0 keeps it
+            values["plant.actuation_delay"] = budget.robust_delay
         if budget.robust_velocity_cutoff > 0:
             values["sensing.velocity_cutoff"] = budget.robust_velocity_cutoff
         what += " (robustness variant)"
     cfg = resolve_point(cell.spec, values, what)
     key, toml = config_key(cfg)
     return Task(index=index, key=key, config_toml=toml)
+
+
+def check_variant(budget: Budget, cells: list[Cell], source: str) -> None:
+    """Refuse a robustness variant with less actuation delay than a training cell has of its own (the
+    variant's delay replaces the cell's): it would test the trial on an easier plant than nominal."""
+    if budget.robust_delay <= 0:
+        return
+    for cell in cells:
+        own = resolve_point(cell.spec, dict(cell.values), cell.label).plant.actuation_delay
+        if budget.robust_delay < own:
+            raise DarcError(f"{source}: budget.robust_delay = {budget.robust_delay:g} s is below training cell "
+                            f"{cell.label}'s own actuation delay ({own:g} s): the variant's delay replaces the "
+                            "cell's, so its variant would have less delay than nominal",
+                            f"give robust_delay ≥ {own:g}, or 0 to keep the cell's own")
+

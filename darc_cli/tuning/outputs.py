@@ -12,16 +12,24 @@ from typing import Any
 from darc_cli.config import dump_toml
 from darc_cli.tuning.budget import TERMS
 
-__all__ = ["best_trial", "fragment_text", "read_trials", "trial_rows", "write_fragments", "write_trials"]
+__all__ = ["RANDOM_SUFFIX", "best_trial", "fragment_text", "read_trials", "trial_rows", "write_fragments",
+           "write_trials"]
 
 
-def trial_rows(storage: Any) -> list[dict[str, Any]]:
-    """Every trial of every study in ``storage``, as table rows (controller, robot, number, gains, terms…)."""
+#: the suffix of a random-search check's study (``pd@ur5/random``), kept in the same study.db
+RANDOM_SUFFIX = "/random"
+
+
+def trial_rows(storage: Any, random: bool = False) -> list[dict[str, Any]]:
+    """Every trial of every tuned study in ``storage`` (``random``: of the random-search checks instead), as
+    table rows (controller, robot, number, gains, terms…)."""
     import optuna
 
     rows = []
     for name in optuna.get_all_study_names(storage):
-        controller, _, robot = name.partition("@")
+        if name.endswith(RANDOM_SUFFIX) != random:
+            continue
+        controller, _, robot = name.removesuffix(RANDOM_SUFFIX).partition("@")
         study = optuna.load_study(study_name=name, storage=storage)
         for t in study.get_trials(deepcopy=False):
             a = t.user_attrs

@@ -101,6 +101,21 @@ def _holdout_tables(stats: dict[str, Any]) -> list[tuple[str, list[str], list[li
     return tables
 
 
+def _check_section(check: dict[str, Any]) -> tuple[str, list[str], list[list[str]]]:
+    """The random-search check's text, header and rows (check.json, written by darc tune check)."""
+    tol = check.get("tolerance", 0.05)
+    text = (f"A plain random search (Optuna's RandomSampler) of {check.get('factor', 4)}× each study's trials over "
+            f"the same space, under the same budget (`darc tune check`). The tuned value holds when random / tuned "
+            f"≥ {1 - tol:g}: random finds nothing better by more than {tol:.0%}.")
+    head = ["study", "tuned best (trials)", "random best (trials)", "random / tuned", f"within {tol:.0%}"]
+    rows = []
+    for study, r in check.get("studies", {}).items():
+        rows.append([study, f"{fmt(r['tuned_best'])} ({r['tuned_feasible']}/{r['tuned_trials']} feasible)",
+                     f"{fmt(r['random_best'])} ({r['random_feasible']}/{r['random_trials']} feasible)",
+                     fmt(r["ratio"], ".3f"), "yes" if r["within"] else "no: beaten"])
+    return text, head, rows
+
+
 def write_report(folder: Path) -> list[Path]:
     """report.md (+ figures/) and report.html of a tune folder."""
     rows = read_trials(folder / "trials.parquet")
@@ -139,6 +154,11 @@ def write_report(folder: Path) -> list[Path]:
         for cell, h, r in _holdout_tables(stats):
             md += [f"### {cell}", "", md_table(h, r), ""]
             page += [f"<h3>{html.escape(cell)}</h3>", html_table(h, r, "holdout")]
+    check_path = folder / "check.json"
+    if check_path.exists():
+        text, h, r = _check_section(json.loads(check_path.read_text(encoding="utf-8")))
+        md += ["## Search check", "", text, "", md_table(h, r), ""]
+        page += ["<h2>Search check</h2>", f"<p>{html.escape(text)}</p>", html_table(h, r, "check")]
     md_path, html_path = folder / "report.md", folder / "report.html"
     md_path.write_text("\n".join(md) + "\n", encoding="utf-8")
     html_path.write_text("<!doctype html><meta charset='utf-8'><title>darc tune</title>"

@@ -22,7 +22,7 @@ from darc_cli.schema import Bool, Int, Num, Str, StrictModel, check_depth, pydan
 __all__ = ["POSITIVE", "SAMPLERS", "STRUCTURE_SIZE", "TUNABLE", "Budget", "GainSearch", "Objective", "TuneSpec",
            "load_tune_spec", "parse_tune_spec", "spec_difference", "spec_hash", "study_defining"]
 
-SAMPLERS = ("tpe", "multivariate-tpe", "cmaes")
+SAMPLERS = ("tpe", "multivariate-tpe", "cmaes", "random")
 #: the [controller] gains a search may move: the six-vectors and the nonlinear feedback k_e
 TUNABLE = ("K", "Lambda", "k_e", "epsilon", "delta_d", "ct_Kp", "ct_Kd")
 #: gains that must be > 0 (positive definite diagonals); delta_d and k_e may be 0
@@ -60,7 +60,8 @@ class Budget(StrictModel):
 
     noise_multiple: Num = Field(2.0, gt=0.0, description="torque-rate RMS ≤ this × the default-gain PD's")
     saturation: Bool = Field(False, description="false: no saturated step allowed")
-    robust_delay: Num = Field(0.004, ge=0.0, description="s, plant.actuation_delay of the robustness variant")
+    robust_delay: Num = Field(0.004, ge=0.0, description="s, plant.actuation_delay of the robustness variant "
+                              "(replacing the cell's own; 0: the cell's own)")
     robust_velocity_cutoff: Num = Field(0.0, ge=0.0, description="Hz, sensing.velocity_cutoff of the variant (0: "
                                         "measured velocity as in the cell)")
     robust_multiple: Num = Field(3.0, gt=0.0, description="RMS in the variant ≤ this × the trial's nominal RMS")
@@ -75,7 +76,7 @@ class TuneSpec(StrictModel):
 
     name: Str = Field(..., min_length=1, pattern=r"^[A-Za-z0-9][A-Za-z0-9_+.-]*$")
     description: Str = ""
-    sampler: Literal["tpe", "multivariate-tpe", "cmaes"] = "tpe"
+    sampler: Literal["tpe", "multivariate-tpe", "cmaes", "random"] = "tpe"
     seed: Int = Field(0, ge=0, lt=2**32)
     trials: Int = Field(40, ge=1, le=100000, description="per study (controller × robot), the defaults included")
     batch: Int = Field(4, ge=1, le=256, description="trials asked together per study: same batch, same trials, "

@@ -22,13 +22,13 @@ from typing import Any
 
 from darc_cli.errors import DarcError
 from darc_cli.tuning.budget import TERMS, Evaluation, check_defaults, evaluate
-from darc_cli.tuning.cells import Cell, cell_task, expand_cells
+from darc_cli.tuning.cells import Cell, cell_task, check_variant, expand_cells
 from darc_cli.tuning.pool import TrialPool
 from darc_cli.tuning.space import default_params, distributions, gains_of
 from darc_cli.tuning.spec import GainSearch, TuneSpec, spec_difference, spec_hash, study_defining
 
-__all__ = ["Plan", "Progress", "TuneResult", "open_storage", "plans", "robot_defaults", "run_tuning",
-           "tune_folder"]
+__all__ = ["Plan", "Progress", "Study", "TuneResult", "drive", "fail_running", "open_storage", "plans",
+           "robot_defaults", "run_tuning", "sampler_seed", "tune_folder"]
 
 DB = "study.db"
 
@@ -53,6 +53,21 @@ class Progress:
     done: int
     total: int
     best: dict[str, float] = field(default_factory=dict)  # study → best feasible objective so far
+
+
+@dataclass
+class Study:
+    """An open Optuna study, the plan it samples and the trials it is to reach."""
+
+    plan: Plan
+    study: Any
+    target: int  # COMPLETE trials to reach
+    random: bool = False  # a RandomSampler: reseeded per batch from the trials it holds, so a resume never
+    # repeats the points of the first batches (its RNG would otherwise restart at the seed)
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        self.name = self.name or self.plan.name
 
 
 @dataclass
@@ -117,23 +132,33 @@ def _reference(spec: TuneSpec, cells: list[Cell], pool: TrialPool) -> dict[str, 
     return out
 
 
+def sampler_seed(spec: TuneSpec, name: str, batch: int | None = None) -> int:
+    """A study's own seed: the spec's plus a hash of the study's name; with ``batch`` (a random sampler's
+    trials so far), a hash of both, so no two studies or seeds share a stretch of random numbers."""
+    seed = (spec.seed + int.from_bytes(hashlib.sha256(name.encode()).digest()[:4], "little")) % 2**32
+    if batch is None:
+        return seed
+    return int.from_bytes(hashlib.sha256(f"{seed}:{batch}".encode()).digest()[:4], "little")
+
+
 def _sampler(spec: TuneSpec, name: str) -> Any:
     import optuna
 
-    seed = (spec.seed + int.from_bytes(hashlib.sha256(name.encode()).digest()[:4], "little")) % 2**32
+    seed = sampler_seed(spec, name)
 
     def constraints(trial: Any) -> list[float]:
         return list(trial.user_attrs.get("constraints", [1.0] * len(TERMS)))
 
     if spec.sampler == "cmaes":  # no constraints in CMA-ES: an infeasible trial is told a penalized value
         return optuna.samplers.CmaEsSampler(seed=seed, warn_independent_sampling=False)
+    if spec.sampler == "random":  # reseeded per batch (see Study.random)
+        return optuna.samplers.RandomSampler(seed=seed)
     return optuna.samplers.TPESampler(seed=seed, multivariate=spec.sampler == "multivariate-tpe",
                                       constraints_func=constraints, n_startup_trials=min(10, max(2, spec.trials // 4)))
 
 
 def _open_study(spec: TuneSpec, plan: Plan, storage: Any, resume: bool) -> Any:
     import optuna
-    from optuna.trial import TrialState
 
     names = optuna.get_all_study_names(storage)
     if plan.name in names and not resume:
@@ -152,9 +177,16 @@ def _open_study(spec: TuneSpec, plan: Plan, storage: Any, resume: bool) -> Any:
         if diff:
             raise DarcError(f"{storage.url}: study {plan.name} comes from another spec ({diff})",
                             "give the spec it was made with, or --out another folder")
-    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):  # cut short by a Ctrl-C
-        study.tell(trial.number, state=TrialState.FAIL)
+    fail_running(study)
     return study
+
+
+def fail_running(study: Any) -> None:
+    """Trials cut short by a Ctrl-C are no result: failed, so ``--resume`` asks again."""
+    from optuna.trial import TrialState
+
+    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        study.tell(trial.number, state=TrialState.FAIL)
 
 
 def open_storage(folder: Path) -> Any:
@@ -189,6 +221,7 @@ def run_tuning(spec: TuneSpec, folder: Path, pool: TrialPool, *, resume: bool = 
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
     start = time.perf_counter()
     cells, studies = plans(spec)
+    check_variant(spec.budget, cells, spec.source)
     reference = _reference(spec, cells, pool)
     defaults: dict[str, Evaluation] = {}
     default_tasks = {p.name: _tasks(spec, p, p.defaults) for p in studies}
@@ -207,30 +240,46 @@ def run_tuning(spec: TuneSpec, folder: Path, pool: TrialPool, *, resume: bool = 
         {"reference_torque_rate_rms": reference,
          "defaults": {n: {"objective": e.objective, "terms": e.terms, "reason": e.reason, "per_cell": e.per_cell}
                       for n, e in defaults.items()}}, indent=1, default=str) + "\n", encoding="utf-8")
+    told = drive([Study(p, opened[p.name], spec.trials, random=spec.sampler == "random") for p in studies],
+                 spec, pool, reference, on_progress)
+    return TuneResult(folder, told, time.perf_counter() - start, defaults, reference)
+
+
+def _finished(study: Any) -> int:
+    from optuna.trial import TrialState
+
+    return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
+
+
+def _report(open_: list[Study], progress: Progress, on_progress: Callable[[Progress], None] | None) -> None:
+    progress.done = sum(min(_finished(s.study), s.target) for s in open_)
+    for s in open_:
+        ok = [t.user_attrs["objective"] for t in s.study.get_trials(deepcopy=False)
+              if t.user_attrs.get("feasible") and t.user_attrs.get("objective") is not None]
+        if ok:
+            progress.best[s.name] = min(ok)
+    if on_progress:
+        on_progress(progress)
+
+
+def drive(open_: list[Study], spec: TuneSpec, pool: TrialPool, reference: dict[str, float],
+          on_progress: Callable[[Progress], None] | None = None) -> int:
+    """Ask every study ``spec.batch`` trials at a time, run them all at once, tell them in ask order, until
+    each has its target; the number of trials told."""
+    import optuna
+
     told = 0
-    progress = Progress(0, spec.trials * len(studies))
-
-    def finished(study: Any) -> int:
-        from optuna.trial import TrialState
-
-        return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
-
-    def report() -> None:
-        progress.done = sum(finished(s) for s in opened.values())
-        for name, study in opened.items():
-            ok = [t.user_attrs["objective"] for t in study.get_trials(deepcopy=False)
-                  if t.user_attrs.get("feasible") and t.user_attrs.get("objective") is not None]
-            if ok:
-                progress.best[name] = min(ok)
-        if on_progress:
-            on_progress(progress)
-
-    report()
+    progress = Progress(0, sum(s.target for s in open_))
+    _report(open_, progress, on_progress)
     while True:
         asked: list[tuple[Plan, Any, Any, dict[str, Any], tuple[list[Any], list[Any]]]] = []
-        for p in studies:
-            study = opened[p.name]
-            for _ in range(min(spec.batch, spec.trials - finished(study))):
+        for s in open_:
+            p, study = s.plan, s.study
+            n = min(spec.batch, s.target - _finished(study))
+            if n > 0 and s.random:
+                study.sampler = optuna.samplers.RandomSampler(
+                    seed=sampler_seed(spec, s.name, len(study.get_trials(deepcopy=False))))
+            for _ in range(n):
                 trial = study.ask(distributions(p.gains))
                 gains = gains_of(trial.params, p.gains)
                 asked.append((p, study, trial, gains, _tasks(spec, p, gains)))
@@ -252,5 +301,5 @@ def run_tuning(spec: TuneSpec, folder: Path, pool: TrialPool, *, resume: bool = 
             _record(trial, p, gains, ev)
             study.tell(trial, ev.told())
             told += 1
-        report()
-    return TuneResult(folder, told, time.perf_counter() - start, defaults, reference)
+        _report(open_, progress, on_progress)
+    return told
