@@ -35,6 +35,8 @@ _K = 'K = { low = [200.0, 10.0], high = [1600.0, 80.0] }'
     ("noise_multiple = 3.0", "noise_multiple = -1.0", "key 'budget.noise_multiple'"),
     ('scenario = ["payload"]', 'scenario = ["payload"]\n"controller.kind" = ["pd"]', "the controller is what is tuned"),
     ('scenario = ["payload"]', 'scenario = ["payload"]\n"plant.actuation_delay" = 0.003', "below training cell"),
+    ("robust_multiple = 5.0", 'robust_multiple = 5.0\nreference = { "controller.kind" = "darc" }', "budget.reference"),
+    ("robust_multiple = 5.0", 'robust_multiple = 5.0\nreference = { "plant.elasticty" = 1 }', "(budget.reference)"),
 ])
 def test_bad_spec_is_one_line_exit_2_and_no_folder(tmp_path: Path, old: str, new: str, expected: str) -> None:
     """Empty, inverted or non-positive ranges, unknown scale/structure/gain/controller: one line, exit 2."""
@@ -118,4 +120,13 @@ def test_shipped_unmodelled_spec_parses_with_ranges_below_the_defaults() -> None
             rows = [default] if gain == "k_e" else [default[0], default[3]]
             for (low, high), value in zip(search.bounds(), rows, strict=True):
                 assert low <= value / 4 and value <= high, (plan.name, gain)
+
+
+def test_unset_reference_and_check_defaults_leave_the_study_hash_alone() -> None:
+    """budget.reference (unset) and check_defaults are not in the study-defining part; a set reference is."""
+    spec = parse_tune_spec(parse_toml(TINY, "t"), "t")
+    defining = study_defining(spec)
+    assert "reference" not in defining["budget"] and "check_defaults" not in defining
+    with_ref = parse_tune_spec(parse_toml(TINY + 'reference = { "plant.elasticity.enabled" = false }\n', "t"), "t")
+    assert spec_difference(defining, study_defining(with_ref)).startswith("budget.reference.plant.elasticity.enabled")
 

@@ -132,3 +132,27 @@ def test_a_diverging_run_is_an_infeasible_trial_with_its_reason(tmp_path: Path) 
     rows = _trials(out)
     assert len(rows) == 4 and all(not r["feasible"] and r["constraint.failed"] == 1.0 for r in rows[1:])
     assert all("diverged" in r["reason"] or "not finite" in r["reason"] for r in rows[1:]), rows[1]["reason"]
+
+
+def test_check_defaults_false_runs_a_budget_no_default_meets(tmp_path: Path) -> None:
+    """check_defaults = false: the budget no default meets is not refused; trial 0 (the defaults) is infeasible."""
+    text = TINY.replace("noise_multiple = 3.0", "noise_multiple = 0.5").replace(
+        "trials = 4", "trials = 1\ncheck_defaults = false")
+    out = tmp_path / "out"
+    code, output = _tune(write_spec(tmp_path, text), out, "--backend", "inline")
+    assert code == 0, output
+    rows = _trials(out)
+    assert len(rows) == 1 and not rows[0]["feasible"] and "noise" in rows[0]["reason"]
+
+
+def test_budget_reference_runs_the_noise_reference_with_its_keys(tmp_path: Path) -> None:
+    """budget.reference = { plant.friction_scale = 0 }: the default PD reference runs frictionless, another unit."""
+    plain, other = tmp_path / "plain", tmp_path / "other"
+    one = TINY.replace("trials = 4", "trials = 1")
+    assert _tune(write_spec(tmp_path, one), plain, "--backend", "inline")[0] == 0
+    text = one + 'reference = { "plant.friction_scale" = 0.0 }\n'
+    code, output = _tune(write_spec(tmp_path, text, "ref.toml"), other, "--backend", "inline")
+    assert code == 0, output
+    a, b = (json.loads((d / "defaults.json").read_text())["reference_torque_rate_rms"] for d in (plain, other))
+    assert a.keys() == b.keys() and all(a[k] != b[k] for k in a)
+    assert _trials(plain)[0]["position_rms_mm"] == _trials(other)[0]["position_rms_mm"]  # the trial runs as before

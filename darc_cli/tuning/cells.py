@@ -72,12 +72,12 @@ def expand_cells(blocks: list[dict[str, Any]], source: str, kind: str) -> list[C
 
 
 def cell_task(cell: Cell, controller: str, gains: dict[str, Any], budget: Budget | None = None,
-              index: int = 0) -> Task:
-    """The task of ``controller`` with ``gains`` (``{}``: the robot's defaults) on ``cell``; with ``budget``,
-    its robustness variant."""
-    values = dict(cell.values) | {"controller.kind": controller}
+              index: int = 0, extra: dict[str, Any] | None = None) -> Task:
+    """The task of ``controller`` with ``gains`` (``{}``: the robot's defaults) on ``cell`` (with ``extra``
+    config keys); with ``budget``, its robustness variant."""
+    values = dict(cell.values) | dict(extra or {}) | {"controller.kind": controller}
     values |= {f"controller.{g}": v for g, v in gains.items()}
-    what = f"{cell.label}, {controller}"
+    what = f"{cell.label}, {controller}" + (" (budget.reference)" if extra else "")
     if budget is not None:
         if budget.robust_delay > 0:  # the variant's delay replaces the cell's own (not added to it); 0 keeps it
             values["plant.actuation_delay"] = budget.robust_delay

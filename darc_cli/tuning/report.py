@@ -125,7 +125,8 @@ def write_report(folder: Path) -> list[Path]:
     stats = json.loads(stats_path.read_text(encoding="utf-8")) if stats_path.exists() else {}
     b = spec.budget
     velocity = f" and velocity estimated at {b.robust_velocity_cutoff:g} Hz" if b.robust_velocity_cutoff else ""
-    budget = (f"torque-rate RMS ≤ {b.noise_multiple:g}× the default-gain PD's in each cell; "
+    ref = f" run with {', '.join(f'{k} = {json.dumps(v)}' for k, v in b.reference.items())}" if b.reference else ""
+    budget = (f"torque-rate RMS ≤ {b.noise_multiple:g}× the default-gain PD's{ref} in each cell; "
               f"{'saturation allowed' if b.saturation else 'no saturated step'}; with {b.robust_delay * 1e3:g} ms "
               f"actuation delay{velocity}"
               f", RMS ≤ {b.robust_multiple:g}× nominal")

@@ -30,7 +30,7 @@ POSITIVE = ("K", "Lambda", "epsilon", "ct_Kp", "ct_Kd")
 #: how many numbers a structure searches for a six-vector gain
 STRUCTURE_SIZE = {"axes": 6, "position-orientation": 2, "scalar": 1}
 #: keys of a spec that do not change what a study samples (more trials, other holdout cells continue it)
-NOT_STUDY = ("trials", "holdout", "description", "source")
+NOT_STUDY = ("trials", "holdout", "description", "source", "check_defaults")
 
 
 class GainSearch(StrictModel):
@@ -65,6 +65,17 @@ class Budget(StrictModel):
     robust_velocity_cutoff: Num = Field(0.0, ge=0.0, description="Hz, sensing.velocity_cutoff of the variant (0: "
                                         "measured velocity as in the cell)")
     robust_multiple: Num = Field(3.0, gt=0.0, description="RMS in the variant ≤ this × the trial's nominal RMS")
+    reference: dict[Str, Any] | None = Field(None, description="config keys the noise reference's default-gain PD "
+                                             "runs with, e.g. { \"plant.elasticity.enabled\" = false } (none: "
+                                             "the cell as it is)")
+
+    @field_validator("reference")
+    @classmethod
+    def _no_controller(cls, v: dict[str, Any] | None) -> dict[str, Any] | None:
+        said = [k for k in v or {} if k == "controller" or k.startswith("controller.")]
+        if said:
+            raise ValueError(f"sets '{said[0]}': the reference is the default-gain PD")
+        return v
 
     @property
     def robust(self) -> bool:
@@ -86,6 +97,8 @@ class TuneSpec(StrictModel):
     objective: Objective = Objective()
     budget: Budget = Budget()
     holdout: list[dict[Str, Any]] = Field(default_factory=list)
+    check_defaults: Bool = Field(True, description="refuse, before any trial, a budget no controller's defaults "
+                                 "meet in some training cell")
     source: Str = "tuning spec"
 
     @field_validator("controllers")
@@ -168,7 +181,8 @@ def load_tune_spec(path: str | Path) -> TuneSpec:
 
 def study_defining(spec: TuneSpec) -> dict[str, Any]:
     """What the studies' trials depend on (the spec without trials, holdout and description)."""
-    return spec.model_dump(mode="json", exclude=set(NOT_STUDY))
+    # exclude_none: an unset budget.reference leaves the hash of a spec written before it unchanged
+    return spec.model_dump(mode="json", exclude=set(NOT_STUDY), exclude_none=True)
 
 
 def spec_hash(spec: TuneSpec) -> str:

@@ -120,7 +120,7 @@ def _reference(spec: TuneSpec, cells: list[Cell], pool: TrialPool) -> dict[str, 
     tasks = []
     for cell in cells:
         d = robot_defaults(cell.robot)
-        tasks.append(cell_task(cell, "pd", {"K": d["K"], "Lambda": d["Lambda"]}))
+        tasks.append(cell_task(cell, "pd", {"K": d["K"], "Lambda": d["Lambda"]}, extra=spec.budget.reference))
     out = {}
     for cell, row in zip(cells, pool.run(tasks), strict=True):
         rate = row.get("torque_rate_rms")
@@ -231,7 +231,8 @@ def run_tuning(spec: TuneSpec, folder: Path, pool: TrialPool, *, resume: bool = 
         n = sum(len(part) for part in default_tasks[p.name])
         defaults[p.name] = _evaluate(spec, p, rows[at:at + n], reference)
         at += n
-    check_defaults(spec, cells, {(p.controller, p.robot): defaults[p.name] for p in studies})
+    if spec.check_defaults:
+        check_defaults(spec, cells, {(p.controller, p.robot): defaults[p.name] for p in studies})
     folder.mkdir(parents=True, exist_ok=True)
     storage = open_storage(folder)
     opened = {p.name: _open_study(spec, p, storage, resume) for p in studies}
