@@ -156,3 +156,31 @@ def test_budget_reference_runs_the_noise_reference_with_its_keys(tmp_path: Path)
     a, b = (json.loads((d / "defaults.json").read_text())["reference_torque_rate_rms"] for d in (plain, other))
     assert a.keys() == b.keys() and all(a[k] != b[k] for k in a)
     assert _trials(plain)[0]["position_rms_mm"] == _trials(other)[0]["position_rms_mm"]  # the trial runs as before
+
+
+def test_delay_margin_is_a_second_objective_with_a_pareto_front(tmp_path: Path) -> None:
+    """objective.delay_margin: two directions, each feasible trial's margin one of the delays tried, a Pareto table."""
+    import optuna
+
+    text = TINY.replace("trials = 4", "trials = 3") + "\n[objective]\ndelay_margin = [0.002, 0.004, 0.008]\n"
+    out = tmp_path / "out"
+    code, output = _tune(write_spec(tmp_path, text), out, "--backend", "inline")
+    assert code == 0, output
+    rows = _trials(out)
+    assert len(rows) == 3 and all(r["delay_margin_s"] in (0.0, 0.002, 0.004, 0.008) for r in rows)
+    assert all(r["delay_margin_s"] == 0.0 for r in rows if not r["feasible"])
+    study = optuna.load_study(study_name="pd@ur5", storage=f"sqlite:///{out / 'study.db'}")
+    assert [d.name for d in study.directions] == ["MINIMIZE", "MAXIMIZE"]
+    report = (out / "report.md").read_text()
+    assert "## Pareto fronts" in report and "delay margin (ms)" in report
+
+
+def test_delay_margin_needs_increasing_delays_and_no_cmaes(tmp_path: Path) -> None:
+    """delay_margin [0.004, 0.002] or with sampler = "cmaes": one line, exit 2, no folder."""
+    for head, margin, expected in (('sampler = "tpe"', "[0.004, 0.002]", "increasing order"),
+                                   ('sampler = "cmaes"', "[0.002]", "CMA-ES optimizes one")):
+        text = TINY.replace('sampler = "tpe"', head) + f"\n[objective]\ndelay_margin = {margin}\n"
+        out = tmp_path / "out"
+        code, output = _tune(write_spec(tmp_path, text), out, "--backend", "inline")
+        assert code == 2 and expected in output and len(output.strip().splitlines()) == 1, output
+        assert not out.exists()

@@ -18,7 +18,7 @@ from darc_cli.errors import DarcError
 from darc_cli.tuning.cells import Cell
 from darc_cli.tuning.spec import TuneSpec
 
-__all__ = ["TERMS", "Evaluation", "binding", "check_defaults", "evaluate"]
+__all__ = ["TERMS", "Evaluation", "binding", "check_defaults", "delay_margin", "evaluate"]
 
 #: the budget terms, in the order of the constraints Optuna is told
 TERMS = ("noise", "saturation", "robust", "failed")
@@ -37,6 +37,7 @@ class Evaluation:
     constraints: list[float]  # per TERMS, > 0 violated
     reason: str = ""
     per_cell: dict[str, dict[str, float]] = field(default_factory=dict)
+    margin: float = math.nan  # s, the delay margin (objective.delay_margin): the smallest over the cells
 
     @property
     def feasible(self) -> bool:
@@ -157,3 +158,23 @@ def check_defaults(spec: TuneSpec, cells: list[Cell], defaults: dict[tuple[str, 
                 raise DarcError(f"{spec.source}: in training cell {cell.label} no controller's default gains meet "
                                 f"{said} ({', '.join(broken[term])} break it)",
                                 "loosen that budget term or change the cell")
+
+
+def delay_margin(spec: TuneSpec, nominal: list[dict[str, Any]], delayed: list[dict[str, Any]]) -> float:
+    """The largest tried delay up to which every run survives (completes with a position RMS ≤
+    ``robust_multiple`` × its nominal), the smallest over the cells; 0 when the first does not.
+
+    ``delayed`` holds, cell after cell, one row per delay of ``objective.delay_margin``."""
+    delays = spec.objective.delay_margin or []
+    worst = math.inf
+    for i, nom in enumerate(nominal):
+        margin = 0.0
+        for d, row in zip(delays, delayed[i * len(delays):(i + 1) * len(delays)], strict=True):
+            rms, base = row.get("position_rms_mm"), nom.get("position_rms_mm")
+            if row.get("status") != "complete" or rms is None or base is None or not math.isfinite(rms) \
+                    or not rms <= spec.budget.robust_multiple * base:
+                break
+            margin = d
+        worst = min(worst, margin)
+    return worst if math.isfinite(worst) else 0.0
+

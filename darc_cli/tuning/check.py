@@ -20,7 +20,7 @@ from darc_cli.errors import DarcError
 from darc_cli.tuning.outputs import RANDOM_SUFFIX, best_trial, trial_rows, write_trials
 from darc_cli.tuning.pool import TrialPool
 from darc_cli.tuning.spec import TuneSpec, spec_difference, spec_hash, study_defining
-from darc_cli.tuning.study import DB, Plan, Progress, Study, drive, fail_running, open_storage, plans
+from darc_cli.tuning.study import DB, Plan, Progress, Study, directions, drive, fail_running, open_storage, plans
 
 __all__ = ["CHECK", "FACTOR", "TOLERANCE", "check_rows", "read_folder", "run_check"]
 
@@ -43,7 +43,7 @@ def _open_random(spec: TuneSpec, plan: Plan, storage: Any, target: int) -> Study
     import optuna
 
     name = plan.name + RANDOM_SUFFIX
-    study = optuna.create_study(storage=storage, study_name=name, direction="minimize",
+    study = optuna.create_study(storage=storage, study_name=name, directions=directions(spec),
                                 sampler=optuna.samplers.RandomSampler(), load_if_exists=True)
     stored = study.user_attrs.get("spec")
     if stored is None:

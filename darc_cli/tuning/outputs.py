@@ -42,6 +42,8 @@ def trial_rows(storage: Any, random: bool = False) -> list[dict[str, Any]]:
                                    "rotation_rms_mrad": a.get("rotation_rms_mrad"),
                                    "reason": a.get("reason", ""), "defaults": a.get("defaults", ""),
                                    "gains": _json(a.get("gains"))}
+            if "delay_margin_s" in a:  # a second objective (objective.delay_margin)
+                row["delay_margin_s"] = a["delay_margin_s"]
             row |= {f"param.{k}": float(v) for k, v in t.params.items()}
             row |= {f"budget.{k}": terms.get(k) for k in TERMS}
             row |= {f"constraint.{k}": c for k, c in zip(TERMS, a.get("constraints") or [None] * 4, strict=False)}

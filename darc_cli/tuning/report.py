@@ -18,7 +18,7 @@ from darc_cli.tuning.budget import Evaluation, binding
 from darc_cli.tuning.outputs import best_trial, read_trials
 from darc_cli.tuning.spec import TuneSpec
 
-__all__ = ["write_report"]
+__all__ = ["pareto", "write_report"]
 
 
 def _history(rows: list[dict[str, Any]], study: str) -> bytes:
@@ -116,6 +116,25 @@ def _check_section(check: dict[str, Any]) -> tuple[str, list[str], list[list[str
     return text, head, rows
 
 
+def pareto(rows: list[dict[str, Any]], study: str) -> list[dict[str, Any]]:
+    """The feasible trials of ``study`` no other beats on both objective (lower) and delay margin (higher)."""
+    ok = [r for r in rows if r["study"] == study and r["feasible"] and r.get("delay_margin_s") is not None
+          and r["objective"] is not None]
+    front = [r for r in ok if not any(o["objective"] <= r["objective"] and o["delay_margin_s"] >= r["delay_margin_s"]
+                                      and (o["objective"], o["delay_margin_s"]) != (r["objective"], r["delay_margin_s"])
+                                      for o in ok)]
+    return sorted(front, key=lambda r: (r["delay_margin_s"], r["objective"], r["number"]))
+
+
+def _pareto_rows(rows: list[dict[str, Any]]) -> list[list[str]]:
+    out = []
+    for study in dict.fromkeys(r["study"] for r in rows):
+        for r in pareto(rows, study):
+            gains = ", ".join(f"{g} = {_vec(v)}" for g, v in json.loads(r["gains"]).items())
+            out.append([study, str(r["number"]), fmt(r["objective"]), fmt(1e3 * r["delay_margin_s"], "g"), gains])
+    return out
+
+
 def write_report(folder: Path) -> list[Path]:
     """report.md (+ figures/) and report.html of a tune folder."""
     rows = read_trials(folder / "trials.parquet")
@@ -155,6 +174,14 @@ def write_report(folder: Path) -> list[Path]:
         for cell, h, r in _holdout_tables(stats):
             md += [f"### {cell}", "", md_table(h, r), ""]
             page += [f"<h3>{html.escape(cell)}</h3>", html_table(h, r, "holdout")]
+    if spec.objective.delay_margin is not None:
+        text = (f"Feasible trials no other beats on both objective and delay margin (the largest of "
+                f"{', '.join(f'{1e3 * d:g}' for d in spec.objective.delay_margin)} ms up to which every training run "
+                f"keeps RMS ≤ {b.robust_multiple:g}× nominal).")
+        h = ["study", "trial", "objective (mm)", "delay margin (ms)", "gains"]
+        r = _pareto_rows(rows)
+        md += ["## Pareto fronts", "", text, "", md_table(h, r), ""]
+        page += ["<h2>Pareto fronts</h2>", f"<p>{html.escape(text)}</p>", html_table(h, r, "pareto")]
     check_path = folder / "check.json"
     if check_path.exists():
         text, h, r = _check_section(json.loads(check_path.read_text(encoding="utf-8")))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import difflib
 import hashlib
+import itertools
 import json
 from pathlib import Path
 from typing import Any, Literal
@@ -53,6 +54,15 @@ class Objective(StrictModel):
     """Geometric mean of position RMS over the training cells, plus ``orientation_weight`` × that of rotation RMS."""
 
     orientation_weight: Num = Field(0.0, ge=0.0, description="mm per mrad in the objective")
+    delay_margin: list[Num] | None = Field(None, min_length=1, description="s, the actuation delays tried, "
+                                           "increasing: a second objective, the largest one the trial survives")
+
+    @field_validator("delay_margin")
+    @classmethod
+    def _increasing(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and (v[0] <= 0 or any(b <= a for a, b in itertools.pairwise(v))):
+            raise ValueError("give positive delays in increasing order, e.g. [0.002, 0.004, 0.008]")
+        return v
 
 
 class Budget(StrictModel):
@@ -158,6 +168,9 @@ def parse_tune_spec(data: dict[str, Any], source: str = "tuning spec") -> TuneSp
         spec = TuneSpec.model_validate(data | {"source": source})
     except ValidationError as err:
         raise DarcError(pydantic_error_line(source, err), "fix the tuning spec") from None
+    if spec.objective.delay_margin is not None and spec.sampler == "cmaes":
+        raise DarcError(f"{source}: objective.delay_margin makes two objectives; CMA-ES optimizes one",
+                        'use sampler = "tpe", "multivariate-tpe" or "random"')
     for name, gains in spec.controllers.items():
         allowed = _controller_gains(source, name)
         for gain, search in gains.items():

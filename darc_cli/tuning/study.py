@@ -21,14 +21,14 @@ from pathlib import Path
 from typing import Any
 
 from darc_cli.errors import DarcError
-from darc_cli.tuning.budget import TERMS, Evaluation, check_defaults, evaluate
+from darc_cli.tuning.budget import TERMS, Evaluation, check_defaults, delay_margin, evaluate
 from darc_cli.tuning.cells import Cell, cell_task, check_variant, expand_cells
 from darc_cli.tuning.pool import TrialPool
 from darc_cli.tuning.space import default_params, distributions, gains_of
 from darc_cli.tuning.spec import GainSearch, TuneSpec, spec_difference, spec_hash, study_defining
 
-__all__ = ["Plan", "Progress", "Study", "TuneResult", "drive", "fail_running", "open_storage", "plans",
-           "robot_defaults", "run_tuning", "sampler_seed", "tune_folder"]
+__all__ = ["Plan", "Progress", "Study", "TuneResult", "directions", "drive", "fail_running", "open_storage", "plans",
+           "robot_defaults", "run_tuning", "sampler_seed", "told_values", "tune_folder"]
 
 DB = "study.db"
 
@@ -104,15 +104,34 @@ def plans(spec: TuneSpec) -> tuple[list[Cell], list[Plan]]:
     return cells, out
 
 
-def _tasks(spec: TuneSpec, plan: Plan, gains: dict[str, Any]) -> tuple[list[Any], list[Any]]:
+def _tasks(spec: TuneSpec, plan: Plan, gains: dict[str, Any]) -> tuple[list[Any], ...]:
+    """A gain set's runs: nominal per cell, the robustness variant per cell, and with objective.delay_margin
+    one run per cell and delay."""
     nominal = [cell_task(c, plan.controller, gains) for c in plan.cells]
     robust = [cell_task(c, plan.controller, gains, spec.budget) for c in plan.cells] if spec.budget.robust else []
-    return nominal, robust
+    delayed = [cell_task(c, plan.controller, gains, spec.budget.model_copy(update={"robust_delay": d}))
+               for c in plan.cells for d in spec.objective.delay_margin or []]
+    return nominal, robust, delayed
 
 
 def _evaluate(spec: TuneSpec, plan: Plan, rows: list[dict[str, Any]], reference: dict[str, float]) -> Evaluation:
     n = len(plan.cells)
-    return evaluate(spec, plan.cells, rows[:n], rows[n:] if spec.budget.robust else None, reference)
+    r = n if spec.budget.robust else 0
+    ev = evaluate(spec, plan.cells, rows[:n], rows[n:n + r] if spec.budget.robust else None, reference)
+    if spec.objective.delay_margin is not None:
+        ev.margin = delay_margin(spec, rows[:n], rows[n + r:]) if ev.feasible else 0.0
+    return ev
+
+
+def directions(spec: TuneSpec) -> list[str]:
+    """Minimize the objective; with objective.delay_margin, maximize the margin too."""
+    return ["minimize", "maximize"] if spec.objective.delay_margin is not None else ["minimize"]
+
+
+def told_values(spec: TuneSpec, ev: Evaluation) -> float | list[float]:
+    """The value(s) a study is told: the (penalized) objective, and the delay margin (0 when infeasible)."""
+    return [ev.told(), ev.margin if math.isfinite(ev.margin) else 0.0] if spec.objective.delay_margin is not None \
+        else ev.told()
 
 
 def _reference(spec: TuneSpec, cells: list[Cell], pool: TrialPool) -> dict[str, float]:
@@ -163,7 +182,7 @@ def _open_study(spec: TuneSpec, plan: Plan, storage: Any, resume: bool) -> Any:
     names = optuna.get_all_study_names(storage)
     if plan.name in names and not resume:
         raise DarcError(f"{storage.url}: study {plan.name} exists already", "pass --resume to continue it")
-    study = optuna.create_study(storage=storage, study_name=plan.name, direction="minimize",
+    study = optuna.create_study(storage=storage, study_name=plan.name, directions=directions(spec),
                                 sampler=_sampler(spec, plan.name), load_if_exists=True)
     stored = study.user_attrs.get("spec")
     now = study_defining(spec)
@@ -210,6 +229,8 @@ def _record(trial: Any, plan: Plan, gains: dict[str, Any], ev: Evaluation) -> No
     trial.set_user_attr("rotation_rms_mrad", ev.rotation if math.isfinite(ev.rotation) else None)
     trial.set_user_attr("feasible", ev.feasible)
     trial.set_user_attr("reason", ev.reason)
+    if math.isfinite(ev.margin):
+        trial.set_user_attr("delay_margin_s", ev.margin)
 
 
 def run_tuning(spec: TuneSpec, folder: Path, pool: TrialPool, *, resume: bool = False,
@@ -273,7 +294,7 @@ def drive(open_: list[Study], spec: TuneSpec, pool: TrialPool, reference: dict[s
     progress = Progress(0, sum(s.target for s in open_))
     _report(open_, progress, on_progress)
     while True:
-        asked: list[tuple[Plan, Any, Any, dict[str, Any], tuple[list[Any], list[Any]]]] = []
+        asked: list[tuple[Plan, Any, Any, dict[str, Any], tuple[list[Any], ...]]] = []
         for s in open_:
             p, study = s.plan, s.study
             n = min(spec.batch, s.target - _finished(study))
@@ -300,7 +321,7 @@ def drive(open_: list[Study], spec: TuneSpec, pool: TrialPool, reference: dict[s
             ev = _evaluate(spec, p, rows[at:at + n], reference)
             at += n
             _record(trial, p, gains, ev)
-            study.tell(trial, ev.told())
+            study.tell(trial, told_values(spec, ev))
             told += 1
         _report(open_, progress, on_progress)
     return told
