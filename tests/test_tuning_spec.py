@@ -130,3 +130,14 @@ def test_unset_reference_and_check_defaults_leave_the_study_hash_alone() -> None
     with_ref = parse_tune_spec(parse_toml(TINY + 'reference = { "plant.elasticity.enabled" = false }\n', "t"), "t")
     assert spec_difference(defining, study_defining(with_ref)).startswith("budget.reference.plant.elasticity.enabled")
 
+
+def test_a_delay_margin_delay_below_the_cells_own_is_refused(tmp_path: Path) -> None:
+    """A cell with 3 ms of its own and delay_margin = [0.002, 0.004]: one line naming objective.delay_margin."""
+    text = TINY.replace('scenario = ["payload"]', 'scenario = ["payload"]\n"plant.actuation_delay" = 0.003').replace(
+        "robust_delay = 0.002", "robust_delay = 0.004") + "\n[objective]\ndelay_margin = [0.002, 0.004]\n"
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["tune", "run", str(write_spec(tmp_path, text)), "--backend", "inline", "--out",
+                                 str(out)])
+    assert result.exit_code == 2 and "objective.delay_margin = 0.002 s is below training cell" in result.output
+    assert len(result.output.strip().splitlines()) == 1 and not out.exists()
+

@@ -8,5 +8,6 @@
 - :mod:`.study` drives the Optuna studies ask-and-tell (§4);
 - :mod:`.outputs` writes the config fragments and trials.parquet (§5);
 - :mod:`.holdout` evaluates tuned against default gains on the held-out cells (§5);
-- :mod:`.report` writes report.md and report.html (§5).
+- :mod:`.report` writes report.md and report.html (§5);
+- :mod:`.check` runs the random-search check of a tuned folder (§7).
 """

@@ -89,16 +89,18 @@ def cell_task(cell: Cell, controller: str, gains: dict[str, Any], budget: Budget
     return Task(index=index, key=key, config_toml=toml)
 
 
-def check_variant(budget: Budget, cells: list[Cell], source: str) -> None:
-    """Refuse a robustness variant with less actuation delay than a training cell has of its own (the
-    variant's delay replaces the cell's): it would test the trial on an easier plant than nominal."""
-    if budget.robust_delay <= 0:
+def check_variant(budget: Budget, cells: list[Cell], source: str, margin: list[float] | None = None) -> None:
+    """Refuse a robustness variant (or a delay-margin delay) with less actuation delay than a training cell
+    has of its own (the variant's delay replaces the cell's): it would test the trial on an easier plant."""
+    given = [("budget.robust_delay", budget.robust_delay)] if budget.robust_delay > 0 else []
+    given += [("objective.delay_margin", margin[0])] if margin else []
+    if not given:
         return
     for cell in cells:
         own = resolve_point(cell.spec, dict(cell.values), cell.label).plant.actuation_delay
-        if budget.robust_delay < own:
-            raise DarcError(f"{source}: budget.robust_delay = {budget.robust_delay:g} s is below training cell "
-                            f"{cell.label}'s own actuation delay ({own:g} s): the variant's delay replaces the "
-                            "cell's, so its variant would have less delay than nominal",
-                            f"give robust_delay ≥ {own:g}, or 0 to keep the cell's own")
-
+        for key, delay in given:
+            if delay < own:
+                raise DarcError(f"{source}: {key} = {delay:g} s is below training cell {cell.label}'s own actuation "
+                                f"delay ({own:g} s): the variant's delay replaces the cell's, so it would have less "
+                                "delay than nominal",
+                                f"give delays ≥ {own:g}" + (", or 0 to keep the cell's own" if "robust" in key else ""))

@@ -242,7 +242,7 @@ def run_tuning(spec: TuneSpec, folder: Path, pool: TrialPool, *, resume: bool = 
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
     start = time.perf_counter()
     cells, studies = plans(spec)
-    check_variant(spec.budget, cells, spec.source)
+    check_variant(spec.budget, cells, spec.source, spec.objective.delay_margin)
     reference = _reference(spec, cells, pool)
     defaults: dict[str, Evaluation] = {}
     default_tasks = {p.name: _tasks(spec, p, p.defaults) for p in studies}
