@@ -19,7 +19,7 @@ from darc_cli.campaigns.worker import Task
 from darc_cli.errors import DarcError
 from darc_cli.tuning.spec import Budget
 
-__all__ = ["Cell", "cell_task", "expand_cells"]
+__all__ = ["Cell", "cell_task", "check_variant", "expand_cells"]
 
 
 @dataclass(frozen=True)
@@ -72,17 +72,35 @@ def expand_cells(blocks: list[dict[str, Any]], source: str, kind: str) -> list[C
 
 
 def cell_task(cell: Cell, controller: str, gains: dict[str, Any], budget: Budget | None = None,
-              index: int = 0) -> Task:
-    """The task of ``controller`` with ``gains`` (``{}``: the robot's defaults) on ``cell``; with ``budget``,
-    its robustness variant."""
-    values = dict(cell.values) | {"controller.kind": controller}
+              index: int = 0, extra: dict[str, Any] | None = None) -> Task:
+    """The task of ``controller`` with ``gains`` (``{}``: the robot's defaults) on ``cell`` (with ``extra``
+    config keys); with ``budget``, its robustness variant."""
+    values = dict(cell.values) | dict(extra or {}) | {"controller.kind": controller}
     values |= {f"controller.{g}": v for g, v in gains.items()}
-    what = f"{cell.label}, {controller}"
+    what = f"{cell.label}, {controller}" + (" (budget.reference)" if extra else "")
     if budget is not None:
-        values["plant.actuation_delay"] = budget.robust_delay
+        if budget.robust_delay > 0:  # the variant's delay replaces the cell's own (not added to it); 0 keeps it
+            values["plant.actuation_delay"] = budget.robust_delay
         if budget.robust_velocity_cutoff > 0:
             values["sensing.velocity_cutoff"] = budget.robust_velocity_cutoff
         what += " (robustness variant)"
     cfg = resolve_point(cell.spec, values, what)
     key, toml = config_key(cfg)
     return Task(index=index, key=key, config_toml=toml)
+
+
+def check_variant(budget: Budget, cells: list[Cell], source: str, margin: list[float] | None = None) -> None:
+    """Refuse a robustness variant (or a delay-margin delay) with less actuation delay than a training cell
+    has of its own (the variant's delay replaces the cell's): it would test the trial on an easier plant."""
+    given = [("budget.robust_delay", budget.robust_delay)] if budget.robust_delay > 0 else []
+    given += [("objective.delay_margin", margin[0])] if margin else []
+    if not given:
+        return
+    for cell in cells:
+        own = resolve_point(cell.spec, dict(cell.values), cell.label).plant.actuation_delay
+        for key, delay in given:
+            if delay < own:
+                raise DarcError(f"{source}: {key} = {delay:g} s is below training cell {cell.label}'s own actuation "
+                                f"delay ({own:g} s): the variant's delay replaces the cell's, so it would have less "
+                                "delay than nominal",
+                                f"give delays ≥ {own:g}" + (", or 0 to keep the cell's own" if "robust" in key else ""))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import difflib
 import hashlib
+import itertools
 import json
 from pathlib import Path
 from typing import Any, Literal
@@ -22,7 +23,7 @@ from darc_cli.schema import Bool, Int, Num, Str, StrictModel, check_depth, pydan
 __all__ = ["POSITIVE", "SAMPLERS", "STRUCTURE_SIZE", "TUNABLE", "Budget", "GainSearch", "Objective", "TuneSpec",
            "load_tune_spec", "parse_tune_spec", "spec_difference", "spec_hash", "study_defining"]
 
-SAMPLERS = ("tpe", "multivariate-tpe", "cmaes")
+SAMPLERS = ("tpe", "multivariate-tpe", "cmaes", "random")
 #: the [controller] gains a search may move: the six-vectors and the nonlinear feedback k_e
 TUNABLE = ("K", "Lambda", "k_e", "epsilon", "delta_d", "ct_Kp", "ct_Kd")
 #: gains that must be > 0 (positive definite diagonals); delta_d and k_e may be 0
@@ -30,7 +31,7 @@ POSITIVE = ("K", "Lambda", "epsilon", "ct_Kp", "ct_Kd")
 #: how many numbers a structure searches for a six-vector gain
 STRUCTURE_SIZE = {"axes": 6, "position-orientation": 2, "scalar": 1}
 #: keys of a spec that do not change what a study samples (more trials, other holdout cells continue it)
-NOT_STUDY = ("trials", "holdout", "description", "source")
+NOT_STUDY = ("trials", "holdout", "description", "source", "check_defaults")
 
 
 class GainSearch(StrictModel):
@@ -53,6 +54,15 @@ class Objective(StrictModel):
     """Geometric mean of position RMS over the training cells, plus ``orientation_weight`` × that of rotation RMS."""
 
     orientation_weight: Num = Field(0.0, ge=0.0, description="mm per mrad in the objective")
+    delay_margin: list[Num] | None = Field(None, min_length=1, description="s, the actuation delays tried, "
+                                           "increasing: a second objective, the largest one the trial survives")
+
+    @field_validator("delay_margin")
+    @classmethod
+    def _increasing(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and (v[0] <= 0 or any(b <= a for a, b in itertools.pairwise(v))):
+            raise ValueError("give positive delays in increasing order, e.g. [0.002, 0.004, 0.008]")
+        return v
 
 
 class Budget(StrictModel):
@@ -60,10 +70,22 @@ class Budget(StrictModel):
 
     noise_multiple: Num = Field(2.0, gt=0.0, description="torque-rate RMS ≤ this × the default-gain PD's")
     saturation: Bool = Field(False, description="false: no saturated step allowed")
-    robust_delay: Num = Field(0.004, ge=0.0, description="s, plant.actuation_delay of the robustness variant")
+    robust_delay: Num = Field(0.004, ge=0.0, description="s, plant.actuation_delay of the robustness variant "
+                              "(replacing the cell's own; 0: the cell's own)")
     robust_velocity_cutoff: Num = Field(0.0, ge=0.0, description="Hz, sensing.velocity_cutoff of the variant (0: "
                                         "measured velocity as in the cell)")
     robust_multiple: Num = Field(3.0, gt=0.0, description="RMS in the variant ≤ this × the trial's nominal RMS")
+    reference: dict[Str, Any] | None = Field(None, description="config keys the noise reference's default-gain PD "
+                                             "runs with, e.g. { \"plant.elasticity.enabled\" = false } (none: "
+                                             "the cell as it is)")
+
+    @field_validator("reference")
+    @classmethod
+    def _no_controller(cls, v: dict[str, Any] | None) -> dict[str, Any] | None:
+        said = [k for k in v or {} if k == "controller" or k.startswith("controller.")]
+        if said:
+            raise ValueError(f"sets '{said[0]}': the reference is the default-gain PD")
+        return v
 
     @property
     def robust(self) -> bool:
@@ -75,7 +97,7 @@ class TuneSpec(StrictModel):
 
     name: Str = Field(..., min_length=1, pattern=r"^[A-Za-z0-9][A-Za-z0-9_+.-]*$")
     description: Str = ""
-    sampler: Literal["tpe", "multivariate-tpe", "cmaes"] = "tpe"
+    sampler: Literal["tpe", "multivariate-tpe", "cmaes", "random"] = "tpe"
     seed: Int = Field(0, ge=0, lt=2**32)
     trials: Int = Field(40, ge=1, le=100000, description="per study (controller × robot), the defaults included")
     batch: Int = Field(4, ge=1, le=256, description="trials asked together per study: same batch, same trials, "
@@ -85,6 +107,8 @@ class TuneSpec(StrictModel):
     objective: Objective = Objective()
     budget: Budget = Budget()
     holdout: list[dict[Str, Any]] = Field(default_factory=list)
+    check_defaults: Bool = Field(True, description="refuse, before any trial, a budget no controller's defaults "
+                                 "meet in some training cell")
     source: Str = "tuning spec"
 
     @field_validator("controllers")
@@ -144,6 +168,9 @@ def parse_tune_spec(data: dict[str, Any], source: str = "tuning spec") -> TuneSp
         spec = TuneSpec.model_validate(data | {"source": source})
     except ValidationError as err:
         raise DarcError(pydantic_error_line(source, err), "fix the tuning spec") from None
+    if spec.objective.delay_margin is not None and spec.sampler == "cmaes":
+        raise DarcError(f"{source}: objective.delay_margin makes two objectives; CMA-ES optimizes one",
+                        'use sampler = "tpe", "multivariate-tpe" or "random"')
     for name, gains in spec.controllers.items():
         allowed = _controller_gains(source, name)
         for gain, search in gains.items():
@@ -167,7 +194,8 @@ def load_tune_spec(path: str | Path) -> TuneSpec:
 
 def study_defining(spec: TuneSpec) -> dict[str, Any]:
     """What the studies' trials depend on (the spec without trials, holdout and description)."""
-    return spec.model_dump(mode="json", exclude=set(NOT_STUDY))
+    # exclude_none: an unset budget.reference leaves the hash of a spec written before it unchanged
+    return spec.model_dump(mode="json", exclude=set(NOT_STUDY), exclude_none=True)
 
 
 def spec_hash(spec: TuneSpec) -> str:

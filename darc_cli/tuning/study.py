@@ -21,14 +21,14 @@ from pathlib import Path
 from typing import Any
 
 from darc_cli.errors import DarcError
-from darc_cli.tuning.budget import TERMS, Evaluation, check_defaults, evaluate
-from darc_cli.tuning.cells import Cell, cell_task, expand_cells
+from darc_cli.tuning.budget import TERMS, Evaluation, check_defaults, delay_margin, evaluate
+from darc_cli.tuning.cells import Cell, cell_task, check_variant, expand_cells
 from darc_cli.tuning.pool import TrialPool
 from darc_cli.tuning.space import default_params, distributions, gains_of
 from darc_cli.tuning.spec import GainSearch, TuneSpec, spec_difference, spec_hash, study_defining
 
-__all__ = ["Plan", "Progress", "TuneResult", "open_storage", "plans", "robot_defaults", "run_tuning",
-           "tune_folder"]
+__all__ = ["Plan", "Progress", "Study", "TuneResult", "directions", "drive", "fail_running", "open_storage", "plans",
+           "robot_defaults", "run_tuning", "sampler_seed", "told_values", "tune_folder"]
 
 DB = "study.db"
 
@@ -53,6 +53,21 @@ class Progress:
     done: int
     total: int
     best: dict[str, float] = field(default_factory=dict)  # study → best feasible objective so far
+
+
+@dataclass
+class Study:
+    """An open Optuna study, the plan it samples and the trials it is to reach."""
+
+    plan: Plan
+    study: Any
+    target: int  # COMPLETE trials to reach
+    random: bool = False  # a RandomSampler: reseeded per batch from the trials it holds, so a resume never
+    # repeats the points of the first batches (its RNG would otherwise restart at the seed)
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        self.name = self.name or self.plan.name
 
 
 @dataclass
@@ -89,15 +104,34 @@ def plans(spec: TuneSpec) -> tuple[list[Cell], list[Plan]]:
     return cells, out
 
 
-def _tasks(spec: TuneSpec, plan: Plan, gains: dict[str, Any]) -> tuple[list[Any], list[Any]]:
+def _tasks(spec: TuneSpec, plan: Plan, gains: dict[str, Any]) -> tuple[list[Any], ...]:
+    """A gain set's runs: nominal per cell, the robustness variant per cell, and with objective.delay_margin
+    one run per cell and delay."""
     nominal = [cell_task(c, plan.controller, gains) for c in plan.cells]
     robust = [cell_task(c, plan.controller, gains, spec.budget) for c in plan.cells] if spec.budget.robust else []
-    return nominal, robust
+    delayed = [cell_task(c, plan.controller, gains, spec.budget.model_copy(update={"robust_delay": d}))
+               for c in plan.cells for d in spec.objective.delay_margin or []]
+    return nominal, robust, delayed
 
 
 def _evaluate(spec: TuneSpec, plan: Plan, rows: list[dict[str, Any]], reference: dict[str, float]) -> Evaluation:
     n = len(plan.cells)
-    return evaluate(spec, plan.cells, rows[:n], rows[n:] if spec.budget.robust else None, reference)
+    r = n if spec.budget.robust else 0
+    ev = evaluate(spec, plan.cells, rows[:n], rows[n:n + r] if spec.budget.robust else None, reference)
+    if spec.objective.delay_margin is not None:
+        ev.margin = delay_margin(spec, rows[:n], rows[n + r:]) if ev.feasible else 0.0
+    return ev
+
+
+def directions(spec: TuneSpec) -> list[str]:
+    """Minimize the objective; with objective.delay_margin, maximize the margin too."""
+    return ["minimize", "maximize"] if spec.objective.delay_margin is not None else ["minimize"]
+
+
+def told_values(spec: TuneSpec, ev: Evaluation) -> float | list[float]:
+    """The value(s) a study is told: the (penalized) objective, and the delay margin (0 when infeasible)."""
+    return [ev.told(), ev.margin if math.isfinite(ev.margin) else 0.0] if spec.objective.delay_margin is not None \
+        else ev.told()
 
 
 def _reference(spec: TuneSpec, cells: list[Cell], pool: TrialPool) -> dict[str, float]:
@@ -105,7 +139,7 @@ def _reference(spec: TuneSpec, cells: list[Cell], pool: TrialPool) -> dict[str, 
     tasks = []
     for cell in cells:
         d = robot_defaults(cell.robot)
-        tasks.append(cell_task(cell, "pd", {"K": d["K"], "Lambda": d["Lambda"]}))
+        tasks.append(cell_task(cell, "pd", {"K": d["K"], "Lambda": d["Lambda"]}, extra=spec.budget.reference))
     out = {}
     for cell, row in zip(cells, pool.run(tasks), strict=True):
         rate = row.get("torque_rate_rms")
@@ -117,28 +151,38 @@ def _reference(spec: TuneSpec, cells: list[Cell], pool: TrialPool) -> dict[str, 
     return out
 
 
+def sampler_seed(spec: TuneSpec, name: str, batch: int | None = None) -> int:
+    """A study's own seed: the spec's plus a hash of the study's name; with ``batch`` (a random sampler's
+    trials so far), a hash of both, so no two studies or seeds share a stretch of random numbers."""
+    seed = (spec.seed + int.from_bytes(hashlib.sha256(name.encode()).digest()[:4], "little")) % 2**32
+    if batch is None:
+        return seed
+    return int.from_bytes(hashlib.sha256(f"{seed}:{batch}".encode()).digest()[:4], "little")
+
+
 def _sampler(spec: TuneSpec, name: str) -> Any:
     import optuna
 
-    seed = (spec.seed + int.from_bytes(hashlib.sha256(name.encode()).digest()[:4], "little")) % 2**32
+    seed = sampler_seed(spec, name)
 
     def constraints(trial: Any) -> list[float]:
         return list(trial.user_attrs.get("constraints", [1.0] * len(TERMS)))
 
     if spec.sampler == "cmaes":  # no constraints in CMA-ES: an infeasible trial is told a penalized value
         return optuna.samplers.CmaEsSampler(seed=seed, warn_independent_sampling=False)
+    if spec.sampler == "random":  # reseeded per batch (see Study.random)
+        return optuna.samplers.RandomSampler(seed=seed)
     return optuna.samplers.TPESampler(seed=seed, multivariate=spec.sampler == "multivariate-tpe",
                                       constraints_func=constraints, n_startup_trials=min(10, max(2, spec.trials // 4)))
 
 
 def _open_study(spec: TuneSpec, plan: Plan, storage: Any, resume: bool) -> Any:
     import optuna
-    from optuna.trial import TrialState
 
     names = optuna.get_all_study_names(storage)
     if plan.name in names and not resume:
         raise DarcError(f"{storage.url}: study {plan.name} exists already", "pass --resume to continue it")
-    study = optuna.create_study(storage=storage, study_name=plan.name, direction="minimize",
+    study = optuna.create_study(storage=storage, study_name=plan.name, directions=directions(spec),
                                 sampler=_sampler(spec, plan.name), load_if_exists=True)
     stored = study.user_attrs.get("spec")
     now = study_defining(spec)
@@ -152,9 +196,16 @@ def _open_study(spec: TuneSpec, plan: Plan, storage: Any, resume: bool) -> Any:
         if diff:
             raise DarcError(f"{storage.url}: study {plan.name} comes from another spec ({diff})",
                             "give the spec it was made with, or --out another folder")
-    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):  # cut short by a Ctrl-C
-        study.tell(trial.number, state=TrialState.FAIL)
+    fail_running(study)
     return study
+
+
+def fail_running(study: Any) -> None:
+    """Trials cut short by a Ctrl-C are no result: failed, so ``--resume`` asks again."""
+    from optuna.trial import TrialState
+
+    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        study.tell(trial.number, state=TrialState.FAIL)
 
 
 def open_storage(folder: Path) -> Any:
@@ -178,6 +229,8 @@ def _record(trial: Any, plan: Plan, gains: dict[str, Any], ev: Evaluation) -> No
     trial.set_user_attr("rotation_rms_mrad", ev.rotation if math.isfinite(ev.rotation) else None)
     trial.set_user_attr("feasible", ev.feasible)
     trial.set_user_attr("reason", ev.reason)
+    if math.isfinite(ev.margin):
+        trial.set_user_attr("delay_margin_s", ev.margin)
 
 
 def run_tuning(spec: TuneSpec, folder: Path, pool: TrialPool, *, resume: bool = False,
@@ -189,6 +242,7 @@ def run_tuning(spec: TuneSpec, folder: Path, pool: TrialPool, *, resume: bool = 
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
     start = time.perf_counter()
     cells, studies = plans(spec)
+    check_variant(spec.budget, cells, spec.source, spec.objective.delay_margin)
     reference = _reference(spec, cells, pool)
     defaults: dict[str, Evaluation] = {}
     default_tasks = {p.name: _tasks(spec, p, p.defaults) for p in studies}
@@ -198,7 +252,8 @@ def run_tuning(spec: TuneSpec, folder: Path, pool: TrialPool, *, resume: bool = 
         n = sum(len(part) for part in default_tasks[p.name])
         defaults[p.name] = _evaluate(spec, p, rows[at:at + n], reference)
         at += n
-    check_defaults(spec, cells, {(p.controller, p.robot): defaults[p.name] for p in studies})
+    if spec.check_defaults:
+        check_defaults(spec, cells, {(p.controller, p.robot): defaults[p.name] for p in studies})
     folder.mkdir(parents=True, exist_ok=True)
     storage = open_storage(folder)
     opened = {p.name: _open_study(spec, p, storage, resume) for p in studies}
@@ -207,30 +262,46 @@ def run_tuning(spec: TuneSpec, folder: Path, pool: TrialPool, *, resume: bool = 
         {"reference_torque_rate_rms": reference,
          "defaults": {n: {"objective": e.objective, "terms": e.terms, "reason": e.reason, "per_cell": e.per_cell}
                       for n, e in defaults.items()}}, indent=1, default=str) + "\n", encoding="utf-8")
+    told = drive([Study(p, opened[p.name], spec.trials, random=spec.sampler == "random") for p in studies],
+                 spec, pool, reference, on_progress)
+    return TuneResult(folder, told, time.perf_counter() - start, defaults, reference)
+
+
+def _finished(study: Any) -> int:
+    from optuna.trial import TrialState
+
+    return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
+
+
+def _report(open_: list[Study], progress: Progress, on_progress: Callable[[Progress], None] | None) -> None:
+    progress.done = sum(min(_finished(s.study), s.target) for s in open_)
+    for s in open_:
+        ok = [t.user_attrs["objective"] for t in s.study.get_trials(deepcopy=False)
+              if t.user_attrs.get("feasible") and t.user_attrs.get("objective") is not None]
+        if ok:
+            progress.best[s.name] = min(ok)
+    if on_progress:
+        on_progress(progress)
+
+
+def drive(open_: list[Study], spec: TuneSpec, pool: TrialPool, reference: dict[str, float],
+          on_progress: Callable[[Progress], None] | None = None) -> int:
+    """Ask every study ``spec.batch`` trials at a time, run them all at once, tell them in ask order, until
+    each has its target; the number of trials told."""
+    import optuna
+
     told = 0
-    progress = Progress(0, spec.trials * len(studies))
-
-    def finished(study: Any) -> int:
-        from optuna.trial import TrialState
-
-        return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
-
-    def report() -> None:
-        progress.done = sum(finished(s) for s in opened.values())
-        for name, study in opened.items():
-            ok = [t.user_attrs["objective"] for t in study.get_trials(deepcopy=False)
-                  if t.user_attrs.get("feasible") and t.user_attrs.get("objective") is not None]
-            if ok:
-                progress.best[name] = min(ok)
-        if on_progress:
-            on_progress(progress)
-
-    report()
+    progress = Progress(0, sum(s.target for s in open_))
+    _report(open_, progress, on_progress)
     while True:
-        asked: list[tuple[Plan, Any, Any, dict[str, Any], tuple[list[Any], list[Any]]]] = []
-        for p in studies:
-            study = opened[p.name]
-            for _ in range(min(spec.batch, spec.trials - finished(study))):
+        asked: list[tuple[Plan, Any, Any, dict[str, Any], tuple[list[Any], ...]]] = []
+        for s in open_:
+            p, study = s.plan, s.study
+            n = min(spec.batch, s.target - _finished(study))
+            if n > 0 and s.random:
+                study.sampler = optuna.samplers.RandomSampler(
+                    seed=sampler_seed(spec, s.name, len(study.get_trials(deepcopy=False))))
+            for _ in range(n):
                 trial = study.ask(distributions(p.gains))
                 gains = gains_of(trial.params, p.gains)
                 asked.append((p, study, trial, gains, _tasks(spec, p, gains)))
@@ -250,7 +321,7 @@ def run_tuning(spec: TuneSpec, folder: Path, pool: TrialPool, *, resume: bool = 
             ev = _evaluate(spec, p, rows[at:at + n], reference)
             at += n
             _record(trial, p, gains, ev)
-            study.tell(trial, ev.told())
+            study.tell(trial, told_values(spec, ev))
             told += 1
-        report()
-    return TuneResult(folder, told, time.perf_counter() - start, defaults, reference)
+        _report(open_, progress, on_progress)
+    return told
