@@ -117,7 +117,7 @@ def test_shipped_unmodelled_spec_parses_with_ranges_below_the_defaults() -> None
     for plan in studies:
         for gain, search in plan.gains.items():
             default = plan.defaults[gain]
-            rows = [default] if gain == "k_e" else [default[0], default[3]]
+            rows = [default] if gain in ("k_e", "gamma_scale") else [default[0], default[3]]
             for (low, high), value in zip(search.bounds(), rows, strict=True):
                 assert low <= value / 4 and value <= high, (plan.name, gain)
 
@@ -141,3 +141,23 @@ def test_a_delay_margin_delay_below_the_cells_own_is_refused(tmp_path: Path) -> 
     assert result.exit_code == 2 and "objective.delay_margin = 0.002 s is below training cell" in result.output
     assert len(result.output.strip().splitlines()) == 1 and not out.exists()
 
+
+
+def test_gamma_scale_is_one_multiplier_of_the_robots_default_gamma() -> None:
+    """gamma_scale: allowed for the adaptive laws only, one number; a run gets scale × the robot's Γ, shape kept."""
+    from darc_cli.config import resolve_config
+    from darc_cli.tuning.cells import cell_task
+    from darc_cli.tuning.study import plans
+
+    text = TINY.replace("[controllers.pd]", '[controllers.darc]\ngamma_scale = { low = 0.1, high = 10.0, structure = '
+                        '"scalar" }\n\n[controllers.pd]')
+    spec = parse_tune_spec(parse_toml(text, "t"), "t")
+    _, studies = plans(spec)
+    darc = next(p for p in studies if p.controller == "darc")
+    assert darc.defaults["gamma_scale"] == 1.0
+    task = cell_task(darc.cells[0], "darc", {"gamma_scale": 0.5})
+    default = resolve_config(None, {"robot": darc.robot, "controller": {"kind": "darc"}})[0].controller.gamma
+    assert f"gamma = [{', '.join(repr(0.5 * g) for g in default)}]" in task.config_toml
+    bad = TINY.replace("K = {", 'gamma_scale = { low = 0.1, high = 10.0, structure = "scalar" }\nK = {', 1)
+    with pytest.raises(DarcError, match="gamma_scale"):
+        parse_tune_spec(parse_toml(bad, "t"), "t")  # pd adapts nothing: no Γ to scale

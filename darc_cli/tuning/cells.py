@@ -76,7 +76,11 @@ def cell_task(cell: Cell, controller: str, gains: dict[str, Any], budget: Budget
     """The task of ``controller`` with ``gains`` (``{}``: the robot's defaults) on ``cell`` (with ``extra``
     config keys); with ``budget``, its robustness variant."""
     values = dict(cell.values) | dict(extra or {}) | {"controller.kind": controller}
-    values |= {f"controller.{g}": v for g, v in gains.items()}
+    values |= {f"controller.{g}": v for g, v in gains.items() if g != "gamma_scale"}
+    if "gamma_scale" in gains:  # Γ = scale × the robot's default Γ of the cell's adapted set
+        default = resolve_point(cell.spec, {k: v for k, v in values.items() if k != "controller.gamma"},
+                                f"{cell.label}, {controller}").controller.gamma or ()
+        values["controller.gamma"] = [float(gains["gamma_scale"]) * g for g in default]
     what = f"{cell.label}, {controller}" + (" (budget.reference)" if extra else "")
     if budget is not None:
         if budget.robust_delay > 0:  # the variant's delay replaces the cell's own (not added to it); 0 keeps it

@@ -12,8 +12,8 @@ from typing import Any
 from darc_cli.config import dump_toml
 from darc_cli.tuning.budget import TERMS
 
-__all__ = ["RANDOM_SUFFIX", "best_trial", "fragment_text", "read_trials", "trial_rows", "write_fragments",
-           "write_trials"]
+__all__ = ["RANDOM_SUFFIX", "best_trial", "config_gains", "fragment_text", "read_trials", "trial_rows",
+           "write_fragments", "write_trials"]
 
 
 #: the suffix of a random-search check's study (``pd@ur5/random``), kept in the same study.db
@@ -81,6 +81,17 @@ def best_trial(rows: list[dict[str, Any]], study: str) -> dict[str, Any] | None:
     return min(ok, key=lambda r: (r["objective"], r["number"])) if ok else None
 
 
+def config_gains(controller: str, robot: str, gains: dict[str, Any]) -> dict[str, Any]:
+    """``[controller]`` keys of searched gains: ``gamma_scale`` becomes ``gamma``, the robot's default Γ scaled."""
+    if "gamma_scale" not in gains:
+        return gains
+    from darc_cli.config import resolve_config
+
+    default = resolve_config(None, {"robot": robot, "controller": {"kind": controller}})[0].controller.gamma or ()
+    scale = float(gains["gamma_scale"])
+    return {k: v for k, v in gains.items() if k != "gamma_scale"} | {"gamma": [scale * g for g in default]}
+
+
 def fragment_text(controller: str, robot: str, gains: dict[str, Any], note: str) -> str:
     """A config fragment: the robot and ``[controller]`` kind and gains, with a comment saying where it is from."""
     body = dump_toml({"robot": robot, "controller": {"kind": controller, **gains}})
@@ -101,6 +112,7 @@ def write_fragments(rows: list[dict[str, Any]], folder: Path, spec_name: str) ->
                 f"{best['objective']:.4g} (feasible under the spec's budget).\n"
                 f"darc simulate --config {study}.toml  (other keys come from the robot and scenario)")
         path = folder / f"{study}.toml"
-        path.write_text(fragment_text(controller, robot, json.loads(best["gains"]), note), encoding="utf-8")
+        path.write_text(fragment_text(controller, robot, config_gains(controller, robot, json.loads(best["gains"])),
+                                      note), encoding="utf-8")
         written.append(path)
     return written

@@ -2,7 +2,8 @@
 
 A six-vector gain searched as ``axes`` is six parameters (``K.x`` … ``K.rz``), as
 ``position-orientation`` two (``K.pos`` for the three translation rows, ``K.rot`` for the three
-rotation rows), as ``scalar`` one (``K``, all six rows); ``k_e`` is one number.
+rotation rows), as ``scalar`` one (``K``, all six rows); ``k_e`` is one number, and so is
+``gamma_scale``, a multiplier on the robot's default Γ (one per adapted parameter: its shape kept).
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from darc_cli.tuning.spec import GainSearch
+from darc_cli.tuning.spec import SCALARS, GainSearch
 
 __all__ = ["default_params", "distributions", "gains_of", "param_names"]
 
@@ -41,7 +42,7 @@ def gains_of(params: dict[str, float], gains: dict[str, GainSearch]) -> dict[str
     out: dict[str, Any] = {}
     for gain, search in gains.items():
         values = [float(params[n]) for n in param_names(gain, search)]
-        if gain == "k_e":
+        if gain in SCALARS:
             out[gain] = values[0]
         elif search.structure == "axes":
             out[gain] = values
@@ -70,9 +71,9 @@ def default_params(defaults: dict[str, Any], gains: dict[str, GainSearch]) -> tu
     exact = True
     for gain, search in gains.items():
         value = defaults[gain]
-        rows = [float(value)] if gain == "k_e" else [float(v) for v in value]
+        rows = [float(value)] if gain in SCALARS else [float(v) for v in value]
         groups = {"axes": [[r] for r in rows], "position-orientation": [rows[:3], rows[3:]],
-                  "scalar": [rows]}[search.structure] if gain != "k_e" else [rows]
+                  "scalar": [rows]}[search.structure] if gain not in SCALARS else [rows]
         for name, group, (low, high) in zip(param_names(gain, search), groups, search.bounds(), strict=True):
             x = _mean(group, search.scale == "log")
             clipped = min(max(x, low), high)

@@ -20,14 +20,17 @@ from pydantic import Field, ValidationError, field_validator
 from darc_cli.errors import DarcError
 from darc_cli.schema import Bool, Int, Num, Str, StrictModel, check_depth, pydantic_error_line, read_toml
 
-__all__ = ["POSITIVE", "SAMPLERS", "STRUCTURE_SIZE", "TUNABLE", "Budget", "GainSearch", "Objective", "TuneSpec",
+__all__ = ["POSITIVE", "SAMPLERS", "SCALARS", "STRUCTURE_SIZE", "TUNABLE", "Budget", "GainSearch", "Objective",
+           "TuneSpec",
            "load_tune_spec", "parse_tune_spec", "spec_difference", "spec_hash", "study_defining"]
 
 SAMPLERS = ("tpe", "multivariate-tpe", "cmaes", "random")
 #: the [controller] gains a search may move: the six-vectors and the nonlinear feedback k_e
-TUNABLE = ("K", "Lambda", "k_e", "epsilon", "delta_d", "ct_Kp", "ct_Kd")
+TUNABLE = ("K", "Lambda", "k_e", "epsilon", "delta_d", "ct_Kp", "ct_Kd", "gamma_scale")
+#: one number each: k_e, and gamma_scale (a multiplier on the robot's default Γ of the adapted set)
+SCALARS = ("k_e", "gamma_scale")
 #: gains that must be > 0 (positive definite diagonals); delta_d and k_e may be 0
-POSITIVE = ("K", "Lambda", "epsilon", "ct_Kp", "ct_Kd")
+POSITIVE = ("K", "Lambda", "epsilon", "ct_Kp", "ct_Kd", "gamma_scale")
 #: how many numbers a structure searches for a six-vector gain
 STRUCTURE_SIZE = {"axes": 6, "position-orientation": 2, "scalar": 1}
 #: keys of a spec that do not change what a study samples (more trials, other holdout cells continue it)
@@ -127,8 +130,8 @@ def _check_gain(source: str, controller: str, gain: str, search: GainSearch, all
         close = difflib.get_close_matches(gain, allowed, n=1)
         raise DarcError(f"{where}: '{gain}' is not a gain {controller} reads",
                         f"did you mean '{close[0]}'?" if close else f"{controller} reads: {', '.join(allowed)}")
-    if gain == "k_e" and search.structure != "scalar":
-        raise DarcError(f"{where}: k_e is one number, not a six-vector", 'use structure = "scalar"')
+    if gain in SCALARS and search.structure != "scalar":
+        raise DarcError(f"{where}: {gain} is one number, not a six-vector", 'use structure = "scalar"')
     n = STRUCTURE_SIZE[search.structure]
     for side in ("low", "high"):
         value = getattr(search, side)
@@ -155,7 +158,8 @@ def _controller_gains(source: str, name: str) -> tuple[str, ...]:
     except DarcError as err:
         raise DarcError(f"{source}: controllers.{name}: {err}".split("; ")[0],
                         "name a built-in (darc controllers lists them) or a plugin") from None
-    return tuple(g for g in TUNABLE if g in info.law.gains)
+    reads = set(info.law.gains) | ({"gamma_scale"} if "gamma" in info.law.gains else set())
+    return tuple(g for g in TUNABLE if g in reads)
 
 
 def parse_tune_spec(data: dict[str, Any], source: str = "tuning spec") -> TuneSpec:

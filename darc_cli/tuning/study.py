@@ -87,8 +87,9 @@ def robot_defaults(robot: str) -> dict[str, Any]:
     from darc_cli.robot import load_robot
 
     gains = load_robot(robot).spec.controller
-    return {name: getattr(gains, name) if name == "k_e" else [float(x) for x in getattr(gains, name)]
-            for name in ("K", "Lambda", "k_e", "epsilon", "delta_d", "ct_Kp", "ct_Kd")}
+    out = {name: getattr(gains, name) if name == "k_e" else [float(x) for x in getattr(gains, name)]
+           for name in ("K", "Lambda", "k_e", "epsilon", "delta_d", "ct_Kp", "ct_Kd")}
+    return out | {"gamma_scale": 1.0}  # Γ as the robot gives it
 
 
 def plans(spec: TuneSpec) -> tuple[list[Cell], list[Plan]]:
