@@ -13,35 +13,28 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 from pathlib import Path
 
+from closed_loop import loop_time
+
 from darc_cli.control import BUILTINS
-from darc_cli.loop import run_loop
-from darc_cli.simulation import prepare
 
 PLUGIN = f"{Path(__file__).with_name('trivial_law.py')}:TrivialPD"
 
 
-def loop_time(config: dict) -> float:
-    """Seconds per step of one run's loop (reference precomputation excluded: it is cached)."""
-    prep = prepare(config)
-    cfg = prep.config
-    start = time.perf_counter()
-    trace = run_loop(prep.controller, prep.plant, cfg.steps(), cfg.rate, prep.inputs,
-                     max_position_error=cfg.stop.max_position_error, max_rotation_error=cfg.stop.max_rotation_error)
-    elapsed = time.perf_counter() - start
-    assert trace.completed, trace.stop_reason
-    return elapsed / trace.steps_done
+def per_step(config: dict) -> float:
+    """Seconds per step of one run's loop (closed_loop.py's measure; the reference is cached)."""
+    elapsed, steps = loop_time(config)
+    return elapsed / steps
 
 
 def paired(a: dict, b: dict, repeats: int) -> tuple[float, float, float]:
     """(median s/step of a, of b, median of the per-repeat ratios a/b)."""
-    loop_time(a), loop_time(b)  # warm-up: the reference cache, imports
+    per_step(a), per_step(b)  # warm-up: the reference cache, imports
     ta, tb = [], []
     for _ in range(repeats):
-        ta.append(loop_time(a))
-        tb.append(loop_time(b))
+        ta.append(per_step(a))
+        tb.append(per_step(b))
     return statistics.median(ta), statistics.median(tb), statistics.median(x / y for x, y in zip(ta, tb, strict=True))
 
 
