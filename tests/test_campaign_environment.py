@@ -34,6 +34,11 @@ ENV = os.environ | {"PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().
                                                    os.environ.get("PYTHONPATH", "")])}
 
 
+def _held(row: dict[str, Any]) -> dict[str, Any]:
+    """A table row without its empty cells (None, NaN): what the row itself holds."""
+    return {k: v for k, v in row.items() if v is not None and not (isinstance(v, float) and v != v)}
+
+
 def _rows(folder: Path) -> dict[str, dict[str, Any]]:
     return {r["key"]: r for r in pq.read_table(folder / "runs.parquet").to_pylist()}
 
@@ -70,7 +75,9 @@ def test_a_full_disk_exits_1_is_reported_apart_and_resume_reruns_exactly_those_r
         final = _rows(out)
         assert all(r["status"] == "complete" for r in final.values())
         kept = [k for k in rows if k not in lost]  # not run again: even their timing is the first run's
-        assert row_difference([final[k] for k in kept], [rows[k] for k in kept]) is None
+        # a column only some rows fill (a darc row's θ errors) is absent from a table without such rows: compare
+        # what each kept row holds, not which columns its table has
+        assert row_difference([_held(final[k]) for k in kept], [_held(rows[k]) for k in kept]) is None
         assert (out / "representatives.json").exists()
 
 
