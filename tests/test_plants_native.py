@@ -134,9 +134,9 @@ def test_compiled_kinematics_equal_the_python_kinematics() -> None:
     for k in range(0, 1000, 97):
         q = prep.desired.q_d[k] + rng.normal(0, 0.05, 6)
         v = rng.normal(0, 0.5, 6)
-        J_fast = fast._errors(k, q, v).copy()
+        J_fast = fast.errors(k, q, v).copy()
         e_fast, ed_fast, s_fast = fast.out.e.copy(), fast.out.e_dot.copy(), fast.out.s.copy()
-        J_slow = slow._errors(k, q, v)
+        J_slow = slow.errors(k, q, v)
         assert np.max(np.abs(J_fast - J_slow)) <= 1e-12
         for a, b in ((e_fast, slow.out.e), (ed_fast, slow.out.e_dot), (s_fast, slow.out.s)):
             assert np.max(np.abs(a - b)) <= 1e-12

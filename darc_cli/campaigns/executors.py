@@ -201,7 +201,8 @@ class RayExecutor(Executor):
         self.address = address
         self.pending: dict[Any, tuple[Any, Task]] = {}
 
-    def _start(self) -> bool:
+    def start(self) -> bool:
+        """Start or join Ray unless it runs already; whether this call started it (so its caller shuts it down)."""
         ray = self.ray
         if ray.is_initialized():
             return False
@@ -218,7 +219,7 @@ class RayExecutor(Executor):
 
     def rows(self, tasks: list[Task]) -> Iterator[dict[str, Any]]:
         ray = self.ray
-        started = self._start()
+        started = self.start()
         env = {k: v for k, v in os.environ.items() if k in ("DARC_CACHE_DIR", "ROS_PACKAGE_PATH")}
         actor_cls = ray.remote(num_cpus=1, max_restarts=0)(_RayWorker)
         todo = deque(tasks)

@@ -145,7 +145,7 @@ class Controller:
 
     def update(self, k: int, t: float, q: np.ndarray, v: np.ndarray) -> ControlOutput:
         out, step, law = self.out, self.step, self.law
-        step.J = self._errors(k, q, v)
+        step.J = self.errors(k, q, v)
         step.k, step.t, step.i, step.q, step.v = k, t, self._i, q, v
         if out.theta_hat.size:
             out.theta_hat[:] = law.theta_hat
@@ -203,7 +203,7 @@ class Controller:
             self._held = (k, self.update(k, t, q, v).tau.copy())
         return self._held[1].copy()
 
-    def _errors(self, k: int, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def errors(self, k: int, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Eqs. 2–3 into ``out.e``, ``out.e_dot``, ``out.s`` from the measured state at global step ``k``
         (its row of the block held is left in ``_i``); returns J(q)."""
         i = k - self._k0

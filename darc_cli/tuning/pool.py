@@ -32,7 +32,7 @@ class TrialPool:
 
     def __enter__(self) -> TrialPool:
         if self.backend == "ray":
-            self._ray_started = self.executor._start()  # type: ignore[attr-defined]
+            self._ray_started = self.executor.start()  # type: ignore[attr-defined]
         return self
 
     def __exit__(self, kind: type[BaseException] | None, value: BaseException | None,
