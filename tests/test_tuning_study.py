@@ -72,11 +72,18 @@ def test_report_command_rewrites_the_report(inline_study: Path) -> None:
 
 
 @pytest.mark.process
-def test_two_process_workers_give_the_same_trials(inline_study: Path, tmp_path: Path) -> None:
-    """Same spec and seed on 2 process workers: trial for trial the same parameters, objectives and terms."""
+@pytest.mark.parametrize("backend", ["process", "ray"])
+def test_two_workers_give_the_same_trials(inline_study: Path, tmp_path: Path, backend: str) -> None:
+    """Same spec and seed on 2 process workers or a local Ray with 2 actors: trial for trial the same parameters,
+    objectives and terms as 1 inline worker."""
+    if backend == "ray":
+        ray = pytest.importorskip("ray")
+        assert not ray.is_initialized()
     out = tmp_path / "out"
-    code, output = _tune(write_spec(tmp_path), out, "--workers", "2", "--backend", "process")
+    code, output = _tune(write_spec(tmp_path), out, "--workers", "2", "--backend", backend)
     assert code == 0, output
+    if backend == "ray":
+        assert not ray.is_initialized()  # the pool shut down the Ray it started
     assert [[r[k] for k in _KEYS] for r in _trials(out)] == [[r[k] for k in _KEYS] for r in _trials(inline_study)]
 
 

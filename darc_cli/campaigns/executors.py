@@ -13,6 +13,7 @@ A worker whose parent is gone (the campaign was killed) exits at once and quietl
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
 import signal
@@ -200,6 +201,15 @@ class RayExecutor(Executor):
         self.workers = workers
         self.address = address
         self.pending: dict[Any, tuple[Any, Task]] = {}
+        self.keep_actors = False  # True: actors live across rows() calls (a study's batches) until close()
+        self._actors: list[Any] = []
+
+    def close(self) -> None:
+        """End the actors kept across calls (``keep_actors``)."""
+        for actor in self._actors:
+            with contextlib.suppress(Exception):  # already gone
+                self.ray.kill(actor)
+        self._actors = []
 
     def start(self) -> bool:
         """Start or join Ray unless it runs already; whether this call started it (so its caller shuts it down)."""
@@ -223,7 +233,8 @@ class RayExecutor(Executor):
         env = {k: v for k, v in os.environ.items() if k in ("DARC_CACHE_DIR", "ROS_PACKAGE_PATH")}
         actor_cls = ray.remote(num_cpus=1, max_restarts=0)(_RayWorker)
         todo = deque(tasks)
-        actors = [actor_cls.remote(env) for _ in range(min(self.workers, len(todo)))]
+        actors = self._actors if self.keep_actors else []
+        actors += [actor_cls.remote(env) for _ in range(min(self.workers, len(todo)) - len(actors))]
         pending: dict[Any, tuple[Any, Task]] = {}
         self.pending = pending  # object ref → (actor, task) in flight, for observers
         try:
@@ -239,6 +250,7 @@ class RayExecutor(Executor):
                 except ray.exceptions.RayActorError as err:  # the actor's process or node is gone
                     row = failed_row(task, "died", f"Ray actor died ({type(err).__name__})", "ray")
                     ray.kill(actor)
+                    actors.remove(actor)
                     actor = actor_cls.remote(env)
                     actors.append(actor)
                 except ray.exceptions.RayError as err:  # Ray lost the task (memory, an object, a worker)
@@ -248,12 +260,11 @@ class RayExecutor(Executor):
                     task = todo.popleft()
                     pending[actor.run.remote(task)] = (actor, task)
         finally:
-            for actor in actors:
-                try:
-                    ray.kill(actor)
-                except Exception:  # already gone
-                    pass
+            self._actors = actors
+            if not self.keep_actors or pending:  # a call cut short leaves no actor busy for the next one
+                self.close()
             if started:
+                self._actors = []
                 ray.shutdown()
 
 

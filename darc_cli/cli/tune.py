@@ -1,4 +1,4 @@
-"""``darc tune run | report``: thin wiring over :mod:`darc_cli.tuning` (docs/tuning.md)."""
+"""``darc tune [run] SPEC | check | report``: thin wiring over :mod:`darc_cli.tuning` (docs/tuning.md)."""
 
 from __future__ import annotations
 
@@ -11,14 +11,27 @@ from typing import Annotated, Any
 
 import typer
 
-from darc_cli.cli.common import command_group, console, err_console, user_errors
+from darc_cli import stops
+from darc_cli.cli.common import DarcGroup, command_group, console, err_console, user_errors
 from darc_cli.errors import DarcError
 
 __all__ = ["tune_app"]
 
+
+
+class _RunByDefault(DarcGroup):
+    """``darc tune SPEC.toml …`` is ``darc tune run SPEC.toml …``: a first word that names no command is a spec."""
+
+    def parse_args(self, ctx: Any, args: list[str]) -> list[str]:
+        if args and args[0] not in self.commands and args[0] not in ctx.help_option_names:
+            args = ["run", *args]
+        return super().parse_args(ctx, args)
+
+
 tune_app = command_group(
-    "Tuning: every controller's gains tuned under one budget (Optuna), then evaluated on held-out cells.",
-    no_args_is_help=True)
+    "Tuning: every controller's gains tuned under one budget (Optuna), then evaluated on held-out cells. "
+    "`darc tune SPEC.toml` is `darc tune run SPEC.toml`.",
+    no_args_is_help=True, cls=_RunByDefault)
 
 
 def _best(best: dict[str, float]) -> str:
@@ -84,12 +97,13 @@ def run_cmd(
             with pool:
                 result = run_tuning(spec, folder, pool, resume=resume, on_progress=progress)
                 written = finish(folder, spec, pool)
-        except KeyboardInterrupt:
-            if folder.exists():
-                err_console.print(f"interrupted: the finished trials are kept in {folder / 'study.db'}; "
-                                  f"`darc tune run {shlex.quote(file)} --resume"
-                                  f"{' --out ' + shlex.quote(out) if out else ''}` continues", highlight=False)
-            raise
+        except KeyboardInterrupt as stop:  # Ctrl-C, SIGTERM, SIGHUP
+            if not folder.exists():
+                raise
+            err_console.print(f"{stops.stopped_how(getattr(stop, 'signum', None))}: the finished trials are kept "
+                              f"in {folder / 'study.db'}; `darc tune run {shlex.quote(file)} --resume"
+                              f"{' --out ' + shlex.quote(out) if out else ''}` continues", highlight=False)
+            raise typer.Exit(stops.exit_code(stop)) from None
     console.print(f"{result.trials} trials told in {result.seconds:.0f} s → {folder / 'trials.parquet'}",
                   highlight=False)
     for path in written:
@@ -101,9 +115,10 @@ def finish(folder: Path, spec: Any, pool: Any) -> list[Path]:
     from darc_cli.tuning.holdout import run_holdout
     from darc_cli.tuning.outputs import trial_rows, write_fragments, write_trials
     from darc_cli.tuning.report import write_report
-    from darc_cli.tuning.study import open_storage
+    from darc_cli.tuning.study import open_storage, storage_errors
 
-    rows = trial_rows(open_storage(folder))
+    with storage_errors(folder):
+        rows = trial_rows(open_storage(folder))
     write_trials(rows, folder / "trials.parquet")
     written = write_fragments(rows, folder, spec.name)
     if spec.holdout:
@@ -137,10 +152,11 @@ def check_cmd(
         try:
             with pool:
                 result = run_check(path, pool, factor=factor, on_progress=progress)
-        except KeyboardInterrupt:
-            err_console.print(f"interrupted: the finished random trials are kept in {path / 'study.db'}; "
-                              f"`darc tune check {shlex.quote(folder)}` continues", highlight=False)
-            raise
+        except KeyboardInterrupt as stop:
+            err_console.print(f"{stops.stopped_how(getattr(stop, 'signum', None))}: the finished random trials are "
+                              f"kept in {path / 'study.db'}; `darc tune check {shlex.quote(folder)}` continues",
+                              highlight=False)
+            raise typer.Exit(stops.exit_code(stop)) from None
     beaten = []
     for study, r in result["studies"].items():
         ratio = f"{r['ratio']:.3f}" if r["ratio"] is not None else "–"

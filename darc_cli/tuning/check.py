@@ -20,7 +20,18 @@ from darc_cli.errors import DarcError
 from darc_cli.tuning.outputs import RANDOM_SUFFIX, best_trial, trial_rows, write_trials
 from darc_cli.tuning.pool import TrialPool
 from darc_cli.tuning.spec import TuneSpec, spec_difference, spec_hash, study_defining
-from darc_cli.tuning.study import DB, Plan, Progress, Study, directions, drive, fail_running, open_storage, plans
+from darc_cli.tuning.study import (
+    DB,
+    Plan,
+    Progress,
+    Study,
+    directions,
+    drive,
+    fail_running,
+    open_storage,
+    plans,
+    storage_errors,
+)
 
 __all__ = ["CHECK", "FACTOR", "TOLERANCE", "check_rows", "read_folder", "run_check"]
 
@@ -66,22 +77,23 @@ def run_check(folder: Path, pool: TrialPool, *, factor: int = FACTOR, tolerance:
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     spec, reference = read_folder(folder)
-    storage = open_storage(folder)
-    names = set(optuna.get_all_study_names(storage))
-    _, studies = plans(spec)
-    opened = []
-    for plan in studies:
-        if plan.name not in names:
-            raise DarcError(f"{folder / DB} has no study {plan.name}", f"run darc tune run on the spec first "
-                            f"(it holds: {', '.join(sorted(n for n in names if not n.endswith(RANDOM_SUFFIX)))})")
-        tuned = optuna.load_study(study_name=plan.name, storage=storage)
-        done = sum(1 for t in tuned.get_trials(deepcopy=False) if t.state.name == "COMPLETE")
-        opened.append(_open_random(spec, plan, storage, factor * done))
-    told = drive(opened, spec, pool, reference, on_progress)
-    random_rows = trial_rows(storage, random=True)
-    write_trials(random_rows, folder / "random.parquet")
-    out = {"factor": factor, "tolerance": tolerance, "told": told,
-           "studies": check_rows(trial_rows(storage), random_rows, tolerance)}
+    with storage_errors(folder):
+        storage = open_storage(folder)
+        names = set(optuna.get_all_study_names(storage))
+        _, studies = plans(spec)
+        opened = []
+        for plan in studies:
+            if plan.name not in names:
+                raise DarcError(f"{folder / DB} has no study {plan.name}", f"run darc tune run on the spec first "
+                                f"(it holds: {', '.join(sorted(n for n in names if not n.endswith(RANDOM_SUFFIX)))})")
+            tuned = optuna.load_study(study_name=plan.name, storage=storage)
+            done = sum(1 for t in tuned.get_trials(deepcopy=False) if t.state.name == "COMPLETE")
+            opened.append(_open_random(spec, plan, storage, factor * done))
+        told = drive(opened, spec, pool, reference, on_progress)
+        random_rows = trial_rows(storage, random=True)
+        write_trials(random_rows, folder / "random.parquet")
+        out = {"factor": factor, "tolerance": tolerance, "told": told,
+               "studies": check_rows(trial_rows(storage), random_rows, tolerance)}
     (folder / CHECK).write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
     return out
 

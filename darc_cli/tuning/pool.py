@@ -27,19 +27,22 @@ class TrialPool:
         self.executor = make_executor(backend, workers, address)  # refuses a bad backend, count or address
         self.backend, self.workers = backend, workers
         self.cache: dict[str, dict[str, Any]] = {}
-        self._procs: list[WorkerProcess] = []
+        self.procs: list[WorkerProcess] = []  # the live process workers (and the task each runs), for observers
         self._ray_started = False
 
     def __enter__(self) -> TrialPool:
         if self.backend == "ray":
             self._ray_started = self.executor.start()  # type: ignore[attr-defined]
+            self.executor.keep_actors = True  # type: ignore[attr-defined]  # importing Pinocchio once, not per batch
         return self
 
     def __exit__(self, kind: type[BaseException] | None, value: BaseException | None,
                  tb: TracebackType | None) -> None:
-        for proc in self._procs:
+        for proc in self.procs:
             proc.stop(force=kind is not None)
-        self._procs = []
+        self.procs = []
+        if self.backend == "ray":
+            self.executor.close()  # type: ignore[attr-defined]
         if self._ray_started:
             self.executor.ray.shutdown()  # type: ignore[attr-defined]
 
@@ -59,14 +62,17 @@ class TrialPool:
     def _process(self, tasks: list[Task]) -> list[dict[str, Any]]:
         ctx = mp.get_context("spawn")
         todo = deque(tasks)
-        while len(self._procs) < min(self.workers, len(todo)):
-            self._procs.append(WorkerProcess(ctx))
+        for proc in [p for p in self.procs if not p.process.is_alive()]:  # died between batches (killed while idle)
+            proc.stop(force=True)
+            self.procs.remove(proc)
+        while len(self.procs) < min(self.workers, len(todo)):
+            self.procs.append(WorkerProcess(ctx))
         rows: list[dict[str, Any]] = []
-        for proc in self._procs:
+        for proc in self.procs:
             if todo:
-                proc.give(todo.popleft())
-        while any(p.task is not None for p in self._procs):
-            busy = [p for p in self._procs if p.task is not None]
+                _give(proc, todo.popleft())
+        while any(p.task is not None for p in self.procs):
+            busy = [p for p in self.procs if p.task is not None]
             ready = wait([p.conn for p in busy] + [p.process.sentinel for p in busy])
             for proc in busy:
                 if proc.conn not in ready and proc.process.sentinel not in ready:
@@ -81,11 +87,19 @@ class TrialPool:
                     proc.process.join()
                     rows.append(death_row(task, proc.process.exitcode, f"pid {proc.process.pid}"))
                     proc.stop(force=True)
-                    self._procs.remove(proc)
+                    self.procs.remove(proc)
                     proc = WorkerProcess(ctx)
-                    self._procs.append(proc)
+                    self.procs.append(proc)
                 else:
                     rows.append(row)
                 if todo:
-                    proc.give(todo.popleft())
+                    _give(proc, todo.popleft())
         return rows
+
+
+def _give(proc: WorkerProcess, task: Task) -> None:
+    """Hand ``task`` to ``proc``; a worker that died meanwhile is noticed by the wait (its sentinel), not here."""
+    try:
+        proc.give(task)
+    except OSError:  # its pipe is closed: the task stays assigned, and the worker's death becomes its row
+        pass

@@ -10,16 +10,18 @@ studies live in ``study.db`` (SQLite): a Ctrl-C keeps every trial told, ``--resu
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from darc_cli.campaigns.worker import is_environment
 from darc_cli.errors import DarcError
 from darc_cli.tuning.budget import TERMS, Evaluation, check_defaults, delay_margin, evaluate
 from darc_cli.tuning.cells import Cell, cell_task, check_variant, expand_cells
@@ -28,9 +30,13 @@ from darc_cli.tuning.space import default_params, distributions, gains_of
 from darc_cli.tuning.spec import GainSearch, TuneSpec, spec_difference, spec_hash, study_defining
 
 __all__ = ["Plan", "Progress", "Study", "TuneResult", "directions", "drive", "fail_running", "open_storage", "plans",
-           "robot_defaults", "run_tuning", "sampler_seed", "told_values", "tune_folder"]
+           "robot_defaults", "run_tuning", "sampler_seed", "storage_errors", "told_values", "tune_folder"]
 
 DB = "study.db"
+#: batches in a row in which every trial lost a worker before the study gives up (one line, exit 2)
+LOST_BATCHES = 3
+#: how long a write waits for another process's lock on the study database (SQLite's busy timeout)
+LOCK_WAIT_S = 5.0
 
 
 @dataclass
@@ -210,14 +216,37 @@ def fail_running(study: Any) -> None:
 
 
 def open_storage(folder: Path) -> Any:
+    import logging
+
     import optuna
 
-    try:
+    # SQLAlchemy logs what a stop cut short ("Error closing cursor" and its traceback) through logging's last
+    # resort handler, on stderr: a Ctrl-C or SIGTERM is one line, and the study database stays consistent
+    quiet = logging.getLogger("sqlalchemy")
+    if not any(isinstance(h, logging.NullHandler) for h in quiet.handlers):
+        quiet.addHandler(logging.NullHandler())
+    with storage_errors(folder):
         return optuna.storages.RDBStorage(f"sqlite:///{(folder / DB).resolve()}",
-                                          engine_kwargs={"connect_args": {"timeout": 5}})
-    except Exception as err:  # a locked, corrupted or unreadable file: sqlalchemy's and optuna's own errors
+                                          engine_kwargs={"connect_args": {"timeout": LOCK_WAIT_S}})
+
+
+@contextlib.contextmanager
+def storage_errors(folder: Path) -> Iterator[None]:
+    """A study database that is locked, corrupted or unreadable, when opened or later: one line, not a traceback.
+
+    Every trial told before is committed already; the batch in flight is what is lost.
+    """
+    try:
+        yield
+    except Exception as err:  # sqlalchemy's and optuna's own errors (neither is imported until a study runs)
+        if not type(err).__module__.startswith(("sqlalchemy", "optuna")):
+            raise
         first = (str(err).splitlines() or [type(err).__name__])[0]
-        raise DarcError(f"{folder / DB} cannot be opened as a study database ({first})",
+        if "locked" in first:
+            raise DarcError(f"{folder / DB} is locked by another process for more than {LOCK_WAIT_S:g} s ({first})",
+                            "wait for the other darc tune on this folder to finish, or stop it; then --resume"
+                            ) from None
+        raise DarcError(f"{folder / DB} cannot be used as a study database ({first})",
                         "move it away or --out another folder") from None
 
 
@@ -244,28 +273,37 @@ def run_tuning(spec: TuneSpec, folder: Path, pool: TrialPool, *, resume: bool = 
     start = time.perf_counter()
     cells, studies = plans(spec)
     check_variant(spec.budget, cells, spec.source, spec.objective.delay_margin)
-    reference = _reference(spec, cells, pool)
-    defaults: dict[str, Evaluation] = {}
-    default_tasks = {p.name: _tasks(spec, p, p.defaults) for p in studies}
-    rows = pool.run([t for p in studies for part in default_tasks[p.name] for t in part])
-    at = 0
-    for p in studies:
-        n = sum(len(part) for part in default_tasks[p.name])
-        defaults[p.name] = _evaluate(spec, p, rows[at:at + n], reference)
-        at += n
-    if spec.check_defaults:
-        check_defaults(spec, cells, {(p.controller, p.robot): defaults[p.name] for p in studies})
-    folder.mkdir(parents=True, exist_ok=True)
-    storage = open_storage(folder)
-    opened = {p.name: _open_study(spec, p, storage, resume) for p in studies}
-    (folder / "spec.json").write_text(json.dumps(spec.model_dump(mode="json"), indent=1) + "\n", encoding="utf-8")
-    (folder / "defaults.json").write_text(json.dumps(
-        {"reference_torque_rate_rms": reference,
-         "defaults": {n: {"objective": e.objective, "terms": e.terms, "reason": e.reason, "per_cell": e.per_cell}
-                      for n, e in defaults.items()}}, indent=1, default=str) + "\n", encoding="utf-8")
-    told = drive([Study(p, opened[p.name], spec.trials, random=spec.sampler == "random") for p in studies],
-                 spec, pool, reference, on_progress)
+    with storage_errors(folder):
+        # a study to resume is opened first: its spec, a lock or a corrupted file are refused before any run
+        opened = _open_all(spec, studies, folder, resume) if (folder / DB).is_file() else None
+        reference = _reference(spec, cells, pool)
+        defaults: dict[str, Evaluation] = {}
+        default_tasks = {p.name: _tasks(spec, p, p.defaults) for p in studies}
+        rows = pool.run([t for p in studies for part in default_tasks[p.name] for t in part])
+        at = 0
+        for p in studies:
+            n = sum(len(part) for part in default_tasks[p.name])
+            defaults[p.name] = _evaluate(spec, p, rows[at:at + n], reference)
+            at += n
+        if spec.check_defaults:
+            check_defaults(spec, cells, {(p.controller, p.robot): defaults[p.name] for p in studies})
+        if opened is None:  # a new folder only once the defaults are measured and accepted
+            folder.mkdir(parents=True, exist_ok=True)
+            opened = _open_all(spec, studies, folder, resume)
+        (folder / "spec.json").write_text(json.dumps(spec.model_dump(mode="json"), indent=1) + "\n",
+                                          encoding="utf-8")
+        (folder / "defaults.json").write_text(json.dumps(
+            {"reference_torque_rate_rms": reference,
+             "defaults": {n: {"objective": e.objective, "terms": e.terms, "reason": e.reason, "per_cell": e.per_cell}
+                          for n, e in defaults.items()}}, indent=1, default=str) + "\n", encoding="utf-8")
+        told = drive([Study(p, opened[p.name], spec.trials, random=spec.sampler == "random") for p in studies],
+                     spec, pool, reference, on_progress)
     return TuneResult(folder, told, time.perf_counter() - start, defaults, reference)
+
+
+def _open_all(spec: TuneSpec, studies: list[Plan], folder: Path, resume: bool) -> dict[str, Any]:
+    storage = open_storage(folder)
+    return {p.name: _open_study(spec, p, storage, resume) for p in studies}
 
 
 def _finished(study: Any) -> int:
@@ -285,44 +323,105 @@ def _report(open_: list[Study], progress: Progress, on_progress: Callable[[Progr
         on_progress(progress)
 
 
+@dataclass
+class _Asked:
+    plan: Plan
+    study: Any
+    trial: Any
+    gains: dict[str, Any]
+    parts: tuple[list[Any], ...]
+    done: bool = False  # told (a value, or FAIL for a lost worker)
+
+
 def drive(open_: list[Study], spec: TuneSpec, pool: TrialPool, reference: dict[str, float],
           on_progress: Callable[[Progress], None] | None = None) -> int:
     """Ask every study ``spec.batch`` trials at a time, run them all at once, tell them in ask order, until
-    each has its target; the number of trials told."""
-    import optuna
+    each has its target; the number of trials told.
 
-    told = 0
+    A stop (Ctrl-C, SIGTERM) anywhere in a batch tells its untold trials FAIL (not a result, asked again on
+    ``--resume``); a trial whose worker died is FAIL too, and the next batch asks another.
+    """
+    told, lost_batches = 0, 0
     progress = Progress(0, sum(s.target for s in open_))
     _report(open_, progress, on_progress)
     while True:
-        asked: list[tuple[Plan, Any, Any, dict[str, Any], tuple[list[Any], ...]]] = []
-        for s in open_:
-            p, study = s.plan, s.study
-            n = min(spec.batch, s.target - _finished(study))
-            if n > 0 and s.random:
-                study.sampler = optuna.samplers.RandomSampler(
-                    seed=sampler_seed(spec, s.name, len(study.get_trials(deepcopy=False))))
-            for _ in range(n):
-                trial = study.ask(distributions(p.gains))
-                gains = gains_of(trial.params, p.gains)
-                asked.append((p, study, trial, gains, _tasks(spec, p, gains)))
-        if not asked:
-            break
+        asked: list[_Asked] = []
         try:
-            rows = pool.run([t for *_, parts in asked for part in parts for t in part])
+            _ask(open_, spec, asked)
+            if not asked:
+                break
+            rows = pool.run([t for a in asked for part in a.parts for t in part])
+            lost = _tell(spec, asked, rows, reference)
         except BaseException:
-            from optuna.trial import TrialState
-
-            for _, study, trial, _, _ in asked:  # not run: not a result; --resume asks again
-                study.tell(trial, state=TrialState.FAIL)
+            _fail_untold(asked, open_)
             raise
-        at = 0
-        for p, study, trial, gains, parts in asked:  # in ask order, whatever order the runs finished in
-            n = sum(len(part) for part in parts)
-            ev = _evaluate(spec, p, rows[at:at + n], reference)
-            at += n
-            _record(trial, p, gains, ev)
-            study.tell(trial, told_values(spec, ev))
-            told += 1
+        told += len(asked) - lost
+        lost_batches = lost_batches + 1 if lost == len(asked) else 0
+        if lost_batches >= LOST_BATCHES:
+            raise DarcError(f"the workers died in {LOST_BATCHES} batches in a row (last: {_lost_reason(rows)})",
+                            "check the machine's memory and the workers' logs, then --resume")
         _report(open_, progress, on_progress)
     return told
+
+
+def _ask(open_: list[Study], spec: TuneSpec, asked: list[_Asked]) -> None:
+    """Up to ``spec.batch`` new trials of each study that has not reached its target, appended to ``asked``."""
+    import optuna
+
+    for s in open_:
+        p, study = s.plan, s.study
+        n = min(spec.batch, s.target - _finished(study))
+        if n > 0 and s.random:
+            study.sampler = optuna.samplers.RandomSampler(
+                seed=sampler_seed(spec, s.name, len(study.get_trials(deepcopy=False))))
+        for _ in range(n):
+            trial = study.ask(distributions(p.gains))
+            gains = gains_of(trial.params, p.gains)
+            asked.append(_Asked(p, study, trial, gains, _tasks(spec, p, gains)))
+
+
+def _tell(spec: TuneSpec, asked: list[_Asked], rows: list[dict[str, Any]], reference: dict[str, float]) -> int:
+    """Tell each asked trial its rows' evaluation, in ask order (whatever order the runs finished in); the number
+    lost to a dead worker."""
+    at, lost = 0, 0
+    for a in asked:
+        n = sum(len(part) for part in a.parts)
+        mine, at = rows[at:at + n], at + n
+        if any(is_environment(r) for r in mine):
+            _lose(a.study, a.trial, mine)
+            lost += 1
+        else:
+            ev = _evaluate(spec, a.plan, mine, reference)
+            _record(a.trial, a.plan, a.gains, ev)
+            a.study.tell(a.trial, told_values(spec, ev))
+        a.done = True
+    return lost
+
+
+def _fail_untold(asked: list[_Asked], open_: list[Study]) -> None:
+    """FAIL every trial of the batch not told yet, and one a stop cut short inside ``ask`` (created, not returned).
+
+    A stop inside a storage write can leave the session unusable: what cannot be told stays RUNNING, and the
+    next open of the study (``--resume``) fails it.
+    """
+    from optuna.trial import TrialState
+
+    for a in asked:
+        if not a.done:
+            with contextlib.suppress(Exception):  # told already when the stop came mid-tell
+                a.study.tell(a.trial, state=TrialState.FAIL)
+    for s in open_:
+        with contextlib.suppress(Exception):
+            fail_running(s.study)
+
+
+def _lost_reason(rows: list[dict[str, Any]]) -> str:
+    return next((str(r.get("stop_reason")) for r in rows if is_environment(r)), "")
+
+
+def _lose(study: Any, trial: Any, rows: list[dict[str, Any]]) -> None:
+    """A trial whose worker died (killed, lost node) is no result: failed, asked again by the next batch."""
+    from optuna.trial import TrialState
+
+    trial.set_user_attr("reason", f"not run: {_lost_reason(rows)}")
+    study.tell(trial, state=TrialState.FAIL)
