@@ -16,10 +16,16 @@ Entities, on the ``sim_time`` timeline (seconds)::
     /tracking/position_mm                 e_p x, y, z and ‖e_p‖ (mm)
     /tracking/rotation_mrad               e_R x, y, z and ‖e_R‖ (mrad)
     /tracking/lyapunov/V_s, .../bound     V_s = ½ sᵀ M_x s and the §3-A bound (darc, nonlinear)
-    /adaptation/<name>/estimate|true|bounds   θ̂, θ and [θ_min, θ_max]
+    /tracking/lyapunov/V_s_over_bound     V_s / bound, ≤ 1 while the certificate holds (not at the first
+    /tracking/lyapunov/one                sample, where it is 1 by definition, nor where the bound is 0); 1
+    /adaptation/<name>/estimate|true|bounds   θ̂, the plant's θ and the projection's [θ_min, θ_max]
     /torque/<joint>, /torque/<joint>/limits   τ applied and commanded, ±τ_max (N·m)
     /control/saturated                    1 while any actuator saturates
     /events                               text log: scenario events, saturation, stop reason
+
+Blueprint: the robot (an orbit eye framing it and the desired path, :func:`view_eye`) beside the
+tabs "Tracking" (errors), "Estimates" (θ̂ against θ and its bounds), "Torques", "Certificate" (V_s /
+bound over the line at 1, and V_s with its bound).
 
 Rates: errors and paths at every recorded step; the robot, the EE frames, torques,
 ``θ̂`` and ``V_s`` every ``slow_every``-th row (default 10: 100 Hz at 1 kHz) —
@@ -62,7 +68,7 @@ import numpy as np
 from darc_cli.errors import DarcError
 from darc_cli.outputs import atomic_write
 from darc_cli.recorders.mcap_reader import read_mcap
-from darc_cli.recorders.rerun_setup import RobotFiles, SceneInfo, entity_part, slow_rows
+from darc_cli.recorders.rerun_setup import Eye, RobotFiles, SceneInfo, entity_part, framing_eye, slow_rows
 from darc_cli.recorders.rows import (
     BLOCK_ROWS,
     Rows,
@@ -82,12 +88,56 @@ if TYPE_CHECKING:  # the writer process imports this module without the simulati
     from darc_cli.recorders.rerun_scene import Scene
     from darc_cli.robot import Robot
 
-__all__ = ["BYTES_PER_SECOND", "RerunRecorder", "visuals_on_disk", "with_lyapunov", "write_rrd"]
+__all__ = ["BYTES_PER_SECOND", "RerunRecorder", "robot_reach", "view_eye", "visuals_on_disk", "with_lyapunov",
+           "write_rrd"]
 
 #: run.rrd's growth in bytes per simulated second against recorded rows per second (ur5, darc, payload,
 #: circle, slow_every 10; 10 and 30 s runs at 100, 250, 500 and 1000 Hz; decimate 2 and 10 at 1 kHz
 #: gave 94 KB/s at 500 rows/s and 19 KB/s at 100)
 BYTES_PER_SECOND = {100.0: 21.4e3, 250.0: 59.8e3, 500.0: 116.2e3, 1000.0: 188.4e3}
+#: Margin around what the 3-D view frames, as a fraction of the robot's reach: the links' thickness, the
+#: arm's motion away from its home pose and the actual EE path's distance from the desired one
+EYE_MARGIN = 0.1
+#: Azimuth of the eye from the base → path direction: the links, seen straight on, would hide each other
+EYE_AZIMUTH = np.radians(35.0)
+#: At most this many desired-path points frame the view (every n-th step of a long run)
+EYE_PATH_POINTS = 2000
+
+
+def robot_reach(robot: Robot) -> float:
+    """An upper bound on how far any frame gets from the first joint: the sum of the joint-to-joint
+    distances and the EE frame's offset from its joint (m)."""
+    model = robot.model
+    links = sum(float(np.linalg.norm(model.jointPlacements[i].translation)) for i in range(2, model.njoints))
+    return links + float(np.linalg.norm(model.frames[robot.ee_frame_id].placement.translation))
+
+
+def view_eye(robot: Robot, path: np.ndarray) -> Eye:
+    """Where the 3-D view's eye starts for a run of ``robot`` along ``path`` (m, 3 desired EE positions).
+
+    It frames the first joint, every model frame at the home pose and every path point, each
+    with a margin of :data:`EYE_MARGIN` × :func:`robot_reach`
+    (:func:`~darc_cli.recorders.rerun_setup.framing_eye`), looking from beyond the path towards
+    the base, :data:`EYE_AZIMUTH` aside.
+    """
+    import pinocchio as pin  # the simulating side only
+
+    model = robot.model
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, robot.q_home)
+    frames = np.array([f.translation for f in data.oMf])
+    base = np.array(data.oMi[1].translation)
+    path = np.asarray(path, dtype=float).reshape(-1, 3)
+    path = path[np.all(np.isfinite(path), axis=1)]
+    ahead = (path.mean(axis=0) if path.size else frames[robot.ee_frame_id]) - base
+    c, s = np.cos(EYE_AZIMUTH), np.sin(EYE_AZIMUTH)
+    toward = np.array([c * ahead[0] - s * ahead[1], s * ahead[0] + c * ahead[1], 0.0])
+    return framing_eye(np.vstack([frames, base, path]), EYE_MARGIN * robot_reach(robot), toward)
+
+
+def _path_every(steps: int) -> int:
+    """The step stride that leaves at most :data:`EYE_PATH_POINTS` desired-path points."""
+    return max(1, -(-steps // EYE_PATH_POINTS))
 
 
 def visuals_on_disk(robot: RobotFiles, ros_package_path: str = "") -> bool:
@@ -191,6 +241,7 @@ class RerunRecorder(WorkerRecorder):
             theta_min=np.asarray(ctx.theta_min, float), theta_max=np.asarray(ctx.theta_max, float),
             K=np.asarray(cfg.controller.K, float), epsilon=float(np.sum(cfg.controller.epsilon)),
             properties=_properties(context_metadata(ctx)), config_toml=ctx.config_toml, slow_every=self.slow_every,
+            eye=view_eye(robot, ctx.desired_path(_path_every(cfg.steps()))),
         )
         self.config = cfg.model_dump(mode="json")
         self.dt = cfg.dt
@@ -348,6 +399,7 @@ def write_rrd(run: RunData, path: str | Path, *, robot: Robot | None = None, dec
         theta_min=run.theta_min, theta_max=run.theta_max, K=np.asarray(ctrl.get("K", [1.0] * 6), float),
         epsilon=float(np.sum(ctrl.get("epsilon", [0.0]))), properties=_properties(run.metadata),
         config_toml=run.config_toml, slow_every=slow_every,
+        eye=view_eye(robot, run.arrays["p_d"][:: _path_every(run.steps)]),
     )
     # Without a viewer the recording is built in memory and written in one go: Rerun's file sink,
     # once its writer thread died on a full disk, sometimes never answers flush or disconnect again.

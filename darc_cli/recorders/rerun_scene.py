@@ -24,7 +24,7 @@ import rerun.blueprint as rrb
 
 from darc_cli.errors import DarcError
 from darc_cli.outputs import atomic_write
-from darc_cli.recorders.rerun_setup import RobotFiles, SceneInfo, entity_part, slow_rows
+from darc_cli.recorders.rerun_setup import BOUNDED, RobotFiles, SceneInfo, certificate_ratio, entity_part, slow_rows
 from darc_cli.recorders.rows import BLOCK_ROWS, Rows
 from darc_cli.recorders.rundata import Event, RunData, quaternions, stop_event
 
@@ -262,6 +262,7 @@ class Scene:
     V0: float = float("nan")
     sigma_max: float = float("-inf")
     t_V: list[np.ndarray] = field(default_factory=list)
+    V: list[np.ndarray] = field(default_factory=list)  # V_s at t_V, for V_s / bound
     #: segments per send of the signal batches (0: FLUSH_SEGMENTS, or 1 with a live viewer); a path strip holds
     #: min(this, PATH_SEGMENTS) segments
     flush_every: int = 0
@@ -304,6 +305,8 @@ class Scene:
             ("tracking/rotation_mrad", rr.SeriesLines(names=["x", "y", "z", "‖e_R‖"])),
             ("tracking/lyapunov/V_s", rr.SeriesLines(names=["V_s = ½ sᵀM_x s"])),
             ("tracking/lyapunov/bound", rr.SeriesLines(names=["§3-A bound"], colors=[(200, 40, 40)])),
+            ("tracking/lyapunov/V_s_over_bound", rr.SeriesLines(names=["V_s / bound"])),
+            ("tracking/lyapunov/one", rr.SeriesLines(names=["1: the bound"], colors=[(200, 40, 40)])),
             ("control/saturated", rr.SeriesLines(names=["saturated"])),
             ("ee/actual/pose", rr.CoordinateFrame("darc_ee_actual")),
             ("ee/actual/pose", rr.TransformAxes3D(0.08)),
@@ -312,9 +315,9 @@ class Scene:
         ]
         for name in info.parameter_names:
             e = f"adaptation/{entity_part(name)}"
-            static += [(f"{e}/estimate", rr.SeriesLines(names=[f"{name} estimate"])),
-                       (f"{e}/true", rr.SeriesLines(names=[f"{name} true"], colors=[(40, 170, 60)])),
-                       (f"{e}/bounds", rr.SeriesLines(names=["min", "max"], colors=[(150, 150, 150)] * 2))]
+            static += [(f"{e}/estimate", rr.SeriesLines(names=[f"θ̂ {name}"])),
+                       (f"{e}/true", rr.SeriesLines(names=[f"θ {name} (the plant's)"], colors=[(40, 170, 60)])),
+                       (f"{e}/bounds", rr.SeriesLines(names=["θ_min", "θ_max"], colors=[(150, 150, 150)] * 2))]
         for j in info.joint_names:
             static += [(f"torque/{entity_part(j)}", rr.SeriesLines(names=["applied", "commanded"])),
                        (f"torque/{entity_part(j)}/limits", rr.SeriesLines(names=["+max", "−max"],
@@ -323,21 +326,38 @@ class Scene:
             rec.log(entity, archetype, static=True)
 
     def blueprint(self) -> rrb.Blueprint:
+        """The viewer's layout: the robot beside tabs "Tracking", "Estimates" (if any θ̂), "Torques",
+        "Certificate"; the 3-D eye from :attr:`SceneInfo.eye` (framing the robot and the path)."""
         info = self.info
-        spatial = rrb.Spatial3DView(name="robot", origin=f"/robot/{self.tree_name}", contents=["/robot/**", "/ee/**"])
-        errors = rrb.Vertical(
+        eye = None if info.eye is None else rrb.EyeControls3D(
+            kind=rrb.Eye3DKind.Orbital, position=info.eye.position, look_target=info.eye.look_target,
+            eye_up=info.eye.up)
+        spatial = rrb.Spatial3DView(name="robot", origin=f"/robot/{self.tree_name}", contents=["/robot/**", "/ee/**"],
+                                    eye_controls=eye)
+        tabs: list[Any] = [rrb.Vertical(
             rrb.TimeSeriesView(name="position error (mm)", origin="/tracking/position_mm"),
             rrb.TimeSeriesView(name="orientation error (mrad)", origin="/tracking/rotation_mrad"),
-            rrb.TimeSeriesView(name="V_s and its bound", origin="/tracking/lyapunov"),
-            name="errors",
-        )
-        tabs: list[Any] = [errors]
+            name="Tracking",
+        )]
         if info.parameter_names:
-            views = [rrb.TimeSeriesView(name=n, origin=f"/adaptation/{entity_part(n)}") for n in info.parameter_names]
-            tabs.append(rrb.Grid(*views, name="parameters"))
+            views = [rrb.TimeSeriesView(name=f"θ̂ {n} against θ and [θ_min, θ_max]",
+                                        origin=f"/adaptation/{entity_part(n)}") for n in info.parameter_names]
+            tabs.append(rrb.Grid(*views, name="Estimates"))
         torques = [rrb.TimeSeriesView(name=j, origin=f"/torque/{entity_part(j)}") for j in info.joint_names]
         tabs.append(rrb.Grid(*torques, rrb.TimeSeriesView(name="saturated", origin="/control/saturated"),
-                             name="torques"))
+                             name="Torques"))
+        lyapunov = "/tracking/lyapunov"
+        if info.controller in BOUNDED:
+            certificate = rrb.Vertical(
+                rrb.TimeSeriesView(name="V_s / bound (the certificate holds while ≤ 1)", origin=lyapunov,
+                                   contents=[f"{lyapunov}/V_s_over_bound", f"{lyapunov}/one"]),
+                rrb.TimeSeriesView(name="V_s and its bound", origin=lyapunov,
+                                   contents=[f"{lyapunov}/V_s", f"{lyapunov}/bound"]),
+                name="Certificate")
+        else:  # no bound to hold V_s to
+            certificate = rrb.Vertical(rrb.TimeSeriesView(name="V_s", origin=lyapunov, contents=[f"{lyapunov}/V_s"]),
+                                       name="Certificate")
+        tabs.append(certificate)
         return rrb.Blueprint(rrb.Horizontal(spatial, rrb.Tabs(*tabs), column_shares=[2, 3]), collapse_panels=False)
 
     # one segment ----------------------------------------------------------
@@ -375,6 +395,7 @@ class Scene:
                 self.V0 = float(V[0])
             self.sigma_max = float(np.max([self.sigma_max, np.max(smax)]))  # NaN propagates, as np.max over all
             self.t_V.append(t[slow])
+            self.V.append(np.array(V))
         if self.path_start is None:  # a strip per flush: it appears with the first segment it holds
             self.path_start = (self.segments, float(t[0]))
         for which, p in (("actual", rows["p"]), ("desired", rows["p_d"])):
@@ -462,7 +483,7 @@ class Scene:
                     for k, entity in enumerate(entities):
                         end.scalars(entity, values[k : k + 1])
                 end.send(rec)
-                if self.t_V and info.controller in ("darc", "nonlinear"):
+                if self.t_V and info.controller in BOUNDED:
                     lam = 2.0 * float(np.min(info.K)) / self.sigma_max
                     t0 = self.t_V[0][0]
                     for i in range(0, len(self.t_V), 100):  # ≤ 100 segments a send: no whole-run temporaries
@@ -470,6 +491,14 @@ class Scene:
                         decay = np.exp(-lam * (t_V - t0))
                         bound = decay * self.V0 + (info.epsilon / lam) * (1.0 - decay)
                         rec.send_columns("tracking/lyapunov/bound", _time(t_V), rr.Scalars.columns(scalars=bound))
+                        ratio = certificate_ratio(np.concatenate(self.V[i : i + 100]), bound)
+                        shown = np.isfinite(ratio) & (t_V > t0)  # see certificate_ratio
+                        if np.any(shown):
+                            rec.send_columns("tracking/lyapunov/V_s_over_bound", _time(t_V[shown]),
+                                             rr.Scalars.columns(scalars=ratio[shown]))
+                    one = _Batch(np.array([t0, t_end]))  # the line the ratio stays under
+                    one.scalars("tracking/lyapunov/one", np.ones(2))
+                    one.send(rec)
             self._events([stop])
         finally:
             try:
@@ -520,10 +549,10 @@ def write_comparison_rrd(runs: list[tuple[str, RunData]], path: str | Path, *, e
 
     tabs: list[Any] = [rrb.Vertical(overlay("position error (mm)", "tracking/position_norm_mm"),
                                     overlay("orientation error (mrad)", "tracking/rotation_norm_mrad"),
-                                    overlay("saturated", "control/saturated"), name="errors")]
+                                    overlay("saturated", "control/saturated"), name="Tracking")]
     if params:
-        tabs.append(rrb.Grid(*(overlay(n, f"adaptation/{entity_part(n)}") for n in params), name="parameters"))
-    tabs.append(rrb.Grid(*(overlay(j, f"torque/{entity_part(j)}") for j in joints), name="torques"))
+        tabs.append(rrb.Grid(*(overlay(n, f"adaptation/{entity_part(n)}") for n in params), name="Estimates"))
+    tabs.append(rrb.Grid(*(overlay(j, f"torque/{entity_part(j)}") for j in joints), name="Torques"))
     # Into memory, then one plain write: Rerun's file sink, whose writer thread dies on a full disk,
     # sometimes never answers flush or disconnect again (measured: ~1 in 4 under a file-size limit).
     memory = rec.memory_recording()
