@@ -27,7 +27,8 @@ from darc_cli.campaigns.table import read_rows
 from darc_cli.campaigns.worker import is_environment
 from darc_cli.errors import DarcError
 
-__all__ = ["controller_rows", "fmt", "html_table", "md_table", "png_bytes", "slug", "write_report"]
+__all__ = ["controller_rows", "excited_parameters", "fmt", "html_table", "interval", "md_table", "plot_kind",
+           "png_bytes", "slug", "spread", "theta_panels", "write_report"]
 
 _COLOURS = {"pd": "#1f77b4", "nonlinear": "#ff7f0e", "computed-torque": "#2ca02c", "darc": "#d62728",
             "slotine-li": "#9467bd", "dcal": "#8c564b", "arc": "#e377c2"}
@@ -41,6 +42,23 @@ def slug(text: str) -> str:
 
 def fmt(x: float, spec: str = ".3f") -> str:
     return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
+
+
+def spread(x: float | None, n: int, spec: str = ".3f") -> str:
+    """A spread (std, IQR, an interval's width) of ``n`` samples: "–" below two, where there is none."""
+    return "–" if n < 2 else fmt(x, spec)
+
+
+def interval(low: float | None, high: float | None, n: int, spec: str = ".3f") -> str:
+    """``[low, high]`` of ``n`` samples, or "–" below two (one sample has no interval, not a zero-width one)."""
+    if n < 2 or low is None or high is None or math.isnan(low) or math.isnan(high):
+        return "–"
+    return f"[{format(low, spec)}, {format(high, spec)}]"
+
+
+def plot_kind(n: int) -> str:
+    """How a figure draws ``n`` samples of one series: a box from two on, a single marker for one, nothing for none."""
+    return "box" if n >= 2 else "marker" if n == 1 else "none"
 
 
 # ---------------------------------------------------------------- figures
@@ -64,6 +82,25 @@ def _figure(**kw: Any) -> tuple[Any, Any]:
     return plt.subplots(**({"figsize": (6.4, 3.6)} | kw))
 
 
+def _series_ticks(ax: Any, labels: list[str], counts: list[int]) -> None:
+    """One tick per series, named with its sample count (a single marker is one sample, not a distribution)."""
+    ax.set_xticks(range(1, len(labels) + 1), [f"{name}\nn = {n}" for name, n in zip(labels, counts, strict=True)])
+
+
+def _boxes_or_markers(ax: Any, data: list[list[float]], colours: list[str]) -> None:
+    """Series ``i`` at x = i + 1: a box where it has two samples or more (:func:`plot_kind`), else a marker."""
+    boxed = [i for i, d in enumerate(data) if plot_kind(len(d)) == "box"]
+    if boxed:
+        box = ax.boxplot([data[i] for i in boxed], positions=[i + 1 for i in boxed], patch_artist=True,
+                         showmeans=True)
+        for patch, i in zip(box["boxes"], boxed, strict=True):
+            patch.set_facecolor(colours[i])
+            patch.set_alpha(0.5)
+    for i, d in enumerate(data):
+        if plot_kind(len(d)) == "marker":
+            ax.plot([i + 1], d, "D", ms=7, color=colours[i], markeredgecolor="k")
+
+
 def _fig_distributions(runs: list[dict[str, Any]], controllers: list[str]) -> bytes | None:
     data = [[r["position_rms_mm"] for r in runs if r["controller"] == c and r["status"] == "complete"]
             for c in controllers]
@@ -71,13 +108,12 @@ def _fig_distributions(runs: list[dict[str, Any]], controllers: list[str]) -> by
         return None
     fig, ax = _figure()
     keep = [(c, d) for c, d in zip(controllers, data, strict=True) if d]
-    box = ax.boxplot([d for _, d in keep], patch_artist=True)
-    for patch, (c, _) in zip(box["boxes"], keep, strict=True):
-        patch.set_facecolor(_COLOURS.get(c, "#999999"))
-        patch.set_alpha(0.5)
-    ax.set_xticks(range(1, len(keep) + 1), [c for c, _ in keep])
+    _boxes_or_markers(ax, [d for _, d in keep], [_COLOURS.get(c, "#999999") for c, _ in keep])
+    _series_ticks(ax, [c for c, _ in keep], [len(d) for _, d in keep])
+    ax.set_xlim(0.5, len(keep) + 0.5)
     ax.set_ylabel("position error RMS [mm]")
-    ax.set_title("distribution per controller")
+    one = all(plot_kind(len(d)) == "marker" for _, d in keep)
+    ax.set_title("one sample per controller (n = 1): its value" if one else "distribution per controller")
     ax.grid(alpha=0.3)
     return png_bytes(fig)
 
@@ -87,12 +123,14 @@ def _fig_ratios(ratios: dict[str, dict[str, Any]]) -> bytes | None:
     if not keep:
         return None
     fig, ax = _figure()
-    ax.boxplot([v for _, v in keep], showmeans=True)
+    _boxes_or_markers(ax, [v for _, v in keep], ["#d62728"] * len(keep))
     for i, (_, v) in enumerate(keep, start=1):
-        ax.plot(np.full(len(v), i) + np.linspace(-0.08, 0.08, len(v)), v, ".", color="#d62728", alpha=0.5)
+        if plot_kind(len(v)) == "box":
+            ax.plot(np.full(len(v), i) + np.linspace(-0.08, 0.08, len(v)), v, ".", color="#d62728", alpha=0.5)
     ax.axhline(1.0, color="k", lw=0.8, ls="--")
     ax.set_yscale("log")
-    ax.set_xticks(range(1, len(keep) + 1), [f"darc / {ref}" for ref, _ in keep])
+    _series_ticks(ax, [f"darc / {ref}" for ref, _ in keep], [len(v) for _, v in keep])
+    ax.set_xlim(0.5, len(keep) + 0.5)
     ax.set_ylabel("paired RMS ratio (< 1: DARC better)")
     ax.set_title("per-sample ratios")
     ax.grid(alpha=0.3, which="both")
@@ -100,16 +138,15 @@ def _fig_ratios(ratios: dict[str, dict[str, Any]]) -> bytes | None:
 
 
 def _fig_effort(runs: list[dict[str, Any]], controllers: list[str]) -> bytes | None:
+    groups = [(c, [r for r in runs if r["controller"] == c and r["status"] == "complete"]) for c in controllers]
+    groups = [(c, ok) for c, ok in groups if ok]
+    if sum(len(ok) for _, ok in groups) < 2:
+        return None  # one run: its two numbers are in the table, a plot of one dot says nothing more
     fig, ax = _figure()
-    drawn = False
-    for c in controllers:
-        ok = [r for r in runs if r["controller"] == c and r["status"] == "complete"]
-        if ok:
-            drawn = True
-            ax.scatter([r["torque_rms"] for r in ok], [r["position_rms_mm"] for r in ok], s=14, alpha=0.7,
-                       label=c, color=_COLOURS.get(c))
-    if not drawn:
-        return None
+    for c, ok in groups:
+        ax.scatter([r["torque_rms"] for r in ok], [r["position_rms_mm"] for r in ok], s=14 if len(ok) > 1 else 40,
+                   alpha=0.7, label=f"{c} (n = {len(ok)})", color=_COLOURS.get(c),
+                   marker="o" if plot_kind(len(ok)) == "box" else "D")
     ax.set_xlabel("torque RMS [N·m]")
     ax.set_ylabel("position error RMS [mm]")
     ax.set_title("accuracy against effort")
@@ -152,17 +189,46 @@ def _fig_time(folder: Path, reps: dict[str, str], controllers: list[str]) -> byt
     return png_bytes(fig)
 
 
+def excited_parameters(run_folder: Path, names: tuple[str, ...], widths: np.ndarray) -> np.ndarray | None:
+    """Per parameter of θ, whether the run's desired path excites it (docs/design.md §8).
+
+    darc's identifiability diagnostic, what ``darc trajectories check`` prints
+    (:func:`darc_cli.identification.excitation` on the run's own reference, each parameter
+    scaled by its bound width): a parameter it calls poorly excited is not excited. None when
+    the reference cannot be rebuilt from the run's config.toml or names other parameters.
+    """
+    from darc_cli.identification import excitation
+    from darc_cli.simulation import prepare
+
+    try:
+        ex = excitation(prepare(run_folder / "config.toml").desired, widths)
+    except (DarcError, OSError):
+        return None
+    if ex.names != tuple(names):
+        return None
+    return np.array([n not in ex.poorly_excited for n in ex.names])
+
+
+def theta_panels(score: np.ndarray, excited: np.ndarray, panels: int = 4) -> np.ndarray:
+    """Which parameters the θ̂ figure draws, in order: the excited ones first, each group by ``score``, highest first."""
+    return np.lexsort((-np.asarray(score, dtype=float), ~np.asarray(excited, dtype=bool)))[:panels]
+
+
 def _fig_theta(folder: Path, reps: dict[str, str]) -> bytes | None:
     run = _read(folder, reps["darc"]) if "darc" in reps else None
     if run is None or not run.parameter_names:
         return None
     names = list(run.parameter_names)
     true = run.arrays["theta_true"]
-    # the parameters whose truth differs most from the nominal start (relative to their bound width) say most
     width = np.maximum(run.theta_max - run.theta_min, 1e-12)
+    # the parameters whose truth differs most from the nominal start (relative to their bound width) say most
     score = np.abs(true - run.arrays["theta_hat"][0]).max(axis=0) / width
     score[[i for i, n in enumerate(names) if n == "payload.m"]] = np.inf  # the mass first: the headline estimate
-    order = np.argsort(-score, kind="stable")[:4]
+    excited = excited_parameters(folder / "runs" / reps["darc"], run.parameter_names, width)
+    known = excited is not None
+    if excited is None:
+        excited = np.ones(len(names), dtype=bool)
+    order = theta_panels(score, excited)
     fig, axes = _figure(nrows=2, ncols=2, figsize=(8, 5), sharex=True)
     t = run.arrays["t"]
     step = max(1, t.size // 3000)
@@ -171,12 +237,18 @@ def _fig_theta(folder: Path, reps: dict[str, str]) -> bytes | None:
         ax.plot(t[::step], true[::step, i], color="k", lw=1, ls="--", label="θ")
         ax.axhline(run.theta_min[i], color="#888888", lw=0.8, ls=":")
         ax.axhline(run.theta_max[i], color="#888888", lw=0.8, ls=":", label="bounds")
-        ax.set_title(names[i], fontsize=9)
+        if excited[i]:
+            ax.set_title(names[i], fontsize=9)
+        else:  # the path carries (almost) no information on it: θ̂ need not approach θ
+            ax.set_title(f"{names[i]} (not excited)", fontsize=9, color="#888888")
         ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(order):]:
+        ax.set_visible(False)
     axes.ravel()[0].legend(fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
-    fig.suptitle("DARC estimates against the truth (representative run)")
+    how = "excited parameters first" if known else "excitation unknown"
+    fig.suptitle(f"DARC estimates against the truth (representative run; {how})")
     return png_bytes(fig)
 
 
@@ -190,7 +262,8 @@ _HEAD = ("controller", "runs", "failed", "RMS mean ± std [mm]", "median [mm]", 
 def controller_rows(stats: dict[str, Any]) -> list[list[str]]:
     rows = []
     for c, s in stats.items():
-        rows.append([c, str(s["runs"]), str(s["failures"]), f"{fmt(s['rms_mean'])} ± {fmt(s['rms_std'])}",
+        n = s["runs"] - s["failures"]  # the completed runs the statistics are of
+        rows.append([c, str(s["runs"]), str(s["failures"]), f"{fmt(s['rms_mean'])} ± {spread(s['rms_std'], n)}",
                      fmt(s["rms_median"]), fmt(s["rms_p95"]), fmt(s["max_error"]), fmt(s["rotation_rms"]),
                      fmt(s["torque_rms"], ".2f"), fmt(100 * s["saturation"], ".2f")])
     return rows
@@ -201,7 +274,7 @@ _RATIO_HEAD = ("comparison", "pairs", "ratio (geo. mean)", "95 % CI", "median", 
 
 def _ratio_rows(ratios: dict[str, Any]) -> list[list[str]]:
     return [[f"darc / {ref}", str(r["n"]), fmt(r["geomean"]),
-             "–" if r["n"] < 2 else f"[{fmt(r['low'])}, {fmt(r['high'])}]",
+             interval(r["low"], r["high"], r["n"]),
              fmt(r["median"]), "–" if r["n"] == 0 else f"{100 * r['wins']:.0f} %"] for ref, r in ratios.items()]
 
 
@@ -218,7 +291,7 @@ def _headline(cells: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
             elif r["n"] == 1:
                 row.append(f"{r['geomean']:.3f} (1 pair: no interval)")
             else:
-                row.append(f"{r['geomean']:.3f} [{r['low']:.3f}, {r['high']:.3f}] "
+                row.append(f"{r['geomean']:.3f} {interval(r['low'], r['high'], r['n'])} "
                            f"({100 * r['wins']:.0f} % of {r['n']})")
         rows.append(row)
     return head, rows

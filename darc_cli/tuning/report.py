@@ -13,7 +13,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from darc_cli.campaigns.report import fmt, html_table, md_table, png_bytes, slug
+from darc_cli.campaigns.report import fmt, html_table, interval, md_table, png_bytes, slug
 from darc_cli.tuning.budget import Evaluation, binding
 from darc_cli.tuning.outputs import best_trial, read_trials
 from darc_cli.tuning.spec import TuneSpec
@@ -83,9 +83,8 @@ def _vec(v: Any) -> str:
 def _ci(s: dict[str, Any]) -> str:
     if not s or s.get("n", 0) == 0:
         return "–"
-    low, high = s.get("low"), s.get("high")
-    ci = f" [{fmt(low)}, {fmt(high)}]" if low is not None and not math.isnan(low) else ""
-    return f"{fmt(s['geomean'])}{ci} (n={s['n']})"
+    ci = interval(s.get("low"), s.get("high"), s["n"])  # one pair: no interval, "–"
+    return f"{fmt(s['geomean'])} {ci} (n={s['n']})"
 
 
 def _holdout_tables(stats: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]]:
