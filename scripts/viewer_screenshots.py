@@ -140,14 +140,15 @@ def tab_centres(image: np.ndarray, strip: Rect, count: int) -> list[tuple[float,
     x0, y0, x1, y1 = (round(v) for v in strip)
     band = image[y0 + 3:y1 - 3, x0:x1]
     background = np.median(band.reshape(-1, 3), axis=0)
-    ink = (np.abs(band - background).sum(axis=2) > 60).any(axis=0)
+    rows = (np.abs(band - background).sum(axis=2) > 60).sum(axis=0)
+    ink = (rows > 0) & (rows < band.shape[0])  # a column inked top to bottom is a separator between panes
     groups: list[list[int]] = []
     for x in np.flatnonzero(ink):
         if groups and x - groups[-1][1] <= 10:  # icon-to-label and inter-word gaps are narrower
             groups[-1][1] = x
         else:
             groups.append([x, x])
-    labels = [(a, b) for a, b in groups if b - a >= 4]  # not the 1-px separators between panes
+    labels = [(a, b) for a, b in groups if b - a >= 4]  # not specks
     return [(x0 + (a + b) / 2, (y0 + y1) / 2) for a, b in labels[:count]]
 
 

@@ -71,7 +71,7 @@ def test_blueprint_layout_places_views_and_finds_the_tabs(tmp_path: Path) -> Non
 def test_tab_centres_and_dark_fraction_on_drawn_pixels() -> None:
     """Tab labels are runs of ink split by wide gaps (not 1-px separators); a uniform view has no dark share."""
     image = np.full((40, 300, 3), 250.0)
-    image[4:20, 0] = 120  # a pane separator
+    image[:, 0] = 120  # a pane separator, top to bottom
     for a, b in ((10, 14), (18, 60), (90, 140), (170, 171)):  # icon + label, label, speck
         image[8:16, a:b] = 40
     assert vs.tab_centres(image, (0, 0, 300, 24), 5) == [(34.5, 12.0), (114.5, 12.0)]
