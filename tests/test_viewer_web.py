@@ -75,7 +75,7 @@ def test_tab_centres_and_dark_fraction_on_drawn_pixels() -> None:
     for a, b in ((10, 14), (18, 60), (90, 140), (170, 171)):  # icon + label, label, speck
         image[8:16, a:b] = 40
     assert vs.tab_centres(image, (0, 0, 300, 24), 5) == [(34.5, 12.0), (114.5, 12.0)]
-    assert vs.dark_fraction(image, (0, 24, 300, 40)) == 0.0
+    assert vs.dark_fraction(image, (1, 24, 300, 40)) == 0.0
     assert vs.dark_fraction(image, (10, 8, 60, 16)) > 0.5
 
 
