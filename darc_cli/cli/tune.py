@@ -135,6 +135,7 @@ def check_cmd(
     workers: Annotated[int | None, typer.Option("--workers", "-w", help="Runs at once (default: CPU count).")] = None,
     backend: Annotated[str, typer.Option(help="process | ray | inline (this process).")] = "process",
     address: Annotated[str | None, typer.Option(help="Ray cluster address (ray start --head prints it).")] = None,
+    study: Annotated[list[str] | None, typer.Option("--study", help="Only this study (pd@ur5; repeatable).")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Random-search every study (FACTOR × its trials, same space and budget) and say whether the tuned value holds.
@@ -151,7 +152,7 @@ def check_cmd(
     with _bar(f"{path.name} random", quiet) as progress:
         try:
             with pool:
-                result = run_check(path, pool, factor=factor, on_progress=progress)
+                result = run_check(path, pool, factor=factor, only=study, on_progress=progress)
         except KeyboardInterrupt as stop:
             err_console.print(f"{stops.stopped_how(getattr(stop, 'signum', None))}: the finished random trials are "
                               f"kept in {path / 'study.db'}; `darc tune check {shlex.quote(folder)}` continues",

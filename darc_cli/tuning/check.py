@@ -71,8 +71,10 @@ def _open_random(spec: TuneSpec, plan: Plan, storage: Any, target: int) -> Study
 
 
 def run_check(folder: Path, pool: TrialPool, *, factor: int = FACTOR, tolerance: float = TOLERANCE,
+              only: list[str] | None = None,
               on_progress: Callable[[Progress], None] | None = None) -> dict[str, Any]:
-    """Random-search every study of ``folder`` to ``factor`` × its trials; write random.parquet, check.json."""
+    """Random-search every study of ``folder`` (``only``: those named) to ``factor`` × its trials; write
+    random.parquet, check.json (the verdicts of every study with random trials so far)."""
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -81,6 +83,11 @@ def run_check(folder: Path, pool: TrialPool, *, factor: int = FACTOR, tolerance:
         storage = open_storage(folder)
         names = set(optuna.get_all_study_names(storage))
         _, studies = plans(spec)
+        unknown = sorted(set(only or []) - {p.name for p in studies})
+        if unknown:
+            raise DarcError(f"--study {unknown[0]} is not a study of {folder}",
+                            f"give one of {', '.join(p.name for p in studies)}")
+        studies = [p for p in studies if not only or p.name in only]
         opened = []
         for plan in studies:
             if plan.name not in names:
@@ -106,11 +113,13 @@ def _best(rows: list[dict[str, Any]], study: str) -> tuple[float | None, int | N
 
 
 def check_rows(tuned: list[dict[str, Any]], random: list[dict[str, Any]], tolerance: float) -> dict[str, Any]:
-    """Per study: the tuned and random best feasible objectives, random / tuned, and the verdict."""
+    """Per study with random trials: the tuned and random best feasible objectives, random / tuned, the verdict."""
     out = {}
     for study in dict.fromkeys(r["study"] for r in tuned):
         t_best, t_number, t_n, t_ok = _best(tuned, study)
         r_best, r_number, r_n, r_ok = _best(random, study + RANDOM_SUFFIX)
+        if r_n == 0:  # not checked (yet, or --study left it out): no verdict
+            continue
         if t_best is None:  # nothing tuned: it passes only if random finds nothing feasible either
             ratio, within = None, r_best is None
         elif r_best is None:
