@@ -35,6 +35,7 @@ import numpy as np
 from darc_cli.errors import DarcError
 from darc_cli.export import column_names
 from darc_cli.recorders.rundata import RunData
+from darc_cli.run_summary import parameter_unit
 from darc_cli.schema import parse_toml
 
 if TYPE_CHECKING:
@@ -243,18 +244,6 @@ _TASK_UNITS = {
     "F": ("N", "N·m"), "F_a": ("N", "N·m"), "F_s1": ("N", "N·m"), "F_s2": ("N", "N·m"), "d": ("N", "N·m"),
 }
 _OTHER_UNITS = {"p": "m", "p_d": "m", "t": "s", "R": "", "R_d": "", "saturated": ""}
-
-
-def parameter_unit(name: str) -> str:
-    """The unit of a θ entry by its name (docs/design.md §2: payload inertials, viscous and Coulomb friction)."""
-    leaf = name.rsplit(".", 1)[-1] if name.startswith("payload.") else name.split(".", 1)[0]
-    if leaf == "m":
-        return "kg"
-    if leaf.startswith("mc_"):
-        return "kg·m"
-    if leaf.startswith("I_"):
-        return "kg·m²"
-    return {"fv": "N·m·s/rad", "fc": "N·m"}.get(leaf, "")
 
 
 def unit_of(signal: str, column: str, run: RunData | None = None) -> str:

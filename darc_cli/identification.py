@@ -44,7 +44,9 @@ __all__ = [
     "default_bounds",
     "describe_combination",
     "excitation",
+    "excitation_groups",
     "identifiability",
+    "identifiability_of",
     "identify",
     "information_matrix",
     "predict_convergence",
@@ -57,6 +59,11 @@ __all__ = [
 POOR = 1e-3
 #: an eigen-direction of W below this fraction of the largest eigenvalue is "barely excited"
 WEAK = 1e-4
+#: an eigen-direction, or a parameter's joint information, at or below this fraction of the largest is
+#: "not excited at all": the path carries no information on it (only round-off)
+UNEXCITED = 1e-9
+#: the three groups of :func:`excitation_groups`, best excited first
+GROUPS = ("excited", "barely excited", "not excited")
 #: a parameter keeping less than this share of its own information once the others are estimated is
 #: named as correlated (most of what the path tells about it is shared with other parameters)
 CORRELATED = 0.05
@@ -180,10 +187,21 @@ def _joint_information(eig: np.ndarray, vecs: np.ndarray, floor: float) -> np.nd
 
 def identifiability(Y: np.ndarray, dt: float, names: tuple[str, ...], widths: np.ndarray) -> Identifiability:
     """The diagnostic of docs/design.md §8 for a regressor stack ``Y`` (N, rows, p) sampled every ``dt``."""
+    widths = _checked_widths(widths, names)
+    return identifiability_of(information_matrix(Y, dt, widths), names, widths, float(Y.shape[0] * dt))
+
+
+def _checked_widths(widths: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
     widths = np.asarray(widths, dtype=float)
     if widths.shape != (len(names),) or np.any(widths <= 0):
         raise DarcError("parameter bound widths must be > 0, one per parameter", "fix theta_min/theta_max")
-    W = information_matrix(Y, dt, widths)
+    return widths
+
+
+def identifiability_of(W: np.ndarray, names: tuple[str, ...], widths: np.ndarray, duration: float) -> Identifiability:
+    """The diagnostic of an information matrix ``W`` already scaled by ``widths`` (summed block by block for a
+    reference too long to hold whole), over a path of ``duration`` s."""
+    widths = _checked_widths(widths, names)
     W = 0.5 * (W + W.T)
     eig, vecs = np.linalg.eigh(W)
     order = np.argsort(eig)[::-1]
@@ -204,12 +222,23 @@ def identifiability(Y: np.ndarray, dt: float, names: tuple[str, ...], widths: np
             break
         combos.append(Combination(float(eig[j]), rel, vecs[:, j].copy(), describe_combination(vecs[:, j], names)))
     cond = float(eig[0] / eig[-1]) if eig.size and eig[-1] > floor else float("inf")
-    n = Y.shape[0]
     return Identifiability(
         names=tuple(names), widths=widths, W=W, eigenvalues=eig, condition=cond, alone=alone, joint=joint,
         ratio=ratio, relative=relative, poorly_excited=poor, correlated=correlated, combinations=tuple(combos),
-        duration=float(n * dt),
+        duration=duration,
     )
+
+
+def excitation_groups(ex: Identifiability) -> dict[str, tuple[str, ...]]:
+    """Each parameter in one of :data:`GROUPS` by its joint information against the best-excited one
+    (:attr:`Identifiability.relative`): ``excited`` at or above :data:`POOR`, ``not excited`` at or below
+    :data:`UNEXCITED` (the path tells nothing about it: its estimate cannot move towards the truth), ``barely
+    excited`` between (it converges slowly, if at all). ``barely`` and ``not`` together are
+    :attr:`Identifiability.poorly_excited`."""
+    out: dict[str, list[str]] = {g: [] for g in GROUPS}
+    for name, rel in zip(ex.names, ex.relative, strict=True):
+        out["excited" if rel >= POOR else "not excited" if rel <= UNEXCITED else "barely excited"].append(name)
+    return {g: tuple(names) for g, names in out.items()}
 
 
 def excitation(desired: DesiredTrajectory, widths: np.ndarray | None = None) -> Identifiability:

@@ -623,6 +623,9 @@ class HeldReference:
     def block_at(self, k: int) -> ReferenceBlock:
         return self._block
 
+    def held(self) -> DesiredTrajectory | None:
+        return self.desired
+
     def rows(self, k0: int, k1: int) -> DesiredTrajectory:
         return _row_slice(self.desired, max(0, k0), min(k1, self.steps))
 
@@ -695,6 +698,17 @@ class ReferenceStream:
             start = b * BLOCK
             parts.append(_row_slice(self._block(b).rows, max(k0, start) - start, min(k1, start + BLOCK) - start))
         return _concat(parts)
+
+    def held(self) -> DesiredTrajectory | None:
+        """The whole reference if it is already in memory (nothing computed or loaded), else None."""
+        if self._whole is None and self.remember:
+            return HELD.get(self.key)
+        return self._whole
+
+    def all_cached(self) -> bool:
+        """Whether every block is in memory or in the disk cache: reading them all computes nothing."""
+        return all(b in self._done or ((path := self._file(b)) is not None and path.exists())
+                   for b in range(self.blocks))
 
     def whole(self) -> DesiredTrajectory:
         """Every row held at once (kept, and remembered for the process when small): what

@@ -28,15 +28,19 @@ __all__ = [
     "ControllerOpt",
     "DarcGroup",
     "EeOpt",
+    "JsonOpt",
     "SalvageOpt",
     "UrdfOpt",
     "command_group",
     "console",
     "err_console",
     "no_display",
+    "print_json",
     "print_metrics",
     "quiet_rerun",
     "rerun_write",
+    "summary_view",
+    "summary_width",
     "usage_errors_as_one_line",
     "user_errors",
 ]
@@ -123,62 +127,122 @@ EeOpt = Annotated[str | None, typer.Option("--ee-frame", help="End-effector fram
 SalvageOpt = Annotated[
     bool, typer.Option("--salvage", help="Read a damaged run.mcap up to the damage instead of refusing it.")
 ]
+JsonOpt = Annotated[bool, typer.Option(
+    "--json", help="Print the run's summary as JSON on stdout (progress and notes go to stderr).")]
 ControllerOpt = Annotated[
     str | None, typer.Option("--controller", "-c", help="A controller of `darc controllers` (default darc), "
                                                         "'module:Class' or 'path/law.py:Class'.")
 ]
 
 
-def print_metrics(summary: dict[str, Any], folder: Any) -> None:
-    m = summary.get("metrics")
-    status = summary["status"]
-    colour = "green" if status == "complete" else "yellow"
-    console.print(f"[{colour}]{escape(str(status))}[/]: {escape(str(summary['stop_reason']))}  "
-                  f"({summary['steps']} steps, loop {summary.get('loop_time_s', float('nan')):.2f} s)")
+#: the summary of a run is drawn at most this wide (a wider terminal gets it at this width, a narrower one wrapped)
+SUMMARY_WIDTH = 100
+
+
+def summary_width() -> int:
+    """``COLUMNS`` (or the terminal's width), at most :data:`SUMMARY_WIDTH`; piped output gets the maximum."""
+    cols = os.environ.get("COLUMNS", "")
+    if cols.isdigit() and int(cols) > 0:
+        return min(SUMMARY_WIDTH, int(cols))
+    return min(SUMMARY_WIDTH, console.width)
+
+
+def summary_view(summary: dict[str, Any], folder: Any, excitation: Any = None) -> dict[str, Any]:
+    """What ``darc simulate`` and ``darc replay`` report of a run, as plain data (``--json`` prints it): the
+    status in words, the metrics, and an adapting controller's estimates by what the reference excites."""
+    from darc_cli.run_summary import parameter_section, status_sentence
+
+    m = summary.get("metrics") or {}
+    view: dict[str, Any] = {key: summary.get(key) for key in ("run_id", "robot", "controller", "trajectory",
+                                                              "scenario", "status", "stop_reason", "steps")}
+    view["run_id"] = view["run_id"] or getattr(folder, "name", None)
+    view |= {"status_line": status_sentence(summary), "loop_time_s": summary.get("loop_time_s"), "metrics": m,
+             "parameters": parameter_section(m, excitation) if m else None, "run_folder": str(folder)}
+    return view
+
+
+def print_json(view: dict[str, Any]) -> None:
+    """``view`` as JSON on stdout, nothing else there (a NaN or ∞ metric becomes null: strict JSON)."""
+    import json
+
+    sys.stdout.write(json.dumps(_finite(view), ensure_ascii=False, indent=2) + "\n")
+    sys.stdout.flush()
+
+
+def _finite(x: Any) -> Any:
+    if isinstance(x, float):
+        return x if x == x and abs(x) != float("inf") else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    return x
+
+
+def print_metrics(summary: dict[str, Any], folder: Any, excitation: Any = None) -> dict[str, Any]:
+    """The run's summary, at most :data:`SUMMARY_WIDTH` columns wide (docs/design.md §8): the status in words,
+    the tracking metrics, the estimates grouped by what the reference excites (``excitation``, the
+    identifiability diagnostic of the run's reference) and the claim the run supports. Returns the data."""
+    view = summary_view(summary, folder, excitation)
+    width = summary_width()
+    ok = view["status"] == "complete" and view["stop_reason"] == "completed"
+    console.print(f"[{'green' if ok else 'yellow'}]{escape(view['status_line'])}[/]", width=width)
+    m = view["metrics"]
     if m:
-        table = Table(title=escape(" · ".join(str(summary.get(k, "?"))
-                                              for k in ("robot", "controller", "trajectory", "scenario"))))
+        title = " · ".join(str(view.get(k) or "?") for k in ("robot", "controller", "trajectory", "scenario"))
+        table = Table(title=escape(title), title_justify="left")
         table.add_column("metric")
         table.add_column("value", justify="right")
-        axis = ", ".join(f"{x:.4f}" for x in m["position_rms_axis_mm"])
-        rows = [
-            ("position error RMS [mm]", f"{m['position_rms_mm']:.4f}"),
-            ("position error RMS x, y, z [mm]", axis),
-            ("position error max [mm]", f"{m['position_max_mm']:.4f}"),
-            ("position error final [mm]", f"{m['position_final_mm']:.4f}"),
-            ("orientation error RMS [mrad]", f"{m['rotation_rms_mrad']:.4f}"),
-            ("orientation error max [mrad]", f"{m['rotation_max_mrad']:.4f}"),
-            ("torque RMS [N·m]", f"{m['torque_rms']:.3f}"),
-            ("time saturated [%]", f"{100 * m['saturation_fraction']:.2f}"),
-        ]
-        if m.get("parameter_error"):
-            rows += _parameter_rows(m)
-        settled = {k: v for k, v in (m.get("parameter_settle_5pct_s") or {}).items() if v is not None}
-        if m.get("parameter_settle_5pct_s"):  # docs/design.md §8: judged on a window, not the last sample
-            last = f", the last from {max(settled.values()):.2f} s" if settled else ""
-            rows.append(("θ̂ᵢ within 5 % until the end", f"{len(settled)} of {len(m['parameter_settle_5pct_s'])}{last}"))
-        for name, value in rows:
+        for name, value in _metric_rows(m, view.get("loop_time_s")):
             table.add_row(escape(name), escape(value))
-        console.print(table)
-    console.print(f"run folder: {escape(str(folder))}", soft_wrap=True)
+        console.print(table, width=width)
+    section = view["parameters"]
+    if section:
+        for group in section["groups"]:
+            console.print(_group_table(group), width=width)
+        console.print(f"[bold]claim:[/] {escape(section['claim'])}", width=width)
+    console.print(f"run folder: {escape(view['run_folder'])}", width=width, overflow="fold")
+    return view
 
 
-def _parameter_rows(m: dict[str, Any]) -> list[tuple[str, str]]:
-    """θ̂ errors at the end: relative ones (unitless, so they have a norm), and the worst ones in their units."""
-    from darc_cli.compare import parameter_unit  # here: darc_cli.compare takes ~1 s to import, `--help` none
-
-    absolute: dict[str, float] = m["parameter_error"]
-    relative: dict[str, float] = m.get("parameter_error_relative") or {}
-    if not relative:  # a summary written before relative errors existed: absolute ones only, never a norm of them
-        worst = sorted(absolute, key=lambda k: -absolute[k])[:3]
-        return [("largest |θ̂ᵢ − θᵢ|", ", ".join(f"{k} {absolute[k]:.3g} {parameter_unit(k)}" for k in worst))]
-    worst = sorted(relative, key=lambda k: -relative[k])[:3]
-    return [
-        ("‖(θ̂ − θ) / θ‖ at the end (relative)", f"{m['parameter_error_relative_norm']:.4g}"),
-        ("largest |θ̂ᵢ − θᵢ| / |θᵢ|", ", ".join(
-            f"{k} {100 * relative[k]:.3g} % ({absolute.get(k, float('nan')):.3g} {parameter_unit(k)})"
-            for k in worst)),
+def _metric_rows(m: dict[str, Any], loop_time: Any) -> list[tuple[str, str]]:
+    rows = [
+        ("position error RMS [mm]", f"{m['position_rms_mm']:.4f}"),
+        ("position error RMS x, y, z [mm]", ", ".join(f"{x:.4f}" for x in m["position_rms_axis_mm"])),
+        ("position error max [mm]", f"{m['position_max_mm']:.4f}"),
+        ("position error final [mm]", f"{m['position_final_mm']:.4f}"),
+        ("orientation error RMS [mrad]", f"{m['rotation_rms_mrad']:.4f}"),
+        ("orientation error max [mrad]", f"{m['rotation_max_mrad']:.4f}"),
+        ("torque RMS [N·m]", f"{m['torque_rms']:.3f}"),
+        ("time saturated [%]", f"{100 * m['saturation_fraction']:.2f}"),
     ]
+    if isinstance(loop_time, int | float):
+        rows.append(("control loop wall time [s]", f"{loop_time:.2f}"))
+    return rows
+
+
+def _group_table(group: dict[str, Any]) -> Table:
+    """One excitation group's estimates: how excited, the error at the end, when each tolerance was reached."""
+    rows = group["parameters"]
+    table = Table(title=escape(f"{group['group']} ({len(rows)}): {group['meaning']}"), title_justify="left")
+    table.add_column("parameter")
+    table.add_column(escape("vs best [%]"), justify="right")
+    table.add_column("error at the end", justify="right")
+    table.add_column(escape("within 10 / 5 / 2 % from t [s]"), justify="right")
+    for r in rows:
+        excited = "?" if r["excitation"] is None else f"{100 * r['excitation']:.3g}"
+        table.add_row(escape(r["name"]), excited, escape(_error_text(r)), " / ".join(
+            "–" if r[f"settle_{tol}pct_s"] is None else f"{r[f'settle_{tol}pct_s']:.3g}" for tol in (10, 5, 2)))
+    return table
+
+
+def _error_text(r: dict[str, Any]) -> str:
+    """``2.21 % (0.00132 kg·m)``: relative (of |θᵢ|, or of the bound width where θᵢ ≈ 0) and in its unit."""
+    absolute = "" if r["error"] is None else f"{r['error']:.3g} {r['unit']}".strip()
+    rel = r["error_relative"]
+    if rel is None or rel != rel or rel == float("inf"):
+        return absolute
+    return f"{100 * rel:.3g} % ({absolute})" if absolute else f"{100 * rel:.3g} %"
 
 
 def rerun_write(write: Callable[[], Any], path: Any) -> None:

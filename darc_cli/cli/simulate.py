@@ -13,7 +13,18 @@ import typer
 from rich.markup import escape
 
 from darc_cli import native
-from darc_cli.cli.common import ControllerOpt, EeOpt, UrdfOpt, err_console, no_display, print_metrics, user_errors
+from darc_cli.cli.common import (
+    ControllerOpt,
+    EeOpt,
+    JsonOpt,
+    UrdfOpt,
+    err_console,
+    no_display,
+    print_json,
+    print_metrics,
+    summary_view,
+    user_errors,
+)
 from darc_cli.errors import DarcError
 from darc_cli.flags import positive_number
 from darc_cli.outputs import output_folder
@@ -105,6 +116,7 @@ def simulate(
         help="--live foxglove: pace the run to wall-clock time times FACTOR (1: real time).")] = None,
     view_hz: Annotated[float | None, typer.Option(
         help="Rate of the MCAP's 3-D channels (/tf, /scene, poses), Hz (default 100).")] = None,
+    json_out: JsonOpt = False,
 ) -> None:
     """Run one closed-loop experiment and write its run folder.
 
@@ -186,8 +198,12 @@ def simulate(
             raise DarcError(f"recording failed: {where}{(err.strerror or str(err)).lower()}",
                             "free disk space or choose another --out" + (
                                 " (the run folder's summary.json says what was kept)" if kept else "")) from None
+    excitation = _excitation(prep)
     try:
-        print_metrics(record.summary, record.folder)
+        if json_out:
+            print_json(summary_view(record.summary, record.folder, excitation))
+        else:
+            print_metrics(record.summary, record.folder, excitation)
     except OSError:  # the terminal that was closed (SIGHUP) cannot show it; the folder says it all
         if record.signal is None:
             raise
@@ -195,3 +211,14 @@ def simulate(
         raise typer.Exit(128 + record.signal)
     if record.summary["status"] != "complete":
         raise typer.Exit(1)
+
+
+def _excitation(prep: Any) -> Any:
+    """The identifiability diagnostic of the run's own reference (None if it cannot be had without computing
+    the reference again, or for a run that adapts nothing)."""
+    from darc_cli.run_summary import run_excitation
+
+    try:
+        return run_excitation(prep.config, prep.reference)
+    except DarcError:  # the reference turned infeasible part-way: its blocks past that point do not exist
+        return None

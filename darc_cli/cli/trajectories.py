@@ -60,8 +60,6 @@ RobotOpt = Annotated[str | None, typer.Option(
 
 #: Default control rate at which `show` samples the reference for its statistics and figure (Hz).
 SHOW_RATE = 1000.0
-#: Singular values of ∫Y_dᵀY_d dt below this fraction of the largest are "not excited at all".
-UNEXCITED = 1e-9
 
 
 def _robot(name: str | None, urdf: str | None, ee_frame: str | None) -> Robot:
@@ -497,7 +495,7 @@ def _print_feasibility(console: Console, robot: Robot, desired: DesiredTrajector
 def _print_excitation(console: Console, robot: Robot, desired: DesiredTrajectory, parameters: str) -> None:
     """docs/design.md §8: scaled W, information per parameter once the others are estimated, weak combinations,
     and the linearized adaptation's time constants with the robot's default Γ and gains."""
-    from darc_cli.identification import default_bounds, excitation, robot_prediction
+    from darc_cli.identification import UNEXCITED, default_bounds, excitation, excitation_groups, robot_prediction
 
     lo, hi, _, _ = default_bounds(robot, parameters)
     ex = excitation(desired, hi - lo)
@@ -519,6 +517,9 @@ def _print_excitation(console: Console, robot: Robot, desired: DesiredTrajectory
                   "adaptation θ̃̇ = −Γ Y_dᵀ K_eff⁻¹ Y_d θ̃ with the default Γ, projected on the parameter")
     if ex.poorly_excited:
         console.print(f"  poorly excited ({len(ex.poorly_excited)}): {escape(', '.join(ex.poorly_excited))}")
+        unexcited = excitation_groups(ex)["not excited"]
+        if unexcited:  # the same groups as a run's summary (darc simulate)
+            console.print(f"  of which not excited at all ({len(unexcited)}): {escape(', '.join(unexcited))}")
     else:
         console.print("  poorly excited: none")
     if ex.correlated:
