@@ -50,7 +50,7 @@ def _stop_by_signal(reason: str, steps: int) -> str | None:
         "SIGHUP": "terminated by SIGHUP (its terminal closed)"}.get(m.group(2), m.group(1))
     if m.group(3) == "before the first step":
         return f"{how} before the first step; nothing was simulated"
-    return f"{how} {m.group(3)}; the folder holds every step done ({steps})"
+    return f"{how} {m.group(3)}; the folder holds every step done"
 
 
 def status_sentence(summary: dict[str, Any]) -> str:
@@ -78,7 +78,7 @@ def status_sentence(summary: dict[str, Any]) -> str:
     if head == "unknown":
         return f"ended without saying how: {detail}"
     if reason.startswith("failed"):
-        return f"{reason}; {_kept(steps)}"
+        return f"{reason}; {_kept(0 if reason.startswith('failed before the first step') else steps)}"
     if status == "died" or reason.startswith("died"):
         return f"{reason or 'died'}: the process running it ended before it finished the folder; {_kept(steps)}"
     return f"{status}: {reason}" if reason else status

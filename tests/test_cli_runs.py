@@ -320,7 +320,7 @@ def test_a_status_edited_to_complete_shows_the_recorded_status(tmp_path: Path) -
     assert statuses == {folder.name: "edited"} and "status \"complete\" vs \"incomplete\"" in err, err
     assert _listed(folder.parent, "--status", "complete")[0] == {}
     replay = runner.invoke(app, ["replay", str(folder), "--rrd", str(tmp_path / "x.rrd")], terminal_width=300)
-    assert replay.exit_code == 0 and "incomplete: diverged" in replay.stdout, replay.output
+    assert replay.exit_code == 0 and "stopped early: diverged" in replay.stdout, replay.output
 
 
 @pytest.mark.parametrize("damage", ["truncated", "flipped", "other run's", "rrd missing", "config missing"])

@@ -146,7 +146,7 @@ def test_a_plugin_failing_mid_run_leaves_an_incomplete_readable_run(tmp_path: Pa
     result, logs = _simulate(tmp_path, f"{path}:Law")
     assert result.exit_code == 1, result.output
     assert "Traceback" not in result.output
-    assert "incomplete: controller failed: controller 'flaky'" in result.output
+    assert "stopped early: the controller failed: controller 'flaky'" in result.output
     (folder,) = logs.iterdir()
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["status"] == "incomplete"

@@ -104,7 +104,9 @@ def test_a_stop_signal_mid_run_finalizes_the_folder(tmp_path: Path, sig: int, wo
     steps = summary["steps"]
     assert summary["status"] == "incomplete" and 0 < steps < 60000
     assert summary["stop_reason"] == f"{words} at t = {steps * 1e-3:.3f} s"
-    assert f"incomplete: {summary['stop_reason']}  ({steps} steps" in out  # what the command reported
+    how = {signal.SIGINT: "interrupted by Ctrl-C", signal.SIGTERM: "terminated by SIGTERM (kill or timeout)",
+           signal.SIGHUP: "terminated by SIGHUP (its terminal closed)"}[sig]
+    assert f"{how} at t = {steps * 1e-3:.3f} s; the folder holds every step done" in out  # what the command said
     data = read_mcap(folder / "run.mcap")
     assert data.complete and data.steps == steps and data.stop_reason == summary["stop_reason"]
     assert mcap_library_steps(folder / "run.mcap") == (steps, True)
@@ -126,7 +128,7 @@ def test_signals_during_start_up_never_leave_a_running_folder(tmp_path: Path) ->
         assert proc.returncode in (0, 143, -signal.SIGTERM), out + err
         if proc.returncode == 143:  # one line: on stderr, or (the signal came mid-run) the finalized run's status
             lines = err.strip().splitlines()
-            assert lines == ["terminated by SIGTERM"] or (not lines and "incomplete: terminated by SIGTERM" in out), err
+            assert lines == ["terminated by SIGTERM"] or (not lines and "terminated by SIGTERM (kill" in out), err
         for folder in root.iterdir() if root.exists() else ():
             summary = read_summary(folder / "summary.json")  # (complete: the signal came while it printed)
             assert summary["status"] == "complete" or summary["stop_reason"].startswith("terminated by SIGTERM")

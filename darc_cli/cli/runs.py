@@ -17,13 +17,17 @@ from rich.markup import escape
 from rich.table import Table
 
 from darc_cli.cli.common import (
+    JsonOpt,
     SalvageOpt,
     console,
     err_console,
     no_display,
+    print_json,
     print_metrics,
     quiet_rerun,
     rerun_write,
+    summary_view,
+    summary_width,
     user_errors,
 )
 from darc_cli.errors import DarcError
@@ -224,6 +228,7 @@ def replay(
     port: Annotated[int | None, typer.Option(help="Web viewer port with --serve (default 9090).")] = None,
     root: Annotated[str | None, typer.Option("--root", help="Folder of run folders (default logs/).")] = None,
     salvage: SalvageOpt = False,
+    json_out: JsonOpt = False,
 ) -> None:
     """Rebuild the Rerun recording of a run from its MCAP alone, print its summary, optionally view it."""
     from darc_cli.compare import load_run, salvage_note, salvage_used
@@ -252,9 +257,12 @@ def replay(
     rerun_write(lambda: write_rrd(loaded.data, out), out)
     note = salvage_note(loaded)
     if note is not None:  # the stored summary and metrics describe the whole run, not what was recovered
-        console.print(f"[yellow]{escape(note)}[/]", soft_wrap=True)
-        console.print(f"run folder: {escape(str(loaded.folder))}", soft_wrap=True)
-        console.print(f"recording: {escape(str(out))}", soft_wrap=True)
+        if json_out:
+            print_json({"salvaged": note, "run_folder": str(loaded.folder), "recording": str(out)})
+        else:
+            console.print(f"[yellow]{escape(note)}[/]", soft_wrap=True)
+            console.print(f"run folder: {escape(str(loaded.folder))}", soft_wrap=True)
+            console.print(f"recording: {escape(str(out))}", soft_wrap=True)
         return
     summary = dict(loaded.summary)
     summary.setdefault("status", "complete" if loaded.data.completed else "incomplete")
@@ -262,11 +270,16 @@ def replay(
     summary.setdefault("steps", loaded.data.steps)
     for key in ("robot", "controller", "trajectory", "scenario"):
         summary.setdefault(key, loaded.data.metadata.get(key, "?"))
-    print_metrics(summary, loaded.folder)
-    console.print(f"recording: {escape(str(out))}", soft_wrap=True)
+    excitation = _saved_run_excitation(loaded.folder, summary)
+    if json_out:
+        print_json(summary_view(summary, loaded.folder, excitation) | {"recording": str(out)})
+    else:
+        print_metrics(summary, loaded.folder, excitation)
+        console.print(f"recording: {escape(str(out))}", width=summary_width(), overflow="fold")
     viewer = [sys.executable, "-m", "rerun"]
+    says = err_console if json_out else console  # with --json, stdout holds the JSON alone
     if serve:
-        console.print(f"serving the web viewer on http://127.0.0.1:{port} (Ctrl-C to stop)")
+        says.print(f"serving the web viewer on http://127.0.0.1:{port} (Ctrl-C to stop)")
         subprocess.run([*viewer, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(port), str(out)],
                        check=False)
     elif spawn:
@@ -281,6 +294,23 @@ def replay(
             raise DarcError(f"--spawn: no viewer could start (the Rerun viewer exited with code {code}"
                             f"{': ' + said[:200] if said else ''}); the recording {out} is written",
                             "open it where a display is, or use --serve")
+
+
+def _saved_run_excitation(folder: Path, summary: dict) -> object:
+    """The identifiability diagnostic of a saved run's reference, from its config.toml and the reference
+    cache (None for a run that adapts nothing, or whose reference is not cached or no longer builds)."""
+    if not (summary.get("metrics") or {}).get("parameter_settle_10pct_s"):
+        return None
+    from darc_cli.config import resolve_config
+    from darc_cli.reference import reference_stream
+    from darc_cli.run_summary import run_excitation
+
+    try:
+        cfg, robot = resolve_config(str(folder / "config.toml"))
+        stream = reference_stream(robot, cfg.trajectory, cfg.rate, cfg.duration or 0.0, cfg.controller.parameters)
+        return run_excitation(cfg, stream)
+    except (DarcError, OSError, ValueError):  # the summary is shown without the groups then
+        return None
 
 
 @user_errors
