@@ -157,7 +157,8 @@ def test_relative_parameter_errors_use_the_bound_width_at_zero() -> None:
 
 @pytest.mark.process
 def test_parameter_errors_are_relative_in_compare_and_simulate(runs: dict[str, Path]) -> None:
-    """No norm across kg and N·m: compare shows relative errors and their norm; the summary has them too."""
+    """No norm across kg and N·m: compare shows relative errors and their norm; simulate's summary shows each
+    parameter's relative error and no norm across parameters at all."""
     summary = json.loads((runs["darc"] / "summary.json").read_text())["metrics"]
     errors = parameter_errors(read_mcap(runs["darc"] / "run.mcap"))
     assert {pe.name for pe in errors} == set(summary["parameter_error_relative"])
@@ -170,7 +171,7 @@ def test_parameter_errors_are_relative_in_compare_and_simulate(runs: dict[str, P
     assert "│ kg " in mass
     shown = runner.invoke(app, ["simulate", "--quiet", "--no-rrd", "--out", str(runs["darc"].parent / "sim"),
                                 "--duration", "0.2", "-s", "payload"], terminal_width=250).output
-    assert "(relative)" in shown and "‖θ̂ − θ‖" not in shown
+    assert "error at the end" in shown and " % (" in shown and "‖" not in shown
 
 
 def test_plot_draws_bounds_and_skips_flat_estimates(runs: dict[str, Path], tmp_path: Path) -> None:
