@@ -190,7 +190,7 @@ def test_ctrl_c_keeps_a_valid_folder_marked_incomplete(tmp_path: Path) -> None:
     for tool in (["rrd", "verify", str(folder / "run.rrd")], ["mcap", "check", str(folder / "run.mcap")]):
         check = subprocess.run([sys.executable, "-m", "rerun", *tool], capture_output=True, text=True, timeout=120)
         assert check.returncode == 0 and "PROBLEM" not in check.stdout + check.stderr, check.stdout + check.stderr
-    assert "incomplete" in out
+    assert "interrupted by Ctrl-C at t = " in out and "the folder holds every step done" in out
 
 
 def test_python_api_returns_arrays_and_metrics() -> None:
