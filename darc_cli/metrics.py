@@ -66,23 +66,32 @@ class Metrics:
 
 
 def relative_parameter_errors(theta_hat: np.ndarray, theta_true: np.ndarray, theta_min: np.ndarray,
-                              theta_max: np.ndarray) -> np.ndarray:
-    """``|θ̂ᵢ − θᵢ| / |θᵢ|``, or over the bound width ``θ_max,ᵢ − θ_min,ᵢ`` where ``θᵢ`` is about zero.
+                              theta_max: np.ndarray, scale: np.ndarray | None = None) -> np.ndarray:
+    """``|θ̂ᵢ − θᵢ| / |θᵢ|``, or over the bound width ``θ_max,ᵢ − θ_min,ᵢ`` where ``θᵢ`` is about zero;
+    over ``scale`` (one per parameter, e.g. the bound widths) when given.
 
     Parameters come in kg, kg·m, kg·m², N·m·s/rad and N·m: only relative errors can
-    be put side by side or into one norm. A zero parameter without finite bounds has
-    relative error 0 if estimated exactly and inf otherwise.
+    be put side by side or into one norm. A parameter whose scale is 0 or not finite
+    (a zero one without finite bounds) has relative error 0 if estimated exactly and inf otherwise.
     """
     err = np.abs(np.asarray(theta_hat, float) - np.asarray(theta_true, float))
-    ref = np.abs(np.asarray(theta_true, float))
+    if scale is not None:
+        scale = np.asarray(scale, float)
+        scale = np.where(np.isfinite(scale), scale, 0.0)
+    else:
+        scale = _metric_scale(np.abs(np.asarray(theta_true, float)), theta_min, theta_max)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(scale > 0, err / np.where(scale > 0, scale, 1.0), np.where(err == 0, 0.0, np.inf))
+    return rel
+
+
+def _metric_scale(ref: np.ndarray, theta_min: np.ndarray, theta_max: np.ndarray) -> np.ndarray:
+    """The metrics' scale: ``|θᵢ|``, or the bound width where ``θᵢ`` is about zero."""
     width = np.asarray(theta_max, float) - np.asarray(theta_min, float)
     if width.shape != ref.shape[-1:]:
         width = np.full(ref.shape[-1:], np.inf)
     usable = np.isfinite(width) & (width > 0)
-    scale = np.where(usable & (ref <= NEAR_ZERO * np.where(usable, width, 0.0)), width, ref)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rel = np.where(scale > 0, err / np.where(scale > 0, scale, 1.0), np.where(err == 0, 0.0, np.inf))
-    return rel
+    return np.where(usable & (ref <= NEAR_ZERO * np.where(usable, width, 0.0)), width, ref)
 
 
 def sensing_is_ideal(q: np.ndarray, q_meas: np.ndarray, v: np.ndarray, v_meas: np.ndarray) -> bool:

@@ -52,7 +52,7 @@ from darc_cli.metrics import (
 from darc_cli.robot import Robot
 from darc_cli.window import InputWindow, desired_rows
 
-__all__ = ["LEAF_BYTES", "MetricsAccumulator", "ScratchTable", "pairwise_sum"]
+__all__ = ["LEAF_BYTES", "MetricsAccumulator", "ScratchTable", "SettleTracker", "pairwise_sum"]
 
 #: a pairwise subtree at most this large (bytes) is read back whole and summed by NumPy itself
 LEAF_BYTES = 1 << 22
@@ -152,6 +152,55 @@ def _continue_sum(total: np.ndarray | None, rows: np.ndarray) -> np.ndarray:
     return np.add.reduce(np.vstack([total[None, :], rows]), axis=0)
 
 
+class SettleTracker:
+    """The settle times of a per-step error series fed block by block (rows: steps, columns: ``names``): per
+    tolerance, the first time after which a column stays within it until the end, None unless that lasts
+    :func:`~darc_cli.metrics.settle_window` (:func:`darc_cli.identification.settle_times` on the whole series,
+    in memory that does not grow with the run)."""
+
+    def __init__(self, names: tuple[str, ...], tolerances: tuple[float, ...] = CONVERGENCE_TOLERANCES) -> None:
+        self.names, self.tolerances = tuple(names), tuple(tolerances)
+        p, k = len(self.names), len(self.tolerances)
+        self.n = 0
+        self._t: list[float] = []  # the first two times
+        self._t_end = 0.0
+        self._tols = np.array(self.tolerances)
+        self._last_out = np.full((k, p), -1, dtype=np.int64)  # last step outside, per tolerance
+        self._start = np.full((k, p), np.nan)  # the time of the step after it
+        self._pending = np.zeros((k, p), dtype=bool)  # that step is in the next window
+
+    def add(self, t: np.ndarray, error: np.ndarray) -> None:
+        """The next ``len(t)`` steps: their times and (len(t), p) errors."""
+        if not len(t):
+            return
+        if len(self._t) < 2:
+            self._t.extend(float(x) for x in t[: 2 - len(self._t)])
+        self._t_end = float(t[-1])
+        self._start[self._pending] = t[0]
+        self._pending[:] = False
+        outside = error[:, None, :] > self._tols[None, :, None]  # (m, tolerances, p)
+        hit = outside.any(axis=0)
+        last = len(t) - 1 - np.argmax(outside[::-1], axis=0)
+        self._last_out[hit] = self.n + last[hit]
+        after = last + 1
+        self._start[hit] = np.where(after < len(t), t[np.minimum(after, len(t) - 1)], np.nan)[hit]
+        self._pending[hit] = (after >= len(t))[hit]
+        self.n += len(t)
+
+    def times(self) -> dict[float, dict[str, float | None]]:
+        """Tolerance → parameter → settle time (s) of the steps added so far."""
+        n = self.n
+        window = settle_window(n, np.array(self._t))
+        settle: dict[float, dict[str, float | None]] = {}
+        for j, tol in enumerate(self.tolerances):
+            settle[tol] = {}
+            for i, name in enumerate(self.names):
+                last = int(self._last_out[j, i])
+                start = self._t[0] if last < 0 else (float(self._start[j, i]) if last + 1 < n else None)
+                settle[tol][name] = settle_time(start, self._t_end, window)
+        return settle
+
+
 class MetricsAccumulator:
     """:class:`~darc_cli.metrics.Metrics` of a run fed window by window, equal to the last bit to
     :func:`~darc_cli.metrics.compute_metrics` on the whole trace of the steps fed (a run stopped
@@ -190,10 +239,7 @@ class MetricsAccumulator:
         self._hat_last, self._true_last = np.zeros(p), np.zeros(p)
         self._rel: ScratchTable | None = None
         self._on = np.zeros(p, dtype=np.int64)
-        self._tols = np.array(CONVERGENCE_TOLERANCES)
-        self._last_out = np.full((len(self._tols), p), -1, dtype=np.int64)  # last step outside, per tolerance
-        self._start = np.full((len(self._tols), p), np.nan)  # the time of the step after it
-        self._pending = np.zeros((len(self._tols), p), dtype=bool)  # that step is in the next window
+        self._settle = SettleTracker(self.names)
 
     # -- feeding -------------------------------------------------------------------------------------
 
@@ -217,7 +263,7 @@ class MetricsAccumulator:
             raise
 
     def _save(self) -> list[tuple[object, dict[str, object]]]:
-        objects: list[object] = [self, *self._streams.values(), *self._tables]
+        objects: list[object] = [self, self._settle, *self._streams.values(), *self._tables]
         return [(o, {k: v.copy() if isinstance(v, np.ndarray | dict | list) else v for k, v in vars(o).items()})
                 for o in objects]
 
@@ -298,15 +344,7 @@ class MetricsAccumulator:
             self._rel = self._table(len(self.names))
         self._rel.append(rel)
         self._on += np.count_nonzero(on_bound(hat, self.theta_min, self.theta_max), axis=0)
-        self._start[self._pending] = t[0]
-        self._pending[:] = False
-        outside = rel[:, None, :] > self._tols[None, :, None]  # (m, tolerances, p)
-        hit = outside.any(axis=0)
-        last = len(t) - 1 - np.argmax(outside[::-1], axis=0)
-        self._last_out[hit] = self.n + last[hit]
-        after = last + 1
-        self._start[hit] = np.where(after < len(t), t[np.minimum(after, len(t) - 1)], np.nan)[hit]
-        self._pending[hit] = (after >= len(t))[hit]
+        self._settle.add(t, rel)
 
     # -- the result ----------------------------------------------------------------------------------
 
@@ -335,16 +373,9 @@ class MetricsAccumulator:
         if not self.names or self._constant:
             return {}
         assert self._rel is not None
-        window = settle_window(n, np.array(self._t))
-        settle: dict[float, dict[str, float | None]] = {}
-        for j, tol in enumerate(CONVERGENCE_TOLERANCES):
-            settle[tol] = {}
-            for i, name in enumerate(self.names):
-                last = int(self._last_out[j, i])
-                start = self._t[0] if last < 0 else (float(self._start[j, i]) if last + 1 < n else None)
-                settle[tol][name] = settle_time(start, self._t_end, window)
         first = last_quarter_start(n)
-        return convergence_from(settle, _column_sum(self._rel, first, n) / (n - first), self._on / n, self.names)
+        return convergence_from(self._settle.times(), _column_sum(self._rel, first, n) / (n - first), self._on / n,
+                                self.names)
 
     # -- resources -----------------------------------------------------------------------------------
 
