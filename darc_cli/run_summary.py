@@ -1,7 +1,8 @@
 """A run's summary in words: its status as a sentence, and its parameter estimates grouped by what the
 run's own reference excites (docs/design.md §8), with the one claim the run supports.
 
-Built at print time from summary.json's metrics and the identifiability diagnostic of the reference
+Built at print time from summary.json's metrics, the θ̂ trace (errors as shares of each parameter's prior
+range θ_max − θ_min, :class:`PriorRangeErrors`) and the identifiability diagnostic of the reference
 (:func:`darc_cli.identification.excitation_groups`, the groups ``darc trajectories check`` prints):
 summary.json itself is unchanged. Plain data, rendered by :func:`darc_cli.cli.common.print_metrics`
 as a table or as JSON (``--json``).
@@ -10,6 +11,7 @@ as a table or as JSON (``--json``).
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -18,10 +20,11 @@ if TYPE_CHECKING:
     from darc_cli.config import RunConfig
     from darc_cli.identification import Identifiability
 
-__all__ = ["TOLERANCES", "parameter_section", "parameter_unit", "run_excitation", "status_sentence"]
+__all__ = ["TOLERANCES", "PriorRangeErrors", "parameter_section", "parameter_unit", "prior_range_rows",
+           "run_excitation", "status_sentence"]
 
-#: the settle tolerances of the metrics (``parameter_settle_{10,5,2}pct_s``), loosest first
-TOLERANCES = (10, 5, 2)
+#: the summary's settle tolerances (% of a parameter's prior range), loosest first
+TOLERANCES = (5, 2)
 
 _WHAT_GROUP_MEANS = {
     "excited": "the path informs these estimates",
@@ -138,78 +141,122 @@ def parameter_unit(name: str) -> str:
     return {"fv": "N·m·s/rad", "fc": "N·m"}.get(leaf, "")
 
 
-def _row(name: str, m: dict[str, Any], ex: Identifiability | None) -> dict[str, Any]:
-    settle = {tol: (m.get(f"parameter_settle_{tol}pct_s") or {}).get(name) for tol in TOLERANCES}
+def _row(name: str, m: dict[str, Any], ex: Identifiability | None,
+         ranges: dict[str, dict[str, float | None]] | None) -> dict[str, Any]:
+    """One estimate: its excitation, its error at the end (of its prior range, in its unit, of |θᵢ|) and when it
+    settled on the summary's scale (the prior range; the metrics' |θᵢ| scale where no θ̂ trace was at hand)."""
     excitation = None if ex is None else float(ex.relative[ex.names.index(name)])
-    return {"name": name, "excitation": excitation,
+    if ranges is not None:
+        mine = ranges.get(name) or {}
+        share = mine.get("error")
+        settle = {tol: mine.get(f"settle_{tol}pct_s") for tol in TOLERANCES}
+    else:
+        share = (m.get("parameter_error_relative") or {}).get(name)
+        settle = {tol: (m.get(f"parameter_settle_{tol}pct_s") or {}).get(name) for tol in TOLERANCES}
+    return {"name": name, "excitation": excitation, "error_of_scale": share,
             "error_relative": (m.get("parameter_error_relative") or {}).get(name),
             "error": (m.get("parameter_error") or {}).get(name), "unit": parameter_unit(name),
             **{f"settle_{tol}pct_s": settle[tol] for tol in TOLERANCES}}
 
 
-#: how the claim names a family of parameters: (prefix, its name when whole, its name before a subset)
-_FAMILIES = (("payload.m", "payload mass", "payload mass"), ("payload.mc_", "payload first moments", "first moments"),
-             ("payload.I_", "payload inertia", "inertia"), ("fv.", "viscous friction", "viscous friction of"),
-             ("fc.", "Coulomb friction", "Coulomb friction of"))
-
-
-def _in(name: str, prefix: str) -> bool:
-    return name == prefix if not prefix.endswith(("_", ".")) else name.startswith(prefix)
-
-
-def _family(name: str) -> int:
-    return next((i for i, (prefix, _, _) in enumerate(_FAMILIES) if _in(name, prefix)), len(_FAMILIES))
+#: the claim's families, each (its name, whether a name belongs to it)
+_FAMILIES: tuple[tuple[str, Callable[[str], bool]], ...] = (
+    ("payload mass", lambda n: n == "payload.m"),
+    ("first moments", lambda n: n.startswith("payload.mc_")),
+    ("inertia", lambda n: n.startswith("payload.I_")),
+    ("friction", lambda n: n.startswith(("fv.", "fc."))),
+)
 
 
 def _short(name: str) -> str:
-    leaf = name.removeprefix("payload.").split(".", 1)[-1]
-    return leaf.removesuffix("_joint")
+    return name.removeprefix("payload.")
 
 
-def _words(names: list[str], all_names: tuple[str, ...]) -> str:
-    """``payload inertia`` for the whole family, ``first moment mc_x, mc_z`` for part of it."""
-    parts = []
-    for i in sorted({_family(n) for n in names}):
-        mine = [n for n in names if _family(n) == i]
-        if i == len(_FAMILIES):
-            parts.append(", ".join(mine))
+def _pct(x: float | None) -> str:
+    return "?" if x is None or x != x else f"{100 * x:.2g} %" if 100 * x < 100 else f"{100 * x:.0f} %"
+
+
+def _level(rows: list[dict[str, Any]]) -> tuple[int | None, float]:
+    """The tightest tolerance every one of ``rows`` settled at, and from when (the latest of them)."""
+    for tol in reversed(TOLERANCES):
+        times = [r[f"settle_{tol}pct_s"] for r in rows]
+        if all(t is not None for t in times):
+            return tol, max(times)
+    return None, float("nan")
+
+
+def _family_clause(family: str, rows: list[dict[str, Any]],
+                   group_of: dict[str, str]) -> tuple[str, tuple[int | None, float] | None, str]:
+    """(the family's words, its settle level if all its informed members settled, the exceptions)."""
+    informed = [r for r in rows if group_of[r["name"]] in ("excited", "adapted")]
+    barely = [r for r in rows if group_of[r["name"]] == "barely excited"]
+    unexcited = [r for r in rows if group_of[r["name"]] == "not excited"]
+    if family == "friction":
+        tol = TOLERANCES[0]
+        within = sum(r[f"settle_{tol}pct_s"] is not None for r in rows)
+        tail = f", {len(unexcited)} not excited" if unexcited else ""
+        return f"friction: {within} of {len(rows)} within {tol} %{tail}", None, ""
+    if not informed:
+        how = ("not excited" if not barely else "barely excited" if not unexcited else "barely or not excited")
+        worst = f" (error at the end up to {_pct(max(r['error_of_scale'] or 0.0 for r in barely))})" if barely else ""
+        return f"{family} {how} by this path{worst}", None, ""
+    notes = [f"{_short(r['name'])} barely excited: {_pct(r['error_of_scale'])}" for r in barely]
+    notes += [f"{_short(r['name'])} not excited" for r in unexcited]
+    level = _level(informed)
+    if level[0] is None:
+        worst = max((r["error_of_scale"] for r in informed if r["error_of_scale"] is not None), default=None)
+        return f"{family} not yet within {TOLERANCES[0]} % ({_pct(worst)} at the end)", None, "; ".join(notes)
+    return family, level, "; ".join(notes)
+
+
+def _claim(groups: dict[str, list[dict[str, Any]]], scale: str) -> str:
+    """The one line of what the run shows, family by family (payload mass, first moments, inertia, friction):
+    the tolerance of ``scale`` the informed estimates settled at and from when, what the path could not inform,
+    and the friction parameters counted (the tables hold the detail)."""
+    rows = [r for members in groups.values() for r in members]
+    group_of = {r["name"]: g for g, members in groups.items() for r in members}
+    clauses: list[str] = []
+    pending: list[tuple[str, tuple[int | None, float], str]] = []  # settled families, merged when at one level
+    of_scale = f" of {scale}"
+
+    def flush() -> None:
+        nonlocal of_scale
+        if not pending:
+            return
+        names = [p[0] for p in pending]
+        tol, since = pending[0][1][0], max(p[1][1] for p in pending)
+        notes = "; ".join(p[2] for p in pending if p[2])
+        words = names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+        clauses.append(f"{words} within {tol} %{of_scale} from t = {since:.3g} s" + (f" ({notes})" if notes else ""))
+        of_scale = ""
+        pending.clear()
+
+    for family, belongs in _FAMILIES:
+        mine = [r for r in rows if belongs(r["name"])]
+        if not mine:
             continue
-        prefix, whole, some = _FAMILIES[i]
-        family = [n for n in all_names if _in(n, prefix)]
-        some = some.removesuffix("s") if len(mine) == 1 and some.endswith("moments") else some
-        parts.append(whole if len(mine) == len(family) else f"{some} {', '.join(_short(n) for n in mine)}")
-    return parts[0] if len(parts) == 1 else ", ".join(parts[:-1]) + " and " + parts[-1]
-
-
-def _settled(rows: list[dict[str, Any]]) -> str:
-    """``within 10 % from t = 1.13 s, 5 % from t = 12.9 s``: each tolerance every one of ``rows`` keeps."""
-    spans = [f"{tol} % from {max(r[f'settle_{tol}pct_s'] for r in rows):.3g} s" for tol in TOLERANCES
-             if all(r[f"settle_{tol}pct_s"] is not None for r in rows)]
-    return "within " + ", ".join(spans).replace("from ", "from t = ", 1)
-
-
-def _claim(groups: dict[str, list[dict[str, Any]]], names: tuple[str, ...]) -> str:
-    """The one line of what the run shows: which estimates converged (family by family), which did not
-    although the path excites them, and which the path could not inform."""
-    informed = groups.get("excited", []) + groups.get("adapted", [])
-    converged = [r for r in informed if r["settle_10pct_s"] is not None]
-    clauses = []
-    for i in sorted({_family(r["name"]) for r in converged}):
-        rows = [r for r in converged if _family(r["name"]) == i]
-        clauses.append(f"{_words([r['name'] for r in rows], names)} {_settled(rows)}")
-    open_ = [r["name"] for r in informed if r["settle_10pct_s"] is None]
-    if open_:
-        clauses.append(f"not yet within 10 %: {_words(open_, names)}")
-    if groups.get("barely excited"):
-        clauses.append(f"barely excited by this path: {_words([r['name'] for r in groups['barely excited']], names)}")
-    if groups.get("not excited"):
-        clauses.append(f"not excited by this path: {_words([r['name'] for r in groups['not excited']], names)}")
+        words, level, notes = _family_clause(family, mine, group_of)
+        if level is not None:
+            if pending and pending[0][1][0] != level[0]:
+                flush()
+            pending.append((words, level, notes))
+            continue
+        flush()
+        clauses.append(words + (f" ({notes})" if notes else ""))
+    flush()
+    other = [r["name"] for r in rows if not any(belongs(r["name"]) for _, belongs in _FAMILIES)]
+    if other:
+        settled = sum(r[f"settle_{TOLERANCES[0]}pct_s"] is not None for r in rows if r["name"] in other)
+        clauses.append(f"other parameters: {settled} of {len(other)} within {TOLERANCES[0]} %")
     return "; ".join(clauses) if clauses else "no parameter estimate to judge"
 
 
-def parameter_section(metrics: dict[str, Any], ex: Identifiability | None) -> dict[str, Any] | None:
+def parameter_section(metrics: dict[str, Any], ex: Identifiability | None,
+                      ranges: dict[str, dict[str, float | None]] | None = None) -> dict[str, Any] | None:
     """The estimates of an adapting controller by excitation group, and the claim line; None for a controller
-    that does not adapt (no convergence metrics: its θ̂, if any, never moved)."""
+    that does not adapt (no convergence metrics: its θ̂, if any, never moved). ``ranges``
+    (:meth:`PriorRangeErrors.rows`) puts errors and settle times on the prior-range scale; without it they are
+    the metrics' (of |θᵢ|)."""
     from darc_cli.identification import GROUPS, POOR, UNEXCITED, excitation_groups
 
     settle = metrics.get("parameter_settle_10pct_s") or {}
@@ -218,12 +265,81 @@ def parameter_section(metrics: dict[str, Any], ex: Identifiability | None) -> di
     names = tuple(settle)
     if ex is not None and ex.names != names:
         ex = None  # the reference's parameters are not the run's (a plugin's own θ): no groups
+    if ranges is not None and set(ranges) != set(names):
+        ranges = None
     by_group = excitation_groups(ex) if ex is not None else {"adapted": names}
-    groups = {g: [_row(n, metrics, ex) for n in members] for g, members in by_group.items() if members}
+    groups = {g: [_row(n, metrics, ex, ranges) for n in members] for g, members in by_group.items() if members}
+    scale = "the prior range" if ranges is not None else "|θ|"
     return {
         "groups": [{"group": g, "meaning": _WHAT_GROUP_MEANS[g], "parameters": rows} for g, rows in groups.items()],
-        "claim": _claim(groups, names),
+        "claim": _claim(groups, "their prior range" if ranges is not None else "|θ|"),
+        "scale": scale,
+        "tolerances_pct": list(TOLERANCES),
         "thresholds": {"excited": f"joint information ≥ {POOR:g} of the best-excited parameter's",
                        "not excited": f"≤ {UNEXCITED:g} of it", "groups": list(GROUPS)},
         "excitation_computed": ex is not None,
     }
+
+
+# --------------------------------------------------------------------------
+# errors on the prior-range scale, from the θ̂ trace
+# --------------------------------------------------------------------------
+
+
+class PriorRangeErrors:
+    """Each estimate's error as a share of its prior range ``θ_max,ᵢ − θ_min,ᵢ`` (the projection bounds: the
+    uncertainty adaptation is there to remove, defined for a parameter whose truth is 0), at the end and when it
+    settled within each of :data:`TOLERANCES`. Fed the θ̂ trace block by block (``darc simulate``: it is
+    ``record_run``'s ``watch``) or whole (a saved run's); the metrics' own settle clock
+    (:class:`~darc_cli.metrics_online.SettleTracker`) on another scale."""
+
+    def __init__(self, names: tuple[str, ...], theta_min: Any, theta_max: Any) -> None:
+        from darc_cli.metrics_online import SettleTracker
+
+        self.names = tuple(names)
+        lo, hi = np.asarray(theta_min, dtype=float), np.asarray(theta_max, dtype=float)
+        width = hi - lo if lo.shape == hi.shape == (len(self.names),) else np.full(len(self.names), np.nan)
+        self.usable = np.isfinite(width) & (width > 0)
+        self.width = np.where(self.usable, width, np.nan)
+        self._settle = SettleTracker(self.names, tuple(tol / 100 for tol in TOLERANCES))
+        self._final = np.full(len(self.names), np.nan)
+
+    @property
+    def steps(self) -> int:
+        return self._settle.n
+
+    def __call__(self, trace: Any, start: int, stop: int) -> None:
+        """Control steps ``[start, stop)`` of the loop's trace window (``record_run``'s ``watch``)."""
+        a, b = start - trace.k0, stop - trace.k0
+        self.add(trace.t[a:b], trace.theta_hat[a:b], trace.theta_true[a:b])
+
+    def add(self, t: np.ndarray, theta_hat: np.ndarray, theta_true: np.ndarray) -> None:
+        """The next steps: their times, θ̂ and θ (one row each)."""
+        from darc_cli.metrics import relative_parameter_errors
+
+        if not len(t) or not self.names:
+            return
+        share = relative_parameter_errors(theta_hat, theta_true, self.width, self.width, scale=self.width)
+        self._settle.add(np.asarray(t, dtype=float), share)
+        self._final = share[-1]
+
+    def rows(self) -> dict[str, dict[str, float | None]] | None:
+        """Parameter → ``error`` (share of the range at the end), ``settle_{tol}pct_s``; None for a parameter
+        without a finite range; None for no steps."""
+        if self.steps == 0:
+            return None
+        times = self._settle.times()
+        out: dict[str, dict[str, float | None]] = {}
+        for i, name in enumerate(self.names):
+            ok = bool(self.usable[i])
+            out[name] = {"error": float(self._final[i]) if ok else None,
+                         **{f"settle_{tol}pct_s": times[tol / 100][name] if ok else None for tol in TOLERANCES}}
+        return out
+
+
+def prior_range_rows(t: np.ndarray, theta_hat: np.ndarray, theta_true: np.ndarray, names: tuple[str, ...],
+                     theta_min: Any, theta_max: Any) -> dict[str, dict[str, float | None]] | None:
+    """:meth:`PriorRangeErrors.rows` of a whole θ̂ trace (a saved run's)."""
+    errors = PriorRangeErrors(names, theta_min, theta_max)
+    errors.add(t, theta_hat, theta_true)
+    return errors.rows()

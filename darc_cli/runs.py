@@ -337,13 +337,16 @@ def record_run(
     progress: Callable[[int, int], None] | None = None,
     block: int = BLOCK_ROWS,
     keep_trace: bool = False,
+    watch: Callable[[Trace, int, int], None] | None = None,
 ) -> RunRecord:
     """Run ``prep`` and stream it to ``recorders`` in a new run folder; always finalizes the folder.
 
     The run streams (a bounded trace window; the recorders are the store): the result has the
     metrics, stop reason and final state, and its ``arrays()`` reads the run back from run.mcap.
     ``keep_trace=True`` also keeps the whole trace in memory (``result.trace``), as
-    :func:`~darc_cli.simulation.simulate` does by default. A run whose files would not fit in the
+    :func:`~darc_cli.simulation.simulate` does by default. ``watch(trace, start, stop)`` is handed each
+    block of final steps as a recorder is, writing nothing and listed nowhere (the printed summary's
+    own statistics). A run whose files would not fit in the
     free space of ``root``'s file system is refused before anything is created (:func:`check_disk_space`).
 
     Ctrl-C, SIGTERM and SIGHUP stop the run alike: every step done is handed to the recorders,
@@ -360,12 +363,13 @@ def record_run(
     with _CtrlC() as ctrl_c:
         with ctrl_c.hold(raise_after=False):  # a stop now is raised once the folder exists, to finalize it
             run_id, folder, config_toml, summary = _create_folder(prep, root, recorders)
-        return _run_in(folder, run_id, config_toml, summary, prep, recorders, ctrl_c, progress, block, keep_trace)
+        return _run_in(folder, run_id, config_toml, summary, prep, recorders, ctrl_c, progress, block, keep_trace,
+                       watch)
 
 
 def _run_in(folder: Path, run_id: str, config_toml: str, summary: dict[str, Any], prep: Prepared,
             recorders: list[Recorder], ctrl_c: _CtrlC, progress: Callable[[int, int], None] | None,
-            block: int, keep_trace: bool) -> RunRecord:
+            block: int, keep_trace: bool, watch: Callable[[Trace, int, int], None] | None = None) -> RunRecord:
     cfg = prep.config
     ctx = RunContext(
         folder=folder,
@@ -381,7 +385,7 @@ def _run_in(folder: Path, run_id: str, config_toml: str, summary: dict[str, Any]
         versions=summary["versions"],
     )
     final = 0  # rows the loop has completed (filled in) and handed to the observer
-    marks = [0] * len(recorders)  # rows each recorder has been given
+    marks = [0] * (len(recorders) + 1)  # rows each recorder (and, last, ``watch``) has been given
     seen: list[Trace] = []  # the loop's trace, kept should the run fail half-way
     beat = time.monotonic() + HEARTBEAT_S
 
@@ -396,6 +400,9 @@ def _run_in(folder: Path, run_id: str, config_toml: str, summary: dict[str, Any]
                 if done > marks[i]:
                     rec.write(trace, marks[i], done)
                     marks[i] = done
+            if watch is not None and done > marks[-1]:
+                watch(trace, marks[-1], done)
+                marks[-1] = done
         if time.monotonic() > beat:  # once per block: the heartbeat costs the loop nothing per step
             beat = time.monotonic() + HEARTBEAT_S
             _heartbeat(folder / SUMMARY)
@@ -433,8 +440,13 @@ def _run_in(folder: Path, run_id: str, config_toml: str, summary: dict[str, Any]
             trace.stop_reason = trace.stop_reason.replace("interrupted", stopped_how(ctrl_c.signum), 1)
         summary |= _final_summary(result, trace, time.perf_counter() - started)
         write_failed: list[str] = []
+        if watch is not None and marks[-1] < trace.steps_done:
+            try:
+                watch(trace, marks[-1], trace.steps_done)
+            except Exception:  # the printed summary's statistics must never cost the folder
+                pass
         try:
-            _finish_all(recorders, marks, trace, summary, write_failed, folder)
+            _finish_all(recorders, marks[:-1], trace, summary, write_failed, folder)
         finally:
             _close_summary(folder, summary, write_failed)
             if refused:

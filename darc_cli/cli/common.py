@@ -147,9 +147,10 @@ def summary_width() -> int:
     return min(SUMMARY_WIDTH, console.width)
 
 
-def summary_view(summary: dict[str, Any], folder: Any, excitation: Any = None) -> dict[str, Any]:
+def summary_view(summary: dict[str, Any], folder: Any, excitation: Any = None, ranges: Any = None) -> dict[str, Any]:
     """What ``darc simulate`` and ``darc replay`` report of a run, as plain data (``--json`` prints it): the
-    status in words, the metrics, and an adapting controller's estimates by what the reference excites."""
+    status in words, the metrics, and an adapting controller's estimates by what the reference excites
+    (``ranges``: their errors on the prior-range scale, :meth:`darc_cli.run_summary.PriorRangeErrors.rows`)."""
     from darc_cli.run_summary import parameter_section, status_sentence
 
     m = summary.get("metrics") or {}
@@ -157,7 +158,7 @@ def summary_view(summary: dict[str, Any], folder: Any, excitation: Any = None) -
                                                               "scenario", "status", "stop_reason", "steps")}
     view["run_id"] = view["run_id"] or getattr(folder, "name", None)
     view |= {"status_line": status_sentence(summary), "loop_time_s": summary.get("loop_time_s"), "metrics": m,
-             "parameters": parameter_section(m, excitation) if m else None, "run_folder": str(folder)}
+             "parameters": parameter_section(m, excitation, ranges) if m else None, "run_folder": str(folder)}
     return view
 
 
@@ -179,11 +180,12 @@ def _finite(x: Any) -> Any:
     return x
 
 
-def print_metrics(summary: dict[str, Any], folder: Any, excitation: Any = None) -> dict[str, Any]:
+def print_metrics(summary: dict[str, Any], folder: Any, excitation: Any = None, ranges: Any = None) -> dict[str, Any]:
     """The run's summary, at most :data:`SUMMARY_WIDTH` columns wide (docs/design.md §8): the status in words,
     the tracking metrics, the estimates grouped by what the reference excites (``excitation``, the
-    identifiability diagnostic of the run's reference) and the claim the run supports. Returns the data."""
-    view = summary_view(summary, folder, excitation)
+    identifiability diagnostic of the run's reference; ``ranges``, the errors on the prior-range scale) and the
+    claim the run supports. Returns the data."""
+    view = summary_view(summary, folder, excitation, ranges)
     width = summary_width()
     ok = view["status"] == "complete" and view["stop_reason"] == "completed"
     console.print(f"[{'green' if ok else 'yellow'}]{escape(view['status_line'])}[/]", width=width)
@@ -199,7 +201,7 @@ def print_metrics(summary: dict[str, Any], folder: Any, excitation: Any = None) 
     section = view["parameters"]
     if section:
         for group in section["groups"]:
-            console.print(_group_table(group), width=width)
+            console.print(_group_table(group, section["scale"]), width=width)
         console.print(f"[bold]claim:[/] {escape(section['claim'])}", width=width)
     console.print(f"run folder: {escape(view['run_folder'])}", width=width, overflow="fold")
     return view
@@ -221,28 +223,42 @@ def _metric_rows(m: dict[str, Any], loop_time: Any) -> list[tuple[str, str]]:
     return rows
 
 
-def _group_table(group: dict[str, Any]) -> Table:
-    """One excitation group's estimates: how excited, the error at the end, when each tolerance was reached."""
+def _group_table(group: dict[str, Any], scale: str) -> Table:
+    """One excitation group's estimates: how excited, the error at the end (a share of ``scale``, in its unit,
+    and of |θᵢ| when the scale is the prior range), when each tolerance of ``scale`` was reached."""
+    from darc_cli.run_summary import TOLERANCES
+
     rows = group["parameters"]
+    of_range = scale == "the prior range"
     table = Table(title=escape(f"{group['group']} ({len(rows)}): {group['meaning']}"), title_justify="left")
-    table.add_column("parameter")
-    table.add_column(escape("vs best [%]"), justify="right")
-    table.add_column("error at the end", justify="right")
-    table.add_column(escape("within 10 / 5 / 2 % from t [s]"), justify="right")
+    # two-line headers: the cells, not the headers, set the widths (≤ 100 columns with the longest unit)
+    table.add_column("parameter", no_wrap=True)
+    table.add_column(escape("vs best\n[%]"), justify="right")
+    table.add_column(escape("error at the end\n" + ("(of range)" if of_range else "(of |θ|)")), justify="right")
+    table.add_column(escape(f"within {' / '.join(map(str, TOLERANCES))} %\nfrom t [s]"), justify="right")
+    if of_range:
+        table.add_column(escape("of |θ|\n[%]"), justify="right")
     for r in rows:
         excited = "?" if r["excitation"] is None else f"{100 * r['excitation']:.3g}"
-        table.add_row(escape(r["name"]), excited, escape(_error_text(r)), " / ".join(
-            "–" if r[f"settle_{tol}pct_s"] is None else f"{r[f'settle_{tol}pct_s']:.3g}" for tol in (10, 5, 2)))
+        cells = [escape(r["name"]), excited, escape(_error_text(r["error_of_scale"], r)), " / ".join(
+            "–" if r[f"settle_{tol}pct_s"] is None else f"{r[f'settle_{tol}pct_s']:.3g}" for tol in TOLERANCES)]
+        if of_range:
+            cells.append(_share(r["error_relative"]) or "–")
+        table.add_row(*cells)
     return table
 
 
-def _error_text(r: dict[str, Any]) -> str:
-    """``2.21 % (0.00132 kg·m)``: relative (of |θᵢ|, or of the bound width where θᵢ ≈ 0) and in its unit."""
+def _share(x: Any) -> str:
+    return "" if x is None or x != x or x == float("inf") else f"{100 * x:.3g}"
+
+
+def _error_text(share: Any, r: dict[str, Any]) -> str:
+    """``0.62 % (0.0185 kg)``: the error as a share of the summary's scale, and in its unit."""
     absolute = "" if r["error"] is None else f"{r['error']:.3g} {r['unit']}".strip()
-    rel = r["error_relative"]
-    if rel is None or rel != rel or rel == float("inf"):
+    pct = _share(share)
+    if not pct:
         return absolute
-    return f"{100 * rel:.3g} % ({absolute})" if absolute else f"{100 * rel:.3g} %"
+    return f"{pct} % ({absolute})" if absolute else f"{pct} %"
 
 
 def rerun_write(write: Callable[[], Any], path: Any) -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import subprocess
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.markup import escape
@@ -271,10 +271,11 @@ def replay(
     for key in ("robot", "controller", "trajectory", "scenario"):
         summary.setdefault(key, loaded.data.metadata.get(key, "?"))
     excitation = _saved_run_excitation(loaded.folder, summary)
+    ranges = _saved_run_ranges(loaded.data, summary)
     if json_out:
-        print_json(summary_view(summary, loaded.folder, excitation) | {"recording": str(out)})
+        print_json(summary_view(summary, loaded.folder, excitation, ranges) | {"recording": str(out)})
     else:
-        print_metrics(summary, loaded.folder, excitation)
+        print_metrics(summary, loaded.folder, excitation, ranges)
         console.print(f"recording: {escape(str(out))}", width=summary_width(), overflow="fold")
     viewer = [sys.executable, "-m", "rerun"]
     says = err_console if json_out else console  # with --json, stdout holds the JSON alone
@@ -294,6 +295,18 @@ def replay(
             raise DarcError(f"--spawn: no viewer could start (the Rerun viewer exited with code {code}"
                             f"{': ' + said[:200] if said else ''}); the recording {out} is written",
                             "open it where a display is, or use --serve")
+
+
+def _saved_run_ranges(data: Any, summary: dict) -> dict | None:
+    """A saved run's errors on the prior-range scale, from the θ̂ trace its MCAP holds (every recorded step; a
+    decimated recording's settle times are those of the steps kept) and its bounds."""
+    if not (summary.get("metrics") or {}).get("parameter_settle_10pct_s") or not data.parameter_names:
+        return None
+    from darc_cli.run_summary import prior_range_rows
+
+    a = data.arrays
+    return prior_range_rows(a["t"], a["theta_hat"], a["theta_true"], data.parameter_names, data.theta_min,
+                            data.theta_max)
 
 
 def _saved_run_excitation(folder: Path, summary: dict) -> object:

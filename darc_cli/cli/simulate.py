@@ -188,8 +188,12 @@ def simulate(
         def progress(done: int, total: int) -> None:
             bar.update(task, completed=done, sim=f"t = {done * cfg.dt:6.2f} / {cfg.duration:g} s")
 
+        from darc_cli.run_summary import PriorRangeErrors
+
+        ranges = PriorRangeErrors(prep.parameter_names, prep.controller.theta_min, prep.controller.theta_max)
         try:
-            record = record_run(prep, recorders, root=Path(out) if out is not None else None, progress=progress)
+            record = record_run(prep, recorders, root=Path(out) if out is not None else None, progress=progress,
+                                watch=ranges)
         except OSError as err:  # a full disk, say: summary.json says what was kept and which file failed
             if err.errno is None:
                 raise
@@ -199,11 +203,13 @@ def simulate(
                             "free disk space or choose another --out" + (
                                 " (the run folder's summary.json says what was kept)" if kept else "")) from None
     excitation = _excitation(prep)
+    # every step the folder holds, or the summary falls back to the metrics' scale
+    on_range = ranges.rows() if ranges.steps == record.summary.get("steps") else None
     try:
         if json_out:
-            print_json(summary_view(record.summary, record.folder, excitation))
+            print_json(summary_view(record.summary, record.folder, excitation, on_range))
         else:
-            print_metrics(record.summary, record.folder, excitation)
+            print_metrics(record.summary, record.folder, excitation, on_range)
     except OSError:  # the terminal that was closed (SIGHUP) cannot show it; the folder says it all
         if record.signal is None:
             raise
