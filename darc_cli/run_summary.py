@@ -227,7 +227,8 @@ def _claim(groups: dict[str, list[dict[str, Any]]], scale: str) -> str:
         tol, since = pending[0][1][0], max(p[1][1] for p in pending)
         notes = "; ".join(p[2] for p in pending if p[2])
         words = names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
-        clauses.append(f"{words} within {tol} %{of_scale} from t = {since:.3g} s" + (f" ({notes})" if notes else ""))
+        whose = of_scale.replace(" their ", " its ") if names == ["payload mass"] else of_scale
+        clauses.append(f"{words} within {tol} %{whose} from t = {since:.3g} s" + (f" ({notes})" if notes else ""))
         of_scale = ""
         pending.clear()
 

@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 
 from darc_cli.cli import app
 from darc_cli.identification import excitation_groups, identifiability
-from darc_cli.run_summary import parameter_section, status_sentence
+from darc_cli.run_summary import PriorRangeErrors, parameter_section, prior_range_rows, status_sentence
 from darc_cli.stops import stopped_how
 
 runner = CliRunner()
@@ -47,8 +47,11 @@ def test_quick_start_summary_fits_100_columns_and_groups_the_payload(quick: tupl
     not_excited = out[out.index("not excited ("):out.index("claim:")]
     for name in ("payload.I_xx", "payload.I_yy", "payload.I_zz"):
         assert name in not_excited
-    claim = " ".join(out[out.index("claim:"):out.index("run folder:")].split())
-    assert "payload inertia" in claim.split("not excited by this path: ")[1], claim
+    claim_lines = out[out.index("claim:"):out.index("run folder:")].splitlines()
+    assert len(claim_lines) <= 2, claim_lines
+    claim = " ".join(" ".join(claim_lines).split())
+    assert "inertia not excited by this path" in claim and "friction: " in claim and "of 12 within 5 %" in claim
+    assert "(of range)" in out and "of |θ|" in out
 
 
 def test_replay_at_60_columns_wraps_without_cutting_anything(quick: tuple[Path, str], tmp_path: Path) -> None:
@@ -80,8 +83,10 @@ def test_simulate_json_is_the_summary_alone_on_stdout(tmp_path: Path) -> None:
     groups = {g["group"]: [p["name"] for p in g["parameters"]] for g in view["parameters"]["groups"]}
     assert "payload.m" in groups["excited"] and "payload.I_zz" in groups["not excited"]
     row = view["parameters"]["groups"][0]["parameters"][0]
-    assert {"error_relative", "error", "unit", "settle_2pct_s", "settle_5pct_s", "excitation"} <= set(row)
-    assert "payload inertia" in view["parameters"]["claim"]
+    assert {"error_of_scale", "error_relative", "error", "unit", "settle_2pct_s", "settle_5pct_s",
+            "excitation"} <= set(row)
+    assert view["parameters"]["scale"] == "the prior range"
+    assert "inertia not excited by this path" in view["parameters"]["claim"]
     assert view["metrics"]["steps"] == 400 and Path(view["run_folder"]).is_dir()
 
 
@@ -165,19 +170,73 @@ def test_excitation_groups_split_by_the_checks_thresholds() -> None:
     assert set(ex.poorly_excited) == {"b", "c"}
 
 
-def test_the_claim_names_what_converged_and_what_the_path_cannot_inform() -> None:
-    """Mass settled, a first moment not yet, inertia not excited: the claim says each, family by family."""
-    names = ("payload.m", "payload.mc_x", "payload.I_xx")
-    Y = np.zeros((100, 6, 3))
-    Y[:, 0, 0], Y[:, 1, 1] = 1.0, np.linspace(0.0, 1.0, 100)
-    ex = identifiability(Y, 1e-2, names, np.ones(3))
-    metrics = {"parameter_error": dict.fromkeys(names, 0.01),
-               "parameter_error_relative": {"payload.m": 0.004, "payload.mc_x": 0.3, "payload.I_xx": 1.0},
-               "parameter_settle_10pct_s": {"payload.m": 0.5, "payload.mc_x": None, "payload.I_xx": None},
-               "parameter_settle_5pct_s": {"payload.m": 0.8, "payload.mc_x": None, "payload.I_xx": None},
-               "parameter_settle_2pct_s": {"payload.m": 1.25, "payload.mc_x": None, "payload.I_xx": None}}
-    section = parameter_section(metrics, ex)
+def _section(names: tuple[str, ...], Y: np.ndarray, rows: dict[str, dict[str, float | None]],
+             relative: dict[str, float]) -> dict:  # type: ignore[type-arg]
+    ex = identifiability(Y, 1e-2, names, np.ones(len(names)))
+    metrics = {"parameter_error": dict.fromkeys(names, 0.01), "parameter_error_relative": relative,
+               "parameter_settle_10pct_s": dict.fromkeys(names)}
+    section = parameter_section(metrics, ex, rows)
     assert section is not None
-    assert section["claim"] == ("payload mass within 10 % from t = 0.5 s, 5 % from 0.8 s, 2 % from 1.25 s; "
-                                "not yet within 10 %: payload first moments; not excited by this path: "
-                                "payload inertia")
+    return section
+
+
+def test_the_claim_is_one_line_by_family() -> None:
+    """Mass and first moments settled (one barely excited, its error said), inertia not excited, friction
+    counted: one clause per family, no parameter listed one by one but the exception."""
+    names = ("payload.m", "payload.mc_x", "payload.mc_y", "payload.I_xx", "fv.a", "fc.a", "fc.b")
+    Y = np.zeros((100, 6, len(names)))
+    Y[:, 0, 0], Y[:, 1, 1], Y[:, 2, 2] = 1.0, np.linspace(0.0, 1.0, 100), 1e-3
+    Y[:, 3, 4], Y[:, 4, 5], Y[:, 5, 6] = 1.0, 1.0, 1.0
+    settled = {"error": 0.001, "settle_5pct_s": 0.5, "settle_2pct_s": 3.4}
+    rows = {"payload.m": settled, "payload.mc_x": settled | {"settle_2pct_s": 1.0},
+            "payload.mc_y": {"error": 0.41, "settle_5pct_s": None, "settle_2pct_s": None},
+            "payload.I_xx": {"error": 0.2, "settle_5pct_s": None, "settle_2pct_s": None},
+            "fv.a": settled, "fc.a": settled, "fc.b": {"error": 0.3, "settle_5pct_s": None, "settle_2pct_s": None}}
+    section = _section(names, Y, rows, dict.fromkeys(names, 1.0))
+    assert section["claim"] == ("payload mass and first moments within 2 % of their prior range from t = 3.4 s "
+                                "(mc_y barely excited: 41 %); inertia not excited by this path; "
+                                "friction: 2 of 3 within 5 %")
+
+
+def test_the_claim_says_a_family_that_did_not_settle_and_the_looser_level() -> None:
+    """Mass within 5 % only, first moments not within 5 %: each says its own level, from when, or its error."""
+    names = ("payload.m", "payload.mc_x")
+    Y = np.zeros((100, 6, 2))
+    Y[:, 0, 0], Y[:, 1, 1] = 1.0, 1.0
+    rows = {"payload.m": {"error": 0.03, "settle_5pct_s": 1.25, "settle_2pct_s": None},
+            "payload.mc_x": {"error": 0.3, "settle_5pct_s": None, "settle_2pct_s": None}}
+    section = _section(names, Y, rows, dict.fromkeys(names, 0.5))
+    assert section["claim"] == ("payload mass within 5 % of its prior range from t = 1.25 s; "
+                                "first moments not yet within 5 % (30 % at the end)")
+
+
+def test_prior_range_scale_gives_a_zero_parameter_a_finite_error_and_a_settle_time() -> None:
+    """θ = 0 (its |θ|-relative error undefined): over the range [−1, 1] its error 0.01 is 0.5 % at the end, and
+    it settles within 2 % at the first step after which it stays within 0.04."""
+    t = np.arange(3000) * 1e-3
+    true = np.zeros((3000, 2))
+    true[:, 1] = 2.0
+    hat = np.column_stack([0.5 * np.exp(-3 * t) + 0.01, 2.0 + 0.8 * np.exp(-3 * t)])
+    rows = prior_range_rows(t, hat, true, ("z", "m"), np.array([-1.0, 0.0]), np.array([1.0, 4.0]))
+    assert rows is not None
+    assert rows["z"]["error"] == pytest.approx(abs(hat[-1, 0]) / 2.0) and np.isfinite(rows["z"]["error"])
+    first_in = t[np.flatnonzero(np.abs(hat[:, 0]) / 2.0 > 0.02)[-1] + 1]
+    assert rows["z"]["settle_2pct_s"] == pytest.approx(first_in)
+    assert rows["m"]["settle_5pct_s"] == pytest.approx(t[np.flatnonzero(0.8 * np.exp(-3 * t) / 4.0 > 0.05)[-1] + 1])
+
+
+def test_prior_range_settle_times_streamed_equal_whole() -> None:
+    """Fed block by block (simulate's watch) or whole (replay): the same settle times and final errors; the
+    default scale of relative_parameter_errors is unchanged (|θ|)."""
+    from darc_cli.metrics import relative_parameter_errors
+
+    rng = np.random.default_rng(1)
+    t = np.arange(2000) * 1e-3
+    true = np.tile([0.0, 1.5, -0.3], (2000, 1))
+    hat = true + rng.standard_normal((2000, 3)) * np.exp(-3 * t)[:, None] * 0.2
+    lo, hi = np.array([-1.0, 0.0, -1.0]), np.array([1.0, 3.0, 1.0])
+    streamed = PriorRangeErrors(("a", "b", "c"), lo, hi)
+    for k in range(0, 2000, 333):
+        streamed.add(t[k:k + 333], hat[k:k + 333], true[k:k + 333])
+    assert streamed.rows() == prior_range_rows(t, hat, true, ("a", "b", "c"), lo, hi)
+    assert np.array_equal(relative_parameter_errors(hat, true, lo, hi)[:, 1], np.abs(hat - true)[:, 1] / 1.5)
