@@ -187,7 +187,8 @@ def _level(rows: list[dict[str, Any]]) -> tuple[int | None, float]:
 
 def _family_clause(family: str, rows: list[dict[str, Any]],
                    group_of: dict[str, str]) -> tuple[str, tuple[int | None, float] | None, str]:
-    """(the family's words, its settle level if all its informed members settled, the exceptions)."""
+    """(the family's words, its level: the tolerance all its informed members settled at (None: not all of them
+    settled) with from when (the latest) or else the largest error at the end, and its exceptions)."""
     informed = [r for r in rows if group_of[r["name"]] in ("excited", "adapted")]
     barely = [r for r in rows if group_of[r["name"]] == "barely excited"]
     unexcited = [r for r in rows if group_of[r["name"]] == "not excited"]
@@ -202,21 +203,20 @@ def _family_clause(family: str, rows: list[dict[str, Any]],
         return f"{family} {how} by this path{worst}", None, ""
     notes = [f"{_short(r['name'])} barely excited: {_pct(r['error_of_scale'])}" for r in barely]
     notes += [f"{_short(r['name'])} not excited" for r in unexcited]
-    level = _level(informed)
-    if level[0] is None:
-        worst = max((r["error_of_scale"] for r in informed if r["error_of_scale"] is not None), default=None)
-        return f"{family} not yet within {TOLERANCES[0]} % ({_pct(worst)} at the end)", None, "; ".join(notes)
-    return family, level, "; ".join(notes)
+    tol, since = _level(informed)
+    if tol is None:
+        since = max((r["error_of_scale"] for r in informed if r["error_of_scale"] is not None), default=float("nan"))
+    return family, (tol, since), "; ".join(notes)
 
 
 def _claim(groups: dict[str, list[dict[str, Any]]], scale: str) -> str:
     """The one line of what the run shows, family by family (payload mass, first moments, inertia, friction):
-    the tolerance of ``scale`` the informed estimates settled at and from when, what the path could not inform,
-    and the friction parameters counted (the tables hold the detail)."""
+    the tolerance of ``scale`` the informed estimates settled at and from when (neighbours at one level in one
+    clause), what the path could not inform, and the friction parameters counted (the tables hold the detail)."""
     rows = [r for members in groups.values() for r in members]
     group_of = {r["name"]: g for g, members in groups.items() for r in members}
     clauses: list[str] = []
-    pending: list[tuple[str, tuple[int | None, float], str]] = []  # settled families, merged when at one level
+    pending: list[tuple[str, tuple[int | None, float], str]] = []  # families at one level, said together
     of_scale = f" of {scale}"
 
     def flush() -> None:
@@ -224,11 +224,18 @@ def _claim(groups: dict[str, list[dict[str, Any]]], scale: str) -> str:
         if not pending:
             return
         names = [p[0] for p in pending]
-        tol, since = pending[0][1][0], max(p[1][1] for p in pending)
-        notes = "; ".join(p[2] for p in pending if p[2])
+        notes = [p[2] for p in pending if p[2]]
         words = names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
         whose = of_scale.replace(" their ", " its ") if names == ["payload mass"] else of_scale
-        clauses.append(f"{words} within {tol} %{whose} from t = {since:.3g} s" + (f" ({notes})" if notes else ""))
+        tol = pending[0][1][0]
+        if tol is None:  # within no tolerance until the end, for the settle window at least
+            worst = max(p[1][1] for p in pending)
+            notes.insert(0, f"{'≤ ' if len(names) > 1 else ''}{_pct(worst)}{whose} at the end")
+            clauses.append(f"{words} not yet settled ({'; '.join(notes)})")
+        else:
+            since = max(p[1][1] for p in pending)
+            clauses.append(f"{words} within {tol} %{whose} from t = {since:.3g} s"
+                           + (f" ({'; '.join(notes)})" if notes else ""))
         of_scale = ""
         pending.clear()
 
@@ -243,7 +250,7 @@ def _claim(groups: dict[str, list[dict[str, Any]]], scale: str) -> str:
             pending.append((words, level, notes))
             continue
         flush()
-        clauses.append(words + (f" ({notes})" if notes else ""))
+        clauses.append(words)
     flush()
     other = [r["name"] for r in rows if not any(belongs(r["name"]) for _, belongs in _FAMILIES)]
     if other:

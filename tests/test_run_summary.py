@@ -207,7 +207,7 @@ def test_the_claim_says_a_family_that_did_not_settle_and_the_looser_level() -> N
             "payload.mc_x": {"error": 0.3, "settle_5pct_s": None, "settle_2pct_s": None}}
     section = _section(names, Y, rows, dict.fromkeys(names, 0.5))
     assert section["claim"] == ("payload mass within 5 % of its prior range from t = 1.25 s; "
-                                "first moments not yet within 5 % (30 % at the end)")
+                                "first moments not yet settled (30 % at the end)")
 
 
 def test_prior_range_scale_gives_a_zero_parameter_a_finite_error_and_a_settle_time() -> None:
