@@ -14,7 +14,7 @@ from PIL import Image
 from darc_cli import campaign
 from darc_cli.campaigns.report import excited_parameters, interval, plot_kind, spread, theta_panels
 from darc_cli.recorders.mcap_reader import read_mcap
-from darc_cli.tuning.report import _ci
+from darc_cli.tuning.report import ratio_ci
 
 SPEC = """name = "one"
 duration = 0.3
@@ -79,9 +79,9 @@ def test_plot_kind_spread_and_interval_are_decided_by_the_sample_count() -> None
 
 def test_tuning_report_ratios_of_one_pair_have_no_interval() -> None:
     """The tuning report's held-out ratio of one pair reads "0.950 – (n=1)", of three its interval."""
-    assert _ci({"n": 1, "geomean": 0.95, "low": float("nan"), "high": float("nan")}) == "0.950 – (n=1)"
-    assert _ci({"n": 3, "geomean": 0.95, "low": 0.9, "high": 1.0}) == "0.950 [0.900, 1.000] (n=3)"
-    assert _ci({"n": 0}) == "–"
+    assert ratio_ci({"n": 1, "geomean": 0.95, "low": float("nan"), "high": float("nan")}) == "0.950 – (n=1)"
+    assert ratio_ci({"n": 3, "geomean": 0.95, "low": 0.9, "high": 1.0}) == "0.950 [0.900, 1.000] (n=3)"
+    assert ratio_ci({"n": 0}) == "–"
 
 
 def test_the_theta_figure_shows_excited_parameters_first(one_sample: tuple[Path, dict[str, Any]]) -> None:

@@ -18,7 +18,7 @@ from darc_cli.tuning.budget import Evaluation, binding
 from darc_cli.tuning.outputs import best_trial, read_trials
 from darc_cli.tuning.spec import TuneSpec
 
-__all__ = ["pareto", "write_report"]
+__all__ = ["pareto", "ratio_ci", "write_report"]
 
 
 def _history(rows: list[dict[str, Any]], study: str) -> bytes:
@@ -80,7 +80,8 @@ def _vec(v: Any) -> str:
     return f"{v:.4g}"
 
 
-def _ci(s: dict[str, Any]) -> str:
+def ratio_ci(s: dict[str, Any]) -> str:
+    """A paired ratio as "geomean [low, high] (n=…)"; one pair has no interval ("–")."""
     if not s or s.get("n", 0) == 0:
         return "–"
     ci = interval(s.get("low"), s.get("high"), s["n"])  # one pair: no interval, "–"
@@ -95,7 +96,7 @@ def _holdout_tables(stats: dict[str, Any]) -> list[tuple[str, list[str], list[li
         rows = []
         for law, s in entry["tuned_vs_default"].items():
             vs = entry["vs_reference"].get(law, {})
-            rows.append([law, _ci(s), _ci(vs.get("tuned", {})), _ci(vs.get("default", {}))])
+            rows.append([law, ratio_ci(s), ratio_ci(vs.get("tuned", {})), ratio_ci(vs.get("default", {}))])
         tables.append((cell, head, rows))
     return tables
 
