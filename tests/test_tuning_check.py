@@ -144,3 +144,30 @@ def test_check_rows_verdicts() -> None:
     assert not out["b@ur5"]["within"]
     assert out["c@ur5"]["within"] and out["c@ur5"]["ratio"] is None
     assert not out["d@ur5"]["within"]
+
+
+def test_check_rows_give_no_verdict_without_random_trials() -> None:
+    """A study with no random trials yet (or left out by --study) has no verdict, not an "ok"."""
+    tuned = [{"study": s, "number": 0, "state": "COMPLETE", "feasible": True, "objective": 1.0}
+             for s in ("a@ur5", "b@ur5")]
+    random = [{"study": "a@ur5/random", "number": 0, "state": "COMPLETE", "feasible": True, "objective": 1.2}]
+    assert list(check_rows(tuned, random, 0.05)) == ["a@ur5"]
+
+
+def test_study_option_checks_only_the_named_studies(tmp_path: Path) -> None:
+    """--study NAME random-searches that study only; a name that is no study of the folder is one line, exit 2."""
+    text = TINY.replace("trials = 4", "trials = 1") + """
+[controllers.computed-torque]
+ct_Kp = { low = 400.0, high = 6400.0 }
+"""
+    out = tmp_path / "out"
+    code, output = _run("run", str(write_spec(tmp_path, text)), "--out", str(out), "-q", "--backend", "inline")
+    assert code == 0, output
+    code, output = _run("check", str(out), "--study", "computed-torque@ur5", "-q", "--backend", "inline")
+    assert code in (0, 1), output
+    assert {r["study"] for r in pq.read_table(out / "random.parquet").to_pylist()} == {"computed-torque@ur5/random"}
+    assert list(json.loads((out / "check.json").read_text())["studies"]) == ["computed-torque@ur5"]
+    assert "pd@ur5" not in output
+    code, output = _run("check", str(out), "--study", "pd@ur10", "-q", "--backend", "inline")
+    assert code == 2 and "--study pd@ur10 is not a study of" in output and "pd@ur5" in output
+    assert len(output.strip().splitlines()) == 1
