@@ -70,6 +70,7 @@ def test_replay_at_60_columns_wraps_without_cutting_anything(quick: tuple[Path, 
         assert (group in result.stdout) == (group in wide)
 
 
+@pytest.mark.process
 def test_simulate_json_is_the_summary_alone_on_stdout(tmp_path: Path) -> None:
     """`darc simulate --json` (a real process): stdout parses as JSON carrying the groups and the claim; the
     progress and notes go to stderr."""

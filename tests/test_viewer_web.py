@@ -55,6 +55,7 @@ def test_state_strings_read_nested_messages_and_view_errors() -> None:
     assert vs.view_errors(vs.protobuf_strings(message((1, b"rec-1"), (2, message((1, b"robot")))))) == []
 
 
+@pytest.mark.process
 def test_blueprint_layout_places_views_and_finds_the_tabs(tmp_path: Path) -> None:
     """The blueprint read back from a real run.rrd lays out one 3-D view and a tab container with named tabs."""
     run = short_run(tmp_path)
