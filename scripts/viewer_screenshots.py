@@ -2,7 +2,7 @@
 
     python scripts/viewer_screenshots.py            # → docs/images/viewer.png, viewer-<tab>.png
 
-It runs `darc simulate --controller darc --scenario payload` (1 s by default) into a temporary
+It runs `darc simulate --controller darc --scenario payload` (4 s by default: most of a turn of its circle) into a temporary
 folder, serves its run.rrd with `rerun --serve-web` on free localhost ports, opens the web viewer
 in headless Chromium (Playwright, the system's /usr/bin/chromium, SwiftShader for WebGL) and
 waits for the viewer's own state (`WebHandle.viewer_state()`) to hold the recording, its timeline
@@ -410,7 +410,8 @@ def take_screenshots(rrd: Path, recording_id: str, out: Path) -> list[Path]:
 def main() -> None:
     """Command line: the run's duration and the output folder."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=1.0, help="seconds simulated (default 1)")
+    # 4 s: three quarters of the quick-start circle's first turn, so the actual path shows beside the desired one
+    parser.add_argument("--duration", type=float, default=4.0, help="seconds simulated (default 4)")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "images")
     args = parser.parse_args()
     if reason := chromium_missing():

@@ -120,11 +120,10 @@ def test_rerun_file_recording_batches_segments_into_chunks_and_path_strips(prep,
     paths = {name: sorted(e for e in table if e.startswith("/ee/actual/path/")) for name, table in tables.items()}
     assert paths[0] == [f"/ee/actual/path/{k:04d}" for k in range(0, segments, PATH_SEGMENTS)]
     assert paths[1] == [f"/ee/actual/path/{k:04d}" for k in range(segments)]
-    for which in ("actual", "desired"):  # the same path: each strip starts where the one before ended
-        drawn = [path_points([tables[i][f"/ee/{which}/path/{e.rsplit('/', 1)[1]}"] for e in paths[i]])
-                 for i in (0, 1)]
-        assert drawn[0].shape == (segments * BLOCK_ROWS, 3)
-        np.testing.assert_array_equal(drawn[0], drawn[1])
+    # the same path: each strip starts where the one before ended
+    drawn = [path_points([tables[i][e] for e in paths[i]]) for i in (0, 1)]
+    assert drawn[0].shape == (segments * BLOCK_ROWS, 3)
+    np.testing.assert_array_equal(drawn[0], drawn[1])
     signals = {name: sorted(e for e in table if "/path/" not in e) for name, table in tables.items()}
     assert signals[0] == signals[1]
     for entity in signals[0]:

@@ -17,8 +17,16 @@ from rerun.chunk import RrdReader
 from darc_cli.recorders.mcap import McapRecorder
 from darc_cli.recorders.mcap_reader import read_mcap
 from darc_cli.recorders.rerun import EYE_MARGIN, RerunRecorder, robot_reach, view_eye, write_rrd
-from darc_cli.recorders.rerun_scene import write_comparison_rrd
-from darc_cli.recorders.rerun_setup import FOV_Y, MIN_ASPECT, Eye, certificate_ratio, entity_part, framing_eye
+from darc_cli.recorders.rerun_scene import LOG_VIEW, write_comparison_rrd
+from darc_cli.recorders.rerun_setup import (
+    FOV_Y,
+    MIN_ASPECT,
+    Eye,
+    certificate_log10,
+    certificate_ratio,
+    entity_part,
+    framing_eye,
+)
 from darc_cli.robot import Robot, load_robot
 from darc_cli.runs import record_run
 from darc_cli.simulation import prepare
@@ -96,6 +104,13 @@ def test_the_certificate_ratio_is_nan_where_the_bound_is_not_positive() -> None:
     """V_s / bound divides where the bound is positive and finite, NaN elsewhere (0 / 0 at a start on the path)."""
     ratio = certificate_ratio(np.array([0.0, 1.0, 2.0, 1.0, np.nan]), np.array([0.0, 4.0, -1.0, np.inf, 1.0]))
     np.testing.assert_array_equal(ratio, [np.nan, 0.25, np.nan, np.nan, np.nan])
+
+
+def test_the_certificate_logarithms_are_nan_where_a_side_is_not_positive() -> None:
+    """log₁₀ V_s and log₁₀ bound are the base-10 logarithms where positive and finite, NaN elsewhere (V_s = 0)."""
+    log_V, log_b = certificate_log10(np.array([0.0, 1e-3, 10.0, np.nan]), np.array([1.0, 0.0, 100.0, np.inf]))
+    np.testing.assert_array_equal(log_V, [np.nan, -3.0, 1.0, np.nan])
+    np.testing.assert_array_equal(log_b, [0.0, np.nan, 2.0, np.nan])
 
 
 # --------------------------------------------------------------------------
@@ -236,3 +251,79 @@ def test_the_comparison_rrd_names_its_tabs_alike(darc_run, tmp_path) -> None:
     run = read_mcap(record.folder / "run.mcap")
     path = write_comparison_rrd([("a", run), ("b", run)], tmp_path / "compare.rrd")
     assert tab_names(blueprint(path)) == TABS[:3]
+
+
+def strip_chunks(path: Path, entity: str) -> list[dict[str, Any]]:
+    """Each chunk of ``entity`` as component → first row's value, with ``static``."""
+    out = []
+    for chunk in RrdReader(path).stream().to_chunks():
+        if chunk.entity_path == entity:
+            batch = chunk.to_record_batch()
+            row = {n.split(":")[-1]: batch.column(n).to_pylist()[0] for n in batch.schema.names if ":" in n}
+            out.append(row | {"static": chunk.is_static})
+    return out
+
+
+def view_contents(parts: dict[str, dict[str, Any]], class_identifier: str) -> list[list[str]]:
+    """The content queries of every view of one class."""
+    views = [e for e, p in parts.items() if p.get("class_identifier") == class_identifier]
+    queries = [parts[f"{v}/ViewContents"]["query"] for v in views]
+    return [q if isinstance(q, list) else [q] for q in queries]
+
+
+def included(entity: str, queries: list[str]) -> bool:
+    """Whether a view's content queries (``/a/**`` or exact paths, no exclusions here) take ``entity``."""
+    assert not any(q.startswith("-") for q in queries)
+    return any(entity == q or (q.endswith("/**") and entity.startswith(q[:-2])) for q in queries)
+
+
+@pytest.mark.process
+def test_the_3d_view_draws_the_desired_and_the_actual_ee_path(darc_run, tmp_path) -> None:
+    """run.rrd and its replay hold the whole desired EE path as one static strip and the actual path as timed
+    strips, in distinct colours, both in UI points (the desired one wider), framed by the root link and
+    taken by the 3-D view's contents."""
+    prep, record = darc_run
+    replayed = write_rrd(read_mcap(record.folder / "run.mcap"), tmp_path / "replay.rrd")
+    desired_path = prep.desired_path(1)  # 300 steps: fewer than the points kept
+    for path in (record.folder / "run.rrd", replayed):
+        (desired,) = strip_chunks(path, "/ee/desired/path")
+        assert desired["static"] and desired["frame"] == ["world"]
+        np.testing.assert_allclose(np.array(desired["strips"][0]), desired_path, atol=1e-6)
+        actual = strip_chunks(path, "/ee/actual/path/0000")
+        assert [c["static"] for c in actual] == [False]
+        points = np.array(actual[0]["strips"][0])
+        assert points.shape == (300, 3)
+        assert np.max(np.linalg.norm(points - desired_path[: len(points)], axis=1)) < 5e-3  # it tracks
+        (r_desired,), (r_actual,) = desired["radii"], actual[0]["radii"]
+        assert r_desired < r_actual < 0  # negative: UI points, visible at any zoom
+        assert desired["colors"] != actual[0]["colors"]
+        (queries,) = view_contents(blueprint(path), "3D")
+        assert included("/ee/desired/path", queries) and included("/ee/actual/path/0000", queries)
+
+
+@pytest.mark.process
+def test_the_certificate_tab_opens_on_log10_v_s_under_log10_of_its_bound(darc_run) -> None:
+    """log₁₀ V_s and log₁₀ bound at every thinned sample but the first, finite, equal to the logarithms of the
+    logged V_s and bound, V_s's under the bound's (the certificate holds), both varying; they are the
+    Certificate tab's first plot."""
+    _, record = darc_run
+    path = record.folder / "run.rrd"
+    s = scalars(path)
+    t_V, V = s["/tracking/lyapunov/V_s"]
+    _, bound = s["/tracking/lyapunov/bound"]
+    t_lv, log_V = s["/tracking/lyapunov/log10_V_s"]
+    t_lb, log_b = s["/tracking/lyapunov/log10_bound"]
+    positive = V[1:, 0] > 0
+    np.testing.assert_array_equal(t_lv, t_V[1:][positive])
+    np.testing.assert_array_equal(t_lb, t_V[1:])
+    np.testing.assert_allclose(log_V[:, 0], np.log10(V[1:, 0][positive]), rtol=1e-12)
+    np.testing.assert_allclose(log_b[:, 0], np.log10(bound[1:, 0]), rtol=1e-12)
+    assert np.all(np.isfinite(log_V)) and np.all(np.isfinite(log_b))
+    assert np.all(log_V[:, 0] <= log_b[positive, 0])
+    assert np.ptp(log_V) > 0.5 and np.ptp(log_b) > 0.5
+    parts = blueprint(path)
+    (certificate,) = [p for p in parts.values() if p.get("display_name") == "Certificate"]
+    first = parts["/" + certificate["contents"][0]]
+    assert first["display_name"] == LOG_VIEW
+    queries = parts["/" + certificate["contents"][0] + "/ViewContents"]["query"]
+    assert queries == ["/tracking/lyapunov/log10_V_s", "/tracking/lyapunov/log10_bound"]

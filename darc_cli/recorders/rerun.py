@@ -234,6 +234,7 @@ class RerunRecorder(WorkerRecorder):
         self.ctx = ctx
         cfg = ctx.config
         robot = ctx.robot
+        desired = ctx.desired_path(_path_every(cfg.steps()))
         self.info = SceneInfo(
             robot=RobotFiles.of(robot), run_id=ctx.run_id, controller=ctx.controller,
             joint_names=tuple(robot.model.names[i] for i in range(1, robot.model.njoints)),
@@ -241,7 +242,7 @@ class RerunRecorder(WorkerRecorder):
             theta_min=np.asarray(ctx.theta_min, float), theta_max=np.asarray(ctx.theta_max, float),
             K=np.asarray(cfg.controller.K, float), epsilon=float(np.sum(cfg.controller.epsilon)),
             properties=_properties(context_metadata(ctx)), config_toml=ctx.config_toml, slow_every=self.slow_every,
-            eye=view_eye(robot, ctx.desired_path(_path_every(cfg.steps()))),
+            eye=view_eye(robot, desired), desired_path=desired,
         )
         self.config = cfg.model_dump(mode="json")
         self.dt = cfg.dt
@@ -393,13 +394,14 @@ def write_rrd(run: RunData, path: str | Path, *, robot: Robot | None = None, dec
         warnings.warn(f"{robot.urdf_path} changed since the run was recorded; drawing the current one",
                       stacklevel=2)
     ctrl = cfg.get("controller", {})
+    desired = run.arrays["p_d"][:: _path_every(run.steps)]
     info = SceneInfo(
         robot=RobotFiles.of(robot), run_id=run.run_id, controller=run.metadata.get("controller", ctrl.get("kind", "")),
         joint_names=run.joint_names, tau_max=run.tau_max, parameter_names=run.parameter_names,
         theta_min=run.theta_min, theta_max=run.theta_max, K=np.asarray(ctrl.get("K", [1.0] * 6), float),
         epsilon=float(np.sum(ctrl.get("epsilon", [0.0]))), properties=_properties(run.metadata),
         config_toml=run.config_toml, slow_every=slow_every,
-        eye=view_eye(robot, run.arrays["p_d"][:: _path_every(run.steps)]),
+        eye=view_eye(robot, desired), desired_path=desired,
     )
     # Without a viewer the recording is built in memory and written in one go: Rerun's file sink,
     # once its writer thread died on a full disk, sometimes never answers flush or disconnect again.

@@ -24,7 +24,15 @@ import rerun.blueprint as rrb
 
 from darc_cli.errors import DarcError
 from darc_cli.outputs import atomic_write
-from darc_cli.recorders.rerun_setup import BOUNDED, RobotFiles, SceneInfo, certificate_ratio, entity_part, slow_rows
+from darc_cli.recorders.rerun_setup import (
+    BOUNDED,
+    RobotFiles,
+    SceneInfo,
+    certificate_log10,
+    certificate_ratio,
+    entity_part,
+    slow_rows,
+)
 from darc_cli.recorders.rows import BLOCK_ROWS, Rows
 from darc_cli.recorders.rundata import Event, RunData, quaternions, stop_event
 
@@ -46,6 +54,13 @@ FLUSH_TIMEOUT_S = 120.0
 GEOMETRY = ("Asset3D:blob", "Mesh3D:vertex_positions", "Boxes3D:half_sizes", "Cylinders3D:lengths",
             "Ellipsoids3D:half_sizes", "Capsules3D:lengths")
 DESIRED, ACTUAL = (40, 170, 60), (255, 130, 20)
+#: EE path widths in UI points (Rerun's negative radii), so the paths show at any zoom: a circle of a few
+#: cm beside a 1 m arm is a hair's width in scene units; the desired one wider, as a rim around the actual
+DESIRED_RADIUS, ACTUAL_RADIUS = float(rr.components.Radius.ui_points(3.5)), float(rr.components.Radius.ui_points(1.8))
+#: What the 3-D view holds: the robot and the EE frames and paths
+SPATIAL_CONTENTS = ["/robot/**", "/ee/**"]
+#: The Certificate tab's first plot
+LOG_VIEW = "log₁₀ V_s under log₁₀ bound (the certificate holds while below)"
 LEVELS = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN, "error": rr.TextLogLevel.ERROR}
 
 
@@ -306,6 +321,8 @@ class Scene:
             ("tracking/lyapunov/V_s", rr.SeriesLines(names=["V_s = ½ sᵀM_x s"])),
             ("tracking/lyapunov/bound", rr.SeriesLines(names=["§3-A bound"], colors=[(200, 40, 40)])),
             ("tracking/lyapunov/V_s_over_bound", rr.SeriesLines(names=["V_s / bound"])),
+            ("tracking/lyapunov/log10_V_s", rr.SeriesLines(names=["log₁₀ V_s"])),
+            ("tracking/lyapunov/log10_bound", rr.SeriesLines(names=["log₁₀ bound"], colors=[(200, 40, 40)])),
             ("tracking/lyapunov/one", rr.SeriesLines(names=["1: the bound"], colors=[(200, 40, 40)])),
             ("control/saturated", rr.SeriesLines(names=["saturated"])),
             ("ee/actual/pose", rr.CoordinateFrame("darc_ee_actual")),
@@ -324,6 +341,19 @@ class Scene:
                                                                       colors=[(200, 40, 40)] * 2))]
         for entity, archetype in static:
             rec.log(entity, archetype, static=True)
+        self._desired_path()
+
+    def _desired_path(self) -> None:
+        """The whole run's desired EE path, one static strip: there from the first frame, wider than the
+        actual path (which lies within millimetres of it) so that both show."""
+        path = self.info.desired_path
+        if path is None:
+            return
+        path = np.asarray(path, dtype=np.float32).reshape(-1, 3)
+        path = path[np.all(np.isfinite(path), axis=1)]
+        if len(path) >= 2:
+            self.rec.log("ee/desired/path", rr.LineStrips3D([path], radii=[DESIRED_RADIUS], colors=[DESIRED]),
+                         rr.CoordinateFrame(self.root), static=True)
 
     def blueprint(self) -> rrb.Blueprint:
         """The viewer's layout: the robot beside tabs "Tracking", "Estimates" (if any θ̂), "Torques",
@@ -332,7 +362,7 @@ class Scene:
         eye = None if info.eye is None else rrb.EyeControls3D(
             kind=rrb.Eye3DKind.Orbital, position=info.eye.position, look_target=info.eye.look_target,
             eye_up=info.eye.up)
-        spatial = rrb.Spatial3DView(name="robot", origin=f"/robot/{self.tree_name}", contents=["/robot/**", "/ee/**"],
+        spatial = rrb.Spatial3DView(name="robot", origin=f"/robot/{self.tree_name}", contents=SPATIAL_CONTENTS,
                                     eye_controls=eye)
         tabs: list[Any] = [rrb.Vertical(
             rrb.TimeSeriesView(name="position error (mm)", origin="/tracking/position_mm"),
@@ -349,11 +379,11 @@ class Scene:
         lyapunov = "/tracking/lyapunov"
         if info.controller in BOUNDED:
             certificate = rrb.Vertical(
+                rrb.TimeSeriesView(name=LOG_VIEW, origin=lyapunov,
+                                   contents=[f"{lyapunov}/log10_V_s", f"{lyapunov}/log10_bound"]),
                 rrb.TimeSeriesView(name="V_s / bound (the certificate holds while ≤ 1)", origin=lyapunov,
                                    contents=[f"{lyapunov}/V_s_over_bound", f"{lyapunov}/one"]),
-                rrb.TimeSeriesView(name="V_s and its bound", origin=lyapunov,
-                                   contents=[f"{lyapunov}/V_s", f"{lyapunov}/bound"]),
-                name="Certificate")
+                name="Certificate", row_shares=[3, 2])
         else:  # no bound to hold V_s to
             certificate = rrb.Vertical(rrb.TimeSeriesView(name="V_s", origin=lyapunov, contents=[f"{lyapunov}/V_s"]),
                                        name="Certificate")
@@ -398,8 +428,7 @@ class Scene:
             self.V.append(np.array(V))
         if self.path_start is None:  # a strip per flush: it appears with the first segment it holds
             self.path_start = (self.segments, float(t[0]))
-        for which, p in (("actual", rows["p"]), ("desired", rows["p_d"])):
-            self.path_rows.setdefault(which, []).append(np.array(p))  # rows may live in a reused shared-memory slot
+        self.path_rows.setdefault("actual", []).append(np.array(rows["p"]))  # rows may live in a reused shm slot
         # piecewise-constant lines at their corners only: θ (pick/place), saturation
         truth = rows["theta_true"]
         self._corners("true", [f"adaptation/{entity_part(n)}/true" for n in info.parameter_names], t, truth, first)
@@ -431,9 +460,9 @@ class Scene:
         for which, parts in self.path_rows.items():
             key = f"p_{which}"
             strip = np.vstack(([self.last[key]] if key in self.last else []) + parts)  # joined to the last strip
-            color = DESIRED if which == "desired" else ACTUAL
             self.rec.log(f"ee/{which}/path/{segment:04d}", rr.LineStrips3D([strip.astype(np.float32)],
-                         radii=0.002, colors=[color]), rr.CoordinateFrame(self.root))
+                         radii=[ACTUAL_RADIUS], colors=[ACTUAL]),
+                         rr.CoordinateFrame(self.root))
             self.last[key] = strip[-1].copy()
         self.path_rows = {}
         self.rec.reset_time()
@@ -496,6 +525,14 @@ class Scene:
                         if np.any(shown):
                             rec.send_columns("tracking/lyapunov/V_s_over_bound", _time(t_V[shown]),
                                              rr.Scalars.columns(scalars=ratio[shown]))
+                        for name, y in zip(("log10_V_s", "log10_bound"),
+                                           certificate_log10(np.concatenate(self.V[i : i + 100]), bound), strict=True):
+                            # V_s = 0 has no logarithm: a gap, not a sample; the first sample is the bound's
+                            # start, V_s(0) itself (≈ 1e-40 from a start on the reference), left out as for the ratio
+                            kept = np.isfinite(y) & (t_V > t0)
+                            if np.any(kept):
+                                rec.send_columns(f"tracking/lyapunov/{name}", _time(t_V[kept]),
+                                                 rr.Scalars.columns(scalars=y[kept]))
                     one = _Batch(np.array([t0, t_end]))  # the line the ratio stays under
                     one.scalars("tracking/lyapunov/one", np.ones(2))
                     one.send(rec)

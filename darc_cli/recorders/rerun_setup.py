@@ -19,8 +19,8 @@ import numpy as np
 if TYPE_CHECKING:
     from darc_cli.robot import Robot
 
-__all__ = ["BOUNDED", "FOV_Y", "MIN_ASPECT", "Eye", "RobotFiles", "SceneInfo", "certificate_ratio", "entity_part",
-           "framing_eye", "slow_rows"]
+__all__ = ["BOUNDED", "FOV_Y", "MIN_ASPECT", "Eye", "RobotFiles", "SceneInfo", "certificate_log10", "certificate_ratio",
+           "entity_part", "framing_eye", "slow_rows"]
 
 #: Controllers whose V_s has the §3-A bound (run.rrd draws the bound and V_s / bound for these only)
 BOUNDED = ("darc", "nonlinear")
@@ -71,6 +71,8 @@ class SceneInfo:
     config_toml: str
     slow_every: int = 10
     eye: Eye | None = None  # None: Rerun's own (the scene bounds', which the URDF's meshes dominate)
+    #: (m, 3) the desired EE path of the whole run, thinned (drawn once, static); None: not drawn
+    desired_path: np.ndarray | None = None
 
 
 def framing_eye(points: np.ndarray, margin: float, toward: np.ndarray, *, elevation: float = math.radians(25.0),
@@ -113,6 +115,19 @@ def certificate_ratio(V: np.ndarray, bound: np.ndarray) -> np.ndarray:
     out = np.full(V.shape, np.nan)
     np.divide(V, bound, out=out, where=ok)
     return out
+
+
+def certificate_log10(V: np.ndarray, bound: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``log₁₀ V_s`` and ``log₁₀ bound``: V_s ≪ bound on a run that tracks well, so only their logarithms
+    share a readable plot (Rerun's axes have no log scale). NaN where a side is not positive or not
+    finite (V_s = 0 on a start on the reference): run.rrd leaves those samples out.
+    """
+    out = []
+    for x in (np.asarray(V, dtype=float), np.asarray(bound, dtype=float)):
+        y = np.full(x.shape, np.nan)
+        np.log10(x, out=y, where=np.isfinite(x) & (x > 0.0))
+        out.append(y)
+    return out[0], out[1]
 
 
 @cache
