@@ -11,21 +11,24 @@ Entities, on the ``sim_time`` timeline (seconds)::
     /robot/<name>/visual_geometries/...   URDF meshes or primitives (static)
     /robot/joints/<joint>                 joint transforms (parent → child link frames)
     /ee/actual/pose, /ee/desired/pose     EE frames (axes), frame ``darc_ee_actual`` / ``darc_ee_desired``
-    /ee/actual/path/<seg>                 EE paths as 3-D line strips, one per 10 segments of 1000 rows
-    /ee/desired/path/<seg>                (one per segment with a live viewer), named by their first segment
+    /ee/desired/path                      the whole run's desired EE path, one static line strip (thinned)
+    /ee/actual/path/<seg>                 the actual EE path as line strips, one per 10 segments of 1000 rows
+                                          (one per segment with a live viewer), named by their first segment
     /tracking/position_mm                 e_p x, y, z and ‖e_p‖ (mm)
     /tracking/rotation_mrad               e_R x, y, z and ‖e_R‖ (mrad)
     /tracking/lyapunov/V_s, .../bound     V_s = ½ sᵀ M_x s and the §3-A bound (darc, nonlinear)
     /tracking/lyapunov/V_s_over_bound     V_s / bound, ≤ 1 while the certificate holds (not at the first
     /tracking/lyapunov/one                sample, where it is 1 by definition, nor where the bound is 0); 1
+    /tracking/lyapunov/log10_V_s, .../log10_bound   their base-10 logarithms (V_s ≪ bound: the readable
+                                          plot), not at the first sample nor where V_s = 0
     /adaptation/<name>/estimate|true|bounds   θ̂, the plant's θ and the projection's [θ_min, θ_max]
     /torque/<joint>, /torque/<joint>/limits   τ applied and commanded, ±τ_max (N·m)
     /control/saturated                    1 while any actuator saturates
     /events                               text log: scenario events, saturation, stop reason
 
 Blueprint: the robot (an orbit eye framing it and the desired path, :func:`view_eye`) beside the
-tabs "Tracking" (errors), "Estimates" (θ̂ against θ and its bounds), "Torques", "Certificate" (V_s /
-bound over the line at 1, and V_s with its bound).
+tabs "Tracking" (errors), "Estimates" (θ̂ against θ and its bounds), "Torques", "Certificate" (log₁₀ V_s
+under log₁₀ bound, then V_s / bound under the line at 1).
 
 Rates: errors and paths at every recorded step; the robot, the EE frames, torques,
 ``θ̂`` and ``V_s`` every ``slow_every``-th row (default 10: 100 Hz at 1 kHz) —
