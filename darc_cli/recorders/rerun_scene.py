@@ -370,8 +370,10 @@ class Scene:
             name="Tracking",
         )]
         if info.parameter_names:
-            views = [rrb.TimeSeriesView(name=f"θ̂ {n} against θ and [θ_min, θ_max]",
-                                        origin=f"/adaptation/{entity_part(n)}") for n in info.parameter_names]
+            # 22 small plots: a legend would cover each one, so the title names the parameter and the colours
+            # (θ̂ its own, θ green, the bounds grey) are the series'
+            views = [rrb.TimeSeriesView(name=n, origin=f"/adaptation/{entity_part(n)}",
+                                        plot_legend=rrb.PlotLegend(visible=False)) for n in info.parameter_names]
             tabs.append(rrb.Grid(*views, name="Estimates"))
         torques = [rrb.TimeSeriesView(name=j, origin=f"/torque/{entity_part(j)}") for j in info.joint_names]
         tabs.append(rrb.Grid(*torques, rrb.TimeSeriesView(name="saturated", origin="/control/saturated"),
