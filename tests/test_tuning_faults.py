@@ -162,3 +162,17 @@ def test_sigterm_keeps_every_told_trial_stops_the_workers_and_resume_finishes(tm
     assert sum(s == "COMPLETE" for _, s, _ in trials) == 40 and "RUNNING" not in {s for _, s, _ in trials}
     assert [t for t in trials if t[0] <= first[-1][0] and t[1] == "COMPLETE"] == first
     assert len(pq.read_table(out / "trials.parquet")) == len(trials)
+
+
+@pytest.mark.process
+def test_ray_actors_kept_across_batches_serve_a_smaller_last_batch(tmp_path: Path) -> None:
+    """Ray actors kept across batches outnumbering a later batch's runs (3 workers; 4 trials in batches of 3, two
+    runs a trial: the last batch has 2) leave the extra ones idle; the study reaches its trials, Ray is shut down."""
+    ray = pytest.importorskip("ray")
+    assert not ray.is_initialized()
+    spec = write_spec(tmp_path, TINY.replace("batch = 2", "batch = 3"))
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["tune", str(spec), "--out", str(out), "--workers", "3", "--backend", "ray", "-q"])
+    assert result.exit_code == 0, result.output
+    assert [s for _, s, _ in _states(out)["pd@ur5"]] == ["COMPLETE"] * 4
+    assert not ray.is_initialized()

@@ -238,7 +238,7 @@ class RayExecutor(Executor):
         pending: dict[Any, tuple[Any, Task]] = {}
         self.pending = pending  # object ref → (actor, task) in flight, for observers
         try:
-            for actor in actors:
+            for actor in actors[:len(todo)]:  # kept actors may outnumber a smaller batch: the rest stay idle
                 task = todo.popleft()
                 pending[actor.run.remote(task)] = (actor, task)
             while pending:
