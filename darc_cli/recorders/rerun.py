@@ -17,7 +17,8 @@ Entities, on the ``sim_time`` timeline (seconds)::
     /tracking/rotation_mrad               e_R x, y, z and ‖e_R‖ (mrad)
     /tracking/lyapunov/V_s, .../bound     V_s = ½ sᵀ M_x s and the §3-A bound (darc, nonlinear)
     /tracking/lyapunov/V_s_over_bound     V_s / bound, ≤ 1 while the certificate holds (not at the first
-    /tracking/lyapunov/one                sample, where it is 1 by definition, nor where the bound is 0); 1
+                                          sample, where it is 1 by definition, nor where the bound is 0)
+    /tracking/lyapunov/one                the constant 1 the ratio stays under
     /adaptation/<name>/estimate|true|bounds   θ̂, the plant's θ and the projection's [θ_min, θ_max]
     /torque/<joint>, /torque/<joint>/limits   τ applied and commanded, ±τ_max (N·m)
     /control/saturated                    1 while any actuator saturates
