@@ -17,6 +17,7 @@ import pytest
 from typer.testing import CliRunner
 
 from darc_cli.cli import app
+from darc_cli.errors import DarcError
 from darc_cli.tuning.pool import TrialPool
 from darc_cli.tuning.spec import load_tune_spec
 from darc_cli.tuning.study import run_tuning
@@ -62,13 +63,14 @@ def test_a_corrupted_database_is_refused_and_left_as_it_was(tuned: tuple[Path, P
         folder = tmp_path / name
         folder.mkdir()
         (folder / "study.db").write_bytes(junk)
-        started = time.perf_counter()
         result = runner.invoke(app, ["tune", "run", str(spec), "--out", str(folder), "--resume", "--backend",
                                      "inline", "-q"])
         assert result.exit_code == 2 and "cannot be used as a study database" in result.output, result.output
         assert "move it away" in result.output and len(result.output.strip().splitlines()) == 1
         assert (folder / "study.db").read_bytes() == junk and sorted(p.name for p in folder.iterdir()) == ["study.db"]
-        assert time.perf_counter() - started < 30  # refused before the defaults are measured (≈ 2 s of runs)
+        with TrialPool("inline", 1) as pool, pytest.raises(DarcError, match="cannot be used as a study database"):
+            run_tuning(load_tune_spec(spec), folder, pool, resume=True)
+        assert pool.cache == {}  # refused before the defaults are measured: not one run
 
 
 def test_a_locked_database_is_refused_naming_the_lock(tuned: tuple[Path, Path], tmp_path: Path) -> None:
