@@ -17,6 +17,7 @@ import pytest
 from typer.testing import CliRunner
 
 from darc_cli.cli import app
+from darc_cli.errors import DarcError
 from darc_cli.tuning.pool import TrialPool
 from darc_cli.tuning.spec import load_tune_spec
 from darc_cli.tuning.study import run_tuning
@@ -62,13 +63,14 @@ def test_a_corrupted_database_is_refused_and_left_as_it_was(tuned: tuple[Path, P
         folder = tmp_path / name
         folder.mkdir()
         (folder / "study.db").write_bytes(junk)
-        started = time.perf_counter()
         result = runner.invoke(app, ["tune", "run", str(spec), "--out", str(folder), "--resume", "--backend",
                                      "inline", "-q"])
         assert result.exit_code == 2 and "cannot be used as a study database" in result.output, result.output
         assert "move it away" in result.output and len(result.output.strip().splitlines()) == 1
         assert (folder / "study.db").read_bytes() == junk and sorted(p.name for p in folder.iterdir()) == ["study.db"]
-        assert time.perf_counter() - started < 30  # refused before the defaults are measured (≈ 2 s of runs)
+        with TrialPool("inline", 1) as pool, pytest.raises(DarcError, match="cannot be used as a study database"):
+            run_tuning(load_tune_spec(spec), folder, pool, resume=True)
+        assert pool.cache == {}  # refused before the defaults are measured: not one run
 
 
 def test_a_locked_database_is_refused_naming_the_lock(tuned: tuple[Path, Path], tmp_path: Path) -> None:
@@ -162,3 +164,17 @@ def test_sigterm_keeps_every_told_trial_stops_the_workers_and_resume_finishes(tm
     assert sum(s == "COMPLETE" for _, s, _ in trials) == 40 and "RUNNING" not in {s for _, s, _ in trials}
     assert [t for t in trials if t[0] <= first[-1][0] and t[1] == "COMPLETE"] == first
     assert len(pq.read_table(out / "trials.parquet")) == len(trials)
+
+
+@pytest.mark.process
+def test_ray_actors_kept_across_batches_serve_a_smaller_last_batch(tmp_path: Path) -> None:
+    """Ray actors kept across batches outnumbering a later batch's runs (3 workers; 4 trials in batches of 3, two
+    runs a trial: the last batch has 2) leave the extra ones idle; the study reaches its trials, Ray is shut down."""
+    ray = pytest.importorskip("ray")
+    assert not ray.is_initialized()
+    spec = write_spec(tmp_path, TINY.replace("batch = 2", "batch = 3"))
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["tune", str(spec), "--out", str(out), "--workers", "3", "--backend", "ray", "-q"])
+    assert result.exit_code == 0, result.output
+    assert [s for _, s, _ in _states(out)["pd@ur5"]] == ["COMPLETE"] * 4
+    assert not ray.is_initialized()
