@@ -390,7 +390,7 @@ def _run_in(folder: Path, run_id: str, config_toml: str, summary: dict[str, Any]
     beat = time.monotonic() + HEARTBEAT_S
 
     def observer(trace: Trace, done: int) -> None:
-        nonlocal final, beat
+        nonlocal final, beat, watch
         seen[:] = [trace]
         final = done
         if not trace.completed or done == cfg.steps():
@@ -401,8 +401,11 @@ def _run_in(folder: Path, run_id: str, config_toml: str, summary: dict[str, Any]
                     rec.write(trace, marks[i], done)
                     marks[i] = done
             if watch is not None and done > marks[-1]:
-                watch(trace, marks[-1], done)
-                marks[-1] = done
+                try:
+                    watch(trace, marks[-1], done)
+                    marks[-1] = done
+                except Exception:  # the printed summary's statistics never cost the run: stop watching
+                    watch = None
         if time.monotonic() > beat:  # once per block: the heartbeat costs the loop nothing per step
             beat = time.monotonic() + HEARTBEAT_S
             _heartbeat(folder / SUMMARY)

@@ -47,13 +47,16 @@ def tuned(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 
 
 def test_tune_spec_is_tune_run_spec(tuned: tuple[Path, Path]) -> None:
-    """`darc tune SPEC.toml` runs the spec like `darc tune run SPEC.toml`; a missing spec is one line either way."""
+    """`darc tune SPEC.toml` runs the spec like `darc tune run SPEC.toml`; a missing spec is one line either way;
+    a mistyped command is still "no such command"."""
     _, out = tuned
     assert [s for _, s, _ in _states(out)["pd@ur5"]] == ["COMPLETE", "COMPLETE"]
     for args in (["tune", "missing.toml"], ["tune", "run", "missing.toml"], ["tune", "--workers", "2", "missing.toml"]):
         result = runner.invoke(app, args)
         assert result.exit_code == 2 and "missing.toml does not exist" in result.output, (args, result.output)
         assert len(result.output.strip().splitlines()) == 1
+    typo = runner.invoke(app, ["tune", "chek", "out"])  # a word that is no .toml, option or file: a command
+    assert typo.exit_code == 2 and "No such command 'chek'" in typo.output and "check" in typo.output
 
 
 def test_a_corrupted_database_is_refused_and_left_as_it_was(tuned: tuple[Path, Path], tmp_path: Path) -> None:

@@ -194,10 +194,11 @@ def excited_parameters(run_folder: Path, names: tuple[str, ...], widths: np.ndar
 
     darc's identifiability diagnostic, what ``darc trajectories check`` prints
     (:func:`darc_cli.identification.excitation` on the run's own reference, each parameter
-    scaled by its bound width): a parameter it calls poorly excited is not excited. None when
-    the reference cannot be rebuilt from the run's config.toml or names other parameters.
+    scaled by its bound width): excited as the run summary's "excited" group
+    (:func:`~darc_cli.identification.excitation_groups`). None when the reference cannot be rebuilt
+    from the run's config.toml or names other parameters.
     """
-    from darc_cli.identification import excitation
+    from darc_cli.identification import excitation, excitation_groups
     from darc_cli.simulation import prepare
 
     try:
@@ -206,7 +207,8 @@ def excited_parameters(run_folder: Path, names: tuple[str, ...], widths: np.ndar
         return None
     if ex.names != tuple(names):
         return None
-    return np.array([n not in ex.poorly_excited for n in ex.names])
+    excited = set(excitation_groups(ex)["excited"])
+    return np.array([n in excited for n in ex.names])
 
 
 def theta_panels(score: np.ndarray, excited: np.ndarray, panels: int = 4) -> np.ndarray:
@@ -240,7 +242,7 @@ def _fig_theta(folder: Path, reps: dict[str, str]) -> bytes | None:
         if excited[i]:
             ax.set_title(names[i], fontsize=9)
         else:  # the path carries (almost) no information on it: θ̂ need not approach θ
-            ax.set_title(f"{names[i]} (not excited)", fontsize=9, color="#888888")
+            ax.set_title(f"{names[i]} (poorly excited)", fontsize=9, color="#888888")
         ax.grid(alpha=0.3)
     for ax in axes.ravel()[len(order):]:
         ax.set_visible(False)

@@ -20,10 +20,14 @@ __all__ = ["tune_app"]
 
 
 class _RunByDefault(DarcGroup):
-    """``darc tune SPEC.toml …`` is ``darc tune run SPEC.toml …``: a first word that names no command is a spec."""
+    """``darc tune SPEC.toml …`` is ``darc tune run SPEC.toml …``: a first word that names no command but a
+    ``.toml`` file or an option of ``run`` is a spec run; any other word stays a command (a typo: "no such
+    command")."""
 
     def parse_args(self, ctx: Any, args: list[str]) -> list[str]:
-        if args and args[0] not in self.commands and args[0] not in ctx.help_option_names:
+        first = args[0] if args else ""
+        if first and first not in self.commands and first not in ctx.help_option_names and (
+                first.startswith("-") or first.endswith(".toml") or Path(first).is_file()):
             args = ["run", *args]
         return super().parse_args(ctx, args)
 
