@@ -18,7 +18,7 @@ Timings on a shared machine are noisy: compare ratios measured in one invocation
 from __future__ import annotations
 
 import argparse
-import re
+import json
 import subprocess
 import sys
 import tempfile
@@ -48,12 +48,10 @@ def _cli_loop_time(config_toml: str) -> float:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "config.toml"
         path.write_text(config_toml)
-        done = subprocess.run([sys.executable, "-m", "darc_cli", "simulate", "--config", str(path), "--no-mcap",
-                               "--no-rrd", "--quiet", "--out", tmp], capture_output=True, text=True, check=True)
-    found = re.search(r"loop ([\d.]+) s", done.stdout)
-    if not found:
-        raise RuntimeError(f"no loop time in darc simulate's output:\n{done.stdout}")
-    return float(found[1])
+        subprocess.run([sys.executable, "-m", "darc_cli", "simulate", "--config", str(path), "--no-mcap",
+                        "--no-rrd", "--quiet", "--out", tmp], capture_output=True, text=True, check=True)
+        (summary,) = Path(tmp).glob("*/summary.json")
+        return float(json.loads(summary.read_text(encoding="utf-8"))["loop_time_s"])
 
 
 def main() -> None:

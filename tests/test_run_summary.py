@@ -55,11 +55,14 @@ def test_quick_start_summary_fits_100_columns_and_groups_the_payload(quick: tupl
 
 
 def test_replay_at_60_columns_wraps_without_cutting_anything(quick: tuple[Path, str], tmp_path: Path) -> None:
-    """`darc replay` of the run at COLUMNS=60: every line ≤ 60, the same groups and claim words as at 100."""
+    """`darc replay` of the run at COLUMNS=60: every line ≤ 60 but the run folder's, whose path is never broken
+    (the terminal wraps it), the same groups and claim words as at 100."""
     folder, wide = quick
     result = runner.invoke(app, ["replay", str(folder), "--rrd", str(tmp_path / "r.rrd")], env={"COLUMNS": "60"})
     assert result.exit_code == 0, result.output
     lines = result.stdout.splitlines()
+    assert f"run folder: {folder}" in lines
+    lines = [line for line in lines if not line.startswith("run folder: ")]
     assert max(len(line) for line in lines) <= 60, max(lines, key=len)
 
     def claim(text: str) -> str:

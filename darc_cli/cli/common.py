@@ -203,7 +203,8 @@ def print_metrics(summary: dict[str, Any], folder: Any, excitation: Any = None, 
         for group in section["groups"]:
             console.print(_group_table(group, section["scale"]), width=width)
         console.print(f"[bold]claim:[/] {escape(section['claim'])}", width=width)
-    console.print(f"run folder: {escape(view['run_folder'])}", width=width, overflow="fold")
+    # a path is never broken across lines (scripts and copy-paste take it whole): the terminal wraps it
+    console.print(f"run folder: {escape(view['run_folder'])}", soft_wrap=True)
     return view
 
 
