@@ -12,7 +12,7 @@ import pytest
 from PIL import Image
 
 from darc_cli import campaign
-from darc_cli.campaigns.report import excited_parameters, interval, plot_kind, spread, theta_panels
+from darc_cli.campaigns.report import excitation_labels, excited_parameters, interval, plot_kind, spread, theta_panels
 from darc_cli.recorders.mcap_reader import read_mcap
 from darc_cli.tuning.report import ratio_ci
 
@@ -93,5 +93,8 @@ def test_the_theta_figure_shows_excited_parameters_first(one_sample: tuple[Path,
     excited = excited_parameters(folder / "runs" / by["darc"], run.parameter_names, run.theta_max - run.theta_min)
     assert excited is not None and excited.shape == (len(run.parameter_names),)
     assert excited[run.parameter_names.index("payload.m")] and not excited.all()
+    labels = excitation_labels(folder / "runs" / by["darc"], run.parameter_names, run.theta_max - run.theta_min)
+    assert labels is not None and set(labels) <= {"excited", "barely excited", "not excited"}
+    assert [g == "excited" for g in labels] == excited.tolist()
     np.testing.assert_array_equal(theta_panels(np.array([3.0, 2.0, 9.0, 1.0]), np.array([True, True, False, True])),
                                   [0, 1, 3, 2])

@@ -27,8 +27,8 @@ from darc_cli.campaigns.table import read_rows
 from darc_cli.campaigns.worker import is_environment
 from darc_cli.errors import DarcError
 
-__all__ = ["controller_rows", "excited_parameters", "fmt", "html_table", "interval", "md_table", "plot_kind",
-           "png_bytes", "slug", "spread", "theta_panels", "write_report"]
+__all__ = ["controller_rows", "excitation_labels", "excited_parameters", "fmt", "html_table", "interval", "md_table",
+           "plot_kind", "png_bytes", "slug", "spread", "theta_panels", "write_report"]
 
 _COLOURS = {"pd": "#1f77b4", "nonlinear": "#ff7f0e", "computed-torque": "#2ca02c", "darc": "#d62728",
             "slotine-li": "#9467bd", "dcal": "#8c564b", "arc": "#e377c2"}
@@ -189,15 +189,12 @@ def _fig_time(folder: Path, reps: dict[str, str], controllers: list[str]) -> byt
     return png_bytes(fig)
 
 
-def excited_parameters(run_folder: Path, names: tuple[str, ...], widths: np.ndarray) -> np.ndarray | None:
-    """Per parameter of θ, whether the run's desired path excites it (docs/design.md §8).
-
-    darc's identifiability diagnostic, what ``darc trajectories check`` prints
-    (:func:`darc_cli.identification.excitation` on the run's own reference, each parameter
-    scaled by its bound width): excited as the run summary's "excited" group
-    (:func:`~darc_cli.identification.excitation_groups`). None when the reference cannot be rebuilt
-    from the run's config.toml or names other parameters.
-    """
+def excitation_labels(run_folder: Path, names: tuple[str, ...], widths: np.ndarray) -> list[str] | None:
+    """Per parameter of θ, its group in the run summary's terms — "excited", "barely excited", "not excited"
+    (:func:`~darc_cli.identification.excitation_groups`, docs/design.md §8) — by darc's identifiability
+    diagnostic of the run's own desired path (what ``darc trajectories check`` prints), each parameter scaled
+    by its bound width. None when the reference cannot be rebuilt from the run's config.toml or names other
+    parameters."""
     from darc_cli.identification import excitation, excitation_groups
     from darc_cli.simulation import prepare
 
@@ -207,8 +204,14 @@ def excited_parameters(run_folder: Path, names: tuple[str, ...], widths: np.ndar
         return None
     if ex.names != tuple(names):
         return None
-    excited = set(excitation_groups(ex)["excited"])
-    return np.array([n in excited for n in ex.names])
+    group = {n: g for g, members in excitation_groups(ex).items() for n in members}
+    return [group[n] for n in ex.names]
+
+
+def excited_parameters(run_folder: Path, names: tuple[str, ...], widths: np.ndarray) -> np.ndarray | None:
+    """Per parameter of θ, whether the run's desired path excites it (:func:`excitation_labels` "excited")."""
+    labels = excitation_labels(run_folder, names, widths)
+    return None if labels is None else np.array([g == "excited" for g in labels])
 
 
 def theta_panels(score: np.ndarray, excited: np.ndarray, panels: int = 4) -> np.ndarray:
@@ -226,10 +229,10 @@ def _fig_theta(folder: Path, reps: dict[str, str]) -> bytes | None:
     # the parameters whose truth differs most from the nominal start (relative to their bound width) say most
     score = np.abs(true - run.arrays["theta_hat"][0]).max(axis=0) / width
     score[[i for i, n in enumerate(names) if n == "payload.m"]] = np.inf  # the mass first: the headline estimate
-    excited = excited_parameters(folder / "runs" / reps["darc"], run.parameter_names, width)
-    known = excited is not None
-    if excited is None:
-        excited = np.ones(len(names), dtype=bool)
+    labels = excitation_labels(folder / "runs" / reps["darc"], run.parameter_names, width)
+    known = labels is not None
+    labels = labels or ["excited"] * len(names)
+    excited = np.array([g == "excited" for g in labels])
     order = theta_panels(score, excited)
     fig, axes = _figure(nrows=2, ncols=2, figsize=(8, 5), sharex=True)
     t = run.arrays["t"]
@@ -241,8 +244,8 @@ def _fig_theta(folder: Path, reps: dict[str, str]) -> bytes | None:
         ax.axhline(run.theta_max[i], color="#888888", lw=0.8, ls=":", label="bounds")
         if excited[i]:
             ax.set_title(names[i], fontsize=9)
-        else:  # the path carries (almost) no information on it: θ̂ need not approach θ
-            ax.set_title(f"{names[i]} (poorly excited)", fontsize=9, color="#888888")
+        else:  # the path carries little or no information on it: θ̂ need not approach θ
+            ax.set_title(f"{names[i]} ({labels[i]})", fontsize=9, color="#888888")
         ax.grid(alpha=0.3)
     for ax in axes.ravel()[len(order):]:
         ax.set_visible(False)
