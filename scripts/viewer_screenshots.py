@@ -2,9 +2,9 @@
 
     python scripts/viewer_screenshots.py            # → docs/images/viewer.png, viewer-<tab>.png
 
-It runs `darc simulate --controller darc --scenario payload` (4 s by default: most of a turn of its circle) into a temporary
-folder, serves its run.rrd with `rerun --serve-web` on free localhost ports, opens the web viewer
-in headless Chromium (Playwright, the system's /usr/bin/chromium, SwiftShader for WebGL) and
+It runs `darc simulate --controller darc --scenario payload` (4 s by default: most of a turn of its
+circle) into a temporary folder, serves its run.rrd with `rerun --serve-web` on free localhost
+ports, opens the web viewer in headless Chromium (Playwright, the system's /usr/bin/chromium, SwiftShader for WebGL) and
 waits for the viewer's own state (`WebHandle.viewer_state()`) to hold the recording, its timeline
 and every view without an error, then for the picture to stop changing. The side panels are
 hidden so the blueprint's views fill the picture. `viewer.png` is the blueprint as it opens; then
