@@ -684,6 +684,11 @@ class ReferenceStream:
         self.computed = self.loaded = 0
 
     # -- the interface the controllers, Prepared.inputs and the views use --
+
+    @property
+    def held_blocks(self) -> int:
+        """Blocks kept in memory now (at most :data:`KEEP_BLOCKS`)."""
+        return len(self._done)
     def block_at(self, k: int) -> ReferenceBlock:
         """The block holding step ``k`` (clamped to the run); raises :class:`ReferenceInfeasible`."""
         return self._block(min(max(int(k), 0), self.steps - 1) // BLOCK)

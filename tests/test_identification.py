@@ -249,7 +249,7 @@ def test_the_plant_coulomb_law_is_the_regressor_column_of_the_actual_velocity() 
     theta_f = np.concatenate([cfg.plant.viscous, cfg.plant.coulomb])
 
     def plant_friction(plant: PinocchioPlant) -> np.ndarray:
-        return np.array([-plant._joint_force(plant.model_empty, plant.data_empty, 0, zero, q, v, v / plant.v_s)
+        return np.array([-plant.joint_force(plant.model_empty, plant.data_empty, 0, zero, q, v, v / plant.v_s)
                          for v in velocities])
 
     columns = np.array([friction_regressor(v, v_s) for v in velocities])  # (40, 6, 12)

@@ -98,7 +98,7 @@ def test_reference_blocks_are_the_whole_computation_bit_for_bit(streamed: None) 
     assert isinstance(stream, ReferenceStream)
     for k0, k1 in partitions(steps, np.random.default_rng(1)):
         assert same(stream.rows(k0, k1), desired_rows(whole, k0, k1)), (k0, k1)
-    assert len(stream._done) <= reference.KEEP_BLOCKS
+    assert stream.held_blocks <= reference.KEEP_BLOCKS
     assert same(stream.whole(), whole)
     assert np.array_equal(stream.path(7), whole.p_d[::7]) and np.array_equal(stream.path(1), whole.p_d)
 

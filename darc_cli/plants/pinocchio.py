@@ -160,7 +160,7 @@ class PinocchioPlant(TruthRows):
             model, datas = self.model_loaded, self.datas_loaded
         else:
             model, datas = self.model_empty, self.datas_empty
-        aba, dot, force = pin.aba, np.dot, self._joint_force
+        aba, dot, force = pin.aba, np.dot, self.joint_force
         d1, d2, d3, d4 = datas
         slots, (c2, c3, c4), end = self._slots, self._stages, self._end
         q, v = self.q, self.v
@@ -178,8 +178,8 @@ class PinocchioPlant(TruthRows):
             q, v = x[0], x[1]
         self.q, self.v = q, v  # rows of a fresh array: earlier measurements stay untouched
 
-    def _joint_force(self, model: pin.Model, data: pin.Data, i: int, tau: np.ndarray, q: np.ndarray,
-                     v: np.ndarray, v_over_vs: np.ndarray) -> np.ndarray:
+    def joint_force(self, model: pin.Model, data: pin.Data, i: int, tau: np.ndarray, q: np.ndarray,
+                    v: np.ndarray, v_over_vs: np.ndarray) -> np.ndarray:
         """``τ − τ_f(q̇) − J(q)ᵀ d[k]``: what ABA integrates at each stage (docs/design.md §4), with only
         the terms this plant has at step ``k`` (row ``i`` of the window held)."""
         u = tau
