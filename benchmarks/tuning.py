@@ -40,10 +40,10 @@ class RecordingPool(TrialPool):
         super().__init__(*args)
         self.tasks: dict[str, Task] = {}
 
-    def run(self, tasks: list[Task]) -> list[dict[str, Any]]:
+    def submit(self, tasks: list[Task]) -> None:
         for t in tasks:
             self.tasks.setdefault(t.key, t)
-        return super().run(tasks)
+        super().submit(tasks)
 
 
 def _spec(trials: int, controllers: list[str]) -> Any:

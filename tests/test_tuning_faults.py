@@ -18,9 +18,10 @@ from typer.testing import CliRunner
 
 from darc_cli.cli import app
 from darc_cli.errors import DarcError
+from darc_cli.tuning.outputs import trial_attrs
 from darc_cli.tuning.pool import TrialPool
 from darc_cli.tuning.spec import load_tune_spec
-from darc_cli.tuning.study import run_tuning
+from darc_cli.tuning.study import AHEAD, run_tuning
 from tests.tuning_helpers import TINY, write_spec
 
 runner = CliRunner()
@@ -33,7 +34,7 @@ def _states(out: Path) -> dict[str, list[tuple[int, str, str | None]]]:
     out_ = {}
     for name in optuna.get_all_study_names(storage):
         study = optuna.load_study(study_name=name, storage=storage)
-        out_[name] = [(t.number, t.state.name, t.user_attrs.get("reason")) for t in study.get_trials()]
+        out_[name] = [(t.number, t.state.name, trial_attrs(t).get("reason")) for t in study.get_trials()]
     return out_
 
 
@@ -134,7 +135,7 @@ def _children(pid: int) -> list[int]:
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc to find the workers")
 def test_sigterm_keeps_every_told_trial_stops_the_workers_and_resume_finishes(tmp_path: Path) -> None:
     """SIGTERM mid-study: exit 143 with one line saying what is kept, no worker left behind, only the batch in
-    flight not told; --resume reaches the trials with the told ones unchanged."""
+    flight (the one told and the one ahead) not told; --resume reaches the trials with the told ones unchanged."""
     spec = write_spec(tmp_path, TINY.replace("trials = 4", "trials = 40"))
     out = tmp_path / "out"
     args = [sys.executable, "-m", "darc_cli", "tune", str(spec), "--out", str(out), "--workers", "2", "-q"]
@@ -160,7 +161,8 @@ def test_sigterm_keeps_every_told_trial_stops_the_workers_and_resume_finishes(tm
                 and "zombie" not in Path(f"/proc/{w}/status").read_text().lower()], "a worker outlived the study"
     stopped = _states(out)["pd@ur5"]
     first = [t for t in stopped if t[1] == "COMPLETE"]
-    assert len(stopped) - len(first) <= 2  # the batch in flight (FAIL, or RUNNING if the stop cut a write short)
+    # the batches in flight, the one being told and the one ahead (FAIL, or RUNNING if the stop cut a write short)
+    assert len(stopped) - len(first) <= 2 * (1 + AHEAD)
     result = runner.invoke(app, ["tune", str(spec), "--out", str(out), "--resume", "--workers", "2", "-q"])
     assert result.exit_code == 0, result.output
     trials = _states(out)["pd@ur5"]

@@ -10,7 +10,8 @@ not resolve is refused before any run.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import dataclass, field
 from typing import Any
 
 from darc_cli.campaigns.expand import config_key, expand, resolve_point
@@ -31,6 +32,17 @@ class Cell:
     robot: str
     values: dict[str, Any]  # the block's swept values
     spec: CampaignSpec  # the block as a campaign (its fixed keys are the base config)
+    gammas: dict[str, tuple[float, ...]] = field(default_factory=dict, compare=False, repr=False)
+    # the robot's default Γ per controller and extra keys: resolved once, not for every trial
+
+    def default_gamma(self, values: dict[str, Any], what: str) -> tuple[float, ...]:
+        """The default Γ of the adapted set that ``values`` (this cell's with a controller and ``extra``, no
+        gains) resolve to."""
+        base = {k: v for k, v in values.items() if k != "controller.gamma"}
+        key = json.dumps(base, sort_keys=True, default=str)
+        if key not in self.gammas:
+            self.gammas[key] = tuple(resolve_point(self.spec, base, what).controller.gamma or ())
+        return self.gammas[key]
 
 
 def _nest(flat: dict[str, Any]) -> dict[str, Any]:
@@ -75,11 +87,10 @@ def cell_task(cell: Cell, controller: str, gains: dict[str, Any], budget: Budget
               index: int = 0, extra: dict[str, Any] | None = None) -> Task:
     """The task of ``controller`` with ``gains`` (``{}``: the robot's defaults) on ``cell`` (with ``extra``
     config keys); with ``budget``, its robustness variant."""
-    values = dict(cell.values) | dict(extra or {}) | {"controller.kind": controller}
-    values |= {f"controller.{g}": v for g, v in gains.items() if g != "gamma_scale"}
+    base = dict(cell.values) | dict(extra or {}) | {"controller.kind": controller}
+    values = base | {f"controller.{g}": v for g, v in gains.items() if g != "gamma_scale"}
     if "gamma_scale" in gains:  # Γ = scale × the robot's default Γ of the cell's adapted set
-        default = resolve_point(cell.spec, {k: v for k, v in values.items() if k != "controller.gamma"},
-                                f"{cell.label}, {controller}").controller.gamma or ()
+        default = cell.default_gamma(base, f"{cell.label}, {controller}")
         values["controller.gamma"] = [float(gains["gamma_scale"]) * g for g in default]
     what = f"{cell.label}, {controller}" + (" (budget.reference)" if extra else "")
     if budget is not None:

@@ -12,12 +12,18 @@ from typing import Any
 from darc_cli.config import dump_toml
 from darc_cli.tuning.budget import TERMS
 
-__all__ = ["RANDOM_SUFFIX", "best_trial", "config_gains", "fragment_text", "read_trials", "trial_rows",
+__all__ = ["RANDOM_SUFFIX", "best_trial", "config_gains", "fragment_text", "read_trials", "trial_attrs", "trial_rows",
            "write_fragments", "write_trials"]
 
 
 #: the suffix of a random-search check's study (``pd@ur5/random``), kept in the same study.db
 RANDOM_SUFFIX = "/random"
+
+
+def trial_attrs(trial: Any) -> dict[str, Any]:
+    """A trial's attributes with its ``result`` spread out (``reason``, ``objective``, ``feasible``, …)."""
+    attrs = dict(trial.user_attrs)
+    return attrs | attrs.pop("result", {})
 
 
 def trial_rows(storage: Any, random: bool = False) -> list[dict[str, Any]]:
@@ -32,7 +38,7 @@ def trial_rows(storage: Any, random: bool = False) -> list[dict[str, Any]]:
         controller, _, robot = name.removesuffix(RANDOM_SUFFIX).partition("@")
         study = optuna.load_study(study_name=name, storage=storage)
         for t in study.get_trials(deepcopy=False):
-            a = t.user_attrs
+            a = trial_attrs(t)
             terms = a.get("terms") or {}
             row: dict[str, Any] = {"study": name, "controller": controller, "robot": robot, "number": t.number,
                                    "state": t.state.name, "feasible": bool(a.get("feasible", False)),

@@ -2,9 +2,10 @@
 
 First the default gains of every controller and the default-gain PD reference are run on every
 training cell (a budget no controller's defaults meet is refused here, before any trial); each new
-study's trial 0 is its defaults (``enqueue_trial``). Then, batch after batch, each study is asked
-``batch`` trials, all their runs go to the workers at once, and the trials are told in ask order:
-what a study samples depends on the spec and seed only, never on the workers or the schedule. The
+study's trial 0 is its defaults (``enqueue_trial``). Then every study is asked ``batch`` trials at a
+time, one batch ahead: the runs of batch k + 1 keep the workers busy while batch k is told and batch
+k + 2 asked, in that order whatever finished first, so what a study samples depends on the spec and
+seed only, never on the workers or the schedule. The
 studies live in ``study.db`` (SQLite): a Ctrl-C keeps every trial told, ``--resume`` continues.
 """
 
@@ -16,6 +17,7 @@ import json
 import math
 import time
 import warnings
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +27,7 @@ from darc_cli.campaigns.worker import is_environment
 from darc_cli.errors import DarcError
 from darc_cli.tuning.budget import TERMS, Evaluation, check_defaults, delay_margin, evaluate
 from darc_cli.tuning.cells import Cell, cell_task, check_variant, expand_cells
+from darc_cli.tuning.outputs import trial_attrs
 from darc_cli.tuning.pool import TrialPool
 from darc_cli.tuning.space import default_params, distributions, gains_of
 from darc_cli.tuning.spec import GainSearch, TuneSpec, spec_difference, spec_hash, study_defining
@@ -35,6 +38,8 @@ __all__ = ["Plan", "Progress", "Study", "TuneResult", "directions", "drive", "fa
 DB = "study.db"
 #: batches in a row in which every trial lost a worker before the study gives up (one line, exit 2)
 LOST_BATCHES = 3
+#: batches asked ahead of the one being told (docs/tuning.md §4): the workers run one while the parent tells another
+AHEAD = 1
 #: how long a write waits for another process's lock on the study database (SQLite's busy timeout)
 LOCK_WAIT_S = 5.0
 
@@ -71,9 +76,13 @@ class Study:
     random: bool = False  # a RandomSampler: reseeded per batch from the trials it holds, so a resume never
     # repeats the points of the first batches (its RNG would otherwise restart at the seed)
     name: str = ""
+    complete: int = -1  # COMPLETE trials, and the best feasible objective: read from the study once, then kept
+    best: float | None = None  # here as trials are told (reading every trial per batch cost ≈ 13 ms a study)
 
     def __post_init__(self) -> None:
         self.name = self.name or self.plan.name
+        if self.complete < 0:
+            self.complete, self.best = _finished(self.study), _best(self.study)
 
 
 @dataclass
@@ -141,14 +150,19 @@ def told_values(spec: TuneSpec, ev: Evaluation) -> float | list[float]:
         else ev.told()
 
 
-def _reference(spec: TuneSpec, cells: list[Cell], pool: TrialPool) -> dict[str, float]:
-    """The default-gain PD's torque-rate RMS per training cell (the noise budget's unit)."""
+def _reference_tasks(spec: TuneSpec, cells: list[Cell]) -> list[Any]:
+    """The default-gain PD on every training cell, with the budget's reference sensing."""
     tasks = []
     for cell in cells:
         d = robot_defaults(cell.robot)
         tasks.append(cell_task(cell, "pd", {"K": d["K"], "Lambda": d["Lambda"]}, extra=spec.budget.reference))
+    return tasks
+
+
+def _reference(spec: TuneSpec, cells: list[Cell], rows: list[dict[str, Any]]) -> dict[str, float]:
+    """The default-gain PD's torque-rate RMS per training cell (the noise budget's unit)."""
     out = {}
-    for cell, row in zip(cells, pool.run(tasks), strict=True):
+    for cell, row in zip(cells, rows, strict=True):
         rate = row.get("torque_rate_rms")
         if row.get("status") != "complete" or rate is None or not math.isfinite(rate) or rate <= 0:
             raise DarcError(f"{spec.source}: the default-gain PD, the noise budget's reference, does not complete "
@@ -272,17 +286,19 @@ def storage_errors(folder: Path) -> Iterator[None]:
                         "move it away or --out another folder") from None
 
 
-def _record(trial: Any, plan: Plan, gains: dict[str, Any], ev: Evaluation) -> None:
+def _record(trial: Any, gains: dict[str, Any], ev: Evaluation) -> None:
+    """A told trial's attributes: ``constraints`` (read by the sampler) and ``result`` (the rest, one dict:
+    Optuna commits each attribute apart, so one attribute is one write)."""
+    def finite(x: float) -> float | None:
+        return x if math.isfinite(x) else None
+
     trial.set_user_attr("constraints", [c if math.isfinite(c) else 1.0 for c in ev.constraints])
-    trial.set_user_attr("gains", gains)
-    trial.set_user_attr("objective", ev.objective if math.isfinite(ev.objective) else None)
-    trial.set_user_attr("terms", {k: (v if math.isfinite(v) else None) for k, v in ev.terms.items()})
-    trial.set_user_attr("position_rms_mm", ev.position if math.isfinite(ev.position) else None)
-    trial.set_user_attr("rotation_rms_mrad", ev.rotation if math.isfinite(ev.rotation) else None)
-    trial.set_user_attr("feasible", ev.feasible)
-    trial.set_user_attr("reason", ev.reason)
+    result = {"gains": gains, "objective": finite(ev.objective), "terms": {k: finite(v) for k, v in ev.terms.items()},
+              "position_rms_mm": finite(ev.position), "rotation_rms_mrad": finite(ev.rotation),
+              "feasible": ev.feasible, "reason": ev.reason}
     if math.isfinite(ev.margin):
-        trial.set_user_attr("delay_margin_s", ev.margin)
+        result["delay_margin_s"] = ev.margin
+    trial.set_user_attr("result", result)
 
 
 def run_tuning(spec: TuneSpec, folder: Path, pool: TrialPool, *, resume: bool = False,
@@ -298,10 +314,12 @@ def run_tuning(spec: TuneSpec, folder: Path, pool: TrialPool, *, resume: bool = 
     with storage_errors(folder):
         # a study to resume is opened first: its spec, a lock or a corrupted file are refused before any run
         opened = _open_all(spec, studies, folder, resume) if (folder / DB).is_file() else None
-        reference = _reference(spec, cells, pool)
-        defaults: dict[str, Evaluation] = {}
+        reference_tasks = _reference_tasks(spec, cells)
         default_tasks = {p.name: _tasks(spec, p, p.defaults) for p in studies}
-        rows = pool.run([t for p in studies for part in default_tasks[p.name] for t in part])
+        pool.submit(reference_tasks + [t for p in studies for part in default_tasks[p.name] for t in part])
+        reference = _reference(spec, cells, pool.collect(reference_tasks))
+        defaults: dict[str, Evaluation] = {}
+        rows = pool.collect([t for p in studies for part in default_tasks[p.name] for t in part])
         at = 0
         for p in studies:
             n = sum(len(part) for part in default_tasks[p.name])
@@ -334,89 +352,113 @@ def _finished(study: Any) -> int:
     return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
 
 
+def _best(study: Any) -> float | None:
+    ok = [a["objective"] for a in map(trial_attrs, study.get_trials(deepcopy=False))
+          if a.get("feasible") and a.get("objective") is not None]
+    return min(ok) if ok else None
+
+
 def _report(open_: list[Study], progress: Progress, on_progress: Callable[[Progress], None] | None) -> None:
-    progress.done = sum(min(_finished(s.study), s.target) for s in open_)
-    for s in open_:
-        ok = [t.user_attrs["objective"] for t in s.study.get_trials(deepcopy=False)
-              if t.user_attrs.get("feasible") and t.user_attrs.get("objective") is not None]
-        if ok:
-            progress.best[s.name] = min(ok)
+    progress.done = sum(min(s.complete, s.target) for s in open_)
+    progress.best |= {s.name: s.best for s in open_ if s.best is not None}
     if on_progress:
         on_progress(progress)
 
 
 @dataclass
 class _Asked:
-    plan: Plan
-    study: Any
+    owner: Study
     trial: Any
     gains: dict[str, Any]
     parts: tuple[list[Any], ...]
     done: bool = False  # told (a value, or FAIL for a lost worker)
 
+    @property
+    def study(self) -> Any:
+        return self.owner.study
+
+    @property
+    def tasks(self) -> list[Any]:
+        return [t for part in self.parts for t in part]
+
 
 def drive(open_: list[Study], spec: TuneSpec, pool: TrialPool, reference: dict[str, float],
           on_progress: Callable[[Progress], None] | None = None) -> int:
-    """Ask every study ``spec.batch`` trials at a time, run them all at once, tell them in ask order, until
-    each has its target; the number of trials told.
+    """Ask every study ``spec.batch`` trials at a time, one batch ahead, until each has its target; the number
+    of trials told.
 
-    A stop (Ctrl-C, SIGTERM) anywhere in a batch tells its untold trials FAIL (not a result, asked again on
-    ``--resume``); a trial whose worker died is FAIL too, and the next batch asks another.
+    Batch k + 1 runs while batch k's trials are told (each as soon as its runs are back, in ask order) and
+    batch k + 2 is asked: the workers never wait for the parent. Batch k + 2 is asked after batch k is told
+    and before any of batch k + 1 is, whatever finished first, so what a study samples depends on the spec
+    and seed only (docs/tuning.md §4). A stop (Ctrl-C, SIGTERM) anywhere tells every untold trial FAIL (not
+    a result, asked again on ``--resume``); a trial whose worker died is FAIL too, and a later batch asks
+    another.
     """
     told, lost_batches = 0, 0
     progress = Progress(0, sum(s.target for s in open_))
     _report(open_, progress, on_progress)
-    while True:
-        asked: list[_Asked] = []
-        try:
-            _ask(open_, spec, asked)
-            if not asked:
+    flight: deque[list[_Asked]] = deque()
+    try:
+        while True:
+            while len(flight) < 1 + AHEAD:
+                batch = _ask(open_, spec, [a for b in flight for a in b])
+                if not batch:
+                    break
+                pool.submit([t for a in batch for t in a.tasks])
+                flight.append(batch)
+            if not flight:
                 break
-            rows = pool.run([t for a in asked for part in a.parts for t in part])
-            lost = _tell(spec, asked, rows, reference)
-        except BaseException:
-            _fail_untold(asked, open_)
-            raise
-        told += len(asked) - lost
-        lost_batches = lost_batches + 1 if lost == len(asked) else 0
-        if lost_batches >= LOST_BATCHES:
-            raise DarcError(f"the workers died in {LOST_BATCHES} batches in a row (last: {_lost_reason(rows)})",
-                            "check the machine's memory and the workers' logs, then --resume")
-        _report(open_, progress, on_progress)
+            batch, lost, reason = flight[0], 0, ""
+            for a in batch:
+                rows = pool.collect(a.tasks)
+                if _tell(spec, a, rows, reference):
+                    lost, reason = lost + 1, _lost_reason(rows)
+            flight.popleft()
+            told += len(batch) - lost
+            lost_batches = lost_batches + 1 if lost == len(batch) else 0
+            if lost_batches >= LOST_BATCHES:
+                raise DarcError(f"the workers died in {LOST_BATCHES} batches in a row (last: {reason})",
+                                "check the machine's memory and the workers' logs, then --resume")
+            _report(open_, progress, on_progress)
+    except BaseException:
+        _fail_untold([a for b in flight for a in b], open_)
+        raise
     return told
 
 
-def _ask(open_: list[Study], spec: TuneSpec, asked: list[_Asked]) -> None:
-    """Up to ``spec.batch`` new trials of each study that has not reached its target, appended to ``asked``."""
+def _ask(open_: list[Study], spec: TuneSpec, flying: list[_Asked]) -> list[_Asked]:
+    """Up to ``spec.batch`` new trials of each study whose complete and in-flight trials are short of its target.
+
+    A stop inside an ``ask`` leaves its trial RUNNING: ``drive`` then fails every RUNNING trial.
+    """
     import optuna
 
+    batch: list[_Asked] = []
     for s in open_:
-        p, study = s.plan, s.study
-        n = min(spec.batch, s.target - _finished(study))
+        n = min(spec.batch, s.target - s.complete - sum(a.owner is s for a in flying))
         if n > 0 and s.random:
-            study.sampler = optuna.samplers.RandomSampler(
-                seed=sampler_seed(spec, s.name, len(study.get_trials(deepcopy=False))))
+            s.study.sampler = optuna.samplers.RandomSampler(
+                seed=sampler_seed(spec, s.name, len(s.study.get_trials(deepcopy=False))))
         for _ in range(n):
-            trial = study.ask(distributions(p.gains))
-            gains = gains_of(trial.params, p.gains)
-            asked.append(_Asked(p, study, trial, gains, _tasks(spec, p, gains)))
+            trial = s.study.ask(distributions(s.plan.gains))
+            gains = gains_of(trial.params, s.plan.gains)
+            batch.append(_Asked(s, trial, gains, _tasks(spec, s.plan, gains)))
+    return batch
 
 
-def _tell(spec: TuneSpec, asked: list[_Asked], rows: list[dict[str, Any]], reference: dict[str, float]) -> int:
-    """Tell each asked trial its rows' evaluation, in ask order (whatever order the runs finished in); the number
-    lost to a dead worker."""
-    at, lost = 0, 0
-    for a in asked:
-        n = sum(len(part) for part in a.parts)
-        mine, at = rows[at:at + n], at + n
-        if any(is_environment(r) for r in mine):
-            _lose(a.study, a.trial, mine)
-            lost += 1
-        else:
-            ev = _evaluate(spec, a.plan, mine, reference)
-            _record(a.trial, a.plan, a.gains, ev)
-            a.study.tell(a.trial, told_values(spec, ev))
-        a.done = True
+def _tell(spec: TuneSpec, a: _Asked, rows: list[dict[str, Any]], reference: dict[str, float]) -> bool:
+    """Tell ``a`` its rows' evaluation; True when a dead worker lost it (told FAIL, asked again later)."""
+    lost = any(is_environment(r) for r in rows)
+    if lost:
+        _lose(a.study, a.trial, rows)
+    else:
+        ev = _evaluate(spec, a.owner.plan, rows, reference)
+        _record(a.trial, a.gains, ev)
+        a.study.tell(a.trial, told_values(spec, ev))
+        a.owner.complete += 1
+        if ev.feasible and math.isfinite(ev.objective):
+            a.owner.best = ev.objective if a.owner.best is None else min(a.owner.best, ev.objective)
+    a.done = True
     return lost
 
 
