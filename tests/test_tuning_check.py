@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import tomllib
 from pathlib import Path
 
 import pyarrow.parquet as pq
@@ -11,6 +12,7 @@ from typer.testing import CliRunner
 
 from darc_cli.cli import app
 from darc_cli.tuning.check import check_rows
+from darc_cli.tuning.spec import parse_tune_spec, random_defining, study_defining
 from tests.tuning_helpers import TINY, write_spec
 
 runner = CliRunner()
@@ -171,3 +173,17 @@ ct_Kp = { low = 400.0, high = 6400.0 }
     code, output = _run("check", str(out), "--study", "pd@ur10", "-q", "--backend", "inline")
     assert code == 2 and "--study pd@ur10 is not a study of" in output and "pd@ur5" in output
     assert len(output.strip().splitlines()) == 1
+
+
+def test_a_random_search_does_not_depend_on_how_the_tuned_study_samples() -> None:
+    """The random check's defining part leaves out sampler, startup_trials and polish (a check of the same space,
+    cells and budget holds the same random trials) but keeps the seed, the trials' batch and the budget."""
+    base = parse_tune_spec(tomllib.loads(TINY), "t.toml")
+    same = [tomllib.loads(TINY.replace('sampler = "tpe"', 'sampler = "multivariate-tpe"\npolish = 0.2\n'
+                                       'startup_trials = 3'))]
+    other = [tomllib.loads(TINY.replace("seed = 7", "seed = 8")), tomllib.loads(TINY.replace("batch = 2", "batch = 3")),
+             tomllib.loads(TINY.replace("noise_multiple = 3.0", "noise_multiple = 2.0"))]
+    key = random_defining(study_defining(base))
+    assert all(random_defining(study_defining(parse_tune_spec(raw, "t.toml"))) == key for raw in same)
+    assert all(random_defining(study_defining(parse_tune_spec(raw, "t.toml"))) != key for raw in other)
+    assert study_defining(parse_tune_spec(same[0], "t.toml")) != study_defining(base)

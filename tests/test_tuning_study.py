@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pyarrow.parquet as pq
@@ -10,6 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from darc_cli.cli import app
+from darc_cli.tuning.study import POLISH_SIGMA, polished
 from tests.tuning_helpers import HOLDOUT, TINY, write_spec
 
 runner = CliRunner()
@@ -191,3 +193,36 @@ def test_delay_margin_needs_increasing_delays_and_no_cmaes(tmp_path: Path) -> No
         code, output = _tune(write_spec(tmp_path, text), out, "--backend", "inline")
         assert code == 2 and expected in output and len(output.strip().splitlines()) == 1, output
         assert not out.exists()
+
+
+def test_polish_moves_only_the_last_share_of_trials_to_near_the_best(tmp_path: Path) -> None:
+    """polish = 0.25 of 8 trials: trials 0–5 are the spec's without polish, trials 6 and 7 are each a step of a few
+    POLISH_SIGMA of the log range from a feasible trial told before them."""
+    text = TINY.replace("trials = 4", "trials = 8\nstartup_trials = 2")
+    plain, polished = tmp_path / "plain", tmp_path / "polished"
+    assert _tune(write_spec(tmp_path, text, "plain.toml"), plain, "--backend", "inline")[0] == 0
+    assert _tune(write_spec(tmp_path, text.replace("trials = 8", "trials = 8\npolish = 0.25"), "p.toml"), polished, "--backend", "inline")[0] == 0
+    a, b = _trials(plain), _trials(polished)
+    assert [[r[k] for k in _KEYS] for r in a[:6]] == [[r[k] for k in _KEYS] for r in b[:6]]
+    spans = {"param.K.pos": (200.0, 1600.0), "param.K.rot": (10.0, 80.0), "param.Lambda": (20.0, 160.0)}
+    for trial, unpolished in zip(b[6:], a[6:], strict=True):
+        assert [trial[k] for k in spans] != [unpolished[k] for k in spans]
+        near = [r for r in b[:4] if r["feasible"] and all(
+            abs(math.log(trial[k] / r[k])) <= 4 * POLISH_SIGMA * math.log(hi / lo) for k, (lo, hi) in spans.items())]
+        assert near, f"trial {trial['number']} is near no feasible trial told before it"
+
+
+def test_polished_points_stay_in_range_and_follow_the_seed() -> None:
+    """A polish step is seeded (same seed, same point), stays inside every range, and moves a log-scale parameter by
+    a normal step of POLISH_SIGMA of its log range (the spread over many seeds)."""
+    from optuna.distributions import FloatDistribution
+
+    space = {"K": FloatDistribution(100.0, 4800.0, log=True), "k": FloatDistribution(0.0, 1.0)}
+    best = {"K": 4700.0, "k": 0.5}
+    points = [polished(best, space, seed) for seed in range(400)]
+    assert polished(best, space, 3) == points[3]
+    assert all(100.0 <= p["K"] <= 4800.0 and 0.0 <= p["k"] <= 1.0 for p in points)
+    assert any(p["K"] == 4800.0 for p in points)  # clipped at the range's end, not outside
+    steps = [p["k"] - 0.5 for p in points]
+    spread = (sum(x * x for x in steps) / len(steps)) ** 0.5
+    assert abs(spread - POLISH_SIGMA) < 0.2 * POLISH_SIGMA

@@ -19,7 +19,7 @@ from typing import Any
 from darc_cli.errors import DarcError
 from darc_cli.tuning.outputs import RANDOM_SUFFIX, best_trial, trial_rows, write_trials
 from darc_cli.tuning.pool import TrialPool
-from darc_cli.tuning.spec import TuneSpec, spec_difference, spec_hash, study_defining
+from darc_cli.tuning.spec import TuneSpec, random_defining, spec_difference, spec_hash, study_defining
 from darc_cli.tuning.study import (
     DB,
     Plan,
@@ -62,7 +62,9 @@ def _open_random(spec: TuneSpec, plan: Plan, storage: Any, target: int) -> Study
         study.set_user_attr("spec_hash", spec_hash(spec))
         study.set_user_attr("check_of", plan.name)
     else:
-        diff = spec_difference(stored, json.loads(json.dumps(study_defining(spec))))
+        # how the tuned study samples is not the random search's business: a check made for another sampler
+        # setting of the same space, cells and budget holds the same random trials
+        diff = spec_difference(random_defining(stored), random_defining(json.loads(json.dumps(study_defining(spec)))))
         if diff:
             raise DarcError(f"{storage.url}: study {name} comes from another spec ({diff})",
                             "move study.db away, or tune into another folder")

@@ -154,8 +154,10 @@ def write_report(folder: Path) -> list[Path]:
     best = _best_rows(spec, rows, defaults)
     figures = {study: _history(rows, study) for study in dict.fromkeys(r["study"] for r in rows)}
     (folder / "figures").mkdir(exist_ok=True)
-    md = [f"# Tuning {spec.name}", "", f"Sampler {spec.sampler}, seed {spec.seed}, {spec.trials} trials per study "
-          f"(batch {spec.batch}); objective: geometric mean of position RMS over the training cells"
+    sampling = (f"{f', {spec.startup_trials} startup trials' if spec.startup_trials else ''}"
+                f"{f', the last {spec.polish:.0%} polished around the best' if spec.polish else ''}")
+    md = [f"# Tuning {spec.name}", "", f"Sampler {spec.sampler}{sampling}, seed {spec.seed}, {spec.trials} trials per "
+          f"study (batch {spec.batch}); objective: geometric mean of position RMS over the training cells"
           f"{f' + {spec.objective.orientation_weight:g} × rotation RMS' if spec.objective.orientation_weight else ''}.",
           "", f"Budget: {budget}.", "", "## Best gains", "", md_table(head, best), ""]
     page = [f"<h1>Tuning {html.escape(spec.name)}</h1><p>Budget: {html.escape(budget)}.</p><h2>Best gains</h2>",

@@ -20,9 +20,9 @@ from pydantic import Field, ValidationError, field_validator
 from darc_cli.errors import DarcError
 from darc_cli.schema import Bool, Int, Num, Str, StrictModel, check_depth, pydantic_error_line, read_toml
 
-__all__ = ["POSITIVE", "SAMPLERS", "SCALARS", "STRUCTURE_SIZE", "TUNABLE", "Budget", "GainSearch", "Objective",
-           "TuneSpec",
-           "load_tune_spec", "parse_tune_spec", "spec_difference", "spec_hash", "study_defining"]
+__all__ = ["POSITIVE", "SAMPLERS", "SAMPLING", "SCALARS", "STRUCTURE_SIZE", "TUNABLE", "Budget", "GainSearch",
+           "Objective", "TuneSpec", "load_tune_spec", "parse_tune_spec", "random_defining", "spec_difference",
+           "spec_hash", "study_defining"]
 
 SAMPLERS = ("tpe", "multivariate-tpe", "cmaes", "random")
 #: the [controller] gains a search may move: the six-vectors and the nonlinear feedback k_e
@@ -35,6 +35,8 @@ POSITIVE = ("K", "Lambda", "epsilon", "ct_Kp", "ct_Kd", "gamma_scale")
 STRUCTURE_SIZE = {"axes": 6, "position-orientation": 2, "scalar": 1}
 #: keys of a spec that do not change what a study samples (more trials, other holdout cells continue it)
 NOT_STUDY = ("trials", "holdout", "description", "source", "check_defaults")
+#: how the tuned study samples: a random-search check of it does not depend on these
+SAMPLING = ("sampler", "startup_trials", "polish")
 
 
 class GainSearch(StrictModel):
@@ -105,6 +107,10 @@ class TuneSpec(StrictModel):
     trials: Int = Field(40, ge=1, le=100000, description="per study (controller × robot), the defaults included")
     batch: Int = Field(4, ge=1, le=256, description="trials asked together per study: same batch, same trials, "
                        "whatever the workers")
+    startup_trials: Int | None = Field(None, ge=1, description="TPE's random trials before its models (default: "
+                                       "a quarter of trials, at most 10)")
+    polish: Num | None = Field(None, gt=0.0, lt=1.0, description="the share of trials, last, sampled around the "
+                                 "best feasible trial so far (a local search; default none)")
     controllers: dict[Str, dict[Str, GainSearch]] = Field(..., min_length=1)
     train: list[dict[Str, Any]] = Field(..., min_length=1)
     objective: Objective = Objective()
@@ -200,6 +206,11 @@ def study_defining(spec: TuneSpec) -> dict[str, Any]:
     """What the studies' trials depend on (the spec without trials, holdout and description)."""
     # exclude_none: an unset budget.reference leaves the hash of a spec written before it unchanged
     return spec.model_dump(mode="json", exclude=set(NOT_STUDY), exclude_none=True)
+
+
+def random_defining(defining: dict[str, Any]) -> dict[str, Any]:
+    """What a random-search check's trials depend on: the study-defining part without how the tuned study samples."""
+    return {k: v for k, v in defining.items() if k not in SAMPLING}
 
 
 def spec_hash(spec: TuneSpec) -> str:

@@ -40,6 +40,10 @@ DB = "study.db"
 LOST_BATCHES = 3
 #: batches asked ahead of the one being told (docs/tuning.md §4): the workers run one while the parent tells another
 AHEAD = 1
+#: a polish trial's step: a normal step of this share of each parameter's range (log range on a log scale)
+POLISH_SIGMA = 0.05
+#: polish trials go round this many best feasible trials (not only the best: a rugged objective has several basins)
+POLISH_FROM = 3
 #: how long a write waits for another process's lock on the study database (SQLite's busy timeout)
 LOCK_WAIT_S = 5.0
 
@@ -76,13 +80,25 @@ class Study:
     random: bool = False  # a RandomSampler: reseeded per batch from the trials it holds, so a resume never
     # repeats the points of the first batches (its RNG would otherwise restart at the seed)
     name: str = ""
-    complete: int = -1  # COMPLETE trials, and the best feasible objective: read from the study once, then kept
-    best: float | None = None  # here as trials are told (reading every trial per batch cost ≈ 13 ms a study)
+    complete: int = -1  # COMPLETE trials, and the best feasible ones: read from the study once, then kept
+    leaders: list[tuple[float, int, dict[str, float]]] = field(default_factory=list)  # here as trials are told
+    # (reading every trial per batch cost ≈ 13 ms a study): the POLISH_FROM best (objective, number, params)
 
     def __post_init__(self) -> None:
         self.name = self.name or self.plan.name
         if self.complete < 0:
-            self.complete, self.best = _finished(self.study), _best(self.study)
+            self.complete = _finished(self.study)
+            self.leaders = _leaders(self.study)
+
+    @property
+    def best(self) -> float | None:
+        return self.leaders[0][0] if self.leaders else None
+
+    def told(self, ev: Evaluation, trial: Any) -> None:
+        self.complete += 1
+        if ev.feasible and math.isfinite(ev.objective):
+            self.leaders = sorted([*self.leaders, (ev.objective, trial.number, dict(trial.params))],
+                                  key=lambda x: (x[0], x[1]))[:POLISH_FROM]
 
 
 @dataclass
@@ -193,8 +209,9 @@ def _sampler(spec: TuneSpec, name: str) -> Any:
         return optuna.samplers.CmaEsSampler(seed=seed, warn_independent_sampling=False)
     if spec.sampler == "random":  # reseeded per batch (see Study.random)
         return optuna.samplers.RandomSampler(seed=seed)
+    startup = spec.startup_trials or min(10, max(2, spec.trials // 4))
     return optuna.samplers.TPESampler(seed=seed, multivariate=spec.sampler == "multivariate-tpe",
-                                      constraints_func=constraints, n_startup_trials=min(10, max(2, spec.trials // 4)))
+                                      constraints_func=constraints, n_startup_trials=startup)
 
 
 def _open_study(spec: TuneSpec, plan: Plan, storage: Any, resume: bool) -> Any:
@@ -266,7 +283,7 @@ def _write_ahead(storage: Any) -> None:
 def storage_errors(folder: Path) -> Iterator[None]:
     """A study database that is locked, corrupted or unreadable, when opened or later: one line, not a traceback.
 
-    Every trial told before is committed already; the batch in flight is what is lost.
+    Every trial told before is committed already; the batches in flight are what is lost.
     """
     try:
         yield
@@ -352,10 +369,11 @@ def _finished(study: Any) -> int:
     return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
 
 
-def _best(study: Any) -> float | None:
-    ok = [a["objective"] for a in map(trial_attrs, study.get_trials(deepcopy=False))
-          if a.get("feasible") and a.get("objective") is not None]
-    return min(ok) if ok else None
+def _leaders(study: Any) -> list[tuple[float, int, dict[str, float]]]:
+    """The POLISH_FROM feasible trials with the lowest objectives (the lowest number on a tie)."""
+    ok = [(a["objective"], t.number, dict(t.params)) for t in study.get_trials(deepcopy=False)
+          if (a := trial_attrs(t)).get("feasible") and a.get("objective") is not None]
+    return sorted(ok, key=lambda x: (x[0], x[1]))[:POLISH_FROM]
 
 
 def _report(open_: list[Study], progress: Progress, on_progress: Callable[[Progress], None] | None) -> None:
@@ -435,15 +453,35 @@ def _ask(open_: list[Study], spec: TuneSpec, flying: list[_Asked]) -> list[_Aske
 
     batch: list[_Asked] = []
     for s in open_:
-        n = min(spec.batch, s.target - s.complete - sum(a.owner is s for a in flying))
+        at = s.complete + sum(a.owner is s for a in flying)  # the place of the next trial among the study's
+        n = min(spec.batch, s.target - at)
         if n > 0 and s.random:
             s.study.sampler = optuna.samplers.RandomSampler(
                 seed=sampler_seed(spec, s.name, len(s.study.get_trials(deepcopy=False))))
-        for _ in range(n):
-            trial = s.study.ask(distributions(s.plan.gains))
+        space = distributions(s.plan.gains)
+        for i in range(n):
+            if spec.polish and not s.random and s.leaders and at + i >= s.target * (1.0 - spec.polish):
+                start = s.leaders[(at + i) % len(s.leaders)][2]  # round the leaders: a local search in each basin
+                s.study.enqueue_trial(polished(start, space, sampler_seed(spec, s.name + "/polish", at + i)))
+            trial = s.study.ask(space)
             gains = gains_of(trial.params, s.plan.gains)
             batch.append(_Asked(s, trial, gains, _tasks(spec, s.plan, gains)))
     return batch
+
+
+def polished(best: dict[str, float], space: dict[str, Any], seed: int) -> dict[str, float]:
+    """A point near ``best``: each parameter moved by a normal step of ``POLISH_SIGMA`` × its range (in log space
+    for a log scale), clipped into the range (docs/tuning.md §4, "polish")."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    out = {}
+    for name, d in space.items():
+        f = np.log if d.log else (lambda x: x)
+        lo, hi, x = f(d.low), f(d.high), f(best[name])
+        y = float(np.clip(x + POLISH_SIGMA * (hi - lo) * rng.standard_normal(), lo, hi))
+        out[name] = float(min(max(math.exp(y) if d.log else y, d.low), d.high))
+    return out
 
 
 def _tell(spec: TuneSpec, a: _Asked, rows: list[dict[str, Any]], reference: dict[str, float]) -> bool:
@@ -455,9 +493,7 @@ def _tell(spec: TuneSpec, a: _Asked, rows: list[dict[str, Any]], reference: dict
         ev = _evaluate(spec, a.owner.plan, rows, reference)
         _record(a.trial, a.gains, ev)
         a.study.tell(a.trial, told_values(spec, ev))
-        a.owner.complete += 1
-        if ev.feasible and math.isfinite(ev.objective):
-            a.owner.best = ev.objective if a.owner.best is None else min(a.owner.best, ev.objective)
+        a.owner.told(ev, a.trial)
     a.done = True
     return lost
 
