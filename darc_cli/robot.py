@@ -26,6 +26,7 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 
 from darc_cli.errors import DarcError
 from darc_cli.gains import RobotGains
+from darc_cli.mesh_files import resolve_mesh
 from darc_cli.outputs import input_file
 from darc_cli.schema import Num, Str, StrictModel, pydantic_error_line, read_toml
 
@@ -608,21 +609,6 @@ def _user_package_dirs(urdf_path: Path) -> tuple[Path, ...]:
     except DarcError:
         pass
     return tuple(dict.fromkeys(dirs))
-
-
-def resolve_mesh(filename: str, urdf: Path, package_dirs: tuple[Path, ...]) -> Path | None:
-    """The file a URDF mesh URI names: ``package://`` in the package folders, ``file://`` or a plain path
-    (relative to the URDF's folder); ``None`` when there is no such file."""
-    if filename.startswith("package://"):
-        rest = filename.removeprefix("package://")
-        hits = [Path(d) / rest for d in package_dirs if (Path(d) / rest).is_file()]
-        return hits[0] if hits else None
-    path = Path(filename.removeprefix("file://"))
-    path = path if path.is_absolute() else urdf.parent / path
-    try:
-        return path if path.is_file() else None
-    except OSError:  # a folder on the way that cannot be searched
-        return None
 
 
 def check_meshes(robot: Robot) -> None:

@@ -53,6 +53,7 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf import descriptor_pb2
 from google.protobuf.descriptor import FileDescriptor
 
+from darc_cli.mesh_files import resolve_mesh
 from darc_cli.recorders.protowire import length_delimited, varint
 from darc_cli.recorders.rundata import quaternions
 
@@ -146,9 +147,7 @@ def urdf_tree(urdf: Path) -> tuple[str, list[tuple[str, str]]]:
 
 
 def _resolve(filename: str, urdf: Path, package_dirs: tuple[Path, ...]) -> Path | None:
-    from darc_cli.robot import resolve_mesh  # the same resolution the up-front mesh check uses
-
-    return resolve_mesh(filename, urdf, package_dirs)
+    return resolve_mesh(filename, urdf, package_dirs)  # the same resolution the up-front mesh check uses
 
 
 def urdf_visuals(urdf: Path, package_dirs: tuple[Path, ...]) -> tuple[list[Visual], list[str]]:

@@ -59,10 +59,11 @@ from mcap.records import (
     Statistics,
     SummaryOffset,
 )
-from mcap.writer import MCAP0_MAGIC
 
 __all__ = ["Contents", "DamagedError", "looks_like_mcap", "read_metadata_checked", "read_records"]
 
+#: The MCAP magic (``mcap.writer.MCAP0_MAGIC``; that module imports importlib.metadata, ≈ 60 ms in a writer process)
+MCAP0_MAGIC = b"\x89MCAP0\r\n"
 FOOTER_SIZE = 1 + 8 + 8 + 8 + 4
 DATA_END_SIZE = 1 + 8 + 4
 MAX_CHUNK = 1 << 30  # a darc chunk is ≈ 1.3 MB; a larger claim is a damaged size field, not a buffer to allocate

@@ -38,9 +38,9 @@ from mcap.records import (
     SummaryOffset,
 )
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import MCAP0_MAGIC
 
 from darc_cli.recorders.foxglove_view import VIEW_TOPICS, View, schema_data
+from darc_cli.recorders.mcap_container import MCAP0_MAGIC
 from darc_cli.recorders.mcap_encoder import BlockEncoder, Layout, channel_metadata, log_message, topic_layouts
 from darc_cli.recorders.mcap_schema import TOPICS, file_descriptor_set
 from darc_cli.recorders.rows import BLOCK_ROWS, Rows

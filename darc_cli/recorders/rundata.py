@@ -19,8 +19,6 @@ from typing import Any
 
 import numpy as np
 
-from darc_cli.schema import parse_toml
-
 __all__ = [
     "Event",
     "RunData",
@@ -82,6 +80,8 @@ class RunData:
     @property
     def config(self) -> dict[str, Any]:
         """The resolved config as a dict (``config.toml`` of the run)."""
+        from darc_cli.schema import parse_toml  # pydantic: not in a writer process, which never reads a config
+
         return parse_toml(self.config_toml, f"the config of run {self.run_id!r}") if self.config_toml else {}
 
     @property
