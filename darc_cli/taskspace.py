@@ -216,7 +216,8 @@ class TaskSpaceModel:
         ``q`` of shape (6,) gives (6, 6); (n, 6) gives (n, 6, 6), inverted and multiplied as one stack."""
         qs = np.atleast_2d(q)
         J = np.array([self.jacobian(qk) for qk in qs])
-        M = np.array([self.mass_matrix(qk) for qk in qs])
+        M = np.array([pin.crba(self.model, self.data, qk) for qk in qs])  # upper triangles (np.array copies)
+        M = np.triu(M) + np.swapaxes(np.triu(M, 1), -1, -2)  # mass_matrix's symmetrization, for the stack at once
         Jinv = np.linalg.inv(J)
         M_x = np.swapaxes(Jinv, -1, -2) @ M @ Jinv
         M_x = 0.5 * (M_x + np.swapaxes(M_x, -1, -2))

@@ -394,15 +394,27 @@ class View:
         poses = {"/ee/actual/pose": (np.asarray(rows["p"])[pick], quaternions(np.asarray(rows["R"])[pick])),
                  "/ee/desired/pose": (np.asarray(rows["p_d"])[pick], quaternions(np.asarray(rows["R_d"])[pick]))}
         vq = vec_quats(p.reshape(-1, 3), quat.reshape(-1, 4), 4, 5).reshape(n, m, -1)
-        pose_bytes = {topic: vec_quats(pos, q, 1, 2) for topic, (pos, q) in poses.items()}
+        # bytes objects sliced per message: a NumPy index and tobytes per field cost more than the encoding
+        tf_rows = vq.reshape(n, -1).tobytes()
+        width = vq.shape[2]
+        item = _VQ.itemsize
+        pose_tag = b"\x1a" + varint(item)  # PoseInFrame field 3 (pose): every pose the same length
+        pose_rows = {topic: (pose_tag, vec_quats(pos, q, 1, 2).tobytes()) for topic, (pos, q) in poses.items()}
+        heads = self.heads
+        tf_heads: dict[int, list[bytes]] = {}  # FrameTransform field 1's tag and length for a stamp of that length
         out: list[tuple[int, str, bytes]] = []
         for j, i in enumerate(pick):
             t_ns = int(log_ns[i])
             stamp = length_delimited(1, _timestamp(t_ns))
+            pre = tf_heads.get(len(stamp))
+            if pre is None:
+                pre = tf_heads[len(stamp)] = [b"\x0a" + varint(len(stamp) + len(head) + width) for head in heads]
+            at = j * m * width
             out.append((t_ns, "/tf", b"".join(
-                length_delimited(1, stamp + head + vq[j, k].tobytes()) for k, head in enumerate(self.heads))))
-            for topic, body in pose_bytes.items():
-                out.append((t_ns, topic, stamp + self.world + length_delimited(3, body[j].tobytes())))
+                pre[k] + stamp + head + tf_rows[at + k * width : at + (k + 1) * width]
+                for k, head in enumerate(heads))))
+            for topic, (tag, body) in pose_rows.items():
+                out.append((t_ns, topic, stamp + self.world + tag + body[j * item : (j + 1) * item]))
         points = np.asarray(rows["p"], dtype=float)[pick]
         if self.last_actual is not None:
             points = np.vstack([self.last_actual, points])

@@ -324,7 +324,6 @@ class McapWriter:
         data = memoryview(blob).cast("B")
         cut = np.searchsorted(log_ns, np.array([ns for ns, _c, _r in extras], dtype=np.uint64), side="right")
         pieces: list[bytes | memoryview] = []
-        shift = np.zeros(n, dtype=np.int64)
         extra_index: dict[int, tuple[list[int], list[int]]] = defaultdict(lambda: ([], []))
         pos = done = 0  # bytes out, bytes of blob consumed
         for c, (ns, cid, rec) in zip(cut, extras, strict=True):
@@ -337,11 +336,14 @@ class McapWriter:
             extra_index[cid][1].append(pos)
             pieces.append(rec)
             pos += len(rec)
-            shift[c:] += len(rec)
         if done < len(data):
             pieces.append(data[done:])
         records = pieces[0] if len(pieces) == 1 else b"".join(pieces)
-        row_start = row_offsets + shift
+        # each row moves by the extras slotted in before it: one pass, not a pass over the block per extra
+        lengths = np.array([len(rec) for _ns, _c, rec in extras], dtype=np.int64)
+        moved = np.zeros(n + 1, dtype=np.int64)
+        np.add.at(moved, cut, lengths)
+        row_start = row_offsets + np.cumsum(moved[:n])
         index: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         for cid, offsets in channel_offsets.items():
             index[cid] = (log_ns, (row_start + offsets).astype(np.uint64))
