@@ -222,8 +222,8 @@ def share_reference(robot: Robot, trajectory: str, rate: float, duration: float,
     whole (memory and disk), a larger one block by block into the disk cache (bounded memory); one
     larger than the cache, or with the cache off, is left to each run to stream."""
     stream = reference_stream(robot, trajectory, rate, duration, parameter_set)
-    if isinstance(stream, HeldReference):
-        return
+    if isinstance(stream, HeldReference) or (stream.folder is not None and stream.all_cached()):
+        return  # already where the other processes look: reading it here would be work for nothing
     if stream.nbytes <= WHOLE_MAX_BYTES:
         stream.whole()
     elif stream.folder is not None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 from pathlib import Path
@@ -134,3 +135,22 @@ def test_bad_executor_settings_are_refused(args: tuple[str, int, str | None], ex
     """Backend, worker count and address are checked before anything runs."""
     with pytest.raises(DarcError, match=expected):
         make_executor(*args)
+
+
+def test_every_cpu_second_of_a_campaign_is_in_environment_json(tmp_path: Path) -> None:
+    """environment.json's cost: parent start-up, references, bookkeeping, worker start-up and tasks add up to the
+    total; one pool of workers serves the runs and the representatives; a single-sample cell is recorded once."""
+    spec = parse_spec({"name": "ledger", "duration": 0.3, "robot": "ur5", "scenario": "payload",
+                       "grid": {"controller.kind": ["pd", "darc"]}}, "test")
+    folder = tmp_path / "c"
+    result = run_campaign(spec, workers=2, out=folder, record="summary")
+    assert result.ok and result.failed == 0
+    cost = json.loads((folder / "environment.json").read_text())["cost"]
+    parts = ("parent_start_cpu_s", "parent_references_cpu_s", "parent_bookkeeping_cpu_s", "workers_startup_cpu_s",
+             "tasks_cpu_s", "representatives_cpu_s")
+    assert all(cost[p] >= 0 for p in parts), cost
+    assert abs(sum(cost[p] for p in parts) - cost["total_cpu_s"]) < 1e-6
+    assert cost["workers_started"] == 2 and cost["steps"] == 600 and cost["representatives_cpu_s"] == 0
+    assert 0 < cost["tasks_loop_cpu_s"] <= cost["tasks_cpu_s"] and cost["cpu_over_loop"] > 1
+    reps = json.loads((folder / "representatives.json").read_text())
+    assert sorted(p.name for p in (folder / "runs").iterdir()) == sorted(reps["ur5 · payload"].values())

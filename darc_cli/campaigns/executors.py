@@ -65,6 +65,9 @@ class Executor:
     def rows(self, tasks: list[Task]) -> Iterator[dict[str, Any]]:  # pragma: no cover - interface
         raise NotImplementedError
 
+    def close(self) -> None:
+        """Release what outlives a :meth:`rows` call (kept workers); nothing by default."""
+
 
 class InlineExecutor(Executor):
     def rows(self, tasks: list[Task]) -> Iterator[dict[str, Any]]:
@@ -87,6 +90,7 @@ def _worker_main(conn: Connection, parent: int) -> None:
     """A worker process: run tasks from the pipe until told to stop (None) or the parent is gone."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what a Ctrl-C stops
     threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True, name="darc-parent-watch").start()
+    _preload()
     while True:
         try:
             task = conn.recv()
@@ -99,6 +103,17 @@ def _worker_main(conn: Connection, parent: int) -> None:
             conn.send(row)
         except OSError:  # BrokenPipeError: the parent is gone, the row has no reader
             return
+
+
+def _preload() -> None:
+    """Import what every task needs (Pinocchio, NumPy, the simulation) before the first task arrives: a pool
+    started early (:meth:`ProcessExecutor.start`) does it while its parent shares the references."""
+    try:
+        import darc_cli.config
+        import darc_cli.control.registry
+        import darc_cli.simulation  # noqa: F401
+    except Exception:  # the first task meets the same failure and reports it as its row
+        pass
 
 
 class WorkerProcess:
@@ -129,12 +144,38 @@ class WorkerProcess:
 
 
 class ProcessExecutor(Executor):
-    """``workers`` spawned processes (spawn: a fresh interpreter, no forked Pinocchio or thread state)."""
+    """``workers`` spawned processes (spawn: a fresh interpreter, no forked Pinocchio or thread state).
+
+    With ``keep_workers`` the pool outlives a :meth:`rows` call (a campaign's representatives, a study's
+    batches reuse its imports and its memory of robots and references) until :meth:`close`;
+    :meth:`start` spawns it ahead of the first call, so the workers import while the caller prepares.
+    """
 
     def __init__(self, workers: int) -> None:
         self.workers = workers
         self.ctx = mp.get_context("spawn")
         self.procs: list[WorkerProcess] = []  # the live workers (and the task each runs), for observers
+        self.keep_workers = False
+        self._idle: list[WorkerProcess] = []  # started or kept, waiting for a task
+        self.started = 0  # worker processes spawned so far (each imports darc once)
+
+    def start(self) -> None:
+        """Spawn the whole pool now, idle (its imports run meanwhile)."""
+        while len(self._idle) < self.workers:
+            self._idle.append(self._spawn())
+
+    def close(self) -> None:
+        """Stop the workers kept across calls (``keep_workers``, :meth:`start`)."""
+        idle, self._idle = self._idle, []
+        for proc in idle:
+            proc.stop(force=False)
+
+    def _spawn(self) -> WorkerProcess:
+        self.started += 1
+        return WorkerProcess(self.ctx)
+
+    def _worker(self) -> WorkerProcess:
+        return self._idle.pop() if self._idle else self._spawn()
 
     def rows(self, tasks: list[Task]) -> Iterator[dict[str, Any]]:
         todo = deque(tasks)
@@ -142,7 +183,7 @@ class ProcessExecutor(Executor):
         clean = False
         try:
             for _ in range(min(self.workers, len(todo))):
-                proc = WorkerProcess(self.ctx)
+                proc = self._worker()
                 procs.append(proc)
                 proc.give(todo.popleft())  # queued while it imports: no idle start-up
             while any(p.task is not None for p in procs):
@@ -166,7 +207,7 @@ class ProcessExecutor(Executor):
                         proc.stop(force=True)
                         procs.remove(proc)
                         if todo:
-                            proc = WorkerProcess(self.ctx)
+                            proc = self._spawn()
                             procs.append(proc)
                             proc.give(todo.popleft())
                         continue
@@ -175,8 +216,13 @@ class ProcessExecutor(Executor):
                         proc.give(todo.popleft())
             clean = True
         finally:
-            for proc in procs:
-                proc.stop(force=not clean)
+            if clean and self.keep_workers:
+                self._idle.extend(procs)
+            else:
+                for proc in procs:
+                    proc.stop(force=not clean)
+                if not clean:
+                    self.close()
 
 
 class _RayWorker:

@@ -17,6 +17,8 @@ import json
 import math
 import os
 import platform
+import resource
+import shutil
 import subprocess
 import time
 from collections.abc import Callable
@@ -25,7 +27,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from darc_cli.campaigns.executors import Executor, make_executor
+from darc_cli.campaigns.executors import Executor, ProcessExecutor, RayExecutor, make_executor
 from darc_cli.campaigns.expand import Run, check_size, expand
 from darc_cli.campaigns.spec import CampaignSpec
 from darc_cli.campaigns.table import RUNS_FILE, read_rows, run_columns, write_table
@@ -35,6 +37,7 @@ from darc_cli.errors import DarcError
 __all__ = [
     "RECORD_MODES",
     "CampaignResult",
+    "CostLedger",
     "campaign_folder",
     "environment",
     "estimate_seconds",
@@ -65,6 +68,58 @@ class CampaignResult:
     def ok(self) -> bool:
         """Every run was run (its outcome, whatever it is, is a result)."""
         return self.environment == 0
+
+
+def _cpu(who: int) -> float:
+    usage = resource.getrusage(who)
+    return usage.ru_utime + usage.ru_stime
+
+
+class CostLedger:
+    """Where a campaign's CPU seconds went, for ``environment.json``'s ``cost`` (docs/campaigns.md).
+
+    The parent's CPU before :func:`run_campaign` (interpreter, imports, the command line), the references it
+    shared, and the rest of its time (expansion, the table, scheduling) as bookkeeping; the workers' CPU
+    (the process backend's reaped children) split into their tasks (each row's ``cpu_time_s``: the
+    loop's ``loop_cpu_s``, and preparing a run, its metrics, its row) and their start-up (interpreter,
+    imports): what is left.
+    """
+
+    def __init__(self) -> None:
+        self.wall0 = time.perf_counter()
+        self.parent0, self.children0 = _cpu(resource.RUSAGE_SELF), _cpu(resource.RUSAGE_CHILDREN)
+        self.references_cpu = 0.0
+        self.rows: list[dict[str, Any]] = []  # the campaign's runs done by this call
+        self.recordings: list[dict[str, Any]] = []  # the representatives recorded again
+        self.workers_started: int | None = None
+
+    def result(self, backend: str) -> dict[str, Any]:
+        parent = _cpu(resource.RUSAGE_SELF) - self.parent0
+        tasks = sum(float(r.get("cpu_time_s") or 0.0) for r in self.rows)
+        loop = sum(float(r.get("loop_cpu_s") or 0.0) for r in self.rows)
+        again = sum(float(r.get("cpu_time_s") or 0.0) for r in self.recordings)
+        steps = sum(int(r.get("steps") or 0) for r in self.rows)
+        out: dict[str, Any] = {
+            "wall_s": time.perf_counter() - self.wall0, "steps": steps, "backend": backend,
+            "parent_start_cpu_s": self.parent0, "parent_references_cpu_s": self.references_cpu,
+            "tasks_cpu_s": tasks, "tasks_loop_cpu_s": loop, "representatives_cpu_s": again,
+        }
+        if backend == "process":  # the workers are this process's children, reaped: their CPU is known
+            workers = _cpu(resource.RUSAGE_CHILDREN) - self.children0
+            out |= {"parent_bookkeeping_cpu_s": parent - self.references_cpu, "workers_cpu_s": workers,
+                    "workers_startup_cpu_s": workers - tasks - again, "workers_started": self.workers_started}
+            total = self.parent0 + parent + workers
+        elif backend == "inline":  # the tasks ran in this process
+            out["parent_bookkeeping_cpu_s"] = parent - self.references_cpu - tasks - again
+            total = self.parent0 + parent
+        else:  # Ray's workers are not this process's children: their start-up is not measured
+            out["parent_bookkeeping_cpu_s"] = parent - self.references_cpu
+            total = self.parent0 + parent + tasks + again
+        out["total_cpu_s"] = total
+        if steps:
+            out |= {"cpu_per_step_us": 1e6 * total / steps, "loop_cpu_per_step_us": 1e6 * loop / steps,
+                    "cpu_over_loop": total / loop if loop else None}
+        return out
 
 
 def _digest(runs: list[Run]) -> str:
@@ -192,7 +247,28 @@ def run_campaign(
     """
     if record not in RECORD_MODES:
         raise DarcError(f"unknown --record '{record}'", f"choose one of: {', '.join(RECORD_MODES)}")
+    ledger = CostLedger()
     executor = make_executor(backend, workers, address)
+    try:
+        return _run_campaign(spec, executor, backend, ledger, resume=resume, out=out, record=record, yes=yes,
+                             command=command, on_progress=on_progress)
+    finally:
+        executor.close()
+
+
+def _single_sample_cells(runs: list[Run]) -> set[str]:
+    """Cells with one sample (pair): their representative is known before any run, so it is recorded as it runs."""
+    pairs: dict[str, set[str]] = {}
+    for r in runs:
+        pairs.setdefault(r.cell, set()).add(r.pair)
+    return {cell for cell, p in pairs.items() if len(p) == 1}
+
+
+def _run_campaign(
+    spec: CampaignSpec, executor: Executor, backend: str, ledger: CostLedger, *, resume: bool,
+    out: str | Path | None, record: str, yes: bool, command: str,
+    on_progress: Callable[[int, int, int, int], None] | None,
+) -> CampaignResult:
     check_size(spec, yes)
     runs = expand(spec)
     folder = campaign_folder(spec, runs, out)
@@ -210,7 +286,8 @@ def run_campaign(
         rows = [r for r in old if not is_environment(r)]  # a full disk, a lost worker say nothing of the run: again
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "spec.json").write_text(json.dumps(spec.model_dump(mode="json"), indent=2) + "\n")
-    (folder / "environment.json").write_text(json.dumps(environment(command), indent=2) + "\n")
+    env_file = folder / "environment.json"
+    env_file.write_text(json.dumps(environment(command), indent=2) + "\n")
     done_keys = {r["key"] for r in rows}
     # pair by pair: every controller of a sample runs before the next sample, so a campaign cut short
     # holds complete pairs (the table is in expansion order whatever the execution order)
@@ -222,17 +299,28 @@ def run_campaign(
     every = record in ("mcap", "all")
     if every or record == "summary":
         runs_dir.mkdir(exist_ok=True)
-    tasks = [Task(r.index, r.key, r.config_toml, record if every else "none", str(runs_dir)) for r in todo]
+    single = _single_sample_cells(runs) if record == "summary" else set()
+    tasks = [Task(r.index, r.key, r.config_toml, record if every else "mcap" if r.cell in single else "none",
+                  str(runs_dir)) for r in todo]
     failed = sum(r["status"] != "complete" for r in rows)  # rows holds no environment row yet
     env = 0
+    if isinstance(executor, ProcessExecutor):  # one pool for the runs and the representatives, importing once
+        executor.keep_workers = True
+        if tasks:
+            executor.start()  # the workers import while the references are shared
+    elif isinstance(executor, RayExecutor):
+        executor.keep_actors = True
     if tasks:
+        cpu = time.process_time()
         share_references(todo)
+        ledger.references_cpu = time.process_time() - cpu
     last = time.monotonic()
     stream = executor.rows(tasks)
     try:
         for row in stream:
             run = by_key[row["key"]]
             rows.append(run_columns(run) | row | {"config": run.config_toml})
+            ledger.rows.append(row)
             env += is_environment(row)
             failed += row["status"] != "complete" and not is_environment(row)
             if on_progress is not None:
@@ -245,12 +333,27 @@ def run_campaign(
         write_table(rows, folder)
     lost = [r for r in rows if is_environment(r)]
     if record != "none" and len(rows) == len(runs) and not lost:  # representatives of a campaign that is whole
-        lost = _record_representatives(executor, rows, by_key, runs_dir, every, folder)
+        lost = _record_representatives(executor, rows, by_key, runs_dir, every, folder, ledger)
+        if not every:
+            _drop_unrepresentative(runs_dir, folder, {r.key for r in runs if r.cell in single})
+    executor.close()  # the workers exit (and are reaped) before their CPU is read
+    if isinstance(executor, ProcessExecutor):
+        ledger.workers_started = executor.started
+    env_file.write_text(json.dumps(environment(command) | {"cost": ledger.result(backend)}, indent=2) + "\n")
     return CampaignResult(folder, len(runs), len(tasks), failed, len(lost), sorted({r["stop_reason"] for r in lost}))
 
 
+def _drop_unrepresentative(runs_dir: Path, folder: Path, recorded: set[str]) -> None:
+    """Remove the folders recorded on the way (single-sample cells) that are no cell's representative: a cell
+    with a run that failed has none."""
+    reps = folder / REPRESENTATIVES
+    keep = {k for by in json.loads(reps.read_text()).values() for k in by.values()} if reps.exists() else set()
+    for key in recorded - keep:
+        shutil.rmtree(runs_dir / key, ignore_errors=True)
+
+
 def _record_representatives(executor: Executor, rows: list[dict[str, Any]], by_key: dict[str, Run], runs_dir: Path,
-                            recorded: bool, folder: Path) -> list[dict[str, Any]]:
+                            recorded: bool, folder: Path, ledger: CostLedger) -> list[dict[str, Any]]:
     """Record the representative runs (run.mcap) unless every run was; their rows must come out the same.
 
     Returns the rows of recordings the environment failed (a full disk): their folders are missing
@@ -263,6 +366,7 @@ def _record_representatives(executor: Executor, rows: list[dict[str, Any]], by_k
     first = {r["key"]: r for r in rows}
     lost = []
     for row in executor.rows(tasks):
+        ledger.recordings.append(row)
         if is_environment(row):
             lost.append(row)
         elif not _same(row, {k: first[row["key"]].get(k) for k in row}):

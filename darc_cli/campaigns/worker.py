@@ -26,8 +26,10 @@ from darc_cli.errors import DarcError
 __all__ = ["ENVIRONMENT_STATUSES", "RESULT_STATUSES", "STATUSES", "TIMING_COLUMNS", "Task", "environment_reason",
            "failed_row", "flatten_metrics", "is_environment", "run_task"]
 
-#: columns that depend on the machine and the schedule, not on the config (left out of any equality)
-TIMING_COLUMNS = ("wall_time_s", "loop_time_s", "worker")
+#: columns that depend on the machine and the schedule, not on the config (left out of any equality):
+#: the task's and its loop's wall time, their CPU time (this worker process's, threads included: the
+#: loop's covers the online metrics and any in-process recorder), and who ran it
+TIMING_COLUMNS = ("wall_time_s", "loop_time_s", "cpu_time_s", "loop_cpu_s", "worker")
 #: what the run came to: complete; diverged (stopped by the loop: error over the threshold, NaN, a joint
 #: limit); infeasible (refused before the first step); error (an exception of the run's own code, a
 #: controller plugin that failed or that this worker cannot import)
@@ -106,9 +108,10 @@ def worker_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
 
 
-def failed_row(task: Task, status: str, reason: str, worker: str = "", wall: float = 0.0) -> dict[str, Any]:
+def failed_row(task: Task, status: str, reason: str, worker: str = "", wall: float = 0.0,
+               cpu: float = 0.0) -> dict[str, Any]:
     return {"key": task.key, "status": status, "stop_reason": reason, "steps": 0,
-            "wall_time_s": wall, "loop_time_s": 0.0, "worker": worker}
+            "wall_time_s": wall, "loop_time_s": 0.0, "cpu_time_s": cpu, "loop_cpu_s": 0.0, "worker": worker}
 
 
 def _recorders(record: str) -> list[Any]:
@@ -155,12 +158,22 @@ def _recorded(task: Task, prep: Any) -> tuple[dict[str, Any], Any]:
     return record.summary, record.result
 
 
-def _exception_row(task: Task, err: Exception, who: str, start: float) -> dict[str, Any]:
+def _exception_row(task: Task, err: Exception, who: str, start: tuple[float, float]) -> dict[str, Any]:
     """An exception's row: ``environment`` with its reason if the environment raised it, else ``error``."""
     reason = environment_reason(err)
-    if reason is not None:
-        return failed_row(task, "environment", reason, who, time.perf_counter() - start)
-    return failed_row(task, "error", f"{type(err).__name__}: {err}", who, time.perf_counter() - start)
+    status, why = ("environment", reason) if reason is not None else ("error", f"{type(err).__name__}: {err}")
+    return failed_row(task, status, why, who, *_since(start))
+
+
+def _clocks() -> tuple[float, float]:
+    """(wall, this process's CPU) now, s."""
+    return time.perf_counter(), time.process_time()
+
+
+def _since(start: tuple[float, float]) -> tuple[float, float]:
+    """(wall, CPU) seconds since ``start`` (:func:`_clocks`)."""
+    wall, cpu = _clocks()
+    return wall - start[0], cpu - start[1]
 
 
 def run_task(task: Task) -> dict[str, Any]:
@@ -170,18 +183,19 @@ def run_task(task: Task) -> dict[str, Any]:
     from darc_cli.robot import load_robot
     from darc_cli.simulation import prepare, simulate
 
-    start = time.perf_counter()
+    start = _clocks()
     who = worker_name()
     try:
         cfg = RunConfig.model_validate(tomllib.loads(task.config_toml))
         robot = load_robot(cfg.robot, urdf=cfg.urdf, ee_frame=cfg.ee_frame)
         prep = prepare(cfg, robot)
     except PluginError as err:  # this worker cannot import the run's controller: the run fails, not the campaign
-        return failed_row(task, "error", str(err), who, time.perf_counter() - start)
+        return failed_row(task, "error", str(err), who, *_since(start))
     except DarcError as err:
-        return failed_row(task, "infeasible", str(err), who, time.perf_counter() - start)
+        return failed_row(task, "infeasible", str(err), who, *_since(start))
     except Exception as err:
         return _exception_row(task, err, who, start)
+    loop_start = time.process_time()
     try:
         if task.record in ("mcap", "all"):
             summary, result = _recorded(task, prep)
@@ -193,6 +207,7 @@ def run_task(task: Task) -> dict[str, Any]:
             loop = result.wall_time
     except Exception as err:
         return _exception_row(task, err, who, start)
+    loop_cpu = time.process_time() - loop_start
     if result.stop_reason.startswith("interrupted"):  # a Ctrl-C in this very process (inline): stop the campaign
         raise KeyboardInterrupt
     status = "complete" if result.completed else "error" if result.stop_reason.startswith("controller failed") \
@@ -200,5 +215,6 @@ def run_task(task: Task) -> dict[str, Any]:
     row: dict[str, Any] = {"key": task.key, "status": status,
                            "stop_reason": result.stop_reason, "steps": int(result.steps_done)}
     row |= flatten_metrics(metrics)
-    row |= {"wall_time_s": time.perf_counter() - start, "loop_time_s": loop, "worker": who}
+    wall, cpu = _since(start)
+    row |= {"wall_time_s": wall, "loop_time_s": loop, "cpu_time_s": cpu, "loop_cpu_s": loop_cpu, "worker": who}
     return row
