@@ -18,9 +18,6 @@ Timings on a shared machine are noisy: compare ratios measured in one invocation
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -45,13 +42,12 @@ def _timed(executor: object, tasks: list[Task]) -> tuple[float, int]:
 
 
 def _cli_loop_time(config_toml: str) -> float:
+    from cost import simulate_process  # whole `darc simulate` processes, timed (benchmarks/cost.py)
+
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "config.toml"
         path.write_text(config_toml)
-        subprocess.run([sys.executable, "-m", "darc_cli", "simulate", "--config", str(path), "--no-mcap",
-                        "--no-rrd", "--quiet", "--out", tmp], capture_output=True, text=True, check=True)
-        (summary,) = Path(tmp).glob("*/summary.json")
-        return float(json.loads(summary.read_text(encoding="utf-8"))["loop_time_s"])
+        return simulate_process(["--config", str(path)], cache=None).loop
 
 
 def main() -> None:

@@ -3,10 +3,13 @@
     python benchmarks/reference.py [--robot ur5] [--trajectory lissajous] [--duration 120] [--repeats 3]
 
 A new reference (disk cache off, memory cache cleared: what the first run of a new
-path, duration, robot or parameter set pays) is timed with `desired_trajectory`, then the
-loop of the same run (`darc` controller, ``payload+friction``, no recorders:
-`darc_cli.loop.run_loop`) right after it; the ratio is the median of the pairs' ratios,
-so a change in the machine's load between repeats cancels. Target: ≤ 1×.
+path, duration, robot or parameter set pays) is timed block by block as a run streams it,
+then the warm loop of the same run (`darc` controller, ``payload+friction``, no recorders:
+`darc_cli.loop.run_loop` on that reference held in memory, so nothing of the reference is
+computed inside the loop) right after it; the ratio is the median of the pairs' ratios, so
+a change in the machine's load between repeats cancels. Target: ≤ 1×. Cross-check: a whole
+``darc simulate`` process on a new disk cache minus the same process again (warm), wall and
+CPU (``benchmarks/cost.py``'s process timing).
 
 The breakdown times the parts of the precompute one at a time on the same samples:
 sampling and the resolution check, the sequential IK continuation (with how many samples
@@ -21,14 +24,19 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 from darc_cli import reference, reference_cache
+from darc_cli.config import resolve_config
+from darc_cli.control import build_controller
 from darc_cli.control.robust import robust_gains
 from darc_cli.loop import run_loop
-from darc_cli.simulation import prepare
+from darc_cli.plants import build_plant
+from darc_cli.simulation import Prepared, prepare
 from darc_cli.taskspace import TaskSpaceModel
 from darc_cli.trajectories import unresolved_motion
 
@@ -36,14 +44,19 @@ PARAMETERS = "payload+friction"
 
 
 def pair(config: dict) -> tuple[float, float, int]:
-    """(reference seconds, loop seconds, steps) of one new run."""
+    """(reference seconds, warm loop seconds, steps) of one new run.
+
+    The loop runs on the reference just computed, held whole in memory (a warm run: nothing is
+    computed or read inside it), so the denominator holds no part of the numerator.
+    """
     reference.HELD.clear()
     small = prepare({**config, "duration": 0.01})  # resolves the robot and the rate, cheaply
     start = time.perf_counter()
-    desired = reference.desired_trajectory(small.robot, config["trajectory"], small.config.rate, config["duration"],
-                                           PARAMETERS)
+    stream = reference.reference_stream(small.robot, config["trajectory"], small.config.rate, config["duration"],
+                                        PARAMETERS)
+    desired = stream.whole()
     t_ref = time.perf_counter() - start
-    prep = prepare(config)  # the reference now comes from memory
+    prep = warm(config, desired)
     cfg = prep.config
     start = time.perf_counter()
     trace = run_loop(prep.controller, prep.plant, cfg.steps(), cfg.rate, prep.inputs,
@@ -51,6 +64,30 @@ def pair(config: dict) -> tuple[float, float, int]:
     t_loop = time.perf_counter() - start
     assert trace.completed, trace.stop_reason
     return t_ref, t_loop, desired.steps
+
+
+def warm(config: dict, desired: reference.DesiredTrajectory) -> Prepared:
+    """``prepare(config)`` on a reference already held whole (as the run of a warm cache, or a second run)."""
+    cfg, robot = resolve_config(None, config)
+    held = reference.HeldReference(desired)
+    controller = build_controller(robot, held, cfg.controller)
+    plant = build_plant(robot, cfg, q0=desired.q_d[0] + np.array(cfg.plant.initial_offset))
+    return Prepared(cfg, robot, held, controller, plant)
+
+
+def processes(config: dict, repeats: int) -> tuple[float, float]:
+    """Median (cold − warm) wall and CPU seconds of whole ``darc simulate`` processes (no recorders), paired."""
+    from cost import flags, simulate_process  # the benchmark next door times whole processes
+
+    walls, cpus = [], []
+    with tempfile.TemporaryDirectory(prefix="darc-ref-") as tmp:
+        for i in range(repeats):
+            cache = Path(tmp) / f"cache-{i}"
+            cold = simulate_process(flags(config), cache=cache)
+            hot = simulate_process(flags(config), cache=cache)
+            walls.append(cold.wall - hot.wall)
+            cpus.append(cold.cpu - hot.cpu)
+    return statistics.median(walls), statistics.median(cpus)
 
 
 def _best(fn, runs: int = 2) -> float:  # type: ignore[no-untyped-def]
@@ -108,6 +145,7 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=120.0)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--no-breakdown", action="store_true", help="skip the part-by-part timing")
+    parser.add_argument("--no-processes", action="store_true", help="skip the cold − warm process cross-check")
     args = parser.parse_args()
     os.environ[reference_cache.CACHE_ENV] = "off"  # every repeat computes a new reference, as a first run does
     config = {"robot": args.robot, "scenario": args.scenario, "trajectory": args.trajectory,
@@ -123,9 +161,14 @@ def main() -> None:
     print(f"reference precompute on {args.robot}, {args.scenario}/{args.trajectory}, {PARAMETERS}, "
           f"{steps} steps, cache off, median of {args.repeats}")
     print(f"reference {statistics.median(refs) * 1e6:8.1f} µs/step")
-    print(f"loop      {statistics.median(loops) * 1e6:8.1f} µs/step  (darc, no recorders)")
+    print(f"loop      {statistics.median(loops) * 1e6:8.1f} µs/step  (darc, no recorders, warm: reference in memory)")
     ratio = statistics.median(ratios)
     print(f"ratio     {ratio:8.2f} × the loop  target ≤ 1×: {'met' if ratio <= 1.0 else 'MISSED'}")
+    if not args.no_processes:
+        wall, cpu = processes(config, args.repeats)
+        loop = statistics.median(loops) * steps
+        print(f"cross-check: cold − warm `darc simulate` process {wall:.2f} s wall, {cpu:.2f} s CPU: "
+              f"{wall / loop:.2f} × the warm loop's wall")
     if not args.no_breakdown:
         parts, n, full = breakdown(config)
         total = sum(v for k, v in parts.items() if not k.startswith("robust"))

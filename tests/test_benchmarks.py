@@ -80,3 +80,18 @@ def test_live_benchmark_runs_every_variant() -> None:
     assert sent > 0 and dropped == 0 and got >= sent - 1, out  # (the stop event may leave with the server)
     assert int(rows["live"][10]) == 0 and int(rows["live"][11]) > 0, out  # no client: everything counted dropped
     assert re.search(r"^target: ≤ 10 % extra loop time with a client that keeps up: (met|MISSED)", out, re.MULTILINE)
+
+
+def test_cost_benchmark_reports_every_scenario_whole_and_the_campaign_ledger() -> None:
+    """benchmarks/cost.py: a row per scenario (loop, wall, CPU, recorded, ratios) and the campaign's CPU per step."""
+    small = Path(__file__).resolve().parent / "data" / "campaign-small.toml"
+    out = _run("cost.py", "--duration", "0.2", "--repeats", "1", "--scenarios", "nominal,payload+disturbance",
+               "--campaign", str(small))
+    for scenario in ("nominal", "payload+disturbance"):
+        row = re.search(rf"^{re.escape(scenario)}\s+((?:[\d.]+\s+){{6}}[\d.]+)$", out, re.MULTILINE)
+        assert row and all(float(x) > 0 for x in row[1].split()), out
+    assert re.search(r"µs CPU per step, loops [\d.]+ µs CPU per step: CPU [\d.]+ × the loops'", out), out
+    for part in ("parent start-up", "references shared", "bookkeeping", "workers: start-up", "tasks: loops"):
+        assert re.search(rf"^  {re.escape(part)}.*\d s$", out, re.MULTILINE), (part, out)
+    assert re.search(r"^targets: ≤ 30 s wall: (met|MISSED); CPU per step ≤ 1\.3× the loops': (met|MISSED)$", out,
+                     re.MULTILINE), out

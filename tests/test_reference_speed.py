@@ -176,7 +176,8 @@ def test_the_predictor_makes_the_full_ik_the_rare_case(monkeypatch: pytest.Monke
 
 @pytest.mark.process
 def test_reference_benchmark_prints_both_costs_the_ratio_and_the_breakdown() -> None:
-    """benchmarks/reference.py runs and reports reference and loop µs/step, their ratio and every part."""
+    """benchmarks/reference.py reports the reference and the warm loop µs/step, their ratio, the cold − warm process
+    cross-check and every part."""
     done = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "reference.py"), "--duration", "0.3",
                            "--repeats", "1"], capture_output=True, text=True, timeout=300, check=False)
     assert done.returncode == 0, done.stderr[-2000:]
@@ -186,6 +187,8 @@ def test_reference_benchmark_prints_both_costs_the_ratio_and_the_breakdown() -> 
     ratio = re.search(r"^ratio\s+([\d.]+) × the loop\s+target ≤ 1×: (met|MISSED)", out, re.MULTILINE)
     assert ref and loop and ratio, out
     assert float(ref[1]) > 0 and float(loop[1]) > 0 and float(ratio[1]) > 0
+    assert re.search(r"^cross-check: cold − warm `darc simulate` process -?[\d.]+ s wall, -?[\d.]+ s CPU", out,
+                     re.MULTILINE), out
     for part in ("sampling", "IK continuation", "J, FK at q_d", "J̇q̇", "Y_d, F_nom,d", "rest", "robust gains"):
         assert re.search(rf"^  {re.escape(part)}.*µs/step", out, re.MULTILINE), (part, out)
 
