@@ -340,9 +340,7 @@ def _predict(q_d: np.ndarray, k: int, q_home: np.ndarray) -> np.ndarray:
     """IK seed for sample ``k``: the quadratic through the last three ``q_d`` (error O(q⃛ dt³))."""
     if k >= 3:  # in place, the same operations in the same order: 3.0 * (q₋₁ − q₋₂) + q₋₃
         q = np.subtract(q_d[k - 1], q_d[k - 2])
-        q *= 3.0
-        q += q_d[k - 3]
-        return q
+        return np.add(np.multiply(q, 3.0, out=q), q_d[k - 3], out=q)
     if k == 2:
         return 2.0 * q_d[1] - q_d[0]
     return q_d[0].copy() if k == 1 else q_home.copy()
@@ -363,8 +361,7 @@ def ik_block(ts: TaskSpaceModel, samples: Samples, q_home: np.ndarray, start: in
     dgesv = _dgesv()
     P, R = samples.p, samples.R
     e = np.empty(6)
-    e_p, e_w = e[:3], e[3:]
-    subtract, dot, trust = np.subtract, np.dot, NEWTON_TRUST
+    e_p, e_w, subtract, dot, trust = e[:3], e[3:], np.subtract, np.dot, NEWTON_TRUST
     for k in range(start, stop):
         q = _predict(q_d, k, q_home)
         jacobians(model, data, q)
@@ -372,8 +369,7 @@ def ik_block(ts: TaskSpaceModel, samples: Samples, q_home: np.ndarray, start: in
         subtract(P[k], oMee.translation, out=e_p)
         e_w[:] = log3(dot(R[k], oMee.rotation.T))
         _, _, dq, info = dgesv(frame_jacobian(model, data, fid, LWA), e, overwrite_a=1)
-        # a singular J, a NaN residual (every comparison false) or a long step
-        if info or not all(-trust < x < trust for x in dq.tolist()):
+        if info or not all(-trust < x < trust for x in dq.tolist()):  # singular J, NaN (no x compares), long step
             result = ts.ik(P[k], R[k], q, tol=IK_TOL, max_iter=100)
             if not result.success:
                 return k, result
