@@ -123,11 +123,17 @@ class Trace:
                      stop_reason=self.stop_reason, k0=self.k0, window=self.window)
 
 
-def _fill_known(trace: Trace, dt: float, ideal: bool, start: int, stop: int, passthrough: bool = True) -> None:
+#: A plant's batch EE pose (``ee_poses(q_rows, p_out, R_out)``: :meth:`PinocchioPlant.ee_poses`)
+Poses = Callable[[np.ndarray, np.ndarray, np.ndarray], None]
+
+
+def _fill_known(trace: Trace, dt: float, ideal: bool, start: int, stop: int, passthrough: bool = True,
+                poses: Poses | None = None) -> None:
     """Rows of steps ``[start, stop)`` known without running the step, filled in bulk from the
     trace's input window: time, the wrench, the plant's θ and, with ideal sensing, the measured
     state and the EE pose (from the pose error, exactly: ``p = p_d − e_p``, ``R = exp(e_r)ᵀ R_d``
-    since ``e_r = log(R_d Rᵀ)``)."""
+    since ``e_r = log(R_d Rᵀ)``); with measured sensing and ``poses`` (the plant's batch FK), the
+    EE pose of the true rows stored."""
     window = trace.window
     assert window is not None
     rows = slice(start - trace.k0, stop - trace.k0)
@@ -144,6 +150,8 @@ def _fill_known(trace: Trace, dt: float, ideal: bool, start: int, stop: int, pas
         e = trace.e[rows]
         trace.p[rows] = window.desired.p_d[inputs] - e[:, :3]
         trace.R[rows] = np.swapaxes(exp3_batch(e[:, 3:]), 1, 2) @ window.desired.R_d[inputs]
+    elif poses is not None:
+        poses(trace.q[rows], trace.p[rows], trace.R[rows])
 
 
 def _error_too_large(e: np.ndarray, max_p2: float, max_r2: float, t: float) -> str:
@@ -209,11 +217,15 @@ def run_loop(
     assert control is not None
     ideal = plant.ideal_sensing  # then the measured state is the state and the controller's FK the true pose
     passthrough = plant.passthrough  # then an unsaturated step applies τ_cmd itself, stored in bulk
+    # measured sensing: the EE pose of the true rows, in bulk when the plant has a batch FK, else per step
+    poses: Poses | None = None if ideal else getattr(plant, "ee_poses", None)
+    pose_per_step = not ideal and poses is None
     hold = guard if guard is not None else nullcontext
     observing = False  # inside an observer call (its DarcError is not an input's)
     filled = 0  # steps whose known rows are filled
     added = -1  # the k0 of the last window handed to accumulate
     q_rows, v_rows, saturated, tau_rows = trace.q, trace.v, trace.saturated, trace.tau
+    qm_rows, vm_rows = trace.q_meas, trace.v_meas
     try:
         k0 = 0
         while True:
@@ -249,9 +261,10 @@ def run_loop(
                 elif not passthrough:
                     tau_rows[i] = tau
                 if not ideal:
-                    trace.p[i], trace.R[i] = plant.ee_pose()
-                    trace.q_meas[i] = q_m
-                    trace.v_meas[i] = v_m
+                    if pose_per_step:
+                        trace.p[i], trace.R[i] = plant.ee_pose()
+                    qm_rows[i] = q_m
+                    vm_rows[i] = v_m
                 if check:
                     reason = _error_too_large(out.e, max_p2, max_r2, t)
                     if reason:
@@ -262,7 +275,7 @@ def run_loop(
                 plant.step(k, tau)
                 trace.steps_done = k + 1
                 if observer is not None and (k + 1) % block == 0:
-                    _fill_known(trace, dt, ideal, filled, k + 1, passthrough)
+                    _fill_known(trace, dt, ideal, filled, k + 1, passthrough, poses)
                     filled = k + 1
                     observing = True
                     observer(trace, k + 1)
@@ -270,7 +283,7 @@ def run_loop(
             if stopped or k1 >= steps:
                 break
             # a full window, not the last: every observer has seen it (it ends on a block); hand it on, reuse it
-            _fill_known(trace, dt, ideal, filled, k1, passthrough)
+            _fill_known(trace, dt, ideal, filled, k1, passthrough, poses)
             filled = k1
             if accumulate is not None:
                 with hold():
@@ -291,7 +304,7 @@ def run_loop(
     while True:  # the last rows and the observer's last call, even through a Ctrl-C (both are idempotent)
         try:
             if trace.window is not None:
-                _fill_known(trace, dt, ideal, filled, trace.steps_done, passthrough)
+                _fill_known(trace, dt, ideal, filled, trace.steps_done, passthrough, poses)
             if observer is not None:
                 observer(trace, trace.steps_done)
             if accumulate is not None and added != trace.k0 and trace.window is not None:

@@ -8,10 +8,12 @@ Reported in mm and mrad; everything else SI.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
+from darc_cli import native
 from darc_cli.loop import Trace  # a trace of any plant (docs/design.md §9): only its arrays are read
 from darc_cli.reference import DesiredTrajectory
 from darc_cli.robot import Robot
@@ -100,12 +102,17 @@ def sensing_is_ideal(q: np.ndarray, q_meas: np.ndarray, v: np.ndarray, v_meas: n
 
 
 def fk_errors(robot: Robot, q: np.ndarray, v: np.ndarray, desired: DesiredTrajectory, data: pin.Data | None = None,
-              rates: bool = True) -> tuple[np.ndarray, np.ndarray]:
+              rates: bool = True, kinematics: Any | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 2 ``e`` and ``ė`` of the true rows ``q, v`` against the reference rows ``desired`` (FK per row);
-    ``rates=False`` leaves ``ė`` zero (``e`` is the same bits either way)."""
+    ``rates=False`` leaves ``ė`` zero (``e`` is the same bits either way).
+
+    ``kinematics`` (:func:`darc_cli.native.kinematics` of ``robot.model``): the same rows in bulk, the same
+    bits (:func:`_fk_errors_compiled`); the Python loop below is the reference."""
+    n = len(q)
+    if kinematics is not None:
+        return _fk_errors_compiled(kinematics, q, v, desired, rates)
     model, fid = robot.model, robot.ee_frame_id
     data = model.createData() if data is None else data
-    n = len(q)
     e = np.zeros((n, 6))
     e_dot = np.zeros((n, 6))
     for k in range(n):
@@ -117,13 +124,40 @@ def fk_errors(robot: Robot, q: np.ndarray, v: np.ndarray, desired: DesiredTrajec
     return e, e_dot
 
 
+def _fk_errors_compiled(kinematics: Any, q: np.ndarray, v: np.ndarray, desired: DesiredTrajectory,
+                        rates: bool) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`fk_errors`' rows in bulk: the poses (and ``J``) of all rows in one compiled call (Pinocchio's
+    own FK, the same bits as its Python calls), then the same NumPy products — ``R_d Rᵀ`` and ``J q̇`` as
+    stacked matmuls, which run the per-row BLAS kernels — and Pinocchio's ``log3`` per row, compiled.
+    tests/test_metrics.py checks the bits against the Python rows."""
+    n = len(q)
+    e, e_dot = np.zeros((n, 6)), np.zeros((n, 6))
+    if not n:
+        return e, e_dot
+    q = np.ascontiguousarray(q, dtype=float)
+    p, R = np.empty((n, 3)), np.empty((n, 3, 3))
+    J = np.empty((n, 6, 6)) if rates else None
+    if J is not None:
+        kinematics.jacobians(q, p, R, J)
+    else:
+        kinematics.poses(q, p, R)
+    np.subtract(desired.p_d[:n], p, out=e[:, :3])
+    rot = np.empty((n, 3))
+    kinematics.log3_rows(np.matmul(desired.R_d[:n], np.swapaxes(R, 1, 2)), rot)
+    e[:, 3:] = rot
+    if J is not None:
+        np.subtract(desired.xd_dot[:n], np.matmul(J, np.asarray(v, dtype=float)[:n, :, None])[:, :, 0], out=e_dot)
+    return e, e_dot
+
+
 def true_errors(robot: Robot, trace: Trace, desired: DesiredTrajectory) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 2 pose error ``e`` and twist error ``ė`` of the true state, per step."""
     n = trace.steps_done
     if sensing_is_ideal(trace.q[:n], trace.q_meas[:n], trace.v[:n], trace.v_meas[:n]):
         # ideal sensing: the controller already computed these from this very state, same formula
         return trace.e[:n].copy(), trace.e_dot[:n].copy()
-    return fk_errors(robot, trace.q[:n], trace.v[:n], desired)
+    return fk_errors(robot, trace.q[:n], trace.v[:n], desired, kinematics=native.kinematics(robot.model,
+                                                                                         robot.ee_frame_id))
 
 
 def lyapunov(

@@ -29,6 +29,7 @@ from types import TracebackType
 import numpy as np
 import pinocchio as pin
 
+from darc_cli import native
 from darc_cli.identification import settle_time
 from darc_cli.loop import Trace
 from darc_cli.metrics import (
@@ -228,6 +229,8 @@ class MetricsAccumulator:
         self._streams: dict[str, _ErrorStream] = {}
         self._measured_true = True
         self._data: pin.Data | None = None
+        #: the compiled batch FK of the error rows (measured sensing only; None: the Python rows)
+        self._kinematics = None if ideal_sensing else native.kinematics(robot.model, robot.ee_frame_id)
         self._torque: ScratchTable | None = None
         self._tau2_sum: np.ndarray | None = None
         self._steps: ScratchTable | None = None  # |τ_k+1 − τ_k|², one row fewer than the steps
@@ -320,7 +323,8 @@ class MetricsAccumulator:
             if desired.steps != b - a:
                 raise ValueError(f"the inputs hold steps {window.k0} … {window.k1 - 1}, not up to step "
                                  f"{trace.k0 + b - 1}")
-            e, _ = fk_errors(self.robot, trace.q[a:b], trace.v[a:b], desired, self._data, rates=False)
+            e, _ = fk_errors(self.robot, trace.q[a:b], trace.v[a:b], desired, self._data, rates=False,
+                             kinematics=self._kinematics)
             self._stream("fk").add(e)
 
     def _stream(self, source: str) -> _ErrorStream:

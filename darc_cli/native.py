@@ -16,13 +16,14 @@ import functools
 import os
 from collections.abc import Iterator
 from types import ModuleType
+from typing import Any
 
-__all__ = ["ENV", "available", "module", "notice", "python_only", "status"]
+__all__ = ["ENV", "available", "kinematics", "module", "notice", "python_only", "status"]
 
 #: ``DARC_NATIVE=0`` runs the Python plant and controllers even where the extension is built
 ENV = "DARC_NATIVE"
 #: the interface version of native/darc_native.cpp this code calls (a module built from older sources is refused)
-INTERFACE = 3
+INTERFACE = 4
 
 
 @functools.cache
@@ -64,6 +65,13 @@ def python_only() -> Iterator[None]:
         yield
     finally:
         _python_only -= 1
+
+
+def kinematics(model: Any, frame: int) -> Any | None:
+    """The compiled kinematics of ``model`` (a ``pin.Model``) at frame ``frame``, or ``None`` without the module:
+    batch poses and pose errors for the measured EE pose and the metrics (one call per block of rows)."""
+    ext = module()
+    return None if ext is None else ext.Kinematics(model.saveToString(), int(frame))
 
 
 def available() -> bool:

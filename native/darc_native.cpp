@@ -1,5 +1,6 @@
-// darc's compiled hot path: the rigid Pinocchio plant's control step and the
-// controllers' shared kinematics, each one call from Python. The readable reference is
+// darc's compiled hot path: the rigid Pinocchio plant's control step, the controllers' shared
+// kinematics, the sensor model and the batch kinematics of the measured EE pose and the metrics,
+// each one call from Python (per step, or per block of rows). The readable reference is
 // darc_cli/plants/pinocchio.py (PinocchioPlant.step) and darc_cli/controllers.py
 // (Controller._errors); tests/test_plants_native.py holds the two to 1e-12.
 //
@@ -27,9 +28,11 @@
 
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
+#include <nanobind/stl/optional.h>
 #include <nanobind/stl/string.h>
 
 #include <cmath>
+#include <optional>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -48,6 +51,11 @@ template <auto... Shape>
 using Out = nb::ndarray<double, nb::shape<Shape...>, nb::c_contig, nb::device::cpu>;
 using Vec6In = In<6>;
 using Vec6Out = Out<6>;
+template <auto... Shape>
+using RowsIn = nb::ndarray<const double, nb::shape<-1, Shape...>, nb::c_contig, nb::device::cpu>;
+template <auto... Shape>
+using RowsOut = nb::ndarray<double, nb::shape<-1, Shape...>, nb::c_contig, nb::device::cpu>;
+using Rows6In = RowsIn<6>;
 
 static Eigen::Map<const Vec6> map6(const Vec6In& a) { return Eigen::Map<const Vec6>(a.data()); }
 static Eigen::Map<Vec6> map6(Vec6Out& a) { return Eigen::Map<Vec6>(a.data()); }
@@ -207,6 +215,46 @@ class Kinematics {
     map6(out) = pin::getFrameClassicalAcceleration(model_, data_, fid_, pin::LOCAL_WORLD_ALIGNED).toVector();
   }
 
+  // The frame's pose of every row of q (PinocchioPlant.ee_pose per row): p (n, 3), R (n, 3, 3) row-major.
+  void poses(Rows6In q, RowsOut<3> p, RowsOut<3, 3> R) {
+    const std::size_t n = q.shape(0);
+    if (p.shape(0) != n || R.shape(0) != n) throw std::invalid_argument("q, p and R differ in rows");
+    for (std::size_t k = 0; k < n; ++k) {
+      pin::forwardKinematics(model_, data_, Eigen::Map<const Vec6>(q.data() + 6 * k));
+      const pin::SE3& oMf = pin::updateFramePlacement(model_, data_, fid_);
+      Eigen::Map<Eigen::Vector3d>(p.data() + 3 * k) = oMf.translation();
+      Eigen::Map<Mat3R>(R.data() + 9 * k) = oMf.rotation();
+    }
+  }
+
+  // metrics.fk_errors' kinematics per row (computeJointJacobians, updateFramePlacement, getFrameJacobian in
+  // LOCAL_WORLD_ALIGNED, as its Python lines): p (n, 3), R (n, 3, 3) and J (n, 6, 6), all row-major.
+  void jacobians(Rows6In q, RowsOut<3> p, RowsOut<3, 3> R, RowsOut<6, 6> J) {
+    const std::size_t n = q.shape(0);
+    if (p.shape(0) != n || R.shape(0) != n || J.shape(0) != n)
+      throw std::invalid_argument("q, p, R and J differ in rows");
+    for (std::size_t k = 0; k < n; ++k) {
+      pin::computeJointJacobians(model_, data_, Eigen::Map<const Vec6>(q.data() + 6 * k));
+      const pin::SE3& oMf = pin::updateFramePlacement(model_, data_, fid_);
+      Eigen::Map<Eigen::Vector3d>(p.data() + 3 * k) = oMf.translation();
+      Eigen::Map<Mat3R>(R.data() + 9 * k) = oMf.rotation();
+      J_.setZero();
+      pin::getFrameJacobian(model_, data_, fid_, pin::LOCAL_WORLD_ALIGNED, J_);
+      Eigen::Map<Mat6R>(J.data() + 36 * k) = J_;
+    }
+  }
+
+  // log₃ of every rotation matrix M (n, 3, 3) into out (n, 3): Pinocchio's log3, which pin.log3 calls too
+  // (the products R_d Rᵀ stay NumPy's, so the pose error keeps the Python rows' bits).
+  static void log3_rows(RowsIn<3, 3> M, RowsOut<3> out) {
+    const std::size_t n = M.shape(0);
+    if (out.shape(0) != n) throw std::invalid_argument("M and out differ in rows");
+    for (std::size_t k = 0; k < n; ++k) {
+      const Eigen::Matrix3d Mk = Eigen::Map<const Mat3R>(M.data() + 9 * k);
+      Eigen::Map<Eigen::Vector3d>(out.data() + 3 * k) = pin::log3(Mk);
+    }
+  }
+
  private:
   void compute(const double* q, const double* v, const double* p_d, const double* R_d, const double* xd_dot,
                const double* lambda, double* e, double* e_dot, double* s, double* J) {
@@ -250,10 +298,73 @@ class Kinematics {
   bool bound_ = false;
 };
 
+// truth.Sensing.measure: the encoder q_m = round(q / r) r (r > 0; round half to even, as NumPy's
+// round), the velocity q̇ + noise, or with the filter y_k = y_{k−1} + α ((q_m,k − q_m,k−1)/dt − y_{k−1})
+// + noise, its state at rest until the first reading. The same IEEE operations in the same order
+// as the Python lines, so the same bits. The noise rows are a window [k0, k0 + n) held by reference.
+class Sensor {
+ public:
+  Sensor(double resolution, bool filtered, double alpha, double dt)
+      : resolution_(resolution), alpha_(alpha), dt_(dt), filtered_(filtered) {}
+
+  void set_noise(std::size_t k0, Rows6In noise) {
+    noise_ = noise;
+    k0_ = k0;
+    n_ = noise.shape(0);
+  }
+
+  // (q_m, v_m) of step k as a fresh (2, 6) array, or None when k is outside the noise window held.
+  std::optional<nb::ndarray<nb::numpy, double, nb::shape<2, 6>>> measure(std::size_t k, Vec6In q, Vec6In v) {
+    if (k < k0_ || k - k0_ >= n_) return std::nullopt;
+    double* buf = new double[12];
+    Eigen::Map<Vec6> q_m(buf), v_m(buf + 6);
+    const Eigen::Map<const Vec6> noise(noise_.data() + 6 * (k - k0_));
+    if (filtered_ && has_last_ && last_k_ == k) {  // asked twice for one step: the same reading
+      q_m = last_q_;
+      v_m = last_v_;
+    } else {
+      const Eigen::Map<const Vec6> qi(q.data()), vi(v.data());
+      if (resolution_ > 0) {
+        for (int j = 0; j < 6; ++j) q_m[j] = std::nearbyint(qi[j] / resolution_) * resolution_;
+      } else {
+        q_m = qi;
+      }
+      if (filtered_) {
+        if (!has_prev_) {
+          prev_ = q_m;
+          y_ = vi;
+          has_prev_ = true;
+        }
+        const Vec6 raw = (q_m - prev_) / dt_;
+        y_ = y_ + alpha_ * (raw - y_);
+        prev_ = q_m;
+        v_m = y_ + noise;
+        last_q_ = q_m;
+        last_v_ = v_m;
+        last_k_ = k;
+        has_last_ = true;
+      } else {
+        v_m = vi + noise;
+      }
+    }
+    nb::capsule owner(buf, [](void* p) noexcept { delete[] static_cast<double*>(p); });
+    return nb::ndarray<nb::numpy, double, nb::shape<2, 6>>(buf, {2, 6}, owner);
+  }
+
+  void reset() { has_prev_ = has_last_ = false; }
+
+ private:
+  double resolution_, alpha_, dt_;
+  bool filtered_, has_prev_ = false, has_last_ = false;
+  Rows6In noise_;
+  std::size_t k0_ = 0, n_ = 0, last_k_ = 0;
+  Vec6 prev_, y_, last_q_, last_v_;
+};
+
 NB_MODULE(_native, m) {
   m.doc() = "darc's compiled rigid plant step and controller kinematics";
   m.attr("pinocchio_version") = PINOCCHIO_VERSION;
-  m.attr("interface") = 3;  // darc_cli/native.py INTERFACE: what this module offers (a stale build is refused)
+  m.attr("interface") = 4;  // darc_cli/native.py INTERFACE: what this module offers (a stale build is refused)
   nb::class_<RigidStep>(m, "RigidStep")
       .def(nb::init<const std::string&, const std::string&, std::size_t, In<6>, In<6>, double, double, int,
                     nb::ndarray<const double, nb::shape<-1, 6>, nb::c_contig, nb::device::cpu>,
@@ -273,5 +384,14 @@ NB_MODULE(_native, m) {
       .def("errors_at", &Kinematics::errors_at, nb::arg("k"), nb::arg("q"), nb::arg("v"))
       .def("solve", &Kinematics::solve, nb::arg("b"), nb::arg("out"))
       .def("solve_transpose", &Kinematics::solve_transpose, nb::arg("b"), nb::arg("out"))
-      .def("jdot_qdot", &Kinematics::jdot_qdot, nb::arg("q"), nb::arg("v"), nb::arg("out"));
+      .def("jdot_qdot", &Kinematics::jdot_qdot, nb::arg("q"), nb::arg("v"), nb::arg("out"))
+      .def("poses", &Kinematics::poses, nb::arg("q"), nb::arg("p"), nb::arg("R"))
+      .def("jacobians", &Kinematics::jacobians, nb::arg("q"), nb::arg("p"), nb::arg("R"), nb::arg("J"))
+      .def_static("log3_rows", &Kinematics::log3_rows, nb::arg("M"), nb::arg("out"));
+  nb::class_<Sensor>(m, "Sensor")
+      .def(nb::init<double, bool, double, double>(), nb::arg("resolution"), nb::arg("filtered"), nb::arg("alpha"),
+           nb::arg("dt"))
+      .def("set_noise", &Sensor::set_noise, nb::arg("k0"), nb::arg("noise"))
+      .def("measure", &Sensor::measure, nb::arg("k"), nb::arg("q"), nb::arg("v"))
+      .def("reset", &Sensor::reset);
 }

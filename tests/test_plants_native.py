@@ -101,6 +101,32 @@ def test_native_step_runs_behind_the_python_actuator_chain_and_sensors() -> None
 
 
 @needs_native
+def test_native_ee_poses_equal_the_python_plants_pose_of_each_row() -> None:
+    """The batch EE pose (one compiled call for a block of rows) is ee_pose at each row's state, bit for bit."""
+    prep = prepare({"robot": "ur5", "scenario": "payload+disturbance", "duration": 0.3})
+    trace = simulate(prep).trace
+    plant = prep.plant
+    p, R = np.zeros((trace.steps_done, 3)), np.zeros((trace.steps_done, 3, 3))
+    plant.ee_poses(trace.q, p, R)  # type: ignore[attr-defined]
+    p_py, R_py = np.zeros_like(p), np.zeros_like(R)
+    PinocchioPlant.ee_poses(plant, trace.q, p_py, R_py)  # type: ignore[arg-type]
+    assert p.tobytes() == p_py.tobytes() and R.tobytes() == R_py.tobytes()
+    for k in range(0, trace.steps_done, 37):  # the trace's rows: the pose the plant had at that step
+        plant.q = trace.q[k]
+        pk, Rk = plant.ee_pose()
+        assert np.array_equal(trace.p[k], pk) and np.array_equal(trace.R[k], Rk)
+
+
+@needs_native
+def test_native_measured_sensing_run_equals_the_python_run() -> None:
+    """Compiled step, sensors, EE poses and metrics' FK against the all-Python run: the same trajectory."""
+    py, nat = _both({"robot": "ur5", "scenario": "payload+disturbance", "duration": 1.0})
+    _assert_same_run(py, nat)
+    assert np.max(np.abs(py.trace.p - nat.trace.p)) <= 1e-12
+    assert np.max(np.abs(py.trace.q_meas - nat.trace.q_meas)) <= 1e-12
+
+
+@needs_native
 def test_native_saturation_returns_the_command_itself_or_a_clipped_copy() -> None:
     """Below the limits the command object itself comes back unsaturated; past them a clipped copy, flagged."""
     plant = prepare({"robot": "ur5", "scenario": "payload", "duration": 0.1}).plant

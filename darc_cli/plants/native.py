@@ -35,6 +35,7 @@ class NativePinocchioPlant(PinocchioPlant):
             raise ValueError("the compiled step has no elastic joints: use PinocchioPlant")
         self._ext = native
         self._models = (self.model_empty.saveToString(), self.model_loaded.saveToString())
+        self._kinematics = native.Kinematics(self._models[0], self.fid)
         self._window(0)
         if self.passthrough:  # with a delay or lag the actuator chain (Python) has the method
             self.saturate = self._native.saturate  # type: ignore[method-assign]
@@ -49,6 +50,11 @@ class NativePinocchioPlant(PinocchioPlant):
             self.tau_max, bool(self.saturation))
         self._native_step = self._native.step
         return i
+
+    def ee_poses(self, q: np.ndarray, p: np.ndarray, R: np.ndarray) -> None:
+        """:meth:`PinocchioPlant.ee_poses` in one compiled call (the same FK of the same model, row by row)."""
+        if len(q):
+            self._kinematics.poses(np.ascontiguousarray(q), p, R)
 
     def step(self, k: int, tau: np.ndarray) -> None:
         """One control period in one compiled call (rows of a fresh array: earlier measurements stay untouched)."""

@@ -127,6 +127,16 @@ class PinocchioPlant(TruthRows):
         oMf = self.data_empty.oMf[self.fid]
         return oMf.translation, oMf.rotation
 
+    def ee_poses(self, q: np.ndarray, p: np.ndarray, R: np.ndarray) -> None:
+        """:meth:`ee_pose` of every row of ``q`` (n, 6), written into ``p`` (n, 3) and ``R`` (n, 3, 3): the loop
+        fills a block's measured-sensing poses at once from the true rows it stored (kinematics depend on ``q``
+        alone, so a row's pose is the one ``ee_pose`` gave at that step)."""
+        model, data, fid = self.model_empty, self.data_empty, self.fid
+        for k in range(len(q)):
+            pin.framesForwardKinematics(model, data, q[k])
+            oMf = data.oMf[fid]
+            p[k], R[k] = oMf.translation, oMf.rotation
+
     def saturate(self, tau: np.ndarray) -> tuple[np.ndarray, bool]:
         """Actuator limits: ``(applied τ, whether any joint saturated)`` (with a delay or lag configured,
         :class:`~darc_cli.plants.truth.Actuators` takes this method's place)."""

@@ -50,7 +50,11 @@ class Plant(Protocol):
         ...
 
     def ee_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        """The true EE position (3,) and rotation (3, 3) at the current state."""
+        """The true EE position (3,) and rotation (3, 3) at the current state.
+
+        Optional beside it: ``ee_poses(q, p, R)``, the pose of every row of true positions ``q`` (n, 6)
+        written into ``p`` (n, 3) and ``R`` (n, 3, 3), for a plant whose pose depends on ``q`` alone;
+        with it the loop fills a block's poses at once instead of calling ``ee_pose`` each step."""
         ...
 
     def reset(self) -> None:

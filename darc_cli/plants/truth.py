@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from darc_cli import native
 from darc_cli.config import DisturbanceConfig, DisturbanceSource, RunConfig, SensingConfig
 from darc_cli.robot import Robot
 from darc_cli.taskspace import Payload, payload_parameters
@@ -122,6 +123,11 @@ class Sensing:
     The noise is either held whole (``velocity_noise``, one row per step) or drawn window by window from
     a :class:`Truth` (``truth``): ``measure(k)`` fetches the window holding ``k`` when ``k`` leaves the one
     it holds; :attr:`velocity_noise` materializes the whole array on first access.
+
+    With the compiled module (``darc_cli._native.Sensor``, unless built under
+    :func:`darc_cli.native.python_only`) ``measure`` is one call per step doing the same IEEE
+    operations in the same order (the same bits; tests/test_plants_truth.py checks); the Python
+    lines of :meth:`measure_python` are the reference.
     """
 
     def __init__(self, resolution: float, velocity_noise: np.ndarray | None = None, alpha: float | None = None,
@@ -133,7 +139,20 @@ class Sensing:
         self._k0, self._n, self._noise = 0, 0, np.zeros((0, 6))
         if velocity_noise is not None:
             self._n, self._noise = velocity_noise.shape[0], velocity_noise
+        ext = native.module()
+        self._native = None if ext is None else ext.Sensor(float(resolution), alpha is not None,
+                                                           0.0 if alpha is None else float(alpha), float(dt))
+        if self._native is not None:
+            if velocity_noise is not None:
+                self._native.set_noise(0, np.ascontiguousarray(velocity_noise, dtype=float))
+            self._native_measure = self._native.measure
+            self.measure = self._measure_native  # type: ignore[method-assign]
         self.reset()
+
+    @property
+    def compiled(self) -> bool:
+        """Whether ``measure`` runs in the compiled module."""
+        return self._native is not None
 
     @property
     def velocity_noise(self) -> np.ndarray:
@@ -155,7 +174,24 @@ class Sensing:
             i = k - self._k0
         return self._noise[i]  # type: ignore[no-any-return]
 
+    def _measure_native(self, k: int, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`measure_python` in one compiled call (rows of a fresh array); ``None`` from it: step ``k``
+        is outside the noise window it holds, which is then fetched."""
+        x = self._native_measure(k, q, v)
+        if x is None:
+            assert self._truth is not None, f"step {k} past the held velocity noise"
+            w = self._truth.window_at(k)
+            self._native.set_noise(w.k0, np.ascontiguousarray(w.noise, dtype=float))  # type: ignore[union-attr]
+            x = self._native_measure(k, q, v)
+        return x[0], x[1]
+
     def measure(self, k: int, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(q_m, v_m)`` of step ``k`` from the true ``(q, v)`` (the compiled call when built, see the class)."""
+        return self.measure_python(k, q, v)
+
+    def measure_python(self, k: int, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The reference sensor model in NumPy (the filter's state is shared with the compiled one's only
+        through :meth:`reset`: use one of the two per run)."""
         q_m = self.quantize(q)
         if self.alpha is None:
             return q_m, v + self._row(k)
@@ -174,6 +210,8 @@ class Sensing:
         self._prev: np.ndarray | None = None
         self._y: np.ndarray | None = None
         self._last: tuple[int, np.ndarray, np.ndarray] | None = None
+        if self._native is not None:
+            self._native.reset()
 
 
 def sensing(cfg: SensingConfig, steps: int, rng: np.random.Generator, dt: float = 1e-3) -> Sensing:
