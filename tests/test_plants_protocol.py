@@ -3,6 +3,7 @@ metrics from plain arrays."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 from functools import cache
 
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 from sims import run
 
+from darc_cli import native
 from darc_cli.control import Controller
 from darc_cli.loop import run_loop
 from darc_cli.metrics import compute_metrics, metrics_from_arrays
@@ -115,6 +117,25 @@ def test_run_loop_and_metrics_accept_any_plant() -> None:
     assert plant.calls == {"measure": n, "saturate": n, "step": n, "ee_pose": n}
     assert np.array_equal(trace.q, ref.trace.q) and np.array_equal(trace.tau, ref.trace.tau)
     assert compute_metrics(prep.robot, trace, prep.desired) == ref.metrics
+
+
+@pytest.mark.parametrize("python_only", [False, True])
+def test_batch_ee_poses_fill_the_trace_as_the_per_step_pose_does(python_only: bool) -> None:
+    """Measured sensing: a plant with ee_poses (poses filled per block) and one without (ee_pose each step)
+    give the same trace, p and R included, bit for bit (compiled or Python plant)."""
+    config = {"robot": "ur5", "scenario": "payload+disturbance", "duration": 0.6}
+    with native.python_only() if python_only else contextlib.nullcontext():
+        prep = prepare(config)
+        own = simulate(prep, keep_trace=True, block=250, observer=lambda trace, k: None).trace
+        prep.reset()
+        plant = _LoggingPlant(prep.plant)
+        cfg = prep.config
+        trace = run_loop(prep.controller, plant, cfg.steps(), cfg.rate, prep.inputs,
+                         max_position_error=cfg.stop.max_position_error,
+                         max_rotation_error=cfg.stop.max_rotation_error)
+    assert plant.calls["ee_pose"] == cfg.steps() and hasattr(prep.plant, "ee_poses")
+    for name in ("p", "R", "q", "q_meas", "v_meas", "tau"):
+        assert getattr(own, name).tobytes() == getattr(trace, name).tobytes(), name
 
 
 def _digest(prep_or_result: object) -> str:

@@ -109,6 +109,9 @@ class PinocchioPlant(TruthRows):
             self.step = self._step_elastic  # type: ignore[method-assign]
         if self.motor_encoder:
             self.measure = self._measure_motor  # type: ignore[method-assign]
+        elif not self.ideal_sensing and self.sensing.compiled_measure is not None:
+            self._compiled_measure = self.sensing.compiled_measure
+            self.measure = self._measure_compiled  # type: ignore[method-assign]
         TruthRows._window(self, 0)  # hold the first window's rows (the compiled subclass builds its step after)
         self.reset()
 
@@ -152,6 +155,14 @@ class PinocchioPlant(TruthRows):
         if self.ideal_sensing:
             return self.q, self.v
         return self.sensing.measure(k, self.q, self.v)
+
+    def _measure_compiled(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`measure` with the sensor model's compiled reading called directly (one Python frame less
+        per step); a step outside its noise window goes through ``sensing.measure``, which fetches it."""
+        x = self._compiled_measure(k, self.q, self.v)
+        if x is None:
+            return self.sensing.measure(k, self.q, self.v)
+        return x[0], x[1]
 
     def step(self, k: int, tau: np.ndarray) -> None:
         """Advance one control period with ``tau`` held; the disturbance ``d[k]`` held too.

@@ -145,8 +145,11 @@ class Sensing:
         if self._native is not None:
             if velocity_noise is not None:
                 self._native.set_noise(0, np.ascontiguousarray(velocity_noise, dtype=float))
-            self._native_measure = self._native.measure
             self.measure = self._measure_native  # type: ignore[method-assign]
+        #: the compiled reading ``(k, q, v) → (2, 6) array`` or ``None`` outside the noise window it holds
+        #: (then :meth:`measure` fetches it); ``None`` without the module. A plant calls it directly on its
+        #: hot path and falls back to :meth:`measure` on ``None``.
+        self.compiled_measure = None if self._native is None else self._native.measure
         self.reset()
 
     @property
@@ -177,12 +180,12 @@ class Sensing:
     def _measure_native(self, k: int, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`measure_python` in one compiled call (rows of a fresh array); ``None`` from it: step ``k``
         is outside the noise window it holds, which is then fetched."""
-        x = self._native_measure(k, q, v)
+        x = self.compiled_measure(k, q, v)  # type: ignore[misc]
         if x is None:
             assert self._truth is not None, f"step {k} past the held velocity noise"
             w = self._truth.window_at(k)
             self._native.set_noise(w.k0, np.ascontiguousarray(w.noise, dtype=float))  # type: ignore[union-attr]
-            x = self._native_measure(k, q, v)
+            x = self.compiled_measure(k, q, v)  # type: ignore[misc]
         return x[0], x[1]
 
     def measure(self, k: int, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
