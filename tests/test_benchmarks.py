@@ -80,3 +80,12 @@ def test_live_benchmark_runs_every_variant() -> None:
     assert sent > 0 and dropped == 0 and got >= sent - 1, out  # (the stop event may leave with the server)
     assert int(rows["live"][10]) == 0 and int(rows["live"][11]) > 0, out  # no client: everything counted dropped
     assert re.search(r"^target: ≤ 10 % extra loop time with a client that keeps up: (met|MISSED)", out, re.MULTILINE)
+
+
+def test_sensing_benchmark_reports_each_scenario_against_payload() -> None:
+    """benchmarks/sensing.py prints µs per step and × payload (wall, CPU) per scenario and the Python-sensing row."""
+    out = _run("sensing.py", "--duration", "0.2", "--repeats", "1")
+    for name in ("nominal", "payload", "payload+disturbance", "python sensing"):
+        row = re.search(rf"^{re.escape(name)}\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)$", out, re.MULTILINE)
+        assert row and all(float(x) > 0 for x in row.groups()), f"no row for {name} in:\n{out}"
+    assert re.search(r"^payload\s+[\d.]+\s+1\.000\s+[\d.]+\s+1\.000$", out, re.MULTILINE), out
