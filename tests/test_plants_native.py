@@ -118,6 +118,18 @@ def test_native_ee_poses_equal_the_python_plants_pose_of_each_row() -> None:
 
 
 @needs_native
+def test_native_ee_poses_write_into_any_output_arrays() -> None:
+    """Outputs that are not C-contiguous float64 (a column slice, float32) still receive the poses."""
+    plant = prepare({"robot": "ur5", "scenario": "payload+disturbance", "duration": 0.1}).plant
+    q = plant.q0 + np.linspace(0.0, 0.2, 4)[:, None]  # type: ignore[attr-defined]
+    p, R = np.zeros((4, 3)), np.zeros((4, 3, 3))
+    plant.ee_poses(q, p, R)  # type: ignore[attr-defined]
+    wide, R32 = np.zeros((4, 6)), np.zeros((4, 3, 3), dtype=np.float32)
+    plant.ee_poses(q, wide[:, :3], R32)  # type: ignore[attr-defined]
+    assert np.array_equal(wide[:, :3], p) and np.array_equal(R32, R.astype(np.float32)) and p.any()
+
+
+@needs_native
 def test_native_measured_sensing_run_equals_the_python_run() -> None:
     """Compiled step, sensors, EE poses and metrics' FK against the all-Python run: the same trajectory."""
     py, nat = _both({"robot": "ur5", "scenario": "payload+disturbance", "duration": 1.0})

@@ -53,8 +53,16 @@ class NativePinocchioPlant(PinocchioPlant):
 
     def ee_poses(self, q: np.ndarray, p: np.ndarray, R: np.ndarray) -> None:
         """:meth:`PinocchioPlant.ee_poses` in one compiled call (the same FK of the same model, row by row)."""
-        if len(q):
-            self._kinematics.poses(np.ascontiguousarray(q), p, R)
+        if not len(q):
+            return
+        q = np.ascontiguousarray(q, dtype=float)
+        if _writable_in_place(p) and _writable_in_place(R):  # the loop's trace rows: written directly
+            self._kinematics.poses(q, p, R)
+            return
+        # the extension would convert any other array into a temporary copy and the poses would be lost
+        p_out, R_out = np.empty((len(q), 3)), np.empty((len(q), 3, 3))
+        self._kinematics.poses(q, p_out, R_out)
+        p[...], R[...] = p_out, R_out
 
     def step(self, k: int, tau: np.ndarray) -> None:
         """One control period in one compiled call (rows of a fresh array: earlier measurements stay untouched)."""
@@ -63,3 +71,8 @@ class NativePinocchioPlant(PinocchioPlant):
             i = self._window(k)
         x = self._native_step(i, tau, self.q, self.v)
         self.q, self.v = x[0], x[1]
+
+
+def _writable_in_place(a: np.ndarray) -> bool:
+    """Whether the compiled module writes into ``a`` itself (C-contiguous float64), not into a converted copy."""
+    return a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable
