@@ -22,6 +22,7 @@ import numpy as np
 from darc_cli.control import Controller, ControllerError, control_views, control_width
 from darc_cli.errors import DarcError
 from darc_cli.plants.protocol import Plant
+from darc_cli.plants.truth import TRUTH_WINDOW
 from darc_cli.taskspace import exp3_batch
 from darc_cli.window import InputWindow
 
@@ -125,15 +126,17 @@ class Trace:
 
 #: A plant's batch EE pose (``ee_poses(q_rows, p_out, R_out)``: :meth:`PinocchioPlant.ee_poses`)
 Poses = Callable[[np.ndarray, np.ndarray, np.ndarray], None]
+#: A plant's batch readings (``measured_rows(k0, q_rows, v_rows, q_out, v_out)``: :meth:`PinocchioPlant.measured_rows`)
+Readings = Callable[[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
 
 
 def _fill_known(trace: Trace, dt: float, ideal: bool, start: int, stop: int, passthrough: bool = True,
-                poses: Poses | None = None) -> None:
+                poses: Poses | None = None, readings: Readings | None = None) -> None:
     """Rows of steps ``[start, stop)`` known without running the step, filled in bulk from the
     trace's input window: time, the wrench, the plant's θ and, with ideal sensing, the measured
     state and the EE pose (from the pose error, exactly: ``p = p_d − e_p``, ``R = exp(e_r)ᵀ R_d``
     since ``e_r = log(R_d Rᵀ)``); with measured sensing and ``poses`` (the plant's batch FK), the
-    EE pose of the true rows stored."""
+    EE pose of the true rows stored, and with ``readings``, the measured rows."""
     window = trace.window
     assert window is not None
     rows = slice(start - trace.k0, stop - trace.k0)
@@ -150,8 +153,11 @@ def _fill_known(trace: Trace, dt: float, ideal: bool, start: int, stop: int, pas
         e = trace.e[rows]
         trace.p[rows] = window.desired.p_d[inputs] - e[:, :3]
         trace.R[rows] = np.swapaxes(exp3_batch(e[:, 3:]), 1, 2) @ window.desired.R_d[inputs]
-    elif poses is not None:
-        poses(trace.q[rows], trace.p[rows], trace.R[rows])
+    else:
+        if poses is not None:
+            poses(trace.q[rows], trace.p[rows], trace.R[rows])
+        if readings is not None:
+            readings(start, trace.q[rows], trace.v[rows], trace.q_meas[rows], trace.v_meas[rows])
 
 
 def _error_too_large(e: np.ndarray, max_p2: float, max_r2: float, t: float) -> str:
@@ -220,6 +226,12 @@ def run_loop(
     # measured sensing: the EE pose of the true rows, in bulk when the plant has a batch FK, else per step
     poses: Poses | None = None if ideal else getattr(plant, "ee_poses", None)
     pose_per_step = not ideal and poses is None
+    # the readings, in bulk where the plant can give them and a window's rows lie within the truth windows
+    # the plant holds (a longer trace window's fill would draw older noise windows again: per step then)
+    readings: Readings | None = None
+    if not ideal and size <= TRUTH_WINDOW and getattr(plant, "readings_in_bulk", False):
+        readings = getattr(plant, "measured_rows", None)
+    readings_per_step = not ideal and readings is None
     hold = guard if guard is not None else nullcontext
     observing = False  # inside an observer call (its DarcError is not an input's)
     filled = 0  # steps whose known rows are filled
@@ -260,9 +272,9 @@ def run_loop(
                     tau_rows[i] = tau
                 elif not passthrough:
                     tau_rows[i] = tau
-                if not ideal:
-                    if pose_per_step:
-                        trace.p[i], trace.R[i] = plant.ee_pose()
+                if pose_per_step:
+                    trace.p[i], trace.R[i] = plant.ee_pose()
+                if readings_per_step:
                     qm_rows[i] = q_m
                     vm_rows[i] = v_m
                 if check:
@@ -275,7 +287,7 @@ def run_loop(
                 plant.step(k, tau)
                 trace.steps_done = k + 1
                 if observer is not None and (k + 1) % block == 0:
-                    _fill_known(trace, dt, ideal, filled, k + 1, passthrough, poses)
+                    _fill_known(trace, dt, ideal, filled, k + 1, passthrough, poses, readings)
                     filled = k + 1
                     observing = True
                     observer(trace, k + 1)
@@ -283,7 +295,7 @@ def run_loop(
             if stopped or k1 >= steps:
                 break
             # a full window, not the last: every observer has seen it (it ends on a block); hand it on, reuse it
-            _fill_known(trace, dt, ideal, filled, k1, passthrough, poses)
+            _fill_known(trace, dt, ideal, filled, k1, passthrough, poses, readings)
             filled = k1
             if accumulate is not None:
                 with hold():
@@ -304,7 +316,7 @@ def run_loop(
     while True:  # the last rows and the observer's last call, even through a Ctrl-C (both are idempotent)
         try:
             if trace.window is not None:
-                _fill_known(trace, dt, ideal, filled, trace.steps_done, passthrough, poses)
+                _fill_known(trace, dt, ideal, filled, trace.steps_done, passthrough, poses, readings)
             if observer is not None:
                 observer(trace, trace.steps_done)
             if accumulate is not None and added != trace.k0 and trace.window is not None:

@@ -7,6 +7,8 @@ Skipped where the extension is not built or ``DARC_NATIVE=0``.
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pytest
 
@@ -98,3 +100,29 @@ def test_compiled_sensing_refuses_a_step_past_the_held_noise() -> None:
     compiled = Sensing(1e-3, np.zeros((3, 6)), None, 1e-3)
     with pytest.raises(AssertionError, match="past the held velocity noise"):
         compiled.measure(3, np.zeros(6), np.zeros(6))
+
+
+@pytest.mark.parametrize("python_only", [False, True])
+def test_readings_in_bulk_are_the_per_step_readings(python_only: bool) -> None:
+    """Sensing.readings of a block of true rows gives what measure gave at each step, bit for bit, across
+    a noise window's edge; the filtered estimate (stateful) has none."""
+    cfg, _ = resolve_config(None, {"robot": "ur5", "scenario": "payload+disturbance",
+                                   "duration": (TRUTH_WINDOW + 50) / 1000})
+    with native.python_only() if python_only else contextlib.nullcontext():
+        sense = streamed_sensing(cfg.sensing, Truth(cfg), cfg.dt)
+        filtered = Sensing(1e-5, np.zeros((4, 6)), 0.3, 1e-3)
+    q, v = _states(cfg.steps())
+    k0, k1 = TRUTH_WINDOW - 30, TRUTH_WINDOW + 30
+    steps = [sense.measure(k, q[k], v[k]) for k in range(k0, k1)]
+    got = sense.readings(k0, q[k0:k1], v[k0:k1])
+    assert got is not None
+    assert got[0].tobytes() == np.array([s[0] for s in steps]).tobytes()
+    assert got[1].tobytes() == np.array([s[1] for s in steps]).tobytes()
+    assert filtered.readings(0, q[:4], v[:4]) is None
+
+
+def test_readings_past_held_noise_are_refused() -> None:
+    """A held noise array of n rows has no readings past row n."""
+    sense = Sensing(1e-3, np.zeros((3, 6)), None, 1e-3)
+    with pytest.raises(IndexError, match="past the held velocity noise"):
+        sense.readings(2, np.zeros((2, 6)), np.zeros((2, 6)))

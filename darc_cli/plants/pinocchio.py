@@ -107,6 +107,9 @@ class PinocchioPlant(TruthRows):
         if self.elastic:
             self._setup_elastic(robot, el.stiffness, el.damping)  # type: ignore[arg-type]
             self.step = self._step_elastic  # type: ignore[method-assign]
+        #: the trace of a streamed run may store the readings a block at a time (:meth:`measured_rows`):
+        #: rigid encoders and an unfiltered velocity, whose readings depend on the step's own rows alone
+        self.readings_in_bulk = not self.ideal_sensing and not self.motor_encoder and self.sensing.alpha is None
         if self.motor_encoder:
             self.measure = self._measure_motor  # type: ignore[method-assign]
         elif not self.ideal_sensing and self.sensing.compiled_measure is not None:
@@ -155,6 +158,14 @@ class PinocchioPlant(TruthRows):
         if self.ideal_sensing:
             return self.q, self.v
         return self.sensing.measure(k, self.q, self.v)
+
+    def measured_rows(self, k0: int, q: np.ndarray, v: np.ndarray, q_out: np.ndarray, v_out: np.ndarray) -> None:
+        """What :meth:`measure` gave at steps ``k0, k0 + 1, …`` for the true rows ``q, v``, written into ``q_out,
+        v_out`` (the same bits; only where :attr:`readings_in_bulk`)."""
+        got = self.sensing.readings(k0, q, v) if self.readings_in_bulk else None
+        if got is None:
+            raise ValueError("this plant's readings are not a function of each step's own rows")
+        q_out[...], v_out[...] = got
 
     def _measure_compiled(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`measure` with the sensor model's compiled reading called directly (one Python frame less

@@ -54,7 +54,10 @@ class Plant(Protocol):
 
         Optional beside it: ``ee_poses(q, p, R)``, the pose of every row of true positions ``q`` (n, 6)
         written into ``p`` (n, 3) and ``R`` (n, 3, 3), for a plant whose pose depends on ``q`` alone;
-        with it the loop fills a block's poses at once instead of calling ``ee_pose`` each step."""
+        with it the loop fills a block's poses at once instead of calling ``ee_pose`` each step. Likewise
+        ``readings_in_bulk`` (true) with ``measured_rows(k0, q, v, q_out, v_out)``: the readings ``measure``
+        gave at steps ``k0, k0 + 1, …`` of true rows ``q, v``, for sensors whose reading of a step depends
+        on that step's rows alone; the loop then stores them a block at a time."""
         ...
 
     def reset(self) -> None:

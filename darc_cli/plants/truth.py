@@ -168,6 +168,22 @@ class Sensing:
     def quantize(self, q: np.ndarray) -> np.ndarray:
         return np.round(q / self.resolution) * self.resolution if self.resolution > 0 else q
 
+    def readings(self, k0: int, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """What :meth:`measure` gave at steps ``k0, k0 + 1, …`` for the true rows ``q, v`` (n, 6), in bulk and
+        to the bit (the same IEEE operations, element by element); ``None`` for the filtered estimate, whose
+        state runs step by step. A streamed run's trace stores its readings this way, a block at a time."""
+        if self.alpha is not None:
+            return None
+        with np.errstate(all="ignore"):  # a diverged state's rows: the compiled reading warns of nothing either
+            return self.quantize(q), v + self._noise_rows(k0, k0 + len(q))
+
+    def _noise_rows(self, k0: int, k1: int) -> np.ndarray:
+        if self._truth is None:
+            if k1 > self._n:
+                raise IndexError(f"step {k1 - 1} past the held velocity noise")
+            return self._noise[k0:k1]  # type: ignore[no-any-return]
+        return self._truth.window_rows("noise", k0, k1)
+
     def _row(self, k: int) -> np.ndarray:
         i = k - self._k0
         if not 0 <= i < self._n:
@@ -481,10 +497,16 @@ class Truth:
 
     def d_window_rows(self, k0: int, k1: int) -> np.ndarray:
         """Rows ``[k0, k1)`` of the wrench cut from the windows (the random draws stay in order)."""
+        return self.window_rows("d", k0, k1)
+
+    def window_rows(self, name: str, k0: int, k1: int) -> np.ndarray:
+        """Rows ``[k0, k1)`` of the :class:`TruthWindow` field ``name`` (``d``, ``noise``) cut from the windows:
+        the last two are held, so rows near the step a run is at cost no draw."""
         parts = []
         for w in range(k0 // TRUTH_WINDOW, max(k0, k1 - 1) // TRUTH_WINDOW + 1):
             win = self.window_at(w * TRUTH_WINDOW)
-            parts.append(win.d[max(k0, win.k0) - win.k0 : min(k1, win.k0 + win.d.shape[0]) - win.k0])
+            rows = getattr(win, name)
+            parts.append(rows[max(k0, win.k0) - win.k0 : min(k1, win.k0 + rows.shape[0]) - win.k0])
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
     def window_at(self, k: int) -> TruthWindow:
