@@ -107,8 +107,8 @@ class PinocchioPlant(TruthRows):
         if self.elastic:
             self._setup_elastic(robot, el.stiffness, el.damping)  # type: ignore[arg-type]
             self.step = self._step_elastic  # type: ignore[method-assign]
-        #: the trace of a streamed run may store the readings a block at a time (:meth:`measured_rows`):
-        #: rigid encoders and an unfiltered velocity, whose readings depend on the step's own rows alone
+        #: the loop may store the readings a block at a time (:meth:`measured_rows`): link-side encoders and
+        #: an unfiltered velocity, whose reading of a step depends on that step's true rows alone
         self.readings_in_bulk = not self.ideal_sensing and not self.motor_encoder and self.sensing.alpha is None
         if self.motor_encoder:
             self.measure = self._measure_motor  # type: ignore[method-assign]
