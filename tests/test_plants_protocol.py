@@ -138,6 +138,20 @@ def test_batch_ee_poses_fill_the_trace_as_the_per_step_pose_does(python_only: bo
         assert getattr(own, name).tobytes() == getattr(trace, name).tobytes(), name
 
 
+def test_readings_are_stored_in_bulk_only_where_a_reading_depends_on_its_own_step() -> None:
+    """Link-side encoders with an unfiltered velocity: in bulk; the filtered estimate, motor-side encoders
+    and ideal sensing: not (their trace rows are stored per step or are the state itself)."""
+    base = {"robot": "ur5", "scenario": "payload+disturbance", "duration": 0.2}
+    cases = {
+        True: [{}],
+        False: [{"sensing": {"velocity_cutoff": 50.0}}, {"scenario": "payload"},
+                {"plant": {"elasticity": {"enabled": True, "encoder": "motor"}}}],
+    }
+    for bulk, overrides in cases.items():
+        for over in overrides:
+            assert prepare({**base, **over}).plant.readings_in_bulk is bulk, over  # type: ignore[attr-defined]
+
+
 def _digest(prep_or_result: object) -> str:
     h = hashlib.sha256()
     for _, a in sorted(prep_or_result.arrays().items()):  # type: ignore[attr-defined]
