@@ -95,3 +95,12 @@ def test_cost_benchmark_reports_every_scenario_whole_and_the_campaign_ledger() -
         assert re.search(rf"^  {re.escape(part)}.*\d s$", out, re.MULTILINE), (part, out)
     assert re.search(r"^targets: ≤ 30 s wall: (met|MISSED); CPU per step ≤ 1\.3× the loops': (met|MISSED)$", out,
                      re.MULTILINE), out
+
+
+def test_sensing_benchmark_reports_each_scenario_against_payload() -> None:
+    """benchmarks/sensing.py prints µs per step and × payload (wall, CPU) per scenario and the Python-sensing row."""
+    out = _run("sensing.py", "--duration", "0.2", "--repeats", "1")
+    for name in ("nominal", "payload", "payload+disturbance", "python sensing"):
+        row = re.search(rf"^{re.escape(name)}\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)$", out, re.MULTILINE)
+        assert row and all(float(x) > 0 for x in row.groups()), f"no row for {name} in:\n{out}"
+    assert re.search(r"^payload\s+[\d.]+\s+1\.000\s+[\d.]+\s+1\.000$", out, re.MULTILINE), out

@@ -107,8 +107,14 @@ class PinocchioPlant(TruthRows):
         if self.elastic:
             self._setup_elastic(robot, el.stiffness, el.damping)  # type: ignore[arg-type]
             self.step = self._step_elastic  # type: ignore[method-assign]
+        #: the loop may store the readings a block at a time (:meth:`measured_rows`): link-side encoders and
+        #: an unfiltered velocity, whose reading of a step depends on that step's true rows alone
+        self.readings_in_bulk = not self.ideal_sensing and not self.motor_encoder and self.sensing.alpha is None
         if self.motor_encoder:
             self.measure = self._measure_motor  # type: ignore[method-assign]
+        elif not self.ideal_sensing and self.sensing.compiled_measure is not None:
+            self._compiled_measure = self.sensing.compiled_measure
+            self.measure = self._measure_compiled  # type: ignore[method-assign]
         TruthRows._window(self, 0)  # hold the first window's rows (the compiled subclass builds its step after)
         self.reset()
 
@@ -127,6 +133,16 @@ class PinocchioPlant(TruthRows):
         oMf = self.data_empty.oMf[self.fid]
         return oMf.translation, oMf.rotation
 
+    def ee_poses(self, q: np.ndarray, p: np.ndarray, R: np.ndarray) -> None:
+        """:meth:`ee_pose` of every row of ``q`` (n, 6), written into ``p`` (n, 3) and ``R`` (n, 3, 3): the loop
+        fills a block's measured-sensing poses at once from the true rows it stored (kinematics depend on ``q``
+        alone, so a row's pose is the one ``ee_pose`` gave at that step)."""
+        model, data, fid = self.model_empty, self.data_empty, self.fid
+        for k in range(len(q)):
+            pin.framesForwardKinematics(model, data, q[k])
+            oMf = data.oMf[fid]
+            p[k], R[k] = oMf.translation, oMf.rotation
+
     def saturate(self, tau: np.ndarray) -> tuple[np.ndarray, bool]:
         """Actuator limits: ``(applied τ, whether any joint saturated)`` (with a delay or lag configured,
         :class:`~darc_cli.plants.truth.Actuators` takes this method's place)."""
@@ -142,6 +158,22 @@ class PinocchioPlant(TruthRows):
         if self.ideal_sensing:
             return self.q, self.v
         return self.sensing.measure(k, self.q, self.v)
+
+    def measured_rows(self, k0: int, q: np.ndarray, v: np.ndarray, q_out: np.ndarray, v_out: np.ndarray) -> None:
+        """What :meth:`measure` gave at steps ``k0, k0 + 1, …`` for the true rows ``q, v``, written into ``q_out,
+        v_out`` (the same bits; only where :attr:`readings_in_bulk`)."""
+        got = self.sensing.readings(k0, q, v) if self.readings_in_bulk else None
+        if got is None:
+            raise ValueError("this plant's readings are not a function of each step's own rows")
+        q_out[...], v_out[...] = got
+
+    def _measure_compiled(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`measure` with the sensor model's compiled reading called directly (one Python frame less
+        per step); a step outside its noise window goes through ``sensing.measure``, which fetches it."""
+        x = self._compiled_measure(k, self.q, self.v)
+        if x is None:
+            return self.sensing.measure(k, self.q, self.v)
+        return x[0], x[1]
 
     def step(self, k: int, tau: np.ndarray) -> None:
         """Advance one control period with ``tau`` held; the disturbance ``d[k]`` held too.

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from darc_cli import native
 from darc_cli.config import DisturbanceConfig, DisturbanceSource, RunConfig, SensingConfig
 from darc_cli.robot import Robot
 from darc_cli.taskspace import Payload, payload_parameters
@@ -122,6 +123,11 @@ class Sensing:
     The noise is either held whole (``velocity_noise``, one row per step) or drawn window by window from
     a :class:`Truth` (``truth``): ``measure(k)`` fetches the window holding ``k`` when ``k`` leaves the one
     it holds; :attr:`velocity_noise` materializes the whole array on first access.
+
+    With the compiled module (``darc_cli._native.Sensor``, unless built under
+    :func:`darc_cli.native.python_only`) ``measure`` is one call per step doing the same IEEE
+    operations in the same order (the same bits; tests/test_plants_truth.py checks); the Python
+    lines of :meth:`measure_python` are the reference.
     """
 
     def __init__(self, resolution: float, velocity_noise: np.ndarray | None = None, alpha: float | None = None,
@@ -133,7 +139,23 @@ class Sensing:
         self._k0, self._n, self._noise = 0, 0, np.zeros((0, 6))
         if velocity_noise is not None:
             self._n, self._noise = velocity_noise.shape[0], velocity_noise
+        ext = native.module()
+        self._native = None if ext is None else ext.Sensor(float(resolution), alpha is not None,
+                                                           0.0 if alpha is None else float(alpha), float(dt))
+        if self._native is not None:
+            if velocity_noise is not None:
+                self._native.set_noise(0, np.ascontiguousarray(velocity_noise, dtype=float))
+            self.measure = self._measure_native  # type: ignore[method-assign]
+        #: the compiled reading ``(k, q, v) → (2, 6) array`` or ``None`` outside the noise window it holds
+        #: (then :meth:`measure` fetches it); ``None`` without the module. A plant calls it directly on its
+        #: hot path and falls back to :meth:`measure` on ``None``.
+        self.compiled_measure = None if self._native is None else self._native.measure
         self.reset()
+
+    @property
+    def compiled(self) -> bool:
+        """Whether ``measure`` runs in the compiled module."""
+        return self._native is not None
 
     @property
     def velocity_noise(self) -> np.ndarray:
@@ -146,6 +168,22 @@ class Sensing:
     def quantize(self, q: np.ndarray) -> np.ndarray:
         return np.round(q / self.resolution) * self.resolution if self.resolution > 0 else q
 
+    def readings(self, k0: int, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """What :meth:`measure` gave at steps ``k0, k0 + 1, …`` for the true rows ``q, v`` (n, 6), in bulk and
+        to the bit (the same IEEE operations, element by element); ``None`` for the filtered estimate, whose
+        state runs step by step. A streamed run's trace stores its readings this way, a block at a time."""
+        if self.alpha is not None:
+            return None
+        with np.errstate(all="ignore"):  # a diverged state's rows: the compiled reading warns of nothing either
+            return self.quantize(q), v + self._noise_rows(k0, k0 + len(q))
+
+    def _noise_rows(self, k0: int, k1: int) -> np.ndarray:
+        if self._truth is None:
+            if k1 > self._n:
+                raise IndexError(f"step {k1 - 1} past the held velocity noise")
+            return self._noise[k0:k1]  # type: ignore[no-any-return]
+        return self._truth.window_rows("noise", k0, k1)
+
     def _row(self, k: int) -> np.ndarray:
         i = k - self._k0
         if not 0 <= i < self._n:
@@ -155,7 +193,24 @@ class Sensing:
             i = k - self._k0
         return self._noise[i]  # type: ignore[no-any-return]
 
+    def _measure_native(self, k: int, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`measure_python` in one compiled call (rows of a fresh array); ``None`` from it: step ``k``
+        is outside the noise window it holds, which is then fetched."""
+        x = self.compiled_measure(k, q, v)  # type: ignore[misc]
+        if x is None:
+            assert self._truth is not None, f"step {k} past the held velocity noise"
+            w = self._truth.window_at(k)
+            self._native.set_noise(w.k0, np.ascontiguousarray(w.noise, dtype=float))  # type: ignore[union-attr]
+            x = self.compiled_measure(k, q, v)  # type: ignore[misc]
+        return x[0], x[1]
+
     def measure(self, k: int, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(q_m, v_m)`` of step ``k`` from the true ``(q, v)`` (the compiled call when built, see the class)."""
+        return self.measure_python(k, q, v)
+
+    def measure_python(self, k: int, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The reference sensor model in NumPy (the filter's state is shared with the compiled one's only
+        through :meth:`reset`: use one of the two per run)."""
         q_m = self.quantize(q)
         if self.alpha is None:
             return q_m, v + self._row(k)
@@ -174,6 +229,8 @@ class Sensing:
         self._prev: np.ndarray | None = None
         self._y: np.ndarray | None = None
         self._last: tuple[int, np.ndarray, np.ndarray] | None = None
+        if self._native is not None:
+            self._native.reset()
 
 
 def sensing(cfg: SensingConfig, steps: int, rng: np.random.Generator, dt: float = 1e-3) -> Sensing:
@@ -440,10 +497,16 @@ class Truth:
 
     def d_window_rows(self, k0: int, k1: int) -> np.ndarray:
         """Rows ``[k0, k1)`` of the wrench cut from the windows (the random draws stay in order)."""
+        return self.window_rows("d", k0, k1)
+
+    def window_rows(self, name: str, k0: int, k1: int) -> np.ndarray:
+        """Rows ``[k0, k1)`` of the :class:`TruthWindow` field ``name`` (``d``, ``noise``) cut from the windows:
+        the last two are held, so rows near the step a run is at cost no draw."""
         parts = []
         for w in range(k0 // TRUTH_WINDOW, max(k0, k1 - 1) // TRUTH_WINDOW + 1):
             win = self.window_at(w * TRUTH_WINDOW)
-            parts.append(win.d[max(k0, win.k0) - win.k0 : min(k1, win.k0 + win.d.shape[0]) - win.k0])
+            rows = getattr(win, name)
+            parts.append(rows[max(k0, win.k0) - win.k0 : min(k1, win.k0 + rows.shape[0]) - win.k0])
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
     def window_at(self, k: int) -> TruthWindow:
