@@ -201,7 +201,8 @@ def test_polish_moves_only_the_last_share_of_trials_to_near_the_best(tmp_path: P
     text = TINY.replace("trials = 4", "trials = 8\nstartup_trials = 2")
     plain, polished = tmp_path / "plain", tmp_path / "polished"
     assert _tune(write_spec(tmp_path, text, "plain.toml"), plain, "--backend", "inline")[0] == 0
-    assert _tune(write_spec(tmp_path, text.replace("trials = 8", "trials = 8\npolish = 0.25"), "p.toml"), polished, "--backend", "inline")[0] == 0
+    polish = text.replace("trials = 8", "trials = 8\npolish = 0.25")
+    assert _tune(write_spec(tmp_path, polish, "p.toml"), polished, "--backend", "inline")[0] == 0
     a, b = _trials(plain), _trials(polished)
     assert [[r[k] for k in _KEYS] for r in a[:6]] == [[r[k] for k in _KEYS] for r in b[:6]]
     spans = {"param.K.pos": (200.0, 1600.0), "param.K.rot": (10.0, 80.0), "param.Lambda": (20.0, 160.0)}
