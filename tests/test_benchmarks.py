@@ -91,8 +91,10 @@ def test_cost_benchmark_reports_every_scenario_whole_and_the_campaign_ledger() -
         row = re.search(rf"^{re.escape(scenario)}\s+((?:[\d.]+\s+){{6}}[\d.]+)$", out, re.MULTILINE)
         assert row and all(float(x) > 0 for x in row[1].split()), out
     assert re.search(r"µs CPU per step, loops [\d.]+ µs CPU per step: CPU [\d.]+ × the loops'", out), out
-    for part in ("parent start-up", "references shared", "bookkeeping", "workers: start-up", "tasks: loops"):
+    for part in ("parent start-up", "parent: references shared", "parent: bookkeeping", "workers: start-up",
+                 "tasks: loops"):
         assert re.search(rf"^  {re.escape(part)}.*\d s$", out, re.MULTILINE), (part, out)
+    assert re.search(r"^  total \(ledger\)\s+[\d.]+ s\s+\(process tree [\d.]+ s\)$", out, re.MULTILINE), out
     assert re.search(r"^targets: ≤ 30 s wall: (met|MISSED); CPU per step ≤ 1\.3× the loops': (met|MISSED)$", out,
                      re.MULTILINE), out
 
