@@ -9,7 +9,9 @@ exactly those tasks. Reports, medians over ``--repeats`` alternating repeats:
 
 - **overhead**: the study's wall / the executor's wall on its runs (target ≤ 1.1: Optuna's ask and
   tell, the SQLite writes, the parent's config resolution and the batch boundaries are small);
-- **speed-up**: the study's wall on 1 worker / on 2 (target ≥ 1.8).
+- **speed-up**: the study's wall on 1 worker / on 2 (target ≥ 1.8);
+
+and the same as medians of each repeat's own ratios (paired: a slow spell of the machine hits both sides).
 
 Timings on a shared machine are noisy: compare the ratios of one invocation.
 """
@@ -94,6 +96,11 @@ def main() -> None:
               f"{med[f'exec{workers}']:.1f} s, overhead ×{med[f'study{workers}'] / med[f'exec{workers}']:.3f}")
     print(f"speed-up 2 workers / 1: ×{med['study1'] / med['study2']:.2f} "
           f"(the executor alone: ×{med['exec1'] / med['exec2']:.2f})")
+    paired = {k: statistics.median(a / b for a, b in zip(walls[x], walls[y], strict=True))
+              for k, x, y in (("over1", "study1", "exec1"), ("over2", "study2", "exec2"),
+                              ("speed", "study1", "study2"), ("exec", "exec1", "exec2"))}
+    print(f"paired (median of the repeats' own ratios): overhead ×{paired['over1']:.3f} on 1 worker, "
+          f"×{paired['over2']:.3f} on 2; speed-up ×{paired['speed']:.2f} (the executor alone ×{paired['exec']:.2f})")
 
 
 if __name__ == "__main__":

@@ -38,6 +38,8 @@ class TrialPool:
         self._ray_started = False
 
     def __enter__(self) -> TrialPool:
+        if self.backend == "process":  # spawned now: they import Pinocchio while the parent resolves the spec
+            self.procs = [WorkerProcess(self._ctx) for _ in range(self.workers)]
         if self.backend == "ray":
             self._ray_started = self.executor.start()  # type: ignore[attr-defined]
             self.executor.keep_actors = True  # type: ignore[attr-defined]  # importing Pinocchio once, not per batch
