@@ -167,7 +167,8 @@ def test_ctrl_c_keeps_a_valid_folder_marked_incomplete(tmp_path: Path) -> None:
     """A real `darc simulate` sent SIGINT mid-run exits non-zero and leaves a readable, incomplete folder."""
     exe = shutil.which("darc")
     assert exe
-    proc = subprocess.Popen([exe, "simulate", "--quiet", "--out", str(tmp_path), "--duration", "60",
+    # 600 s: still running when the first chunk is on disk, however fast the loop (it is stopped long before)
+    proc = subprocess.Popen([exe, "simulate", "--quiet", "--out", str(tmp_path), "--duration", "600",
                              "--trajectory", "circle", "-s", "payload"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
@@ -184,7 +185,7 @@ def test_ctrl_c_keeps_a_valid_folder_marked_incomplete(tmp_path: Path) -> None:
     folder = _only_run(tmp_path)
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["status"] == "incomplete" and summary["stop_reason"].startswith("interrupted")
-    assert 0 < summary["steps"] < 60000
+    assert 0 < summary["steps"] < 600000
     run = read_mcap(folder / "run.mcap")
     assert run.arrays["t"].shape == (summary["steps"],) and run.stop_reason.startswith("interrupted")
     for tool in (["rrd", "verify", str(folder / "run.rrd")], ["mcap", "check", str(folder / "run.mcap")]):

@@ -93,7 +93,8 @@ def wait_for_chunks(root: Path, size: int = 300_000, timeout: float = 180.0, ste
 def test_a_stop_signal_mid_run_finalizes_the_folder(tmp_path: Path, sig: int, words: str) -> None:
     """SIGINT, SIGTERM, SIGHUP mid-run: exit 128 + signal, summary incomplete with the reason, and the MCAP
     (darc's reader and the mcap library) holds exactly the steps the summary and the command report."""
-    proc = darc("simulate", "--quiet", "--no-rrd", "--out", str(tmp_path), "--duration", "60", "-s", "payload")
+    # 600 s (≈ 30 s of loop): still running when the first chunk of steps is readable, however fast the loop
+    proc = darc("simulate", "--quiet", "--no-rrd", "--out", str(tmp_path), "--duration", "600", "-s", "payload")
     wait_for_chunks(tmp_path, steps=1000)
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=180)
@@ -102,7 +103,7 @@ def test_a_stop_signal_mid_run_finalizes_the_folder(tmp_path: Path, sig: int, wo
     folder = only_run(tmp_path)
     summary = json.loads((folder / "summary.json").read_text())
     steps = summary["steps"]
-    assert summary["status"] == "incomplete" and 0 < steps < 60000
+    assert summary["status"] == "incomplete" and 0 < steps < 600000
     assert summary["stop_reason"] == f"{words} at t = {steps * 1e-3:.3f} s"
     how = {signal.SIGINT: "interrupted by Ctrl-C", signal.SIGTERM: "terminated by SIGTERM (kill or timeout)",
            signal.SIGHUP: "terminated by SIGHUP (its terminal closed)"}[sig]
@@ -329,7 +330,7 @@ from pathlib import Path
 from darc_cli.simulation import prepare
 from darc_cli.runs import record_run
 from darc_cli.recorders.mcap import McapRecorder
-prep = prepare({"robot": "ur5", "scenario": "payload", "duration": 30.0})
+prep = prepare({"robot": "ur5", "scenario": "payload", "duration": 300.0})
 mcap = McapRecorder()
 print("writer", mcap.worker.proc.pid, flush=True)
 report = lambda done, total: print(done, flush=True)
@@ -338,7 +339,8 @@ record_run(prep, [mcap], root=Path(sys.argv[1]), progress=report)
 
 
 def killed_run(root: Path, *, writer_too: bool) -> Path:
-    """A 30 s recorded run SIGKILLed once 2 s are simulated (with its MCAP writer: a power loss); its folder."""
+    """A 300 s recorded run (still running, however fast the loop) SIGKILLed once 2 s are simulated (with its
+    MCAP writer: a power loss); its folder."""
     proc = subprocess.Popen([sys.executable, "-c", KILLED, str(root)], stdout=subprocess.PIPE, text=True, env=ENV)
     assert proc.stdout is not None
     writer = int(proc.stdout.readline().split()[1])
@@ -389,7 +391,7 @@ def test_a_run_still_running_is_refused_until_salvaged(tmp_path: Path) -> None:
     reads what it wrote so far."""
     # 600 s (≈ 15 s of loop): still running while the salvage polls and both replays run, however far the
     # writer (kept off the loop's core) lags behind the loop
-    still = KILLED.replace('"duration": 30.0', '"duration": 600.0')
+    still = KILLED.replace('"duration": 300.0', '"duration": 600.0')
     proc = subprocess.Popen([sys.executable, "-c", still, str(tmp_path)], stdout=subprocess.DEVNULL, text=True,
                             env=ENV)
     try:

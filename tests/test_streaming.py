@@ -226,7 +226,8 @@ def test_sigint_in_a_streamed_run_of_many_windows_keeps_every_recorded_step(tmp_
     run.mcap holds every step done, as summary.json counts them."""
     out = tmp_path / "logs"
     env = os.environ | {"PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    proc = subprocess.Popen([sys.executable, "-m", "darc_cli", "simulate", "--duration", "60", "--no-rrd",
+    # 600 s: still running after several windows, however fast the loop (it is stopped long before)
+    proc = subprocess.Popen([sys.executable, "-m", "darc_cli", "simulate", "--duration", "600", "--no-rrd",
                              "--trajectory", "circle", "--out", str(out)], cwd=tmp_path, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
