@@ -39,10 +39,18 @@ ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
 
 
+def _default_stop_signals() -> None:
+    """In the child: the stop signals at their defaults, whatever the test runner inherited (under ``nohup``
+    SIGHUP is ignored, and darc rightly keeps it so)."""
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, signal.SIG_DFL)
+
+
 def darc(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen:
-    """`darc ARGS` as the console script runs it (python -m darc_cli), output captured."""
+    """`darc ARGS` as the console script runs it (python -m darc_cli), output captured, started as from a
+    terminal (the stop signals at their defaults)."""
     return subprocess.Popen([sys.executable, "-m", "darc_cli", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env or ENV)
+                            stderr=subprocess.PIPE, text=True, env=env or ENV, preexec_fn=_default_stop_signals)
 
 
 def only_run(root: Path) -> Path:
