@@ -749,7 +749,7 @@ class ReferenceStream:
             return done
         block = self._load(b)
         if block is None:
-            block = self._compute(b)
+            block = self.compute_block(b)
             self._save(b, block)
         self._done[b] = block
         while len(self._done) > KEEP_BLOCKS:
@@ -759,7 +759,7 @@ class ReferenceStream:
     def _bounds(self, b: int) -> tuple[int, int]:
         return b * BLOCK, min(self.steps, (b + 1) * BLOCK)
 
-    def _compute(self, b: int) -> ReferenceBlock:
+    def compute_block(self, b: int) -> ReferenceBlock:
         s1 = self._pass(b)
         if s1.bad is not None:
             raise ReferenceInfeasible(s1.bad.message(self.name, self.robot.name), s1.bad.time)

@@ -372,14 +372,14 @@ def assert_same_arrays(a: DesiredTrajectory, b: DesiredTrajectory) -> None:
 def counted(monkeypatch: pytest.MonkeyPatch) -> list[int]:
     """Counts the computations of a whole reference (its first block, the expensive pass) made by desired_trajectory."""
     calls: list[int] = []
-    original = reference.ReferenceStream._compute
+    original = reference.ReferenceStream.compute_block
 
     def wrapper(self, b):  # type: ignore[no-untyped-def]
         if b == 0:
             calls.append(1)
         return original(self, b)
 
-    monkeypatch.setattr(reference.ReferenceStream, "_compute", wrapper)
+    monkeypatch.setattr(reference.ReferenceStream, "compute_block", wrapper)
     return calls
 
 

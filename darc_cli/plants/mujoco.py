@@ -189,7 +189,7 @@ class MujocoPlant(TruthRows):
         m, d = self.model, self.data
         i = k - self._w0
         if not 0 <= i < self._wn:  # the first step of a window (or a restart): its rows
-            i = self._window(k)
+            i = self.hold_window(k)
         if self.has_payload and bool(self._attached[i]) != self._loaded:
             self._set_payload(bool(self._attached[i]))
         d.xfrc_applied[self.ee_body] = -self._d[i] if self._wrench_on[i] else 0.0

@@ -36,14 +36,14 @@ class NativePinocchioPlant(PinocchioPlant):
         self._ext = native
         self._models = (self.model_empty.saveToString(), self.model_loaded.saveToString())
         self._kinematics = native.Kinematics(self._models[0], self.fid)
-        self._window(0)
+        self.hold_window(0)
         if self.passthrough:  # with a delay or lag the actuator chain (Python) has the method
             self.saturate = self._native.saturate  # type: ignore[method-assign]
 
-    def _window(self, k: int) -> int:
+    def hold_window(self, k: int) -> int:
         """The rows of the window holding ``k``, handed to a compiled step built for them (its
         indices are the window's rows; the arrays are copied into it)."""
-        i = super()._window(k)
+        i = super().hold_window(k)
         self._native = self._ext.RigidStep(
             *self._models, self.fid, self.viscous, self.coulomb, self.inv_vs, self.h, self.substeps,
             np.ascontiguousarray(self._d, dtype=float), np.ascontiguousarray(self._attached, dtype=bool),
@@ -68,7 +68,7 @@ class NativePinocchioPlant(PinocchioPlant):
         """One control period in one compiled call (rows of a fresh array: earlier measurements stay untouched)."""
         i = k - self._w0
         if not 0 <= i < self._wn:
-            i = self._window(k)
+            i = self.hold_window(k)
         x = self._native_step(i, tau, self.q, self.v)
         self.q, self.v = x[0], x[1]
 

@@ -115,7 +115,7 @@ class PinocchioPlant(TruthRows):
         elif not self.ideal_sensing and self.sensing.compiled_measure is not None:
             self._compiled_measure = self.sensing.compiled_measure
             self.measure = self._measure_compiled  # type: ignore[method-assign]
-        TruthRows._window(self, 0)  # hold the first window's rows (the compiled subclass builds its step after)
+        TruthRows.hold_window(self, 0)  # hold the first window's rows (the compiled subclass builds its step after)
         self.reset()
 
     def reset(self) -> None:
@@ -187,7 +187,7 @@ class PinocchioPlant(TruthRows):
         """
         i = k - self._w0
         if not 0 <= i < self._wn:  # the first step of a window (or a restart): its rows
-            i = self._window(k)
+            i = self.hold_window(k)
         if self._attached[i]:
             model, datas = self.model_loaded, self.datas_loaded
         else:
@@ -258,7 +258,7 @@ class PinocchioPlant(TruthRows):
         """Classic RK4 on ``(q, q̇, θ, θ̇)`` with ``tau`` and ``d[k]`` held (the elastic plant above)."""
         i = k - self._w0
         if not 0 <= i < self._wn:
-            i = self._window(k)
+            i = self.hold_window(k)
         model, data = (self.model_loaded, self.datas_loaded[0]) if self._attached[i] else \
             (self.model_empty, self.datas_empty[0])
         q, v, th, om, h = self.q, self.v, self.theta, self.omega, self.h

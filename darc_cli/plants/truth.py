@@ -533,7 +533,7 @@ class TruthRows:
     """What a plant reads of its :class:`Truth` per step, a window at a time.
 
     The hot path is ``i = k − _w0``, one range test, then rows ``_d[i]``, ``_wrench_on[i]``,
-    ``_attached[i]``; :meth:`_window` moves to the window holding ``k`` (forward in a run, back to
+    ``_attached[i]``; :meth:`hold_window` moves to the window holding ``k`` (forward in a run, back to
     the start when a host simulator restarts). ``d``, ``wrench_on`` and ``attached`` are the whole
     profiles, materialized on first access (for tests and analysis; a run never needs them).
     """
@@ -545,7 +545,8 @@ class TruthRows:
     _wrench_on: np.ndarray
     _attached: np.ndarray
 
-    def _window(self, k: int) -> int:
+    def hold_window(self, k: int) -> int:
+        """Hold the truth window with step ``k``; ``k``'s row in it."""
         w = self.truth.window_at(k)
         self._w0, self._wn = w.k0, w.d.shape[0]
         self._d, self._wrench_on, self._attached = w.d, w.wrench_on, w.attached
