@@ -35,9 +35,19 @@ __all__ = [
 
 #: Started as ``python -c _BOOT``: imports the recorder modules without the package
 #: ``__init__`` (which pulls in the whole simulation stack: pinocchio, pydantic), so a
-#: writer process holds a fraction of the simulation's memory (docs/recording.md).
+#: writer process holds a fraction of the simulation's memory (docs/recording.md). It lowers
+#: its priority before any import, so that its imports (the Rerun SDK's, ≈ 0.5 s of CPU) do not
+#: slow the simulating process while it prepares the run.
 _BOOT = """
-import sys, types
+import os, sys, types
+try:
+    os.nice(10)  # the loop keeps its core; the writer uses what is left (it has slots to catch up)
+except OSError:
+    pass
+try:  # nor does the writer's wake-up on each block preempt the loop (Linux; its threads inherit this)
+    os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+except (AttributeError, OSError):
+    pass
 import darc_cli
 pkg = types.ModuleType("darc_cli.recorders")
 pkg.__path__ = [{path!r}]
@@ -137,6 +147,8 @@ class Worker:
         boot = _BOOT.format(path=str(Path(__file__).resolve().parent))
         root = str(Path(__file__).resolve().parents[2])
         env = os.environ | {"PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)}
+        # a writer multiplies no large matrices: OpenBLAS's thread pool would cost it ≈ 0.13 s of CPU at import
+        env.setdefault("OPENBLAS_NUM_THREADS", "1")
         self.env = env  # the child's environment (where it looks up ROS_PACKAGE_PATH, say)
         self.proc = subprocess.Popen([sys.executable, "-c", boot], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=self.stderr, env=env, start_new_session=True)
@@ -576,15 +588,7 @@ def worker_main() -> None:
     import signal
     import sys
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        os.nice(10)  # the loop keeps its core; the writer uses what is left (it has slots to catch up)
-    except OSError:
-        pass
-    try:  # nor does the writer's wake-up on each block preempt the loop (Linux; its threads inherit this)
-        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
-    except (AttributeError, OSError):
-        pass
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # (its priority was lowered by _BOOT, before any import)
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
 
     def read() -> Any:
@@ -668,3 +672,7 @@ def worker_main() -> None:
             if as_os_error(err, own_file) is not None:
                 os_error(err)
             raise
+    # The file is whole and closed: the interpreter's teardown (≈ 0.03–0.15 s, most of it the Rerun SDK's
+    # modules) would only delay the parent, which waits for this exit.
+    sys.stderr.flush()
+    os._exit(0)
