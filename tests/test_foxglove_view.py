@@ -255,3 +255,30 @@ def test_hand_written_pose_bytes_decode_to_the_same_doubles():
         got = [pose.position.x, pose.position.y, pose.position.z]
         rot = [pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w]
         assert np.array(got).tobytes() == p.tobytes() and np.array(rot).tobytes() == q.tobytes()
+
+
+@pytest.mark.parametrize("name", ["ur5", "ur10", "puma560"])
+def test_compiled_frame_kinematics_write_the_python_paths_bytes(name):
+    """The 3-D view's frame placements through the compiled kinematics give every /tf, pose and /scene byte
+    the Python path (Pinocchio's framesForwardKinematics per row) gives, on every shipped robot."""
+    from darc_cli import native
+    from darc_cli.recorders.foxglove_view import View, view_setup
+    from darc_cli.robot import load_robot
+
+    if not native.available():
+        pytest.skip("the compiled extension is not built")
+    robot = load_robot(name)
+    rng = np.random.default_rng(7)
+    n = 1000
+    q = robot.q_home + rng.uniform(-1.0, 1.0, size=(n, 6))
+    rows = {"seq": np.arange(n, dtype=float), "q": q, "p": rng.normal(size=(n, 3)),
+            "R": np.array([pin.rpy.rpyToMatrix(*a) for a in rng.normal(size=(n, 3))]),
+            "p_d": rng.normal(size=(n, 3)), "R_d": np.array([pin.rpy.rpyToMatrix(*a) for a in rng.normal(size=(n, 3))])}
+    log_ns = np.arange(n, dtype=np.int64) * 1_000_000 + 123
+    setup = view_setup(robot, rows["p_d"], 1000.0, 1, 100.0)
+    compiled = View(setup)
+    with native.python_only():
+        python = View(setup)
+    assert compiled.compiled is not None and python.compiled is None
+    got, want = compiled.block(rows, log_ns), python.block(rows, log_ns)
+    assert len(got) == len(want) > 100 and got == want

@@ -334,6 +334,8 @@ class View:
         self.pairs += pairs
         frames = {f.name: i for i, f in enumerate(self.model.frames)}
         self.frame_ids = {name: frames.get(name, 0) for pair in self.pairs for name in pair}
+        self.frames = sorted(set(self.frame_ids.values()))
+        self.compiled = _frame_kinematics(self.model, self.frames)
         self.every = max(1, round(s["rate"] / (s["decimate"] * s["view_hz"])))
         # FrameTransform fields 2, 3 (parent, child) and PoseInFrame field 2 (frame_id): the same bytes every sample
         self.heads = [length_delimited(2, p.encode()) + length_delimited(3, c.encode()) for p, c in self.pairs]
@@ -368,28 +370,41 @@ class View:
         """For a writer that draws the t = 0 scene once: the desired path is not needed after :meth:`first`."""
         self.setup = {k: v for k, v in self.setup.items() if k != "desired_path"}  # the caller's dict is left as is
 
+    def placements(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World rotations (n, F, 3, 3) and positions (n, F, 3) of the view's frames at the rows of ``q``.
+
+        Pinocchio's forward kinematics, compiled (a call per frame and block) where the extension is
+        there, else a Python call per row: the same algorithm, the same bits (a test compares them)."""
+        n, frames = q.shape[0], self.frames
+        oR, op = np.empty((n, len(frames), 3, 3)), np.empty((n, len(frames), 3))
+        if self.compiled is not None:
+            R_f, p_f = np.empty((n, 3, 3)), np.empty((n, 3))
+            for u, kinematics in enumerate(self.compiled):
+                kinematics.poses(q, p_f, R_f)
+                oR[:, u], op[:, u] = R_f, p_f
+            return oR, op
+        pin, model, data = self.pin, self.model, self.data
+        oMf = data.oMf
+        for j in range(n):
+            pin.framesForwardKinematics(model, data, q[j])
+            for u, f in enumerate(frames):
+                oR[j, u], op[j, u] = oMf[f].rotation, oMf[f].translation
+        return oR, op
+
     def block(self, rows: dict[str, np.ndarray], log_ns: np.ndarray) -> list[tuple[int, str, bytes]]:
         """``(log time ns, topic, message)`` of this block's samples, in time order."""
         seq = np.asarray(rows["seq"]).astype(np.int64)
         pick = np.flatnonzero((seq // self.setup["decimate"]) % self.every == 0)
         if pick.size == 0:
             return []
-        pin, model, data = self.pin, self.model, self.data
-        q_all = np.asarray(rows["q"], dtype=float)
-        frames = sorted(set(self.frame_ids.values()))
-        slot = {f: u for u, f in enumerate(frames)}
         n, m = pick.size, len(self.pairs)
-        H = np.empty((n, len(frames), 4, 4))
-        oMf = data.oMf
-        for j, i in enumerate(pick):  # Pinocchio's forward kinematics; the rest is NumPy over the block
-            pin.framesForwardKinematics(model, data, q_all[i])
-            for u, f in enumerate(frames):
-                H[j, u] = oMf[f].homogeneous
-        oMp = H[:, [slot[self.frame_ids[a]] for a, _ in self.pairs]]
-        oMc = H[:, [slot[self.frame_ids[c]] for _, c in self.pairs]]
-        Rp_T = np.swapaxes(oMp[..., :3, :3], -1, -2)
-        R = Rp_T @ oMc[..., :3, :3]  # parent → child: oMp⁻¹ · oMc
-        p = (Rp_T @ (oMc[..., :3, 3] - oMp[..., :3, 3])[..., None])[..., 0]
+        slot = {f: u for u, f in enumerate(self.frames)}
+        oR, op = self.placements(np.ascontiguousarray(np.asarray(rows["q"], dtype=float)[pick]))
+        parents = [slot[self.frame_ids[a]] for a, _ in self.pairs]
+        children = [slot[self.frame_ids[c]] for _, c in self.pairs]
+        Rp_T = np.swapaxes(oR[:, parents], -1, -2)
+        R = Rp_T @ oR[:, children]  # parent → child: oMp⁻¹ · oMc
+        p = (Rp_T @ (op[:, children] - op[:, parents])[..., None])[..., 0]
         quat = quaternions(R.reshape(-1, 3, 3)).reshape(n, m, 4)
         poses = {"/ee/actual/pose": (np.asarray(rows["p"])[pick], quaternions(np.asarray(rows["R"])[pick])),
                  "/ee/desired/pose": (np.asarray(rows["p_d"])[pick], quaternions(np.asarray(rows["R_d"])[pick]))}
@@ -424,6 +439,19 @@ class View:
         self.segments += 1
         out.append((end_ns, "/scene", length_delimited(2, entity)))  # a SceneUpdate of that one entity
         return out
+
+
+def _frame_kinematics(model: Any, frames: list[int]) -> list[Any] | None:
+    """The compiled kinematics of each of ``frames`` (:func:`darc_cli.native.kinematics`), or ``None``
+    without the extension (or a model it cannot take, say one of other joints than 6 one-DOF joints)."""
+    from darc_cli import native
+
+    if native.module() is None or model.nq != 6 or model.nv != 6:
+        return None
+    try:
+        return [native.kinematics(model, f) for f in frames]
+    except (RuntimeError, ValueError):
+        return None
 
 
 def view_setup(robot: Any, desired_path: Callable[[int], np.ndarray] | np.ndarray, rate: float, decimate: int,
