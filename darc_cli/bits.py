@@ -33,10 +33,30 @@ def simd_targets() -> dict[str, list[str]]:
 def platform_bits() -> dict[str, Any]:
     """The CPU architecture, the SIMD targets NumPy dispatches to here, and every loaded OpenBLAS's kernels."""
     import numpy as np
-    import scipy.linalg  # noqa: F401  (loads SciPy's OpenBLAS, which the reference uses too)
 
+    _load_scipy_blas()
     np.dot(np.ones((2, 2)), np.ones((2, 2)))  # some builds load BLAS on first use
     return {"machine": platform.machine(), "numpy_simd": simd_targets(), "blas": blas_cores()}
+
+
+def _load_scipy_blas() -> None:
+    """Map SciPy's OpenBLAS (which the reference uses too) into this process, as ``import scipy.linalg`` does.
+
+    A wheel's copy sits in ``scipy.libs``: loaded from there it costs ≈ 0.25 s of CPU less than the
+    import, which a run on a warm reference cache would pay for this record alone. Elsewhere (a
+    conda SciPy on the system's BLAS) SciPy itself loads it."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("scipy")
+    origin = spec.origin if spec is not None else None
+    wheel_libs = sorted((Path(origin).parent.parent / "scipy.libs").glob("*openblas*.so*")) if origin else []
+    try:
+        for library in wheel_libs:
+            ctypes.CDLL(str(library))
+    except OSError:
+        wheel_libs = []
+    if not wheel_libs:
+        import scipy.linalg  # noqa: F401
 
 
 def blas_cores() -> list[str]:
