@@ -115,7 +115,8 @@ def test_a_stop_signal_mid_run_finalizes_the_folder(tmp_path: Path, sig: int, wo
     assert summary["stop_reason"] == f"{words} at t = {steps * 1e-3:.3f} s"
     how = {signal.SIGINT: "interrupted by Ctrl-C", signal.SIGTERM: "terminated by SIGTERM (kill or timeout)",
            signal.SIGHUP: "terminated by SIGHUP (its terminal closed)"}[sig]
-    assert f"{how} at t = {steps * 1e-3:.3f} s; the folder holds every step done" in out  # what the command said
+    said = " ".join(out.split())  # the summary is wrapped to COLUMNS (pytest-xdist sets 80): compare the words
+    assert f"{how} at t = {steps * 1e-3:.3f} s; the folder holds every step done" in said  # what the command said
     data = read_mcap(folder / "run.mcap")
     assert data.complete and data.steps == steps and data.stop_reason == summary["stop_reason"]
     assert mcap_library_steps(folder / "run.mcap") == (steps, True)
