@@ -634,7 +634,9 @@ def worker_main() -> None:
         stdout.flush()
     except OSError:  # BrokenPipeError: the simulation died while this handler was being built
         orphaned = True
-    buf = np.memmap(path, dtype=np.float64, mode="r", shape=(slots, slot_size))
+    # plain ndarray views of the mapping: a memmap's slices, and every array computed from them, are memmaps,
+    # each built through Python (__array_finalize__): thousands a run, ≈ 0.1 s of the writer's CPU
+    buf = np.memmap(path, dtype=np.float64, mode="r", shape=(slots, slot_size)).view(np.ndarray)
     try:
         os.unlink(path)  # both mappings stay valid; nothing is left in /dev/shm whoever dies first
     except OSError:
