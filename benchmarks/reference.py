@@ -15,7 +15,8 @@ The breakdown times the parts of the precompute one at a time on the same sample
 sampling and the resolution check, the sequential IK continuation (with how many samples
 needed the full damped IK), the batched Pinocchio passes (J and FK at q_d, J̇ q̇, the
 model terms Y_d and F_nom,d), the robust gains the `darc` controller builds from Y_d, and
-the rest (NumPy batches: round trip, σ_min, rates, checks; Python) as total − parts.
+the rest (NumPy batches: round trip, σ_min, rates, checks; Python) as total − parts. Each
+part runs the implementation a run uses: compiled (darc_cli._native) where it is available.
 Each part (and the total) is the faster of two runs, so a load spike moves the rest less.
 """
 
@@ -111,6 +112,7 @@ def breakdown(config: dict) -> tuple[dict[str, float], int, int]:
     assert bad is None, bad
     total = _best(lambda: reference.compute_desired(robot, samples, PARAMETERS))
     ts = TaskSpaceModel(robot)
+    kin = reference.compiled_kernels(robot)  # None on the Python path
     full = 0
     ik = ts.ik
 
@@ -125,11 +127,12 @@ def breakdown(config: dict) -> tuple[dict[str, float], int, int]:
     c = prep.config.controller
     parts = {
         "sampling + resolution check": _best(lambda: unresolved_motion(traj, traj.sample(np.arange(steps) / rate))),
-        "IK continuation (sequential)": _best(lambda: reference.ik_block(ts, samples, robot.q_home, 0, steps, q), 1),
-        "J, FK at q_d (Pinocchio loop)": _best(lambda: reference.kinematics(ts, desired.q_d)),
-        "J̇q̇ (Pinocchio loop)": _best(lambda: reference.jdot_qdot(ts, desired.q_d, desired.qd_dot)),
+        "IK continuation (sequential)": _best(
+            lambda: reference.ik_block(ts, samples, robot.q_home, 0, steps, q, kin=kin), 1),
+        "J, FK at q_d (Pinocchio loop)": _best(lambda: reference.kinematics(ts, desired.q_d, kin=kin)),
+        "J̇q̇ (Pinocchio loop)": _best(lambda: reference.jdot_qdot(ts, desired.q_d, desired.qd_dot, kin=kin)),
         "Y_d, F_nom,d (Pinocchio loop + 1 solve)": _best(lambda: reference.model_terms(
-            robot, desired.q_d, desired.qd_dot, desired.qd_ddot, 1.0 / rate, PARAMETERS, Y, F)),
+            robot, desired.q_d, desired.qd_dot, desired.qd_ddot, 1.0 / rate, PARAMETERS, Y, F, kin=kin)),
     }
     parts["rest: NumPy batches, checks, Python"] = total - sum(v for k, v in parts.items() if not k.startswith("sampl"))
     parts["robust gains (controller build)"] = _best(lambda: robust_gains(
@@ -159,7 +162,7 @@ def main() -> None:
         loops.append(t_loop / steps)
         ratios.append(t_ref / t_loop)
     print(f"reference precompute on {args.robot}, {args.scenario}/{args.trajectory}, {PARAMETERS}, "
-          f"{steps} steps, cache off, median of {args.repeats}")
+          f"{steps} steps, cache off, median of {args.repeats}, {reference_cache.implementation().split(':')[0]}")
     print(f"reference {statistics.median(refs) * 1e6:8.1f} µs/step")
     print(f"loop      {statistics.median(loops) * 1e6:8.1f} µs/step  (darc, no recorders, warm: reference in memory)")
     ratio = statistics.median(ratios)

@@ -27,6 +27,12 @@ rate (every move, blend, ramp, waypoint step and period spans enough samples,
 and the samples agree with their derivatives: see
 :func:`darc_cli.trajectories.check_resolution`), and the samples must fit in
 memory (refused before anything is allocated).
+
+The Pinocchio loops (the IK continuation's Newton steps, J and FK, ``J̇ q̇``, the model terms and
+their solve) are :mod:`darc_cli.reference_loops`: compiled, one call per block, where the extension
+is available, else their readable Python reference (``DARC_NATIVE=0``,
+:func:`darc_cli.native.python_only`). The two agree to a few ulps, not bit for bit, so the cache key
+names which one computed a reference.
 """
 
 from __future__ import annotations
@@ -35,10 +41,9 @@ import math
 import os
 import uuid
 import zipfile
-from collections.abc import Callable
 from dataclasses import dataclass, fields
-from functools import cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -46,11 +51,18 @@ import pinocchio as pin
 from darc_cli.errors import DarcError
 from darc_cli.limits import machine_memory
 from darc_cli.reference_cache import CACHE_MAX_BYTES, cache_dir, cache_key, prune
+from darc_cli.reference_loops import (
+    IK_TOL,
+    NEWTON_TRUST,
+    compiled_kernels,
+    ik_block,
+    jdot_qdot,
+    kinematics,
+    model_terms,
+)
 from darc_cli.robot import Robot
 from darc_cli.taskspace import (
-    LWA,
     PARAMETER_SETS,
-    IKResult,
     TaskSpaceModel,
     parameter_names,
 )
@@ -70,6 +82,8 @@ __all__ = [
     "BYTES_PER_SAMPLE",
     "BYTES_PER_THETA",
     "HELD",
+    "IK_TOL",
+    "NEWTON_TRUST",
     "WHOLE_MAX_BYTES",
     "DesiredTrajectory",
     "HeldReference",
@@ -78,6 +92,7 @@ __all__ = [
     "ReferenceInfeasible",
     "ReferenceStream",
     "cache_dir",
+    "compiled_kernels",
     "desired_trajectory",
     "ik_block",
     "jdot_qdot",
@@ -288,6 +303,7 @@ def compute_desired(
     if parameter_set not in PARAMETER_SETS:
         raise DarcError(f"unknown parameter set '{parameter_set}'", f"choose one of: {', '.join(PARAMETER_SETS)}")
     ts = TaskSpaceModel(robot)
+    kin = compiled_kernels(robot)
     margin = robot.spec.limit_margin if margin is None else margin
     names = tuple(parameter_names(parameter_set, list(robot.model.names[1:])))
     N = samples.t.size
@@ -303,11 +319,12 @@ def compute_desired(
     dt = float(samples.t[1] - samples.t[0]) if N > 1 else 0.0
     for start in range(0, N, BLOCK):
         stop = min(N, start + BLOCK)
-        bad = _reference_block(robot, ts, samples, xd_dot, xd_ddot, margin, start, stop, q_d, qd_dot, qd_ddot, sig)
+        bad = _reference_block(robot, ts, samples, xd_dot, xd_ddot, margin, start, stop, q_d, qd_dot, qd_ddot, sig,
+                               kin)
         if bad is not None:
             break
     if bad is None:
-        model_terms(robot, q_d, qd_dot, qd_ddot, dt, parameter_set, Y_d, F_nom)
+        model_terms(robot, q_d, qd_dot, qd_ddot, dt, parameter_set, Y_d, F_nom, kin=kin)
     desired = DesiredTrajectory(
         t=samples.t.copy(),
         p_d=samples.p.copy(),
@@ -326,91 +343,8 @@ def compute_desired(
     return desired, bad
 
 
-LOCAL = pin.ReferenceFrame.LOCAL
-
 #: samples per block of the batched pass: bounds the temporaries and the work past a first bad sample
 BLOCK = 2048
-#: IK tolerance (m, rad) on the Eq. 2 residual, the round trip every ``q_d`` passes
-IK_TOL = 1e-11
-#: a predicted Newton step larger than this (rad) goes through the full damped IK instead
-NEWTON_TRUST = 1e-3
-
-
-def _predict(q_d: np.ndarray, k: int, q_home: np.ndarray) -> np.ndarray:
-    """IK seed for sample ``k``: the quadratic through the last three ``q_d`` (error O(q⃛ dt³))."""
-    if k >= 3:  # in place, the same operations in the same order: 3.0 * (q₋₁ − q₋₂) + q₋₃
-        q = np.subtract(q_d[k - 1], q_d[k - 2])
-        return np.add(np.multiply(q, 3.0, out=q), q_d[k - 3], out=q)
-    if k == 2:
-        return 2.0 * q_d[1] - q_d[0]
-    return q_d[0].copy() if k == 1 else q_home.copy()
-
-
-def ik_block(ts: TaskSpaceModel, samples: Samples, q_home: np.ndarray, start: int, stop: int,
-              q_d: np.ndarray) -> tuple[int, IKResult | None]:
-    """The sequential part: ``q_d[start:stop]`` by IK continuation; (samples done, the failed IK if one failed).
-
-    From the predictor a single undamped Newton step ``Δq = J⁻¹ e`` (Eq. 2's error) lands
-    within ≈ |e|² of the solution; it is checked afterwards with the batched round trip
-    (:func:`kinematics`). A step longer than :data:`NEWTON_TRUST` (the start, a kink in the
-    path, a near-singularity) goes through :meth:`TaskSpaceModel.ik` as before.
-    """
-    model, data, fid = ts.model, ts.data, ts.fid
-    jacobians, place, frame_jacobian, log3 = (
-        pin.computeJointJacobians, pin.updateFramePlacement, pin.getFrameJacobian, pin.log3)
-    dgesv = _dgesv()
-    P, R = samples.p, samples.R
-    e = np.empty(6)
-    e_p, e_w, subtract, dot, trust = e[:3], e[3:], np.subtract, np.dot, NEWTON_TRUST
-    for k in range(start, stop):
-        q = _predict(q_d, k, q_home)
-        jacobians(model, data, q)
-        oMee = place(model, data, fid)
-        subtract(P[k], oMee.translation, out=e_p)
-        e_w[:] = log3(dot(R[k], oMee.rotation.T))
-        _, _, dq, info = dgesv(frame_jacobian(model, data, fid, LWA), e, overwrite_a=1)
-        if info or not all(-trust < x < trust for x in dq.tolist()):  # singular J, NaN (no x compares), long step
-            result = ts.ik(P[k], R[k], q, tol=IK_TOL, max_iter=100)
-            if not result.success:
-                return k, result
-            q_d[k] = result.q
-        else:
-            np.add(q, dq, out=q_d[k])
-    return stop, None
-
-
-@cache
-def _dgesv() -> Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
-    """LAPACK's ``dgesv`` without NumPy's per-call overhead (a 6×6 solve per IK step)."""
-    from scipy.linalg import lapack
-
-    return lapack.dgesv
-
-
-def kinematics(ts: TaskSpaceModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``J(q_k)``, EE positions and rotations for the rows of ``q``: one Pinocchio pass each, preallocated."""
-    n = q.shape[0]
-    J, p, R = np.empty((n, 6, 6)), np.empty((n, 3)), np.empty((n, 3, 3))
-    model, data, fid = ts.model, ts.data, ts.fid
-    for i in range(n):
-        pin.computeJointJacobians(model, data, q[i])
-        oMee = pin.updateFramePlacement(model, data, fid)
-        J[i] = pin.getFrameJacobian(model, data, fid, LWA)
-        p[i] = oMee.translation
-        R[i] = oMee.rotation
-    return J, p, R
-
-
-def jdot_qdot(ts: TaskSpaceModel, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``J̇(q_k, q̇_k) q̇_k`` for the rows of ``q, v`` (:meth:`TaskSpaceModel.jdot_qdot`, preallocated)."""
-    out = np.empty((q.shape[0], 6))
-    model, data, fid, zero = ts.model, ts.data, ts.fid, np.zeros(ts.n)
-    for i in range(q.shape[0]):
-        pin.forwardKinematics(model, data, q[i], v[i], zero)
-        out[i] = pin.getFrameClassicalAcceleration(model, data, fid, LWA).vector
-    return out
-
-
 def _rotation_residual(R_d: np.ndarray, R: np.ndarray) -> np.ndarray:
     """``|log₃(R_d Rᵀ)|`` for stacks, exact to O(θ³) where θ is small, ∞ where it is not (not small: not converged)."""
     E = R_d @ np.swapaxes(R, 1, 2)
@@ -422,11 +356,13 @@ def _rotation_residual(R_d: np.ndarray, R: np.ndarray) -> np.ndarray:
 def _reference_block(
     robot: Robot, ts: TaskSpaceModel, samples: Samples, xd_dot: np.ndarray, xd_ddot: np.ndarray, margin: float,
     start: int, stop: int, q_d: np.ndarray, qd_dot: np.ndarray, qd_ddot: np.ndarray, sig: np.ndarray,
+    kin: Any | None = None,
 ) -> Infeasible | None:
-    """``q_d, q̇_d, q̈_d, σ_min`` on samples ``[start, stop)`` with every feasibility check; the first bad sample."""
-    done, failed = ik_block(ts, samples, robot.q_home, start, stop, q_d)
+    """``q_d, q̇_d, q̈_d, σ_min`` on samples ``[start, stop)`` with every feasibility check; the first bad sample
+    (the Pinocchio loops compiled with ``kin``, :func:`compiled_kernels`)."""
+    done, failed = ik_block(ts, samples, robot.q_home, start, stop, q_d, kin=kin)
     s = slice(start, done)
-    J, p, R = kinematics(ts, q_d[s])
+    J, p, R = kinematics(ts, q_d[s], kin=kin)
     # the round trip: a Newton step that did not land within IK_TOL is finished by the full IK
     pos_err = np.linalg.norm(samples.p[s] - p, axis=1)
     rot_err = _rotation_residual(samples.R[s], R)
@@ -458,7 +394,7 @@ def _reference_block(
     i = min(first)  # rows [0, i) are good; the failed IK, if any, is at row n
     qd_dot[start : start + i] = v[:i]
     if i:
-        jdq = jdot_qdot(ts, q[:i], v[:i])
+        jdq = jdot_qdot(ts, q[:i], v[:i], kin=kin)
         qd_ddot[start : start + i] = np.linalg.solve(J[:i], (xd_ddot[start : start + i] - jdq)[..., None])[..., 0]
     k = start + i
     if i == n and failed is None:
@@ -489,66 +425,6 @@ def _reference_block(
 
 def _fail(samples: Samples, k: int, reason: str) -> Infeasible:
     return Infeasible(float(samples.t[k]), samples.p[k].copy(), pin.rpy.matrixToRpy(samples.R[k]), reason)
-
-
-def model_terms(
-    robot: Robot,
-    q_d: np.ndarray,
-    qd_dot: np.ndarray,
-    qd_ddot: np.ndarray,
-    dt: float,
-    parameter_set: str,
-    Y_d: np.ndarray,
-    F_nom: np.ndarray,
-) -> None:
-    """``Y_d`` and ``F_nom,d`` at the middle of each hold interval, into the given arrays.
-
-    The torque computed at ``t_k`` is held over ``[t_k, t_k + dt)`` (ZOH), so the
-    model terms are evaluated at ``t_k + dt/2``: the hold then matches the
-    interval's average demand to second order. The midpoint state is the Taylor
-    expansion ``q_d + q̇_d dt/2 + q̈_d dt²/8`` with rates and accelerations averaged
-    over the interval. Measured on ur5 ``nominal``/``circle``: RMS tracking error of the
-    model-based controllers 1.25 µm at ``t_k``, 0.55 µm at the midpoint.
-
-    Per block: one Pinocchio loop (J, RNEA, the payload body's regressor) into
-    preallocated arrays, the friction columns for all samples at once, one stacked solve.
-    """
-    n_theta = Y_d.shape[2]
-    if q_d.shape[0] == 0:
-        return
-    ts = TaskSpaceModel(robot)
-    model, data, fid, j = ts.model, ts.data, ts.fid, ts.last_joint
-    v_s = robot.spec.friction.v_s
-    v_next = np.vstack((qd_dot[1:], qd_dot[-1:]))
-    a_next = np.vstack((qd_ddot[1:], qd_ddot[-1:]))
-    q_mid = q_d + qd_dot * (0.5 * dt) + qd_ddot * (0.125 * dt * dt)
-    v_mid = 0.5 * (qd_dot + v_next)
-    a_mid = 0.5 * (qd_ddot + a_next)
-    payload, friction = "payload" in parameter_set, "friction" in parameter_set
-    rows = np.arange(6)
-    for start in range(0, q_d.shape[0], BLOCK):
-        s = slice(start, min(q_d.shape[0], start + BLOCK))
-        q, v, a = q_mid[s], v_mid[s], a_mid[s]
-        n = q.shape[0]
-        JT, J_body, Y_body = np.empty((n, 6, 6)), np.empty((n, 6, 6)), np.empty((n, 6, 10))
-        rhs = np.zeros((n, 6, 1 + n_theta))  # [τ_nom | Y_θ]: one batched solve with J⁻ᵀ for both
-        for i in range(n):
-            pin.computeJointJacobians(model, data, q[i])
-            JT[i] = pin.getFrameJacobian(model, data, fid, LWA).T
-            if payload:
-                J_body[i] = pin.getJointJacobian(model, data, j, LOCAL)
-            rhs[i, :, 0] = pin.rnea(model, data, q[i], v[i], a[i])
-            if payload:  # the payload body's wrench regressor, from this RNEA pass
-                Y_body[i] = pin.jointBodyRegressor(model, data, j)
-        if payload:  # its 10 columns of Pinocchio's joint-torque regressor, J_bodyᵀ Y_body, without the other 50
-            rhs[:, :, 1:11] = np.swapaxes(J_body, 1, 2) @ Y_body
-        if friction:  # friction_regressor's [diag(q̇), diag(tanh(q̇/v_s))], all samples at once
-            off = 11 if payload else 1
-            rhs[:, rows, off + rows] = v
-            rhs[:, rows, off + 6 + rows] = np.tanh(v / v_s)
-        out = np.linalg.solve(JT, rhs)  # Y_x of Eq. 1, J⁻ᵀ Y_θ, and J⁻ᵀ τ_nom
-        F_nom[s] = out[:, :, 0]
-        Y_d[s] = out[:, :, 1:]
 
 
 # --------------------------------------------------------------------------
@@ -679,6 +555,8 @@ class ReferenceStream:
         self.dt = self._dt if steps > 1 else 1e-3
         self.nbytes = steps * (8 * (1 + 3 + 9 + 6 * 6 + 1) + 48 * len(names))
         self._ts = TaskSpaceModel(robot)
+        # chosen once, with the key (reference_stream): a stream's blocks all come from one implementation
+        self._kin = compiled_kernels(robot)
         self._stage1: dict[int, _Stage1] = {}
         self._done: dict[int, ReferenceBlock] = {}
         self._whole: DesiredTrajectory | None = None
@@ -776,7 +654,7 @@ class ReferenceStream:
             xd_ddot_next = s1.xd_ddot[-1].copy()
         m = rows[0].shape[0]
         Y_d, F_nom = np.zeros((m, 6, len(self.parameter_names))), np.zeros((m, 6))
-        model_terms(self.robot, *rows, self._dt, self.parameter_set, Y_d, F_nom)
+        model_terms(self.robot, *rows, self._dt, self.parameter_set, Y_d, F_nom, kin=self._kin)
         smp = s1.samples
         desired = _frozen(DesiredTrajectory(
             t=smp.t, p_d=smp.p, R_d=smp.R, xd_dot=s1.xd_dot, xd_ddot=s1.xd_ddot, q_d=s1.q_d, qd_dot=s1.qd_dot,
@@ -829,7 +707,7 @@ class ReferenceStream:
             q_d[:off] = tail
         margin = self.robot.spec.limit_margin
         bad = _reference_block(self.robot, self._ts, samples, xd_dot, xd_ddot, margin, off, m, q_d, qd_dot, qd_ddot,
-                               sig)
+                               sig, self._kin)
         good = stop - start if bad is None else round(bad.time * self.rate) - start
         rows = slice(off, m)
         kept = Samples(t=samples.t[rows], p=samples.p[rows], R=samples.R[rows], v=samples.v[rows],

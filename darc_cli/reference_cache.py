@@ -3,6 +3,8 @@
 A reference is a pure function of the robot, the trajectory spec and the files it reads, the rate and
 length, the parameter set, darc's code and the libraries and CPU kernels that compute it: the key
 hashes all of them, so a cached entry is only ever read where it would be computed to the same bits.
+That includes which implementation computes it (the compiled loops agree with the Python ones to a few
+ulps, not bit for bit), and for the compiled one the module's own file.
 """
 
 from __future__ import annotations
@@ -17,12 +19,14 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from darc_cli import native
 from darc_cli.bits import platform_bits
 from darc_cli.robot import Robot
 from darc_cli.trajectories import TrajectorySpec, trajectories_dir
 from darc_cli.version import __version__
 
-__all__ = ["CACHE_ENV", "CACHE_MAX_BYTES", "cache_dir", "cache_key", "code_hash", "prune", "spec_file_hash"]
+__all__ = ["CACHE_ENV", "CACHE_MAX_BYTES", "cache_dir", "cache_key", "code_hash", "implementation", "prune",
+           "spec_file_hash"]
 
 
 #: ``DARC_CACHE_DIR=PATH`` moves the disk cache, ``DARC_CACHE_DIR=off`` turns it off
@@ -49,10 +53,23 @@ def code_hash() -> str:
     here = Path(__file__).resolve().parent
     digest = hashlib.sha256()
     package = sorted((here / "trajectories").glob("*.py"))
-    for path in [here / "reference.py", *package, here / "taskspace.py", here / "robot.py"]:
+    for path in [here / "reference.py", here / "reference_loops.py", *package, here / "taskspace.py",
+                 here / "robot.py"]:
         digest.update(path.relative_to(here).as_posix().encode())
         digest.update(path.read_bytes())
     return digest.hexdigest()
+
+
+def implementation() -> str:
+    """Which code computes a reference started now: ``"python"``, or ``"native:"`` and the hash of the
+    compiled module's file (a rebuilt module may compute other last bits), as the stream picks it."""
+    ext = native.module()
+    return "python" if ext is None else f"native:{_module_hash(ext.__file__)}"
+
+
+@cache
+def _module_hash(path: str) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def prune(folder: Path, keep: Path) -> None:
@@ -83,6 +100,7 @@ def cache_key(robot: Robot, trajectory: str, spec: TrajectorySpec, scale: float,
         "numpy": np.__version__,
         "scipy": scipy_version(),
         "pinocchio": pin.__version__,
+        "implementation": implementation(),
         "urdf": hashlib.sha256(robot.urdf_path.read_bytes()).hexdigest(),
         "robot": robot.spec.model_dump(mode="json"),
         "trajectory": spec.model_dump(mode="json"),

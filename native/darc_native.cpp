@@ -1,8 +1,10 @@
 // darc's compiled hot path: the rigid Pinocchio plant's control step, the controllers' shared
-// kinematics, the sensor model and the batch kinematics of the measured EE pose and the metrics,
-// each one call from Python (per step, or per block of rows). The readable reference is
-// darc_cli/plants/pinocchio.py (PinocchioPlant.step) and darc_cli/controllers.py
-// (Controller._errors); tests/test_plants_native.py holds the two to 1e-12.
+// kinematics, the sensor model, the batch kinematics of the measured EE pose and the metrics, and
+// the reference precompute's Pinocchio loops (IK continuation, J/FK, J̇q̇, model terms), each one
+// call from Python (per step, or per block of rows). The readable reference is
+// darc_cli/plants/pinocchio.py (PinocchioPlant.step), darc_cli/controllers.py (Controller._errors)
+// and darc_cli/reference.py; tests/test_plants_native.py and tests/test_reference_native.py hold
+// the two together (1e-12, the IK's q_d to a few ulps of its Newton step).
 //
 // The models come from Python as Pinocchio's own text serialization (pin.Model.saveToString),
 // so the C++ side integrates exactly the model the Python plant built (payload, link scale,
@@ -23,6 +25,8 @@
 #include <pinocchio/algorithm/frames.hpp>
 #include <pinocchio/algorithm/jacobian.hpp>
 #include <pinocchio/algorithm/kinematics.hpp>
+#include <pinocchio/algorithm/regressor.hpp>
+#include <pinocchio/algorithm/rnea.hpp>
 
 #include <Eigen/LU>
 
@@ -244,6 +248,108 @@ class Kinematics {
     }
   }
 
+  // J̇ q̇ of every row of (q, q̇) into out (n, 6): reference.jdot_qdot's loop.
+  void jdot_qdot_rows(Rows6In q, Rows6In v, RowsOut<6> out) {
+    const std::size_t n = q.shape(0);
+    if (v.shape(0) != n || out.shape(0) != n) throw std::invalid_argument("q, v and out differ in rows");
+    for (std::size_t k = 0; k < n; ++k) {
+      pin::forwardKinematics(model_, data_, Eigen::Map<const Vec6>(q.data() + 6 * k),
+                             Eigen::Map<const Vec6>(v.data() + 6 * k), Vec6::Zero());
+      Eigen::Map<Vec6>(out.data() + 6 * k) =
+          pin::getFrameClassicalAcceleration(model_, data_, fid_, pin::LOCAL_WORLD_ALIGNED).toVector();
+    }
+  }
+
+  // reference.ik_block's continuation on samples [start, stop) of (P, R) into q_d (the rows before
+  // start already hold the continuation's history): per sample the quadratic predictor, one
+  // undamped Newton step Δq = J⁻¹ e on Eq. 2's error (PartialPivLU of J), kept when every
+  // |Δq_i| < trust. Returns the first sample that needs the full damped IK (a singular J, a
+  // non-finite or long step; its q_d row is left alone), or stop when none did.
+  std::size_t ik_continue(RowsIn<3> P, RowsIn<3, 3> R, Vec6In q_home, RowsOut<6> q_d, std::size_t start,
+                          std::size_t stop, double trust) {
+    const std::size_t m = q_d.shape(0);
+    if (P.shape(0) != m || R.shape(0) != m) throw std::invalid_argument("P, R and q_d differ in rows");
+    if (stop > m || start > stop) throw std::out_of_range("samples [start, stop) outside q_d");
+    double* Q = q_d.data();
+    auto row = [Q](std::size_t k) { return Eigen::Map<Vec6>(Q + 6 * k); };
+    Eigen::Matrix<double, 6, 6> J;
+    Eigen::PartialPivLU<Eigen::Matrix<double, 6, 6>> lu;
+    Vec6 q, e, dq;
+    for (std::size_t k = start; k < stop; ++k) {
+      // _predict: the same IEEE operations in the same order as its NumPy lines
+      if (k >= 3) {
+        q = (row(k - 1) - row(k - 2)) * 3.0 + row(k - 3);
+      } else if (k == 2) {
+        q = 2.0 * row(1) - row(0);
+      } else if (k == 1) {
+        q = row(0);
+      } else {
+        q = map6(q_home);
+      }
+      pin::computeJointJacobians(model_, data_, q);
+      const pin::SE3& oMf = pin::updateFramePlacement(model_, data_, fid_);
+      e.head<3>() = Eigen::Map<const Eigen::Vector3d>(P.data() + 3 * k) - oMf.translation();
+      const Eigen::Matrix3d Rerr = Eigen::Map<const Mat3R>(R.data() + 9 * k) * oMf.rotation().transpose();
+      e.tail<3>() = pin::log3(Rerr);
+      J_.setZero();
+      pin::getFrameJacobian(model_, data_, fid_, pin::LOCAL_WORLD_ALIGNED, J_);
+      J = J_;
+      lu.compute(J);
+      if ((lu.matrixLU().diagonal().array() == 0.0).any()) return k;  // singular: LAPACK's info > 0
+      dq = lu.solve(e);
+      // NaN compares false: a non-finite step is a long one
+      if (!(dq.array().abs() < trust).all()) return k;
+      row(k) = q + dq;
+    }
+    return stop;
+  }
+
+  // reference.model_terms' per-row loop and solve at the rows' (q, q̇, q̈): the right-hand side
+  // [τ_nom | Y_θ] with Y_θ's payload columns J_bodyᵀ Y_body (the last joint's LOCAL Jacobian and its
+  // body regressor from the same RNEA pass) and friction columns [diag(q̇), diag(tanh(q̇/v_s))],
+  // solved with J⁻ᵀ (PartialPivLU of Jᵀ): F (n, 6) gets J⁻ᵀ τ_nom, Y (n, 6, p) gets J⁻ᵀ Y_θ.
+  void model_terms(Rows6In q, Rows6In v, Rows6In a, bool payload, bool friction, double v_s, RowsOut<6> F,
+                   nb::ndarray<double, nb::shape<-1, 6, -1>, nb::c_contig, nb::device::cpu> Y) {
+    const std::size_t n = q.shape(0);
+    const Eigen::Index p = static_cast<Eigen::Index>(Y.shape(2));
+    if (v.shape(0) != n || a.shape(0) != n || F.shape(0) != n || Y.shape(0) != n)
+      throw std::invalid_argument("q, v, a, F and Y differ in rows");
+    if (p != (payload ? 10 : 0) + (friction ? 12 : 0))
+      throw std::invalid_argument("Y's columns are not the parameter set's");
+    const pin::JointIndex j = model_.frames[fid_].parentJoint;
+    using Rhs = Eigen::Matrix<double, 6, Eigen::Dynamic>;
+    Rhs rhs(6, 1 + p), out(6, 1 + p);
+    pin::Data::Matrix6x J_body(6, model_.nv);
+    Eigen::Matrix<double, 6, 6> JT;
+    Eigen::PartialPivLU<Eigen::Matrix<double, 6, 6>> lu;
+    const Eigen::Index off = payload ? 11 : 1;
+    for (std::size_t k = 0; k < n; ++k) {
+      const Eigen::Map<const Vec6> qk(q.data() + 6 * k), vk(v.data() + 6 * k), ak(a.data() + 6 * k);
+      pin::computeJointJacobians(model_, data_, qk);
+      J_.setZero();
+      pin::getFrameJacobian(model_, data_, fid_, pin::LOCAL_WORLD_ALIGNED, J_);
+      JT = J_.transpose();
+      if (payload) {
+        J_body.setZero();
+        pin::getJointJacobian(model_, data_, j, pin::LOCAL, J_body);
+      }
+      rhs.setZero();
+      rhs.col(0) = pin::rnea(model_, data_, qk, vk, ak);
+      if (payload) rhs.middleCols<10>(1).noalias() = J_body.transpose() * pin::jointBodyRegressor(model_, data_, j);
+      if (friction) {
+        for (int i = 0; i < 6; ++i) {
+          rhs(i, off + i) = vk[i];
+          rhs(i, off + 6 + i) = std::tanh(vk[i] / v_s);
+        }
+      }
+      lu.compute(JT);
+      out.noalias() = lu.solve(rhs);
+      Eigen::Map<Vec6>(F.data() + 6 * k) = out.col(0);
+      Eigen::Map<Eigen::Matrix<double, 6, Eigen::Dynamic, Eigen::RowMajor>>(Y.data() + 6 * p * static_cast<Eigen::Index>(k), 6, p) =
+          out.rightCols(p);
+    }
+  }
+
   // log₃ of every rotation matrix M (n, 3, 3) into out (n, 3): Pinocchio's log3, which pin.log3 calls too
   // (the products R_d Rᵀ stay NumPy's, so the pose error keeps the Python rows' bits).
   static void log3_rows(RowsIn<3, 3> M, RowsOut<3> out) {
@@ -364,7 +470,7 @@ class Sensor {
 NB_MODULE(_native, m) {
   m.doc() = "darc's compiled rigid plant step and controller kinematics";
   m.attr("pinocchio_version") = PINOCCHIO_VERSION;
-  m.attr("interface") = 4;  // darc_cli/native.py INTERFACE: what this module offers (a stale build is refused)
+  m.attr("interface") = 5;  // darc_cli/native.py INTERFACE: what this module offers (a stale build is refused)
   nb::class_<RigidStep>(m, "RigidStep")
       .def(nb::init<const std::string&, const std::string&, std::size_t, In<6>, In<6>, double, double, int,
                     nb::ndarray<const double, nb::shape<-1, 6>, nb::c_contig, nb::device::cpu>,
@@ -387,6 +493,11 @@ NB_MODULE(_native, m) {
       .def("jdot_qdot", &Kinematics::jdot_qdot, nb::arg("q"), nb::arg("v"), nb::arg("out"))
       .def("poses", &Kinematics::poses, nb::arg("q"), nb::arg("p"), nb::arg("R"))
       .def("jacobians", &Kinematics::jacobians, nb::arg("q"), nb::arg("p"), nb::arg("R"), nb::arg("J"))
+      .def("jdot_qdot_rows", &Kinematics::jdot_qdot_rows, nb::arg("q"), nb::arg("v"), nb::arg("out"))
+      .def("ik_continue", &Kinematics::ik_continue, nb::arg("P"), nb::arg("R"), nb::arg("q_home"), nb::arg("q_d"),
+           nb::arg("start"), nb::arg("stop"), nb::arg("trust"))
+      .def("model_terms", &Kinematics::model_terms, nb::arg("q"), nb::arg("v"), nb::arg("a"), nb::arg("payload"),
+           nb::arg("friction"), nb::arg("v_s"), nb::arg("F"), nb::arg("Y"))
       .def_static("log3_rows", &Kinematics::log3_rows, nb::arg("M"), nb::arg("out"));
   nb::class_<Sensor>(m, "Sensor")
       .def(nb::init<double, bool, double, double>(), nb::arg("resolution"), nb::arg("filtered"), nb::arg("alpha"),

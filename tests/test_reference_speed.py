@@ -22,6 +22,8 @@ import pinocchio as pin
 import pytest
 
 import darc_cli.reference as reference
+import darc_cli.reference_loops as reference_loops
+from darc_cli import native
 from darc_cli.reference import BRANCH_JUMP, DesiredTrajectory, compute_desired, reference_for
 from darc_cli.robot import Robot, load_robot, shipped_robot_names
 from darc_cli.taskspace import Payload, TaskSpaceModel, attach_payload, friction_torque, payload_parameters
@@ -131,7 +133,7 @@ def test_one_newton_step_lands_where_the_full_damped_ik_does(name: str, monkeypa
     robot = load_robot("ur10")
     samples = shipped_samples(robot, name)
     fast, _ = compute_desired(robot, samples, "payload+friction")
-    monkeypatch.setattr(reference, "NEWTON_TRUST", 0.0)
+    monkeypatch.setattr(reference_loops, "NEWTON_TRUST", 0.0)
     full, _ = compute_desired(robot, samples, "payload+friction")
     assert np.max(np.abs(fast.q_d - full.q_d)) < 1e-10
     assert np.max(np.abs(fast.Y_d - full.Y_d)) < 1e-9 * np.abs(full.Y_d).max()
@@ -139,10 +141,10 @@ def test_one_newton_step_lands_where_the_full_damped_ik_does(name: str, monkeypa
 
 
 def test_a_newton_step_that_misses_the_tolerance_is_finished_by_the_full_ik(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A predictor 3e-4 rad off leaves ≈ 1e-8 residuals after its Newton step: the round trip refines every one."""
+    """A predictor 3e-4 rad off leaves ≈ 1e-8 residuals after its Newton step: the round trip refines every one
+    (on the Python path, whose predictor can be offset; the compiled one shares the round trip)."""
     robot = load_robot("ur5")
     samples = shipped_samples(robot, "lissajous", 0.3)
-    good, _ = compute_desired(robot, samples, "payload+friction")
     calls = {"n": 0}
     ik = TaskSpaceModel.ik
 
@@ -150,9 +152,11 @@ def test_a_newton_step_that_misses_the_tolerance_is_finished_by_the_full_ik(monk
         calls["n"] += 1
         return ik(self, *args, **kwargs)
 
-    monkeypatch.setattr(TaskSpaceModel, "ik", counted)
-    monkeypatch.setattr(reference, "_predict", lambda q_d, k, q_home: (q_d[k - 1] if k else q_home) + 3e-4)
-    poor, bad = compute_desired(robot, samples, "payload+friction")
+    with native.python_only():
+        good, _ = compute_desired(robot, samples, "payload+friction")
+        monkeypatch.setattr(TaskSpaceModel, "ik", counted)
+        monkeypatch.setattr(reference_loops, "_predict", lambda q_d, k, q_home: (q_d[k - 1] if k else q_home) + 3e-4)
+        poor, bad = compute_desired(robot, samples, "payload+friction")
     assert bad is None
     assert calls["n"] >= 0.9 * poor.steps  # the round trip sent (nearly) every sample to the full IK
     assert np.max(np.abs(poor.q_d - good.q_d)) < 1e-10
