@@ -8,11 +8,17 @@ library's import can surface as another error: numpy's ImportError).
 
 from __future__ import annotations
 
+import os
 import sys
 
 
 def main() -> None:
     """Console-script entry point (``darc = "darc_cli.__main__:main"``)."""
+    # Before NumPy loads: OpenBLAS on one thread, here and in every process darc starts (writers, workers),
+    # unless the user chose otherwise. darc's matrices are small; its one large product (the information
+    # matrix after a run) took 3-6 s instead of 0.2 s on a busy 2-core machine with a thread per core, and
+    # its last bits depended on the number of cores (docs/design.md §10).
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from darc_cli import stops
 
     stops.defer()

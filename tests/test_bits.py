@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -32,3 +33,38 @@ def test_the_record_is_the_same_whether_scipy_was_imported_before_or_not():
     wheel = next((Path(p) / "scipy.libs" for p in sys.path if (Path(p) / "scipy.libs").is_dir()), None)
     if wheel is not None and any(wheel.glob("*openblas*.so*")):
         assert not imported
+
+
+_THREADS = """
+import ctypes, os, sys
+sys.argv = ["darc", "--version"]
+from darc_cli import __main__ as entry
+try:
+    entry.main()
+except SystemExit:
+    pass
+import numpy, scipy.linalg
+counts = []
+for line in open("/proc/self/maps"):
+    if "openblas" in line.lower() and "/" in line:
+        lib = ctypes.CDLL(line.split()[-1])
+        for name in ("scipy_openblas_get_num_threads64_", "scipy_openblas_get_num_threads", "openblas_get_num_threads"):
+            if hasattr(lib, name):
+                counts.append(getattr(lib, name)())
+                break
+print("THREADS", os.environ.get("OPENBLAS_NUM_THREADS"), sorted(set(counts)))
+"""
+
+
+@pytest.mark.process
+@pytest.mark.parametrize(("given", "expected"), [(None, "1 [1]"), ("2", "2 [2]")])
+def test_the_darc_command_runs_openblas_on_one_thread_unless_the_user_chose(given, expected):
+    """`darc` sets OPENBLAS_NUM_THREADS=1 before NumPy loads (its processes inherit it), so every loaded OpenBLAS
+    runs on one thread and results do not depend on the number of cores; a value the user set is kept."""
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if given is not None:
+        env["OPENBLAS_NUM_THREADS"] = given
+    done = subprocess.run([sys.executable, "-c", _THREADS], capture_output=True, text=True, cwd=ROOT, env=env,
+                          check=True)
+    line = next(x for x in done.stdout.splitlines() if x.startswith("THREADS"))
+    assert line == f"THREADS {expected}"
