@@ -467,10 +467,40 @@ class Sensor {
   Vec6 prev_, y_, last_q_, last_v_;
 };
 
+// scipy.signal.lfilter along axis 0 of x (n, m), its direct form II transposed in its operation order
+// (coefficients divided by a[0] first, then per sample y = z₀ + b₀x, zᵢ = zᵢ₊₁ + x bᵢ₊₁ − y aᵢ₊₁, the last
+// z = x b − y a), so every bit is SciPy's (tests compare); z (order, m) is the state, read and updated.
+// The band-limited disturbance draws go through it: SciPy's signal package costs ≈ 1.5 s of CPU to import.
+static void lfilter(nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu> b,
+                    nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu> a,
+                    nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu> x,
+                    nb::ndarray<double, nb::ndim<2>, nb::c_contig, nb::device::cpu> z,
+                    nb::ndarray<double, nb::ndim<2>, nb::c_contig, nb::device::cpu> y) {
+  const std::size_t len = b.shape(0), n = x.shape(0), m = x.shape(1);
+  if (len < 2 || a.shape(0) != len) throw std::invalid_argument("b and a must have the same length, at least 2");
+  if (z.shape(0) != len - 1 || z.shape(1) != m) throw std::invalid_argument("z must be (len(b) - 1, columns of x)");
+  if (y.shape(0) != n || y.shape(1) != m) throw std::invalid_argument("x and y differ in shape");
+  std::vector<double> bn(len), an(len);
+  for (std::size_t i = 0; i < len; ++i) {
+    bn[i] = b.data()[i] / a.data()[0];
+    an[i] = a.data()[i] / a.data()[0];
+  }
+  double* zs = z.data();
+  for (std::size_t c = 0; c < m; ++c) {
+    for (std::size_t k = 0; k < n; ++k) {
+      const double xk = x.data()[k * m + c];
+      const double yk = zs[c] + bn[0] * xk;
+      y.data()[k * m + c] = yk;
+      for (std::size_t i = 0; i + 2 < len; ++i) zs[i * m + c] = zs[(i + 1) * m + c] + xk * bn[i + 1] - yk * an[i + 1];
+      zs[(len - 2) * m + c] = xk * bn[len - 1] - yk * an[len - 1];
+    }
+  }
+}
+
 NB_MODULE(_native, m) {
   m.doc() = "darc's compiled rigid plant step and controller kinematics";
   m.attr("pinocchio_version") = PINOCCHIO_VERSION;
-  m.attr("interface") = 5;  // darc_cli/native.py INTERFACE: what this module offers (a stale build is refused)
+  m.attr("interface") = 6;  // darc_cli/native.py INTERFACE: what this module offers (a stale build is refused)
   nb::class_<RigidStep>(m, "RigidStep")
       .def(nb::init<const std::string&, const std::string&, std::size_t, In<6>, In<6>, double, double, int,
                     nb::ndarray<const double, nb::shape<-1, 6>, nb::c_contig, nb::device::cpu>,
@@ -505,4 +535,5 @@ NB_MODULE(_native, m) {
       .def("set_noise", &Sensor::set_noise, nb::arg("k0"), nb::arg("noise"))
       .def("measure", &Sensor::measure, nb::arg("k"), nb::arg("q"), nb::arg("v"))
       .def("reset", &Sensor::reset);
+  m.def("lfilter", &lfilter, nb::arg("b"), nb::arg("a"), nb::arg("x"), nb::arg("z"), nb::arg("y"));
 }

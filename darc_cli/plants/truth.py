@@ -13,6 +13,7 @@ import numpy as np
 
 from darc_cli import native
 from darc_cli.config import DisturbanceConfig, DisturbanceSource, RunConfig, SensingConfig
+from darc_cli.plants.filters import butter2, lfilter
 from darc_cli.robot import Robot
 from darc_cli.taskspace import Payload, payload_parameters
 
@@ -86,12 +87,10 @@ def _source_profile(cfg: DisturbanceSource, rate: float, steps: int, rng: np.ran
         active &= t < cfg.start + cfg.duration - 1e-12
     # random: white noise through a 2nd-order Butterworth, rescaled to unit variance
     # so `wrench` is the standard deviation per axis whatever the bandwidth.
-    from scipy import signal  # here, not at the top: it costs ≈ 75 MB and 0.5 s, for this one kind
-
     white = rng.standard_normal((steps, 6))
     nyquist = 0.5 * rate
-    b, a = signal.butter(2, min(cfg.bandwidth / nyquist, 0.99))
-    colored = signal.lfilter(b, a, white, axis=0)
+    b, a = butter2(min(cfg.bandwidth / nyquist, 0.99))
+    colored, _ = lfilter(b, a, white, np.zeros((2, 6)))
     std = colored.std(axis=0)
     std[std == 0] = 1.0
     return active[:, None] * (colored / std) * amp[None, :]
@@ -349,9 +348,7 @@ class Draws:
         pos = self._pos
         x = self._rng.standard_normal((n, 6))
         if self.ba is not None:
-            from scipy import signal
-
-            x, self._zi = signal.lfilter(self.ba[0], self.ba[1], x, axis=0, zi=self._zi)
+            x, self._zi = lfilter(self.ba[0], self.ba[1], x, self._zi)
         self._pos = pos + n
         # a checkpoint where a window of rows starts (draws are made window by window from 0)
         if self._pos % CHECKPOINT == 0 and self._pos not in self._checkpoints and self._pos < self.steps:
@@ -397,9 +394,7 @@ class _Source:
         self.cfg, self.rate = cfg, rate
         self.draws: Draws | None = None
         if cfg.kind == "random":
-            from scipy import signal
-
-            ba = signal.butter(2, min(cfg.bandwidth / (0.5 * rate), 0.99))
+            ba = butter2(min(cfg.bandwidth / (0.5 * rate), 0.99))
             self.draws = Draws(rng, steps, (np.asarray(ba[0]), np.asarray(ba[1])))
             std = column_std(self.draws, steps)
             std[std == 0] = 1.0
