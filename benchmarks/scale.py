@@ -206,7 +206,7 @@ def table(samples: list[Sample]) -> str:
 
 
 def targets(samples: list[Sample]) -> list[str]:
-    """The issue's two memory targets, met or MISSED, or why they were not measured."""
+    """The two memory targets, met or MISSED, or why they were not measured."""
     by = {s.duration: s for s in samples}
     out = []
     if 3600.0 in by:
