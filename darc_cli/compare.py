@@ -381,10 +381,14 @@ def signal_diff(
             y = vb[rows_b]
         else:
             y = np.column_stack([np.interp(t_query, tb, vb[:, j]) for j in range(vb.shape[1])])
-        diff = np.abs(x - y)
-        tol = np.maximum(abstol, reltol * np.abs(x))
-        bad = diff > tol
-        finite = np.where(np.isnan(diff), np.inf, diff)
+        with np.errstate(invalid="ignore"):  # ∞ − ∞, 0 × ∞: an infinity is judged below, not by its tolerance
+            diff = np.abs(x - y)
+            tol = np.maximum(abstol, reltol * np.abs(x))
+        # the same value (a NaN or an infinity in both, say: a run that diverged alike) is no difference; a NaN
+        # or an infinity in one run only is one, however large the tolerance
+        same = (x == y) | (np.isnan(x) & np.isnan(y))
+        bad = ~same & ~(diff <= tol)
+        finite = np.where(same, 0.0, np.where(np.isnan(diff), np.inf, diff))
         i, j = np.unravel_index(int(np.argmax(finite)), finite.shape)
         columns = column_names(name, va.shape[1], a)
         report.signals.append(

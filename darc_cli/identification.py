@@ -376,7 +376,7 @@ def settle_times(t: np.ndarray, rel_error: np.ndarray, tol: float, names: tuple[
     out: dict[str, float | None] = {}
     end = float(t[-1]) if t.size else 0.0
     for i, name in enumerate(names):
-        outside = np.flatnonzero(rel_error[:, i] > tol)
+        outside = np.flatnonzero(~(rel_error[:, i] <= tol))  # a NaN error (a diverged estimate) is outside
         if outside.size == 0:
             start: float | None = float(t[0])
         elif outside[-1] + 1 < t.size:

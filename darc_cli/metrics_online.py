@@ -179,7 +179,7 @@ class SettleTracker:
         self._t_end = float(t[-1])
         self._start[self._pending] = t[0]
         self._pending[:] = False
-        outside = error[:, None, :] > self._tols[None, :, None]  # (m, tolerances, p)
+        outside = ~(error[:, None, :] <= self._tols[None, :, None])  # (m, tolerances, p); NaN is outside
         hit = outside.any(axis=0)
         last = len(t) - 1 - np.argmax(outside[::-1], axis=0)
         self._last_out[hit] = self.n + last[hit]

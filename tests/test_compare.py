@@ -280,3 +280,21 @@ def test_interpolated_runs_count_steps_outside_the_overlap() -> None:
     assert report.rows_only["B"] == full.steps - 19 and not report.ok
     back = signal_diff(full, half, names=("B", "A"))
     assert back.rows_only["B"] == full.steps - 19 and not back.ok
+
+
+def test_a_nan_or_infinity_in_one_run_only_is_a_difference_whatever_the_tolerance() -> None:
+    """A signal that is NaN or infinite in one run and finite in the other is out of tolerance (even with
+    a huge --abstol/--reltol); the same NaN or infinity at the same step in both is no difference."""
+    from dataclasses import replace
+
+    base = read_mcap(next(iter(Path(__file__).parent.glob("data/run_v0_*.mcap"))))
+    for bad_value in (np.nan, np.inf, -np.inf):
+        arrays = {k: np.array(v, dtype=float, copy=True) if k == "tau" else v for k, v in base.arrays.items()}
+        arrays["tau"][3, 2] = bad_value
+        broken = replace(base, arrays=arrays)
+        report = signal_diff(base, broken, abstol=1e9, reltol=1e9)
+        tau = next(s for s in report.signals if s.name == "tau")
+        assert tau.status == "out" and tau.out_count == 1 and tau.max_abs == float("inf"), bad_value
+        assert not report.ok
+        both = signal_diff(broken, broken)
+        assert next(s for s in both.signals if s.name == "tau").status == "within" and both.ok, bad_value

@@ -436,3 +436,21 @@ def test_truth_outside_the_span_gives_bounded_error(robot: str) -> None:
     assert result.metrics.position_rms_mm <= 1.25 * in_span.metrics.position_rms_mm
     tr = result.trace
     assert np.all(tr.theta_hat >= tr.theta_min - 1e-12) and np.all(tr.theta_hat <= tr.theta_max + 1e-12)
+
+
+def test_a_nan_error_never_counts_as_settled() -> None:
+    """An estimate that turned NaN (diverged) is outside every tolerance: the whole-series settle time and the
+    streamed tracker alike say it has not settled, and a NaN before the last steps resets the settle time."""
+    from darc_cli.metrics_online import SettleTracker
+
+    t = np.arange(4000) * 1e-3
+    for where in (slice(3990, None), slice(1000, 1001)):
+        rel = np.zeros((t.size, 1))
+        rel[where] = np.nan
+        whole = settle_times(t, rel, 0.05, ("p",), 0.5)["p"]
+        tracker = SettleTracker(("p",), (0.05,))
+        for k in range(0, t.size, 1000):
+            tracker.add(t[k : k + 1000], rel[k : k + 1000])
+        streamed = tracker.times()[0.05]["p"]
+        expected = None if where.start == 3990 else t[1001]
+        assert whole == streamed == expected, where
