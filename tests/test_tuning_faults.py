@@ -3,6 +3,7 @@ in flight, and says so in one line."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import sqlite3
@@ -149,7 +150,10 @@ def test_sigterm_keeps_every_told_trial_stops_the_workers_and_resume_finishes(tm
                 told = sum(s == "COMPLETE" for _, s, _ in _states(out).get("pd@ur5", []))
             except Exception:  # the study is being created
                 told = 0
-    assert proc.poll() is None and told >= 3, "the study did not get going"
+    if proc.poll() is not None:
+        _, stderr = proc.communicate()
+        raise AssertionError(f"the study ended (exit {proc.returncode}) before 3 trials were told: {stderr}")
+    assert told >= 3, "the study did not get going"
     workers = _children(proc.pid)
     proc.send_signal(signal.SIGTERM)
     _, stderr = proc.communicate(timeout=60)
@@ -183,3 +187,24 @@ def test_ray_actors_kept_across_batches_serve_a_smaller_last_batch(tmp_path: Pat
     assert result.exit_code == 0, result.output
     assert [s for _, s, _ in _states(out)["pd@ur5"]] == ["COMPLETE"] * 4
     assert not ray.is_initialized()
+
+
+@pytest.mark.process
+def test_a_new_study_database_appears_whole_to_a_reader_polling_for_it(tmp_path: Path) -> None:
+    """study.db is made under a private name and linked into place with its schema: a reader that opens it
+    the moment it exists (a dashboard, a second look) never races the study's own schema creation, and
+    no partial file is left behind."""
+    spec = write_spec(tmp_path, TINY)
+    out = tmp_path / "out"
+    args = [sys.executable, "-m", "darc_cli", "tune", str(spec), "--out", str(out), "--backend", "inline", "-q"]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen = None
+    while proc.poll() is None and seen is None:
+        if (out / "study.db").exists():
+            with contextlib.closing(sqlite3.connect(f"file:{out / 'study.db'}?mode=ro", uri=True)) as db:
+                seen = {row[0] for row in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        time.sleep(0.001)
+    _, stderr = proc.communicate(timeout=240)
+    assert proc.returncode == 0, stderr
+    assert seen is not None and {"studies", "trials", "version_info"} <= seen, seen
+    assert not list(out.glob(".study.db.*"))

@@ -249,7 +249,6 @@ def fail_running(study: Any) -> None:
 def open_storage(folder: Path) -> Any:
     import logging
 
-    import optuna
 
     # SQLAlchemy logs what a stop cut short ("Error closing cursor" and its traceback) through logging's last
     # resort handler, on stderr: a Ctrl-C or SIGTERM is one line, and the study database stays consistent
@@ -257,10 +256,42 @@ def open_storage(folder: Path) -> Any:
     if not any(isinstance(h, logging.NullHandler) for h in quiet.handlers):
         quiet.addHandler(logging.NullHandler())
     with storage_errors(folder):
-        storage = optuna.storages.RDBStorage(f"sqlite:///{(folder / DB).resolve()}",
-                                             engine_kwargs={"connect_args": {"timeout": LOCK_WAIT_S}})
-        _write_ahead(storage)
-        return storage
+        if not (folder / DB).exists():
+            _create_whole(folder / DB)
+        return _rdb(folder / DB)
+
+
+def _rdb(path: Path) -> Any:
+    import optuna
+
+    storage = optuna.storages.RDBStorage(f"sqlite:///{path.resolve()}",
+                                         engine_kwargs={"connect_args": {"timeout": LOCK_WAIT_S}})
+    _write_ahead(storage)
+    return storage
+
+
+def _create_whole(path: Path) -> None:
+    """A new study database, its schema made under a private name and linked into place whole.
+
+    Whoever opens ``path`` (another darc, a dashboard, a test watching the study) finds no file or a
+    whole one: opened half-made, its own schema creation raced this one's (both insert Optuna's version
+    row) and one of them failed. Where another process links its database first, that one is used.
+    """
+    import os
+
+    partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    try:
+        _rdb(partial).engine.dispose()  # the schema, in write-ahead-log mode; closing checkpoints the log
+        try:
+            os.link(partial, path)
+        except FileExistsError:
+            pass
+        except OSError:  # a file system without hard links: a rename, unless a database got there first
+            if not path.exists():
+                os.replace(partial, path)
+    finally:
+        for leftover in (partial, partial.with_name(partial.name + "-wal"), partial.with_name(partial.name + "-shm")):
+            leftover.unlink(missing_ok=True)
 
 
 def _write_ahead(storage: Any) -> None:
