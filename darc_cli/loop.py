@@ -205,7 +205,9 @@ def run_loop(
     ``block``s when there is an observer); None: one window for the whole run, the trace kept.
     Every full window is handed to ``observer`` (as every block), then to ``accumulate``, then
     reused; the last one, however far it got, too. ``guard()`` wraps each ``accumulate`` call
-    (the run driver holds stop signals there, so a window is never added twice).
+    (the run driver holds stop signals there, so a window is never added twice) and each fetch of
+    a window's inputs (a streamed reference writes its blocks to the disk cache meanwhile: a stop
+    raised inside a file write breaks the writer's own clean-up, and the run with it).
     A :class:`~darc_cli.errors.DarcError` from the inputs (a reference found infeasible part-way)
     stops the run: ``stop_reason = "reference infeasible: …"``, every step before it kept; so does a
     :class:`~darc_cli.control.ControllerError` (``"controller failed: …"``)."""
@@ -243,7 +245,8 @@ def run_loop(
         while True:
             k1 = min(steps, k0 + size)
             trace.window = None  # until the inputs come: the rows before k0 are all handed over
-            win = inputs(k0, k1)
+            with hold():
+                win = inputs(k0, k1)
             if win.k0 != k0 or win.k1 != k1:
                 raise ValueError(f"inputs({k0}, {k1}) gave the rows [{win.k0}, {win.k1})")
             if n_theta != win.theta_true.shape[1]:

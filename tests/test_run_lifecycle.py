@@ -576,3 +576,40 @@ def test_ctrl_c_while_a_writer_is_stopped_ends_the_run_promptly(tmp_path: Path) 
     assert "it was killed" in summary["recording_notes"]["run.mcap"]
     data = read_mcap(only_run(tmp_path) / "run.mcap")
     assert data.complete and data.steps == summary["steps"] >= 2000
+
+
+_STOP_IN_A_CACHE_WRITE = """
+import os, signal, sys
+from darc_cli.reference import ReferenceStream
+from darc_cli.__main__ import main
+
+save = ReferenceStream._save
+
+def stopped_mid_save(self, b, block):  # SIGTERM arrives while a block of the streamed reference is written
+    if b == 3:
+        os.kill(os.getpid(), signal.SIGTERM)
+    save(self, b, block)
+    print(f"saved block {b}", flush=True)
+
+ReferenceStream._save = stopped_mid_save
+sys.argv = ["darc", *sys.argv[1:]]
+main()
+"""
+
+
+@pytest.mark.process
+def test_a_stop_while_the_reference_writes_a_block_lets_the_write_finish(tmp_path: Path) -> None:
+    """A stop signal that comes while the loop's inputs are fetched (a streamed reference block computed and
+    written to the disk cache) is held until the fetch is done: the block is cached whole, no temporary file is
+    left, and the run stops as for any SIGTERM (exit 143, its folder finalized, no traceback)."""
+    cache = tmp_path / "cache"
+    proc = subprocess.Popen([sys.executable, "-c", _STOP_IN_A_CACHE_WRITE, "simulate", "--quiet", "--no-rrd",
+                             "--out", str(tmp_path / "logs"), "--duration", "600", "-s", "payload"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=ENV | {"DARC_CACHE_DIR": str(cache)}, preexec_fn=_default_stop_signals)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 143 and "Traceback" not in err, out + err
+    assert "saved block 3" in out
+    assert not list(cache.rglob("*.tmp.npz"))
+    summary = json.loads((only_run(tmp_path / "logs") / "summary.json").read_text())
+    assert summary["status"] == "incomplete" and summary["stop_reason"].startswith("terminated by SIGTERM at t = ")
