@@ -14,12 +14,10 @@ import sys
 
 def main() -> None:
     """Console-script entry point (``darc = "darc_cli.__main__:main"``)."""
-    # Before NumPy loads: OpenBLAS on one thread, here and in every process darc starts (writers, workers),
-    # unless the user chose otherwise. darc's matrices are small; its one large product (the information
-    # matrix after a run) took 3-6 s instead of 0.2 s on a busy 2-core machine with a thread per core, and
-    # its last bits depended on the number of cores (docs/design.md §10).
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from darc_cli import stops
+    from darc_cli.bits import one_blas_thread
+
+    one_blas_thread(os.environ)  # before NumPy loads: here and in every process darc starts (docs/design.md §10)
 
     stops.defer()
     try:

@@ -9,15 +9,23 @@ from __future__ import annotations
 
 import ctypes
 import platform
+from collections.abc import MutableMapping
 from functools import cache
 from pathlib import Path
 from typing import Any
 
-__all__ = ["blas_cores", "platform_bits", "simd_targets"]
+__all__ = ["blas_cores", "one_blas_thread", "platform_bits", "simd_targets"]
 
 #: the symbol that names an OpenBLAS build's kernel set, by build (SciPy's and NumPy's wheels rename it)
 _CORENAME_SYMBOLS = ("scipy_openblas_get_corename64_", "scipy_openblas_get_corename", "openblas_get_corename64_",
                      "openblas_get_corename")
+
+
+def one_blas_thread(env: MutableMapping[str, str]) -> None:
+    """OpenBLAS on one thread in the processes started with ``env`` (NumPy reads it once, at import), unless the
+    user chose a count: darc's matrices are small, and a thread per core made its one large product (the
+    information matrix after a run) 15-30× slower on a busy machine and its last bits depend on the core count."""
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
 def simd_targets() -> dict[str, list[str]]:

@@ -24,7 +24,8 @@ from darc_cli.robot import Robot
 from darc_cli.taskspace import LWA, IKResult, TaskSpaceModel
 from darc_cli.trajectories import Samples
 
-__all__ = ["IK_TOL", "NEWTON_TRUST", "compiled_kernels", "ik_block", "jdot_qdot", "kinematics", "model_terms"]
+__all__ = ["IK_TOL", "NEWTON_TRUST", "compiled_kernels", "ik_block", "ik_seed", "jdot_qdot", "kinematics",
+           "model_terms"]
 
 LOCAL = pin.ReferenceFrame.LOCAL
 
@@ -43,7 +44,7 @@ NEWTON_TRUST = 1e-3
 ROWS = 2048
 
 
-def _predict(q_d: np.ndarray, k: int, q_home: np.ndarray) -> np.ndarray:
+def ik_seed(q_d: np.ndarray, k: int, q_home: np.ndarray) -> np.ndarray:
     """IK seed for sample ``k``: the quadratic through the last three ``q_d`` (error O(q⃛ dt³))."""
     if k >= 3:  # in place, the same operations in the same order: 3.0 * (q₋₁ − q₋₂) + q₋₃
         q = np.subtract(q_d[k - 1], q_d[k - 2])
@@ -74,7 +75,7 @@ def ik_block(ts: TaskSpaceModel, samples: Samples, q_home: np.ndarray, start: in
     e = np.empty(6)
     e_p, e_w, subtract, dot, trust = e[:3], e[3:], np.subtract, np.dot, NEWTON_TRUST
     for k in range(start, stop):
-        q = _predict(q_d, k, q_home)
+        q = ik_seed(q_d, k, q_home)
         jacobians(model, data, q)
         oMee = place(model, data, fid)
         subtract(P[k], oMee.translation, out=e_p)
@@ -97,7 +98,7 @@ def _ik_block_compiled(kin: Any, ts: TaskSpaceModel, samples: Samples, q_home: n
     home = np.ascontiguousarray(q_home, dtype=float)
     k = start
     while (k := kin.ik_continue(P, R, home, q_d, k, stop, NEWTON_TRUST)) < stop:
-        result = ts.ik(P[k], R[k], _predict(q_d, k, q_home), tol=IK_TOL, max_iter=100)
+        result = ts.ik(P[k], R[k], ik_seed(q_d, k, q_home), tol=IK_TOL, max_iter=100)
         if not result.success:
             return k, result
         q_d[k] = result.q

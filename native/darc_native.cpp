@@ -276,7 +276,7 @@ class Kinematics {
     Eigen::PartialPivLU<Eigen::Matrix<double, 6, 6>> lu;
     Vec6 q, e, dq;
     for (std::size_t k = start; k < stop; ++k) {
-      // _predict: the same IEEE operations in the same order as its NumPy lines
+      // ik_seed: the same IEEE operations in the same order as its NumPy lines
       if (k >= 3) {
         q = (row(k - 1) - row(k - 2)) * 3.0 + row(k - 3);
       } else if (k == 2) {

@@ -111,7 +111,7 @@ def test_a_kink_takes_the_full_ik_in_python_and_the_compiled_loop_resumes_after_
     handed, k = [], 0
     while (k := kin.ik_continue(samples.p, samples.R, home, q_d, k, n, NEWTON_TRUST)) < n:
         handed.append(k)
-        result = ts.ik(samples.p[k], samples.R[k], reference_loops._predict(q_d, k, robot.q_home),
+        result = ts.ik(samples.p[k], samples.R[k], reference_loops.ik_seed(q_d, k, robot.q_home),
                            tol=reference_loops.IK_TOL)
         assert result.success
         q_d[k] = result.q

@@ -155,7 +155,7 @@ def test_a_newton_step_that_misses_the_tolerance_is_finished_by_the_full_ik(monk
     with native.python_only():
         good, _ = compute_desired(robot, samples, "payload+friction")
         monkeypatch.setattr(TaskSpaceModel, "ik", counted)
-        monkeypatch.setattr(reference_loops, "_predict", lambda q_d, k, q_home: (q_d[k - 1] if k else q_home) + 3e-4)
+        monkeypatch.setattr(reference_loops, "ik_seed", lambda q_d, k, q_home: (q_d[k - 1] if k else q_home) + 3e-4)
         poor, bad = compute_desired(robot, samples, "payload+friction")
     assert bad is None
     assert calls["n"] >= 0.9 * poor.steps  # the round trip sent (nearly) every sample to the full IK

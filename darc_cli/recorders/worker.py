@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from darc_cli.bits import one_blas_thread
 from darc_cli.errors import DarcError
 from darc_cli.recorders.procfs import this_cpu, thread_ids
 
@@ -147,8 +148,7 @@ class Worker:
         boot = _BOOT.format(path=str(Path(__file__).resolve().parent))
         root = str(Path(__file__).resolve().parents[2])
         env = os.environ | {"PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)}
-        # a writer multiplies no large matrices: OpenBLAS's thread pool would cost it ≈ 0.13 s of CPU at import
-        env.setdefault("OPENBLAS_NUM_THREADS", "1")
+        one_blas_thread(env)  # its thread pool would cost a writer ≈ 0.13 s of CPU at import, for no large product
         self.env = env  # the child's environment (where it looks up ROS_PACKAGE_PATH, say)
         self.proc = subprocess.Popen([sys.executable, "-c", boot], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=self.stderr, env=env, start_new_session=True)
