@@ -50,7 +50,7 @@ import pinocchio as pin
 
 from darc_cli.errors import DarcError
 from darc_cli.limits import machine_memory
-from darc_cli.reference_cache import CACHE_MAX_BYTES, cache_dir, cache_key, prune
+from darc_cli.reference_cache import CACHE_MAX_BYTES, PRUNE_EVERY_BYTES, cache_dir, cache_key, prune
 from darc_cli.reference_loops import (
     IK_TOL,
     NEWTON_TRUST,
@@ -562,6 +562,7 @@ class ReferenceStream:
         self._whole: DesiredTrajectory | None = None
         self._checked = False
         self.computed = self.loaded = 0
+        self._unpruned: int | None = None  # bytes saved since this stream last pruned the cache (None: never)
 
     # -- the interface the controllers, Prepared.inputs and the views use --
 
@@ -772,7 +773,13 @@ class ReferenceStream:
             arrays = {f.name: getattr(desired, f.name) for f in fields(desired)}
             arrays["parameter_names"] = np.array(desired.parameter_names)
             np.savez(tmp, xd_ddot_next=block.xd_ddot_next, **arrays)
+            size = tmp.stat().st_size
             tmp.replace(path)  # atomic: a concurrent reader never sees half a file
-            prune(path.parent.parent, keep=path.parent)
+            # pruning walks the whole cache: once per PRUNE_EVERY_BYTES written, not per block
+            if self._unpruned is None or self._unpruned + size >= PRUNE_EVERY_BYTES:
+                prune(path.parent.parent, keep=path.parent)
+                self._unpruned = 0
+            else:
+                self._unpruned += size
         except OSError:  # a read-only or full disk costs the next run a recomputation, nothing else
             pass

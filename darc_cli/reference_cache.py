@@ -25,14 +25,17 @@ from darc_cli.robot import Robot
 from darc_cli.trajectories import TrajectorySpec, trajectories_dir
 from darc_cli.version import __version__
 
-__all__ = ["CACHE_ENV", "CACHE_MAX_BYTES", "cache_dir", "cache_key", "code_hash", "implementation", "prune",
-           "spec_file_hash"]
+__all__ = ["CACHE_ENV", "CACHE_MAX_BYTES", "PRUNE_EVERY_BYTES", "cache_dir", "cache_key", "code_hash",
+           "implementation", "prune", "spec_file_hash"]
 
 
 #: ``DARC_CACHE_DIR=PATH`` moves the disk cache, ``DARC_CACHE_DIR=off`` turns it off
 CACHE_ENV = "DARC_CACHE_DIR"
 #: the disk cache keeps the most recently used entries up to this size
 CACHE_MAX_BYTES = 2 * 2**30
+#: a reference being written prunes the cache on its first block and then once per this many bytes
+#: saved, so the cache may exceed :data:`CACHE_MAX_BYTES` by this much per reference being written
+PRUNE_EVERY_BYTES = 64 * 2**20
 
 
 def cache_dir() -> Path | None:
@@ -74,20 +77,29 @@ def _module_hash(path: str) -> str:
 
 def prune(folder: Path, keep: Path) -> None:
     """Drop the least recently used entries beyond :data:`CACHE_MAX_BYTES` (never ``keep``, a file or a
-    reference's folder of blocks)."""
+    reference's folder of blocks).
+
+    One walk of the cache (``os.scandir``: a cache at its size holds hundreds of entries, and a
+    ``pathlib`` glob over them costs ≈ 40 ms); writers call it every :data:`PRUNE_EVERY_BYTES`.
+    """
     entries = []
-    for path in folder.rglob("*.npz"):
-        try:
-            st = path.stat()
-        except OSError:
-            continue
-        entries.append((st.st_mtime, st.st_size, path))
+    for root, _, files in os.walk(folder):
+        for name in files:
+            if not name.endswith(".npz"):
+                continue
+            path = os.path.join(root, name)
+            try:
+                st = os.stat(path)
+            except OSError:
+                continue
+            entries.append((st.st_mtime, st.st_size, path))
     total = sum(size for _, size, _ in entries)
+    keep_dir = os.path.join(os.fspath(keep), "")
     for _, size, path in sorted(entries):
         if total <= CACHE_MAX_BYTES:
             break
-        if path != keep and keep not in path.parents:
-            path.unlink(missing_ok=True)
+        if path != os.fspath(keep) and not path.startswith(keep_dir):
+            Path(path).unlink(missing_ok=True)
             total -= size
 
 

@@ -284,6 +284,36 @@ def test_the_disk_cache_by_block_is_reused_by_a_second_run(private_cache: Path, 
     assert os.environ[reference_cache.CACHE_ENV] == str(private_cache)
 
 
+def test_a_stream_prunes_the_cache_once_per_prune_every_bytes_not_per_block(
+    private_cache: Path, streamed: None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Pruning walks the whole cache (hundreds of entries at its size): a stream prunes on its first
+    block saved and then once per PRUNE_EVERY_BYTES, and what it drops on the first is what prune drops."""
+    monkeypatch.setenv(reference_cache.CACHE_ENV, str(private_cache))
+    calls: list[Path] = []
+    monkeypatch.setattr(reference, "prune", lambda folder, keep: (calls.append(keep),
+                                                                  reference_cache.prune(folder, keep)))
+    old = private_cache / "0old" / "b000000.npz"
+    old.parent.mkdir(parents=True)
+    old.write_bytes(bytes(1000))
+    os.utime(old, (0, 0))
+    monkeypatch.setattr(reference_cache, "CACHE_MAX_BYTES", 1)  # only the stream's own blocks are kept
+    robot = load_robot("ur5")
+    stream = reference_stream(robot, "circle", 1000.0, 20.0, "payload")
+    assert isinstance(stream, ReferenceStream)
+    stream.rows(0, 20000)
+    assert stream.computed == stream.blocks == 10 and calls == [private_cache / stream.key]  # one walk
+    assert not old.exists() and len(list((private_cache / stream.key).glob("b*.npz"))) == 10
+    block = (private_cache / stream.key / "b000001.npz").stat().st_size
+    monkeypatch.setattr(reference, "PRUNE_EVERY_BYTES", int(2.5 * block))
+    calls.clear()
+    again = reference_stream(robot, "circle", 1000.0, 20.4, "payload")  # another key, blocks of that size
+    assert isinstance(again, ReferenceStream)
+    again.rows(0, 20400)
+    assert len(calls) == 4  # blocks 0, 3, 6 and 9: the cache overshoots by at most PRUNE_EVERY_BYTES
+    assert not (private_cache / stream.key).exists() or not list((private_cache / stream.key).glob("*.npz"))
+
+
 STREAMED_GOLDEN = """
 import runpy, sys
 import darc_cli.plants.truth as T, darc_cli.reference as R, darc_cli.simulation as S
