@@ -116,6 +116,39 @@ def test_bad_flags_fail_before_anything_runs(tmp_path: Path, args: list[str], ne
     assert not tmp_path.exists() or not any(tmp_path.iterdir())
 
 
+@pytest.mark.process
+def test_writer_processes_start_before_the_config_and_go_with_a_refused_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The writers start before the config is resolved (their imports overlap this process's and the run's
+    preparation); a run refused after that (a bad flag, an infeasible path) stops them before the command
+    returns, each unstarted, with nothing written."""
+    import darc_cli.config
+    import darc_cli.recorders.worker as worker
+
+    started: list[worker.Worker] = []
+    spawn = worker.Worker.__init__
+
+    def counted(self: worker.Worker, target: str) -> None:
+        spawn(self, target)
+        started.append(self)
+
+    monkeypatch.setattr(worker.Worker, "__init__", counted)
+    resolve = darc_cli.config.resolve_config
+    seen: list[int] = []
+    monkeypatch.setattr(darc_cli.config, "resolve_config",
+                        lambda *a, **k: (seen.append(len(started)), resolve(*a, **k))[1])
+    one_line_error(_simulate(tmp_path, "--controller", "lqr"), "unknown controller 'lqr'")
+    assert seen == [2] and len(started) == 2  # run.mcap's and run.rrd's, before the config
+    assert all(w.proc.poll() is not None for w in started)  # gone when the command returns
+    far = tmp_path / "far.toml"
+    far.write_text('kind = "circle"\nname = "far"\ndescription = "too big"\nradius = 0.9\nperiod = 8.0\nturns = 1\n'
+                   'ramp = 2.0\nplane = "xy"\ncenter_direction = [1.0, 0.0, 0.0]\n')
+    one_line_error(_simulate(tmp_path / "runs", "--trajectory", str(far), "--no-mcap"), "infeasible on ur5 at t =")
+    assert len(started) == 3 and started[2].proc.poll() is not None
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
+
+
 BAD_CONFIG = [
     ("[controller]\nK = [400.0, 400.0, 0.0, 20.0, 20.0, 20.0]\n", "positive definite"),
     ("[controller]\nLambda = [40.0, 40.0, 40.0, -1.0, 40.0, 40.0]\n", "positive definite"),

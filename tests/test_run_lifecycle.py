@@ -520,19 +520,20 @@ def test_a_stopped_writer_is_abandoned_and_its_file_rebuilt(tmp_path: Path, monk
             os.kill(pid, signal.SIGSTOP)
             stopped.append(done)
 
-    prep = prepare({"robot": "ur5", "scenario": "payload", "duration": 12.0})
+    # longer than a writer's 16 slots of 1000 steps: the loop must wait on the stopped writer mid-run
+    prep = prepare({"robot": "ur5", "scenario": "payload", "duration": 30.0})
     started = time.monotonic()
     with pytest.warns(UserWarning, match="no progress"):
         record = record_run(prep, recorders, root=tmp_path, progress=stop_it)
     assert time.monotonic() - started < 120 and stopped
-    assert record.summary["status"] == "complete" and record.summary["steps"] == 12000
+    assert record.summary["status"] == "complete" and record.summary["steps"] == 30000
     assert re.search(r"no progress for [\d.]+ s\); it was killed; the file was rebuilt",
                      record.summary["recording_notes"][stalled])
     assert set(record.summary["recording_notes"]) == {stalled}
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)  # killed and reaped
-    assert read_mcap(record.folder / "run.mcap").steps == 12000
-    assert mcap_library_steps(record.folder / "run.mcap") == (12000, True)
+    assert read_mcap(record.folder / "run.mcap").steps == 30000
+    assert mcap_library_steps(record.folder / "run.mcap") == (30000, True)
     assert rrd_verifies(record.folder / "run.rrd")
 
 

@@ -126,12 +126,9 @@ def simulate(
     """
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from darc_cli.config import resolve_config
-    from darc_cli.recorders.mcap import McapRecorder
-    from darc_cli.recorders.npz import NpzRecorder
+    from darc_cli.recorders.mcap import McapRecorder  # light: the simulation stack is imported below
     from darc_cli.recorders.rerun import RerunRecorder
-    from darc_cli.runs import record_run
-    from darc_cli.simulation import prepare
+    from darc_cli.recorders.worker import let_go_on_error
 
     if out is not None:  # a folder that can hold run folders, checked before anything runs
         output_folder(out, "--out", ())
@@ -154,30 +151,39 @@ def simulate(
     if realtime is not None and live != "foxglove":
         raise DarcError("--realtime paces the --live foxglove stream", "add --live foxglove, or drop --realtime")
     positive_number(view_hz, "--view-hz", "100")
-    cfg, loaded_robot = resolve_config(config, overrides, flag_names=FLAG_NAMES)
-    if gravity is not None and cfg.controller.kind != "pd":
-        flag = "--gravity" if gravity else "--no-gravity"
-        raise DarcError(f"{flag} is the pd controller's gravity compensation; this run's controller is "
-                        f"{cfg.controller.kind}", f"add --controller pd, or drop {flag}")
-    if mcap or rrd or live is not None:  # the 3-D view draws every mesh: a missing one is refused now
-        from darc_cli.robot import check_meshes
-
-        check_meshes(loaded_robot)
-    recorders: list[Any] = []  # before prepare(): their writer processes start up meanwhile
+    # the writer processes start first: their imports (the Rerun SDK's ≈ 0.5 s) overlap this process's
+    # (Pinocchio, pydantic) and the run's preparation (docs/recording.md)
+    recorders: list[Any] = []
     if mcap:
         recorders.append(McapRecorder(decimate=decimate, view_hz=view_hz))
     if rrd:
         recorders.append(RerunRecorder(decimate=decimate, spawn=spawn or live == "rerun"))
-    if live == "foxglove":
-        from darc_cli.recorders.live import FoxgloveLive
 
-        recorders.append(FoxgloveLive(port=live_port, realtime=realtime))
-    if npz:
-        recorders.append(NpzRecorder())
-    from darc_cli.runs import check_disk_space, logs_dir
+    with let_go_on_error(recorders):  # a run refused before it starts stops its writer processes at once
+        from darc_cli.config import resolve_config
+        from darc_cli.recorders.npz import NpzRecorder
+        from darc_cli.runs import record_run
+        from darc_cli.simulation import prepare
 
-    check_disk_space(cfg, recorders, Path(out) if out is not None else logs_dir())  # before the reference is built
-    prep = prepare(cfg, loaded_robot)  # an infeasible reference ends the command here: idle writers exit with it
+        cfg, loaded_robot = resolve_config(config, overrides, flag_names=FLAG_NAMES)
+        if gravity is not None and cfg.controller.kind != "pd":
+            flag = "--gravity" if gravity else "--no-gravity"
+            raise DarcError(f"{flag} is the pd controller's gravity compensation; this run's controller is "
+                            f"{cfg.controller.kind}", f"add --controller pd, or drop {flag}")
+        if mcap or rrd or live is not None:  # the 3-D view draws every mesh: a missing one is refused now
+            from darc_cli.robot import check_meshes
+
+            check_meshes(loaded_robot)
+        if live == "foxglove":
+            from darc_cli.recorders.live import FoxgloveLive
+
+            recorders.append(FoxgloveLive(port=live_port, realtime=realtime))
+        if npz:
+            recorders.append(NpzRecorder())
+        from darc_cli.runs import check_disk_space, logs_dir
+
+        check_disk_space(cfg, recorders, Path(out) if out is not None else logs_dir())  # before the reference is built
+        prep = prepare(cfg, loaded_robot)  # an infeasible reference ends the command here
     if getattr(prep.plant, "implementation", "") == "python":
         if line := native.notice():
             err_console.print(line, highlight=False, soft_wrap=True)

@@ -15,13 +15,14 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
-import numpy as np
+if TYPE_CHECKING:  # not at run time: a recorder module loads without the simulation stack (Pinocchio, pydantic)
+    import numpy as np
 
-from darc_cli.config import RunConfig
-from darc_cli.loop import Trace
-from darc_cli.robot import Robot
+    from darc_cli.config import RunConfig
+    from darc_cli.loop import Trace
+    from darc_cli.robot import Robot
 
 __all__ = ["Recorder", "RunContext"]
 

@@ -259,7 +259,7 @@ class RerunRecorder(WorkerRecorder):
         # DarcError. Otherwise the child draws while the loop runs.
         env = self.worker.env if self.worker is not None else os.environ  # what the writer process searches
         ready = not visuals_on_disk(self.info.robot, env.get("ROS_PACKAGE_PATH", ""))
-        if not self._start_worker(setup, shapes, rows=BLOCK_ROWS, slots=8, ready=ready):
+        if not self._start_worker(setup, shapes, rows=BLOCK_ROWS, slots=16, ready=ready):
             self.scene = _scene(self.path, self.info, spawn=self.spawn)
         self._active = True
 

@@ -14,6 +14,8 @@ import os
 import re
 import struct
 import time
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +31,7 @@ __all__ = [
     "WorkerError",
     "WorkerRecorder",
     "as_os_error",
+    "let_go_on_error",
     "set_hurry",
     "worker_main",
     "writer_timeout",
@@ -429,7 +432,14 @@ class Worker:
             pass
 
     def cancel(self) -> None:
-        """A worker that will not be started: the child sees the end of its input and exits, writing nothing."""
+        """A worker that will not be started: the child sees the end of its input and exits, writing nothing.
+        One that was never given a run has no file to finish: it is stopped, not waited for (it may be
+        importing its libraries for another half second)."""
+        if not self.path:
+            try:
+                self.proc.kill()
+            except OSError:
+                pass
         try:
             if self.proc.stdin is not None:
                 self.proc.stdin.close()
@@ -563,6 +573,10 @@ class WorkerRecorder:
             self.note = f"{err}; the file was rebuilt in this process from the trace"
             return False
 
+    def cancel(self) -> None:
+        """No run for this recorder after all (it was refused before it started): its writer process goes now."""
+        self._cancel_worker()
+
     def _cancel_worker(self) -> None:
         """No run for the writer process after all (never started, or refused): let it go."""
         if self.worker is not None:
@@ -579,6 +593,19 @@ class WorkerRecorder:
         if self.worker is not None:
             self.worker.discard()
             self.worker = None
+
+
+@contextmanager
+def let_go_on_error(recorders: Iterable[object]) -> Iterator[None]:
+    """Writer processes started ahead of a run (so that their imports overlap its preparation) go at
+    once if the run is refused before it starts: a bad config, an infeasible path, Ctrl-C."""
+    try:
+        yield
+    except BaseException:
+        for rec in recorders:
+            if isinstance(rec, WorkerRecorder):
+                rec.cancel()
+        raise
 
 
 def worker_main() -> None:
