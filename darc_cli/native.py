@@ -23,7 +23,7 @@ __all__ = ["ENV", "available", "kinematics", "module", "notice", "python_only", 
 #: ``DARC_NATIVE=0`` runs the Python plant and controllers even where the extension is built
 ENV = "DARC_NATIVE"
 #: the interface version of native/darc_native.cpp this code calls (a module built from older sources is refused)
-INTERFACE = 6
+INTERFACE = 7
 
 
 @functools.cache

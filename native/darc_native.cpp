@@ -1,10 +1,11 @@
 // darc's compiled hot path: the rigid Pinocchio plant's control step, the controllers' shared
-// kinematics, the sensor model, the batch kinematics of the measured EE pose and the metrics, and
-// the reference precompute's Pinocchio loops (IK continuation, J/FK, J̇q̇, model terms), each one
-// call from Python (per step, or per block of rows). The readable reference is
-// darc_cli/plants/pinocchio.py (PinocchioPlant.step), darc_cli/controllers.py (Controller._errors)
-// and darc_cli/reference.py; tests/test_plants_native.py and tests/test_reference_native.py hold
-// the two together (1e-12, the IK's q_d to a few ulps of its Newton step).
+// kinematics, the literature laws' model terms on the measured state, the sensor model, the batch
+// kinematics of the measured EE pose and the metrics, and the reference precompute's Pinocchio loops
+// (IK continuation, J/FK, J̇q̇, model terms), each one call from Python (per step, or per block of
+// rows). The readable reference is darc_cli/plants/pinocchio.py (PinocchioPlant.step),
+// darc_cli/control/runner.py and control/measured.py, and darc_cli/reference_loops.py;
+// tests/test_plants_native.py and tests/test_reference_native.py hold the two together (1e-12, the
+// IK's q_d to a few ulps of its Newton step).
 //
 // The models come from Python as Pinocchio's own text serialization (pin.Model.saveToString),
 // so the C++ side integrates exactly the model the Python plant built (payload, link scale,
@@ -174,6 +175,7 @@ class Kinematics {
   Kinematics(const std::string& model, std::size_t frame) : model_(load_model(model)), data_(model_), fid_(frame) {
     if (fid_ >= model_.frames.size()) throw std::invalid_argument("frame index out of range");
     J_.setZero(6, 6);
+    Jdot_.setZero(6, 6);
   }
 
   void errors(Vec6In q, Vec6In v, In<3> p_d, In<3, 3> R_d, Vec6In xd_dot, Vec6In lambda, Vec6Out e, Vec6Out e_dot,
@@ -350,6 +352,53 @@ class Kinematics {
     }
   }
 
+  // MeasuredTerms.terms (darc_cli/control/measured.py) in one call, at (q, q̇) with the J of the last
+  // errors() call: q̇_r = J⁻¹ ẋ_r, q̈_r = J⁻¹(ẍ_r − J̇ q̇_r); the right-hand side [τ_nom | Y_θ] from three RNEA
+  // passes, M q̈_r + g at zero velocity plus ¼ h(q̇ + q̇_r) − ¼ h(q̇ − q̇_r) for C(q, q̇) q̇_r, the payload's
+  // columns J_bodyᵀ Y_body from each pass's body regressor, the friction columns [diag(q̇), diag(tanh(q̇/v_s))];
+  // solved with J⁻ᵀ: F (6) gets J⁻ᵀ τ_nom, Y (6, p) gets J⁻ᵀ Y_θ. Slotine–Li's and ARC's step.
+  void measured_terms(Vec6In q, Vec6In v, Vec6In xr_dot, Vec6In xr_ddot, bool payload, bool friction, double v_s,
+                      Vec6Out F, nb::ndarray<double, nb::shape<6, -1>, nb::c_contig, nb::device::cpu> Y) {
+    const Eigen::Index p = static_cast<Eigen::Index>(Y.shape(1));
+    if (p != (payload ? 10 : 0) + (friction ? 12 : 0))
+      throw std::invalid_argument("Y's columns are not the parameter set's");
+    const Eigen::Map<const Vec6> qm(q.data()), vm(v.data());
+    const auto& lu_J = lu();
+    const Vec6 w = lu_J.solve(map6(xr_dot));
+    pin::computeJointJacobiansTimeVariation(model_, data_, qm, vm);
+    pin::updateFramePlacements(model_, data_);
+    Jdot_.setZero();
+    pin::getFrameJacobianTimeVariation(model_, data_, fid_, pin::LOCAL_WORLD_ALIGNED, Jdot_);
+    const Vec6 a = lu_J.solve(map6(xr_ddot) - Jdot_ * w);
+    const pin::JointIndex j = model_.frames[fid_].parentJoint;
+    if (payload) {
+      J_body_.setZero(6, model_.nv);
+      pin::getJointJacobian(model_, data_, j, pin::LOCAL, J_body_);
+    }
+    rhs_.setZero(6, 1 + p);
+    Eigen::Matrix<double, 6, 10> Y_body;
+    Vec6 tau = pin::rnea(model_, data_, qm, Vec6::Zero(), a);
+    if (payload) Y_body = pin::jointBodyRegressor(model_, data_, j);
+    tau += 0.25 * pin::rnea(model_, data_, qm, vm + w, Vec6::Zero());
+    if (payload) Y_body += 0.25 * pin::jointBodyRegressor(model_, data_, j);
+    tau -= 0.25 * pin::rnea(model_, data_, qm, vm - w, Vec6::Zero());
+    rhs_.col(0) = tau;
+    if (payload) {
+      Y_body -= 0.25 * pin::jointBodyRegressor(model_, data_, j);
+      rhs_.middleCols<10>(1).noalias() = J_body_.transpose() * Y_body;
+    }
+    if (friction) {
+      const Eigen::Index off = payload ? 11 : 1;
+      for (int i = 0; i < 6; ++i) {
+        rhs_(i, off + i) = vm[i];
+        rhs_(i, off + 6 + i) = std::tanh(vm[i] / v_s);
+      }
+    }
+    const Eigen::Matrix<double, 6, Eigen::Dynamic> out = lu_J.transpose().solve(rhs_);
+    map6(F) = out.col(0);
+    Eigen::Map<Eigen::Matrix<double, 6, Eigen::Dynamic, Eigen::RowMajor>>(Y.data(), 6, p) = out.rightCols(p);
+  }
+
   // log₃ of every rotation matrix M (n, 3, 3) into out (n, 3): Pinocchio's log3, which pin.log3 calls too
   // (the products R_d Rᵀ stay NumPy's, so the pose error keeps the Python rows' bits).
   static void log3_rows(RowsIn<3, 3> M, RowsOut<3> out) {
@@ -392,7 +441,8 @@ class Kinematics {
   pin::Model model_;
   pin::Data data_;
   std::size_t fid_;
-  pin::Data::Matrix6x J_;
+  pin::Data::Matrix6x J_, Jdot_, J_body_;
+  Eigen::Matrix<double, 6, Eigen::Dynamic> rhs_;
   Eigen::PartialPivLU<Eigen::Matrix<double, 6, 6>> lu_;
   bool lu_fresh_ = false;
   nb::ndarray<const double, nb::shape<-1, 3>, nb::c_contig, nb::device::cpu> ref_p_;
@@ -500,7 +550,7 @@ static void lfilter(nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::dev
 NB_MODULE(_native, m) {
   m.doc() = "darc's compiled rigid plant step and controller kinematics";
   m.attr("pinocchio_version") = PINOCCHIO_VERSION;
-  m.attr("interface") = 6;  // darc_cli/native.py INTERFACE: what this module offers (a stale build is refused)
+  m.attr("interface") = 7;  // darc_cli/native.py INTERFACE: what this module offers (a stale build is refused)
   nb::class_<RigidStep>(m, "RigidStep")
       .def(nb::init<const std::string&, const std::string&, std::size_t, In<6>, In<6>, double, double, int,
                     nb::ndarray<const double, nb::shape<-1, 6>, nb::c_contig, nb::device::cpu>,
@@ -528,6 +578,8 @@ NB_MODULE(_native, m) {
            nb::arg("start"), nb::arg("stop"), nb::arg("trust"))
       .def("model_terms", &Kinematics::model_terms, nb::arg("q"), nb::arg("v"), nb::arg("a"), nb::arg("payload"),
            nb::arg("friction"), nb::arg("v_s"), nb::arg("F"), nb::arg("Y"))
+      .def("measured_terms", &Kinematics::measured_terms, nb::arg("q"), nb::arg("v"), nb::arg("xr_dot"),
+           nb::arg("xr_ddot"), nb::arg("payload"), nb::arg("friction"), nb::arg("v_s"), nb::arg("F"), nb::arg("Y"))
       .def_static("log3_rows", &Kinematics::log3_rows, nb::arg("M"), nb::arg("out"));
   nb::class_<Sensor>(m, "Sensor")
       .def(nb::init<double, bool, double, double>(), nb::arg("resolution"), nb::arg("filtered"), nb::arg("alpha"),

@@ -83,9 +83,10 @@ def test_native_run_equals_the_python_run_on_every_shipped_rigid_scenario(robot:
 
 
 @needs_native
-@pytest.mark.parametrize("kind", ["pd", "nonlinear", "computed-torque"])
+@pytest.mark.parametrize("kind", ["pd", "nonlinear", "computed-torque", "slotine-li", "dcal", "arc"])
 def test_native_run_equals_the_python_run_for_every_controller(kind: str) -> None:
-    """pd, nonlinear and computed-torque on the compiled kinematics and plant track the Python run to 1e-12 rad."""
+    """Every built-in law but darc (above) on the compiled kinematics and plant tracks the Python run to 1e-12 rad;
+    Slotine–Li and ARC with their measured-state model terms compiled."""
     py, nat = _both({"robot": "ur5", "scenario": "payload+disturbance", "duration": 3.0, "controller": {"kind": kind}})
     _assert_same_run(py, nat)
 
@@ -180,6 +181,35 @@ def test_compiled_kinematics_equal_the_python_kinematics() -> None:
             assert np.max(np.abs(a - b)) <= 1e-12
         fast.step.q, fast.step.v, slow.step.q, slow.step.v = q, v, q, v
         assert np.max(np.abs(fast.step.jdot_qdot() - slow.step.jdot_qdot())) <= 1e-12
+
+
+@needs_native
+@pytest.mark.parametrize("robot", ["ur5", "ur10", "puma560"])
+@pytest.mark.parametrize("parameters", ["payload", "friction", "payload+friction"])
+def test_compiled_measured_terms_equal_the_python_ones(robot: str, parameters: str) -> None:
+    """Slotine–Li's and ARC's F_nom(x, ẋ, ẋ_r, ẍ_r) and Y(x, ẋ, ẋ_r, ẍ_r), one compiled call, agree with the
+    Python lines (three RNEA passes, J̇, two solves) to 1e-12 relative at states off the reference."""
+    config = {"robot": robot, "scenario": "payload", "duration": 1.0,
+              "controller": {"kind": "slotine-li", "parameters": parameters}}
+    prep = prepare(config)
+    with native.python_only():
+        ref = prepare(config)
+    fast, slow = prep.controller, ref.controller
+    assert fast.law.measured.ctx.kinematics is not None and slow.law.measured.ctx.kinematics is None
+    rng = np.random.default_rng(11)
+    for k in range(0, 1000, 111):
+        q = prep.desired.q_d[k] + rng.normal(0, 0.05, 6)
+        v = rng.normal(0, 0.5, 6)
+        xr_dot, xr_ddot = rng.normal(0, 0.3, 6), rng.normal(0, 2.0, 6)
+        fast.update(k, k * prep.config.dt, q, v)  # the step's state, J and (compiled) its LU
+        slow.update(k, k * prep.config.dt, q, v)
+        F_fast, Y_fast = fast.law.measured.terms(fast.step, xr_dot, xr_ddot)
+        assert F_fast is fast.law.measured.F and Y_fast is fast.law.measured.Y  # the compiled call's outputs
+        F_fast, Y_fast = F_fast.copy(), Y_fast.copy()
+        F_slow, Y_slow = slow.law.measured.terms(slow.step, xr_dot, xr_ddot)
+        assert Y_fast.shape == Y_slow.shape == (6, len(prep.parameter_names))
+        for a, b in ((F_fast, F_slow), (Y_fast, Y_slow)):
+            assert np.max(np.abs(a - b)) <= 1e-12 * max(1.0, np.max(np.abs(b)))
 
 
 @needs_native

@@ -10,6 +10,8 @@ velocities, so ``C(q, q̇) q̇_r`` is the polarization of RNEA's velocity term::
 
 and the same identity holds column by column for the joint-torque regressor (it is linear in the
 inertial parameters). Three RNEA passes give both the nominal terms and the payload's columns.
+Where the compiled kinematics run the step (``ctx.kinematics``), one compiled call does all of it
+(``Kinematics.measured_terms``, the same Pinocchio calls in C++); these lines stay the reference.
 """
 
 from __future__ import annotations
@@ -40,10 +42,16 @@ class MeasuredTerms:
         self.qr_dot, self.qr_ddot = np.zeros(n), np.zeros(n)
         self._zero = np.zeros(n)
         self._rows = np.arange(n)
+        self.F, self.Y = np.zeros(n), np.zeros((n, p))  # the compiled call's outputs, reused each step
 
     def terms(self, step: Step, xr_dot: np.ndarray, xr_ddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(F_nom, Y)``: the nominal model's task-space force and the adapted set's regressor (6 × p)."""
+        """``(F_nom, Y)``: the nominal model's task-space force and the adapted set's regressor (6 × p);
+        compiled, the same two arrays every step (overwritten by the next)."""
         model, data, q, v = self.model, self.data, step.q, step.v
+        kin = self.ctx.kinematics
+        if kin is not None:  # its J and LU are this step's (the runner's errors call)
+            kin.measured_terms(q, v, xr_dot, xr_ddot, self.payload, self.friction, self.v_s, self.F, self.Y)
+            return self.F, self.Y
         step.solve(xr_dot, self.qr_dot)
         pin.computeJointJacobiansTimeVariation(model, data, q, v)
         pin.updateFramePlacements(model, data)

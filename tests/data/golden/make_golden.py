@@ -78,8 +78,6 @@ SHAPING = ("pinocchio", "numpy", "scipy", "example-robot-data")
 
 SCENARIO_S = 2.5
 CONTROLLER_S = 1.5
-#: the literature's baselines cost ≈ 4× DARC per step (measured-state regressor): a shorter case each
-BASELINES, BASELINE_S = ("slotine-li", "dcal", "arc"), 0.5
 CONTROLLER_SCENARIO = "payload"
 OTHER_ROBOTS = {"ur10": ("payload+disturbance", 2.2), "puma560": ("payload-change", 1.7)}
 
@@ -92,9 +90,8 @@ def cases() -> dict[str, dict[str, Any]]:
     for scenario in shipped_scenarios():
         out[f"ur5-{scenario}"] = {"robot": "ur5", "scenario": scenario, "duration": SCENARIO_S}
     for kind in CONTROLLERS:
-        duration = BASELINE_S if kind in BASELINES else CONTROLLER_S
         out[f"ur5-{CONTROLLER_SCENARIO}-{kind}"] = {"robot": "ur5", "scenario": CONTROLLER_SCENARIO,
-                                                   "controller": {"kind": kind}, "duration": duration}
+                                                   "controller": {"kind": kind}, "duration": CONTROLLER_S}
     for robot, (scenario, duration) in OTHER_ROBOTS.items():
         out[f"{robot}-{scenario}"] = {"robot": robot, "scenario": scenario, "duration": duration}
     return out
