@@ -149,6 +149,20 @@ def test_writer_processes_start_before_the_config_and_go_with_a_refused_run(
     assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
 
 
+@pytest.mark.process
+def test_an_unrecorded_run_loads_no_recorder_library(tmp_path: Path) -> None:
+    """`darc simulate --no-mcap --no-rrd` imports neither recorder nor its libraries (the MCAP one's protobuf
+    schemas ≈ 0.1 s of CPU, the Rerun SDK): a run pays only for the files it writes."""
+    code = ("import sys\nfrom darc_cli.__main__ import main\nsys.argv = ['darc', *sys.argv[1:]]\n"
+            "try:\n    main()\nfinally:\n    print('LOADED', *sorted(m for m in ('darc_cli.recorders.mcap', "
+            "'darc_cli.recorders.rerun', 'foxglove_schemas_protobuf', 'rerun', 'mcap') if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code, "simulate", "--quiet", "--duration", "0.2", "--no-mcap",
+                           "--no-rrd", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "DARC_CACHE_DIR": str(tmp_path / "cache")})
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines()[-1].split() == ["LOADED"], done.stdout
+
+
 BAD_CONFIG = [
     ("[controller]\nK = [400.0, 400.0, 0.0, 20.0, 20.0, 20.0]\n", "positive definite"),
     ("[controller]\nLambda = [40.0, 40.0, 40.0, -1.0, 40.0, 40.0]\n", "positive definite"),

@@ -126,8 +126,6 @@ def simulate(
     """
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from darc_cli.recorders.mcap import McapRecorder  # light: the simulation stack is imported below
-    from darc_cli.recorders.rerun import RerunRecorder
     from darc_cli.recorders.worker import let_go_on_error
 
     if out is not None:  # a folder that can hold run folders, checked before anything runs
@@ -154,9 +152,13 @@ def simulate(
     # the writer processes start first: their imports (the Rerun SDK's ≈ 0.5 s) overlap this process's
     # (Pinocchio, pydantic) and the run's preparation (docs/recording.md)
     recorders: list[Any] = []
-    if mcap:
+    if mcap:  # (each recorder's module only when it records: the MCAP one's protobuf schemas cost ≈ 0.1 s)
+        from darc_cli.recorders.mcap import McapRecorder  # light: the simulation stack is imported below
+
         recorders.append(McapRecorder(decimate=decimate, view_hz=view_hz))
     if rrd:
+        from darc_cli.recorders.rerun import RerunRecorder
+
         recorders.append(RerunRecorder(decimate=decimate, spawn=spawn or live == "rerun"))
 
     with let_go_on_error(recorders):  # a run refused before it starts stops its writer processes at once
