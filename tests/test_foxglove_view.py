@@ -262,7 +262,8 @@ def test_compiled_frame_kinematics_write_the_python_paths_bytes(name):
     """The 3-D view's frame placements through the compiled kinematics give every /tf, pose and /scene byte
     the Python path (Pinocchio's framesForwardKinematics per row) gives, on every shipped robot."""
     from darc_cli import native
-    from darc_cli.recorders.foxglove_view import View, view_setup
+    from darc_cli.recorders.foxglove_view import View
+    from darc_cli.recorders.rows import view_setup
     from darc_cli.robot import load_robot
 
     if not native.available():

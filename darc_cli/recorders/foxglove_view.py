@@ -38,7 +38,6 @@ from __future__ import annotations
 import math
 import warnings
 import xml.etree.ElementTree as ET
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -67,7 +66,6 @@ __all__ = [
     "urdf_tree",
     "urdf_visuals",
     "vec_quats",
-    "view_setup",
 ]
 
 #: topic → Foxglove schema name, in channel order (after darc's own channels)
@@ -452,18 +450,3 @@ def _frame_kinematics(model: Any, frames: list[int]) -> list[Any] | None:
         return [native.kinematics(model, f) for f in frames]
     except (RuntimeError, ValueError):
         return None
-
-
-def view_setup(robot: Any, desired_path: Callable[[int], np.ndarray] | np.ndarray, rate: float, decimate: int,
-               view_hz: float) -> dict[str, Any]:
-    """Plain data for :class:`View` (it crosses into the writer process). ``desired_path(every)``
-    gives the desired EE positions at every ``every``-th step (``Prepared.desired_path``); an array
-    is the whole ``p_d``."""
-    every = max(1, round(rate / (decimate * view_hz)))
-    path = (desired_path(decimate * every) if callable(desired_path)
-            else np.asarray(desired_path, dtype=float)[:: decimate * every])
-    return {"urdf": str(robot.urdf_path), "package_dirs": [str(d) for d in robot.package_dirs], "rate": rate,
-            "decimate": decimate, "view_hz": view_hz,
-            # an array, not nested lists: 24 bytes a point instead of ≈ 150 (an hour at 100 Hz: 9 MB, not 55)
-            "desired_path": np.array(np.asarray(path, dtype=float), dtype=float)}
-

@@ -61,10 +61,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from darc_cli.errors import DarcError
-from darc_cli.recorders.foxglove_view import VIEW_TOPICS, View, schema_data, view_setup
+from darc_cli.recorders.foxglove_view import VIEW_TOPICS, View, schema_data
 from darc_cli.recorders.mcap_encoder import BlockEncoder, channel_metadata, log_message, topic_layouts
 from darc_cli.recorders.mcap_schema import LOG, TOPICS, file_descriptor_set
-from darc_cli.recorders.rows import BLOCK_ROWS, block_events, block_rows, row_shapes
+from darc_cli.recorders.rows import BLOCK_ROWS, block_events, block_rows, row_shapes, view_setup
 from darc_cli.recorders.rundata import Event, stop_event
 from darc_cli.recorders.worker import WorkerRecorder
 

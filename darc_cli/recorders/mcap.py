@@ -65,9 +65,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from darc_cli.errors import DarcError
-from darc_cli.recorders.foxglove_view import view_setup
-from darc_cli.recorders.mcap_reader import read_mcap
-from darc_cli.recorders.mcap_writer import McapWriter
 from darc_cli.recorders.rows import (
     BLOCK_ROWS,
     Rows,
@@ -76,6 +73,7 @@ from darc_cli.recorders.rows import (
     context_metadata,
     measured_bytes,
     row_shapes,
+    view_setup,
 )
 from darc_cli.recorders.rundata import Event, stop_event
 from darc_cli.recorders.worker import WorkerRecorder
@@ -85,6 +83,10 @@ if TYPE_CHECKING:  # the writer process imports this module without the simulati
     from darc_cli.config import RunConfig
     from darc_cli.loop import Trace
     from darc_cli.recorders import RunContext
+    from darc_cli.recorders.mcap_writer import McapWriter
+
+# The simulating process imports the encoder and the container (McapWriter) only to write here, and the
+# reader only to complete a file whose writer process was lost: ≈ 0.05 s of imports a run does not need.
 
 __all__ = ["BYTES_PER_SECOND", "McapRecorder"]
 
@@ -153,6 +155,8 @@ class McapRecorder(WorkerRecorder):
         self.spans: list[tuple[int, int, list[Event]]] = []  # every block handed over: steps [a, b), events
         self.staged: Path | None = None  # where a file completed here after its writer process was lost goes
         if not self._start_worker(self.setup, self.shapes, rows=BLOCK_ROWS, slots=16):
+            from darc_cli.recorders.mcap_writer import McapWriter
+
             self.writer = McapWriter(self.setup)
 
     def write(self, trace: Trace, start: int, stop: int) -> None:
@@ -203,6 +207,9 @@ class McapRecorder(WorkerRecorder):
         self.note = f"{self.failed}; the file was rebuilt in this process from what it had written and been given"
         path = Path(self.setup["path"])
         self.staged = path.with_name(f".{path.name}.recovered")
+        from darc_cli.recorders.mcap_reader import read_mcap
+        from darc_cli.recorders.mcap_writer import McapWriter
+
         writer = McapWriter(dict(self.setup, path=str(self.staged)))
         rows_in_file = 0
         arrays: dict[str, np.ndarray] = {}
@@ -257,6 +264,8 @@ class McapRecorder(WorkerRecorder):
         import warnings
 
         warnings.warn(f"MCAP {self.failed}; rewrote {self.filename} in-process", stacklevel=3)
+        from darc_cli.recorders.mcap_writer import McapWriter
+
         writer = McapWriter(self.setup)
         self.writer, self._active, self._saturated = writer, True, False
         try:

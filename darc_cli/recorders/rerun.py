@@ -71,7 +71,6 @@ import numpy as np
 
 from darc_cli.errors import DarcError
 from darc_cli.outputs import atomic_write
-from darc_cli.recorders.mcap_reader import read_mcap
 from darc_cli.recorders.rerun_setup import Eye, RobotFiles, SceneInfo, entity_part, framing_eye, slow_rows
 from darc_cli.recorders.rows import (
     BLOCK_ROWS,
@@ -364,6 +363,8 @@ class RerunRecorder(WorkerRecorder):
         if not source.is_file():
             raise WorkerError(f"{self.failed}; the run was streamed and has no run.mcap to rebuild {self.filename} "
                               "from")
+        from darc_cli.recorders.mcap_reader import read_mcap  # (only here: the simulating side rarely reads)
+
         run = read_mcap(source, salvage=True)
         if run.decimate != self.decimate:
             raise WorkerError(f"{self.failed}; run.mcap keeps every {run.decimate}th step, not every "

@@ -9,6 +9,7 @@ same thing about the same steps (docs/design.md §5–§6).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -29,6 +30,7 @@ __all__ = [
     "context_metadata",
     "measured_bytes",
     "row_shapes",
+    "view_setup",
 ]
 
 #: Rows per block: the run driver streams blocks of this many control steps, the MCAP writer
@@ -101,3 +103,18 @@ def measured_bytes(table: dict[float, float], rows_per_s: float, seconds: float,
     else:
         per_s = float(np.interp(rows_per_s, rates, [table[r] for r in rates]))
     return margin * per_s * seconds + fixed
+
+
+def view_setup(robot: Any, desired_path: Callable[[int], np.ndarray] | np.ndarray, rate: float, decimate: int,
+               view_hz: float) -> dict[str, Any]:
+    """Plain data for the 3-D view (:class:`~darc_cli.recorders.foxglove_view.View`, in the writer process):
+    here, so the simulating process builds it without the view's protobuf schemas. ``desired_path(every)``
+    gives the desired EE positions at every ``every``-th step (``Prepared.desired_path``); an array
+    is the whole ``p_d``."""
+    every = max(1, round(rate / (decimate * view_hz)))
+    path = (desired_path(decimate * every) if callable(desired_path)
+            else np.asarray(desired_path, dtype=float)[:: decimate * every])
+    return {"urdf": str(robot.urdf_path), "package_dirs": [str(d) for d in robot.package_dirs], "rate": rate,
+            "decimate": decimate, "view_hz": view_hz,
+            # an array, not nested lists: 24 bytes a point instead of ≈ 150 (an hour at 100 Hz: 9 MB, not 55)
+            "desired_path": np.array(np.asarray(path, dtype=float), dtype=float)}
