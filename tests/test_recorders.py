@@ -37,7 +37,7 @@ from darc_cli.recorders.rerun_scene import PATH_SEGMENTS, robot_chunks, urdf_joi
 from darc_cli.recorders.rerun_setup import RobotFiles
 from darc_cli.recorders.rows import TRACE_FIELDS
 from darc_cli.recorders.rundata import quaternions
-from darc_cli.recorders.worker import Worker
+from darc_cli.recorders.worker import Worker, WorkerError
 from darc_cli.robot import load_robot
 from darc_cli.runs import record_run
 from darc_cli.simulation import prepare
@@ -269,6 +269,32 @@ def test_a_writer_still_starting_gets_every_block(tmp_path, monkeypatch):
         worker.send({"t": np.arange(10.0) + 10 * i}, None)
     worker.close(None)
     assert out.read_text().split() == [str(i) for i in range(40)]
+
+
+def test_a_writer_done_with_leaves_no_file_open(tmp_path, monkeypatch):
+    """Closed, cancelled before its run, or failed: the writer's pipes and its error-output file are closed
+    (no ResourceWarning when the handle goes), and a failure's text is still there to report."""
+    import gc
+
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).parent))
+    closed = Worker("worker_helpers:SlowCounter")
+    closed.start({"path": str(tmp_path / "rows.txt"), "delay": 0.0}, {"t": ()}, rows=10, slots=1)
+    closed.send({"t": np.arange(3.0)}, None)
+    closed.close(None)
+    cancelled = Worker("worker_helpers:SlowCounter")
+    cancelled.cancel()
+    for worker in (closed, cancelled):
+        assert worker.stderr.closed and worker.proc.stdout.closed and worker.proc.stdin.closed
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        del closed, cancelled, worker
+        gc.collect()
+    assert not [w for w in seen if issubclass(w.category, ResourceWarning)]
+    failed = Worker("worker_helpers:SlowCounter")
+    failed.start({"delay": 0.0}, {"t": ()}, rows=10, slots=1)  # no "path": its handler fails to build
+    with pytest.raises(WorkerError, match="KeyError"):
+        failed.close(None)
+    assert failed.stderr.closed and failed.proc.stdout.closed and "KeyError" in failed.error_output()
 
 
 def test_a_send_that_may_not_wait_is_refused_while_every_slot_is_busy(tmp_path, monkeypatch):

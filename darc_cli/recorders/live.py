@@ -381,8 +381,7 @@ class FoxgloveLive(WorkerRecorder):
         worker = self.worker
         left_out = {"thinned": self.thinned, "skipped": self.skipped, "hz": self.live_hz, "events": self._events}
         if self._close_worker((stop, left_out)) and worker is not None:  # its count of messages sent and dropped
-            worker.stderr.seek(0)
-            for line in worker.stderr.read().decode(errors="replace").splitlines():
+            for line in worker.error_output().splitlines():
                 if line.startswith("darc live:"):
                     sys.stderr.write(line + "\n")
         if self.failed:  # the run and its files are whole; only the live stream stopped

@@ -148,6 +148,7 @@ class Worker:
         self.timeout = writer_timeout()
         self.stderr = tempfile.TemporaryFile()
         self._stderr_seen = 0
+        self._stderr_kept = ""  # its error output as text, once the file is closed (_finished)
         boot = _BOOT.format(path=str(Path(__file__).resolve().parent))
         root = str(Path(__file__).resolve().parents[2])
         env = os.environ | {"PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)}
@@ -316,9 +317,27 @@ class Worker:
             self.proc.kill()
             self.proc.wait()
 
+    def error_output(self) -> str:
+        """What the child wrote to its error output (all of it; still there once it has exited)."""
+        return self._stderr_text()
+
     def _stderr_text(self) -> str:
+        if self.stderr.closed:
+            return self._stderr_kept
         self.stderr.seek(0)
         return self.stderr.read().decode(errors="replace")
+
+    def _finished(self) -> None:
+        """The child has exited (or been killed): close its pipes and its error output, keeping the text."""
+        if not self.stderr.closed:
+            self._stderr_kept = self._stderr_text()
+            self.stderr.close()
+        for pipe in (self.proc.stdin, self.proc.stdout):
+            if pipe is not None:
+                try:
+                    pipe.close()
+                except OSError:  # BrokenPipeError flushing a pipe the child no longer reads
+                    pass
 
     def _os_error(self) -> OSError | None:
         """The write error the child reported (its own, or Rerun's file sink), if any."""
@@ -335,6 +354,8 @@ class Worker:
 
     def _check_stderr(self) -> None:
         """While waiting: a child that reported a write error will not recover (Rerun's then hangs): give up now."""
+        if self.stderr.closed:
+            return
         size = os.fstat(self.stderr.fileno()).st_size
         if size == self._stderr_seen:
             return
@@ -350,6 +371,7 @@ class Worker:
         self.proc.wait()
         self.discard()
         err = self._os_error()
+        self._finished()
         if err is not None:
             raise WorkerError(f"the writer process {what}: {_os_text(err)}", err)
         raise WorkerError(f"the writer process {what} (no progress for {silent:.1f} s); it was killed")
@@ -421,6 +443,8 @@ class Worker:
                 raise WorkerError(f"the writer process could not write its file: {_os_text(err)}", err)
         finally:
             self.discard()
+            if self.proc.poll() is not None:  # (a close interrupted by a stop leaves the child to finish)
+                self._finished()
 
     def discard(self) -> None:
         """Forget the shared memory (the child keeps its own mapping until it exits)."""
@@ -447,6 +471,7 @@ class Worker:
             pass
         self._reap()
         self.discard()
+        self._finished()
 
 
 _OS_ERROR_NUMBER = re.compile(r"\(os error (\d+)\)")
