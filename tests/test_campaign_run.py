@@ -66,16 +66,24 @@ def test_ray_backend_gives_the_same_bits_and_a_lost_actor_costs_one_row(inline: 
         assert row_difference(comparable(tmp_path), comparable(inline)) is None
         runs = expand(load_spec(SMALL))[:5]
         tasks = [Task(r.index, r.key, r.config_toml) for r in runs]
+        # the second task runs 60 s: when the first row comes back its actor is still busy with it (a task of
+        # 0.5 s may be done already, and killing an idle actor loses the next task it is given instead)
+        assert "duration = 0.5" in tasks[1].config_toml
+        tasks[1] = Task(tasks[1].index, tasks[1].key, tasks[1].config_toml.replace("duration = 0.5", "duration = 60.0"))
         executor = RayExecutor(2)
         rows, killed = [], None
         for row in executor.rows(tasks):
             rows.append(row)
-            if killed is None:
-                actor, task = next(iter(executor.pending.values()))
-                killed = task.key
-                ray.kill(actor, no_restart=True)
+            if killed is None:  # an actor whose task is still running
+                busy = [(actor, task) for ref, (actor, task) in executor.pending.items()
+                        if not ray.wait([ref], timeout=0)[0]]
+                if busy:
+                    actor, task = busy[0]
+                    killed = task.key
+                    ray.kill(actor, no_restart=True)
     finally:
         ray.shutdown()
+    assert killed is not None
     assert sorted(r["key"] for r in rows) == sorted(t.key for t in tasks)
     died = [r for r in rows if r["status"] == "died"]
     assert [r["key"] for r in died] == [killed] and "Ray actor died" in died[0]["stop_reason"]
