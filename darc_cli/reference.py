@@ -562,7 +562,7 @@ class ReferenceStream:
         self._whole: DesiredTrajectory | None = None
         self._checked = False
         self.computed = self.loaded = 0
-        self._unpruned: int | None = None  # bytes saved since this stream last pruned the cache (None: never)
+        self._unpruned = PRUNE_EVERY_BYTES  # bytes saved since the last prune of the cache: the first block prunes
 
     # -- the interface the controllers, Prepared.inputs and the views use --
 
@@ -629,7 +629,7 @@ class ReferenceStream:
         block = self._load(b)
         if block is None:
             block = self.compute_block(b)
-            self._save(b, block)
+            self.save(b, block)
         self._done[b] = block
         while len(self._done) > KEEP_BLOCKS:
             self._done.pop(next(iter(self._done)))
@@ -761,7 +761,9 @@ class ReferenceStream:
         self.loaded += 1
         return ReferenceBlock(start, _frozen(desired), nxt)
 
-    def _save(self, b: int, block: ReferenceBlock) -> None:
+    def save(self, b: int, block: ReferenceBlock) -> None:
+        """Write block ``b`` to the disk cache (if any): whole or not at all, and a read-only or full disk
+        costs a later run a recomputation, nothing else. Prunes the cache every :data:`PRUNE_EVERY_BYTES`."""
         path = self._file(b)
         if path is None:
             return
@@ -776,7 +778,7 @@ class ReferenceStream:
             size = tmp.stat().st_size
             tmp.replace(path)  # atomic: a concurrent reader never sees half a file
             # pruning walks the whole cache: once per PRUNE_EVERY_BYTES written, not per block
-            if self._unpruned is None or self._unpruned + size >= PRUNE_EVERY_BYTES:
+            if self._unpruned + size >= PRUNE_EVERY_BYTES:
                 prune(path.parent.parent, keep=path.parent)
                 self._unpruned = 0
             else:

@@ -79,7 +79,7 @@ def prune(folder: Path, keep: Path) -> None:
     """Drop the least recently used entries beyond :data:`CACHE_MAX_BYTES` (never ``keep``, a file or a
     reference's folder of blocks).
 
-    One walk of the cache (``os.scandir``: a cache at its size holds hundreds of entries, and a
+    One walk of the cache (``os.walk``: a cache at its size holds hundreds of entries, and a
     ``pathlib`` glob over them costs ≈ 40 ms); writers call it every :data:`PRUNE_EVERY_BYTES`.
     """
     entries = []

@@ -584,7 +584,7 @@ import os, signal, sys
 from darc_cli.reference import ReferenceStream
 from darc_cli.__main__ import main
 
-save = ReferenceStream._save
+save = ReferenceStream.save
 
 def stopped_mid_save(self, b, block):  # SIGTERM arrives while a block of the streamed reference is written
     if b == 3:
@@ -592,7 +592,7 @@ def stopped_mid_save(self, b, block):  # SIGTERM arrives while a block of the st
     save(self, b, block)
     print(f"saved block {b}", flush=True)
 
-ReferenceStream._save = stopped_mid_save
+ReferenceStream.save = stopped_mid_save
 sys.argv = ["darc", *sys.argv[1:]]
 main()
 """

@@ -164,7 +164,7 @@ def simulate(
     with let_go_on_error(recorders):  # a run refused before it starts stops its writer processes at once
         from darc_cli.config import resolve_config
         from darc_cli.recorders.npz import NpzRecorder
-        from darc_cli.runs import record_run
+        from darc_cli.runs import check_disk_space, logs_dir, record_run
         from darc_cli.simulation import prepare
 
         cfg, loaded_robot = resolve_config(config, overrides, flag_names=FLAG_NAMES)
@@ -182,8 +182,6 @@ def simulate(
             recorders.append(FoxgloveLive(port=live_port, realtime=realtime))
         if npz:
             recorders.append(NpzRecorder())
-        from darc_cli.runs import check_disk_space, logs_dir
-
         check_disk_space(cfg, recorders, Path(out) if out is not None else logs_dir())  # before the reference is built
         prep = prepare(cfg, loaded_robot)  # an infeasible reference ends the command here
     if getattr(prep.plant, "implementation", "") == "python":

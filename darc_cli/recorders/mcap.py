@@ -85,8 +85,6 @@ if TYPE_CHECKING:  # the writer process imports this module without the simulati
     from darc_cli.recorders import RunContext
     from darc_cli.recorders.mcap_writer import McapWriter
 
-# The simulating process imports the encoder and the container (McapWriter) only to write here, and the
-# reader only to complete a file whose writer process was lost: ≈ 0.05 s of imports a run does not need.
 
 __all__ = ["BYTES_PER_SECOND", "McapRecorder"]
 
@@ -155,9 +153,7 @@ class McapRecorder(WorkerRecorder):
         self.spans: list[tuple[int, int, list[Event]]] = []  # every block handed over: steps [a, b), events
         self.staged: Path | None = None  # where a file completed here after its writer process was lost goes
         if not self._start_worker(self.setup, self.shapes, rows=BLOCK_ROWS, slots=16):
-            from darc_cli.recorders.mcap_writer import McapWriter
-
-            self.writer = McapWriter(self.setup)
+            self.writer = _new_writer(self.setup)
 
     def write(self, trace: Trace, start: int, stop: int) -> None:
         if not self._active or stop <= start:
@@ -208,9 +204,8 @@ class McapRecorder(WorkerRecorder):
         path = Path(self.setup["path"])
         self.staged = path.with_name(f".{path.name}.recovered")
         from darc_cli.recorders.mcap_reader import read_mcap
-        from darc_cli.recorders.mcap_writer import McapWriter
 
-        writer = McapWriter(dict(self.setup, path=str(self.staged)))
+        writer = _new_writer(dict(self.setup, path=str(self.staged)))
         rows_in_file = 0
         arrays: dict[str, np.ndarray] = {}
         try:
@@ -264,9 +259,7 @@ class McapRecorder(WorkerRecorder):
         import warnings
 
         warnings.warn(f"MCAP {self.failed}; rewrote {self.filename} in-process", stacklevel=3)
-        from darc_cli.recorders.mcap_writer import McapWriter
-
-        writer = McapWriter(self.setup)
+        writer = _new_writer(self.setup)
         self.writer, self._active, self._saturated = writer, True, False
         try:
             n = trace.steps_done
@@ -281,6 +274,14 @@ class McapRecorder(WorkerRecorder):
 #: 3-D channels at 100 Hz (ur5, darc, payload, circle; 10 and 30 s runs at 100, 250, 500 and 1000 Hz;
 #: decimate 2 and 10 at 1 kHz gave less than these: 351 KB/s at 500 rows/s, 93 KB/s at 100)
 BYTES_PER_SECOND = {100.0: 112.8e3, 250.0: 290.0e3, 500.0: 491.3e3, 1000.0: 666.5e3}
+
+
+def _new_writer(setup: dict[str, Any]) -> McapWriter:
+    """A writer in this process. The simulating process imports the encoder and the container only to write
+    here, and the reader only to complete a file whose writer process was lost: ≈ 0.05 s a run does not need."""
+    from darc_cli.recorders.mcap_writer import McapWriter
+
+    return McapWriter(setup)
 
 
 def _json_default(x: Any) -> Any:

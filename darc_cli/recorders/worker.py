@@ -303,7 +303,7 @@ class Worker:
     def _user_error(self) -> None:
         """Raise the child's setup DarcError, if that is why it ended."""
         self._reap()
-        for line in self._stderr_text().splitlines():
+        for line in self.error_output().splitlines():
             if line.startswith(_USER_ERROR):
                 raise DarcError(line.removeprefix(_USER_ERROR))
 
@@ -319,9 +319,6 @@ class Worker:
 
     def error_output(self) -> str:
         """What the child wrote to its error output (all of it; still there once it has exited)."""
-        return self._stderr_text()
-
-    def _stderr_text(self) -> str:
         if self.stderr.closed:
             return self._stderr_kept
         self.stderr.seek(0)
@@ -330,7 +327,7 @@ class Worker:
     def _finished(self) -> None:
         """The child has exited (or been killed): close its pipes and its error output, keeping the text."""
         if not self.stderr.closed:
-            self._stderr_kept = self._stderr_text()
+            self._stderr_kept = self.error_output()
             self.stderr.close()
         for pipe in (self.proc.stdin, self.proc.stdout):
             if pipe is not None:
@@ -341,7 +338,7 @@ class Worker:
 
     def _os_error(self) -> OSError | None:
         """The write error the child reported (its own, or Rerun's file sink), if any."""
-        for line in self._stderr_text().splitlines():
+        for line in self.error_output().splitlines():
             if line.startswith(_OS_ERROR):
                 number, path, text = [*line.removeprefix(_OS_ERROR).split("\t"), "", ""][:3]
                 code = int(number) if number.isdigit() else 0
@@ -381,7 +378,7 @@ class Worker:
         err = self._os_error()
         if err is not None:
             return WorkerError(f"the writer process {what}: {_os_text(err)}", err)
-        tail = self._stderr_text().strip().splitlines()[-3:]
+        tail = self.error_output().strip().splitlines()[-3:]
         detail = " | ".join(tail) if tail else f"exit code {code}"
         return WorkerError(f"the writer process {what} ({detail})")
 

@@ -249,7 +249,6 @@ def fail_running(study: Any) -> None:
 def open_storage(folder: Path) -> Any:
     import logging
 
-
     # SQLAlchemy logs what a stop cut short ("Error closing cursor" and its traceback) through logging's last
     # resort handler, on stderr: a Ctrl-C or SIGTERM is one line, and the study database stays consistent
     quiet = logging.getLogger("sqlalchemy")
